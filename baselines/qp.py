@@ -1,0 +1,162 @@
+"""The paper's QP (eqs 6-20) as pure functions, and warm-started solver objects.
+
+Each objective returns ``(H, c)`` (cost ``1/2 x'Hx + c'x``), each limit returns ``(G, h)``
+(``G x <= h``) or box bounds ``(lb, ub)``; :func:`assemble_qp` builds a ``qpsolvers.Problem``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import qpsolvers
+
+from octscan_env.errors import ConfigError
+
+Objective = tuple[np.ndarray, np.ndarray]  # (H (5, 5), c (5,))
+Inequality = tuple[np.ndarray, np.ndarray]  # (G (m, 5), h (m,))
+
+_ZERO33 = np.zeros((3, 3))
+
+
+# --------------------------------------------------------------------------- objectives
+def orientation_objective(n: np.ndarray, m: np.ndarray, J_d: np.ndarray) -> Objective:
+    """Eq (10): M_o = J_da' m m' J_da, c_o = J_da' m (n'm), with J_da = [J_d 0]."""
+    row = np.concatenate([m @ J_d, np.zeros(3)])  # (5,) m' J_da
+    return np.outer(row, row), row * float(n @ m)
+
+
+def image_objective(J: np.ndarray, e_px: np.ndarray) -> Objective:
+    """Eq (12): M_i = J'J, c_i = J'(p_i - p_i,d)."""
+    return J.T @ J, J.T @ e_px
+
+
+def depth_objective(J_r: np.ndarray, m: np.ndarray, eta: float) -> Objective:
+    """Eq (16): M_d = J_r' m m' J_r, c_d = J_r' m eta."""
+    row = m @ J_r  # (5,)
+    return np.outer(row, row), row * eta
+
+
+def camera_objective(camera_xy: np.ndarray) -> Objective:
+    """Eq (17): M_c = diag(0, 0, 0, 1, 1), c_c = [0, 0, 0, t_ck']."""
+    H = np.zeros((5, 5))
+    H[3, 3] = H[4, 4] = 1.0
+    return H, np.array([0.0, 0.0, 0.0, camera_xy[0], camera_xy[1]])
+
+
+def regularization_objective() -> Objective:
+    """M_a = I (makes M positive definite)."""
+    return np.eye(5), np.zeros(5)
+
+
+# --------------------------------------------------------------------------- limits
+def visibility_constraint(J_m_ins: np.ndarray, s_m: np.ndarray, rect: Sequence[float], horizon: float) -> Inequality:
+    """Eq (20): S_l / N <= A_c dq <= S_u / N with A_c = [J_m,ins 0], as (G, h)."""
+    A_c = np.hstack([J_m_ins, np.zeros((2, 2))])  # (2, 5)
+    s_min = np.array([rect[0], rect[1]])
+    s_max = np.array([rect[2], rect[3]])
+    S_l, S_u = (s_min - s_m) / horizon, (s_max - s_m) / horizon
+    return np.vstack([A_c, -A_c]), np.concatenate([S_u, -S_l])
+
+
+def actuator_bounds(q: np.ndarray, q_min: np.ndarray, q_max: np.ndarray, dq_max: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Eq (8) with the corrected lower bound: dq_l = max(q_v,min, q_min - q), dq_u = min(q_v,max, q_max - q)."""
+    lb = np.maximum(-dq_max, q_min - q)
+    ub = np.minimum(dq_max, q_max - q)
+    return lb, np.maximum(ub, lb)  # a joint past its limit may only move back
+
+
+def assemble_qp(
+    objectives: Sequence[tuple[float, Objective]],
+    inequalities: Sequence[Inequality] = (),
+    bounds: tuple[np.ndarray, np.ndarray] | None = None,
+) -> qpsolvers.Problem:
+    """Weighted sum of objectives (eq 6) with inequalities (eq 7) and bounds (eq 8)."""
+    H = sum(w * o[0] for w, o in objectives)
+    c = sum(w * o[1] for w, o in objectives)
+    G = np.vstack([g for g, _ in inequalities]) if inequalities else None
+    h = np.concatenate([hh for _, hh in inequalities]) if inequalities else None
+    lb, ub = bounds if bounds is not None else (None, None)
+    return qpsolvers.Problem(P=0.5 * (H + H.T), q=np.asarray(c, dtype=float), G=G, h=h, lb=lb, ub=ub)
+
+
+# --------------------------------------------------------------------------- solvers
+@dataclass
+class QPResult:
+    x: np.ndarray | None  # (n,) solution, None when the solver failed
+    solution: qpsolvers.Solution
+
+
+class ProxQPSolver:
+    """proxsuite's dense ProxQP, built once and warm-started from the previous solution."""
+
+    name = "proxqp"
+
+    def __init__(self, eps_abs: float = 1e-9) -> None:
+        import proxsuite
+
+        self._proxsuite = proxsuite
+        self.eps_abs = eps_abs
+        self._qp = None
+        self._shape: tuple[int, int] | None = None
+
+    def solve(self, problem: qpsolvers.Problem) -> QPResult:
+        ps = self._proxsuite
+        P, q, G, h, lb, ub = problem.P, problem.q, problem.G, problem.h, problem.lb, problem.ub
+        n = len(q)
+        m = 0 if G is None else G.shape[0]
+        C = G if m else None
+        lo = np.full(m, -1e20) if m else None
+        box = lb is not None
+        if self._qp is None or self._shape != (n, m):
+            self._qp = ps.proxqp.dense.QP(n, 0, m, box)
+            self._qp.settings.eps_abs = self.eps_abs
+            self._qp.settings.eps_rel = 0.0
+            self._qp.settings.verbose = False
+            # set before init: switching to warm start after init segfaults on the first solve
+            self._qp.settings.initial_guess = ps.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
+            self._qp.init(P, q, None, None, C, lo, h, lb, ub)
+            self._shape = (n, m)
+        else:
+            self._qp.update(H=P, g=q, C=C, l=lo, u=h, l_box=lb, u_box=ub)
+        self._qp.solve()
+        res = self._qp.results
+        sol = qpsolvers.Solution(problem)
+        ok = res.info.status == ps.proxqp.QPSolverOutput.PROXQP_SOLVED
+        sol.found = bool(ok)
+        sol.x = res.x.copy()
+        sol.z = res.z[:m].copy()  # inequality multipliers first,
+        sol.z_box = res.z[m : m + n].copy() if box else None  # then the box ones
+        sol.y = np.empty(0)
+        return QPResult(sol.x if ok else None, sol)
+
+
+class QpsolversSolver:
+    """Any solver available through qpsolvers (daqp, quadprog, proxqp...), given the last x as initvals."""
+
+    def __init__(self, name: str) -> None:
+        if name not in qpsolvers.available_solvers:
+            raise ConfigError(f"QP solver {name!r} is not installed; available: {qpsolvers.available_solvers}")
+        self.name = name
+        self._last: np.ndarray | None = None
+
+    def solve(self, problem: qpsolvers.Problem) -> QPResult:
+        kwargs = {"initvals": self._last} if self.name not in ("daqp", "quadprog") and self._last is not None else {}
+        sol = qpsolvers.solve_problem(problem, solver=self.name, **kwargs)
+        ok = bool(sol.found) and sol.x is not None and np.all(np.isfinite(sol.x))
+        if ok:
+            self._last = sol.x
+        return QPResult(sol.x if ok else None, sol)
+
+
+SOLVERS = ("proxqp", "daqp", "quadprog")
+
+
+def make_solver(name: str = "proxqp") -> ProxQPSolver | QpsolversSolver:
+    """Solver object by name: ``proxqp`` (default, warm-started proxsuite), ``daqp``, ``quadprog``."""
+    if name == "proxqp":
+        return ProxQPSolver()
+    if name in ("daqp", "quadprog"):
+        return QpsolversSolver(name)
+    raise ConfigError(f"unknown QP solver {name!r}; choose one of {SOLVERS}")

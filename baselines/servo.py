@@ -1,0 +1,150 @@
+"""The paper's QP visual servo (Algorithm 1) as a policy with stable-baselines3's ``predict()``."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from baselines.qp import (
+    actuator_bounds,
+    assemble_qp,
+    camera_objective,
+    depth_objective,
+    image_objective,
+    make_solver,
+    orientation_objective,
+    regularization_objective,
+    visibility_constraint,
+)
+from octscan_env.config import CameraConfig, RobotConfig
+from octscan_env.errors import ConfigError
+from octscan_env.kinematics import Kinematics
+from octscan_env.task import gate_open
+
+_E32 = np.array([[1.0, 0.0], [0.0, 1.0], [0.0, 0.0]])
+
+
+@dataclass(frozen=True)
+class ServoConfig:
+    """Weights and parameters of eq (6) and Algorithm 1 (paper §V defaults)."""
+
+    chi_o: float = 1.0  # orientation weight
+    chi_i: float = 1.0  # image weight [1/px^2 scale]
+    chi_d: float = 1.0  # depth weight
+    chi_c: float = 1e-5  # camera displacement limitation
+    chi_a: float = 1e-6  # regularisation
+    horizon: float = 5.0  # N of the visibility constraint (eq 20)
+    eta: tuple[float, float, float] = (2.0, 0.2, -0.1)  # [mm] eta for contact states I, II, III
+    e_o_threshold: float = 0.1  # [-] e_o,t
+    e_i_threshold: float = 10.0  # [px] e_i,t
+    solver: str = "proxqp"  # "proxqp" | "daqp" | "quadprog"
+
+    def __post_init__(self) -> None:
+        if min(self.chi_o, self.chi_i, self.chi_d) <= 0:
+            raise ConfigError("chi_o, chi_i and chi_d must be > 0")
+        if not (0 < self.chi_a < self.chi_c):
+            raise ConfigError(f"the paper requires 0 < chi_a < chi_c (got chi_a={self.chi_a}, chi_c={self.chi_c})")
+        if self.horizon < 1:
+            raise ConfigError(f"horizon N must be >= 1, got {self.horizon}")
+
+
+class QPVisualServo:
+    """Computes ``dq`` from an ``OCTScan`` observation by solving the QP of eqs 6-20.
+
+    One solver object per policy, warm-started; when the visibility constraint is infeasible it is
+    relaxed to the current image position (reported in :attr:`last_info`), never raised.
+    """
+
+    def __init__(self, robot: RobotConfig, camera: CameraConfig, config: ServoConfig | None = None, **overrides: Any) -> None:
+        cfg = config or ServoConfig()
+        if overrides:
+            cfg = dataclasses.replace(cfg, **overrides)
+        self.config = cfg
+        self.kin = Kinematics(robot, camera)
+        self.rect = camera.visibility_rect
+        self.q_min = np.asarray(robot.q_min, dtype=float)
+        self.q_max = np.asarray(robot.q_max, dtype=float)
+        self.dq_max = np.asarray(robot.dq_max, dtype=float)
+        self.solver = make_solver(cfg.solver)
+        self.mode = "positioning"
+        self.last_info: dict[str, Any] = {}
+
+    @classmethod
+    def from_env(cls, env: Any, config: ServoConfig | None = None, **overrides: Any) -> QPVisualServo:
+        """Servo with the nominal robot/camera model and eta of an env (wrapped or not)."""
+        base = env.unwrapped if hasattr(env, "unwrapped") else env
+        cfg = config or ServoConfig(eta=tuple(base.cfg.oct.eta), e_o_threshold=base.cfg.task.e_o_threshold, e_i_threshold=base.cfg.task.e_i_threshold)
+        return cls(base.cfg.robot, base.cfg.camera, cfg, **overrides)
+
+    def reset(self) -> None:
+        self.mode = "positioning"
+        self.last_info = {}
+
+    # ------------------------------------------------------------------ SB3 protocol
+    def predict(
+        self,
+        observation: dict[str, np.ndarray],
+        state: Any = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = True,
+    ) -> tuple[np.ndarray, Any]:
+        """Action for one observation, or a batch (leading dimension) from a vector env."""
+        q = np.asarray(observation["q"])
+        if q.ndim == 1:
+            return self.compute(observation).astype(np.float32), state
+        if episode_start is not None and np.any(episode_start) and q.shape[0] == 1:
+            self.reset()
+        acts = [self.compute({k: np.asarray(v)[i] for k, v in observation.items()}) for i in range(q.shape[0])]
+        return np.stack(acts).astype(np.float32), state
+
+    # ------------------------------------------------------------------ the QP
+    def build_problem(self, obs: dict[str, np.ndarray], relax_visibility: bool = False) -> tuple[Any, dict[str, float]]:
+        """Assemble the QP of eq (6) for one observation; also returns the estimated errors."""
+        c = self.config
+        q = np.asarray(obs["q"], dtype=float)
+        q_cmd = np.asarray(obs["q_cmd"], dtype=float)
+        pose = self.kin.instrument_pose(q[:3])
+        n = pose.direction
+        m = np.asarray(obs["normal"], dtype=float)
+        m = m / np.linalg.norm(m)
+        t_c0 = pose.tip + np.array([q[3], q[4], 0.0])
+        J_r = np.hstack([pose.J_ins, _E32])  # (3, 5)
+        J = self.kin.interaction_matrix(t_c0) @ J_r  # (2, 5) virtual camera
+        J_m_ins = self.kin.interaction_matrix(pose.tip) @ pose.J_ins  # (2, 3) real camera
+        e = np.asarray(obs["probe_px"], dtype=float) - np.asarray(obs["target_px"], dtype=float)
+        state = int(np.argmax(obs["contact"]))
+        eta = c.eta[state]
+        objectives = [
+            (c.chi_o, orientation_objective(n, m, pose.J_d)),
+            (c.chi_i, image_objective(J, e)),
+            (c.chi_d, depth_objective(J_r, m, eta)),
+            (c.chi_c, camera_objective(q[3:5])),
+            (c.chi_a, regularization_objective()),
+        ]
+        s_m = np.asarray(obs["tip_px"], dtype=float)
+        G, h = visibility_constraint(J_m_ins, s_m, self.rect, c.horizon)
+        if relax_visibility:
+            h = np.maximum(h, 0.0)  # allow standing still where the probe is already outside
+        bounds = actuator_bounds(q_cmd, self.q_min, self.q_max, self.dq_max)
+        problem = assemble_qp(objectives, [(G, h)], bounds)
+        est = {"e_o": abs(float(n @ m)), "e_i": float(np.hypot(e[0], e[1])), "contact": state, "eta": eta}
+        return problem, est
+
+    def compute(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        """Solve the QP; fall back to a relaxed visibility constraint, then to no motion."""
+        problem, est = self.build_problem(obs)
+        relaxed = False
+        result = self.solver.solve(problem)
+        if result.x is None:
+            relaxed = True
+            problem, est = self.build_problem(obs, relax_visibility=True)
+            result = self.solver.solve(problem)
+        failed = result.x is None
+        dq = np.zeros(5) if failed else np.clip(result.x, problem.lb, problem.ub)
+        c = self.config
+        self.mode = "tracking" if gate_open(est["e_o"], est["e_i"], est["contact"], c.e_o_threshold, c.e_i_threshold) else "positioning"
+        self.last_info = {**est, "visibility_relaxed": relaxed, "solver_failed": failed, "mode": self.mode}
+        return dq

@@ -1,0 +1,64 @@
+"""Damped least-squares inverse kinematics (start states, reachability sweeps)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from octscan_env.kinematics import Kinematics
+
+
+def solve_ik(
+    kin: Kinematics,
+    target: np.ndarray,
+    q0: np.ndarray,
+    normal: np.ndarray | None = None,
+    camera_free: bool = True,
+    camera_weight: float = 1e-3,
+    iters: int = 80,
+    tol: float = 1e-9,
+) -> tuple[np.ndarray, float]:
+    """Find q (5,) putting the OCT point on ``target`` (F_c0) and, if ``normal`` is given,
+    the probe parallel to the surface (n.m = 0). Returns (q, position residual [mm]).
+
+    Joint limits are enforced by projection; the camera is held at ``q0[3:5]`` when
+    ``camera_free`` is False, otherwise weakly pulled to zero.
+    """
+    rob = kin.robot
+    lo, hi = np.asarray(rob.q_min), np.asarray(rob.q_max)
+    q = np.clip(np.asarray(q0, dtype=float).copy(), lo, hi)
+    target = np.asarray(target, dtype=float)
+    lam = 1e-3
+    mask = np.ones(5) if camera_free else np.array([1.0, 1.0, 1.0, 0.0, 0.0])
+
+    def residual(qq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        pose = kin.instrument_pose(qq[:3])
+        t = pose.tip + np.array([qq[3], qq[4], 0.0])
+        res = [t - target]
+        jac = [np.hstack([pose.J_ins, np.eye(3)[:, :2]])]
+        if normal is not None:
+            res.append(np.array([pose.direction @ normal]))
+            jac.append(np.concatenate([normal @ pose.J_d, np.zeros(3)])[None, :])
+        if camera_free:
+            res.append(camera_weight * qq[3:5])
+            jac.append(camera_weight * np.eye(5)[3:5])
+        return np.concatenate(res), np.vstack(jac) * mask
+
+    r, J = residual(q)
+    cost = float(r @ r)
+    for _ in range(iters):
+        H = J.T @ J + lam * np.eye(5)
+        step = -np.linalg.solve(H, J.T @ r)
+        q_new = np.clip(q + step, lo, hi)
+        r_new, J_new = residual(q_new)
+        cost_new = float(r_new @ r_new)
+        if cost_new < cost:
+            q, r, J, cost = q_new, r_new, J_new, cost_new
+            lam = max(lam * 0.3, 1e-9)
+            if cost < tol:
+                break
+        else:
+            lam *= 10.0
+            if lam > 1e8:
+                break
+    pos_res = float(np.linalg.norm(kin.tip_c0(q) - target))
+    return q, pos_res

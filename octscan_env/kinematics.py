@@ -1,0 +1,183 @@
+"""STRAS kinematics: constant-curvature instrument, translating camera, pinhole projection.
+
+Configuration ``q = [alpha, beta, d, q_x, q_y]`` (rad, rad, mm, mm, mm). All Jacobians are
+analytic; near ``beta = 0`` the curvature functions use their series so nothing divides by zero.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from octscan_env.config import CameraConfig, RobotConfig
+
+_SERIES_BETA = 1e-3  # [rad] below this the series expansions are exact to double precision
+
+
+def bend_functions(beta: float) -> tuple[float, float, float, float]:
+    """f = (1 - cos b)/b, g = sin b / b and their derivatives f', g' (smooth through b = 0)."""
+    if abs(beta) < _SERIES_BETA:
+        b2 = beta * beta
+        f = beta * (0.5 - b2 / 24.0 + b2 * b2 / 720.0)
+        fp = 0.5 - b2 / 8.0 + b2 * b2 / 144.0
+        g = 1.0 - b2 / 6.0 + b2 * b2 / 120.0
+        gp = beta * (-1.0 / 3.0 + b2 / 30.0)
+        return f, g, fp, gp
+    sb, cb = math.sin(beta), math.cos(beta)
+    f = (1.0 - cb) / beta
+    g = sb / beta
+    fp = (beta * sb - (1.0 - cb)) / (beta * beta)
+    gp = (beta * cb - sb) / (beta * beta)
+    return f, g, fp, gp
+
+
+@dataclass(frozen=True)
+class Pose:
+    """Instrument pose in the current camera frame F_ck (all float64)."""
+
+    tip: np.ndarray  # (3,) [mm] OCT point t at the probe tip
+    bend_end: np.ndarray  # (3,) [mm] end of the bending section p_b (first marker)
+    direction: np.ndarray  # (3,) unit probe direction n
+    J_ins: np.ndarray  # (3, 3) dt/d[alpha, beta, d]
+    J_bend: np.ndarray  # (3, 3) dp_b/d[alpha, beta, d]
+    J_d: np.ndarray  # (3, 2) dn/d[alpha, beta]
+
+
+class Kinematics:
+    """Forward kinematics, Jacobians and projections for one robot + camera configuration."""
+
+    def __init__(self, robot: RobotConfig, camera: CameraConfig) -> None:
+        self.robot = robot
+        self.camera = camera
+        c, s = math.cos(robot.channel_tilt), math.sin(robot.channel_tilt)
+        self.ch2cam_R = np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])  # (3, 3) rotation about x
+        self.ch2cam_t = np.asarray(robot.channel_exit, dtype=float)  # (3,) [mm]
+        self._identity_R = robot.channel_tilt == 0.0
+        self.K = np.array([[camera.fx, 0.0, camera.cx], [0.0, camera.fy, camera.cy], [0.0, 0.0, 1.0]])
+        jc = np.asarray(robot.camera_jacobian, dtype=float)  # (3, 2)
+        self.J_c = jc
+        self.J_c_inv = np.linalg.inv(jc[:2, :])  # (2, 2) camera x-y -> tendons
+
+    # ----------------------------------------------------------------- instrument
+    def instrument_pose(self, q_ins: np.ndarray | tuple[float, float, float]) -> Pose:
+        """Pose of the instrument for ``q_ins = [alpha, beta, d]`` in F_ck."""
+        alpha, beta, d = float(q_ins[0]), float(q_ins[1]), float(q_ins[2])
+        s_len, lp = self.robot.bend_length, self.robot.probe_length
+        ca, sa = math.cos(alpha), math.sin(alpha)
+        cb, sb = math.cos(beta), math.sin(beta)
+        f, g, fp, gp = bend_functions(beta)
+        rad = s_len * f  # lateral offset of the bending end
+        pb = [ca * rad, sa * rad, d + s_len * g]
+        n = [ca * sb, sa * sb, cb]
+        t = [pb[0] + lp * n[0], pb[1] + lp * n[1], pb[2] + lp * n[2]]
+        lat_t = rad + lp * sb
+        dlat_b = s_len * fp
+        dlat_t = dlat_b + lp * cb
+        J_ins = np.array(
+            [
+                [-sa * lat_t, ca * dlat_t, 0.0],
+                [ca * lat_t, sa * dlat_t, 0.0],
+                [0.0, s_len * gp - lp * sb, 1.0],
+            ]
+        )
+        J_bend = np.array(
+            [
+                [-sa * rad, ca * dlat_b, 0.0],
+                [ca * rad, sa * dlat_b, 0.0],
+                [0.0, s_len * gp, 1.0],
+            ]
+        )
+        J_d = np.array([[-sa * sb, ca * cb], [ca * sb, sa * cb], [0.0, -sb]])
+        R, o = self.ch2cam_R, self.ch2cam_t
+        if self._identity_R:
+            return Pose(np.array(t) + o, np.array(pb) + o, np.array(n), J_ins, J_bend, J_d)
+        return Pose(R @ t + o, R @ pb + o, R @ n, R @ J_ins, R @ J_bend, R @ J_d)
+
+    def probe_axis_points(self, q_ins: np.ndarray, n_bend: int = 8) -> np.ndarray:
+        """Centre line from the channel exit to the tip in F_ck, shape (n_bend + 3, 3) [mm]."""
+        alpha, beta, d = float(q_ins[0]), float(q_ins[1]), float(q_ins[2])
+        s_len = self.robot.bend_length
+        ca, sa = math.cos(alpha), math.sin(alpha)
+        pts = [[0.0, 0.0, 0.0]]
+        for k in range(n_bend + 1):
+            b = beta * k / n_bend
+            f, g, _, _ = bend_functions(b)
+            sk = s_len * k / n_bend
+            # arc of length sk with the same curvature beta / s
+            if abs(beta) < 1e-12:
+                lat, ax = 0.0, sk
+            else:
+                lat, ax = sk * f, sk * g
+            pts.append([ca * lat, sa * lat, d + ax])
+        pose = self.instrument_pose(q_ins)
+        arr = np.array(pts)  # (n_bend + 2, 3) in F_ch
+        arr = arr @ self.ch2cam_R.T + self.ch2cam_t
+        return np.vstack([arr, pose.tip])
+
+    # ----------------------------------------------------------------- camera
+    def tendons_to_camera(self, q_tendon: np.ndarray) -> np.ndarray:
+        """Camera translation t_ck in F_c0 from tendon displacements, eq (1); shape (3,)."""
+        return self.J_c @ np.asarray(q_tendon, dtype=float)
+
+    def q_to_x(self, q: np.ndarray) -> np.ndarray:
+        """Configuration q = [alpha, beta, d, q_x, q_y] -> joints x = [alpha, beta, d, q_c1, q_c2]."""
+        q = np.asarray(q, dtype=float)
+        return np.concatenate([q[:3], self.J_c_inv @ q[3:5]])
+
+    def x_to_q(self, x: np.ndarray) -> np.ndarray:
+        x = np.asarray(x, dtype=float)
+        return np.concatenate([x[:3], self.J_c[:2] @ x[3:5]])
+
+    # ----------------------------------------------------------------- projection
+    def project(self, p: np.ndarray) -> np.ndarray:
+        """Pixel (u, v) of point(s) ``p`` (..., 3) in the camera frame they are expressed in."""
+        p = np.asarray(p, dtype=float)
+        z = p[..., 2]
+        u = self.camera.fx * p[..., 0] / z + self.camera.cx
+        v = self.camera.fy * p[..., 1] / z + self.camera.cy
+        return np.stack([u, v], axis=-1)
+
+    def project_point(self, p: np.ndarray) -> tuple[float, float]:
+        """Fast scalar projection of one point (3,)."""
+        x, y, z = float(p[0]), float(p[1]), float(p[2])
+        return self.camera.fx * x / z + self.camera.cx, self.camera.fy * y / z + self.camera.cy
+
+    def interaction_matrix(self, p: np.ndarray) -> np.ndarray:
+        """L = d(pixel)/d(point) of the pinhole projection at point p, shape (2, 3) [px/mm]."""
+        x, y, z = float(p[0]), float(p[1]), float(p[2])
+        fx, fy = self.camera.fx, self.camera.fy
+        iz = 1.0 / z
+        return np.array([[fx * iz, 0.0, -fx * x * iz * iz], [0.0, fy * iz, -fy * y * iz * iz]])
+
+    def back_project(self, uv: np.ndarray) -> np.ndarray:
+        """Unit ray directions (..., 3) through pixels ``uv`` (..., 2)."""
+        uv = np.asarray(uv, dtype=float)
+        x = (uv[..., 0] - self.camera.cx) / self.camera.fx
+        y = (uv[..., 1] - self.camera.cy) / self.camera.fy
+        d = np.stack([x, y, np.ones_like(x)], axis=-1)
+        return d / np.linalg.norm(d, axis=-1, keepdims=True)
+
+    # ----------------------------------------------------------------- full model
+    def jacobians(self, q: np.ndarray) -> dict[str, np.ndarray]:
+        """All Jacobians of the paper at configuration q (5,): J_ins, J_d, J_r, J, J_m_ins."""
+        pose = self.instrument_pose(q[:3])
+        t_c0 = pose.tip + np.array([q[3], q[4], 0.0])
+        J_r = np.hstack([pose.J_ins, _E32])  # (3, 5) eq (3)
+        L_c0 = self.interaction_matrix(t_c0)  # (2, 3) virtual camera
+        L_ck = self.interaction_matrix(pose.tip)  # (2, 3) real camera
+        return {
+            "J_ins": pose.J_ins,
+            "J_d": pose.J_d,
+            "J_r": J_r,
+            "J": L_c0 @ J_r,  # (2, 5) eq (4)
+            "J_m_ins": L_ck @ pose.J_ins,  # (2, 3) eq (18)
+        }
+
+    def tip_c0(self, q: np.ndarray) -> np.ndarray:
+        """OCT point in the virtual camera frame F_c0, shape (3,)."""
+        return self.instrument_pose(q[:3]).tip + np.array([q[3], q[4], 0.0])
+
+
+_E32 = np.array([[1.0, 0.0], [0.0, 1.0], [0.0, 0.0]])  # (3, 2) E in eq (3)

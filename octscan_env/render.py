@@ -1,0 +1,46 @@
+"""Diagnostic image-plane view for people (OpenCV, CPU, no display needed)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import cv2
+import numpy as np
+
+_STATE_NAMES = ("I: no tissue", "II: tissue seen", "III: contact")
+
+
+def draw_diagnostic(env: Any) -> np.ndarray:
+    """RGB uint8 (H, W, 3): real-image view with path, target, probe, visibility rectangle."""
+    cam = env.cfg.camera
+    img = np.full((cam.height, cam.width, 3), 40, dtype=np.uint8)
+    s = env.state
+    kin = env.kin
+    cam_t = s.camera if s is not None else np.zeros(3)
+    # desired path, seen from the current camera
+    pts = kin.project(env.task.targets - cam_t)
+    cv2.polylines(img, [np.round(pts).astype(np.int32).reshape(-1, 1, 2)], False, (90, 200, 90), 1, cv2.LINE_AA)
+    covered = pts[env.task.covered]
+    for p in covered[::2]:
+        cv2.circle(img, (round(p[0]), round(p[1])), 1, (60, 255, 60), -1)
+    u0, v0, u1, v1 = (round(v) for v in cam.visibility_rect)
+    cv2.rectangle(img, (u0, v0), (u1, v1), (220, 60, 60), 1)
+    tgt = pts[env.task.index]
+    cv2.drawMarker(img, (round(tgt[0]), round(tgt[1])), (255, 220, 0), cv2.MARKER_CROSS, 14, 2)
+    if s is not None:
+        axis = kin.probe_axis_points(s.q_true[:3]) + (s.tip_ck - kin.instrument_pose(s.q_true[:3]).tip)
+        ax_px = kin.project(axis[axis[:, 2] > 1.0])
+        cv2.polylines(img, [np.round(ax_px).astype(np.int32).reshape(-1, 1, 2)], False, (200, 200, 255), 3, cv2.LINE_AA)
+        tip = kin.project_point(s.tip_ck)
+        cv2.circle(img, (round(tip[0]), round(tip[1])), 5, (255, 80, 80), -1)
+        info = env._last_info
+        err = info.get("errors", {})
+        lines = [
+            f"target {env.task.index + 1}/{env.task.n}  {info.get('phase', '')}",
+            f"contact {_STATE_NAMES[int(s.contact)]}  gap {s.gap:+.2f} mm",
+            f"image {err.get('image_px', float('nan')):.2f} px  depth {err.get('depth_mm', float('nan')):.2f} mm",
+            f"orient {err.get('orientation', float('nan')):.3f}  coverage {100 * env.task.coverage:.0f}%",
+        ]
+        for i, line in enumerate(lines):
+            cv2.putText(img, line, (10, 20 + 18 * i), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (240, 240, 240), 1, cv2.LINE_AA)
+    return img

@@ -1,0 +1,118 @@
+"""Path-tracking task: targets, schedules (timed / gated), errors, coverage and reward terms."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from octscan_env.config import RewardConfig, TaskConfig
+from octscan_env.kinematics import Kinematics
+from octscan_env.oct import ContactState
+from octscan_env.simulator import SimState
+from octscan_env.tissue import Cylinder, Plane
+
+
+def gate_open(e_o: float, e_i: float, contact: int, e_o_threshold: float, e_i_threshold: float) -> bool:
+    """Algorithm 1, line 14: advance when orientation and image errors are small and in contact."""
+    return e_o < e_o_threshold and e_i < e_i_threshold and int(contact) == int(ContactState.CONTACT)
+
+
+class PathTask:
+    """Holds the path, the current target index and the per-sample bookkeeping."""
+
+    def __init__(self, cfg: TaskConfig, path: np.ndarray, surface: Plane | Cylinder, kin: Kinematics, r_sheath: float) -> None:
+        self.cfg = cfg
+        self.path = np.asarray(path, dtype=float)  # (N, 3) path points P on the surface
+        self.normals = np.array([surface.normal_at(p) for p in self.path])  # (N, 3) m at each P
+        self.targets = self.path + r_sheath * self.normals  # (N, 3) t_d = P + r m
+        self.target_px = kin.project(self.targets)  # (N, 2) p_i,d in the virtual camera
+        self.n = len(self.path)
+        self.reset()
+
+    def reset(self) -> None:
+        self.index = 0  # target the next step aims at
+        self.steps = 0
+        self.finished = False
+        self.covered = np.zeros(self.n, dtype=bool)
+        self.best_error = np.full(self.n, np.inf)
+        self.started = False  # gated schedule: the gate has opened once
+
+    @property
+    def positioning(self) -> bool:
+        """Positioning phase: the timed schedule's first steps, or the gated one before its first gate."""
+        if self.cfg.schedule == "timed":
+            return self.steps < self.cfg.positioning_steps
+        return not self.started
+
+    def errors(self, state: SimState, kin: Kinematics, index: int) -> dict[str, float]:
+        """Errors of the true state against target ``index`` (SPEC §8)."""
+        td = self.targets[index]
+        m = self.normals[index]
+        tip = state.tip
+        n = state.direction
+        u, v = kin.project_point(tip)
+        pd = self.target_px[index]
+        dx, dy, dz = tip[0] - td[0], tip[1] - td[1], tip[2] - td[2]
+        depth = dx * m[0] + dy * m[1] + dz * m[2]
+        return {
+            "orientation": abs(float(n[0] * m[0] + n[1] * m[1] + n[2] * m[2])),
+            "image_px": math.hypot(u - pd[0], v - pd[1]),
+            "depth_mm": abs(depth),
+            "depth_signed_mm": depth,
+            "position_mm": math.sqrt(dx * dx + dy * dy + dz * dz),
+            "gap_mm": state.gap,
+            "indentation_mm": state.indentation,
+        }
+
+    def record(self, index: int, err: dict[str, float], contact: int, tracking: bool) -> None:
+        """Coverage: a sample is scanned when the probe is within tolerance and sees the tissue."""
+        if tracking and err["position_mm"] < self.best_error[index]:
+            self.best_error[index] = err["position_mm"]
+        if tracking and err["position_mm"] <= self.cfg.coverage_tol and int(contact) != int(ContactState.NONE):
+            self.covered[index] = True
+
+    def advance(self, gate: bool) -> int:
+        """Move the target after a step; returns how many samples were advanced (0 or 1)."""
+        self.steps += 1
+        if self.cfg.schedule == "timed":
+            go = self.steps > self.cfg.positioning_steps
+        else:
+            go = gate
+        if not go:
+            return 0
+        self.started = True
+        if self.index >= self.n - 1:
+            self.finished = True
+            return 1
+        self.index += 1
+        return 1
+
+    def preview(self, k: int) -> np.ndarray:
+        """Target pixels of the next ``k`` samples (k, 2), the last one repeated past the end."""
+        idx = np.minimum(np.arange(self.index, self.index + k), self.n - 1)
+        return self.target_px[idx]
+
+    @property
+    def coverage(self) -> float:
+        return float(self.covered.mean())
+
+
+def reward_terms(
+    err: dict[str, float], advanced: int, violation: bool, dq: np.ndarray, dq_max: np.ndarray, task: TaskConfig
+) -> dict[str, float]:
+    """Unweighted reward terms; the reward is their sum weighted by :class:`RewardConfig`."""
+    a = dq / dq_max
+    return {
+        "image": -min(err["image_px"] / task.e_i_threshold, 5.0),
+        "orientation": -min(err["orientation"] / task.e_o_threshold, 5.0),
+        "depth": -min(err["depth_mm"] / 1.0, 5.0),
+        "progress": float(advanced),
+        "safety": -1.0 if violation else 0.0,
+        "effort": -float(a @ a),
+    }
+
+
+def weighted_sum(terms: dict[str, float], weights: RewardConfig) -> float:
+    w = weights.as_dict()
+    return float(sum(w[k] * v for k, v in terms.items()))

@@ -1,0 +1,141 @@
+"""Tissue surfaces in F_c0: signed distance (positive on the camera side), normal, ray casting."""
+
+from __future__ import annotations
+
+import math
+from typing import Protocol
+
+import numpy as np
+
+from octscan_env.config import SurfaceConfig
+
+
+class Surface(Protocol):
+    kind: str
+
+    def signed_distance(self, p: np.ndarray) -> float: ...
+    def normal_at(self, p: np.ndarray) -> np.ndarray: ...
+    def intersect_rays(self, origins: np.ndarray, dirs: np.ndarray) -> np.ndarray: ...
+
+
+class Plane:
+    """Plane through ``point`` with unit ``normal`` pointing out of the tissue (toward the camera)."""
+
+    kind = "plane"
+
+    def __init__(self, point: np.ndarray, normal: np.ndarray) -> None:
+        self.point = np.asarray(point, dtype=float)  # (3,) [mm]
+        n = np.asarray(normal, dtype=float)
+        self.normal = n / np.linalg.norm(n)  # (3,)
+        self._offset = float(self.normal @ self.point)
+        self._m = tuple(float(c) for c in self.normal)
+
+    def signed_distance(self, p: np.ndarray) -> float:
+        m = self._m
+        return m[0] * p[0] + m[1] * p[1] + m[2] * p[2] - self._offset
+
+    def normal_at(self, p: np.ndarray) -> np.ndarray:
+        return self.normal
+
+    def intersect_rays(self, origins: np.ndarray, dirs: np.ndarray) -> np.ndarray:
+        """Distance along each unit ray (N, 3) to the surface; inf where it is never hit."""
+        origins = np.atleast_2d(origins)
+        dirs = np.atleast_2d(dirs)
+        sd = origins @ self.normal - self._offset  # (N,)
+        dn = dirs @ self.normal  # (N,)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            lam = -sd / dn
+        lam = np.where((dn < -1e-12) & (sd >= 0), lam, np.inf)
+        return np.where(sd < 0, 0.0, lam)
+
+
+class Cylinder:
+    """Cylinder tangent to the plane (point, normal) at ``point``.
+
+    ``convex=True``: the tissue fills the cylinder and bulges toward the camera (a fold).
+    ``convex=False``: the camera side is inside the cylinder (a lumen wall, concave).
+    """
+
+    kind = "cylinder"
+
+    def __init__(self, point: np.ndarray, normal: np.ndarray, axis: np.ndarray, radius: float, convex: bool) -> None:
+        m = np.asarray(normal, dtype=float)
+        m = m / np.linalg.norm(m)
+        a = np.asarray(axis, dtype=float)
+        a = a - (a @ m) * m  # orthogonalise to the normal at the tangent point
+        self.axis = a / np.linalg.norm(a)  # (3,)
+        self.radius = float(radius)
+        self.convex = bool(convex)
+        self.sign = 1.0 if convex else -1.0
+        self.center = np.asarray(point, dtype=float) - self.sign * self.radius * m  # (3,) a point on the axis
+
+    def _perp(self, p: np.ndarray) -> np.ndarray:
+        w = np.asarray(p, dtype=float) - self.center
+        return w - np.multiply.outer(w @ self.axis, self.axis) if w.ndim > 1 else w - (w @ self.axis) * self.axis
+
+    def signed_distance(self, p: np.ndarray) -> float:
+        r = float(np.linalg.norm(self._perp(p)))
+        return self.sign * (r - self.radius)
+
+    def normal_at(self, p: np.ndarray) -> np.ndarray:
+        w = self._perp(p)
+        nrm = np.linalg.norm(w)
+        if nrm < 1e-12:
+            return np.array([0.0, 0.0, -1.0])
+        return self.sign * w / nrm
+
+    def intersect_rays(self, origins: np.ndarray, dirs: np.ndarray) -> np.ndarray:
+        origins = np.atleast_2d(np.asarray(origins, dtype=float))
+        dirs = np.atleast_2d(np.asarray(dirs, dtype=float))
+        w = origins - self.center
+        w = w - np.outer(w @ self.axis, self.axis)  # (N, 3)
+        u = dirs - np.outer(dirs @ self.axis, self.axis)  # (N, 3)
+        A = np.einsum("ij,ij->i", u, u)
+        B = 2.0 * np.einsum("ij,ij->i", w, u)
+        C = np.einsum("ij,ij->i", w, w) - self.radius**2
+        disc = B * B - 4.0 * A * C
+        sq = np.sqrt(np.maximum(disc, 0.0))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            if self.convex:  # origin outside the cylinder: first entry
+                lam = (-B - sq) / (2.0 * A)
+                ok = (disc >= 0) & (A > 1e-15) & (lam >= 0)
+                inside = C < 0
+            else:  # origin inside the cylinder: exit through the wall
+                lam = (-B + sq) / (2.0 * A)
+                ok = (A > 1e-15) & (lam >= 0)
+                inside = C > 0
+        lam = np.where(ok, lam, np.inf)
+        return np.where(inside, 0.0, lam)
+
+
+def make_surface(cfg: SurfaceConfig) -> Plane | Cylinder:
+    if cfg.kind == "plane":
+        return Plane(np.asarray(cfg.point), np.asarray(cfg.normal))
+    return Cylinder(np.asarray(cfg.point), np.asarray(cfg.normal), np.asarray(cfg.axis), cfg.radius, cfg.convex)
+
+
+def project_along_optical_axis(surface: Plane | Cylinder, xy: np.ndarray) -> np.ndarray:
+    """Points (N, 3) on the surface with the given x-y (N, 2), found along +z from z = 0."""
+    xy = np.atleast_2d(np.asarray(xy, dtype=float))
+    origins = np.column_stack([xy, np.zeros(len(xy))])
+    dirs = np.tile([0.0, 0.0, 1.0], (len(xy), 1))
+    lam = surface.intersect_rays(origins, dirs)
+    return origins + lam[:, None] * dirs
+
+
+def orthonormal_basis(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two unit vectors spanning the plane orthogonal to unit ``n`` (the OCT imaging plane)."""
+    n = np.asarray(n, dtype=float)
+    helper = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    e1 = np.cross(n, helper)
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(n, e1)
+    return e1, e2
+
+
+def aline_directions(n: np.ndarray, n_alines: int) -> tuple[np.ndarray, np.ndarray]:
+    """Angles (n_alines,) and unit A-line directions (n_alines, 3) around the probe axis ``n``."""
+    e1, e2 = orthonormal_basis(n)
+    theta = np.linspace(0.0, 2.0 * math.pi, n_alines, endpoint=False)
+    dirs = np.outer(np.cos(theta), e1) + np.outer(np.sin(theta), e2)
+    return theta, dirs

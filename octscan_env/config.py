@@ -184,6 +184,7 @@ class PerceptionConfig:
     q_noise: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0)  # [rad, rad, mm, mm, mm] std on q estimate
     psi_deg: float = 0.0  # [deg] cone of the random disturbance on the normal m
     psi_convention: str = "full"  # "full": psi is the full aperture; "half": psi is the half-angle
+    psi_sampling: str = "cap"  # "cap": uniform over the cone's solid angle; "angle": tilt angle uniform
     contact_flip_prob: float = 0.0  # [-] probability of a wrong contact state
 
     def __post_init__(self) -> None:
@@ -191,6 +192,7 @@ class PerceptionConfig:
         _check(0 <= self.dropout_prob < 1, "dropout_prob must be in [0, 1)")
         _check(len(self.q_noise) == 5 and all(v >= 0 for v in self.q_noise), "q_noise must be 5 values >= 0")
         _check(self.psi_convention in ("full", "half"), f"psi_convention must be 'full' or 'half', got {self.psi_convention!r}")
+        _check(self.psi_sampling in ("cap", "angle"), f"psi_sampling must be 'cap' or 'angle', got {self.psi_sampling!r}")
         limit = 360.0 if self.psi_convention == "full" else 180.0
         _check(0 <= self.psi_deg < limit, f"psi_deg must be in [0, {limit}) for the {self.psi_convention} convention")
         _check(0 <= self.contact_flip_prob < 1, "contact_flip_prob must be in [0, 1)")

@@ -67,7 +67,7 @@ class OCTScanEnv(gym.Env):
     ## Arguments
     ``config`` (:class:`EnvConfig` or nested dict, unknown keys rejected), and shortcuts ``path``
     (kind or dict), ``surface`` (kind or dict), ``schedule`` ("timed" | "gated"), ``psi_deg``,
-    ``psi_convention`` ("full" | "half"), ``pixel_noise``, ``dropout_prob``, ``q_noise``,
+    ``psi_convention`` ("full" | "half"), ``psi_sampling`` ("cap" | "angle"), ``pixel_noise``, ``dropout_prob``, ``q_noise``,
     ``render_mode`` ("rgb_array").
 
     ## Version History
@@ -85,13 +85,14 @@ class OCTScanEnv(gym.Env):
         schedule: str | None = None,
         psi_deg: float | None = None,
         psi_convention: str | None = None,
+        psi_sampling: str | None = None,
         pixel_noise: float | None = None,
         dropout_prob: float | None = None,
         q_noise: tuple[float, ...] | None = None,
         render_mode: str | None = None,
     ) -> None:
         cfg = config if isinstance(config, EnvConfig) else from_dict(EnvConfig, config)
-        cfg = _apply_shortcuts(cfg, path, surface, schedule, psi_deg, psi_convention, pixel_noise, dropout_prob, q_noise)
+        cfg = _apply_shortcuts(cfg, path, surface, schedule, psi_deg, psi_convention, psi_sampling, pixel_noise, dropout_prob, q_noise)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ConfigError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
         self.cfg = cfg
@@ -217,7 +218,7 @@ class OCTScanEnv(gym.Env):
         hi = np.minimum(self._dq_max, self._q_max - q_cmd)
         dq = np.minimum(np.maximum(a, lo), hi)
         clip = dq - a
-        clipped = bool(np.any(np.abs(clip) > 1e-9))
+        clipped = bool(np.any(np.abs(clip) > 1e-6 * (1.0 + np.abs(a) + np.abs(q_cmd))))  # float32 obs/actions round-trip
         index = self.task.index
         tracking = not self.task.positioning
         # 2. simulate
@@ -332,6 +333,7 @@ def _apply_shortcuts(
     schedule: str | None,
     psi_deg: float | None,
     psi_convention: str | None,
+    psi_sampling: str | None,
     pixel_noise: float | None,
     dropout_prob: float | None,
     q_noise: tuple[float, ...] | None,
@@ -344,7 +346,7 @@ def _apply_shortcuts(
     if schedule is not None:
         changes["task"] = dataclasses.replace(cfg.task, schedule=schedule)
     pc: dict[str, Any] = {}
-    for key, val in (("psi_deg", psi_deg), ("psi_convention", psi_convention), ("pixel_noise", pixel_noise), ("dropout_prob", dropout_prob)):
+    for key, val in (("psi_deg", psi_deg), ("psi_convention", psi_convention), ("psi_sampling", psi_sampling), ("pixel_noise", pixel_noise), ("dropout_prob", dropout_prob)):
         if val is not None:
             pc[key] = val
     if q_noise is not None:

@@ -26,11 +26,18 @@ class Features:
     detected: bool  # False when the probe detection was missed this step
 
 
-def sample_cone(axis: np.ndarray, half_angle: float, u1: float, u2: float) -> np.ndarray:
-    """Unit vector uniformly distributed on the spherical cap of ``half_angle`` around ``axis``."""
+def sample_cone(axis: np.ndarray, half_angle: float, u1: float, u2: float, sampling: str = "cap") -> np.ndarray:
+    """Unit vector within ``half_angle`` of ``axis`` from two uniforms in [0, 1).
+
+    ``cap``: uniform over the spherical cap (solid angle); ``angle``: tilt uniform in [0, half_angle].
+    The paper does not say which; both are offered.
+    """
     if half_angle <= 0.0:
         return axis
-    cos_t = 1.0 - u1 * (1.0 - math.cos(half_angle))
+    if sampling == "cap":
+        cos_t = 1.0 - u1 * (1.0 - math.cos(half_angle))
+    else:
+        cos_t = math.cos(u1 * half_angle)
     sin_t = math.sqrt(max(0.0, 1.0 - cos_t * cos_t))
     phi = 2.0 * math.pi * u2
     a = axis
@@ -72,7 +79,7 @@ class ModelPerception:
             self._last_px, self._last_tip_px = probe_px, tip_px
         else:  # missed detection: hold the last estimate
             probe_px, tip_px = self._last_px.copy(), self._last_tip_px.copy()
-        normal = sample_cone(true_normal, self._half_angle, u[1], u[2])
+        normal = sample_cone(true_normal, self._half_angle, u[1], u[2], c.psi_sampling)
         contact = state.contact
         if c.contact_flip_prob > 0 and u[3] < c.contact_flip_prob:
             contact = ContactState((int(contact) + 1 + int(u[4] * 2)) % 3)

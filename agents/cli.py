@@ -1,0 +1,255 @@
+"""The ``octscan`` command line: table1, evaluate, figure, bench, perception, train, results."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+PROG = "octscan"
+
+
+def _write_json(data: Any, path: str | None) -> None:
+    if path:
+        p = Path(path)
+        p.parent.mkdir(parents=True, exist_ok=True)
+        p.write_text(json.dumps(data, indent=2, default=float))
+        print(f"wrote {p}")
+
+
+def _positive(value: str) -> int:
+    v = int(value)
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {v}")
+    return v
+
+
+def _env_kwargs(pairs: list[str] | None) -> dict[str, Any]:
+    """Parse ``--env-kwarg key=value`` (value as JSON when it parses, else string)."""
+    out: dict[str, Any] = {}
+    for pair in pairs or []:
+        if "=" not in pair:
+            raise SystemExit(f"{PROG}: --env-kwarg expects key=value, got {pair!r}")
+        k, v = pair.split("=", 1)
+        try:
+            out[k] = json.loads(v)
+        except json.JSONDecodeError:
+            out[k] = v
+    return out
+
+
+def cmd_table1(args: argparse.Namespace) -> int:
+    from baselines.evaluate import format_table1, table1
+
+    conventions = ["full", "half"] if args.convention == "both" else [args.convention]
+    results = []
+    for conv in conventions:
+        res = table1(episodes=args.episodes, convention=conv, seed=args.seed, solver=args.solver, sampling=args.sampling)
+        print(format_table1(res))
+        print()
+        results.append(res)
+    _write_json(results[0] if len(results) == 1 else {"tables": results}, args.json)
+    if args.figure:
+        _figure(args.figure, psi=0.0, seed=args.seed, solver=args.solver, env_id="OCTScan-v0", schedule="timed")
+    return 0
+
+
+def _figure(path: str, psi: float, seed: int, solver: str, env_id: str, schedule: str, kind: str = "fig4", env_kwargs: dict[str, Any] | None = None) -> None:
+    import gymnasium as gym
+
+    import octscan_env  # noqa: F401
+    from baselines.evaluate import run_episode
+    from baselines.figures import figure4, figure6
+    from baselines.servo import QPVisualServo
+
+    env = gym.make(env_id, schedule=schedule, psi_deg=psi, **(env_kwargs or {}))
+    pol = QPVisualServo.from_env(env, solver=solver)
+    rec = run_episode(env, pol, seed=seed, record=True)
+    title = f"{env_id}, QP servo, {schedule} schedule, psi={psi:g} deg, seed {seed}"
+    out = (figure4 if kind == "fig4" else figure6)(env, rec, path, title=title)
+    print(f"wrote {out}")
+
+
+def cmd_figure(args: argparse.Namespace) -> int:
+    _figure(args.out, args.psi, args.seed, args.solver, args.env, args.schedule, args.kind, _env_kwargs(args.env_kwarg))
+    return 0
+
+
+def _make_policy_factory(policy: str, solver: str, seed: int) -> Any:
+    from baselines.evaluate import RandomPolicy
+    from baselines.servo import QPVisualServo
+
+    if policy == "qp":
+        return lambda env: QPVisualServo.from_env(env, solver=solver)
+    if policy == "random":
+        return lambda env: RandomPolicy(env.action_space, seed=seed)
+    if policy == "qp-inverse-backlash":
+        from baselines.inverse_backlash import InverseBacklashServo  # type: ignore[import-not-found]
+
+        return lambda env: InverseBacklashServo.from_env(env, solver=solver)
+    if policy.endswith(".zip"):
+        if not Path(policy).exists():
+            raise SystemExit(f"{PROG}: policy file {policy} does not exist")
+        from agents.residual import load_policy  # type: ignore[import-not-found]
+
+        return lambda env: load_policy(policy, env)
+    raise SystemExit(f"{PROG}: --policy must be qp, random, qp-inverse-backlash or a saved model .zip, got {policy!r}")
+
+
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    import gymnasium as gym
+
+    import octscan_env
+    from baselines.evaluate import METRICS, evaluate, per_episode
+
+    if args.env not in ENV_IDS_LAZY():
+        raise SystemExit(f"{PROG}: unknown env {args.env!r}; registered ids: {list(octscan_env.ENV_IDS)}")
+    kwargs = _env_kwargs(args.env_kwarg)
+    metrics, records = evaluate(
+        lambda: gym.make(args.env, **kwargs),
+        _make_policy_factory(args.policy, args.solver, args.seed),
+        args.episodes,
+        args.seed,
+        desc=f"{args.policy} on {args.env}",
+    )
+    print(f"{args.policy} on {args.env}: {args.episodes} episodes from seed {args.seed} (tracking phase)")
+    for k in METRICS:
+        m = metrics[k]
+        print(f"  {k:12s} avg {m['avg']:.3f} +- {m['ci95']:.3f} (95% CI over episodes)   max {m['max']:.3f}")
+    print(f"  coverage     {100 * metrics['coverage']['avg']:.1f}% (min {100 * metrics['coverage']['min']:.1f}%)")
+    print(f"  success rate {100 * metrics['success_rate']:.0f}%   safety violations {metrics['safety_violations']}   steps {metrics['steps']['avg']:.0f}")
+    out = {"env_id": args.env, "policy": args.policy, "episodes": args.episodes, "seed": args.seed, "env_kwargs": kwargs, "metrics": metrics, "success_rate": metrics["success_rate"], "per_episode": per_episode(records)}
+    _write_json(out, args.json)
+    return 0
+
+
+def ENV_IDS_LAZY() -> tuple[str, ...]:  # noqa: N802
+    import octscan_env
+
+    return octscan_env.ENV_IDS
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    from benchmarks.bench_core import bench_core, format_bench
+
+    res: dict[str, Any] = {"core": bench_core(runs=args.runs, steps=args.steps)}
+    print(format_bench(res["core"]))
+    if args.vision:
+        try:
+            from benchmarks.bench_vision import bench_vision  # type: ignore[import-not-found]
+        except ImportError as exc:
+            raise SystemExit(f"{PROG}: vision benchmark unavailable: {exc}") from exc
+        res["vision"] = bench_vision()
+        print(json.dumps(res["vision"], indent=2, default=float))
+    _write_json(res, args.json)
+    return 0
+
+
+def cmd_perception(args: argparse.Namespace) -> int:
+    from baselines.perception_report import perception_report, vision_closed_loop  # type: ignore[import-not-found]
+
+    rep = perception_report(episodes=args.episodes, seed=args.seed)
+    print(json.dumps(rep, indent=2, default=float))
+    out: dict[str, Any] = {"perception": rep}
+    if args.closed_loop:
+        row = vision_closed_loop(episodes=args.episodes, seed=args.seed)
+        print(json.dumps(row, indent=2, default=float))
+        out["closed_loop"] = row
+    _write_json(out, args.json)
+    return 0
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    from agents.train import train  # type: ignore[import-not-found]
+
+    path = train(algo=args.algo, env_id=args.env, timesteps=args.timesteps, seed=args.seed, config_path=args.config, out_dir=args.out, n_envs=args.n_envs, resume=args.resume)
+    print(f"saved {path}")
+    return 0
+
+
+def cmd_results(args: argparse.Namespace) -> int:
+    from agents.results import backlash_results  # type: ignore[import-not-found]
+
+    res = backlash_results(episodes=args.episodes, seed=args.seed)
+    print(res.get("markdown", json.dumps(res, indent=2, default=float)))
+    _write_json(res, args.json)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog=PROG, description="octscan: STRAS + OCT path scanning simulator, QP visual servo and RL agents")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    t = sub.add_parser("table1", help="reproduce the paper's Table I (QP servo, timed schedule, psi = 0/33/62/84 deg)")
+    t.add_argument("--episodes", type=_positive, default=10, help="episodes per row (default 10)")
+    t.add_argument("--convention", choices=["full", "half", "both"], default="full", help="psi as the cone's full aperture or its half-angle")
+    t.add_argument("--sampling", choices=["cap", "angle"], default="cap", help="cone sampling: uniform over solid angle, or uniform tilt angle")
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--solver", choices=["proxqp", "daqp", "quadprog"], default="proxqp")
+    t.add_argument("--json", metavar="PATH", help="write the table as JSON")
+    t.add_argument("--figure", metavar="PNG", help="also write the fig-4-style figure of the psi = 0 run")
+    t.set_defaults(func=cmd_table1)
+
+    e = sub.add_parser("evaluate", help="evaluate a policy over seeded episodes")
+    e.add_argument("--env", default="OCTScan-v0", help="environment id")
+    e.add_argument("--policy", default="qp", help="qp | random | qp-inverse-backlash | PATH.zip (saved agent)")
+    e.add_argument("--episodes", type=_positive, default=10)
+    e.add_argument("--seed", type=int, default=0)
+    e.add_argument("--solver", choices=["proxqp", "daqp", "quadprog"], default="proxqp")
+    e.add_argument("--env-kwarg", action="append", metavar="KEY=VALUE", help="extra gym.make keyword (JSON value), repeatable")
+    e.add_argument("--json", metavar="PATH")
+    e.set_defaults(func=cmd_evaluate)
+
+    f = sub.add_parser("figure", help="write a fig-4 (or fig-6) style PNG of one QP-servo episode")
+    f.add_argument("--out", default="figures/fig4.png")
+    f.add_argument("--kind", choices=["fig4", "fig6"], default="fig4")
+    f.add_argument("--env", default="OCTScan-v0")
+    f.add_argument("--schedule", choices=["timed", "gated"], default="timed")
+    f.add_argument("--psi", type=float, default=0.0)
+    f.add_argument("--seed", type=int, default=0)
+    f.add_argument("--solver", choices=["proxqp", "daqp", "quadprog"], default="proxqp")
+    f.add_argument("--env-kwarg", action="append", metavar="KEY=VALUE")
+    f.set_defaults(func=cmd_figure)
+
+    b = sub.add_parser("bench", help="throughput / latency benchmarks (medians of several runs)")
+    b.add_argument("--runs", type=_positive, default=5)
+    b.add_argument("--steps", type=_positive, default=2000)
+    b.add_argument("--vision", action="store_true", help="also run the vision-pipeline benchmark")
+    b.add_argument("--json", metavar="PATH")
+    b.set_defaults(func=cmd_bench)
+
+    pr = sub.add_parser("perception", help="vision-pipeline accuracy report against ground truth")
+    pr.add_argument("--episodes", type=_positive, default=3)
+    pr.add_argument("--seed", type=int, default=0)
+    pr.add_argument("--closed-loop", action="store_true", help="also run the QP servo closed loop on OCTScanVision-v0")
+    pr.add_argument("--json", metavar="PATH")
+    pr.set_defaults(func=cmd_perception)
+
+    tr = sub.add_parser("train", help="train an SB3 agent (residual on the QP servo by default)")
+    tr.add_argument("--algo", choices=["sac", "td3", "ppo"], default="sac")
+    tr.add_argument("--env", default="OCTScanBacklash-v0")
+    tr.add_argument("--timesteps", type=_positive, default=50_000)
+    tr.add_argument("--seed", type=int, default=0)
+    tr.add_argument("--config", metavar="FILE.yaml", help="hyper-parameters (YAML)")
+    tr.add_argument("--out", default="runs", help="output directory")
+    tr.add_argument("--n-envs", type=_positive, default=1)
+    tr.add_argument("--resume", metavar="CHECKPOINT.zip")
+    tr.set_defaults(func=cmd_train)
+
+    r = sub.add_parser("results", help="backlash results table (QP, inverse backlash, residual and pure RL) on held-out seeds")
+    r.add_argument("--episodes", type=_positive, default=20)
+    r.add_argument("--seed", type=int, default=10_000)
+    r.add_argument("--json", metavar="PATH")
+    r.set_defaults(func=cmd_results)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    return int(args.func(args) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,87 @@
+"""Bad configuration values raise ValueError with a message that says what is wrong."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import gymnasium as gym
+import pytest
+
+import octscan_env
+import octscan_env.env
+from octscan_env.config import (
+    CameraConfig,
+    ContactConfig,
+    EnvConfig,
+    OCTConfig,
+    PathConfig,
+    PerceptionConfig,
+    RobotConfig,
+    SurfaceConfig,
+    TaskConfig,
+    from_dict,
+)
+from octscan_env.errors import ConfigError, OctscanError, UnreachableError
+
+
+@pytest.mark.parametrize(
+    ("factory", "match"),
+    [
+        (lambda: RobotConfig(bend_length=-1.0), "bend_length"),
+        (lambda: RobotConfig(probe_length=0.0), "probe_length"),
+        (lambda: RobotConfig(sheath_radius=-0.1), "sheath_radius"),
+        (lambda: RobotConfig(q_min=(0, -2.1, 0, -30, -30), q_max=(-1, 2.1, 100, 30, 30)), "inverted"),
+        (lambda: RobotConfig(dq_max=(0.1, 0.1, 0.0, 2, 2)), "dq_max"),
+        (lambda: RobotConfig(q_min=(-4.71, -2.1, -5.0, -30, -30)), "insertion"),
+        (lambda: SurfaceConfig(normal=(0.0, 0.0, -2.0)), "unit vector"),
+        (lambda: SurfaceConfig(normal=(0.0, 0.0, 1.0)), "toward the camera"),
+        (lambda: SurfaceConfig(kind="sphere"), "kind"),
+        (lambda: CameraConfig(fx=-1.0), "focal"),
+        (lambda: CameraConfig(visibility_rect=(100, 0, 50, 10)), "visibility_rect"),
+        (lambda: PathConfig(radius=0.0), "radius"),
+        (lambda: PathConfig(kind="polyline"), "polyline"),
+        (lambda: OCTConfig(eta=(0.2, 2.0, -0.1)), "eta"),
+        (lambda: OCTConfig(range_mm=0.0), "range"),
+        (lambda: ContactConfig(kappa=1.5), "kappa"),
+        (lambda: PerceptionConfig(psi_convention="quarter"), "psi_convention"),
+        (lambda: PerceptionConfig(psi_deg=200.0, psi_convention="half"), "psi_deg"),
+        (lambda: TaskConfig(schedule="fast"), "schedule"),
+    ],
+)
+def test_invalid_values_raise(factory, match: str) -> None:
+    with pytest.raises(ValueError, match=match) as exc:
+        factory()
+    assert isinstance(exc.value, ConfigError) and isinstance(exc.value, OctscanError)
+
+
+def test_unknown_keys_rejected() -> None:
+    with pytest.raises(ConfigError, match="unknown RobotConfig keys"):
+        from_dict(EnvConfig, {"robot": {"bend_lenght": 18.0}})
+    with pytest.raises(ConfigError, match="unknown EnvConfig keys"):
+        from_dict(EnvConfig, {"robots": {}})
+
+
+def test_from_dict_builds_nested_configs() -> None:
+    cfg = from_dict(EnvConfig, {"surface": {"kind": "cylinder", "radius": 80.0}, "robot": {"q_max": [6.28, 2.1, 100, 30, 30]}})
+    assert cfg.surface.radius == 80.0 and cfg.robot.q_max[2] == 100
+    assert dataclasses.replace(cfg) == cfg
+
+
+def test_configs_are_frozen() -> None:
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        RobotConfig().bend_length = 3.0  # type: ignore[misc]
+
+
+def test_unreachable_start_is_rejected() -> None:
+    with pytest.raises(UnreachableError, match="cannot be reached"):
+        gym.make("OCTScan-v0", surface={"point": [0.0, 0.0, 300.0]})
+
+
+def test_start_outside_image_is_rejected() -> None:
+    with pytest.raises(ValueError, match="visibility rectangle|cannot be reached"):
+        gym.make("OCTScan-v0", path={"kind": "line", "start_xy": [-80.0, 0.0]})
+
+
+def test_bad_render_mode() -> None:
+    with pytest.raises(ValueError, match="render_mode"):
+        octscan_env.env.OCTScanEnv(render_mode="human")

@@ -1,0 +1,193 @@
+"""Env contract over every registered id: checkers, determinism, pickling, reward terms, bad input."""
+
+from __future__ import annotations
+
+import pickle
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env as gym_check_env
+from gymnasium.wrappers import RescaleAction
+
+import octscan_env
+from octscan_env.task import weighted_sum
+
+IDS = list(octscan_env.ENV_IDS)
+
+
+def _obs_equal(a: dict, b: dict) -> bool:
+    return a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_gymnasium_check_env(env_id: str) -> None:
+    """The raw env passes; its one advisory warning is the [-1, 1] action recommendation, which the
+    SPEC's physical-unit action space deliberately declines (RL uses RescaleAction, checked below)."""
+    env = gym.make(env_id)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        gym_check_env(env.unwrapped, skip_render_check=False)
+    messages = [str(w.message) for w in caught]
+    assert all("symmetric and normalized" in m for m in messages), messages
+    env.close()
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_gymnasium_check_env_normalized_actions_without_warnings(env_id: str) -> None:
+    """With [-1, 1] actions (as RescaleAction gives) gymnasium's checker has nothing to warn about."""
+    env = gym.make(env_id).unwrapped
+    high = env.action_space.high
+    env.action_space = gym.spaces.Box(-np.ones(5, np.float32), np.ones(5, np.float32), dtype=np.float32)
+    step = env.step
+    env.step = lambda a: step(np.asarray(a) * high)  # type: ignore[method-assign]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        gym_check_env(env, skip_render_check=False)
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_sb3_check_env_without_warnings(env_id: str) -> None:
+    from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        one = np.ones(5, dtype=np.float32)
+        env = RescaleAction(gym.make(env_id), -one, one)  # how RL code uses the physical-unit action space
+        sb3_check_env(env, warn=True)
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_seeded_determinism_two_envs(env_id: str) -> None:
+    a, b = gym.make(env_id), gym.make(env_id)
+    oa, _ = a.reset(seed=7)
+    ob, _ = b.reset(seed=7)
+    assert _obs_equal(oa, ob)
+    rng = np.random.default_rng(0)
+    for _ in range(60):
+        act = (rng.uniform(-1, 1, 5) * a.action_space.high).astype(np.float32)
+        ra, rb = a.step(act), b.step(act)
+        assert _obs_equal(ra[0], rb[0]) and ra[1] == rb[1] and ra[2:4] == rb[2:4]
+        if ra[2] or ra[3]:
+            oa, _ = a.reset()
+            ob, _ = b.reset()
+            assert _obs_equal(oa, ob)
+    o1, _ = a.reset(seed=8)
+    o2, _ = b.reset(seed=9)
+    assert not _obs_equal(o1, o2)
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_pickle_round_trip(env_id: str) -> None:
+    env = gym.make(env_id)
+    env.reset(seed=3)
+    act = np.full(5, 0.01, dtype=np.float32)
+    env.step(act)
+    clone = pickle.loads(pickle.dumps(env))
+    r1, r2 = env.step(act), clone.step(act)
+    assert _obs_equal(r1[0], r2[0]) and r1[1] == r2[1]
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_reward_is_weighted_sum_of_terms(env_id: str) -> None:
+    env = gym.make(env_id)
+    env.reset(seed=0)
+    weights = env.unwrapped.cfg.reward
+    rng = np.random.default_rng(1)
+    for _ in range(30):
+        _, r, term, trunc, info = env.step((rng.uniform(-1, 1, 5) * env.action_space.high).astype(np.float32))
+        assert set(info["reward_terms"]) == set(weights.as_dict())
+        assert r == pytest.approx(weighted_sum(info["reward_terms"], weights), abs=1e-12)
+        assert r == pytest.approx(sum(weights.as_dict()[k] * v for k, v in info["reward_terms"].items()))
+        if term or trunc:
+            break
+
+
+@pytest.mark.parametrize("env_id", IDS)
+@pytest.mark.parametrize("bad", [np.zeros(4), np.zeros((5, 1)), np.array([np.nan, 0, 0, 0, 0]), np.array([0, np.inf, 0, 0, 0])])
+def test_bad_actions_raise(env_id: str, bad: np.ndarray) -> None:
+    env = gym.make(env_id, disable_env_checker=True)
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="action must"):
+        env.unwrapped.step(bad)
+
+
+def test_out_of_range_action_is_clipped_and_reported() -> None:
+    env = gym.make("OCTScan-v0")
+    env.reset(seed=0)
+    q0 = env.unwrapped.sim.q_cmd.copy()
+    _, _, _, _, info = env.step(np.array([1.0, 0.0, 0.0, -5.0, 0.0], dtype=np.float32))
+    assert info["action_clipped"]
+    np.testing.assert_allclose(info["action_clip"], [0.157 - 1.0, 0, 0, 5.0 - 2.0, 0], atol=1e-6)
+    np.testing.assert_allclose(env.unwrapped.sim.q_cmd - q0, [0.157, 0, 0, -2.0, 0], atol=1e-6)
+    _, _, _, _, info = env.step(np.zeros(5, dtype=np.float32))
+    assert not info["action_clipped"]
+
+
+def test_position_limits_are_enforced() -> None:
+    env = gym.make("OCTScan-v0")
+    env.reset(seed=0)
+    for _ in range(80):
+        _, _, term, _, _ = env.step(np.array([0.0, 0.0, 0.0, 2.0, 2.0], dtype=np.float32))
+        if term:
+            break
+    q = env.unwrapped.sim.q_cmd
+    assert q[3] <= 30.0 + 1e-9 and q[4] <= 30.0 + 1e-9
+
+
+def test_step_before_reset() -> None:
+    env = octscan_env.env.OCTScanEnv()
+    with pytest.raises(gym.error.ResetNeeded):
+        env.step(np.zeros(5))
+
+
+def test_info_contents_and_truncation_only_by_time_limit() -> None:
+    env = gym.make("OCTScan-v0", schedule="gated", max_episode_steps=25)
+    obs, info = env.reset(seed=0)
+    assert env.observation_space.contains(obs)
+    for k in range(25):
+        obs, _, term, trunc, info = env.step(np.zeros(5, dtype=np.float32))
+        assert env.observation_space.contains(obs)
+        assert not term
+    assert trunc
+    for key in ("errors", "reward_terms", "action_clipped", "target_index", "coverage", "indentation_mm", "safety_violation"):
+        assert key in info
+    assert set(info["errors"]) >= {"orientation", "image_px", "depth_mm", "position_mm"}
+
+
+def test_safety_violation_terminates() -> None:
+    env = gym.make("OCTScan-v0")
+    obs, _ = env.reset(seed=0)
+    m = env.unwrapped.task.normals[0]
+    terminated = False
+    for _ in range(100):
+        # push straight into the tissue along -m using the instrument Jacobian
+        J = env.unwrapped.kin.jacobians(env.unwrapped.sim.q_cmd)["J_r"]
+        dq = np.linalg.lstsq(J, -2.0 * m, rcond=None)[0]
+        obs, _, terminated, _, info = env.step(dq.astype(np.float32))
+        if terminated:
+            break
+    assert terminated and info["safety_violation"] and info["indentation_mm"] > 3.0
+    assert info["reward_terms"]["safety"] == -1.0
+
+
+def test_render_rgb_array() -> None:
+    env = gym.make("OCTScan-v0", render_mode="rgb_array")
+    env.reset(seed=0)
+    env.step(np.zeros(5, dtype=np.float32))
+    img = env.render()
+    assert img.dtype == np.uint8 and img.shape == (576, 720, 3) and img.std() > 0
+
+
+@pytest.mark.parametrize("surface", ["plane", "cylinder"])
+@pytest.mark.parametrize("path", ["circle", "line", "ellipse"])
+def test_paths_and_surfaces_construct(surface: str, path: str) -> None:
+    env = gym.make("OCTScan-v0", surface=surface, path=path)
+    obs, _ = env.reset(seed=0)
+    assert env.observation_space.contains(obs)
+
+
+def test_registered_via_module_prefix() -> None:
+    env = gym.make("octscan_env:OCTScan-v0")
+    assert env.spec.max_episode_steps == octscan_env.MAX_EPISODE_STEPS

@@ -46,17 +46,39 @@ def cmd_table1(args: argparse.Namespace) -> int:
     conventions = ["full", "half"] if args.convention == "both" else [args.convention]
     results = []
     for conv in conventions:
-        res = table1(episodes=args.episodes, convention=conv, seed=args.seed, solver=args.solver, sampling=args.sampling)
+        res = table1(
+            episodes=args.episodes,
+            convention=conv,
+            seed=args.seed,
+            solver=args.solver,
+            sampling=args.sampling,
+        )
         print(format_table1(res))
         print()
         results.append(res)
     _write_json(results[0] if len(results) == 1 else {"tables": results}, args.json)
     if args.figure:
-        _figure(args.figure, psi=0.0, seed=args.seed, solver=args.solver, env_id="OCTScan-v0", schedule="timed")
+        _figure(
+            args.figure,
+            psi=0.0,
+            seed=args.seed,
+            solver=args.solver,
+            env_id="OCTScan-v0",
+            schedule="timed",
+        )
     return 0
 
 
-def _figure(path: str, psi: float, seed: int, solver: str, env_id: str, schedule: str, kind: str = "fig4", env_kwargs: dict[str, Any] | None = None) -> None:
+def _figure(
+    path: str,
+    psi: float,
+    seed: int,
+    solver: str,
+    env_id: str,
+    schedule: str,
+    kind: str = "fig4",
+    env_kwargs: dict[str, Any] | None = None,
+) -> None:
     import gymnasium as gym
 
     import octscan_env  # noqa: F401
@@ -73,7 +95,16 @@ def _figure(path: str, psi: float, seed: int, solver: str, env_id: str, schedule
 
 
 def cmd_figure(args: argparse.Namespace) -> int:
-    _figure(args.out, args.psi, args.seed, args.solver, args.env, args.schedule, args.kind, _env_kwargs(args.env_kwarg))
+    _figure(
+        args.out,
+        args.psi,
+        args.seed,
+        args.solver,
+        args.env,
+        args.schedule,
+        args.kind,
+        _env_kwargs(args.env_kwarg),
+    )
     return 0
 
 
@@ -95,7 +126,9 @@ def _make_policy_factory(policy: str, solver: str, seed: int) -> Any:
         from agents.residual import load_policy  # type: ignore[import-not-found]
 
         return lambda env: load_policy(policy, env)
-    raise SystemExit(f"{PROG}: --policy must be qp, random, qp-inverse-backlash or a saved model .zip, got {policy!r}")
+    raise SystemExit(
+        f"{PROG}: --policy must be qp, random, qp-inverse-backlash or a saved model .zip, got {policy!r}"
+    )
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
@@ -105,7 +138,9 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     from baselines.evaluate import METRICS, evaluate, per_episode
 
     if args.env not in ENV_IDS_LAZY():
-        raise SystemExit(f"{PROG}: unknown env {args.env!r}; registered ids: {list(octscan_env.ENV_IDS)}")
+        raise SystemExit(
+            f"{PROG}: unknown env {args.env!r}; registered ids: {list(octscan_env.ENV_IDS)}"
+        )
     kwargs = _env_kwargs(args.env_kwarg)
     metrics, records = evaluate(
         lambda: gym.make(args.env, **kwargs),
@@ -114,18 +149,35 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         args.seed,
         desc=f"{args.policy} on {args.env}",
     )
-    print(f"{args.policy} on {args.env}: {args.episodes} episodes from seed {args.seed} (tracking phase)")
+    print(
+        f"{args.policy} on {args.env}: {args.episodes} episodes from seed {args.seed} (tracking phase)"
+    )
     for k in METRICS:
         m = metrics[k]
-        print(f"  {k:12s} avg {m['avg']:.3f} +- {m['ci95']:.3f} (95% CI over episodes)   max {m['max']:.3f}")
-    print(f"  coverage     {100 * metrics['coverage']['avg']:.1f}% (min {100 * metrics['coverage']['min']:.1f}%)")
-    print(f"  success rate {100 * metrics['success_rate']:.0f}%   safety violations {metrics['safety_violations']}   steps {metrics['steps']['avg']:.0f}")
-    out = {"env_id": args.env, "policy": args.policy, "episodes": args.episodes, "seed": args.seed, "env_kwargs": kwargs, "metrics": metrics, "success_rate": metrics["success_rate"], "per_episode": per_episode(records)}
+        print(
+            f"  {k:12s} avg {m['avg']:.3f} +- {m['ci95']:.3f} (95% CI over episodes)   max {m['max']:.3f}"
+        )
+    print(
+        f"  coverage     {100 * metrics['coverage']['avg']:.1f}% (min {100 * metrics['coverage']['min']:.1f}%)"
+    )
+    print(
+        f"  success rate {100 * metrics['success_rate']:.0f}%   safety violations {metrics['safety_violations']}   steps {metrics['steps']['avg']:.0f}"
+    )
+    out = {
+        "env_id": args.env,
+        "policy": args.policy,
+        "episodes": args.episodes,
+        "seed": args.seed,
+        "env_kwargs": kwargs,
+        "metrics": metrics,
+        "success_rate": metrics["success_rate"],
+        "per_episode": per_episode(records),
+    }
     _write_json(out, args.json)
     return 0
 
 
-def ENV_IDS_LAZY() -> tuple[str, ...]:  # noqa: N802
+def ENV_IDS_LAZY() -> tuple[str, ...]:
     import octscan_env
 
     return octscan_env.ENV_IDS
@@ -164,7 +216,16 @@ def cmd_perception(args: argparse.Namespace) -> int:
 def cmd_train(args: argparse.Namespace) -> int:
     from agents.train import train  # type: ignore[import-not-found]
 
-    path = train(algo=args.algo, env_id=args.env, timesteps=args.timesteps, seed=args.seed, config_path=args.config, out_dir=args.out, n_envs=args.n_envs, resume=args.resume)
+    path = train(
+        algo=args.algo,
+        env_id=args.env,
+        timesteps=args.timesteps,
+        seed=args.seed,
+        config_path=args.config,
+        out_dir=args.out,
+        n_envs=args.n_envs,
+        resume=args.resume,
+    )
     print(f"saved {path}")
     return 0
 
@@ -179,26 +240,51 @@ def cmd_results(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog=PROG, description="octscan: STRAS + OCT path scanning simulator, QP visual servo and RL agents")
+    p = argparse.ArgumentParser(
+        prog=PROG,
+        description="octscan: STRAS + OCT path scanning simulator, QP visual servo and RL agents",
+    )
     sub = p.add_subparsers(dest="command", required=True)
 
-    t = sub.add_parser("table1", help="reproduce the paper's Table I (QP servo, timed schedule, psi = 0/33/62/84 deg)")
+    t = sub.add_parser(
+        "table1",
+        help="reproduce the paper's Table I (QP servo, timed schedule, psi = 0/33/62/84 deg)",
+    )
     t.add_argument("--episodes", type=_positive, default=10, help="episodes per row (default 10)")
-    t.add_argument("--convention", choices=["full", "half", "both"], default="full", help="psi as the cone's full aperture or its half-angle")
-    t.add_argument("--sampling", choices=["cap", "angle"], default="cap", help="cone sampling: uniform over solid angle, or uniform tilt angle")
+    t.add_argument(
+        "--convention",
+        choices=["full", "half", "both"],
+        default="full",
+        help="psi as the cone's full aperture or its half-angle",
+    )
+    t.add_argument(
+        "--sampling",
+        choices=["cap", "angle"],
+        default="cap",
+        help="cone sampling: uniform over solid angle, or uniform tilt angle",
+    )
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--solver", choices=["proxqp", "daqp", "quadprog"], default="proxqp")
     t.add_argument("--json", metavar="PATH", help="write the table as JSON")
-    t.add_argument("--figure", metavar="PNG", help="also write the fig-4-style figure of the psi = 0 run")
+    t.add_argument(
+        "--figure", metavar="PNG", help="also write the fig-4-style figure of the psi = 0 run"
+    )
     t.set_defaults(func=cmd_table1)
 
     e = sub.add_parser("evaluate", help="evaluate a policy over seeded episodes")
     e.add_argument("--env", default="OCTScan-v0", help="environment id")
-    e.add_argument("--policy", default="qp", help="qp | random | qp-inverse-backlash | PATH.zip (saved agent)")
+    e.add_argument(
+        "--policy", default="qp", help="qp | random | qp-inverse-backlash | PATH.zip (saved agent)"
+    )
     e.add_argument("--episodes", type=_positive, default=10)
     e.add_argument("--seed", type=int, default=0)
     e.add_argument("--solver", choices=["proxqp", "daqp", "quadprog"], default="proxqp")
-    e.add_argument("--env-kwarg", action="append", metavar="KEY=VALUE", help="extra gym.make keyword (JSON value), repeatable")
+    e.add_argument(
+        "--env-kwarg",
+        action="append",
+        metavar="KEY=VALUE",
+        help="extra gym.make keyword (JSON value), repeatable",
+    )
     e.add_argument("--json", metavar="PATH")
     e.set_defaults(func=cmd_evaluate)
 
@@ -223,7 +309,11 @@ def build_parser() -> argparse.ArgumentParser:
     pr = sub.add_parser("perception", help="vision-pipeline accuracy report against ground truth")
     pr.add_argument("--episodes", type=_positive, default=3)
     pr.add_argument("--seed", type=int, default=0)
-    pr.add_argument("--closed-loop", action="store_true", help="also run the QP servo closed loop on OCTScanVision-v0")
+    pr.add_argument(
+        "--closed-loop",
+        action="store_true",
+        help="also run the QP servo closed loop on OCTScanVision-v0",
+    )
     pr.add_argument("--json", metavar="PATH")
     pr.set_defaults(func=cmd_perception)
 
@@ -238,7 +328,10 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--resume", metavar="CHECKPOINT.zip")
     tr.set_defaults(func=cmd_train)
 
-    r = sub.add_parser("results", help="backlash results table (QP, inverse backlash, residual and pure RL) on held-out seeds")
+    r = sub.add_parser(
+        "results",
+        help="backlash results table (QP, inverse backlash, residual and pure RL) on held-out seeds",
+    )
     r.add_argument("--episodes", type=_positive, default=20)
     r.add_argument("--seed", type=int, default=10_000)
     r.add_argument("--json", metavar="PATH")

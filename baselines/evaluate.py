@@ -14,10 +14,30 @@ METRICS = ("orientation", "image_px", "depth_mm", "position_mm")
 
 # Table I of the paper: psi -> metric -> (avg, max)
 PAPER_TABLE1: dict[int, dict[str, tuple[float, float]]] = {
-    0: {"orientation": (0.00, 0.01), "image_px": (0.70, 2.97), "depth_mm": (0.09, 0.24), "position_mm": (0.18, 0.47)},
-    33: {"orientation": (0.06, 0.22), "image_px": (0.98, 2.82), "depth_mm": (0.10, 0.55), "position_mm": (0.22, 0.58)},
-    62: {"orientation": (0.08, 0.29), "image_px": (1.08, 3.36), "depth_mm": (0.18, 1.00), "position_mm": (0.30, 1.22)},
-    84: {"orientation": (0.14, 0.47), "image_px": (1.26, 4.85), "depth_mm": (0.48, 2.62), "position_mm": (0.58, 2.66)},
+    0: {
+        "orientation": (0.00, 0.01),
+        "image_px": (0.70, 2.97),
+        "depth_mm": (0.09, 0.24),
+        "position_mm": (0.18, 0.47),
+    },
+    33: {
+        "orientation": (0.06, 0.22),
+        "image_px": (0.98, 2.82),
+        "depth_mm": (0.10, 0.55),
+        "position_mm": (0.22, 0.58),
+    },
+    62: {
+        "orientation": (0.08, 0.29),
+        "image_px": (1.08, 3.36),
+        "depth_mm": (0.18, 1.00),
+        "position_mm": (0.30, 1.22),
+    },
+    84: {
+        "orientation": (0.14, 0.47),
+        "image_px": (1.26, 4.85),
+        "depth_mm": (0.48, 2.62),
+        "position_mm": (0.58, 2.66),
+    },
 }
 
 
@@ -31,7 +51,13 @@ class RandomPolicy:
     def reset(self) -> None:
         pass
 
-    def predict(self, observation: Any, state: Any = None, episode_start: Any = None, deterministic: bool = True) -> tuple[np.ndarray, Any]:
+    def predict(
+        self,
+        observation: Any,
+        state: Any = None,
+        episode_start: Any = None,
+        deterministic: bool = True,
+    ) -> tuple[np.ndarray, Any]:
         lo, hi = self.action_space.low, self.action_space.high
         return self.rng.uniform(lo, hi).astype(np.float32), state
 
@@ -42,7 +68,9 @@ class EpisodeRecord:
 
     seed: int
     steps: int = 0
-    errors: dict[str, list[float]] = field(default_factory=lambda: {k: [] for k in (*METRICS, "depth_signed_mm")})
+    errors: dict[str, list[float]] = field(
+        default_factory=lambda: {k: [] for k in (*METRICS, "depth_signed_mm")}
+    )
     tracking: list[bool] = field(default_factory=list)
     coverage: float = 0.0
     finished: bool = False
@@ -57,7 +85,9 @@ class EpisodeRecord:
         return e[np.asarray(self.tracking, dtype=bool)] if len(e) else e
 
 
-def run_episode(env: gym.Env, policy: Any, seed: int, record: bool = False, max_steps: int | None = None) -> EpisodeRecord:
+def run_episode(
+    env: gym.Env, policy: Any, seed: int, record: bool = False, max_steps: int | None = None
+) -> EpisodeRecord:
     """Roll one episode out; ``record`` keeps the trajectories needed by the figures."""
     obs, _ = env.reset(seed=seed)
     if hasattr(policy, "reset"):
@@ -65,7 +95,9 @@ def run_episode(env: gym.Env, policy: Any, seed: int, record: bool = False, max_
     base = env.unwrapped
     rec = EpisodeRecord(seed=seed)
     if record:
-        rec.trace = {k: [] for k in ("tip", "target", "tip_px", "target_px_ck", "camera", "axis", "q")}
+        rec.trace = {
+            k: [] for k in ("tip", "target", "tip_px", "target_px_ck", "camera", "axis", "q")
+        }
     start = True
     while True:
         action, _ = policy.predict(obs, episode_start=np.array([start]), deterministic=True)
@@ -79,7 +111,9 @@ def run_episode(env: gym.Env, policy: Any, seed: int, record: bool = False, max_
         rec.tracking.append(bool(info["tracking"]))
         rec.safety_violations += int(info["safety_violation"])
         rec.max_indentation = max(rec.max_indentation, float(info["indentation_mm"]))
-        rec.visibility_relaxed += int(getattr(policy, "last_info", {}).get("visibility_relaxed", False))
+        rec.visibility_relaxed += int(
+            getattr(policy, "last_info", {}).get("visibility_relaxed", False)
+        )
         if record:
             s = base.state
             idx = info["target_index"]
@@ -104,7 +138,20 @@ def _ci95(values: Sequence[float]) -> float:
     if len(v) < 2:
         return 0.0
     # two-sided t quantiles for small samples; 1.96 beyond
-    t = {2: 12.71, 3: 4.30, 4: 3.18, 5: 2.78, 6: 2.57, 7: 2.45, 8: 2.36, 9: 2.31, 10: 2.26, 15: 2.14, 20: 2.09, 30: 2.05}
+    t = {
+        2: 12.71,
+        3: 4.30,
+        4: 3.18,
+        5: 2.78,
+        6: 2.57,
+        7: 2.45,
+        8: 2.36,
+        9: 2.31,
+        10: 2.26,
+        15: 2.14,
+        20: 2.09,
+        30: 2.05,
+    }
     n = len(v)
     q = t.get(n) or next((t[k] for k in sorted(t) if k >= n), 1.96)
     return float(q * v.std(ddof=1) / math.sqrt(n))
@@ -116,7 +163,9 @@ def summarize(records: Sequence[EpisodeRecord]) -> dict[str, Any]:
     for k in METRICS:
         pooled = np.concatenate([r.tracking_errors(k) for r in records]) if records else np.empty(0)
         per_ep = [float(r.tracking_errors(k).mean()) for r in records if len(r.tracking_errors(k))]
-        per_ep_max = [float(r.tracking_errors(k).max()) for r in records if len(r.tracking_errors(k))]
+        per_ep_max = [
+            float(r.tracking_errors(k).max()) for r in records if len(r.tracking_errors(k))
+        ]
         metrics[k] = {
             "avg": float(pooled.mean()) if len(pooled) else math.nan,
             "max": float(pooled.max()) if len(pooled) else math.nan,
@@ -125,23 +174,42 @@ def summarize(records: Sequence[EpisodeRecord]) -> dict[str, Any]:
             "ci95": _ci95(per_ep),
         }
     cov = [r.coverage for r in records]
-    metrics["coverage"] = {"avg": float(np.mean(cov)), "min": float(np.min(cov)), "ci95": _ci95(cov)}
+    metrics["coverage"] = {
+        "avg": float(np.mean(cov)),
+        "min": float(np.min(cov)),
+        "ci95": _ci95(cov),
+    }
     steps = [r.steps for r in records]
     metrics["steps"] = {"avg": float(np.mean(steps)), "ci95": _ci95(steps)}
-    metrics["max_indentation_mm"] = {"avg": float(np.mean([r.max_indentation for r in records])), "max": float(np.max([r.max_indentation for r in records]))}
+    metrics["max_indentation_mm"] = {
+        "avg": float(np.mean([r.max_indentation for r in records])),
+        "max": float(np.max([r.max_indentation for r in records])),
+    }
     metrics["safety_violations"] = int(sum(r.safety_violations for r in records))
     metrics["visibility_relaxed_steps"] = int(sum(r.visibility_relaxed for r in records))
-    metrics["success_rate"] = float(np.mean([r.finished and r.safety_violations == 0 for r in records]))
+    metrics["success_rate"] = float(
+        np.mean([r.finished and r.safety_violations == 0 for r in records])
+    )
     return metrics
 
 
 def per_episode(records: Sequence[EpisodeRecord]) -> list[dict[str, Any]]:
     out = []
     for r in records:
-        row: dict[str, Any] = {"seed": r.seed, "steps": r.steps, "coverage": r.coverage, "finished": r.finished, "safety_violations": r.safety_violations, "reward": r.reward}
+        row: dict[str, Any] = {
+            "seed": r.seed,
+            "steps": r.steps,
+            "coverage": r.coverage,
+            "finished": r.finished,
+            "safety_violations": r.safety_violations,
+            "reward": r.reward,
+        }
         for k in METRICS:
             e = r.tracking_errors(k)
-            row[k] = {"avg": float(e.mean()) if len(e) else math.nan, "max": float(e.max()) if len(e) else math.nan}
+            row[k] = {
+                "avg": float(e.mean()) if len(e) else math.nan,
+                "max": float(e.max()) if len(e) else math.nan,
+            }
         out.append(row)
     return out
 
@@ -161,7 +229,10 @@ def evaluate(
 
     env = make_env()
     policy = make_policy(env)
-    records = [run_episode(env, policy, seed + i) for i in tqdm(range(episodes), desc=desc, disable=not progress, leave=False)]
+    records = [
+        run_episode(env, policy, seed + i)
+        for i in tqdm(range(episodes), desc=desc, disable=not progress, leave=False)
+    ]
     env.close()
     return summarize(records), records
 
@@ -182,7 +253,13 @@ def table1(
     rows = []
     for psi in psis:
         metrics, _ = evaluate(
-            lambda psi=psi: gym.make(env_id, schedule="timed", psi_deg=float(psi), psi_convention=convention, psi_sampling=sampling),
+            lambda psi=psi: gym.make(
+                env_id,
+                schedule="timed",
+                psi_deg=float(psi),
+                psi_convention=convention,
+                psi_sampling=sampling,
+            ),
             lambda env: QPVisualServo.from_env(env, solver=solver),
             episodes,
             seed,
@@ -192,7 +269,11 @@ def table1(
         row: dict[str, Any] = {"psi_deg": psi}
         for k in METRICS:
             # the paper reports one run: its max compares with the typical (median) episode max
-            row[k] = {"avg": metrics[k]["avg"], "max": metrics[k]["episode_max_median"], "max_all": metrics[k]["max"]}
+            row[k] = {
+                "avg": metrics[k]["avg"],
+                "max": metrics[k]["episode_max_median"],
+                "max_all": metrics[k]["max"],
+            }
         row["coverage"] = metrics["coverage"]["avg"]
         row["safety_violations"] = metrics["safety_violations"]
         rows.append(row)

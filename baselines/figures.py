@@ -31,7 +31,9 @@ def figure4(env: Any, rec: EpisodeRecord, path: str | Path, title: str = "") -> 
     ax.plot(P[:, 0], P[:, 1], P[:, 2], "r-", lw=1.5, label="desired path")
     tip, axis = tr["tip"], tr["axis"]
     for i in range(0, len(tip), 2):
-        ax.plot([axis[i, 0], tip[i, 0]], [axis[i, 1], tip[i, 1]], [axis[i, 2], tip[i, 2]], "b-", lw=0.6)
+        ax.plot(
+            [axis[i, 0], tip[i, 0]], [axis[i, 1], tip[i, 1]], [axis[i, 2], tip[i, 2]], "b-", lw=0.6
+        )
     ax.plot(tip[:, 0], tip[:, 1], tip[:, 2], "b.", ms=2, label="probe (every 2 steps: last 8 mm)")
     ax.set_xlabel("x [mm]")
     ax.set_ylabel("y [mm]")
@@ -43,7 +45,11 @@ def figure4(env: Any, rec: EpisodeRecord, path: str | Path, title: str = "") -> 
     ax = fig.add_subplot(2, 2, 2)
     cam = base.cfg.camera
     u0, v0, u1, v1 = cam.visibility_rect
-    ax.add_patch(plt.Rectangle((u0, v0), u1 - u0, v1 - v0, fill=False, ec="r", lw=1.5, label="visibility rectangle"))
+    ax.add_patch(
+        plt.Rectangle(
+            (u0, v0), u1 - u0, v1 - v0, fill=False, ec="r", lw=1.5, label="visibility rectangle"
+        )
+    )
     px, tpx = tr["tip_px"], tr["target_px_ck"]
     ax.plot(tpx[:, 0], tpx[:, 1], "r-", lw=1, label="desired (real image)")
     ax.plot(px[:, 0], px[:, 1], "b.", ms=3, label="probe tip")
@@ -98,7 +104,12 @@ def figure6(env: Any, rec: EpisodeRecord, path: str | Path, title: str = "") -> 
     fig, axes = plt.subplots(1, 2, figsize=(13, 4.8))
     ax = axes[0]
     cam = base.cfg.camera
-    ax.plot(tr["target_px_ck"][:, 0], tr["target_px_ck"][:, 1], "r-", label="desired (updated each step)")
+    ax.plot(
+        tr["target_px_ck"][:, 0],
+        tr["target_px_ck"][:, 1],
+        "r-",
+        label="desired (updated each step)",
+    )
     ax.plot(tr["tip_px"][:, 0], tr["tip_px"][:, 1], "b.", ms=3, label="probe")
     ax.set_xlim(0, cam.width)
     ax.set_ylim(cam.height, 0)

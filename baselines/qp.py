@@ -51,7 +51,9 @@ def regularization_objective() -> Objective:
 
 
 # --------------------------------------------------------------------------- limits
-def visibility_constraint(J_m_ins: np.ndarray, s_m: np.ndarray, rect: Sequence[float], horizon: float) -> Inequality:
+def visibility_constraint(
+    J_m_ins: np.ndarray, s_m: np.ndarray, rect: Sequence[float], horizon: float
+) -> Inequality:
     """Eq (20): S_l / N <= A_c dq <= S_u / N with A_c = [J_m,ins 0], as (G, h)."""
     A_c = np.hstack([J_m_ins, np.zeros((2, 2))])  # (2, 5)
     s_min = np.array([rect[0], rect[1]])
@@ -60,7 +62,9 @@ def visibility_constraint(J_m_ins: np.ndarray, s_m: np.ndarray, rect: Sequence[f
     return np.vstack([A_c, -A_c]), np.concatenate([S_u, -S_l])
 
 
-def actuator_bounds(q: np.ndarray, q_min: np.ndarray, q_max: np.ndarray, dq_max: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def actuator_bounds(
+    q: np.ndarray, q_min: np.ndarray, q_max: np.ndarray, dq_max: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """Eq (8) with the corrected lower bound: dq_l = max(q_v,min, q_min - q), dq_u = min(q_v,max, q_max - q)."""
     lb = np.maximum(-dq_max, q_min - q)
     ub = np.minimum(dq_max, q_max - q)
@@ -78,7 +82,9 @@ def assemble_qp(
     G = np.vstack([g for g, _ in inequalities]) if inequalities else None
     h = np.concatenate([hh for _, hh in inequalities]) if inequalities else None
     lb, ub = bounds if bounds is not None else (None, None)
-    return qpsolvers.Problem(P=0.5 * (H + H.T), q=np.asarray(c, dtype=float), G=G, h=h, lb=lb, ub=ub)
+    return qpsolvers.Problem(
+        P=0.5 * (H + H.T), q=np.asarray(c, dtype=float), G=G, h=h, lb=lb, ub=ub
+    )
 
 
 # --------------------------------------------------------------------------- solvers
@@ -137,12 +143,18 @@ class QpsolversSolver:
 
     def __init__(self, name: str) -> None:
         if name not in qpsolvers.available_solvers:
-            raise ConfigError(f"QP solver {name!r} is not installed; available: {qpsolvers.available_solvers}")
+            raise ConfigError(
+                f"QP solver {name!r} is not installed; available: {qpsolvers.available_solvers}"
+            )
         self.name = name
         self._last: np.ndarray | None = None
 
     def solve(self, problem: qpsolvers.Problem) -> QPResult:
-        kwargs = {"initvals": self._last} if self.name not in ("daqp", "quadprog") and self._last is not None else {}
+        kwargs = (
+            {"initvals": self._last}
+            if self.name not in ("daqp", "quadprog") and self._last is not None
+            else {}
+        )
         sol = qpsolvers.solve_problem(problem, solver=self.name, **kwargs)
         ok = bool(sol.found) and sol.x is not None and np.all(np.isfinite(sol.x))
         if ok:

@@ -46,7 +46,9 @@ class ServoConfig:
         if min(self.chi_o, self.chi_i, self.chi_d) <= 0:
             raise ConfigError("chi_o, chi_i and chi_d must be > 0")
         if not (0 < self.chi_a < self.chi_c):
-            raise ConfigError(f"the paper requires 0 < chi_a < chi_c (got chi_a={self.chi_a}, chi_c={self.chi_c})")
+            raise ConfigError(
+                f"the paper requires 0 < chi_a < chi_c (got chi_a={self.chi_a}, chi_c={self.chi_c})"
+            )
         if self.horizon < 1:
             raise ConfigError(f"horizon N must be >= 1, got {self.horizon}")
 
@@ -58,7 +60,13 @@ class QPVisualServo:
     relaxed to the current image position (reported in :attr:`last_info`), never raised.
     """
 
-    def __init__(self, robot: RobotConfig, camera: CameraConfig, config: ServoConfig | None = None, **overrides: Any) -> None:
+    def __init__(
+        self,
+        robot: RobotConfig,
+        camera: CameraConfig,
+        config: ServoConfig | None = None,
+        **overrides: Any,
+    ) -> None:
         cfg = config or ServoConfig()
         if overrides:
             cfg = dataclasses.replace(cfg, **overrides)
@@ -73,10 +81,16 @@ class QPVisualServo:
         self.last_info: dict[str, Any] = {}
 
     @classmethod
-    def from_env(cls, env: Any, config: ServoConfig | None = None, **overrides: Any) -> QPVisualServo:
+    def from_env(
+        cls, env: Any, config: ServoConfig | None = None, **overrides: Any
+    ) -> QPVisualServo:
         """Servo with the nominal robot/camera model and eta of an env (wrapped or not)."""
         base = env.unwrapped if hasattr(env, "unwrapped") else env
-        cfg = config or ServoConfig(eta=tuple(base.cfg.oct.eta), e_o_threshold=base.cfg.task.e_o_threshold, e_i_threshold=base.cfg.task.e_i_threshold)
+        cfg = config or ServoConfig(
+            eta=tuple(base.cfg.oct.eta),
+            e_o_threshold=base.cfg.task.e_o_threshold,
+            e_i_threshold=base.cfg.task.e_i_threshold,
+        )
         return cls(base.cfg.robot, base.cfg.camera, cfg, **overrides)
 
     def reset(self) -> None:
@@ -97,11 +111,16 @@ class QPVisualServo:
             return self.compute(observation).astype(np.float32), state
         if episode_start is not None and np.any(episode_start) and q.shape[0] == 1:
             self.reset()
-        acts = [self.compute({k: np.asarray(v)[i] for k, v in observation.items()}) for i in range(q.shape[0])]
+        acts = [
+            self.compute({k: np.asarray(v)[i] for k, v in observation.items()})
+            for i in range(q.shape[0])
+        ]
         return np.stack(acts).astype(np.float32), state
 
     # ------------------------------------------------------------------ the QP
-    def build_problem(self, obs: dict[str, np.ndarray], relax_visibility: bool = False) -> tuple[Any, dict[str, float]]:
+    def build_problem(
+        self, obs: dict[str, np.ndarray], relax_visibility: bool = False
+    ) -> tuple[Any, dict[str, float]]:
         """Assemble the QP of eq (6) for one observation; also returns the estimated errors."""
         c = self.config
         q = np.asarray(obs["q"], dtype=float)
@@ -130,7 +149,12 @@ class QPVisualServo:
             h = np.maximum(h, 0.0)  # allow standing still where the probe is already outside
         bounds = actuator_bounds(q_cmd, self.q_min, self.q_max, self.dq_max)
         problem = assemble_qp(objectives, [(G, h)], bounds)
-        est = {"e_o": abs(float(n @ m)), "e_i": float(np.hypot(e[0], e[1])), "contact": state, "eta": eta}
+        est = {
+            "e_o": abs(float(n @ m)),
+            "e_i": float(np.hypot(e[0], e[1])),
+            "contact": state,
+            "eta": eta,
+        }
         return problem, est
 
     def compute(self, obs: dict[str, np.ndarray]) -> np.ndarray:
@@ -145,6 +169,15 @@ class QPVisualServo:
         failed = result.x is None
         dq = np.zeros(5) if failed else np.clip(result.x, problem.lb, problem.ub)
         c = self.config
-        self.mode = "tracking" if gate_open(est["e_o"], est["e_i"], est["contact"], c.e_o_threshold, c.e_i_threshold) else "positioning"
-        self.last_info = {**est, "visibility_relaxed": relaxed, "solver_failed": failed, "mode": self.mode}
+        self.mode = (
+            "tracking"
+            if gate_open(est["e_o"], est["e_i"], est["contact"], c.e_o_threshold, c.e_i_threshold)
+            else "positioning"
+        )
+        self.last_info = {
+            **est,
+            "visibility_relaxed": relaxed,
+            "solver_failed": failed,
+            "mode": self.mode,
+        }
         return dq

@@ -21,7 +21,9 @@ from baselines.servo import QPVisualServo
 def _env_steps_per_s(env: gym.Env, steps: int, seed: int) -> float:
     rng = np.random.default_rng(seed)
     lo, hi = env.action_space.low, env.action_space.high
-    actions = rng.uniform(lo, hi, size=(steps, 5)).astype(np.float32)  # pre-drawn: time the env only
+    actions = rng.uniform(lo, hi, size=(steps, 5)).astype(
+        np.float32
+    )  # pre-drawn: time the env only
     env.reset(seed=seed)
     t0 = time.perf_counter()
     for a in actions:
@@ -67,19 +69,27 @@ def _solve_times_us(solver_name: str, problems: list[Any]) -> np.ndarray:
     return times * 1e6
 
 
-def bench_core(runs: int = 5, steps: int = 2000, solvers: tuple[str, ...] = ("proxqp", "daqp", "quadprog")) -> dict[str, Any]:
+def bench_core(
+    runs: int = 5, steps: int = 2000, solvers: tuple[str, ...] = ("proxqp", "daqp", "quadprog")
+) -> dict[str, Any]:
     """Medians over ``runs`` runs of: env steps/s (gym.make and unwrapped, random actions),
     closed-loop steps/s with the QP servo per solver, QP solve time median/p99 per solver [us]."""
     out: dict[str, Any] = {"runs": runs, "steps_per_run": steps}
     made = gym.make("OCTScan-v0")
     raw = gym.make("OCTScan-v0").unwrapped
-    out["env_steps_per_s_gym_make"] = float(np.median([_env_steps_per_s(made, steps, r) for r in range(runs)]))
-    out["env_steps_per_s_unwrapped"] = float(np.median([_env_steps_per_s(raw, steps, r) for r in range(runs)]))
+    out["env_steps_per_s_gym_make"] = float(
+        np.median([_env_steps_per_s(made, steps, r) for r in range(runs)])
+    )
+    out["env_steps_per_s_unwrapped"] = float(
+        np.median([_env_steps_per_s(raw, steps, r) for r in range(runs)])
+    )
     out["closed_loop_steps_per_s"] = {}
     for name in solvers:
         env = gym.make("OCTScan-v0")
         pol = QPVisualServo.from_env(env, solver=name)
-        out["closed_loop_steps_per_s"][name] = float(np.median([_closed_loop_steps_per_s(env, pol, steps, r) for r in range(runs)]))
+        out["closed_loop_steps_per_s"][name] = float(
+            np.median([_closed_loop_steps_per_s(env, pol, steps, r) for r in range(runs)])
+        )
     problems = _record_problems(1000, 0)
     out["qp_solve_us"] = {}
     for name in solvers:
@@ -95,8 +105,12 @@ def bench_core(runs: int = 5, steps: int = 2000, solvers: tuple[str, ...] = ("pr
 
 def format_bench(res: dict[str, Any]) -> str:
     lines = [f"octscan bench (medians of {res['runs']} runs x {res['steps_per_run']} steps)"]
-    lines.append(f"  OCTScan-v0 random actions, gym.make : {res['env_steps_per_s_gym_make']:8.0f} steps/s")
-    lines.append(f"  OCTScan-v0 random actions, unwrapped: {res['env_steps_per_s_unwrapped']:8.0f} steps/s")
+    lines.append(
+        f"  OCTScan-v0 random actions, gym.make : {res['env_steps_per_s_gym_make']:8.0f} steps/s"
+    )
+    lines.append(
+        f"  OCTScan-v0 random actions, unwrapped: {res['env_steps_per_s_unwrapped']:8.0f} steps/s"
+    )
     for k, v in res["closed_loop_steps_per_s"].items():
         lines.append(f"  closed loop with QP servo ({k:8s}): {v:8.0f} steps/s")
     for k, v in res["qp_solve_us"].items():

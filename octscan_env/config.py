@@ -40,8 +40,14 @@ class CameraConfig:
     visibility_rect: tuple[float, float, float, float] = (20.0, 20.0, 700.0, 556.0)  # [px]
 
     def __post_init__(self) -> None:
-        _check(self.width > 0 and self.height > 0, f"camera size must be positive, got {self.width}x{self.height}")
-        _check(self.fx > 0 and self.fy > 0, f"focal lengths must be positive, got fx={self.fx}, fy={self.fy}")
+        _check(
+            self.width > 0 and self.height > 0,
+            f"camera size must be positive, got {self.width}x{self.height}",
+        )
+        _check(
+            self.fx > 0 and self.fy > 0,
+            f"focal lengths must be positive, got fx={self.fx}, fy={self.fy}",
+        )
         _check(_finite(self.cx, self.cy), "principal point must be finite")
         u0, v0, u1, v1 = self.visibility_rect
         _check(
@@ -65,20 +71,35 @@ class RobotConfig:
     q_max: tuple[float, ...] = (6.28, 2.1, 100.0, 30.0, 30.0)  # [rad, rad, mm, mm, mm]
     dq_max: tuple[float, ...] = (0.157, 0.157, 2.0, 2.0, 2.0)  # [rad, rad, mm, mm, mm] per step
     # tendon-to-camera Jacobian J_c (3x2): camera translation per tendon displacement
-    camera_jacobian: tuple[tuple[float, float], ...] = ((15.4, 0.0), (0.0, 15.4), (0.0, 0.0))  # [mm/mm]
+    camera_jacobian: tuple[tuple[float, float], ...] = (
+        (15.4, 0.0),
+        (0.0, 15.4),
+        (0.0, 0.0),
+    )  # [mm/mm]
 
     def __post_init__(self) -> None:
-        _check(len(self.channel_exit) == 3 and _finite(*self.channel_exit), "channel_exit must be 3 finite numbers [mm]")
+        _check(
+            len(self.channel_exit) == 3 and _finite(*self.channel_exit),
+            "channel_exit must be 3 finite numbers [mm]",
+        )
         _check(self.bend_length > 0, f"bend_length must be > 0 mm, got {self.bend_length}")
         _check(self.probe_length > 0, f"probe_length must be > 0 mm, got {self.probe_length}")
         _check(self.sheath_radius > 0, f"sheath_radius must be > 0 mm, got {self.sheath_radius}")
-        _check(abs(self.channel_tilt) < math.pi / 2, "channel_tilt must be within (-pi/2, pi/2) rad")
+        _check(
+            abs(self.channel_tilt) < math.pi / 2, "channel_tilt must be within (-pi/2, pi/2) rad"
+        )
         for name in ("q_min", "q_max", "dq_max"):
             v = getattr(self, name)
-            _check(len(v) == 5 and _finite(*v), f"{name} must be 5 finite numbers [alpha, beta, d, q_x, q_y]")
+            _check(
+                len(v) == 5 and _finite(*v),
+                f"{name} must be 5 finite numbers [alpha, beta, d, q_x, q_y]",
+            )
         for i, (lo, hi) in enumerate(zip(self.q_min, self.q_max, strict=True)):
             _check(lo < hi, f"inverted position limits for joint {i}: q_min={lo} >= q_max={hi}")
-        _check(all(v > 0 for v in self.dq_max), f"dq_max must be > 0 for every joint, got {self.dq_max}")
+        _check(
+            all(v > 0 for v in self.dq_max),
+            f"dq_max must be > 0 for every joint, got {self.dq_max}",
+        )
         _check(self.q_min[2] >= 0, "insertion d cannot be negative (q_min[2] >= 0)")
         _check(
             len(self.camera_jacobian) == 3 and all(len(r) == 2 for r in self.camera_jacobian),
@@ -105,11 +126,19 @@ class SurfaceConfig:
     convex: bool = True
 
     def __post_init__(self) -> None:
-        _check(self.kind in ("plane", "cylinder"), f"surface kind must be 'plane' or 'cylinder', got {self.kind!r}")
-        _check(len(self.point) == 3 and _finite(*self.point), "surface point must be 3 finite numbers [mm]")
+        _check(
+            self.kind in ("plane", "cylinder"),
+            f"surface kind must be 'plane' or 'cylinder', got {self.kind!r}",
+        )
+        _check(
+            len(self.point) == 3 and _finite(*self.point),
+            "surface point must be 3 finite numbers [mm]",
+        )
         nn = math.sqrt(sum(c * c for c in self.normal))
         _check(abs(nn - 1.0) < 1e-3, f"surface normal must be a unit vector, got norm {nn:.6f}")
-        _check(self.normal[2] < 0, "surface normal must point toward the camera (negative z component)")
+        _check(
+            self.normal[2] < 0, "surface normal must point toward the camera (negative z component)"
+        )
         _check(self.radius > 0, f"cylinder radius must be > 0 mm, got {self.radius}")
         if self.kind == "cylinder":
             a = self.axis
@@ -134,14 +163,23 @@ class PathConfig:
     polyline_px: tuple[tuple[float, float], ...] = ()  # [px] vertices drawn on the initial image
 
     def __post_init__(self) -> None:
-        _check(self.kind in ("circle", "line", "ellipse", "polyline"), f"unknown path kind {self.kind!r}")
+        _check(
+            self.kind in ("circle", "line", "ellipse", "polyline"),
+            f"unknown path kind {self.kind!r}",
+        )
         _check(self.radius > 0, f"path radius must be > 0 mm, got {self.radius}")
         _check(self.n_samples >= 2, f"n_samples must be >= 2, got {self.n_samples}")
         _check(self.spacing > 0, f"spacing must be > 0 mm, got {self.spacing}")
         _check(self.length > 0, f"line length must be > 0 mm, got {self.length}")
-        _check(all(a > 0 for a in self.semi_axes), f"ellipse semi-axes must be > 0 mm, got {self.semi_axes}")
+        _check(
+            all(a > 0 for a in self.semi_axes),
+            f"ellipse semi-axes must be > 0 mm, got {self.semi_axes}",
+        )
         if self.kind == "polyline":
-            _check(len(self.polyline_px) >= 2, "a polyline path needs at least 2 vertices (polyline_px)")
+            _check(
+                len(self.polyline_px) >= 2,
+                "a polyline path needs at least 2 vertices (polyline_px)",
+            )
 
 
 @dataclass(frozen=True)
@@ -150,14 +188,21 @@ class OCTConfig:
 
     range_mm: float = 3.0  # [mm] perception range outside the sheath (paper §V)
     contact_tol: float = 0.0  # [mm] gap at or below which contact (state III) is detected
-    eta: tuple[float, float, float] = (2.0, 0.2, -0.1)  # [mm] eta_1, eta_2, eta_3 for states I, II, III
+    eta: tuple[float, float, float] = (
+        2.0,
+        0.2,
+        -0.1,
+    )  # [mm] eta_1, eta_2, eta_3 for states I, II, III
     n_alines: int = 64  # A-lines per revolution used for curved-surface gap and B-scans
 
     def __post_init__(self) -> None:
         _check(self.range_mm > 0, f"OCT range must be > 0 mm, got {self.range_mm}")
         _check(self.contact_tol >= 0, "contact_tol must be >= 0 mm")
         e1, e2, e3 = self.eta
-        _check(e1 > e2 > 0 > e3 and -e3 < e2, f"eta must satisfy eta1 > eta2 > 0 > eta3 and -eta3 < eta2 (paper §IV-D), got {self.eta}")
+        _check(
+            e1 > e2 > 0 > e3 and -e3 < e2,
+            f"eta must satisfy eta1 > eta2 > 0 > eta3 and -eta3 < eta2 (paper §IV-D), got {self.eta}",
+        )
         _check(self.n_alines >= 8, "n_alines must be >= 8")
 
 
@@ -181,20 +226,40 @@ class PerceptionConfig:
 
     pixel_noise: float = 0.0  # [px] std of the probe image position
     dropout_prob: float = 0.0  # [-] probability that a marker detection is missed (estimate held)
-    q_noise: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0)  # [rad, rad, mm, mm, mm] std on q estimate
+    q_noise: tuple[float, ...] = (
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+    )  # [rad, rad, mm, mm, mm] std on q estimate
     psi_deg: float = 0.0  # [deg] cone of the random disturbance on the normal m
     psi_convention: str = "full"  # "full": psi is the full aperture; "half": psi is the half-angle
-    psi_sampling: str = "cap"  # "cap": uniform over the cone's solid angle; "angle": tilt angle uniform
+    psi_sampling: str = (
+        "cap"  # "cap": uniform over the cone's solid angle; "angle": tilt angle uniform
+    )
     contact_flip_prob: float = 0.0  # [-] probability of a wrong contact state
 
     def __post_init__(self) -> None:
         _check(self.pixel_noise >= 0, "pixel_noise must be >= 0 px")
         _check(0 <= self.dropout_prob < 1, "dropout_prob must be in [0, 1)")
-        _check(len(self.q_noise) == 5 and all(v >= 0 for v in self.q_noise), "q_noise must be 5 values >= 0")
-        _check(self.psi_convention in ("full", "half"), f"psi_convention must be 'full' or 'half', got {self.psi_convention!r}")
-        _check(self.psi_sampling in ("cap", "angle"), f"psi_sampling must be 'cap' or 'angle', got {self.psi_sampling!r}")
+        _check(
+            len(self.q_noise) == 5 and all(v >= 0 for v in self.q_noise),
+            "q_noise must be 5 values >= 0",
+        )
+        _check(
+            self.psi_convention in ("full", "half"),
+            f"psi_convention must be 'full' or 'half', got {self.psi_convention!r}",
+        )
+        _check(
+            self.psi_sampling in ("cap", "angle"),
+            f"psi_sampling must be 'cap' or 'angle', got {self.psi_sampling!r}",
+        )
         limit = 360.0 if self.psi_convention == "full" else 180.0
-        _check(0 <= self.psi_deg < limit, f"psi_deg must be in [0, {limit}) for the {self.psi_convention} convention")
+        _check(
+            0 <= self.psi_deg < limit,
+            f"psi_deg must be in [0, {limit}) for the {self.psi_convention} convention",
+        )
         _check(0 <= self.contact_flip_prob < 1, "contact_flip_prob must be in [0, 1)")
 
     @property
@@ -215,10 +280,16 @@ class TaskConfig:
     preview: int = 5  # number of future targets in the observation
     coverage_tol: float = 1.0  # [mm] 3D error under which a path sample counts as scanned
     start_height: float = 6.0  # [mm] initial probe height above P_start along m
-    start_noise: tuple[float, float] = (2.0, 0.1)  # [mm, rad] uniform perturbation of start position / joints
+    start_noise: tuple[float, float] = (
+        2.0,
+        0.1,
+    )  # [mm, rad] uniform perturbation of start position / joints
 
     def __post_init__(self) -> None:
-        _check(self.schedule in ("timed", "gated"), f"schedule must be 'timed' or 'gated', got {self.schedule!r}")
+        _check(
+            self.schedule in ("timed", "gated"),
+            f"schedule must be 'timed' or 'gated', got {self.schedule!r}",
+        )
         _check(self.positioning_steps >= 0, "positioning_steps must be >= 0")
         _check(self.e_o_threshold > 0 and self.e_i_threshold > 0, "gate thresholds must be > 0")
         _check(self.preview >= 1, "preview must be >= 1")

@@ -11,7 +11,15 @@ import numpy as np
 from gymnasium import spaces
 
 from octscan_env.actuation import Actuation
-from octscan_env.config import EnvConfig, PathConfig, PerceptionConfig, RobotConfig, SurfaceConfig, TaskConfig, from_dict
+from octscan_env.config import (
+    EnvConfig,
+    PathConfig,
+    PerceptionConfig,
+    RobotConfig,
+    SurfaceConfig,
+    TaskConfig,
+    from_dict,
+)
 from octscan_env.errors import ActionError, ConfigError, UnreachableError
 from octscan_env.ik import solve_ik
 from octscan_env.oct import ContactState
@@ -20,7 +28,10 @@ from octscan_env.perception import Features, ModelPerception
 from octscan_env.simulator import SimState, STRASSimulator
 from octscan_env.task import PathTask, gate_open, reward_terms, weighted_sum
 
-PX_LOW, PX_HIGH = -2000.0, 3000.0  # [px] bounds of pixel features (generous: the probe may leave the image)
+PX_LOW, PX_HIGH = (
+    -2000.0,
+    3000.0,
+)  # [px] bounds of pixel features (generous: the probe may leave the image)
 
 
 class OCTScanEnv(gym.Env):
@@ -92,14 +103,33 @@ class OCTScanEnv(gym.Env):
         render_mode: str | None = None,
     ) -> None:
         cfg = config if isinstance(config, EnvConfig) else from_dict(EnvConfig, config)
-        cfg = _apply_shortcuts(cfg, path, surface, schedule, psi_deg, psi_convention, psi_sampling, pixel_noise, dropout_prob, q_noise)
+        cfg = _apply_shortcuts(
+            cfg,
+            path,
+            surface,
+            schedule,
+            psi_deg,
+            psi_convention,
+            psi_sampling,
+            pixel_noise,
+            dropout_prob,
+            q_noise,
+        )
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ConfigError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
+            raise ConfigError(
+                f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}"
+            )
         self.cfg = cfg
         self.render_mode = render_mode
         self.sim = STRASSimulator(cfg)
         self.kin = self.sim.kin
-        self.task = PathTask(cfg.task, make_path(cfg.path, self.sim.surface, self.kin), self.sim.surface, self.kin, cfg.robot.sheath_radius)
+        self.task = PathTask(
+            cfg.task,
+            make_path(cfg.path, self.sim.surface, self.kin),
+            self.sim.surface,
+            self.kin,
+            cfg.robot.sheath_radius,
+        )
         self.perception = self._make_perception()
         self.start_q = self._start_configuration()
 
@@ -107,7 +137,9 @@ class OCTScanEnv(gym.Env):
         self._q_min = np.asarray(rob.q_min, dtype=float)
         self._q_max = np.asarray(rob.q_max, dtype=float)
         self._dq_max = np.asarray(rob.dq_max, dtype=float)
-        self.action_space = spaces.Box(-self._dq_max.astype(np.float32), self._dq_max.astype(np.float32), dtype=np.float32)
+        self.action_space = spaces.Box(
+            -self._dq_max.astype(np.float32), self._dq_max.astype(np.float32), dtype=np.float32
+        )
         self._layout, low, high = self._feature_layout()
         self._flat_low, self._flat_high = low, high
         self.observation_space = spaces.Dict(
@@ -122,7 +154,9 @@ class OCTScanEnv(gym.Env):
     def _make_perception(self) -> Any:
         return ModelPerception(self.cfg.perception, self.kin)
 
-    def _sample_episode_model(self, rng: np.random.Generator) -> tuple[RobotConfig | None, Actuation | None]:
+    def _sample_episode_model(
+        self, rng: np.random.Generator
+    ) -> tuple[RobotConfig | None, Actuation | None]:
         """Per-episode true robot model and actuation (the ideal robot keeps the nominal ones)."""
         return None, None
 
@@ -139,7 +173,11 @@ class OCTScanEnv(gym.Env):
                 q0 = np.array([alpha, beta, 60.0, 0.0, 0.0])
                 q, res = solve_ik(self.kin, t0, q0, normal=self.task.normals[0], camera_free=False)
                 # prefer exact positions, then parallel probes, then a small |beta|
-                score = res * 100.0 + abs(self.kin.instrument_pose(q[:3]).direction @ self.task.normals[0]) + 1e-3 * abs(q[1])
+                score = (
+                    res * 100.0
+                    + abs(self.kin.instrument_pose(q[:3]).direction @ self.task.normals[0])
+                    + 1e-3 * abs(q[1])
+                )
                 if best is None or score < best[0]:
                     best = (score, q)
         assert best is not None
@@ -172,7 +210,11 @@ class OCTScanEnv(gym.Env):
             ("probe_dir", -np.ones(3), np.ones(3)),
             ("normal", -np.ones(3), np.ones(3)),
             ("contact", np.zeros(3), np.ones(3)),
-            ("camera_mm", np.asarray(rob.q_min[3:5]) - 0.1 * qspan[3:5], np.asarray(rob.q_max[3:5]) + 0.1 * qspan[3:5]),
+            (
+                "camera_mm",
+                np.asarray(rob.q_min[3:5]) - 0.1 * qspan[3:5],
+                np.asarray(rob.q_max[3:5]) + 0.1 * qspan[3:5],
+            ),
             ("path_preview", np.full(2 * k, PX_LOW), np.full(2 * k, PX_HIGH)),
             ("prev_action", -np.asarray(rob.dq_max), np.asarray(rob.dq_max)),
             ("progress", np.zeros(1), np.ones(1)),
@@ -187,7 +229,9 @@ class OCTScanEnv(gym.Env):
         return layout, low, high
 
     # ------------------------------------------------------------------ gymnasium API
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         super().reset(seed=seed)
         rng = self.np_random
         true_robot, actuation = self._sample_episode_model(rng)
@@ -204,13 +248,17 @@ class OCTScanEnv(gym.Env):
         self._last_info = info
         return self._observation(), info
 
-    def step(self, action: np.ndarray) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
+    def step(
+        self, action: np.ndarray
+    ) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
         if self._state is None:
             raise gym.error.ResetNeeded("call reset() before step()")
         # 1. apply action (checked, clipped to velocity and position limits)
         a = np.asarray(action, dtype=float)
         if a.shape != (5,):
-            raise ActionError(f"action must have shape (5,) [d_alpha, d_beta, d_d, d_q_x, d_q_y], got {a.shape}")
+            raise ActionError(
+                f"action must have shape (5,) [d_alpha, d_beta, d_d, d_q_x, d_q_y], got {a.shape}"
+            )
         if not np.isfinite(a).all():
             raise ActionError(f"action must be finite, got {a.tolist()}")
         q_cmd = self.sim.q_cmd
@@ -218,7 +266,9 @@ class OCTScanEnv(gym.Env):
         hi = np.minimum(self._dq_max, self._q_max - q_cmd)
         dq = np.minimum(np.maximum(a, lo), hi)
         clip = dq - a
-        clipped = bool(np.any(np.abs(clip) > 1e-6 * (1.0 + np.abs(a) + np.abs(q_cmd))))  # float32 obs/actions round-trip
+        clipped = bool(
+            np.any(np.abs(clip) > 1e-6 * (1.0 + np.abs(a) + np.abs(q_cmd)))
+        )  # float32 obs/actions round-trip
         index = self.task.index
         tracking = not self.task.positioning
         # 2. simulate
@@ -321,7 +371,11 @@ def _central_branch(q: np.ndarray, robot: RobotConfig) -> np.ndarray:
     for k in range(-3, 4):
         a = q[0] + k * np.pi
         b = q[1] * (-1) ** k
-        if lo <= a <= hi and robot.q_min[1] <= b <= robot.q_max[1] and abs(a - mid) < abs(best[0] - mid):
+        if (
+            lo <= a <= hi
+            and robot.q_min[1] <= b <= robot.q_max[1]
+            and abs(a - mid) < abs(best[0] - mid)
+        ):
             best = np.array([a, b, *q[2:]])
     return best
 
@@ -340,13 +394,25 @@ def _apply_shortcuts(
 ) -> EnvConfig:
     changes: dict[str, Any] = {}
     if path is not None:
-        changes["path"] = PathConfig(kind=path) if isinstance(path, str) else from_dict(PathConfig, path)
+        changes["path"] = (
+            PathConfig(kind=path) if isinstance(path, str) else from_dict(PathConfig, path)
+        )
     if surface is not None:
-        changes["surface"] = SurfaceConfig(kind=surface) if isinstance(surface, str) else from_dict(SurfaceConfig, surface)
+        changes["surface"] = (
+            SurfaceConfig(kind=surface)
+            if isinstance(surface, str)
+            else from_dict(SurfaceConfig, surface)
+        )
     if schedule is not None:
         changes["task"] = dataclasses.replace(cfg.task, schedule=schedule)
     pc: dict[str, Any] = {}
-    for key, val in (("psi_deg", psi_deg), ("psi_convention", psi_convention), ("psi_sampling", psi_sampling), ("pixel_noise", pixel_noise), ("dropout_prob", dropout_prob)):
+    for key, val in (
+        ("psi_deg", psi_deg),
+        ("psi_convention", psi_convention),
+        ("psi_sampling", psi_sampling),
+        ("pixel_noise", pixel_noise),
+        ("dropout_prob", dropout_prob),
+    ):
         if val is not None:
             pc[key] = val
     if q_noise is not None:

@@ -52,10 +52,14 @@ class Kinematics:
         self.robot = robot
         self.camera = camera
         c, s = math.cos(robot.channel_tilt), math.sin(robot.channel_tilt)
-        self.ch2cam_R = np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])  # (3, 3) rotation about x
+        self.ch2cam_R = np.array(
+            [[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]]
+        )  # (3, 3) rotation about x
         self.ch2cam_t = np.asarray(robot.channel_exit, dtype=float)  # (3,) [mm]
         self._identity_R = robot.channel_tilt == 0.0
-        self.K = np.array([[camera.fx, 0.0, camera.cx], [0.0, camera.fy, camera.cy], [0.0, 0.0, 1.0]])
+        self.K = np.array(
+            [[camera.fx, 0.0, camera.cx], [0.0, camera.fy, camera.cy], [0.0, 0.0, 1.0]]
+        )
         jc = np.asarray(robot.camera_jacobian, dtype=float)  # (3, 2)
         self.J_c = jc
         self.J_c_inv = np.linalg.inv(jc[:2, :])  # (2, 2) camera x-y -> tendons

@@ -18,7 +18,9 @@ class ContactState(IntEnum):
     CONTACT = 2  # III: contact
 
 
-def oct_gap(surface: Plane | Cylinder, tip: np.ndarray, n: np.ndarray, r_sheath: float, n_alines: int = 64) -> float:
+def oct_gap(
+    surface: Plane | Cylinder, tip: np.ndarray, n: np.ndarray, r_sheath: float, n_alines: int = 64
+) -> float:
     """Shortest distance d_OCT (mm) from the sheath to the tissue within the OCT imaging plane.
 
     Negative when the sheath indents the tissue; ``inf`` when the imaging plane never meets it.
@@ -37,7 +39,9 @@ def oct_gap(surface: Plane | Cylinder, tip: np.ndarray, n: np.ndarray, r_sheath:
     return float(hits.min()) - r_sheath
 
 
-def aline_hit_distances(surface: Plane | Cylinder, tip: np.ndarray, n: np.ndarray, n_alines: int) -> tuple[np.ndarray, np.ndarray]:
+def aline_hit_distances(
+    surface: Plane | Cylinder, tip: np.ndarray, n: np.ndarray, n_alines: int
+) -> tuple[np.ndarray, np.ndarray]:
     """A-line angles (n_alines,) [rad] and distance from the probe axis to the tissue along each (inf: none)."""
     theta, dirs = aline_directions(n, n_alines)
     origins = np.broadcast_to(np.asarray(tip, dtype=float), dirs.shape)

@@ -18,7 +18,7 @@ def resample(points: np.ndarray, spacing: float) -> np.ndarray:
     s = np.concatenate([[0.0], np.cumsum(seg)])
     if s[-1] <= 0:
         raise UnreachableError("path has zero length")
-    n = max(2, int(math.floor(s[-1] / spacing + 1e-9)) + 1)
+    n = max(2, math.floor(s[-1] / spacing + 1e-9) + 1)
     si = np.linspace(0.0, (n - 1) * spacing, n)
     return np.column_stack([np.interp(si, s, points[:, k]) for k in range(points.shape[1])])
 
@@ -61,5 +61,7 @@ def make_path(cfg: PathConfig, surface: Plane | Cylinder, kin: Kinematics) -> np
         return rays * surface.intersect_rays(np.zeros_like(rays), rays)[:, None]
     pts = project_along_optical_axis(surface, path_xy(cfg))
     if not np.all(np.isfinite(pts)):
-        raise UnreachableError("part of the path does not lie on the tissue surface (no intersection along z)")
+        raise UnreachableError(
+            "part of the path does not lie on the tissue surface (no intersection along z)"
+        )
     return pts

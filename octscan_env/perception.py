@@ -26,7 +26,9 @@ class Features:
     detected: bool  # False when the probe detection was missed this step
 
 
-def sample_cone(axis: np.ndarray, half_angle: float, u1: float, u2: float, sampling: str = "cap") -> np.ndarray:
+def sample_cone(
+    axis: np.ndarray, half_angle: float, u1: float, u2: float, sampling: str = "cap"
+) -> np.ndarray:
     """Unit vector within ``half_angle`` of ``axis`` from two uniforms in [0, 1).
 
     ``cap``: uniform over the spherical cap (solid angle); ``angle``: tilt uniform in [0, half_angle].
@@ -64,7 +66,9 @@ class ModelPerception:
         self._last_px = None
         self._last_tip_px = None
 
-    def observe(self, state: SimState, true_normal: np.ndarray, rng: np.random.Generator) -> Features:
+    def observe(
+        self, state: SimState, true_normal: np.ndarray, rng: np.random.Generator
+    ) -> Features:
         c = self.cfg
         u = rng.random(5)  # one call: dropout, cone (2), contact flip (2)
         z = rng.standard_normal(9)  # one call: pixel noise (4), q noise (5)

@@ -19,7 +19,14 @@ def draw_diagnostic(env: Any) -> np.ndarray:
     cam_t = s.camera if s is not None else np.zeros(3)
     # desired path, seen from the current camera
     pts = kin.project(env.task.targets - cam_t)
-    cv2.polylines(img, [np.round(pts).astype(np.int32).reshape(-1, 1, 2)], False, (90, 200, 90), 1, cv2.LINE_AA)
+    cv2.polylines(
+        img,
+        [np.round(pts).astype(np.int32).reshape(-1, 1, 2)],
+        False,
+        (90, 200, 90),
+        1,
+        cv2.LINE_AA,
+    )
     covered = pts[env.task.covered]
     for p in covered[::2]:
         cv2.circle(img, (round(p[0]), round(p[1])), 1, (60, 255, 60), -1)
@@ -28,9 +35,18 @@ def draw_diagnostic(env: Any) -> np.ndarray:
     tgt = pts[env.task.index]
     cv2.drawMarker(img, (round(tgt[0]), round(tgt[1])), (255, 220, 0), cv2.MARKER_CROSS, 14, 2)
     if s is not None:
-        axis = kin.probe_axis_points(s.q_true[:3]) + (s.tip_ck - kin.instrument_pose(s.q_true[:3]).tip)
+        axis = kin.probe_axis_points(s.q_true[:3]) + (
+            s.tip_ck - kin.instrument_pose(s.q_true[:3]).tip
+        )
         ax_px = kin.project(axis[axis[:, 2] > 1.0])
-        cv2.polylines(img, [np.round(ax_px).astype(np.int32).reshape(-1, 1, 2)], False, (200, 200, 255), 3, cv2.LINE_AA)
+        cv2.polylines(
+            img,
+            [np.round(ax_px).astype(np.int32).reshape(-1, 1, 2)],
+            False,
+            (200, 200, 255),
+            3,
+            cv2.LINE_AA,
+        )
         tip = kin.project_point(s.tip_ck)
         cv2.circle(img, (round(tip[0]), round(tip[1])), 5, (255, 80, 80), -1)
         info = env._last_info
@@ -42,5 +58,14 @@ def draw_diagnostic(env: Any) -> np.ndarray:
             f"orient {err.get('orientation', float('nan')):.3f}  coverage {100 * env.task.coverage:.0f}%",
         ]
         for i, line in enumerate(lines):
-            cv2.putText(img, line, (10, 20 + 18 * i), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (240, 240, 240), 1, cv2.LINE_AA)
+            cv2.putText(
+                img,
+                line,
+                (10, 20 + 18 * i),
+                cv2.FONT_HERSHEY_SIMPLEX,
+                0.5,
+                (240, 240, 240),
+                1,
+                cv2.LINE_AA,
+            )
     return img

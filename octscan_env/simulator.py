@@ -34,7 +34,12 @@ class SimState:
 class STRASSimulator:
     """Composes kinematics (true and nominal), actuation, tissue and OCT geometry."""
 
-    def __init__(self, cfg: EnvConfig, true_robot: RobotConfig | None = None, actuation: Actuation | None = None) -> None:
+    def __init__(
+        self,
+        cfg: EnvConfig,
+        true_robot: RobotConfig | None = None,
+        actuation: Actuation | None = None,
+    ) -> None:
         self.cfg = cfg
         self.kin = Kinematics(cfg.robot, cfg.camera)  # nominal model (what controllers know)
         self.true_kin = Kinematics(true_robot or cfg.robot, cfg.camera)  # what the robot really is
@@ -43,7 +48,9 @@ class STRASSimulator:
         self.q_cmd = np.zeros(5)
         self.state: SimState | None = None
 
-    def set_model(self, true_robot: RobotConfig | None = None, actuation: Actuation | None = None) -> None:
+    def set_model(
+        self, true_robot: RobotConfig | None = None, actuation: Actuation | None = None
+    ) -> None:
         """Swap the true robot model / actuation (per-episode randomisation)."""
         if true_robot is not None:
             self.true_kin = Kinematics(true_robot, self.cfg.camera)

@@ -13,7 +13,9 @@ from octscan_env.simulator import SimState
 from octscan_env.tissue import Cylinder, Plane
 
 
-def gate_open(e_o: float, e_i: float, contact: int, e_o_threshold: float, e_i_threshold: float) -> bool:
+def gate_open(
+    e_o: float, e_i: float, contact: int, e_o_threshold: float, e_i_threshold: float
+) -> bool:
     """Algorithm 1, line 14: advance when orientation and image errors are small and in contact."""
     return e_o < e_o_threshold and e_i < e_i_threshold and int(contact) == int(ContactState.CONTACT)
 
@@ -21,7 +23,14 @@ def gate_open(e_o: float, e_i: float, contact: int, e_o_threshold: float, e_i_th
 class PathTask:
     """Holds the path, the current target index and the per-sample bookkeeping."""
 
-    def __init__(self, cfg: TaskConfig, path: np.ndarray, surface: Plane | Cylinder, kin: Kinematics, r_sheath: float) -> None:
+    def __init__(
+        self,
+        cfg: TaskConfig,
+        path: np.ndarray,
+        surface: Plane | Cylinder,
+        kin: Kinematics,
+        r_sheath: float,
+    ) -> None:
         self.cfg = cfg
         self.path = np.asarray(path, dtype=float)  # (N, 3) path points P on the surface
         self.normals = np.array([surface.normal_at(p) for p in self.path])  # (N, 3) m at each P
@@ -69,7 +78,11 @@ class PathTask:
         """Coverage: a sample is scanned when the probe is within tolerance and sees the tissue."""
         if tracking and err["position_mm"] < self.best_error[index]:
             self.best_error[index] = err["position_mm"]
-        if tracking and err["position_mm"] <= self.cfg.coverage_tol and int(contact) != int(ContactState.NONE):
+        if (
+            tracking
+            and err["position_mm"] <= self.cfg.coverage_tol
+            and int(contact) != int(ContactState.NONE)
+        ):
             self.covered[index] = True
 
     def advance(self, gate: bool) -> int:
@@ -99,7 +112,12 @@ class PathTask:
 
 
 def reward_terms(
-    err: dict[str, float], advanced: int, violation: bool, dq: np.ndarray, dq_max: np.ndarray, task: TaskConfig
+    err: dict[str, float],
+    advanced: int,
+    violation: bool,
+    dq: np.ndarray,
+    dq_max: np.ndarray,
+    task: TaskConfig,
 ) -> dict[str, float]:
     """Unweighted reward terms; the reward is their sum weighted by :class:`RewardConfig`."""
     a = dq / dq_max

@@ -58,7 +58,9 @@ class Cylinder:
 
     kind = "cylinder"
 
-    def __init__(self, point: np.ndarray, normal: np.ndarray, axis: np.ndarray, radius: float, convex: bool) -> None:
+    def __init__(
+        self, point: np.ndarray, normal: np.ndarray, axis: np.ndarray, radius: float, convex: bool
+    ) -> None:
         m = np.asarray(normal, dtype=float)
         m = m / np.linalg.norm(m)
         a = np.asarray(axis, dtype=float)
@@ -67,11 +69,17 @@ class Cylinder:
         self.radius = float(radius)
         self.convex = bool(convex)
         self.sign = 1.0 if convex else -1.0
-        self.center = np.asarray(point, dtype=float) - self.sign * self.radius * m  # (3,) a point on the axis
+        self.center = (
+            np.asarray(point, dtype=float) - self.sign * self.radius * m
+        )  # (3,) a point on the axis
 
     def _perp(self, p: np.ndarray) -> np.ndarray:
         w = np.asarray(p, dtype=float) - self.center
-        return w - np.multiply.outer(w @ self.axis, self.axis) if w.ndim > 1 else w - (w @ self.axis) * self.axis
+        return (
+            w - np.multiply.outer(w @ self.axis, self.axis)
+            if w.ndim > 1
+            else w - (w @ self.axis) * self.axis
+        )
 
     def signed_distance(self, p: np.ndarray) -> float:
         r = float(np.linalg.norm(self._perp(p)))
@@ -111,7 +119,9 @@ class Cylinder:
 def make_surface(cfg: SurfaceConfig) -> Plane | Cylinder:
     if cfg.kind == "plane":
         return Plane(np.asarray(cfg.point), np.asarray(cfg.normal))
-    return Cylinder(np.asarray(cfg.point), np.asarray(cfg.normal), np.asarray(cfg.axis), cfg.radius, cfg.convex)
+    return Cylinder(
+        np.asarray(cfg.point), np.asarray(cfg.normal), np.asarray(cfg.axis), cfg.radius, cfg.convex
+    )
 
 
 def project_along_optical_axis(surface: Plane | Cylinder, xy: np.ndarray) -> np.ndarray:

@@ -30,7 +30,10 @@ from octscan_env.errors import ConfigError, OctscanError, UnreachableError
         (lambda: RobotConfig(bend_length=-1.0), "bend_length"),
         (lambda: RobotConfig(probe_length=0.0), "probe_length"),
         (lambda: RobotConfig(sheath_radius=-0.1), "sheath_radius"),
-        (lambda: RobotConfig(q_min=(0, -2.1, 0, -30, -30), q_max=(-1, 2.1, 100, 30, 30)), "inverted"),
+        (
+            lambda: RobotConfig(q_min=(0, -2.1, 0, -30, -30), q_max=(-1, 2.1, 100, 30, 30)),
+            "inverted",
+        ),
         (lambda: RobotConfig(dq_max=(0.1, 0.1, 0.0, 2, 2)), "dq_max"),
         (lambda: RobotConfig(q_min=(-4.71, -2.1, -5.0, -30, -30)), "insertion"),
         (lambda: SurfaceConfig(normal=(0.0, 0.0, -2.0)), "unit vector"),
@@ -62,7 +65,13 @@ def test_unknown_keys_rejected() -> None:
 
 
 def test_from_dict_builds_nested_configs() -> None:
-    cfg = from_dict(EnvConfig, {"surface": {"kind": "cylinder", "radius": 80.0}, "robot": {"q_max": [6.28, 2.1, 100, 30, 30]}})
+    cfg = from_dict(
+        EnvConfig,
+        {
+            "surface": {"kind": "cylinder", "radius": 80.0},
+            "robot": {"q_max": [6.28, 2.1, 100, 30, 30]},
+        },
+    )
     assert cfg.surface.radius == 80.0 and cfg.robot.q_max[2] == 100
     assert dataclasses.replace(cfg) == cfg
 
@@ -78,7 +87,7 @@ def test_unreachable_start_is_rejected() -> None:
 
 
 def test_start_outside_image_is_rejected() -> None:
-    with pytest.raises(ValueError, match="visibility rectangle|cannot be reached"):
+    with pytest.raises(ValueError, match=r"visibility rectangle|cannot be reached"):
         gym.make("OCTScan-v0", path={"kind": "line", "start_xy": [-80.0, 0.0]})
 
 

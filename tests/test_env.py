@@ -39,7 +39,9 @@ def test_gymnasium_check_env_normalized_actions_without_warnings(env_id: str) ->
     """With [-1, 1] actions (as RescaleAction gives) gymnasium's checker has nothing to warn about."""
     env = gym.make(env_id).unwrapped
     high = env.action_space.high
-    env.action_space = gym.spaces.Box(-np.ones(5, np.float32), np.ones(5, np.float32), dtype=np.float32)
+    env.action_space = gym.spaces.Box(
+        -np.ones(5, np.float32), np.ones(5, np.float32), dtype=np.float32
+    )
     step = env.step
     env.step = lambda a: step(np.asarray(a) * high)  # type: ignore[method-assign]
     with warnings.catch_warnings():
@@ -54,7 +56,9 @@ def test_sb3_check_env_without_warnings(env_id: str) -> None:
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         one = np.ones(5, dtype=np.float32)
-        env = RescaleAction(gym.make(env_id), -one, one)  # how RL code uses the physical-unit action space
+        env = RescaleAction(
+            gym.make(env_id), -one, one
+        )  # how RL code uses the physical-unit action space
         sb3_check_env(env, warn=True)
 
 
@@ -96,16 +100,23 @@ def test_reward_is_weighted_sum_of_terms(env_id: str) -> None:
     weights = env.unwrapped.cfg.reward
     rng = np.random.default_rng(1)
     for _ in range(30):
-        _, r, term, trunc, info = env.step((rng.uniform(-1, 1, 5) * env.action_space.high).astype(np.float32))
+        _, r, term, trunc, info = env.step(
+            (rng.uniform(-1, 1, 5) * env.action_space.high).astype(np.float32)
+        )
         assert set(info["reward_terms"]) == set(weights.as_dict())
         assert r == pytest.approx(weighted_sum(info["reward_terms"], weights), abs=1e-12)
-        assert r == pytest.approx(sum(weights.as_dict()[k] * v for k, v in info["reward_terms"].items()))
+        assert r == pytest.approx(
+            sum(weights.as_dict()[k] * v for k, v in info["reward_terms"].items())
+        )
         if term or trunc:
             break
 
 
 @pytest.mark.parametrize("env_id", IDS)
-@pytest.mark.parametrize("bad", [np.zeros(4), np.zeros((5, 1)), np.array([np.nan, 0, 0, 0, 0]), np.array([0, np.inf, 0, 0, 0])])
+@pytest.mark.parametrize(
+    "bad",
+    [np.zeros(4), np.zeros((5, 1)), np.array([np.nan, 0, 0, 0, 0]), np.array([0, np.inf, 0, 0, 0])],
+)
 def test_bad_actions_raise(env_id: str, bad: np.ndarray) -> None:
     env = gym.make(env_id, disable_env_checker=True)
     env.reset(seed=0)
@@ -146,26 +157,34 @@ def test_info_contents_and_truncation_only_by_time_limit() -> None:
     env = gym.make("OCTScan-v0", schedule="gated", max_episode_steps=25)
     obs, info = env.reset(seed=0)
     assert env.observation_space.contains(obs)
-    for k in range(25):
+    for _ in range(25):
         obs, _, term, trunc, info = env.step(np.zeros(5, dtype=np.float32))
         assert env.observation_space.contains(obs)
         assert not term
     assert trunc
-    for key in ("errors", "reward_terms", "action_clipped", "target_index", "coverage", "indentation_mm", "safety_violation"):
+    for key in (
+        "errors",
+        "reward_terms",
+        "action_clipped",
+        "target_index",
+        "coverage",
+        "indentation_mm",
+        "safety_violation",
+    ):
         assert key in info
     assert set(info["errors"]) >= {"orientation", "image_px", "depth_mm", "position_mm"}
 
 
 def test_safety_violation_terminates() -> None:
     env = gym.make("OCTScan-v0")
-    obs, _ = env.reset(seed=0)
+    env.reset(seed=0)
     m = env.unwrapped.task.normals[0]
     terminated = False
     for _ in range(100):
         # push straight into the tissue along -m using the instrument Jacobian
         J = env.unwrapped.kin.jacobians(env.unwrapped.sim.q_cmd)["J_r"]
         dq = np.linalg.lstsq(J, -2.0 * m, rcond=None)[0]
-        obs, _, terminated, _, info = env.step(dq.astype(np.float32))
+        _, _, terminated, _, info = env.step(dq.astype(np.float32))
         if terminated:
             break
     assert terminated and info["safety_violation"] and info["indentation_mm"] > 3.0

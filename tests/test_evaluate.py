@@ -45,7 +45,24 @@ def test_table1_cli_json_schema(tmp_path, capsys) -> None:
 
 def test_evaluate_cli_json_schema(tmp_path) -> None:
     out = tmp_path / "ev.json"
-    assert main(["evaluate", "--env", "OCTScan-v0", "--policy", "qp", "--episodes", "2", "--seed", "3", "--json", str(out)]) == 0
+    assert (
+        main(
+            [
+                "evaluate",
+                "--env",
+                "OCTScan-v0",
+                "--policy",
+                "qp",
+                "--episodes",
+                "2",
+                "--seed",
+                "3",
+                "--json",
+                str(out),
+            ]
+        )
+        == 0
+    )
     data = json.loads(out.read_text())
     assert data["env_id"] == "OCTScan-v0" and data["policy"] == "qp" and data["episodes"] == 2
     m = data["metrics"]

@@ -114,7 +114,11 @@ def test_servo_respects_constraints_in_closed_loop() -> None:
 
 
 def test_servo_converges_from_perturbed_start() -> None:
-    env = gym.make("OCTScan-v0", schedule="gated", config={"task": {"start_noise": [4.0, 0.1], "schedule": "gated"}})
+    env = gym.make(
+        "OCTScan-v0",
+        schedule="gated",
+        config={"task": {"start_noise": [4.0, 0.1], "schedule": "gated"}},
+    )
     pol = QPVisualServo.from_env(env)
     for seed in range(3):
         obs, _ = env.reset(seed=seed)

@@ -99,11 +99,14 @@ class ProxQPSolver:
 
     name = "proxqp"
 
-    def __init__(self, eps_abs: float = 1e-9) -> None:
+    def __init__(self, eps_abs: float = 1e-9, rho: float = 1e-8) -> None:
         import proxsuite
 
         self._proxsuite = proxsuite
         self.eps_abs = eps_abs
+        # proximal step: the default (1e-6) equals chi_a and stalls on the servo's ill-conditioned M
+        # (eigenvalues 1e-6 .. 1e4): 1e-8 cuts the median solve from ~220 to ~20 us, same solution
+        self.rho = rho
         self._qp = None
         self._shape: tuple[int, int] | None = None
 
@@ -122,10 +125,10 @@ class ProxQPSolver:
             self._qp.settings.verbose = False
             # set before init: switching to warm start after init segfaults on the first solve
             self._qp.settings.initial_guess = ps.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
-            self._qp.init(P, q, None, None, C, lo, h, lb, ub)
+            self._qp.init(P, q, None, None, C, lo, h, lb, ub, rho=self.rho)
             self._shape = (n, m)
         else:
-            self._qp.update(H=P, g=q, C=C, l=lo, u=h, l_box=lb, u_box=ub)
+            self._qp.update(H=P, g=q, C=C, l=lo, u=h, l_box=lb, u_box=ub, update_preconditioner=False)
         self._qp.solve()
         res = self._qp.results
         sol = qpsolvers.Solution(problem)

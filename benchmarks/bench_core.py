@@ -70,26 +70,30 @@ def _solve_times_us(solver_name: str, problems: list[Any]) -> np.ndarray:
 
 
 def bench_core(
-    runs: int = 5, steps: int = 2000, solvers: tuple[str, ...] = ("proxqp", "daqp", "quadprog")
+    runs: int = 5,
+    steps: int = 2000,
+    solvers: tuple[str, ...] = ("proxqp", "daqp", "quadprog"),
+    progress: bool = True,
 ) -> dict[str, Any]:
     """Medians over ``runs`` runs of: env steps/s (gym.make and unwrapped, random actions),
     closed-loop steps/s with the QP servo per solver, QP solve time median/p99 per solver [us]."""
+    from tqdm.auto import tqdm
+
     out: dict[str, Any] = {"runs": runs, "steps_per_run": steps}
-    made = gym.make("OCTScan-v0")
-    raw = gym.make("OCTScan-v0").unwrapped
-    out["env_steps_per_s_gym_make"] = float(
-        np.median([_env_steps_per_s(made, steps, r) for r in range(runs)])
-    )
-    out["env_steps_per_s_unwrapped"] = float(
-        np.median([_env_steps_per_s(raw, steps, r) for r in range(runs)])
-    )
+    bar = tqdm(total=2 + 2 * len(solvers), desc="bench", disable=not progress, leave=False)
+    for key, env in (
+        ("env_steps_per_s_gym_make", gym.make("OCTScan-v0")),
+        ("env_steps_per_s_unwrapped", gym.make("OCTScan-v0").unwrapped),
+    ):
+        out[key] = float(np.median([_env_steps_per_s(env, steps, r) for r in range(runs)]))
+        bar.update()
     out["closed_loop_steps_per_s"] = {}
     for name in solvers:
         env = gym.make("OCTScan-v0")
         pol = QPVisualServo.from_env(env, solver=name)
-        out["closed_loop_steps_per_s"][name] = float(
-            np.median([_closed_loop_steps_per_s(env, pol, steps, r) for r in range(runs)])
-        )
+        rates = [_closed_loop_steps_per_s(env, pol, steps, r) for r in range(runs)]
+        out["closed_loop_steps_per_s"][name] = float(np.median(rates))
+        bar.update()
     problems = _record_problems(1000, 0)
     out["qp_solve_us"] = {}
     for name in solvers:
@@ -98,6 +102,8 @@ def bench_core(
             "median": float(np.median([np.median(t) for t in per_run])),
             "p99": float(np.median([np.percentile(t, 99) for t in per_run])),
         }
+        bar.update()
+    bar.close()
     out["fastest_solver"] = min(out["qp_solve_us"], key=lambda k: out["qp_solve_us"][k]["median"])
     out["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     return out

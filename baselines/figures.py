@@ -19,6 +19,28 @@ def _plt() -> Any:
     return plt
 
 
+def _finish_errors_axis(ax: Any, rec: EpisodeRecord, title: str) -> None:
+    """Shade the positioning phase, label and grid an errors-over-steps axis."""
+    track = np.asarray(rec.tracking, dtype=bool)
+    if (~track).any():
+        ax.axvspan(1, int(np.flatnonzero(~track).max()) + 1, color="0.9", label="positioning")
+    ax.set_xlabel("step")
+    ax.set_title(title)
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+
+
+def _save(plt: Any, fig: Any, path: str | Path, title: str) -> Path:
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
 def figure4(env: Any, rec: EpisodeRecord, path: str | Path, title: str = "") -> Path:
     """3D path, image path with the visibility rectangle, camera displacement, errors over steps."""
     plt = _plt()
@@ -78,22 +100,9 @@ def figure4(env: Any, rec: EpisodeRecord, path: str | Path, title: str = "") -> 
     ax.plot(steps, 10 * np.asarray(rec.errors["orientation"]), label="orientation |n.m| x10")
     ax.plot(steps, np.asarray(rec.errors["depth_signed_mm"]), label="depth [mm]")
     ax.plot(steps, np.asarray(rec.errors["position_mm"]), label="3D [mm]")
-    track = np.asarray(rec.tracking, dtype=bool)
-    if (~track).any():
-        ax.axvspan(1, int(np.flatnonzero(~track).max()) + 1, color="0.9", label="positioning")
     ax.set_ylim(-1.0, 8.0)
-    ax.set_xlabel("step")
-    ax.set_title("(d) tracking errors")
-    ax.legend(fontsize=8)
-    ax.grid(alpha=0.3)
-    if title:
-        fig.suptitle(title)
-    fig.tight_layout()
-    out = Path(path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out
+    _finish_errors_axis(ax, rec, "(d) tracking errors")
+    return _save(plt, fig, path, title)
 
 
 def figure6(env: Any, rec: EpisodeRecord, path: str | Path, title: str = "") -> Path:
@@ -120,18 +129,5 @@ def figure6(env: Any, rec: EpisodeRecord, path: str | Path, title: str = "") -> 
     steps = np.arange(1, rec.steps + 1)
     ax.plot(steps, rec.errors["image_px"], label="image [px]")
     ax.plot(steps, 10 * np.asarray(rec.errors["orientation"]), label="orientation x10")
-    track = np.asarray(rec.tracking, dtype=bool)
-    if (~track).any():
-        ax.axvspan(1, int(np.flatnonzero(~track).max()) + 1, color="0.85", label="positioning")
-    ax.set_xlabel("step")
-    ax.set_title("(b) tracking errors")
-    ax.legend(fontsize=8)
-    ax.grid(alpha=0.3)
-    if title:
-        fig.suptitle(title)
-    fig.tight_layout()
-    out = Path(path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out
+    _finish_errors_axis(ax, rec, "(b) tracking errors")
+    return _save(plt, fig, path, title)

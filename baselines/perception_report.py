@@ -1,0 +1,291 @@
+"""Accuracy of the vision pipeline against ground truth, and the QP servo closed on it.
+
+Run: ``python -m baselines.perception_report [--episodes N] [--seed S] [--json] [--fig5 PATH]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from tqdm import tqdm
+
+import octscan_env  # noqa: F401  (registers the ids)
+from baselines.servo import QPVisualServo
+from octscan_env.camera import Occluder
+from octscan_env.vision import VisionPerception
+from octscan_env.vision_env import OCTScanVisionEnv
+
+ENV_ID = "OCTScanVision-v0"
+OCCLUSION_START = 60  # [frame] first occluded frame of the simulated occlusion
+OCCLUSION_FRAMES = 10
+OCCLUSION_RADIUS = 60.0  # [px] covers the tip marker over the 10 frames
+
+
+def true_marker_px(env: OCTScanVisionEnv) -> np.ndarray:
+    """Projected true marker centres (2, 2) [px] in the real image: bend end, tip."""
+    s = env.state
+    assert s is not None
+    return np.array([env.kin.project_point(s.bend_end - s.camera), env.kin.project_point(s.tip_ck)])
+
+
+def _angle_deg(a: np.ndarray, b: np.ndarray) -> float:
+    c = float(np.dot(a, b) / (np.linalg.norm(a) * np.linalg.norm(b)))
+    return math.degrees(math.acos(max(-1.0, min(1.0, c))))
+
+
+def _stats(x: list[float] | np.ndarray) -> dict[str, float]:
+    a = np.asarray(x, dtype=float)
+    if a.size == 0:
+        return {
+            "mean": float("nan"),
+            "median": float("nan"),
+            "p95": float("nan"),
+            "max": float("nan"),
+            "n": 0,
+        }
+    return {
+        "mean": float(a.mean()),
+        "median": float(np.median(a)),
+        "p95": float(np.percentile(a, 95)),
+        "max": float(a.max()),
+        "n": int(a.size),
+    }
+
+
+def perception_report(
+    episodes: int = 3,
+    seed: int = 0,
+    occlusion: bool = True,
+    env_kwargs: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    """Vision features vs ground truth over seeded QP-servo episodes of OCTScanVision-v0.
+
+    The first episode gets a simulated occlusion: a dark disc over the tip marker from frame
+    ``OCCLUSION_START`` for ``OCCLUSION_FRAMES`` frames. ``env_kwargs`` go to ``gym.make``
+    (e.g. ``{"surface": "cylinder"}``).
+    """
+    if episodes < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes}")
+    env = gym.make(ENV_ID, **(env_kwargs or {}))
+    base: OCTScanVisionEnv = env.unwrapped  # type: ignore[assignment]
+    policy = QPVisualServo.from_env(env)
+    raw_err: list[float] = []
+    filt_err: list[float] = []
+    q_err: list[np.ndarray] = []
+    normal_err: list[float] = []
+    cam_err: list[float] = []
+    confusion = np.zeros((3, 3), dtype=int)  # [true state, estimated state]
+    occl: dict[str, Any] = {}
+    for ep in tqdm(range(episodes), desc="perception episodes"):
+        obs, _ = env.reset(seed=seed + ep)
+        policy.reset()
+        p: VisionPerception = base.perception
+        p.occluders.clear()
+        occ_err: list[float] = []
+        occ_missed = 0
+        frame = 0
+        while True:
+            if occlusion and ep == 0 and p.frame == OCCLUSION_START:
+                u, v = (float(c) for c in true_marker_px(base)[1])
+                p.occluders.append(
+                    Occluder((u, v), OCCLUSION_RADIUS, OCCLUSION_START, OCCLUSION_FRAMES)
+                )
+            index = base.task.index
+            action, _ = policy.predict(obs)
+            obs, _, term, trunc, info = env.step(action)
+            frame += 1
+            truth = true_marker_px(base)
+            det = p.detections
+            for k in range(2):
+                z = det["raw_px"][k]
+                if z is not None:
+                    raw_err.append(float(np.hypot(*(z - truth[k]))))
+                filt_err.append(float(np.hypot(*(det["filtered_px"][k] - truth[k]))))
+            s = base.state
+            f = base.features
+            assert s is not None and f is not None
+            q_err.append(np.abs(f.q[:3] - s.q_true[:3]))
+            normal_err.append(_angle_deg(f.normal, base.task.normals[index]))
+            cam_err.append(float(np.hypot(*(det["camera_est"] - s.camera[:2]))))
+            confusion[info["contact_state"], info["contact_state_est"]] += 1
+            active = any(o.active(p.frame - 1) for o in p.occluders)
+            if active:
+                occ_err.append(float(np.hypot(*(det["filtered_px"][1] - truth[1]))))
+                occ_missed += det["raw_px"][1] is None
+            if term or trunc:
+                break
+        if ep == 0 and occlusion:
+            occl = {
+                "frames": len(occ_err),
+                "tip_detections_missed": int(occ_missed),
+                "max_kalman_error_px": float(max(occ_err)) if occ_err else float("nan"),
+                "mean_kalman_error_px": float(np.mean(occ_err)) if occ_err else float("nan"),
+            }
+    env.close()
+    qe = np.array(q_err)
+    return {
+        "episodes": episodes,
+        "seed": seed,
+        "marker_px_raw": _stats(raw_err),
+        "marker_px_filtered": _stats(filt_err),
+        "q_ins_abs_error": {
+            name: _stats(qe[:, i]) for i, name in enumerate(("alpha_rad", "beta_rad", "d_mm"))
+        },
+        "normal_deg": _stats(normal_err),
+        "camera_translation_mm": _stats(cam_err),
+        "contact_confusion": confusion.tolist(),
+        "contact_accuracy": float(np.trace(confusion) / confusion.sum()),
+        "occlusion": occl,
+        "charuco_every": base.vision_cfg.charuco_every,
+    }
+
+
+def vision_closed_loop(
+    episodes: int = 3, seed: int = 0, env_kwargs: dict[str, Any] | None = None
+) -> dict[str, Any]:
+    """Table-I-style row: QP servo on OCTScanVision-v0 (ideal robot, circle, gated schedule)."""
+    if episodes < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes}")
+    kwargs = {"path": "circle", "schedule": "gated", **(env_kwargs or {})}
+    env = gym.make(ENV_ID, **kwargs)
+    base: OCTScanVisionEnv = env.unwrapped  # type: ignore[assignment]
+    policy = QPVisualServo.from_env(env)
+    keys = ("orientation", "image_px", "depth_mm", "position_mm")
+    errs: list[list[float]] = []
+    img_mm: list[float] = []
+    coverage: list[float] = []
+    violations = 0
+    steps = 0
+    finished = 0
+    for ep in tqdm(range(episodes), desc="closed-loop episodes"):
+        obs, _ = env.reset(seed=seed + ep)
+        policy.reset()
+        while True:
+            action, _ = policy.predict(obs)
+            obs, _, term, trunc, info = env.step(action)
+            steps += 1
+            violations += int(info["safety_violation"])
+            if info["tracking"]:
+                e = info["errors"]
+                errs.append([float(e[k]) for k in keys])
+                s = base.state
+                assert s is not None
+                # px -> mm at the depth of the tip
+                img_mm.append(float(e["image_px"]) * float(s.tip_ck[2]) / base.cfg.camera.fx)
+            if term or trunc:
+                coverage.append(float(info["coverage"]))
+                finished += int(info["path_finished"])
+                break
+    env.close()
+    E = np.array(errs)
+    row: dict[str, Any] = {"episodes": episodes, "seed": seed, "steps": steps}
+    for i, k in enumerate(keys):
+        row[k] = {"avg": float(E[:, i].mean()), "max": float(E[:, i].max())}
+    row["image_mm"] = {"avg": float(np.mean(img_mm)), "max": float(np.max(img_mm))}
+    row["coverage"] = {"mean": float(np.mean(coverage)), "min": float(np.min(coverage))}
+    row["paths_finished"] = finished
+    row["safety_violations"] = violations
+    return row
+
+
+def figure_fig5(path: str | Path, seed: int = 0, steps: int = 80) -> Path:
+    """PNG in the style of the paper's fig 5: camera view with detections, raw and processed B-scan."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    env = gym.make(ENV_ID)
+    base: OCTScanVisionEnv = env.unwrapped  # type: ignore[assignment]
+    policy = QPVisualServo.from_env(env)
+    obs, _ = env.reset(seed=seed)
+    for _ in range(steps):
+        action, _ = policy.predict(obs)
+        obs, _, term, trunc, _ = env.step(action)
+        if term or trunc:
+            break
+    p: VisionPerception = base.perception
+    assert p.last_camera is not None and p.last_bscan is not None and p.last_processed is not None
+    fig = plt.figure(figsize=(13, 5.2))
+    gs = fig.add_gridspec(2, 3, width_ratios=[2.4, 1, 1])
+    ax = fig.add_subplot(gs[:, 0])
+    ax.imshow(p.last_camera)
+    corners = p.detections.get("charuco_corners")
+    if corners is not None:
+        ax.plot(corners[:, 0], corners[:, 1], "c.", ms=3, label="ChArUco corners")
+    path_px = p.reprojected_path()
+    ax.plot(
+        path_px[:, 0], path_px[:, 1], "-", color="gold", lw=1, label="desired path (re-projected)"
+    )
+    tgt = path_px[min(base.task.index, len(path_px) - 1)]
+    ax.plot(*tgt, "+", color="orange", ms=14, mew=2, label="current target")
+    for k, name in enumerate(("bend-end marker", "tip marker")):
+        f = p.detections["filtered_px"][k]
+        ax.plot(*f, "x", color="magenta" if k else "lime", ms=10, mew=2, label=f"{name} (Kalman)")
+    # estimated surface normal drawn at the target (3D arrow projected)
+    s = base.state
+    assert s is not None
+    index = min(base.task.index, base.task.n - 1)
+    P = p.target_points_c0(np.array([index]))[0] - s.camera  # estimated target in F_ck
+    Q = P + 12.0 * base.features.normal  # type: ignore[union-attr]
+    pq = base.kin.project(np.vstack([P, Q]))
+    ax.annotate(
+        "", xy=pq[1], xytext=pq[0], arrowprops={"arrowstyle": "->", "color": "red", "lw": 2}
+    )
+    ax.text(*pq[1], " m", color="red")
+    u0, v0, u1, v1 = base.cfg.camera.visibility_rect
+    ax.add_patch(plt.Rectangle((u0, v0), u1 - u0, v1 - v0, fill=False, ec="red", lw=0.8, ls="--"))
+    ax.set_title("(a-c) endoscopic view: board pose, re-projected path, probe markers")
+    ax.legend(loc="lower right", fontsize=7)
+    ax.axis("off")
+    b = base.vision_cfg.bscan
+    ax2 = fig.add_subplot(gs[:, 1])
+    ax2.imshow(p.last_bscan, cmap="gray", aspect="auto", extent=(0, 360, b.rows, 0))
+    ax2.axhline(b.h_s, color="tab:blue", lw=0.8)
+    ax2.axhline(b.band, color="tab:orange", lw=0.8)
+    hi = p.detections.get("h_i")
+    if hi is not None:
+        ax2.axhline(hi, color="tab:red", lw=0.8, ls="--")
+    ax2.set_title(f"(d) B-scan: h_s={b.h_s}, h_m={b.h_m}, h_i={hi}")
+    ax2.set_xlabel("A-line angle [deg]")
+    ax2.set_ylabel("depth [px]")
+    ax3 = fig.add_subplot(gs[:, 2])
+    ax3.imshow(p.last_processed, cmap="gray", aspect="auto", extent=(0, 360, b.rows, 0))
+    state = ("I", "II", "III")[int(base.features.contact)]  # type: ignore[union-attr]
+    ax3.set_title(f"(e) processed: state {state}")
+    ax3.set_xlabel("A-line angle [deg]")
+    fig.tight_layout()
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    env.close()
+    return out
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--episodes", type=int, default=3)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--json", action="store_true", help="print JSON only")
+    ap.add_argument("--fig5", type=str, default=None, help="also write the fig-5 style PNG here")
+    ap.add_argument("--surface", type=str, default=None, help="plane (default) or cylinder")
+    args = ap.parse_args(argv)
+    kw = {"surface": args.surface} if args.surface else None
+    out = {
+        "perception": perception_report(args.episodes, args.seed, env_kwargs=kw),
+        "closed_loop": vision_closed_loop(args.episodes, args.seed, env_kwargs=kw),
+    }
+    if args.fig5:
+        out["fig5"] = str(figure_fig5(args.fig5, seed=args.seed))
+    print(json.dumps(out, indent=None if args.json else 2))
+
+
+if __name__ == "__main__":
+    main()

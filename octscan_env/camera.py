@@ -1,0 +1,504 @@
+"""Endoscopic camera rendering with OpenCV on the CPU (no GL, no display).
+
+The tissue is textured with a ChArUco board lying on it (centred on the path region): a plane is
+drawn with one exact homography warp of a precomputed texture, a cylinder by ray casting a coarse
+pixel grid, upsampling the texture maps and ``cv2.remap``. The light at the endoscope tip gives a
+``cos^k / distance^2`` fall-off (computed on the same coarse grid). The instrument is drawn after
+the tissue as a projected cylinder (sheath radius) with two coloured markers (bending-section end
+and probe tip), so it occludes the tissue. Optional specular spots and occluders (dark blobs
+covering a region for some frames) exercise the tracker.
+
+Frames: the surface is defined in F_c0; the camera F_ck is F_c0 translated by ``camera`` (3,).
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from octscan_env.config import CameraConfig, RobotConfig, SurfaceConfig, _check
+from octscan_env.kinematics import Kinematics
+from octscan_env.simulator import SimState
+from octscan_env.tissue import Cylinder, Plane, make_surface
+
+_SHIFT = 4  # fractional bits for sub-pixel polygon vertices
+_ONE = 1 << _SHIFT
+
+
+@dataclass(frozen=True)
+class RenderConfig:
+    """Appearance of the rendered endoscopic view."""
+
+    board_squares: tuple[int, int] = (16, 12)  # ChArUco squares (x, y)
+    square_mm: float = 10.0  # [mm] chessboard square side
+    marker_mm: float = 7.0  # [mm] ArUco marker side
+    dictionary: str = "DICT_4X4_250"  # cv2.aruco predefined dictionary
+    texture_px_per_mm: float = 6.0  # [px/mm] texture resolution (image scale is ~4-9 px/mm)
+    margin_mm: float = 80.0  # [mm] tissue-coloured margin around the board in the texture
+    tissue_grey: int = 150  # grey level of the bare tissue around the board
+    # [-] RGB gain of the light; white by default (the paper's board), a warm tint such as
+    # (1.0, 0.86, 0.8) costs ~0.8 ms per frame (three-channel merge)
+    tint: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    light_exponent: float = 2.0  # [-] k of the cos^k vignetting of the tip light
+    light_ref_mm: float = 70.0  # [mm] distance at which a frontal surface is fully lit
+    ambient: float = 0.06  # [-] floor of the lighting factor
+    grid: tuple[int, int] = (60, 48)  # coarse grid (w, h) for lighting and cylinder ray casting
+    instrument_radius: float | None = None  # [mm] drawn radius of the instrument; None = sheath
+    sheath_rgb: tuple[int, int, int] = (200, 200, 210)
+    marker_rgb: tuple[tuple[int, int, int], tuple[int, int, int]] = ((20, 210, 40), (30, 60, 235))
+    marker_length: float = 1.5  # [mm] axial length of each marker band
+    marker_radius: float = 0.75  # [mm] radius of the marker bands (slightly above the sheath)
+    tip_cap: float = 1.0  # [mm] sheath length beyond the imaging window (tip marker centred on it)
+    near_mm: float = 3.0  # [mm] near clipping distance
+    # specular spots on the tissue (fixed in the image: the light moves with the camera)
+    n_specular: int = 0
+    specular_radius: float = 6.0  # [px]
+    noise_std: float = 0.0  # [grey levels] additive sensor noise
+
+    def __post_init__(self) -> None:
+        sx, sy = self.board_squares
+        _check(sx >= 3 and sy >= 3, f"board_squares must be >= 3 each, got {self.board_squares}")
+        _check(
+            0 < self.marker_mm < self.square_mm,
+            f"need 0 < marker_mm < square_mm, got {self.marker_mm}, {self.square_mm}",
+        )
+        _check(hasattr(cv2.aruco, self.dictionary), f"unknown ArUco dictionary {self.dictionary!r}")
+        _check(self.texture_px_per_mm > 0, "texture_px_per_mm must be > 0")
+        _check(self.margin_mm >= 0, "margin_mm must be >= 0")
+        _check(self.light_exponent >= 0, "light_exponent must be >= 0")
+        _check(self.light_ref_mm > 0, "light_ref_mm must be > 0 mm")
+        _check(0 <= self.ambient < 1, "ambient must be in [0, 1)")
+        _check(self.grid[0] >= 4 and self.grid[1] >= 4, "grid must be at least 4x4")
+        _check(self.marker_length > 0 and self.marker_radius > 0, "marker size must be > 0 mm")
+        _check(self.tip_cap >= self.marker_length / 2, "tip_cap must cover half the tip marker")
+        _check(self.near_mm > 0, "near_mm must be > 0 mm")
+        _check(self.n_specular >= 0 and self.noise_std >= 0, "n_specular, noise_std must be >= 0")
+        _check(
+            all(0 <= g <= 2 for g in self.tint), f"tint gains must be in [0, 2], got {self.tint}"
+        )
+
+
+@dataclass(frozen=True)
+class Occluder:
+    """A dark blob (blood, smoke, a fold) covering a disc of the image during some frames."""
+
+    center: tuple[float, float]  # [px]
+    radius: float  # [px]
+    start: int  # first frame index covered
+    frames: int  # number of frames covered
+
+    def active(self, frame: int) -> bool:
+        return self.start <= frame < self.start + self.frames
+
+
+@functools.lru_cache(maxsize=4)
+def charuco_board(
+    squares: tuple[int, int], square_mm: float, marker_mm: float, dictionary: str
+) -> cv2.aruco.CharucoBoard:
+    """The ``cv2.aruco.CharucoBoard`` (object points in mm), built once per parameter set."""
+    d = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, dictionary))
+    return cv2.aruco.CharucoBoard(squares, square_mm, marker_mm, d)
+
+
+@functools.lru_cache(maxsize=4)
+def board_texture(cfg: RenderConfig) -> np.ndarray:
+    """Grey texture (Ht, Wt) uint8: the board with a margin of bare tissue; read-only, cached.
+
+    One channel keeps the per-frame warp cheap; the colour comes from the per-channel light
+    (tint) applied afterwards.
+    """
+    board = charuco_board(cfg.board_squares, cfg.square_mm, cfg.marker_mm, cfg.dictionary)
+    ppm = cfg.texture_px_per_mm
+    sx, sy = cfg.board_squares
+    bw, bh = round(sx * cfg.square_mm * ppm), round(sy * cfg.square_mm * ppm)
+    gray = board.generateImage((bw, bh), marginSize=0, borderBits=1)  # (bh, bw) uint8
+    pad = round(cfg.margin_mm * ppm)
+    tex = np.full((bh + 2 * pad, bw + 2 * pad), cfg.tissue_grey, dtype=np.uint8)
+    # printed black is not perfectly black
+    tex[pad : pad + bh, pad : pad + bw] = np.maximum(gray, 18)
+    tex.setflags(write=False)
+    return tex
+
+
+class CameraRenderer:
+    """Renders 720x576 (configurable) RGB endoscopic frames of one scene."""
+
+    def __init__(
+        self,
+        camera: CameraConfig,
+        surface: SurfaceConfig,
+        robot: RobotConfig,
+        config: RenderConfig | None = None,
+        board_center: np.ndarray | None = None,
+    ) -> None:
+        self.camera = camera
+        self.cfg = config or RenderConfig()
+        self.surface_cfg = surface
+        self.surface: Plane | Cylinder = make_surface(surface)
+        self.kin = Kinematics(robot, camera)
+        self.K = self.kin.K
+        self.radius = self.cfg.instrument_radius or robot.sheath_radius  # [mm]
+        c = self.cfg
+        self.board = charuco_board(c.board_squares, c.square_mm, c.marker_mm, c.dictionary)
+        self.texture = board_texture(c)
+        sx, sy = c.board_squares
+        self.board_size = np.array([sx * c.square_mm, sy * c.square_mm])  # [mm]
+        # tangent-plane basis at the surface point: e1 ~ camera x, e2 ~ camera y, e1 x e2 = -m
+        p0 = np.asarray(surface.point, dtype=float)
+        m = np.asarray(surface.normal, dtype=float)
+        m = m / np.linalg.norm(m)
+        e1 = np.array([1.0, 0.0, 0.0]) - m[0] * m
+        e1 /= np.linalg.norm(e1)
+        e2 = np.cross(-m, e1)
+        self.p0, self.m, self.e1, self.e2 = p0, m, e1, e2
+        center = p0 if board_center is None else np.asarray(board_center, dtype=float)
+        # board centre expressed in tangent-plane coordinates (the board is wrapped for a cylinder)
+        cxy = np.array([(center - p0) @ e1, (center - p0) @ e2])
+        self.origin_xy = cxy - self.board_size / 2  # (2,) [mm] board corner in tangent coords
+        # board frame in F_c0 (the tangent plane): origin, R_board2c0 with columns e1, e2, -m
+        self.board2c0_R = np.column_stack([e1, e2, -m])  # (3, 3)
+        self.board2c0_t = p0 + self.origin_xy[0] * e1 + self.origin_xy[1] * e2  # (3,) [mm]
+        ppm = c.texture_px_per_mm
+        pad = c.margin_mm * ppm
+        # texture pixel -> board mm (x, y, 1)
+        self.tex2board = np.array(
+            [[1 / ppm, 0.0, -pad / ppm], [0.0, 1 / ppm, -pad / ppm], [0.0, 0.0, 1.0]]
+        )
+        W, H = camera.width, camera.height
+        gw, gh = c.grid
+        # coarse grid at pixel positions consistent with cv2.resize's centre alignment
+        gu = (np.arange(gw) + 0.5) * (W / gw) - 0.5
+        gv = (np.arange(gh) + 0.5) * (H / gh) - 0.5
+        uu, vv = np.meshgrid(gu, gv)  # (gh, gw)
+        self._grid_rays = np.stack(
+            [(uu - camera.cx) / camera.fx, (vv - camera.cy) / camera.fy, np.ones_like(uu)], axis=-1
+        ).reshape(-1, 3)  # (gh * gw, 3) un-normalised rays, z = 1
+        self._grid_norm = np.linalg.norm(self._grid_rays, axis=1)  # (gh * gw,)
+        self._vignette = (1.0 / self._grid_norm) ** c.light_exponent  # cos^k of the off-axis angle
+        self._grid_dirs = self._grid_rays / self._grid_norm[:, None]  # (G, 3) unit rays
+        self._white = all(g == 1.0 for g in c.tint)
+        if isinstance(self.surface, Plane):
+            # (G,) m.r, < 0 where the ray meets the plane
+            dm = self._grid_dirs @ self.surface.normal
+            self._plane_hit = dm < -1e-9
+            # light at camera height h above the plane = _plane_light / h^2
+            self._plane_light = self._vignette * np.abs(dm) ** 3 * c.light_ref_mm**2
+        self._specular: list[tuple[int, int]] = []
+        self._noise: tuple[np.ndarray, np.ndarray] | None = None
+
+    def __getstate__(self) -> dict[str, object]:
+        state = self.__dict__.copy()
+        state.pop("board")  # cv2.aruco objects do not pickle; rebuilt (cached) on load
+        state.pop("texture")
+        return state
+
+    def __setstate__(self, state: dict[str, object]) -> None:
+        self.__dict__.update(state)
+        c = self.cfg
+        self.board = charuco_board(c.board_squares, c.square_mm, c.marker_mm, c.dictionary)
+        self.texture = board_texture(c)
+
+    # ------------------------------------------------------------------ surface <-> board
+    def board_points_c0(self, xy: np.ndarray) -> np.ndarray:
+        """3D points (N, 3) in F_c0 of board coordinates ``xy`` (N, 2) [mm] lying on the surface."""
+        xy = np.atleast_2d(np.asarray(xy, dtype=float))
+        tx = xy[:, 0] + self.origin_xy[0]  # tangent-plane coordinates
+        ty = xy[:, 1] + self.origin_xy[1]
+        s = self.surface
+        if isinstance(s, Plane):
+            return self.p0 + np.outer(tx, self.e1) + np.outer(ty, self.e2)
+        a, b, m = s.axis, np.cross(self.m, s.axis), self.m
+        if b @ self.e1 < 0 and abs(b @ self.e1) > abs(b @ self.e2):
+            b = -b
+        # tangent coordinates along the axis (sa) and around it (sb, arc length)
+        sa = tx * (self.e1 @ a) + ty * (self.e2 @ a)
+        sb = tx * (self.e1 @ b) + ty * (self.e2 @ b)
+        R = s.radius
+        ang = sb / R
+        return (
+            s.center
+            + np.outer(sa, a)
+            + np.outer(s.sign * R * np.cos(ang), m)
+            + np.outer(R * np.sin(ang), b)
+        )
+
+    def _cylinder_board_xy(self, X: np.ndarray) -> np.ndarray:
+        """Board coordinates (N, 2) of points X (N, 3) on the cylinder (inverse of the wrap)."""
+        s = self.surface
+        assert isinstance(s, Cylinder)
+        a, b, m = s.axis, np.cross(self.m, s.axis), self.m
+        if b @ self.e1 < 0 and abs(b @ self.e1) > abs(b @ self.e2):
+            b = -b
+        w = X - s.center
+        sa = w @ a
+        wp = w - np.outer(sa, a)
+        sb = s.radius * np.arctan2(wp @ b, s.sign * (wp @ m))
+        # tangent coords -> board: (tx, ty) = sa * a_xy + sb * b_xy, (a, b) orthonormal in the plane
+        tx = sa * (a @ self.e1) + sb * (b @ self.e1)
+        ty = sa * (a @ self.e2) + sb * (b @ self.e2)
+        return np.column_stack([tx - self.origin_xy[0], ty - self.origin_xy[1]])
+
+    def object_points(self) -> np.ndarray:
+        """ChArUco corner positions (N, 3) [mm] in the board frame, on the (wrapped) surface."""
+        xy = self.board.getChessboardCorners()[:, :2].astype(float)
+        X = self.board_points_c0(xy)  # (N, 3) F_c0
+        return (X - self.board2c0_t) @ self.board2c0_R
+
+    def surface_normal_board(self, xy: np.ndarray) -> np.ndarray:
+        """Surface normals (N, 3) (toward the camera) in the board frame at board coordinates."""
+        X = self.board_points_c0(xy)
+        n = np.array([self.surface.normal_at(p) for p in X])
+        return n @ self.board2c0_R
+
+    # ------------------------------------------------------------------ rendering
+    def render(
+        self,
+        camera_t: np.ndarray,
+        axis_ck: np.ndarray,
+        direction: np.ndarray,
+        occluders: Sequence[Occluder] = (),
+        frame: int = 0,
+        rng: np.random.Generator | None = None,
+    ) -> np.ndarray:
+        """RGB uint8 (H, W, 3) view from F_ck = F_c0 + ``camera_t``.
+
+        ``axis_ck`` (M, 3): instrument centre line in F_ck whose last two points are the bending
+        end and the OCT tip; ``direction`` (3,): probe direction n.
+        """
+        img = self._tissue(np.asarray(camera_t, dtype=float))
+        for u, v in self._specular_spots(rng):
+            cv2.circle(
+                img, (u, v), round(self.cfg.specular_radius), (255, 255, 255), -1, cv2.LINE_AA
+            )
+        self._draw_instrument(
+            img, np.asarray(axis_ck, dtype=float), np.asarray(direction, dtype=float)
+        )
+        for occ in occluders:
+            if occ.active(frame):
+                c = (round(occ.center[0] * _ONE), round(occ.center[1] * _ONE))
+                cv2.circle(img, c, round(occ.radius * _ONE), (25, 8, 8), -1, cv2.LINE_AA, _SHIFT)
+        if self.cfg.noise_std > 0 and rng is not None:
+            self._add_noise(img, rng)
+        return img
+
+    def _tissue(self, camera_t: np.ndarray) -> np.ndarray:
+        cam = self.camera
+        W, H = cam.width, cam.height
+        gw, gh = self.cfg.grid
+        s = self.surface
+        a = self.cfg.ambient
+        if isinstance(s, Plane):
+            # light = vignette |m.r| (ref / lam)^2 with lam = h / (-m.r), h = camera height above
+            # the plane: a precomputed grid times 1 / h^2 (the camera only translates)
+            h = s.signed_distance(camera_t)
+            light = (
+                np.minimum(self._plane_light / max(h, 1e-6) ** 2, 1.0)
+                if h > 0
+                else np.zeros_like(self._plane_light)
+            )
+            light = np.where(self._plane_hit & (h > 0), a + (1 - a) * light, 0.0)
+            X = None
+        else:
+            origins = np.broadcast_to(camera_t, self._grid_rays.shape)
+            dirs = self._grid_dirs
+            lam = s.intersect_rays(origins, dirs)  # (G,) [mm]
+            hit = np.isfinite(lam) & (lam > 0)
+            lam_s = np.where(hit, lam, 1.0)
+            X = origins + dirs * lam_s[:, None]  # (G, 3) F_c0
+            w = s._perp(X)
+            normals = s.sign * w / np.linalg.norm(w, axis=1, keepdims=True)
+            cos_inc = np.abs(np.einsum("ij,ij->i", normals, dirs))
+            light = self._vignette * cos_inc * (self.cfg.light_ref_mm / lam_s) ** 2
+            light = np.where(hit, a + (1 - a) * np.minimum(light, 1.0), 0.0)  # (G,)
+        # light on the coarse grid, upsampled; it multiplies the grey texture
+        shade = np.clip(light * 255.0, 0, 255).astype(np.uint8).reshape(gh, gw)
+        shade = cv2.resize(shade, (W, H), interpolation=cv2.INTER_LINEAR)
+        if isinstance(s, Plane):
+            # board (x, y, 1) -> F_ck point -> pixel: K [e1 e2 (O - cam)]
+            board2img = self.K @ np.column_stack([self.e1, self.e2, self.board2c0_t - camera_t])
+            Hm = board2img @ self.tex2board
+            grey = cv2.warpPerspective(
+                self.texture,
+                Hm,
+                (W, H),
+                flags=cv2.INTER_LINEAR,
+                borderMode=cv2.BORDER_CONSTANT,
+                borderValue=self.cfg.tissue_grey,
+            )
+        else:
+            assert X is not None
+            xy = self._cylinder_board_xy(X)  # (G, 2) [mm]
+            ppm, pad = self.cfg.texture_px_per_mm, self.cfg.margin_mm * self.cfg.texture_px_per_mm
+            mx = (xy[:, 0] * ppm + pad).astype(np.float32).reshape(gh, gw)
+            my = (xy[:, 1] * ppm + pad).astype(np.float32).reshape(gh, gw)
+            map_x = cv2.resize(mx, (W, H), interpolation=cv2.INTER_LINEAR)
+            map_y = cv2.resize(my, (W, H), interpolation=cv2.INTER_LINEAR)
+            grey = cv2.remap(
+                self.texture,
+                map_x,
+                map_y,
+                cv2.INTER_LINEAR,
+                borderMode=cv2.BORDER_CONSTANT,
+                borderValue=self.cfg.tissue_grey,
+            )
+        lit = cv2.multiply(grey, shade, scale=1.0 / 255.0)
+        if self._white:
+            return cv2.cvtColor(lit, cv2.COLOR_GRAY2RGB)
+        # tinted light: per-channel gain (merging scaled copies beats cv2.multiply by a scalar)
+        return cv2.merge([cv2.convertScaleAbs(lit, alpha=g) for g in self.cfg.tint])
+
+    def _specular_spots(self, rng: np.random.Generator | None) -> list[tuple[int, int]]:
+        if self.cfg.n_specular and not self._specular and rng is not None:
+            W, H = self.camera.width, self.camera.height
+            uv = rng.uniform([0.15 * W, 0.15 * H], [0.85 * W, 0.85 * H], (self.cfg.n_specular, 2))
+            self._specular = [(int(u), int(v)) for u, v in uv]
+        return self._specular
+
+    def _add_noise(self, img: np.ndarray, rng: np.random.Generator) -> None:
+        """Sensor noise: a random crop of a Gaussian noise tile drawn (once per episode) from ``rng``.
+
+        The tile is split into its positive and negative parts so two saturating uint8 OpenCV
+        operations apply it (much cheaper than int16 arithmetic on the full frame).
+        """
+        H, W = img.shape[:2]
+        if self._noise is None:
+            tile = np.round(rng.standard_normal((H + 64, W + 64, 3)) * self.cfg.noise_std)
+            self._noise = (
+                np.clip(tile, 0, 255).astype(np.uint8),
+                np.clip(-tile, 0, 255).astype(np.uint8),
+            )
+        oy, ox = (int(v) for v in rng.integers(0, 64, 2))
+        pos, neg = (n[oy : oy + H, ox : ox + W] for n in self._noise)
+        cv2.add(img, pos, dst=img)
+        cv2.subtract(img, neg, dst=img)
+
+    def reset_random_features(self) -> None:
+        """Forget the noise tile and specular spots: redrawn from the next ``rng`` (new episode)."""
+        self._noise = None
+        self._specular = []
+
+    def _draw_instrument(self, img: np.ndarray, axis_ck: np.ndarray, direction: np.ndarray) -> None:
+        c = self.cfg
+        cap_end = axis_ck[-1] + c.tip_cap * direction
+        pts = np.vstack([axis_ck, cap_end])  # (M + 1, 3) centre line incl. the tip cap
+        seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+        s = np.concatenate([[0.0], np.cumsum(seg)])  # arc length at each point
+        s_bend, s_tip = s[-3], s[-2]
+        half = c.marker_length / 2
+        marks = np.array([[s_bend - half, s_bend + half], [s_tip - half, s_tip + half]])  # (2, 2)
+        # body: straight part subdivided so the width follows the depth; markers as own pieces
+        breaks = np.unique(np.concatenate([s, np.linspace(0.0, s[1], 6), marks.ravel()]))
+        breaks = breaks[(breaks >= 0) & (breaks <= s[-1])]
+        P = np.column_stack([np.interp(breaks, s, pts[:, k]) for k in range(3)])  # (B, 3)
+        A, Bp = P[:-1].copy(), P[1:].copy()  # (S, 3) segment ends
+        near = c.near_mm
+        keep = (A[:, 2] >= near) | (Bp[:, 2] >= near)
+        mid = 0.5 * (breaks[:-1] + breaks[1:])[keep]
+        A, Bp = A[keep], Bp[keep]
+        # clip at the near plane
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = (near - A[:, 2]) / (Bp[:, 2] - A[:, 2])
+        cut = A + t[:, None] * (Bp - A)
+        A = np.where((A[:, 2] < near)[:, None], cut, A)
+        Bp = np.where((Bp[:, 2] < near)[:, None], cut, Bp)
+        which = np.full(len(mid), -1)
+        for k in range(2):
+            which[(mid >= marks[k, 0]) & (mid <= marks[k, 1])] = k
+        radius = np.where(which >= 0, c.marker_radius, self.radius)
+        f = 0.5 * (self.camera.fx + self.camera.fy)
+        w0, w1 = radius * f / A[:, 2], radius * f / Bp[:, 2]  # [px] half widths
+        uv0, uv1 = self.kin.project(A), self.kin.project(Bp)  # (S, 2)
+        zmid = 0.5 * (A[:, 2] + Bp[:, 2])
+        light = np.clip(0.8 * (c.light_ref_mm / np.maximum(zmid, 1.0)) ** 2, 0.35, 1.0)
+        body = np.asarray(c.sheath_rgb, dtype=float)
+        ok = np.all(np.abs(np.hstack([uv0, uv1])) < 1e5, axis=1)
+        q0 = np.round(uv0 * _ONE).astype(np.int64)
+        q1 = np.round(uv1 * _ONE).astype(np.int64)
+        for i in np.argsort(-zmid):  # painter: far first, so nearer parts occlude
+            if which[i] >= 0 or not ok[i]:
+                continue
+            col = tuple(int(v) for v in body * light[i])
+            # thick line = quad with round caps (the joints); width follows the depth
+            cv2.line(
+                img,
+                (int(q0[i, 0]), int(q0[i, 1])),
+                (int(q1[i, 0]), int(q1[i, 1])),
+                col,
+                max(1, round(w0[i] + w1[i])),
+                cv2.LINE_8,
+                _SHIFT,
+            )
+        for i in np.flatnonzero(which >= 0):
+            if ok[i]:
+                col = tuple(
+                    int(v)
+                    for v in np.asarray(c.marker_rgb[which[i]], dtype=float) * max(light[i], 0.85)
+                )
+                self._band(img, uv0[i], uv1[i], w0[i], w1[i], col)
+
+    def _band(
+        self,
+        img: np.ndarray,
+        uv0: np.ndarray,
+        uv1: np.ndarray,
+        w0: float,
+        w1: float,
+        col: tuple[int, ...],
+    ) -> None:
+        """Marker band: anti-aliased quad with sub-pixel vertices (its centroid is the marker)."""
+        d = uv1 - uv0
+        L = math.hypot(d[0], d[1])
+        if L < 1e-6:
+            return
+        nrm = np.array([-d[1], d[0]]) / L
+        quad = np.array([uv0 + w0 * nrm, uv1 + w1 * nrm, uv1 - w1 * nrm, uv0 - w0 * nrm])
+        cv2.fillConvexPoly(img, np.round(quad * _ONE).astype(np.int32), col, cv2.LINE_AA, _SHIFT)
+
+
+def instrument_axis_ck(kin: Kinematics, state: SimState) -> np.ndarray:
+    """True instrument centre line in F_ck (M, 3), shifted like ``SimState.tip_ck`` (contact)."""
+    q_ins = state.q_true[:3]
+    shift = state.tip_ck - kin.instrument_pose(q_ins).tip  # (3,) tissue-contact deflection
+    return kin.probe_axis_points(q_ins) + shift
+
+
+def render_camera(
+    renderer: CameraRenderer,
+    state: SimState,
+    kin: Kinematics,
+    occluders: Sequence[Occluder] = (),
+    frame: int = 0,
+    rng: np.random.Generator | None = None,
+) -> np.ndarray:
+    """RGB uint8 (H, W, 3) camera frame of a simulator state (``kin``: the true robot model)."""
+    return renderer.render(
+        state.camera, instrument_axis_ck(kin, state), state.direction, occluders, frame, rng
+    )
+
+
+def downsample(img: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """Resize an image to ``size = (height, width)`` with area averaging (anti-aliased)."""
+    h, w = int(size[0]), int(size[1])
+    if h <= 0 or w <= 0:
+        raise ValueError(f"downsample size must be positive (height, width), got {size}")
+    if img.ndim < 2:
+        raise ValueError(f"expected an image (H, W[, C]), got shape {img.shape}")
+    # exact halvings first (INTER_LINEAR at scale 1/2 is a 2x2 box average, and much faster than
+    # INTER_AREA on the full frame), then area averaging for the remainder
+    while (
+        img.shape[0] >= 2 * h
+        and img.shape[1] >= 2 * w
+        and img.shape[0] % 2 == 0
+        and img.shape[1] % 2 == 0
+    ):
+        img = cv2.resize(
+            img, (img.shape[1] // 2, img.shape[0] // 2), interpolation=cv2.INTER_LINEAR
+        )
+    if img.shape[:2] == (h, w):
+        return img
+    return cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA)

@@ -1,0 +1,161 @@
+"""OCTScanVision-v0: env checkers, image observations, determinism, pickling, render, closed loop."""
+
+from __future__ import annotations
+
+import pickle
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env as gym_check_env
+from gymnasium.wrappers import RescaleAction
+
+import octscan_env
+from baselines.servo import QPVisualServo
+from octscan_env.errors import ConfigError
+
+ENV_ID = "OCTScanVision-v0"
+
+
+def _obs_equal(a: dict, b: dict) -> bool:
+    return a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)
+
+
+def test_registered() -> None:
+    assert ENV_ID in octscan_env.ENV_IDS
+    env = gym.make(ENV_ID)
+    assert env.spec is not None and env.spec.max_episode_steps == octscan_env.MAX_EPISODE_STEPS
+    assert env.unwrapped.cfg.task.schedule == "gated"  # default schedule of this id
+    assert gym.make(ENV_ID, schedule="timed").unwrapped.cfg.task.schedule == "timed"
+
+
+def test_gymnasium_check_env() -> None:
+    env = gym.make(ENV_ID, render_mode="rgb_array")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        gym_check_env(env.unwrapped, skip_render_check=False)
+    # the only advisory is the [-1, 1] action recommendation (physical units by design; see SPEC §8)
+    assert all("symmetric and normalized" in str(w.message) for w in caught), [
+        str(w.message) for w in caught
+    ]
+
+
+def test_sb3_check_env_without_warnings() -> None:
+    from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        one = np.ones(5, dtype=np.float32)
+        env = RescaleAction(gym.make(ENV_ID), -one, one)
+        sb3_check_env(env, warn=True)
+
+
+def test_image_observations() -> None:
+    env = gym.make(ENV_ID, image_size=(72, 90))
+    obs, _ = env.reset(seed=0)
+    space = env.observation_space
+    assert space["camera"].shape == (72, 90, 3) and space["camera"].dtype == np.uint8
+    assert obs["camera"].shape == (72, 90, 3) and obs["camera"].dtype == np.uint8
+    assert obs["oct"].shape == space["oct"].shape and obs["oct"].shape[2] == 1
+    assert space.contains(obs)
+    assert obs["camera"].std() > 10  # a real picture, not a blank
+    with pytest.raises(ConfigError, match="image_size"):
+        gym.make(ENV_ID, image_size=(20, 20))
+    with pytest.raises(ConfigError, match="unknown"):
+        gym.make(ENV_ID, vision={"not_a_key": 1})
+    env2 = gym.make(ENV_ID, vision={"charuco_every": 5, "bscan": {"rows": 64}})
+    assert env2.observation_space["oct"].shape == (64, 96, 1)
+
+
+def test_seeded_determinism() -> None:
+    envs = [gym.make(ENV_ID) for _ in range(2)]
+    pols = [QPVisualServo.from_env(e) for e in envs]
+    obs = [e.reset(seed=11)[0] for e in envs]
+    assert _obs_equal(obs[0], obs[1])
+    for _ in range(12):
+        out = []
+        for e, p, o in zip(envs, pols, obs, strict=True):
+            a, _ = p.predict(o)
+            out.append(e.step(a))
+        obs = [out[0][0], out[1][0]]
+        assert _obs_equal(obs[0], obs[1])
+        assert out[0][1] == out[1][1]
+    other = gym.make(ENV_ID).reset(seed=12)[0]
+    assert not np.array_equal(other["oct"], envs[0].reset(seed=11)[0]["oct"])
+
+
+def test_pickling_preserves_the_episode() -> None:
+    env = gym.make(ENV_ID)
+    pol = QPVisualServo.from_env(env)
+    obs, _ = env.reset(seed=5)
+    for _ in range(3):
+        obs, *_ = env.step(pol.predict(obs)[0])
+    clone = pickle.loads(pickle.dumps(env))
+    a = pol.predict(obs)[0]
+    o1 = env.step(a)[0]
+    o2 = clone.step(a)[0]
+    assert _obs_equal(o1, o2)
+
+
+def test_render_overlay() -> None:
+    env = gym.make(ENV_ID, render_mode="rgb_array")
+    env.reset(seed=0)
+    frame = env.render()
+    assert frame.shape == (576, 720, 3) and frame.dtype == np.uint8
+    raw = env.unwrapped.perception.last_camera
+    assert not np.array_equal(frame, raw)  # overlays drawn on a copy
+    assert np.array_equal(raw, env.unwrapped.perception.last_camera)
+    plain = gym.make(ENV_ID)
+    plain.reset(seed=0)
+    assert plain.render() is None
+
+
+def test_features_come_from_the_images() -> None:
+    """Vision features track the truth closely but are not the truth."""
+    env = gym.make(ENV_ID)
+    pol = QPVisualServo.from_env(env)
+    obs, _ = env.reset(seed=2)
+    base = env.unwrapped
+    diffs = []
+    for _ in range(30):
+        obs, *_ = env.step(pol.predict(obs)[0])
+        diffs.append(np.abs(base.features.q[:3] - base.state.q_true[:3]))
+    d = np.array(diffs)
+    assert d.max() > 0  # estimated, not copied
+    assert d[:, 0].max() < 0.05 and d[:, 1].max() < 0.1 and d[:, 2].max() < 1.5
+
+
+def test_closed_loop_circle_meets_targets() -> None:
+    from baselines.perception_report import vision_closed_loop
+
+    row = vision_closed_loop(episodes=2, seed=0)
+    assert row["coverage"]["min"] >= 0.99
+    assert row["safety_violations"] == 0
+    assert row["image_px"]["avg"] <= 2.0 and row["image_px"]["max"] <= 10.0
+
+
+def test_reset_reproduces_noisy_renders() -> None:
+    """Sensor noise and specular spots come from the episode RNG: same seed, same frames."""
+    kw = {"vision": {"render": {"noise_std": 2.0, "n_specular": 3}}}
+    env = gym.make(ENV_ID, **kw)
+    first = env.reset(seed=21)[0]
+    env.step(np.zeros(5, dtype=np.float32))
+    again = env.reset(seed=21)[0]
+    fresh = gym.make(ENV_ID, **kw).reset(seed=21)[0]
+    assert _obs_equal(first, again) and _obs_equal(first, fresh)
+    assert not np.array_equal(first["camera"], env.reset(seed=22)[0]["camera"])
+
+
+def test_perception_report_meets_targets() -> None:
+    from baselines.perception_report import perception_report
+
+    rep = perception_report(episodes=1, seed=0)
+    assert rep["contact_accuracy"] >= 0.99
+    assert rep["normal_deg"]["median"] <= 1.0
+    assert rep["marker_px_raw"]["p95"] <= 1.0
+    occ = rep["occlusion"]
+    assert occ["frames"] == 10 and occ["tip_detections_missed"] == 10
+    assert occ["max_kalman_error_px"] < 5.0
+    confusion = np.array(rep["contact_confusion"])
+    assert confusion.sum() == rep["marker_px_filtered"]["n"] // 2

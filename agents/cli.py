@@ -189,26 +189,27 @@ def cmd_bench(args: argparse.Namespace) -> int:
     res: dict[str, Any] = {"core": bench_core(runs=args.runs, steps=args.steps)}
     print(format_bench(res["core"]))
     if args.vision:
-        try:
-            from benchmarks.bench_vision import bench_vision  # type: ignore[import-not-found]
-        except ImportError as exc:
-            raise SystemExit(f"{PROG}: vision benchmark unavailable: {exc}") from exc
-        res["vision"] = bench_vision()
+        from benchmarks.bench_vision import bench_vision
+
+        res["vision"] = bench_vision(runs=args.runs)
         print(json.dumps(res["vision"], indent=2, default=float))
     _write_json(res, args.json)
     return 0
 
 
 def cmd_perception(args: argparse.Namespace) -> int:
-    from baselines.perception_report import perception_report, vision_closed_loop  # type: ignore[import-not-found]
+    from baselines.perception_report import figure_fig5, perception_report, vision_closed_loop
 
-    rep = perception_report(episodes=args.episodes, seed=args.seed)
+    kw = {"surface": args.surface} if args.surface else None
+    rep = perception_report(episodes=args.episodes, seed=args.seed, env_kwargs=kw)
     print(json.dumps(rep, indent=2, default=float))
     out: dict[str, Any] = {"perception": rep}
     if args.closed_loop:
-        row = vision_closed_loop(episodes=args.episodes, seed=args.seed)
+        row = vision_closed_loop(episodes=args.episodes, seed=args.seed, env_kwargs=kw)
         print(json.dumps(row, indent=2, default=float))
         out["closed_loop"] = row
+    if args.fig5:
+        print(f"wrote {figure_fig5(args.fig5, seed=args.seed)}")
     _write_json(out, args.json)
     return 0
 
@@ -313,6 +314,14 @@ def build_parser() -> argparse.ArgumentParser:
         "--closed-loop",
         action="store_true",
         help="also run the QP servo closed loop on OCTScanVision-v0",
+    )
+    pr.add_argument(
+        "--surface", choices=["plane", "cylinder"], help="tissue surface (default plane)"
+    )
+    pr.add_argument(
+        "--fig5",
+        metavar="PNG",
+        help="also write the fig-5 style PNG (camera view, raw and processed B-scan)",
     )
     pr.add_argument("--json", metavar="PATH")
     pr.set_defaults(func=cmd_perception)

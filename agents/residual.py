@@ -1,0 +1,356 @@
+"""Residual RL on top of the QP visual servo: the wrapper, scaled features and a loadable policy.
+
+Final action (physical units, per step): ``dq = clip(dq_QP + scale * a * dq_max)`` with the
+agent's ``a`` in ``[-1, 1]^5``, clipped to the velocity and position limits. The pure-RL variant
+(no base policy) uses ``dq = clip(a * dq_max)``.
+
+The agent sees a Dict of scaled features (fixed scales, no running statistics, so a saved model
+needs no normaliser), built by :class:`ResidualFeatures` from the raw env observation:
+
+========================  =====  =====================================================
+key                       size   content
+========================  =====  =====================================================
+``q``                     5      estimated configuration, mapped to [-1, 1] over its limits
+``gap``                   5      ``(q_cmd - q) / dq_max`` (what the backlash hides)
+``image_error``           2      ``(probe_px - target_px) / e_i,t``
+``tip_px``                2      real-image probe position, centre 0, image half-size 1
+``probe_dir``/``normal``  3+3    unit vectors as observed
+``orientation_error``     1      ``(n . m) / e_o,t``
+``contact``               3      one-hot I/II/III
+``preview``               2k     next targets relative to the current one / 50 px
+``prev_action``           5      ``prev dq / dq_max``
+``play_state``            5      a play operator of reference width (mid of the env's
+                                 width range) run on the *commanded* joints: where the
+                                 command sits in a typical dead band (from command
+                                 history only; the true widths are never used)
+``progress``              1      fraction of the path done
+``base_action``           5      ``dq_QP / dq_max`` (residual variant only)
+========================  =====  =====================================================
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from baselines.qp import make_solver
+from baselines.servo import QPVisualServo
+from octscan_env.backlash import play_operator
+
+PREVIEW_SCALE = 50.0  # [px] scale of the preview offsets
+CLIP = 10.0  # scaled features are clipped to +- this
+
+
+def fresh_episode(servo: QPVisualServo) -> None:
+    """Reset the servo and give it a new solver: no warm start carried over from the last episode,
+    so an episode does not depend on the ones run before it (bit-exact seeded evaluations)."""
+    servo.reset()
+    servo.solver = make_solver(servo.config.solver)
+
+
+class ResidualFeatures:
+    """Raw ``OCTScan`` observation -> scaled Dict for the agent (stateful: ``play_state``)."""
+
+    def __init__(self, env: gym.Env, with_base_action: bool = True) -> None:
+        base = env.unwrapped
+        rob = base.cfg.robot
+        cam = base.cfg.camera
+        self.q_mid = 0.5 * (np.asarray(rob.q_min) + np.asarray(rob.q_max))  # (5,)
+        self.q_half = 0.5 * (np.asarray(rob.q_max) - np.asarray(rob.q_min))  # (5,)
+        self.dq_max = np.asarray(rob.dq_max, dtype=float)  # (5,)
+        self.center = np.array([cam.width / 2.0, cam.height / 2.0])  # (2,) [px]
+        self.half = np.array([cam.width / 2.0, cam.height / 2.0])  # (2,) [px]
+        self.e_i_t = float(base.cfg.task.e_i_threshold)
+        self.e_o_t = float(base.cfg.task.e_o_threshold)
+        self.preview = int(base.cfg.task.preview)
+        self.J_c_inv = base.kin.J_c_inv  # (2, 2) nominal
+        bl = getattr(base, "backlash_cfg", None)
+        if bl is not None:
+            self.w_ref = 0.5 * (
+                np.asarray(bl.width_low) + np.asarray(bl.width_high)
+            )  # (5,) joint space
+        else:
+            self.w_ref = np.zeros(5)
+        self.with_base_action = with_base_action
+        self._y_ref: np.ndarray | None = None
+        n = 2 * self.preview
+        sizes = {
+            "q": 5,
+            "gap": 5,
+            "image_error": 2,
+            "tip_px": 2,
+            "probe_dir": 3,
+            "normal": 3,
+            "orientation_error": 1,
+            "contact": 3,
+            "preview": n,
+            "prev_action": 5,
+            "play_state": 5,
+            "progress": 1,
+        }
+        if with_base_action:
+            sizes["base_action"] = 5
+        self.space = spaces.Dict(
+            {k: spaces.Box(-CLIP, CLIP, (s,), dtype=np.float32) for k, s in sizes.items()}
+        )
+
+    def reset(self) -> None:
+        self._y_ref = None
+
+    def __call__(
+        self, obs: dict[str, np.ndarray], base_action: np.ndarray | None = None
+    ) -> dict[str, np.ndarray]:
+        q = np.asarray(obs["q"], dtype=float)
+        q_cmd = np.asarray(obs["q_cmd"], dtype=float)
+        x_cmd = np.concatenate([q_cmd[:3], self.J_c_inv @ q_cmd[3:5]])  # (5,) commanded joints
+        self._y_ref = (
+            x_cmd.copy() if self._y_ref is None else play_operator(x_cmd, self._y_ref, self.w_ref)
+        )
+        h = 0.5 * self.w_ref
+        play = np.divide(x_cmd - self._y_ref, h, out=np.zeros(5), where=h > 0)  # (5,) in [-1, 1]
+        target = np.asarray(obs["target_px"], dtype=float)
+        prev = np.asarray(obs["path_preview"], dtype=float).reshape(-1, 2) - target  # (k, 2)
+        n = np.asarray(obs["probe_dir"], dtype=float)
+        m = np.asarray(obs["normal"], dtype=float)
+        out = {
+            "q": (q - self.q_mid) / self.q_half,
+            "gap": (q_cmd - q) / self.dq_max,
+            "image_error": (np.asarray(obs["probe_px"], dtype=float) - target) / self.e_i_t,
+            "tip_px": (np.asarray(obs["tip_px"], dtype=float) - self.center) / self.half,
+            "probe_dir": n,
+            "normal": m,
+            "orientation_error": np.array([float(n @ m) / self.e_o_t]),
+            "contact": np.asarray(obs["contact"], dtype=float),
+            "preview": prev.ravel() / PREVIEW_SCALE,
+            "prev_action": np.asarray(obs["prev_action"], dtype=float) / self.dq_max,
+            "play_state": play,
+            "progress": np.asarray(obs["progress"], dtype=float),
+        }
+        if self.with_base_action:
+            if base_action is None:
+                raise ValueError("the residual features need the base action")
+            out["base_action"] = np.asarray(base_action, dtype=float) / self.dq_max
+        return {k: np.clip(v, -CLIP, CLIP).astype(np.float32) for k, v in out.items()}
+
+
+def compose_action(
+    a: np.ndarray,
+    base_dq: np.ndarray | None,
+    scale: float,
+    q_cmd: np.ndarray,
+    dq_max: np.ndarray,
+    q_min: np.ndarray,
+    q_max: np.ndarray,
+) -> np.ndarray:
+    """``clip(base + scale * a * dq_max)`` (or ``clip(a * dq_max)`` without base) to the limits."""
+    a = np.asarray(a, dtype=float)
+    if a.shape != (5,):
+        raise ValueError(f"residual action must have shape (5,), got {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"residual action must be finite, got {a.tolist()}")
+    a = np.clip(a, -1.0, 1.0)
+    dq = a * dq_max if base_dq is None else np.asarray(base_dq, dtype=float) + scale * a * dq_max
+    lo = np.maximum(-dq_max, q_min - q_cmd)
+    hi = np.minimum(dq_max, q_max - q_cmd)
+    return np.minimum(np.maximum(dq, lo), hi)
+
+
+class ResidualWrapper(gym.Wrapper):
+    """Residual (default) or pure-RL action on a raw ``OCTScan`` env, with scaled features.
+
+    Args:
+        env: a raw (physical-units) ``OCTScan*`` env.
+        scale: residual authority as a fraction of ``dq_max`` (residual variant only).
+        residual: ``False`` gives the pure-RL variant (no base policy, no ``base_action`` key).
+        residual_penalty: reward weight on ``-||a||^2 / 5`` (keeps the agent near the QP servo).
+        servo_kwargs: overrides for :meth:`QPVisualServo.from_env` (e.g. ``solver``).
+    """
+
+    def __init__(
+        self,
+        env: gym.Env,
+        scale: float = 0.5,
+        residual: bool = True,
+        residual_penalty: float = 0.0,
+        servo_kwargs: dict[str, Any] | None = None,
+    ) -> None:
+        super().__init__(env)
+        if not (np.isfinite(scale) and scale > 0):
+            raise ValueError(f"scale must be a finite number > 0, got {scale!r}")
+        if not (np.isfinite(residual_penalty) and residual_penalty >= 0):
+            raise ValueError(f"residual_penalty must be >= 0, got {residual_penalty!r}")
+        base = env.unwrapped
+        rob = base.cfg.robot
+        self.scale = float(scale)
+        self.residual = bool(residual)
+        self.residual_penalty = float(residual_penalty)
+        self.dq_max = np.asarray(rob.dq_max, dtype=float)
+        self.q_min = np.asarray(rob.q_min, dtype=float)
+        self.q_max = np.asarray(rob.q_max, dtype=float)
+        self.servo = QPVisualServo.from_env(env, **(servo_kwargs or {})) if self.residual else None
+        self.features = ResidualFeatures(env, with_base_action=self.residual)
+        self.observation_space = self.features.space
+        self.action_space = spaces.Box(-1.0, 1.0, (5,), dtype=np.float32)
+        self._raw: dict[str, np.ndarray] | None = None
+        self._base: np.ndarray | None = None
+
+    def _base_action(self, raw: dict[str, np.ndarray]) -> np.ndarray | None:
+        if self.servo is None:
+            return None
+        a, _ = self.servo.predict(raw)
+        return np.asarray(a, dtype=float)
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        raw, info = self.env.reset(seed=seed, options=options)
+        if self.servo is not None:
+            fresh_episode(self.servo)
+        self.features.reset()
+        self._raw = raw
+        self._base = self._base_action(raw)
+        return self.features(raw, self._base), info
+
+    def step(
+        self, action: np.ndarray
+    ) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
+        if self._raw is None:
+            raise gym.error.ResetNeeded("call reset() before step()")
+        a = np.asarray(action, dtype=float)
+        dq = compose_action(
+            a,
+            self._base,
+            self.scale,
+            np.asarray(self._raw["q_cmd"], dtype=float),
+            self.dq_max,
+            self.q_min,
+            self.q_max,
+        )
+        raw, reward, terminated, truncated, info = self.env.step(dq.astype(np.float32))
+        a_c = np.clip(a, -1.0, 1.0)
+        pen = float(a_c @ a_c) / 5.0
+        info["base_action"] = None if self._base is None else self._base.copy()
+        info["residual_action"] = a_c
+        info["applied_action"] = dq
+        info["residual_penalty"] = -pen
+        reward = float(reward) - self.residual_penalty * pen
+        self._raw = raw
+        self._base = self._base_action(raw)
+        return self.features(raw, self._base), reward, terminated, truncated, info
+
+
+class ResidualPolicy:
+    """A trained SB3 model + (optionally) the QP servo, on RAW env observations; ``predict()`` protocol.
+
+    Runs exactly the wrapper's pipeline (base action, scaled features, composition) so
+    ``octscan evaluate --policy PATH.zip`` can run it on the raw env.
+    """
+
+    def __init__(
+        self,
+        model: Any,
+        env: gym.Env,
+        scale: float,
+        residual: bool,
+        servo_kwargs: dict[str, Any] | None = None,
+    ) -> None:
+        base = env.unwrapped
+        rob = base.cfg.robot
+        self.model = model
+        self.env = base
+        self.scale = float(scale)
+        self.residual = bool(residual)
+        self.servo = QPVisualServo.from_env(env, **(servo_kwargs or {})) if residual else None
+        self.features = ResidualFeatures(env, with_base_action=residual)
+        self.dq_max = np.asarray(rob.dq_max, dtype=float)
+        self.q_min = np.asarray(rob.q_min, dtype=float)
+        self.q_max = np.asarray(rob.q_max, dtype=float)
+        self.last_info: dict[str, Any] = {}
+        self._episode: Any = object()
+
+    def reset(self) -> None:
+        if self.servo is not None:
+            fresh_episode(self.servo)
+        self.features.reset()
+        self._episode = getattr(self.env, "episode_id", None)
+
+    def predict(
+        self,
+        observation: dict[str, np.ndarray],
+        state: Any = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = True,
+    ) -> tuple[np.ndarray, Any]:
+        if np.asarray(observation["q"]).ndim != 1:
+            raise ValueError("ResidualPolicy runs on a single (non-vector) raw env observation")
+        ep = getattr(self.env, "episode_id", None)
+        if (episode_start is not None and np.any(episode_start)) or (
+            ep is not None and ep != self._episode
+        ):
+            self.reset()
+        base = None
+        if self.servo is not None:
+            b, _ = self.servo.predict(observation)
+            base = np.asarray(b, dtype=float)
+            self.last_info = dict(self.servo.last_info)
+        feats = self.features(observation, base)
+        a, _ = self.model.predict(feats, deterministic=deterministic)
+        a = np.asarray(a, dtype=float).reshape(5)
+        dq = compose_action(
+            a,
+            base,
+            self.scale,
+            np.asarray(observation["q_cmd"], dtype=float),
+            self.dq_max,
+            self.q_min,
+            self.q_max,
+        )
+        self.last_info["residual_action"] = a.tolist()
+        return dq.astype(np.float32), state
+
+
+def metadata_path(model_path: str | Path) -> Path:
+    p = Path(model_path)
+    return p.with_suffix(".json") if p.suffix == ".zip" else p.with_name(p.name + ".json")
+
+
+def algo_class(algo: str) -> Any:
+    """SB3 algorithm class by name (imports torch)."""
+    from stable_baselines3 import PPO, SAC, TD3
+
+    classes = {"sac": SAC, "td3": TD3, "ppo": PPO}
+    if algo not in classes:
+        raise ValueError(f"algo must be one of {sorted(classes)}, got {algo!r}")
+    return classes[algo]
+
+
+def load_policy(path: str | Path, env: gym.Env) -> ResidualPolicy:
+    """Load ``PATH.zip`` and its metadata ``PATH.json`` (algo, env id, scale, residual/pure, env kwargs)."""
+    p = Path(path)
+    if not p.exists():
+        raise FileNotFoundError(f"no model file {p}")
+    meta_p = metadata_path(p)
+    if not meta_p.exists():
+        raise FileNotFoundError(f"no metadata {meta_p} next to {p} (written by agents.train.train)")
+    meta = json.loads(meta_p.read_text())
+    for key in ("algo", "scale", "residual"):
+        if key not in meta:
+            raise ValueError(f"metadata {meta_p} lacks {key!r}")
+    model = algo_class(meta["algo"]).load(str(p), device="cpu")
+    return ResidualPolicy(model, env, meta["scale"], meta["residual"], meta.get("servo_kwargs"))
+
+
+__all__ = [
+    "ResidualFeatures",
+    "ResidualPolicy",
+    "ResidualWrapper",
+    "compose_action",
+    "fresh_episode",
+    "load_policy",
+    "metadata_path",
+]

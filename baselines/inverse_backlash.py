@@ -1,0 +1,145 @@
+"""QP servo + inverse-backlash feed-forward with the TRUE dead-band widths (classical reference).
+
+The classical compensation of a play operator (Tao & Kokotovic) keeps a model ``y_hat`` of the
+actuator output (the true joints) by running the play operator on the commands that were really
+applied, and inverts it: to move the output by ``dx`` it commands ``y_hat + dx + w/2`` when
+moving up and ``y_hat + dx - w/2`` when moving down, so a reversal adds a jump of the full width.
+The initial position inside the band is unknown to the controller (it assumes the centre).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from baselines.qp import make_solver
+from baselines.servo import QPVisualServo
+from octscan_env.backlash import play_operator
+
+
+class InverseBacklashServo:
+    """Wraps :class:`QPVisualServo`; same SB3-style ``predict`` protocol, single env only.
+
+    ``widths`` are the full dead-band widths in joint space ``[alpha, beta, d, q_c1, q_c2]``.
+    With ``env`` given (an ``OCTScanBacklash`` env, wrapped or not) they are read from the env's
+    current episode draws at the start of every episode (``env.unwrapped.backlash_draws``): the
+    privileged "true widths" reference.
+    """
+
+    def __init__(
+        self,
+        servo: QPVisualServo,
+        widths: np.ndarray | None = None,
+        env: Any = None,
+        deadzone: float = 1e-4,
+    ) -> None:
+        if widths is None and env is None:
+            raise ValueError(
+                "InverseBacklashServo needs either the true widths or the env to read them from"
+            )
+        self.servo = servo
+        self.env = env.unwrapped if env is not None and hasattr(env, "unwrapped") else env
+        self.widths = None if widths is None else self._check(widths)
+        self.deadzone = float(
+            deadzone
+        )  # [joint units] increments below this do not count as a direction
+        kin = servo.kin
+        self.J_c_inv = kin.J_c_inv  # (2, 2) nominal camera -> tendons
+        self.J_c_xy = kin.J_c[:2]  # (2, 2) nominal tendons -> camera
+        self._y_hat: np.ndarray | None = None  # (5,) model of the true joints
+        self._episode: int | None = None
+        self.last_info: dict[str, Any] = {}
+
+    @staticmethod
+    def _check(widths: np.ndarray) -> np.ndarray:
+        w = np.asarray(widths, dtype=float)
+        if w.shape != (5,) or not np.all(np.isfinite(w)) or np.any(w < 0):
+            raise ValueError(
+                f"widths must be 5 finite values >= 0, got {np.asarray(widths).tolist()}"
+            )
+        return w
+
+    @classmethod
+    def from_env(cls, env: Any, **servo_overrides: Any) -> InverseBacklashServo:
+        return cls(QPVisualServo.from_env(env, **servo_overrides), env=env)
+
+    def reset(self) -> None:
+        self._new_episode()
+        self._episode = None
+
+    def _new_episode(self) -> None:
+        # a new solver: no warm start from the last episode (order-independent evaluations)
+        self.servo.reset()
+        self.servo.solver = make_solver(self.servo.config.solver)
+        self._y_hat = None
+
+    def _q_to_x(self, q: np.ndarray) -> np.ndarray:
+        return np.concatenate([q[:3], self.J_c_inv @ q[3:5]])
+
+    def _correct_camera(
+        self, observation: dict[str, np.ndarray], x_cmd: np.ndarray
+    ) -> dict[str, np.ndarray]:
+        """Replace the encoder camera estimate by the backlash model's (J_c y_hat), first order.
+
+        ``probe_px`` of the virtual camera moves with the camera estimate through the
+        interaction matrix at the estimated OCT point.
+        """
+        assert self._y_hat is not None
+        q = np.asarray(observation["q"], dtype=float)
+        cam_model = self.J_c_xy @ self._y_hat[3:5]  # (2,) [mm]
+        dcam = cam_model - self.J_c_xy @ x_cmd[3:5]  # (2,) [mm] model - encoder estimate
+        if not np.any(dcam):
+            return observation
+        t_c0 = self.servo.kin.tip_c0(q)  # (3,) [mm]
+        L = self.servo.kin.interaction_matrix(t_c0)  # (2, 3)
+        out = dict(observation)
+        out["probe_px"] = np.asarray(observation["probe_px"], dtype=float) + L[:, :2] @ dcam
+        q2 = q.copy()
+        q2[3:5] += dcam
+        out["q"] = q2
+        if "camera_mm" in out:
+            out["camera_mm"] = np.asarray(observation["camera_mm"], dtype=float) + dcam
+        return out
+
+    def predict(
+        self,
+        observation: dict[str, np.ndarray],
+        state: Any = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = True,
+    ) -> tuple[np.ndarray, Any]:
+        q_cmd = np.asarray(observation["q_cmd"], dtype=float)
+        if q_cmd.ndim != 1:
+            raise ValueError("InverseBacklashServo runs on a single (non-vector) env observation")
+        if episode_start is not None and np.any(episode_start):
+            self.reset()
+        if self.env is not None:
+            ep = getattr(self.env, "episode_id", None)
+            if ep != self._episode:  # new episode: forget the model, read that episode's widths
+                self._new_episode()
+                self._episode = ep
+            self.widths = self._check(self.env.backlash_draws["widths"])
+        assert self.widths is not None
+        x_cmd = self._q_to_x(q_cmd)  # (5,) commands really applied so far
+        # the model of the output follows the real commands (so env clipping is accounted for)
+        self._y_hat = (
+            x_cmd.copy() if self._y_hat is None else play_operator(x_cmd, self._y_hat, self.widths)
+        )
+        obs = self._correct_camera(observation, x_cmd)
+        dq_qp, _ = self.servo.predict(obs)
+        dq_qp = np.asarray(dq_qp, dtype=float)
+        dx = self._q_to_x(dq_qp)  # (5,) desired output increment, joint space
+        h = 0.5 * self.widths
+        y_d = self._y_hat + dx
+        x_new = np.where(
+            dx > self.deadzone, y_d + h, np.where(dx < -self.deadzone, y_d - h, x_cmd + dx)
+        )
+        dx_cmd = x_new - x_cmd  # (5,) joint increment including the compensation
+        dq = np.concatenate([dx_cmd[:3], self.J_c_xy @ dx_cmd[3:5]])
+        dq = np.clip(dq, -self.servo.dq_max, self.servo.dq_max)
+        self.last_info = {**self.servo.last_info, "compensation": (dq - dq_qp).tolist()}
+        return dq.astype(np.float32), state
+
+
+__all__ = ["InverseBacklashServo"]

@@ -38,19 +38,11 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from baselines.qp import make_solver
 from baselines.servo import QPVisualServo
 from octscan_env.backlash import play_operator
 
 PREVIEW_SCALE = 50.0  # [px] scale of the preview offsets
 CLIP = 10.0  # scaled features are clipped to +- this
-
-
-def fresh_episode(servo: QPVisualServo) -> None:
-    """Reset the servo and give it a new solver: no warm start carried over from the last episode,
-    so an episode does not depend on the ones run before it (bit-exact seeded evaluations)."""
-    servo.reset()
-    servo.solver = make_solver(servo.config.solver)
 
 
 class ResidualFeatures:
@@ -210,7 +202,7 @@ class ResidualWrapper(gym.Wrapper):
     ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         raw, info = self.env.reset(seed=seed, options=options)
         if self.servo is not None:
-            fresh_episode(self.servo)
+            self.servo.reset()
         self.features.reset()
         self._raw = raw
         self._base = self._base_action(raw)
@@ -275,7 +267,7 @@ class ResidualPolicy:
 
     def reset(self) -> None:
         if self.servo is not None:
-            fresh_episode(self.servo)
+            self.servo.reset()
         self.features.reset()
         self._episode = getattr(self.env, "episode_id", None)
 
@@ -350,7 +342,6 @@ __all__ = [
     "ResidualPolicy",
     "ResidualWrapper",
     "compose_action",
-    "fresh_episode",
     "load_policy",
     "metadata_path",
 ]

@@ -13,7 +13,6 @@ from typing import Any
 
 import numpy as np
 
-from baselines.qp import make_solver
 from baselines.servo import QPVisualServo
 from octscan_env.backlash import play_operator
 
@@ -69,9 +68,7 @@ class InverseBacklashServo:
         self._episode = None
 
     def _new_episode(self) -> None:
-        # a new solver: no warm start from the last episode (order-independent evaluations)
-        self.servo.reset()
-        self.servo.solver = make_solver(self.servo.config.solver)
+        self.servo.reset()  # fresh solver: order-independent evaluations
         self._y_hat = None
 
     def _q_to_x(self, q: np.ndarray) -> np.ndarray:

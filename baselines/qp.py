@@ -128,7 +128,9 @@ class ProxQPSolver:
             self._qp.init(P, q, None, None, C, lo, h, lb, ub, rho=self.rho)
             self._shape = (n, m)
         else:
-            self._qp.update(H=P, g=q, C=C, l=lo, u=h, l_box=lb, u_box=ub, update_preconditioner=False)
+            self._qp.update(
+                H=P, g=q, C=C, l=lo, u=h, l_box=lb, u_box=ub, update_preconditioner=False
+            )
         self._qp.solve()
         res = self._qp.results
         sol = qpsolvers.Solution(problem)

@@ -94,6 +94,9 @@ class QPVisualServo:
         return cls(base.cfg.robot, base.cfg.camera, cfg, **overrides)
 
     def reset(self) -> None:
+        """New episode: a fresh solver, so no warm start carries over and an episode's actions do
+        not depend on the episodes run before it (seeded evaluations are order-independent)."""
+        self.solver = make_solver(self.config.solver)
         self.mode = "positioning"
         self.last_info = {}
 

@@ -7,7 +7,16 @@ from typing import Any
 import cv2
 import numpy as np
 
-_STATE_NAMES = ("I: no tissue", "II: tissue seen", "III: contact")
+STATE_NAMES = ("I: no tissue", "II: tissue seen", "III: contact")
+
+
+def put_text_lines(img: np.ndarray, lines: list[str], outline: bool = False) -> None:
+    """Write status lines at the top left; ``outline`` adds a dark halo for busy backgrounds."""
+    for i, line in enumerate(lines):
+        org = (10, 20 + 18 * i)
+        if outline:
+            cv2.putText(img, line, org, cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 3, cv2.LINE_AA)
+        cv2.putText(img, line, org, cv2.FONT_HERSHEY_SIMPLEX, 0.5, (240, 240, 240), 1, cv2.LINE_AA)
 
 
 def draw_diagnostic(env: Any) -> np.ndarray:
@@ -53,19 +62,9 @@ def draw_diagnostic(env: Any) -> np.ndarray:
         err = info.get("errors", {})
         lines = [
             f"target {env.task.index + 1}/{env.task.n}  {info.get('phase', '')}",
-            f"contact {_STATE_NAMES[int(s.contact)]}  gap {s.gap:+.2f} mm",
+            f"contact {STATE_NAMES[int(s.contact)]}  gap {s.gap:+.2f} mm",
             f"image {err.get('image_px', float('nan')):.2f} px  depth {err.get('depth_mm', float('nan')):.2f} mm",
             f"orient {err.get('orientation', float('nan')):.3f}  coverage {100 * env.task.coverage:.0f}%",
         ]
-        for i, line in enumerate(lines):
-            cv2.putText(
-                img,
-                line,
-                (10, 20 + 18 * i),
-                cv2.FONT_HERSHEY_SIMPLEX,
-                0.5,
-                (240, 240, 240),
-                1,
-                cv2.LINE_AA,
-            )
+        put_text_lines(img, lines)
     return img

@@ -14,9 +14,8 @@ from octscan_env.camera import Occluder, RenderConfig, downsample
 from octscan_env.config import EnvConfig, from_dict
 from octscan_env.env import OCTScanEnv
 from octscan_env.errors import ConfigError
+from octscan_env.render import STATE_NAMES, put_text_lines
 from octscan_env.vision import VisionConfig, VisionPerception
-
-_STATE_NAMES = ("I: no tissue", "II: tissue seen", "III: contact")
 
 
 def vision_config_from(value: VisionConfig | Mapping[str, Any] | None) -> VisionConfig:
@@ -180,22 +179,9 @@ def draw_vision_overlay(env: OCTScanVisionEnv) -> np.ndarray:
     state = int(f.contact) if f is not None else 0
     lines = [
         f"target {env.task.index + 1}/{env.task.n}  {info.get('phase', '')}",
-        f"contact (B-scan) {_STATE_NAMES[state]}  h_i {det.get('h_i')}",
+        f"contact (B-scan) {STATE_NAMES[state]}  h_i {det.get('h_i')}",
         f"image err {err.get('image_px', float('nan')):.2f} px  depth {err.get('depth_mm', float('nan')):.2f} mm",
         f"coverage {100 * env.task.coverage:.0f}%",
     ]
-    for i, line in enumerate(lines):
-        cv2.putText(
-            img, line, (10, 20 + 18 * i), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 3, cv2.LINE_AA
-        )
-        cv2.putText(
-            img,
-            line,
-            (10, 20 + 18 * i),
-            cv2.FONT_HERSHEY_SIMPLEX,
-            0.5,
-            (255, 255, 255),
-            1,
-            cv2.LINE_AA,
-        )
+    put_text_lines(img, lines, outline=True)
     return img

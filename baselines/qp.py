@@ -99,7 +99,7 @@ class ProxQPSolver:
 
     name = "proxqp"
 
-    def __init__(self, eps_abs: float = 1e-9, rho: float = 1e-8) -> None:
+    def __init__(self, eps_abs: float = 1e-9, rho: float = 1e-8, max_iter: int = 500) -> None:
         import proxsuite
 
         self._proxsuite = proxsuite
@@ -107,34 +107,66 @@ class ProxQPSolver:
         # proximal step: the default (1e-6) equals chi_a and stalls on the servo's ill-conditioned M
         # (eigenvalues 1e-6 .. 1e4): 1e-8 cuts the median solve from ~220 to ~20 us, same solution
         self.rho = rho
+        self.max_iter = max_iter  # bounded latency; a miss is retried cold (see solve)
         self._qp = None
         self._shape: tuple[int, int] | None = None
 
+    def _init(
+        self, n: int, m: int, box: bool, problem: qpsolvers.Problem, rho: float | None
+    ) -> None:
+        ps = self._proxsuite
+        qp = ps.proxqp.dense.QP(n, 0, m, box)
+        qp.settings.eps_abs = self.eps_abs
+        qp.settings.eps_rel = 0.0
+        qp.settings.verbose = False
+        qp.settings.max_iter = self.max_iter
+        # set before init: switching to warm start after init segfaults on the first solve
+        qp.settings.initial_guess = ps.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
+        lo = np.full(m, -1e20) if m else None
+        qp.init(
+            problem.P,
+            problem.q,
+            None,
+            None,
+            problem.G if m else None,
+            lo,
+            problem.h,
+            problem.lb,
+            problem.ub,
+            rho=rho,
+        )
+        self._qp, self._shape = qp, (n, m)
+
     def solve(self, problem: qpsolvers.Problem) -> QPResult:
         ps = self._proxsuite
-        P, q, G, h, lb, ub = problem.P, problem.q, problem.G, problem.h, problem.lb, problem.ub
-        n = len(q)
-        m = 0 if G is None else G.shape[0]
-        C = G if m else None
-        lo = np.full(m, -1e20) if m else None
-        box = lb is not None
+        n = len(problem.q)
+        m = 0 if problem.G is None else problem.G.shape[0]
+        box = problem.lb is not None
+        solved = ps.proxqp.QPSolverOutput.PROXQP_SOLVED
         if self._qp is None or self._shape != (n, m):
-            self._qp = ps.proxqp.dense.QP(n, 0, m, box)
-            self._qp.settings.eps_abs = self.eps_abs
-            self._qp.settings.eps_rel = 0.0
-            self._qp.settings.verbose = False
-            # set before init: switching to warm start after init segfaults on the first solve
-            self._qp.settings.initial_guess = ps.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
-            self._qp.init(P, q, None, None, C, lo, h, lb, ub, rho=self.rho)
-            self._shape = (n, m)
+            self._init(n, m, box, problem, self.rho)
         else:
+            lo = np.full(m, -1e20) if m else None
             self._qp.update(
-                H=P, g=q, C=C, l=lo, u=h, l_box=lb, u_box=ub, update_preconditioner=False
+                H=problem.P,
+                g=problem.q,
+                C=problem.G if m else None,
+                l=lo,
+                u=problem.h,
+                l_box=problem.lb,
+                u_box=problem.ub,
+                update_preconditioner=False,
             )
         self._qp.solve()
+        if self._qp.results.info.status != solved:
+            # rare stall of the small proximal step from a warm start: retry cold with proxsuite's
+            # default rho; the next problem re-initialises with the fast setting
+            self._init(n, m, box, problem, None)
+            self._qp.solve()
+            self._shape = None
         res = self._qp.results
         sol = qpsolvers.Solution(problem)
-        ok = res.info.status == ps.proxqp.QPSolverOutput.PROXQP_SOLVED
+        ok = res.info.status == solved
         sol.found = bool(ok)
         sol.x = res.x.copy()
         sol.z = res.z[:m].copy()  # inequality multipliers first,

@@ -14,12 +14,13 @@ __version__ = "0.1.0"
 
 MAX_EPISODE_STEPS = 600
 
-ENV_IDS: tuple[str, ...] = ("OCTScan-v0", "OCTScanBacklash-v0", "OCTScanVision-v0")
+ENV_IDS: tuple[str, ...] = ("OCTScan-v0", "OCTScanVision-v0", "OCTScanBacklash-v0", "OCTScanBacklashVision-v0")
 
 _ENTRY_POINTS = {
     "OCTScan-v0": "octscan_env.env:OCTScanEnv",
     "OCTScanVision-v0": "octscan_env.vision_env:OCTScanVisionEnv",
     "OCTScanBacklash-v0": "octscan_env.backlash_env:OCTScanBacklashEnv",
+    "OCTScanBacklashVision-v0": "octscan_env.backlash_vision_env:OCTScanBacklashVisionEnv",
 }
 
 for _id in ENV_IDS:

@@ -59,6 +59,13 @@ class VisionConfig:
         0.0,
         0.0,
     )  # [px^2/unit^2] pull toward the prediction
+    # [px^2/unit^2] weak pull toward the encoder (commanded) joints. Eq 21 alone leaves near-null
+    # directions (d, and beta when the probe is seen end-on): with model errors and backlash the
+    # estimate drifted there by up to 1 rad / 38 mm and dragged the Kalman prediction with it.
+    # Measured with the QP servo, 4 episodes of OCTScanBacklashVision-v0: (0, 0, 2) 29.7 px mean
+    # image error, (100, 100, 2) 13.7, (300, 300, 5) 12.2; OCTScanVision-v0: (0, 0, 0) 0.48 / 2.50 px
+    # mean / max, (300, 300, 5) 0.38 / 0.85. Set (0, 0, 0) for the paper's pure registration.
+    reg_encoder: tuple[float, float, float] = (300.0, 300.0, 5.0)
     reg_solver: str = "daqp"
     charuco_every: int = 20  # [frames] ChArUco pose estimation period (1: every frame)
     charuco_window: int = 11  # [px] single adaptive-threshold window of the ArUco detector (speed)
@@ -76,6 +83,7 @@ class VisionConfig:
         _check(self.reg_iterations >= 1, "reg_iterations must be >= 1")
         _check(all(b > 0 for b in self.reg_box), "reg_box must be > 0")
         _check(all(w >= 0 for w in self.reg_prior), "reg_prior must be >= 0")
+        _check(all(w >= 0 for w in self.reg_encoder), "reg_encoder must be >= 0")
         _check(
             self.reg_solver in qpsolvers.available_solvers,
             f"QP solver {self.reg_solver!r} is not available",
@@ -185,15 +193,19 @@ def register_markers(
     prior_weight: np.ndarray,
     iterations: int = 3,
     solver: str = "daqp",
+    q_encoder: np.ndarray | None = None,
+    encoder_weight: np.ndarray | None = None,
 ) -> tuple[np.ndarray, float]:
     """Eqs 21-22: Gauss-Newton on ``min ||H(t + J dq) - p||^2`` (a box-bounded QP per step).
 
     ``markers_px`` (2, 2): filtered pixels of the bend-end and tip markers. The box is on the
     total change from ``q_prior`` (keeps the estimate on its own (alpha, beta) branch).
+    ``encoder_weight`` adds a soft pull toward the encoder joints ``q_encoder``.
     Returns the estimate (3,) and the final RMS pixel residual.
     """
     q = np.array(q_prior, dtype=float)
     W = np.diag(prior_weight)
+    We = np.diag(encoder_weight) if encoder_weight is not None and q_encoder is not None else None
     rms = np.inf
     for _ in range(iterations):
         pts, jacs = marker_points(kin, q)
@@ -203,6 +215,9 @@ def register_markers(
         r = (kin.project(pts) - markers_px).ravel()  # (4,) H_reg t_reg - p_reg
         M = A.T @ A + W + 1e-9 * np.eye(3)  # M_reg (+ optional prior)
         c = A.T @ r + W @ (q - q_prior)  # c_reg
+        if We is not None:
+            M = M + We
+            c = c + We @ (q - q_encoder)
         lb = (q_prior - box) - q
         ub = (q_prior + box) - q
         dq = qpsolvers.solve_qp(M, c, lb=lb, ub=ub, solver=solver)
@@ -364,6 +379,7 @@ class VisionPerception:
         ]
         self._box = np.asarray(self.cfg.reg_box, dtype=float)
         self._prior = np.asarray(self.cfg.reg_prior, dtype=float)
+        self._encoder = np.asarray(self.cfg.reg_encoder, dtype=float)
         # may be extended at run time (tests, reports)
         self.occluders: list[Occluder] = list(self.cfg.occluders)
         self.timings: dict[str, float] = {}
@@ -478,7 +494,15 @@ class VisionPerception:
         t4 = time.perf_counter()
         # 4. registration (eqs 21-22), accumulated into q_ins
         q_ins, rms = register_markers(
-            self.kin, q_prior, filtered, self._box, self._prior, c.reg_iterations, c.reg_solver
+            self.kin,
+            q_prior,
+            filtered,
+            self._box,
+            self._prior,
+            c.reg_iterations,
+            c.reg_solver,
+            q_encoder=q_cmd[:3],
+            encoder_weight=self._encoder,
         )
         self.q_ins = q_ins
         self._q_cmd_prev = q_cmd.copy()

@@ -14,7 +14,12 @@ __version__ = "0.1.0"
 
 MAX_EPISODE_STEPS = 600
 
-ENV_IDS: tuple[str, ...] = ("OCTScan-v0", "OCTScanVision-v0", "OCTScanBacklash-v0", "OCTScanBacklashVision-v0")
+ENV_IDS: tuple[str, ...] = (
+    "OCTScan-v0",
+    "OCTScanVision-v0",
+    "OCTScanBacklash-v0",
+    "OCTScanBacklashVision-v0",
+)
 
 _ENTRY_POINTS = {
     "OCTScan-v0": "octscan_env.env:OCTScanEnv",

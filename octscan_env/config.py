@@ -313,7 +313,8 @@ class RewardConfig:
         _check(_finite(*dataclasses.astuple(self)), "reward weights must be finite")
 
     def as_dict(self) -> dict[str, float]:
-        return dataclasses.asdict(self)
+        # shallow (fields are floats): dataclasses.asdict deep-copies and was 19 % of a step
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
 
 
 @dataclass(frozen=True)

@@ -44,6 +44,7 @@ class PathTask:
         self.steps = 0
         self.finished = False
         self.covered = np.zeros(self.n, dtype=bool)
+        self._n_covered = 0
         self.best_error = np.full(self.n, np.inf)
         self.started = False  # gated schedule: the gate has opened once
 
@@ -80,10 +81,12 @@ class PathTask:
             self.best_error[index] = err["position_mm"]
         if (
             tracking
+            and not self.covered[index]
             and err["position_mm"] <= self.cfg.coverage_tol
             and int(contact) != int(ContactState.NONE)
         ):
             self.covered[index] = True
+            self._n_covered += 1
 
     def advance(self, gate: bool) -> int:
         """Move the target after a step; returns how many samples were advanced (0 or 1)."""
@@ -108,7 +111,7 @@ class PathTask:
 
     @property
     def coverage(self) -> float:
-        return float(self.covered.mean())
+        return self._n_covered / self.n
 
 
 def reward_terms(

@@ -137,7 +137,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     import octscan_env
     from baselines.evaluate import METRICS, evaluate, per_episode
 
-    if args.env not in ENV_IDS_LAZY():
+    if args.env not in octscan_env.ENV_IDS:
         raise SystemExit(
             f"{PROG}: unknown env {args.env!r}; registered ids: {list(octscan_env.ENV_IDS)}"
         )
@@ -175,12 +175,6 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     }
     _write_json(out, args.json)
     return 0
-
-
-def ENV_IDS_LAZY() -> tuple[str, ...]:
-    import octscan_env
-
-    return octscan_env.ENV_IDS
 
 
 def cmd_bench(args: argparse.Namespace) -> int:

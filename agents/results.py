@@ -3,7 +3,7 @@
 Training uses env seeds < 10000 (``agents.train``); this table uses seeds ``>= 10000`` (default
 10000 ... 10000 + episodes - 1), i.e. backlash widths and model errors never seen in training.
 Statistics: per-episode values (tracking phase), their mean over episodes and the half-width of
-the 95 % t-interval (scipy-free: t quantiles from :func:`baselines.evaluate._ci95`).
+the 95 % t-interval (scipy-free: t quantiles from :func:`baselines.evaluate.ci95`).
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from baselines.evaluate import EpisodeRecord, _ci95, run_episode
+from baselines.evaluate import EpisodeRecord, ci95, run_episode
 
 MODELS_DIR = Path(__file__).resolve().parent / "models"
 DEFAULT_MODELS: dict[str, str] = {
@@ -66,7 +66,7 @@ def aggregate(rows: Sequence[dict[str, float]]) -> dict[str, dict[str, float]]:
         v = v[np.isfinite(v)]
         out[key] = {
             "mean": float(v.mean()) if len(v) else math.nan,
-            "ci95": _ci95(v.tolist()) if len(v) > 1 else 0.0,
+            "ci95": ci95(v.tolist()) if len(v) > 1 else 0.0,
             "n": len(v),
         }
     out["safety_violations"]["total"] = float(sum(r["safety_violations"] for r in rows))

@@ -132,7 +132,7 @@ def run_episode(
     return rec
 
 
-def _ci95(values: Sequence[float]) -> float:
+def ci95(values: Sequence[float]) -> float:
     """Half-width of the 95 % t-interval of the mean."""
     v = np.asarray(values, dtype=float)
     if len(v) < 2:
@@ -171,16 +171,16 @@ def summarize(records: Sequence[EpisodeRecord]) -> dict[str, Any]:
             "max": float(pooled.max()) if len(pooled) else math.nan,
             "episode_max_median": float(np.median(per_ep_max)) if per_ep_max else math.nan,
             "episode_mean_std": float(np.std(per_ep, ddof=1)) if len(per_ep) > 1 else 0.0,
-            "ci95": _ci95(per_ep),
+            "ci95": ci95(per_ep),
         }
     cov = [r.coverage for r in records]
     metrics["coverage"] = {
         "avg": float(np.mean(cov)),
         "min": float(np.min(cov)),
-        "ci95": _ci95(cov),
+        "ci95": ci95(cov),
     }
     steps = [r.steps for r in records]
-    metrics["steps"] = {"avg": float(np.mean(steps)), "ci95": _ci95(steps)}
+    metrics["steps"] = {"avg": float(np.mean(steps)), "ci95": ci95(steps)}
     metrics["max_indentation_mm"] = {
         "avg": float(np.mean([r.max_indentation for r in records])),
         "max": float(np.max([r.max_indentation for r in records])),

@@ -44,7 +44,6 @@ class InverseBacklashServo:
             deadzone
         )  # [joint units] increments below this do not count as a direction
         kin = servo.kin
-        self.J_c_inv = kin.J_c_inv  # (2, 2) nominal camera -> tendons
         self.J_c_xy = kin.J_c[:2]  # (2, 2) nominal tendons -> camera
         self._y_hat: np.ndarray | None = None  # (5,) model of the true joints
         self._episode: int | None = None
@@ -70,9 +69,6 @@ class InverseBacklashServo:
     def _new_episode(self) -> None:
         self.servo.reset()  # fresh solver: order-independent evaluations
         self._y_hat = None
-
-    def _q_to_x(self, q: np.ndarray) -> np.ndarray:
-        return np.concatenate([q[:3], self.J_c_inv @ q[3:5]])
 
     def _correct_camera(
         self, observation: dict[str, np.ndarray], x_cmd: np.ndarray
@@ -118,7 +114,7 @@ class InverseBacklashServo:
                 self._episode = ep
             self.widths = self._check(self.env.backlash_draws["widths"])
         assert self.widths is not None
-        x_cmd = self._q_to_x(q_cmd)  # (5,) commands really applied so far
+        x_cmd = self.servo.kin.q_to_x(q_cmd)  # (5,) commands really applied so far
         # the model of the output follows the real commands (so env clipping is accounted for)
         self._y_hat = (
             x_cmd.copy() if self._y_hat is None else play_operator(x_cmd, self._y_hat, self.widths)
@@ -126,14 +122,14 @@ class InverseBacklashServo:
         obs = self._correct_camera(observation, x_cmd)
         dq_qp, _ = self.servo.predict(obs)
         dq_qp = np.asarray(dq_qp, dtype=float)
-        dx = self._q_to_x(dq_qp)  # (5,) desired output increment, joint space
+        dx = self.servo.kin.q_to_x(dq_qp)  # (5,) desired output increment, joint space
         h = 0.5 * self.widths
         y_d = self._y_hat + dx
         x_new = np.where(
             dx > self.deadzone, y_d + h, np.where(dx < -self.deadzone, y_d - h, x_cmd + dx)
         )
         dx_cmd = x_new - x_cmd  # (5,) joint increment including the compensation
-        dq = np.concatenate([dx_cmd[:3], self.J_c_xy @ dx_cmd[3:5]])
+        dq = self.servo.kin.x_to_q(dx_cmd)
         dq = np.clip(dq, -self.servo.dq_max, self.servo.dq_max)
         self.last_info = {**self.servo.last_info, "compensation": (dq - dq_qp).tolist()}
         return dq.astype(np.float32), state

@@ -39,7 +39,7 @@ import numpy as np
 from gymnasium import spaces
 
 from baselines.servo import QPVisualServo
-from octscan_env.backlash import play_operator
+from octscan_env.sim.actuation import play_operator
 
 PREVIEW_SCALE = 50.0  # [px] scale of the preview offsets
 CLIP = 10.0  # scaled features are clipped to +- this
@@ -61,7 +61,7 @@ class ResidualFeatures:
         self.e_o_t = float(base.cfg.task.e_o_threshold)
         self.preview = int(base.cfg.task.preview)
         self.J_c_inv = base.kin.J_c_inv  # (2, 2) nominal
-        bl = getattr(base, "backlash_cfg", None)
+        bl = base.cfg.backlash if base.cfg.robot_model == "backlash" else None
         if bl is not None:
             self.w_ref = 0.5 * (
                 np.asarray(bl.width_low) + np.asarray(bl.width_high)

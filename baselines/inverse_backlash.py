@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 
 from baselines.servo import QPVisualServo
-from octscan_env.backlash import play_operator
+from octscan_env.sim.actuation import play_operator
 
 
 class InverseBacklashServo:
@@ -22,7 +22,7 @@ class InverseBacklashServo:
 
     ``widths`` are the full dead-band widths in joint space ``[alpha, beta, d, q_c1, q_c2]``.
     With ``env`` given (an ``OCTScanBacklash`` env, wrapped or not) they are read from the env's
-    current episode draws at the start of every episode (``env.unwrapped.backlash_draws``): the
+    current episode draws at the start of every episode (``env.unwrapped.robot_model.draws``): the
     privileged "true widths" reference.
     """
 
@@ -112,7 +112,7 @@ class InverseBacklashServo:
             if ep != self._episode:  # new episode: forget the model, read that episode's widths
                 self._new_episode()
                 self._episode = ep
-            self.widths = self._check(self.env.backlash_draws["widths"])
+            self.widths = self._check(self.env.robot_model.draws["widths"])
         assert self.widths is not None
         x_cmd = self.servo.kin.q_to_x(q_cmd)  # (5,) commands really applied so far
         # the model of the output follows the real commands (so env clipping is accounted for)

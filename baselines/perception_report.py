@@ -17,9 +17,9 @@ from tqdm import tqdm
 
 import octscan_env  # noqa: F401  (registers the ids)
 from baselines.servo import QPVisualServo
-from octscan_env.camera import Occluder
-from octscan_env.vision import VisionPerception
-from octscan_env.vision_env import OCTScanVisionEnv
+from octscan_env.config import Occluder
+from octscan_env.perception.vision import VisionPerception
+from octscan_env.envs import OCTScanEnv
 
 ENV_ID = "OCTScanVision-v0"
 OCCLUSION_START = 60  # [frame] first occluded frame of the simulated occlusion
@@ -27,7 +27,7 @@ OCCLUSION_FRAMES = 10
 OCCLUSION_RADIUS = 60.0  # [px] covers the tip marker over the 10 frames
 
 
-def true_marker_px(env: OCTScanVisionEnv) -> np.ndarray:
+def true_marker_px(env: OCTScanEnv) -> np.ndarray:
     """Projected true marker centres (2, 2) [px] in the real image: bend end, tip."""
     s = env.state
     assert s is not None
@@ -73,7 +73,7 @@ def perception_report(
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     env = gym.make(ENV_ID, **(env_kwargs or {}))
-    base: OCTScanVisionEnv = env.unwrapped  # type: ignore[assignment]
+    base: OCTScanEnv = env.unwrapped  # type: ignore[assignment]
     policy = QPVisualServo.from_env(env)
     raw_err: list[float] = []
     filt_err: list[float] = []
@@ -85,15 +85,16 @@ def perception_report(
     for ep in tqdm(range(episodes), desc="perception episodes"):
         obs, _ = env.reset(seed=seed + ep)
         policy.reset()
-        p: VisionPerception = base.perception
-        p.occluders.clear()
+        p: VisionPerception = base.sensing.perception
+        sensors = base.sensing
+        sensors.occluders.clear()
         occ_err: list[float] = []
         occ_missed = 0
         frame = 0
         while True:
-            if occlusion and ep == 0 and p.frame == OCCLUSION_START:
+            if occlusion and ep == 0 and sensors.frame == OCCLUSION_START:
                 u, v = (float(c) for c in true_marker_px(base)[1])
-                p.occluders.append(
+                sensors.occluders.append(
                     Occluder((u, v), OCCLUSION_RADIUS, OCCLUSION_START, OCCLUSION_FRAMES)
                 )
             index = base.task.index
@@ -114,7 +115,7 @@ def perception_report(
             normal_err.append(_angle_deg(f.normal, base.task.normals[index]))
             cam_err.append(float(np.hypot(*(det["camera_est"] - s.camera[:2]))))
             confusion[info["contact_state"], info["contact_state_est"]] += 1
-            active = any(o.active(p.frame - 1) for o in p.occluders)
+            active = any(o.active(sensors.frame - 1) for o in sensors.occluders)
             if active:
                 occ_err.append(float(np.hypot(*(det["filtered_px"][1] - truth[1]))))
                 occ_missed += det["raw_px"][1] is None
@@ -142,7 +143,7 @@ def perception_report(
         "contact_confusion": confusion.tolist(),
         "contact_accuracy": float(np.trace(confusion) / confusion.sum()),
         "occlusion": occl,
-        "charuco_every": base.vision_cfg.charuco_every,
+        "charuco_every": base.cfg.vision.charuco_every,
     }
 
 
@@ -154,7 +155,7 @@ def vision_closed_loop(
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     kwargs = {"path": "circle", "schedule": "gated", **(env_kwargs or {})}
     env = gym.make(ENV_ID, **kwargs)
-    base: OCTScanVisionEnv = env.unwrapped  # type: ignore[assignment]
+    base: OCTScanEnv = env.unwrapped  # type: ignore[assignment]
     policy = QPVisualServo.from_env(env)
     keys = ("orientation", "image_px", "depth_mm", "position_mm")
     errs: list[list[float]] = []
@@ -202,7 +203,7 @@ def figure_fig5(path: str | Path, seed: int = 0, steps: int = 80) -> Path:
     import matplotlib.pyplot as plt
 
     env = gym.make(ENV_ID)
-    base: OCTScanVisionEnv = env.unwrapped  # type: ignore[assignment]
+    base: OCTScanEnv = env.unwrapped  # type: ignore[assignment]
     policy = QPVisualServo.from_env(env)
     obs, _ = env.reset(seed=seed)
     for _ in range(steps):
@@ -210,12 +211,13 @@ def figure_fig5(path: str | Path, seed: int = 0, steps: int = 80) -> Path:
         obs, _, term, trunc, _ = env.step(action)
         if term or trunc:
             break
-    p: VisionPerception = base.perception
-    assert p.last_camera is not None and p.last_bscan is not None and p.last_processed is not None
+    p: VisionPerception = base.sensing.perception
+    reading = base.sensing.last_reading
+    assert reading is not None and p.last_contact is not None
     fig = plt.figure(figsize=(13, 5.2))
     gs = fig.add_gridspec(2, 3, width_ratios=[2.4, 1, 1])
     ax = fig.add_subplot(gs[:, 0])
-    ax.imshow(p.last_camera)
+    ax.imshow(reading.camera)
     corners = p.detections.get("charuco_corners")
     if corners is not None:
         ax.plot(corners[:, 0], corners[:, 1], "c.", ms=3, label="ChArUco corners")
@@ -244,9 +246,9 @@ def figure_fig5(path: str | Path, seed: int = 0, steps: int = 80) -> Path:
     ax.set_title("(a-c) endoscopic view: board pose, re-projected path, probe markers")
     ax.legend(loc="lower right", fontsize=7)
     ax.axis("off")
-    b = base.vision_cfg.bscan
+    b = base.cfg.vision.bscan
     ax2 = fig.add_subplot(gs[:, 1])
-    ax2.imshow(p.last_bscan, cmap="gray", aspect="auto", extent=(0, 360, b.rows, 0))
+    ax2.imshow(reading.bscan, cmap="gray", aspect="auto", extent=(0, 360, b.rows, 0))
     ax2.axhline(b.h_s, color="tab:blue", lw=0.8)
     ax2.axhline(b.band, color="tab:orange", lw=0.8)
     hi = p.detections.get("h_i")
@@ -256,7 +258,7 @@ def figure_fig5(path: str | Path, seed: int = 0, steps: int = 80) -> Path:
     ax2.set_xlabel("A-line angle [deg]")
     ax2.set_ylabel("depth [px]")
     ax3 = fig.add_subplot(gs[:, 2])
-    ax3.imshow(p.last_processed, cmap="gray", aspect="auto", extent=(0, 360, b.rows, 0))
+    ax3.imshow(p.last_contact.processed, cmap="gray", aspect="auto", extent=(0, 360, b.rows, 0))
     state = ("I", "II", "III")[int(base.features.contact)]  # type: ignore[union-attr]
     ax3.set_title(f"(e) processed: state {state}")
     ax3.set_xlabel("A-line angle [deg]")

@@ -62,15 +62,6 @@ def visibility_constraint(
     return np.vstack([A_c, -A_c]), np.concatenate([S_u, -S_l])
 
 
-def actuator_bounds(
-    q: np.ndarray, q_min: np.ndarray, q_max: np.ndarray, dq_max: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """Eq (8) with the corrected lower bound: dq_l = max(q_v,min, q_min - q), dq_u = min(q_v,max, q_max - q)."""
-    lb = np.maximum(-dq_max, q_min - q)
-    ub = np.minimum(dq_max, q_max - q)
-    return lb, np.maximum(ub, lb)  # a joint past its limit may only move back
-
-
 def assemble_qp(
     objectives: Sequence[tuple[float, Objective]],
     inequalities: Sequence[Inequality] = (),

@@ -9,7 +9,6 @@ from typing import Any
 import numpy as np
 
 from baselines.qp import (
-    actuator_bounds,
     assemble_qp,
     camera_objective,
     depth_objective,
@@ -21,10 +20,9 @@ from baselines.qp import (
 )
 from octscan_env.config import CameraConfig, RobotConfig
 from octscan_env.errors import ConfigError
-from octscan_env.kinematics import Kinematics
-from octscan_env.task import gate_open
-
-_E32 = np.array([[1.0, 0.0], [0.0, 1.0], [0.0, 0.0]])
+from octscan_env.sim.actuation import increment_bounds
+from octscan_env.sim.kinematics import Kinematics
+from octscan_env.envs.task import gate_open
 
 
 @dataclass(frozen=True)
@@ -128,29 +126,25 @@ class QPVisualServo:
         c = self.config
         q = np.asarray(obs["q"], dtype=float)
         q_cmd = np.asarray(obs["q_cmd"], dtype=float)
-        pose = self.kin.instrument_pose(q[:3])
-        n = pose.direction
+        jac = self.kin.jacobians(q)
+        n = jac["n"]
         m = np.asarray(obs["normal"], dtype=float)
         m = m / np.linalg.norm(m)
-        t_c0 = pose.tip + np.array([q[3], q[4], 0.0])
-        J_r = np.hstack([pose.J_ins, _E32])  # (3, 5)
-        J = self.kin.interaction_matrix(t_c0) @ J_r  # (2, 5) virtual camera
-        J_m_ins = self.kin.interaction_matrix(pose.tip) @ pose.J_ins  # (2, 3) real camera
         e = np.asarray(obs["probe_px"], dtype=float) - np.asarray(obs["target_px"], dtype=float)
         state = int(np.argmax(obs["contact"]))
         eta = c.eta[state]
         objectives = [
-            (c.chi_o, orientation_objective(n, m, pose.J_d)),
-            (c.chi_i, image_objective(J, e)),
-            (c.chi_d, depth_objective(J_r, m, eta)),
+            (c.chi_o, orientation_objective(n, m, jac["J_d"])),
+            (c.chi_i, image_objective(jac["J"], e)),  # (2, 5) virtual camera
+            (c.chi_d, depth_objective(jac["J_r"], m, eta)),
             (c.chi_c, camera_objective(q[3:5])),
             (c.chi_a, regularization_objective()),
         ]
         s_m = np.asarray(obs["tip_px"], dtype=float)
-        G, h = visibility_constraint(J_m_ins, s_m, self.rect, c.horizon)
+        G, h = visibility_constraint(jac["J_m_ins"], s_m, self.rect, c.horizon)  # real camera
         if relax_visibility:
             h = np.maximum(h, 0.0)  # allow standing still where the probe is already outside
-        bounds = actuator_bounds(q_cmd, self.q_min, self.q_max, self.dq_max)
+        bounds = increment_bounds(q_cmd, self.q_min, self.q_max, self.dq_max)
         problem = assemble_qp(objectives, [(G, h)], bounds)
         est = {
             "e_o": abs(float(n @ m)),

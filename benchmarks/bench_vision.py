@@ -35,7 +35,8 @@ def _pin_one_core() -> int | None:
 def _one_run(steps: int, seed: int) -> tuple[float, dict[str, float], float, float]:
     env = gym.make("OCTScanVision-v0")
     policy = QPVisualServo.from_env(env)
-    p = env.unwrapped.perception
+    sensing = env.unwrapped.sensing
+    p = sensing.perception
     obs, _ = env.reset(seed=seed)
     policy.reset()
     per_stage: dict[str, list[float]] = {k: [] for k in STAGES}
@@ -49,9 +50,10 @@ def _one_run(steps: int, seed: int) -> tuple[float, dict[str, float], float, flo
         obs, _, term, trunc, _ = env.step(action)
         obs_times.append(time.perf_counter() - ts)
         done_steps += 1
+        timings = {**sensing.timings, **p.timings}
         for k in STAGES:
-            if k in p.timings and (k != "charuco" or p.detections.get("charuco_ran")):
-                per_stage[k].append(p.timings[k])
+            if k in timings and (k != "charuco" or p.detections.get("charuco_ran")):
+                per_stage[k].append(timings[k])
         if term or trunc:
             obs, _ = env.reset()
             policy.reset()
@@ -81,7 +83,7 @@ def bench_vision(
         cv2.setNumThreads(threads)
     rates = [r[0] for r in results]
     stages = {k: float(np.median([r[1][k] for r in results if k in r[1]])) for k in STAGES}
-    charuco_every = gym.make("OCTScanVision-v0").unwrapped.vision_cfg.charuco_every
+    charuco_every = gym.make("OCTScanVision-v0").unwrapped.cfg.vision.charuco_every
     return {
         "cpu": cpu,
         "runs": runs,

@@ -1,36 +1,25 @@
 """octscan_env: STRAS + OCT probe simulator and Gymnasium environments.
 
-Importing the package registers the environment ids listed in :data:`ENV_IDS`.
+Layers (each imports only the ones above it; only ``envs`` imports gymnasium):
+
+- :mod:`octscan_env.config`: one tree of frozen, validated configuration dataclasses;
+- :mod:`octscan_env.sim`: kinematics, tissue, OCT geometry, contact, actuation, model errors;
+- :mod:`octscan_env.sensors`: camera rendering, the ChArUco board model, B-scan synthesis;
+- :mod:`octscan_env.perception`: model mode and the vision pipeline (sensor data -> features);
+- :mod:`octscan_env.envs`: the one composed Gymnasium env and the registered ids.
+
+Importing the package registers the ids in :data:`ENV_IDS`.
 """
 
 from __future__ import annotations
 
-from gymnasium.envs.registration import register, registry
-
 from octscan_env.config import EnvConfig, from_dict
-from octscan_env.errors import ActionError, ConfigError, OctscanError, SolverError, UnreachableError
+from octscan_env.envs import ENV_IDS, MAX_EPISODE_STEPS, OCTScanEnv, register_envs
+from octscan_env.errors import ActionError, ConfigError, OctscanError, UnreachableError
 
-__version__ = "0.1.0"
+__version__ = "0.2.0.dev0"
 
-MAX_EPISODE_STEPS = 600
-
-ENV_IDS: tuple[str, ...] = (
-    "OCTScan-v0",
-    "OCTScanVision-v0",
-    "OCTScanBacklash-v0",
-    "OCTScanBacklashVision-v0",
-)
-
-_ENTRY_POINTS = {
-    "OCTScan-v0": "octscan_env.env:OCTScanEnv",
-    "OCTScanVision-v0": "octscan_env.vision_env:OCTScanVisionEnv",
-    "OCTScanBacklash-v0": "octscan_env.backlash_env:OCTScanBacklashEnv",
-    "OCTScanBacklashVision-v0": "octscan_env.backlash_vision_env:OCTScanBacklashVisionEnv",
-}
-
-for _id in ENV_IDS:
-    if _id not in registry:
-        register(id=_id, entry_point=_ENTRY_POINTS[_id], max_episode_steps=MAX_EPISODE_STEPS)
+register_envs()
 
 __all__ = [
     "ENV_IDS",
@@ -38,8 +27,9 @@ __all__ = [
     "ActionError",
     "ConfigError",
     "EnvConfig",
+    "OCTScanEnv",
     "OctscanError",
-    "SolverError",
     "UnreachableError",
+    "__version__",
     "from_dict",
 ]

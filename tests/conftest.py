@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from octscan_env.config import CameraConfig, RobotConfig
-from octscan_env.kinematics import Kinematics
+from octscan_env.sim.kinematics import Kinematics
 
 
 @pytest.fixture

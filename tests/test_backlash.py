@@ -10,15 +10,10 @@ import numpy as np
 import pytest
 
 import octscan_env
-from octscan_env.backlash import (
-    BacklashActuation,
-    BacklashConfig,
-    DelayedPerception,
-    perturb_robot,
-    play_operator,
-    sample_episode_model,
-)
-from octscan_env.config import RobotConfig
+from octscan_env.config import BacklashConfig, RobotConfig
+from octscan_env.perception import DelayedPerception
+from octscan_env.sim.actuation import BacklashActuation, play_operator
+from octscan_env.sim.model_errors import perturb_robot, sample_episode_model
 from octscan_env.errors import ConfigError
 
 W = np.array([0.1, 0.2, 1.0, 0.05, 0.0])  # widths per joint (the last one: no backlash)
@@ -331,7 +326,7 @@ def test_sensing_latency_returns_previous_features() -> None:
     env = gym.make(
         "OCTScanBacklash-v0", backlash={"sensing_latency": 1}, pixel_noise=0.0, q_noise=(0.0,) * 5
     )
-    assert isinstance(env.unwrapped.perception, DelayedPerception)
+    assert isinstance(env.unwrapped.sensing.perception, DelayedPerception)
     obs0, _ = env.reset(seed=2)
     obs1, *_ = env.step(np.array([0.1, 0, 0, 0, 0], dtype=np.float32))
     np.testing.assert_array_equal(obs1["probe_px"], obs0["probe_px"])  # one step late

@@ -7,11 +7,13 @@ import math
 import numpy as np
 import pytest
 
-from octscan_env.bscan import BScanConfig, BScanSimulator, detect_contact
+from octscan_env.config import BScanConfig
+from octscan_env.perception.contact import detect_contact
+from octscan_env.sensors.bscan import BScanSimulator
 from octscan_env.config import SurfaceConfig
 from octscan_env.errors import ConfigError
-from octscan_env.oct import ContactState, contact_state, oct_gap
-from octscan_env.tissue import Plane, make_surface
+from octscan_env.sim.oct import ContactState, contact_state, oct_gap
+from octscan_env.sim.tissue import Plane, make_surface
 
 R_SHEATH = 0.6
 RANGE = 3.0

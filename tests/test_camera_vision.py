@@ -11,18 +11,18 @@ import pytest
 
 import octscan_env  # noqa: F401
 from baselines.servo import QPVisualServo
-from octscan_env.camera import CameraRenderer, Occluder, RenderConfig, downsample, render_camera
+from octscan_env.config import Occluder, RenderConfig, VisionConfig
+from octscan_env.sensors.board import BoardModel
+from octscan_env.sensors.camera import CameraRenderer, downsample, render_camera
 from octscan_env.config import EnvConfig, SurfaceConfig
 from octscan_env.errors import ConfigError
-from octscan_env.kinematics import Kinematics
-from octscan_env.simulator import STRASSimulator
-from octscan_env.vision import (
-    BoardEstimator,
-    MarkerTracker,
-    VisionConfig,
+from octscan_env.sim.kinematics import Kinematics
+from octscan_env.sim.simulator import STRASSimulator
+from octscan_env.perception.board_pose import BoardEstimator
+from octscan_env.perception.markers import MarkerTracker, segment_marker
+from octscan_env.perception.registration import (
     marker_points,
     register_markers,
-    segment_marker,
 )
 
 CFG = VisionConfig()
@@ -43,7 +43,7 @@ def _truth_px(kin: Kinematics, state) -> np.ndarray:  # type: ignore[no-untyped-
 
 
 def test_render_shape_dtype_and_occlusion(env) -> None:  # type: ignore[no-untyped-def]
-    p = env.perception
+    p = env.sensing
     img = render_camera(p.renderer, env.state, env.sim.true_kin)
     assert img.shape == (576, 720, 3) and img.dtype == np.uint8
     tip = np.round(_truth_px(env.kin, env.state)[1]).astype(int)
@@ -77,9 +77,8 @@ def test_render_shape_dtype_and_occlusion(env) -> None:  # type: ignore[no-untyp
 def test_marker_detection_within_one_pixel(env, render_cfg: RenderConfig) -> None:  # type: ignore[no-untyped-def]
     rng = np.random.default_rng(0)
     sim = STRASSimulator(env.cfg)
-    renderer = CameraRenderer(
-        env.cfg.camera, env.cfg.surface, env.cfg.robot, render_cfg, env.task.path.mean(0)
-    )
+    board = BoardModel(env.cfg.surface, render_cfg, env.task.path.mean(0))
+    renderer = CameraRenderer(env.cfg.camera, env.cfg.surface, env.cfg.robot, render_cfg, board)
     errs = []
     for _ in range(12):
         q = env.start_q + rng.uniform(-1, 1, 5) * np.array([0.4, 0.3, 8.0, 8.0, 8.0])
@@ -104,18 +103,18 @@ def test_kalman_bridges_a_dropout(env) -> None:  # type: ignore[no-untyped-def]
         if k == 25:  # a dark blob over both markers for 10 frames
             truth = _truth_px(base.kin, base.state)
             cu, cv = (float(v) for v in truth.mean(axis=0))
-            base.perception.occluders.append(Occluder((cu, cv), 110.0, base.perception.frame, 10))
+            base.sensing.occluders.append(Occluder((cu, cv), 110.0, base.sensing.frame, 10))
         a, _ = pol.predict(obs)
         obs, *_ = e.step(a)
         if 25 <= k < 35:
-            det = base.perception.detections
+            det = base.sensing.perception.detections
             missed += sum(z is None for z in det["raw_px"])
             truth = _truth_px(base.kin, base.state)
             errors.append(np.hypot(*(det["filtered_px"] - truth).T).max())
     assert missed == 20  # both markers really lost for 10 frames
     assert max(errors) < 3.0, errors
     # and the detections are picked up again afterwards
-    assert all(z is not None for z in base.perception.detections["raw_px"])
+    assert all(z is not None for z in base.sensing.perception.detections["raw_px"])
     e.close()
 
 
@@ -127,14 +126,14 @@ def test_tracker_reacquires_after_drift() -> None:
     obs, _ = e.reset(seed=4)
     for _ in range(5):
         obs, *_ = e.step(pol.predict(obs)[0])
-    trk = base.perception.trackers[1]
+    trk = base.sensing.perception.trackers[1]
     trk.kf.x[0] += 60.0  # corrupt the tip track: far outside the 25 px gate
-    n = base.perception.cfg.reinit_after
+    n = base.sensing.perception.cfg.reinit_after
     errors = []
     for _ in range(n + 3):
         obs, *_ = e.step(pol.predict(obs)[0])
         truth = _truth_px(base.kin, base.state)[1]
-        errors.append(float(np.hypot(*(base.perception.detections["filtered_px"][1] - truth))))
+        errors.append(float(np.hypot(*(base.sensing.perception.detections["filtered_px"][1] - truth))))
     assert errors[0] > 20.0  # really lost (detections gated out) ...
     assert errors[-1] < 1.0  # ... and re-acquired
     e.close()
@@ -150,8 +149,8 @@ def test_tracker_prediction_uses_model_shift() -> None:
 
 @pytest.mark.parametrize("camera_xy", [(0.0, 0.0), (8.0, -6.0), (-10.0, 12.0), (14.0, 9.0)])
 def test_charuco_normal_within_two_degrees(env, camera_xy: tuple[float, float]) -> None:  # type: ignore[no-untyped-def]
-    r = env.perception.renderer
-    est = BoardEstimator(r)
+    r = env.sensing.renderer
+    est = BoardEstimator(r.geometry, r.K)
     q = env.start_q.copy()
     q[3:5] = camera_xy
     state = STRASSimulator(env.cfg).reset(q, np.random.default_rng(0))
@@ -163,13 +162,13 @@ def test_charuco_normal_within_two_degrees(env, camera_xy: tuple[float, float]) 
     angle = math.degrees(math.acos(np.clip(m_est @ m_true, -1, 1)))
     assert angle < 2.0, angle
     # translation: the board origin seen from the translated camera
-    assert np.allclose(pose.t, r.board2c0_t - state.camera, atol=1.0)
+    assert np.allclose(pose.t, r.geometry.board2c0_t - state.camera, atol=1.0)
 
 
 def test_charuco_on_cylinder_gives_local_normal() -> None:
     cfg = EnvConfig(surface=SurfaceConfig(kind="cylinder", radius=60.0))
     r = CameraRenderer(cfg.camera, cfg.surface, cfg.robot, RenderConfig())
-    est = BoardEstimator(r)
+    est = BoardEstimator(r.geometry, r.K)
     # instrument withdrawn behind the camera: only the board is seen
     axis = np.array([[-13.3, 6.2, -34.3 + 1.0], [-13.3, 6.2, -30.0]])
     img = r.render(np.array([3.0, -2.0, 0.0]), axis, np.array([0.0, 0.0, 1.0]))
@@ -231,7 +230,7 @@ def test_downsample_and_bad_inputs() -> None:
 
 
 def test_renderer_pickles(env) -> None:  # type: ignore[no-untyped-def]
-    r = env.perception.renderer
+    r = env.sensing.renderer
     r2 = pickle.loads(pickle.dumps(r))
     axis = r.kin.probe_axis_points(env.state.q_true[:3])
     a = r.render(env.state.camera, axis, env.state.direction)

@@ -8,7 +8,7 @@ import gymnasium as gym
 import pytest
 
 import octscan_env
-import octscan_env.env
+import octscan_env.envs
 from octscan_env.config import (
     CameraConfig,
     ContactConfig,
@@ -93,4 +93,4 @@ def test_start_outside_image_is_rejected() -> None:
 
 def test_bad_render_mode() -> None:
     with pytest.raises(ValueError, match="render_mode"):
-        octscan_env.env.OCTScanEnv(render_mode="human")
+        octscan_env.envs.OCTScanEnv(render_mode="human")

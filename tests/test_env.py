@@ -12,7 +12,7 @@ from gymnasium.utils.env_checker import check_env as gym_check_env
 from gymnasium.wrappers import RescaleAction
 
 import octscan_env
-from octscan_env.task import weighted_sum
+from octscan_env.envs.task import weighted_sum
 
 IDS = list(octscan_env.ENV_IDS)
 
@@ -148,7 +148,7 @@ def test_position_limits_are_enforced() -> None:
 
 
 def test_step_before_reset() -> None:
-    env = octscan_env.env.OCTScanEnv()
+    env = octscan_env.envs.OCTScanEnv()
     with pytest.raises(gym.error.ResetNeeded):
         env.step(np.zeros(5))
 

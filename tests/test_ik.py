@@ -6,7 +6,7 @@ import gymnasium as gym
 import numpy as np
 
 import octscan_env  # noqa: F401
-from octscan_env.ik import solve_ik
+from octscan_env.sim.ik import solve_ik
 
 GUESSES = [
     np.zeros(5),

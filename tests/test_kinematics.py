@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from octscan_env.config import CameraConfig, RobotConfig
-from octscan_env.kinematics import Kinematics, bend_functions
+from octscan_env.sim.kinematics import Kinematics, bend_functions
 
 EPS = 1e-6
 

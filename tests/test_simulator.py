@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from octscan_env.config import EnvConfig
-from octscan_env.ik import solve_ik
-from octscan_env.oct import ContactState
-from octscan_env.simulator import STRASSimulator
+from octscan_env.sim.ik import solve_ik
+from octscan_env.sim.oct import ContactState
+from octscan_env.sim.simulator import STRASSimulator
 
 
 @pytest.mark.parametrize("depth", [-1.0, 0.0, 0.5, 2.0, 12.0])

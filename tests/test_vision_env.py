@@ -103,9 +103,9 @@ def test_render_overlay() -> None:
     env.reset(seed=0)
     frame = env.render()
     assert frame.shape == (576, 720, 3) and frame.dtype == np.uint8
-    raw = env.unwrapped.perception.last_camera
+    raw = env.unwrapped.sensing.last_reading.camera
     assert not np.array_equal(frame, raw)  # overlays drawn on a copy
-    assert np.array_equal(raw, env.unwrapped.perception.last_camera)
+    assert np.array_equal(raw, env.unwrapped.sensing.last_reading.camera)
     plain = gym.make(ENV_ID)
     plain.reset(seed=0)
     assert plain.render() is None

@@ -58,7 +58,7 @@ def draw_diagnostic(env: Any) -> np.ndarray:
         )
         tip = kin.project_point(s.tip_ck)
         cv2.circle(img, (round(tip[0]), round(tip[1])), 5, (255, 80, 80), -1)
-        info = env._last_info
+        info = env.last_info
         err = info.get("errors", {})
         lines = [
             f"target {env.task.index + 1}/{env.task.n}  {info.get('phase', '')}",
@@ -67,4 +67,64 @@ def draw_diagnostic(env: Any) -> np.ndarray:
             f"orient {err.get('orientation', float('nan')):.3f}  coverage {100 * env.task.coverage:.0f}%",
         ]
         put_text_lines(img, lines)
+    return img
+
+
+def draw_vision_overlay(env: Any) -> np.ndarray:
+    """RGB uint8 (H, W, 3) camera frame with the desired path, target, detections and a B-scan inset."""
+    p = env.sensing.perception
+    reading = env.sensing.last_reading
+    if reading is None:
+        raise RuntimeError("call reset() before render()")
+    img = reading.camera.copy()
+    cam = env.cfg.camera
+    path_px = p.reprojected_path()  # desired path in the current image (estimated camera motion)
+    cv2.polylines(
+        img,
+        [np.round(path_px).astype(np.int32).reshape(-1, 1, 2)],
+        False,
+        (255, 220, 0),
+        1,
+        cv2.LINE_AA,
+    )
+    idx = min(env.task.index, len(path_px) - 1)
+    tgt = path_px[idx]
+    cv2.drawMarker(img, (round(tgt[0]), round(tgt[1])), (255, 140, 0), cv2.MARKER_CROSS, 16, 2)
+    u0, v0, u1, v1 = (round(v) for v in cam.visibility_rect)
+    cv2.rectangle(img, (u0, v0), (u1, v1), (230, 60, 60), 1)
+    det = p.detections
+    for k, z in enumerate(det.get("raw_px", [])):
+        f = det["filtered_px"][k]
+        cv2.drawMarker(
+            img, (round(f[0]), round(f[1])), (255, 0, 255), cv2.MARKER_TILTED_CROSS, 12, 1
+        )
+        if z is not None:
+            cv2.circle(img, (round(z[0]), round(z[1])), 8, (255, 255, 0), 1, cv2.LINE_AA)
+    corners = det.get("charuco_corners")
+    if corners is not None:
+        for c in corners[::3]:
+            cv2.circle(img, (round(c[0]), round(c[1])), 2, (0, 255, 255), -1)
+    # B-scan inset (raw | processed), bottom right
+    if p.last_contact is not None:
+        inset = np.hstack([reading.bscan, p.last_contact.processed])
+        inset = cv2.resize(
+            inset,
+            (inset.shape[1] * 3 // 2, inset.shape[0] * 3 // 2),
+            interpolation=cv2.INTER_NEAREST,
+        )
+        ih, iw = inset.shape
+        y0, x0 = img.shape[0] - ih - 4, img.shape[1] - iw - 4
+        img[y0 : y0 + ih, x0 : x0 + iw] = inset[:, :, None]
+        cv2.rectangle(img, (x0 - 1, y0 - 1), (x0 + iw, y0 + ih), (255, 255, 255), 1)
+    f = env.features
+    info = env.last_info
+    err = info.get("errors", {})
+    state = int(f.contact) if f is not None else 0
+    lines = [
+        f"target {env.task.index + 1}/{env.task.n}  {info.get('phase', '')}",
+        f"contact (B-scan) {STATE_NAMES[state]}  h_i {det.get('h_i')}",
+        f"image err {err.get('image_px', float('nan')):.2f} px  depth {err.get('depth_mm', float('nan')):.2f} mm",
+        f"coverage {100 * env.task.coverage:.0f}%",
+    ]
+    put_text_lines(img, lines, outline=True)
     return img

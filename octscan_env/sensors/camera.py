@@ -21,108 +21,14 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from octscan_env.config import CameraConfig, RobotConfig, SurfaceConfig, _check
-from octscan_env.kinematics import Kinematics
-from octscan_env.simulator import SimState
-from octscan_env.tissue import Cylinder, Plane, make_surface
+from octscan_env.config import CameraConfig, Occluder, RenderConfig, RobotConfig, SurfaceConfig
+from octscan_env.sensors.board import BoardModel, board_texture, charuco_board
+from octscan_env.sim.kinematics import Kinematics
+from octscan_env.sim.simulator import SimState
+from octscan_env.sim.tissue import Cylinder, Plane
 
 _SHIFT = 4  # fractional bits for sub-pixel polygon vertices
 _ONE = 1 << _SHIFT
-
-
-@dataclass(frozen=True)
-class RenderConfig:
-    """Appearance of the rendered endoscopic view."""
-
-    board_squares: tuple[int, int] = (16, 12)  # ChArUco squares (x, y)
-    square_mm: float = 10.0  # [mm] chessboard square side
-    marker_mm: float = 7.0  # [mm] ArUco marker side
-    dictionary: str = "DICT_4X4_250"  # cv2.aruco predefined dictionary
-    texture_px_per_mm: float = 6.0  # [px/mm] texture resolution (image scale is ~4-9 px/mm)
-    margin_mm: float = 80.0  # [mm] tissue-coloured margin around the board in the texture
-    tissue_grey: int = 150  # grey level of the bare tissue around the board
-    # [-] RGB gain of the light; white by default (the paper's board), a warm tint such as
-    # (1.0, 0.86, 0.8) costs ~0.8 ms per frame (three-channel merge)
-    tint: tuple[float, float, float] = (1.0, 1.0, 1.0)
-    light_exponent: float = 2.0  # [-] k of the cos^k vignetting of the tip light
-    light_ref_mm: float = 70.0  # [mm] distance at which a frontal surface is fully lit
-    ambient: float = 0.06  # [-] floor of the lighting factor
-    grid: tuple[int, int] = (60, 48)  # coarse grid (w, h) for lighting and cylinder ray casting
-    instrument_radius: float | None = None  # [mm] drawn radius of the instrument; None = sheath
-    sheath_rgb: tuple[int, int, int] = (200, 200, 210)
-    marker_rgb: tuple[tuple[int, int, int], tuple[int, int, int]] = ((20, 210, 40), (30, 60, 235))
-    marker_length: float = 1.5  # [mm] axial length of each marker band
-    marker_radius: float = 0.75  # [mm] radius of the marker bands (slightly above the sheath)
-    tip_cap: float = 1.0  # [mm] sheath length beyond the imaging window (tip marker centred on it)
-    near_mm: float = 3.0  # [mm] near clipping distance
-    # specular spots on the tissue (fixed in the image: the light moves with the camera)
-    n_specular: int = 0
-    specular_radius: float = 6.0  # [px]
-    noise_std: float = 0.0  # [grey levels] additive sensor noise
-
-    def __post_init__(self) -> None:
-        sx, sy = self.board_squares
-        _check(sx >= 3 and sy >= 3, f"board_squares must be >= 3 each, got {self.board_squares}")
-        _check(
-            0 < self.marker_mm < self.square_mm,
-            f"need 0 < marker_mm < square_mm, got {self.marker_mm}, {self.square_mm}",
-        )
-        _check(hasattr(cv2.aruco, self.dictionary), f"unknown ArUco dictionary {self.dictionary!r}")
-        _check(self.texture_px_per_mm > 0, "texture_px_per_mm must be > 0")
-        _check(self.margin_mm >= 0, "margin_mm must be >= 0")
-        _check(self.light_exponent >= 0, "light_exponent must be >= 0")
-        _check(self.light_ref_mm > 0, "light_ref_mm must be > 0 mm")
-        _check(0 <= self.ambient < 1, "ambient must be in [0, 1)")
-        _check(self.grid[0] >= 4 and self.grid[1] >= 4, "grid must be at least 4x4")
-        _check(self.marker_length > 0 and self.marker_radius > 0, "marker size must be > 0 mm")
-        _check(self.tip_cap >= self.marker_length / 2, "tip_cap must cover half the tip marker")
-        _check(self.near_mm > 0, "near_mm must be > 0 mm")
-        _check(self.n_specular >= 0 and self.noise_std >= 0, "n_specular, noise_std must be >= 0")
-        _check(
-            all(0 <= g <= 2 for g in self.tint), f"tint gains must be in [0, 2], got {self.tint}"
-        )
-
-
-@dataclass(frozen=True)
-class Occluder:
-    """A dark blob (blood, smoke, a fold) covering a disc of the image during some frames."""
-
-    center: tuple[float, float]  # [px]
-    radius: float  # [px]
-    start: int  # first frame index covered
-    frames: int  # number of frames covered
-
-    def active(self, frame: int) -> bool:
-        return self.start <= frame < self.start + self.frames
-
-
-@functools.lru_cache(maxsize=4)
-def charuco_board(
-    squares: tuple[int, int], square_mm: float, marker_mm: float, dictionary: str
-) -> cv2.aruco.CharucoBoard:
-    """The ``cv2.aruco.CharucoBoard`` (object points in mm), built once per parameter set."""
-    d = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, dictionary))
-    return cv2.aruco.CharucoBoard(squares, square_mm, marker_mm, d)
-
-
-@functools.lru_cache(maxsize=4)
-def board_texture(cfg: RenderConfig) -> np.ndarray:
-    """Grey texture (Ht, Wt) uint8: the board with a margin of bare tissue; read-only, cached.
-
-    One channel keeps the per-frame warp cheap; the colour comes from the per-channel light
-    (tint) applied afterwards.
-    """
-    board = charuco_board(cfg.board_squares, cfg.square_mm, cfg.marker_mm, cfg.dictionary)
-    ppm = cfg.texture_px_per_mm
-    sx, sy = cfg.board_squares
-    bw, bh = round(sx * cfg.square_mm * ppm), round(sy * cfg.square_mm * ppm)
-    gray = board.generateImage((bw, bh), marginSize=0, borderBits=1)  # (bh, bw) uint8
-    pad = round(cfg.margin_mm * ppm)
-    tex = np.full((bh + 2 * pad, bw + 2 * pad), cfg.tissue_grey, dtype=np.uint8)
-    # printed black is not perfectly black
-    tex[pad : pad + bh, pad : pad + bw] = np.maximum(gray, 18)
-    tex.setflags(write=False)
-    return tex
 
 
 class CameraRenderer:
@@ -134,35 +40,22 @@ class CameraRenderer:
         surface: SurfaceConfig,
         robot: RobotConfig,
         config: RenderConfig | None = None,
-        board_center: np.ndarray | None = None,
+        board: BoardModel | None = None,
     ) -> None:
         self.camera = camera
         self.cfg = config or RenderConfig()
+        # the board on the tissue (shared with the pose estimator); centred on F_c0's point if None
+        self.geometry = board or BoardModel(surface, self.cfg)
+        g = self.geometry
         self.surface_cfg = surface
-        self.surface: Plane | Cylinder = make_surface(surface)
+        self.surface: Plane | Cylinder = g.surface
         self.kin = Kinematics(robot, camera)
         self.K = self.kin.K
         self.radius = self.cfg.instrument_radius or robot.sheath_radius  # [mm]
         c = self.cfg
-        self.board = charuco_board(c.board_squares, c.square_mm, c.marker_mm, c.dictionary)
+        self.board = g.board
         self.texture = board_texture(c)
-        sx, sy = c.board_squares
-        self.board_size = np.array([sx * c.square_mm, sy * c.square_mm])  # [mm]
-        # tangent-plane basis at the surface point: e1 ~ camera x, e2 ~ camera y, e1 x e2 = -m
-        p0 = np.asarray(surface.point, dtype=float)
-        m = np.asarray(surface.normal, dtype=float)
-        m = m / np.linalg.norm(m)
-        e1 = np.array([1.0, 0.0, 0.0]) - m[0] * m
-        e1 /= np.linalg.norm(e1)
-        e2 = np.cross(-m, e1)
-        self.p0, self.m, self.e1, self.e2 = p0, m, e1, e2
-        center = p0 if board_center is None else np.asarray(board_center, dtype=float)
-        # board centre expressed in tangent-plane coordinates (the board is wrapped for a cylinder)
-        cxy = np.array([(center - p0) @ e1, (center - p0) @ e2])
-        self.origin_xy = cxy - self.board_size / 2  # (2,) [mm] board corner in tangent coords
-        # board frame in F_c0 (the tangent plane): origin, R_board2c0 with columns e1, e2, -m
-        self.board2c0_R = np.column_stack([e1, e2, -m])  # (3, 3)
-        self.board2c0_t = p0 + self.origin_xy[0] * e1 + self.origin_xy[1] * e2  # (3,) [mm]
+        self.e1, self.e2, self.board2c0_t = g.e1, g.e2, g.board2c0_t
         ppm = c.texture_px_per_mm
         pad = c.margin_mm * ppm
         # texture pixel -> board mm (x, y, 1)
@@ -202,58 +95,6 @@ class CameraRenderer:
         c = self.cfg
         self.board = charuco_board(c.board_squares, c.square_mm, c.marker_mm, c.dictionary)
         self.texture = board_texture(c)
-
-    # ------------------------------------------------------------------ surface <-> board
-    def board_points_c0(self, xy: np.ndarray) -> np.ndarray:
-        """3D points (N, 3) in F_c0 of board coordinates ``xy`` (N, 2) [mm] lying on the surface."""
-        xy = np.atleast_2d(np.asarray(xy, dtype=float))
-        tx = xy[:, 0] + self.origin_xy[0]  # tangent-plane coordinates
-        ty = xy[:, 1] + self.origin_xy[1]
-        s = self.surface
-        if isinstance(s, Plane):
-            return self.p0 + np.outer(tx, self.e1) + np.outer(ty, self.e2)
-        a, b, m = s.axis, np.cross(self.m, s.axis), self.m
-        if b @ self.e1 < 0 and abs(b @ self.e1) > abs(b @ self.e2):
-            b = -b
-        # tangent coordinates along the axis (sa) and around it (sb, arc length)
-        sa = tx * (self.e1 @ a) + ty * (self.e2 @ a)
-        sb = tx * (self.e1 @ b) + ty * (self.e2 @ b)
-        R = s.radius
-        ang = sb / R
-        return (
-            s.center
-            + np.outer(sa, a)
-            + np.outer(s.sign * R * np.cos(ang), m)
-            + np.outer(R * np.sin(ang), b)
-        )
-
-    def _cylinder_board_xy(self, X: np.ndarray) -> np.ndarray:
-        """Board coordinates (N, 2) of points X (N, 3) on the cylinder (inverse of the wrap)."""
-        s = self.surface
-        assert isinstance(s, Cylinder)
-        a, b, m = s.axis, np.cross(self.m, s.axis), self.m
-        if b @ self.e1 < 0 and abs(b @ self.e1) > abs(b @ self.e2):
-            b = -b
-        w = X - s.center
-        sa = w @ a
-        wp = w - np.outer(sa, a)
-        sb = s.radius * np.arctan2(wp @ b, s.sign * (wp @ m))
-        # tangent coords -> board: (tx, ty) = sa * a_xy + sb * b_xy, (a, b) orthonormal in the plane
-        tx = sa * (a @ self.e1) + sb * (b @ self.e1)
-        ty = sa * (a @ self.e2) + sb * (b @ self.e2)
-        return np.column_stack([tx - self.origin_xy[0], ty - self.origin_xy[1]])
-
-    def object_points(self) -> np.ndarray:
-        """ChArUco corner positions (N, 3) [mm] in the board frame, on the (wrapped) surface."""
-        xy = self.board.getChessboardCorners()[:, :2].astype(float)
-        X = self.board_points_c0(xy)  # (N, 3) F_c0
-        return (X - self.board2c0_t) @ self.board2c0_R
-
-    def surface_normal_board(self, xy: np.ndarray) -> np.ndarray:
-        """Surface normals (N, 3) (toward the camera) in the board frame at board coordinates."""
-        X = self.board_points_c0(xy)
-        n = np.array([self.surface.normal_at(p) for p in X])
-        return n @ self.board2c0_R
 
     # ------------------------------------------------------------------ rendering
     def render(
@@ -332,7 +173,7 @@ class CameraRenderer:
             )
         else:
             assert X is not None
-            xy = self._cylinder_board_xy(X)  # (G, 2) [mm]
+            xy = self.geometry.cylinder_board_xy(X)  # (G, 2) [mm]
             ppm, pad = self.cfg.texture_px_per_mm, self.cfg.margin_mm * self.cfg.texture_px_per_mm
             mx = (xy[:, 0] * ppm + pad).astype(np.float32).reshape(gh, gw)
             my = (xy[:, 1] * ppm + pad).astype(np.float32).reshape(gh, gw)

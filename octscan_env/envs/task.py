@@ -7,10 +7,10 @@ import math
 import numpy as np
 
 from octscan_env.config import RewardConfig, TaskConfig
-from octscan_env.kinematics import Kinematics
-from octscan_env.oct import ContactState
-from octscan_env.simulator import SimState
-from octscan_env.tissue import Cylinder, Plane
+from octscan_env.sim.kinematics import Kinematics
+from octscan_env.sim.oct import ContactState
+from octscan_env.sim.simulator import SimState
+from octscan_env.sim.tissue import Cylinder, Plane
 
 
 def gate_open(

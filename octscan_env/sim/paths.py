@@ -8,8 +8,8 @@ import numpy as np
 
 from octscan_env.config import PathConfig
 from octscan_env.errors import UnreachableError
-from octscan_env.kinematics import Kinematics
-from octscan_env.tissue import Cylinder, Plane, project_along_optical_axis
+from octscan_env.sim.kinematics import Kinematics
+from octscan_env.sim.tissue import Cylinder, Plane, project_along_optical_axis
 
 
 def resample(points: np.ndarray, spacing: float) -> np.ndarray:

@@ -6,11 +6,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from octscan_env.actuation import Actuation, IdealActuation
+from octscan_env.sim.actuation import Actuation, IdealActuation
 from octscan_env.config import EnvConfig, RobotConfig
-from octscan_env.kinematics import Kinematics
-from octscan_env.oct import ContactState, contact_state, oct_gap
-from octscan_env.tissue import Cylinder, Plane, make_surface
+from octscan_env.sim.kinematics import Kinematics
+from octscan_env.sim.oct import ContactState, contact_state, oct_gap
+from octscan_env.sim.tissue import Cylinder, Plane, make_surface
 
 
 @dataclass
@@ -52,7 +52,7 @@ class STRASSimulator:
         self, true_robot: RobotConfig | None = None, actuation: Actuation | None = None
     ) -> None:
         """Swap the true robot model / actuation (per-episode randomisation)."""
-        if true_robot is not None:
+        if true_robot is not None and true_robot is not self.true_kin.robot:
             self.true_kin = Kinematics(true_robot, self.cfg.camera)
         if actuation is not None:
             self.actuation = actuation

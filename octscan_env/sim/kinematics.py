@@ -165,13 +165,18 @@ class Kinematics:
 
     # ----------------------------------------------------------------- full model
     def jacobians(self, q: np.ndarray) -> dict[str, np.ndarray]:
-        """All Jacobians of the paper at configuration q (5,): J_ins, J_d, J_r, J, J_m_ins."""
+        """All Jacobians of the paper at configuration q (5,): J_ins, J_d, J_r, J, J_m_ins, with the
+        pose they are taken at: ``n`` (3,) probe direction, ``tip`` (3,) OCT point in F_ck and
+        ``t_c0`` (3,) in F_c0."""
         pose = self.instrument_pose(q[:3])
         t_c0 = pose.tip + np.array([q[3], q[4], 0.0])
         J_r = np.hstack([pose.J_ins, _E32])  # (3, 5) eq (3)
         L_c0 = self.interaction_matrix(t_c0)  # (2, 3) virtual camera
         L_ck = self.interaction_matrix(pose.tip)  # (2, 3) real camera
         return {
+            "n": pose.direction,
+            "tip": pose.tip,
+            "t_c0": t_c0,
             "J_ins": pose.J_ins,
             "J_d": pose.J_d,
             "J_r": J_r,

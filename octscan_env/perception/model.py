@@ -2,28 +2,16 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
-from dataclasses import dataclass
 
 import numpy as np
 
 from octscan_env.config import PerceptionConfig
-from octscan_env.kinematics import Kinematics
-from octscan_env.oct import ContactState
-from octscan_env.simulator import SimState
-
-
-@dataclass
-class Features:
-    """What a controller perceives (all estimates)."""
-
-    q: np.ndarray  # (5,) estimated configuration
-    probe_px: np.ndarray  # (2,) [px] OCT point in the virtual camera F_c0
-    tip_px: np.ndarray  # (2,) [px] OCT point in the real image F_ck (visibility constraint)
-    probe_dir: np.ndarray  # (3,) estimated probe direction n
-    normal: np.ndarray  # (3,) estimated surface normal m
-    contact: ContactState
-    detected: bool  # False when the probe detection was missed this step
+from octscan_env.perception.base import Features, Perception
+from octscan_env.sensors.readings import StateReading
+from octscan_env.sim.kinematics import Kinematics
+from octscan_env.sim.oct import ContactState
 
 
 def sample_cone(
@@ -57,7 +45,7 @@ class ModelPerception:
         self.cfg = cfg
         self.kin = kin
         self._half_angle = cfg.half_angle
-        self._q_noise = np.asarray(cfg.q_noise, dtype=float)
+        self._q_noise = np.asarray(cfg.q_noise or (0.0,) * 5, dtype=float)
         self._noisy_q = bool(np.any(self._q_noise > 0))
         self._last_px: np.ndarray | None = None
         self._last_tip_px: np.ndarray | None = None
@@ -67,9 +55,10 @@ class ModelPerception:
         self._last_tip_px = None
 
     def observe(
-        self, state: SimState, true_normal: np.ndarray, rng: np.random.Generator
+        self, reading: StateReading, q_cmd: np.ndarray, target_index: int, rng: np.random.Generator
     ) -> Features:
         c = self.cfg
+        state, true_normal = reading.state, reading.normal
         u = rng.random(5)  # one call: dropout, cone (2), contact flip (2)
         z = rng.standard_normal(9)  # one call: pixel noise (4), q noise (5)
         q = state.q_true + self._q_noise * z[4:9] if self._noisy_q else state.q_true.copy()
@@ -77,7 +66,7 @@ class ModelPerception:
         if detected:
             u0, v0 = self.kin.project_point(state.tip)
             u1, v1 = self.kin.project_point(state.tip_ck)
-            s = c.pixel_noise
+            s = c.pixel_noise or 0.0
             probe_px = np.array([u0 + s * z[0], v0 + s * z[1]])
             tip_px = np.array([u1 + s * z[2], v1 + s * z[3]])
             self._last_px, self._last_tip_px = probe_px, tip_px
@@ -89,3 +78,54 @@ class ModelPerception:
             contact = ContactState((int(contact) + 1 + int(u[4] * 2)) % 3)
         probe_dir = self.kin.instrument_pose(q[:3]).direction  # nominal model of the estimate
         return Features(q, probe_px, tip_px, probe_dir, normal, contact, detected)
+
+
+class CommandedCameraPerception:
+    """Model perception whose camera translation is the model-based estimate from the encoders.
+
+    A real STRAS system does not see its camera move: the translation ``t_ck`` of the virtual
+    camera F_c0 is computed from the commanded tendon positions through the nominal ``J_c`` (which
+    is exactly ``q_cmd[3:5]``). The probe is measured in the real image (true ``tip_ck`` plus
+    pixel noise), the instrument joints from the markers (true plus ``q_noise``). So the camera
+    part of ``q`` is the commanded one, and the virtual-camera probe position ``probe_px`` carries
+    the tendon backlash and ``J_c`` errors of the camera: the servo cannot see them.
+    """
+
+    def __init__(self, inner: ModelPerception) -> None:
+        self.inner = inner
+
+    def reset(self) -> None:
+        self.inner.reset()
+
+    def observe(
+        self, reading: StateReading, q_cmd: np.ndarray, target_index: int, rng: np.random.Generator
+    ) -> Features:
+        state = reading.state
+        cam_est = np.array([q_cmd[3], q_cmd[4], 0.0])  # (3,) [mm] encoder estimate of t_ck
+        q_est = np.concatenate([state.q_true[:3], q_cmd[3:5]])  # (5,)
+        seen = dataclasses.replace(state, tip=state.tip_ck + cam_est, q_true=q_est)
+        return self.inner.observe(StateReading(seen, reading.normal), q_cmd, target_index, rng)
+
+
+class DelayedPerception:
+    """Wraps a perception so that each observation returns the features of the previous step.
+
+    The inner perception is still called every step (same RNG use as without latency); right
+    after ``reset`` the current features are returned (nothing older exists).
+    """
+
+    def __init__(self, inner: Perception) -> None:
+        self.inner = inner
+        self._prev: Features | None = None
+
+    def reset(self) -> None:
+        self.inner.reset()
+        self._prev = None
+
+    def observe(
+        self, reading: object, q_cmd: np.ndarray, target_index: int, rng: np.random.Generator
+    ) -> Features:
+        cur = self.inner.observe(reading, q_cmd, target_index, rng)
+        out = cur if self._prev is None else self._prev
+        self._prev = cur
+        return out

@@ -7,7 +7,7 @@ from enum import IntEnum
 
 import numpy as np
 
-from octscan_env.tissue import Cylinder, Plane, aline_directions
+from octscan_env.sim.tissue import Cylinder, Plane, aline_directions
 
 
 class ContactState(IntEnum):

@@ -1,0 +1,159 @@
+"""Validation helpers shared by every config section, and :func:`from_dict`.
+
+Every section is a frozen dataclass whose ``__post_init__`` calls :func:`check_types` (each field
+holds a value of its annotated type: integers are integers, floats are finite real numbers,
+tuples have their annotated length) and then its own range checks through :func:`require`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+import numbers
+import types
+import typing
+from collections.abc import Mapping
+from typing import Any, TypeVar
+
+from octscan_env.errors import ConfigError
+
+T = TypeVar("T")
+
+
+def require(cond: bool, msg: str) -> None:
+    """Raise :class:`ConfigError` with ``msg`` unless ``cond``."""
+    if not cond:
+        raise ConfigError(msg)
+
+
+def finite(*values: float) -> bool:
+    return all(math.isfinite(float(v)) for v in values)
+
+
+@functools.lru_cache(maxsize=None)
+def _hints(cls: type) -> dict[str, Any]:
+    return typing.get_type_hints(cls)
+
+
+def _type_error(path: str, expected: str, value: Any) -> ConfigError:
+    err = ConfigError(f"{path} must be {expected}, got {value!r} ({type(value).__name__})")
+    return err
+
+
+def _check_value(path: str, hint: Any, value: Any) -> None:
+    """Raise :class:`ConfigError` unless ``value`` matches ``hint`` (recursively)."""
+    origin = typing.get_origin(hint)
+    if hint is Any:
+        return
+    if origin in (typing.Union, types.UnionType):
+        errors = []
+        for arm in typing.get_args(hint):
+            try:
+                _check_value(path, arm, value)
+                return
+            except ConfigError as e:
+                errors.append(str(e))
+        raise ConfigError(" or ".join(errors))
+    if hint is type(None):
+        if value is not None:
+            raise _type_error(path, "None", value)
+        return
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise _type_error(path, "a bool", value)
+        return
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+            raise _type_error(path, "an integer", value)
+        return
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, numbers.Real):
+            raise _type_error(path, "a real number", value)
+        if not math.isfinite(float(value)):
+            raise ConfigError(f"{path} must be finite, got {value!r}")
+        return
+    if hint is str:
+        if not isinstance(value, str):
+            raise _type_error(path, "a string", value)
+        return
+    if origin is tuple:
+        args = typing.get_args(hint)
+        if not isinstance(value, tuple):
+            raise _type_error(path, "a tuple (a list in YAML/JSON)", value)
+        if len(args) == 2 and args[1] is Ellipsis:
+            for i, v in enumerate(value):
+                _check_value(f"{path}[{i}]", args[0], v)
+            return
+        if len(value) != len(args):
+            raise ConfigError(f"{path} must have {len(args)} elements, got {len(value)}: {value!r}")
+        for i, (a, v) in enumerate(zip(args, value, strict=True)):
+            _check_value(f"{path}[{i}]", a, v)
+        return
+    if isinstance(hint, type) and dataclasses.is_dataclass(hint):
+        if not isinstance(value, hint):
+            raise _type_error(path, f"a {hint.__name__}", value)
+        return
+    if isinstance(hint, type) and not isinstance(value, hint):  # pragma: no cover - other types
+        raise _type_error(path, hint.__name__, value)
+
+
+def check_types(obj: Any) -> None:
+    """Check every field of dataclass ``obj`` against its annotation (see module docstring)."""
+    cls = type(obj)
+    for name, hint in _hints(cls).items():
+        if name in cls.__dataclass_fields__:
+            _check_value(f"{cls.__name__}.{name}", hint, getattr(obj, name))
+
+
+def _dataclass_of(hint: Any) -> type | None:
+    """The dataclass type in ``hint`` (``X`` or ``X | None``), if any."""
+    if isinstance(hint, type) and dataclasses.is_dataclass(hint):
+        return hint
+    if typing.get_origin(hint) in (typing.Union, types.UnionType):
+        for arm in typing.get_args(hint):
+            if isinstance(arm, type) and dataclasses.is_dataclass(arm):
+                return arm
+    return None
+
+
+def _convert(hint: Any, value: Any) -> Any:
+    """Plain (YAML/JSON) value -> the annotated type: nested dicts to dataclasses, lists to tuples."""
+    sub = _dataclass_of(hint)
+    if sub is not None and (isinstance(value, Mapping) or value is None):
+        return from_dict(sub, value)
+    if typing.get_origin(hint) is tuple and isinstance(value, list | tuple):
+        args = typing.get_args(hint)
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_convert(args[0], v) for v in value)
+        if len(args) == len(value):
+            return tuple(_convert(a, v) for a, v in zip(args, value, strict=True))
+        return tuple(value)
+    return value
+
+
+def from_dict(cls: type[T], data: Mapping[str, Any] | T | None) -> T:
+    """Build dataclass ``cls`` from a nested mapping; the nesting follows the field types.
+
+    Unknown keys are rejected at every level; lists become tuples.
+    """
+    if data is None:
+        return cls()
+    if isinstance(data, cls):
+        return data
+    if not isinstance(data, Mapping):
+        raise ConfigError(
+            f"{cls.__name__} expects a mapping (or a {cls.__name__}), got {type(data).__name__}"
+        )
+    fields = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    unknown = sorted(str(k) for k in set(data) - fields)
+    if unknown:
+        raise ConfigError(f"unknown {cls.__name__} keys {unknown}; valid keys are {sorted(fields)}")
+    hints = _hints(cls)
+    return cls(**{k: _convert(hints[k], v) for k, v in data.items()})
+
+
+def replace(obj: T, **changes: Any) -> T:
+    """:func:`dataclasses.replace` with plain values converted as in :func:`from_dict`."""
+    hints = _hints(type(obj))
+    return dataclasses.replace(obj, **{k: _convert(hints[k], v) for k, v in changes.items()})  # type: ignore[type-var]

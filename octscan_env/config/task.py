@@ -1,0 +1,60 @@
+"""Task configuration: schedule, thresholds, start state, reward weights."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+from octscan_env.config.base import check_types, finite, require
+
+
+@dataclass(frozen=True)
+class TaskConfig:
+    """Path-tracking task: schedule, thresholds, start state."""
+
+    # "timed" (paper §V) | "gated" (Algorithm 1); None: the robot/sensing default (timed for the
+    # ideal robot in model mode, gated otherwise)
+    schedule: str | None = None
+    positioning_steps: int = 30  # steps on the first target before the timed schedule advances
+    e_o_threshold: float = 0.1  # [-] |n.m| gate threshold e_o,t
+    e_i_threshold: float = 10.0  # [px] image-error gate threshold e_i,t
+    preview: int = 5  # number of future targets in the observation
+    coverage_tol: float = 1.0  # [mm] 3D error under which a path sample counts as scanned
+    start_height: float = 6.0  # [mm] initial probe height above P_start along m
+    start_noise: tuple[float, float] = (
+        2.0,
+        0.1,
+    )  # [mm, rad] uniform perturbation of start position / joints
+
+    def __post_init__(self) -> None:
+        check_types(self)
+        require(
+            self.schedule in ("timed", "gated", None),
+            f"schedule must be 'timed' or 'gated', got {self.schedule!r}",
+        )
+        require(self.positioning_steps >= 0, "positioning_steps must be >= 0")
+        require(self.e_o_threshold > 0 and self.e_i_threshold > 0, "gate thresholds must be > 0")
+        require(self.preview >= 1, "preview must be >= 1")
+        require(self.coverage_tol > 0, "coverage_tol must be > 0 mm")
+        require(self.start_height >= 0, "start_height must be >= 0 mm")
+        require(all(v >= 0 for v in self.start_noise), "start_noise must be >= 0")
+
+
+@dataclass(frozen=True)
+class RewardConfig:
+    """Weights of the named reward terms; the reward is sum(weight * term)."""
+
+    image: float = 1.0  # term: -min(e_i / e_i,t, 5)
+    orientation: float = 1.0  # term: -min(|n.m| / e_o,t, 5)
+    depth: float = 1.0  # term: -min(|depth error| / 1 mm, 5)
+    progress: float = 1.0  # term: +1 per path sample advanced
+    safety: float = 10.0  # term: -1 on a safety violation
+    effort: float = 0.01  # term: -||dq / dq_max||^2
+
+    def __post_init__(self) -> None:
+        check_types(self)
+        require(finite(*dataclasses.astuple(self)), "reward weights must be finite")
+
+    def as_dict(self) -> dict[str, float]:
+        # shallow (fields are floats): dataclasses.asdict deep-copies and was 19 % of a step
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}

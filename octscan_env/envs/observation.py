@@ -1,0 +1,78 @@
+"""Observation assembly: the feature layout (keys, bounds) and the Dict built each step."""
+
+from __future__ import annotations
+
+import numpy as np
+from gymnasium import spaces
+
+from octscan_env.config import EnvConfig
+from octscan_env.envs.task import PathTask
+from octscan_env.perception.base import Features
+
+PX_LOW, PX_HIGH = -2000.0, 3000.0  # [px] bounds of pixel features (the probe may leave the image)
+
+
+class FeatureObservation:
+    """The float32 feature keys of every sensing mode, as one flat vector sliced by key."""
+
+    def __init__(self, cfg: EnvConfig) -> None:
+        rob = cfg.robot
+        k = cfg.task.preview
+        self.preview = k
+        q_min, q_max = np.asarray(rob.q_min), np.asarray(rob.q_max)
+        qspan = q_max - q_min
+        dq = np.asarray(rob.dq_max)
+        px = (np.full(2, PX_LOW), np.full(2, PX_HIGH))
+        parts: list[tuple[str, np.ndarray, np.ndarray]] = [
+            ("q", q_min - 0.1 * qspan, q_max + 0.1 * qspan),
+            ("q_cmd", q_min, q_max),
+            ("probe_px", *px),
+            ("target_px", *px),
+            ("tip_px", *px),
+            ("probe_dir", -np.ones(3), np.ones(3)),
+            ("normal", -np.ones(3), np.ones(3)),
+            ("contact", np.zeros(3), np.ones(3)),
+            ("camera_mm", q_min[3:5] - 0.1 * qspan[3:5], q_max[3:5] + 0.1 * qspan[3:5]),
+            ("path_preview", np.full(2 * k, PX_LOW), np.full(2 * k, PX_HIGH)),
+            ("prev_action", -dq, dq),
+            ("progress", np.zeros(1), np.ones(1)),
+        ]
+        self.layout: dict[str, slice] = {}
+        i = 0
+        for name, lo, _ in parts:
+            self.layout[name] = slice(i, i + len(lo))
+            i += len(lo)
+        self.low = np.concatenate([p[1] for p in parts]).astype(np.float32)  # (F,)
+        self.high = np.concatenate([p[2] for p in parts]).astype(np.float32)  # (F,)
+
+    def spaces(self) -> dict[str, spaces.Box]:
+        return {
+            k: spaces.Box(self.low[s], self.high[s], dtype=np.float32)
+            for k, s in self.layout.items()
+        }
+
+    def build(
+        self, f: Features, q_cmd: np.ndarray, task: PathTask, prev_action: np.ndarray
+    ) -> dict[str, np.ndarray]:
+        onehot = [0.0, 0.0, 0.0]
+        onehot[int(f.contact)] = 1.0
+        idx = np.minimum(np.arange(task.index + 1, task.index + 1 + self.preview), task.n - 1)
+        progress = 1.0 if task.finished else task.index / max(1, task.n - 1)
+        flat = np.concatenate(
+            [
+                f.q,
+                q_cmd,
+                f.probe_px,
+                task.target_px[task.index],
+                f.tip_px,
+                f.probe_dir,
+                f.normal,
+                onehot,
+                f.q[3:5],
+                task.target_px[idx].ravel(),
+                prev_action,
+                [progress],
+            ]
+        )  # (F,)
+        flat = np.clip(flat, self.low, self.high).astype(np.float32)
+        return {k: flat[sl] for k, sl in self.layout.items()}

@@ -1,0 +1,283 @@
+"""The one composed Gymnasium env: robot model x sensing mode, scene, path task."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from octscan_env.config import EnvConfig
+from octscan_env.envs.observation import FeatureObservation
+from octscan_env.envs.options import build_config, resolve_defaults
+from octscan_env.envs.robots import ROBOT_MODELS, RobotModel
+from octscan_env.envs.sensing import SENSING_MODES, SensingMode
+from octscan_env.envs.task import PathTask, gate_open, reward_terms, weighted_sum
+from octscan_env.errors import ActionError, ConfigError
+from octscan_env.perception.base import Features
+from octscan_env.sim.actuation import clip_increment
+from octscan_env.sim.ik import start_configuration
+from octscan_env.sim.paths import make_path
+from octscan_env.sim.simulator import SimState, STRASSimulator
+
+
+class OCTScanEnv(gym.Env):
+    """STRAS flexible endoscope with a side-viewing OCT probe tracking a path drawn on the image.
+
+    ## Description
+    Simulates the system of Zhang et al., "Image-Guided Control of an Endoscopic Robot for OCT
+    Path Scanning" (RA-L 2021): a flexible instrument (rotation ``alpha``, bending ``beta``,
+    insertion ``d``) carrying a rigid OCT probe, out of a channel of an endoscope whose camera
+    translates (``q_x``, ``q_y``). The probe must follow a path on the tissue with its axis
+    parallel to the surface and its sheath touching it.
+
+    One class composes a **robot model** (``robot=``, :data:`~octscan_env.envs.robots.ROBOT_MODELS`)
+    and a **sensing mode** (``sensing=``, :data:`~octscan_env.envs.sensing.SENSING_MODES`); the
+    registered ids are presets:
+
+    ============================  ==========  =======
+    id                            robot       sensing
+    ============================  ==========  =======
+    ``OCTScan-v0``                ideal       model
+    ``OCTScanVision-v0``          ideal       vision
+    ``OCTScanBacklash-v0``        backlash    model
+    ``OCTScanBacklashVision-v0``  backlash    vision
+    ============================  ==========  =======
+
+    *ideal*: the nominal model, exactly. *backlash*: a play operator per joint between the
+    commanded and the true joints ``x = [alpha, beta, d, q_c1, q_c2]`` and a true robot whose
+    bending length, probe length and tendon-to-camera Jacobian ``J_c`` differ from the nominal
+    model, drawn per episode (:class:`~octscan_env.config.BacklashConfig`; the draws are in
+    ``info["backlash"]``, never observed). The paper names such nonlinearities as the main
+    limitation of its servo (§VII). *model* sensing: the true state plus calibrated noise, no
+    rendering. *vision* sensing: the pipeline of paper §VI on a rendered endoscopic image
+    (ChArUco board on the tissue, two probe markers) and a polar OCT B-scan.
+
+    Backlash calibration (``python benchmarks/backlash_calibration.py --episodes 20 --scale 0 0.5
+    1 1.5``: QP servo, gated circle, held-out seeds 10000-10019, tracking phase; mean over episodes
+    of the per-episode mean / max image error, measured 2026-12-13): widths x 0: 1.67 / 4.7 px;
+    x 0.5: 3.23 / 10.9; defaults: 5.72 / 16.8 (coverage 0.595); x 1.5: 8.39 / 21.0;
+    ``camera_estimate="true"``: 2.48 / 14.0. The paper's experiment: 4.64 / 10 px with the error
+    threshold, 5.61 / 17.4 without.
+
+    ## Action Space
+    ``Box(-dq_max, dq_max, (5,), float32)``: ``dq = [d_alpha, d_beta, d_d, d_q_x, d_q_y]`` in rad,
+    rad, mm, mm, mm per step (defaults 0.157, 0.157, 2, 2, 2). Out-of-range finite actions are
+    clipped to the velocity and position limits and the clip is reported in ``info``; non-finite,
+    non-real or wrongly shaped actions raise :class:`~octscan_env.errors.ActionError` (a
+    ``ValueError``). RL code should use ``gymnasium.wrappers.RescaleAction(env, -1, 1)``.
+
+    ## Observation Space
+    ``Dict`` of float32 ``Box`` es: ``q`` (estimated configuration, 5), ``q_cmd`` (commanded, 5),
+    ``probe_px`` (OCT point in the virtual camera F_c0, px, 2), ``target_px`` (desired pixel, 2),
+    ``tip_px`` (OCT point in the real image, for visibility, 2), ``probe_dir`` (n, 3), ``normal``
+    (estimated m, 3), ``contact`` (one-hot states I/II/III, 3), ``camera_mm`` (2), ``path_preview``
+    (the next ``preview`` target pixels, flattened), ``prev_action`` (5), ``progress`` (fraction of
+    the path done, 1). Vision sensing adds ``camera`` (uint8 H x W x 3, the frame downsampled to
+    ``vision.image_size``, default 144 x 180) and ``oct`` (uint8 B-scan, rows x A-lines x 1). With
+    the backlash robot in model mode, the camera part of ``q`` is the encoder estimate
+    (``camera_estimate="commanded"``), as on a real STRAS.
+
+    ## Rewards
+    ``reward = sum(w_k * term_k)`` over the named terms ``image`` (-e_i / e_i,t), ``orientation``
+    (-|n.m| / e_o,t), ``depth`` (-|depth error| / 1 mm), each capped at -5, ``progress`` (+1 per
+    path sample advanced), ``safety`` (-1 on indentation > delta_max) and ``effort``
+    (-||dq / dq_max||^2); weights in :class:`~octscan_env.config.RewardConfig`. The unweighted
+    terms are in ``info["reward_terms"]``.
+
+    ## Starting State
+    The probe ``start_height`` mm above the first path sample (inverse kinematics, camera at the
+    origin of F_c0), perturbed uniformly by ``start_noise`` on ``alpha``, ``beta`` (rad) and ``d``
+    (mm); with backlash, each joint also starts at a random position inside its dead band.
+
+    ## Episode End
+    ``terminated`` when the last path sample has been scanned, or on a safety violation
+    (indentation above ``delta_max``). Truncation only through ``max_episode_steps`` (600).
+
+    ## Arguments
+    ``config`` (:class:`~octscan_env.config.EnvConfig` or nested dict, unknown keys rejected) and
+    the shortcuts ``robot`` ("ideal" | "backlash"), ``sensing`` ("model" | "vision"), ``path``
+    (kind or dict), ``surface`` (kind or dict), ``schedule`` ("timed" | "gated"; default timed
+    for the ideal robot in model mode, gated otherwise), ``psi_deg``, ``psi_convention`` ("full" |
+    "half"), ``psi_sampling`` ("cap" | "angle"), ``pixel_noise``, ``dropout_prob``, ``q_noise``,
+    ``camera_estimate`` ("true" | "commanded"), ``backlash`` and ``vision`` (sections as dicts),
+    ``image_size`` (height, width), ``render_mode`` ("rgb_array"). Keywords override the config.
+
+    ## Version History
+    * v0: initial release.
+    """
+
+    metadata: dict[str, Any] = {"render_modes": ["rgb_array"], "render_fps": 10}  # noqa: RUF012
+
+    def __init__(
+        self,
+        config: EnvConfig | Mapping[str, Any] | None = None,
+        *,
+        render_mode: str | None = None,
+        **keywords: Any,
+    ) -> None:
+        cfg = build_config(config, **keywords)
+        if cfg.robot_model not in ROBOT_MODELS:
+            raise ConfigError(f"robot must be one of {sorted(ROBOT_MODELS)}, got {cfg.robot_model!r}")
+        if cfg.sensing not in SENSING_MODES:
+            raise ConfigError(f"sensing must be one of {sorted(SENSING_MODES)}, got {cfg.sensing!r}")
+        if cfg.sensing != "model" and cfg.perception.camera_estimate is not None:
+            raise ConfigError("camera_estimate is for model sensing: the vision pipeline estimates the camera")
+        robot_cls, sensing_cls = ROBOT_MODELS[cfg.robot_model], SENSING_MODES[cfg.sensing]
+        cfg = resolve_defaults(cfg, robot_cls.defaults, sensing_cls.defaults)
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ConfigError(
+                f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}"
+            )
+        self.cfg = cfg
+        self.render_mode = render_mode
+        self.sim = STRASSimulator(cfg)
+        self.kin = self.sim.kin
+        path = make_path(cfg.path, self.sim.surface, self.kin)
+        self.task = PathTask(cfg.task, path, self.sim.surface, self.kin, cfg.robot.sheath_radius)
+        self.robot_model: RobotModel = robot_cls(cfg)
+        self.sensing: SensingMode = sensing_cls(cfg, self.sim, self.task)
+        t0 = self.task.targets[0] + cfg.task.start_height * self.task.normals[0]
+        self.start_q = start_configuration(self.kin, cfg.robot, cfg.camera, t0, self.task.normals[0])
+        self._dq_max = np.asarray(cfg.robot.dq_max, dtype=float)
+        self.action_space = spaces.Box(
+            -self._dq_max.astype(np.float32), self._dq_max.astype(np.float32), dtype=np.float32
+        )
+        self.features_obs = FeatureObservation(cfg)
+        self.observation_space = spaces.Dict(
+            {**self.features_obs.spaces(), **self.sensing.spaces()}
+        )
+        self.episode_id = -1  # incremented at every reset (lets policies detect a new episode)
+        self.last_info: dict[str, Any] = {}
+        self._prev_action = np.zeros(5)
+        self._state: SimState | None = None
+        self._features: Features | None = None
+
+    # ------------------------------------------------------------------ gymnasium API
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        super().reset(seed=seed)
+        rng = self.np_random
+        self.episode_id += 1
+        self.sim.set_model(*self.robot_model.sample_episode(rng))
+        dmm, drad = self.cfg.task.start_noise
+        q0 = self.start_q + rng.uniform(-1.0, 1.0, 5) * np.array([drad, drad, dmm, 0.0, 0.0])
+        q0 = np.clip(q0, self.cfg.robot.q_min, self.cfg.robot.q_max)
+        self.task.reset()
+        self.sensing.reset()
+        self._prev_action = np.zeros(5)
+        self._state = self.sim.reset(q0, rng)
+        self._features = self.sensing.observe(self.sim, self._state, self._state.q_cmd, 0, rng)
+        info = {"target_index": 0, "phase": "positioning", **self.robot_model.info()}
+        self.last_info = info
+        return self._observation(), info
+
+    def step(
+        self, action: np.ndarray
+    ) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
+        """Apply the action, simulate, observe, reward terms, termination, info."""
+        if self._state is None:
+            raise gym.error.ResetNeeded("call reset() before step()")
+        a = check_action(action)
+        dq, clip, clipped = clip_increment(a, self.sim.q_cmd, self.cfg.robot)
+        index, tracking = self.task.index, not self.task.positioning
+        state = self._state = self.sim.step(dq)
+        feats = self._features = self.sensing.observe(self.sim, state, state.q_cmd, index, self.np_random)
+        err = self.task.errors(state, self.kin, index)
+        violation = state.indentation > self.cfg.contact.delta_max
+        self.task.record(index, err, state.contact, tracking or self.cfg.task.schedule == "gated")
+        gate = self._gate(feats, index)
+        advanced = self.task.advance(gate)
+        terms = reward_terms(err, advanced, violation, dq, self._dq_max, self.cfg.task)
+        reward = weighted_sum(terms, self.cfg.reward)
+        terminated = bool(self.task.finished or violation)
+        self._prev_action = dq
+        info = self._step_info(err, terms, clip, clipped, index, tracking, violation, gate)
+        self.last_info = info
+        return self._observation(), reward, terminated, False, info
+
+    def render(self) -> np.ndarray | None:
+        if self.render_mode != "rgb_array":
+            return None
+        return self.sensing.render(self)
+
+    # ------------------------------------------------------------------ step parts
+    def _gate(self, feats: Features, index: int) -> bool:
+        """Algorithm 1's gate on the *estimated* errors (what the controller could know)."""
+        tc = self.cfg.task
+        e_o_est = abs(float(feats.probe_dir @ feats.normal))
+        pd = self.task.target_px[index]
+        e_i_est = float(np.hypot(feats.probe_px[0] - pd[0], feats.probe_px[1] - pd[1]))
+        return gate_open(e_o_est, e_i_est, feats.contact, tc.e_o_threshold, tc.e_i_threshold)
+
+    def _step_info(
+        self,
+        err: dict[str, float],
+        terms: dict[str, float],
+        clip: np.ndarray,
+        clipped: bool,
+        index: int,
+        tracking: bool,
+        violation: bool,
+        gate: bool,
+    ) -> dict[str, Any]:
+        state, feats = self._state, self._features
+        assert state is not None and feats is not None
+        return {
+            "errors": err,
+            "reward_terms": terms,
+            "action_clipped": clipped,
+            "action_clip": clip,
+            "target_index": index,
+            "next_target_index": self.task.index,
+            "tracking": tracking,
+            "phase": "tracking" if tracking else "positioning",
+            "contact_state": int(state.contact),
+            "contact_state_est": int(feats.contact),
+            "indentation_mm": state.indentation,
+            "force_n": state.force,
+            "safety_violation": bool(violation),
+            "coverage": self.task.coverage,
+            "path_finished": self.task.finished,
+            "is_success": bool(self.task.finished and not violation),
+            "gate": gate,
+            **self.robot_model.info(),
+        }
+
+    def _observation(self) -> dict[str, np.ndarray]:
+        f, s = self._features, self._state
+        assert f is not None and s is not None
+        obs = self.features_obs.build(f, s.q_cmd, self.task, self._prev_action)
+        obs.update(self.sensing.observation())
+        return obs
+
+    # ------------------------------------------------------------------ for people and tools
+    @property
+    def state(self) -> SimState | None:
+        """True simulator state (for evaluation and figures; not part of the observation)."""
+        return self._state
+
+    @property
+    def features(self) -> Features | None:
+        """The perception's latest estimate (what the observation was built from)."""
+        return self._features
+
+
+def check_action(action: Any) -> np.ndarray:
+    """The action as a float (5,) array; :class:`ActionError` if it is not 5 finite real numbers."""
+    arr = np.asarray(action)
+    if arr.dtype.kind not in "fiub":  # complex, strings, objects: not real numbers
+        raise ActionError(
+            f"action must be 5 real numbers [d_alpha, d_beta, d_d, d_q_x, d_q_y], got dtype {arr.dtype}"
+        )
+    a = arr.astype(float)
+    if a.shape != (5,):
+        raise ActionError(
+            f"action must have shape (5,) [d_alpha, d_beta, d_d, d_q_x, d_q_y], got {a.shape}"
+        )
+    if not np.isfinite(a).all():
+        raise ActionError(f"action must be finite, got {a.tolist()}")
+    return a

@@ -1,0 +1,79 @@
+"""``gym.make`` keywords -> one :class:`EnvConfig`, and the robot/sensing defaults of its ``None``s.
+
+Precedence: the config (or its dict) first, then the keyword shortcuts on top; the remaining
+``None`` fields take the defaults of the robot model, then of the sensing mode.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+from octscan_env.config import EnvConfig, PathConfig, SurfaceConfig, from_dict, replace
+from octscan_env.errors import ConfigError
+
+# keyword -> (section, field) of EnvConfig; None section: a top-level field
+SHORTCUTS: dict[str, tuple[str | None, str]] = {
+    "robot": (None, "robot_model"),
+    "sensing": (None, "sensing"),
+    "backlash": (None, "backlash"),
+    "vision": (None, "vision"),
+    "schedule": ("task", "schedule"),
+    "psi_deg": ("perception", "psi_deg"),
+    "psi_convention": ("perception", "psi_convention"),
+    "psi_sampling": ("perception", "psi_sampling"),
+    "pixel_noise": ("perception", "pixel_noise"),
+    "dropout_prob": ("perception", "dropout_prob"),
+    "q_noise": ("perception", "q_noise"),
+    "camera_estimate": ("perception", "camera_estimate"),
+    "image_size": ("vision", "image_size"),
+}
+# fields that take their default from the robot model / sensing mode when None
+DEFAULTED: dict[str, tuple[str, str]] = {
+    "schedule": ("task", "schedule"),
+    "pixel_noise": ("perception", "pixel_noise"),
+    "q_noise": ("perception", "q_noise"),
+    "camera_estimate": ("perception", "camera_estimate"),
+}
+
+
+def build_config(config: EnvConfig | Mapping[str, Any] | None, **keywords: Any) -> EnvConfig:
+    """The config with the keyword shortcuts (``path``, ``surface`` and :data:`SHORTCUTS`) applied."""
+    if config is not None and not isinstance(config, EnvConfig | Mapping):
+        raise ConfigError(
+            f"config must be an EnvConfig or a mapping of its sections, got {type(config).__name__}"
+        )
+    cfg = from_dict(EnvConfig, config)
+    path, surface = keywords.pop("path", None), keywords.pop("surface", None)
+    changes: dict[str, Any] = {}
+    if path is not None:
+        changes["path"] = PathConfig(kind=path) if isinstance(path, str) else path
+    if surface is not None:
+        changes["surface"] = SurfaceConfig(kind=surface) if isinstance(surface, str) else surface
+    sections: dict[str, dict[str, Any]] = {}
+    for key, value in keywords.items():
+        if key not in SHORTCUTS:
+            raise ConfigError(f"unknown keyword {key!r}; valid ones are {sorted(SHORTCUTS)}")
+        if value is None:
+            continue
+        section, name = SHORTCUTS[key]
+        if section is None:
+            changes[name] = value
+        else:
+            sections.setdefault(section, {})[name] = value
+    cfg = replace(cfg, **changes) if changes else cfg
+    for section, values in sections.items():
+        cfg = replace(cfg, **{section: replace(getattr(cfg, section), **values)})
+    return cfg
+
+
+def resolve_defaults(
+    cfg: EnvConfig, robot_defaults: Mapping[str, Any], sensing_defaults: Mapping[str, Any]
+) -> EnvConfig:
+    """Fill the ``None`` fields of :data:`DEFAULTED` (sensing defaults override the robot's)."""
+    defaults = {**robot_defaults, **sensing_defaults}
+    for key, (section, name) in DEFAULTED.items():
+        sec = getattr(cfg, section)
+        if getattr(sec, name) is None:
+            cfg = replace(cfg, **{section: replace(sec, **{name: defaults[key]})})
+    return cfg

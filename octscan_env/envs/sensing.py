@@ -1,0 +1,158 @@
+"""Sensing modes: the sensors that turn the true state into raw data, and the perception on them.
+
+A sensing mode is a class behind the small :class:`SensingMode` protocol, registered in
+:data:`SENSING_MODES` under the name ``EnvConfig.sensing`` selects. Adding one is a new class and
+one line in the table.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping
+from typing import Any, ClassVar, Protocol
+
+import numpy as np
+from gymnasium import spaces
+
+from octscan_env.config import EnvConfig
+from octscan_env.envs.render import draw_diagnostic, draw_vision_overlay
+from octscan_env.envs.task import PathTask
+from octscan_env.errors import ConfigError
+from octscan_env.perception import (
+    CommandedCameraPerception,
+    DelayedPerception,
+    Features,
+    ModelPerception,
+    Perception,
+    VisionPerception,
+)
+from octscan_env.sensors.board import BoardModel
+from octscan_env.sensors.bscan import BScanSimulator
+from octscan_env.sensors.camera import CameraRenderer, downsample, instrument_axis_ck
+from octscan_env.sensors.readings import ImageReading, StateReading
+from octscan_env.sim.simulator import SimState, STRASSimulator
+
+
+class SensingMode(Protocol):
+    """Sensors + perception; ``defaults`` fill the config's ``None`` fields (after the robot's)."""
+
+    defaults: ClassVar[Mapping[str, Any]]
+    perception: Perception
+
+    def __init__(self, cfg: EnvConfig, sim: STRASSimulator, task: PathTask) -> None: ...
+
+    def reset(self) -> None: ...
+
+    def observe(
+        self, sim: STRASSimulator, state: SimState, q_cmd: np.ndarray, index: int, rng: Any
+    ) -> Features:
+        """Read the sensors on the true state, then run the perception on the reading."""
+        ...
+
+    def spaces(self) -> dict[str, spaces.Box]:
+        """Observation keys this mode adds to the features (raw images)."""
+        ...
+
+    def observation(self) -> dict[str, np.ndarray]: ...
+
+    def render(self, env: Any) -> np.ndarray: ...
+
+
+class ModelSensing:
+    """Model mode: the true state plus calibrated noise, no rendering (fast; RL and Table I)."""
+
+    defaults: ClassVar[Mapping[str, Any]] = {}
+
+    def __init__(self, cfg: EnvConfig, sim: STRASSimulator, task: PathTask) -> None:
+        self.task = task
+        perception: Perception = ModelPerception(cfg.perception, sim.kin)
+        if cfg.perception.camera_estimate == "commanded":
+            perception = CommandedCameraPerception(perception)
+        if cfg.backlash.sensing_latency == 1:
+            perception = DelayedPerception(perception)
+        self.perception = perception
+
+    def reset(self) -> None:
+        self.perception.reset()
+
+    def observe(
+        self, sim: STRASSimulator, state: SimState, q_cmd: np.ndarray, index: int, rng: Any
+    ) -> Features:
+        reading = StateReading(state, self.task.normals[index])
+        return self.perception.observe(reading, q_cmd, index, rng)
+
+    def spaces(self) -> dict[str, spaces.Box]:
+        return {}
+
+    def observation(self) -> dict[str, np.ndarray]:
+        return {}
+
+    def render(self, env: Any) -> np.ndarray:
+        return draw_diagnostic(env)
+
+
+class VisionSensing:
+    """Vision mode (paper §VI): rendered endoscopic frame + B-scan through the vision pipeline."""
+
+    defaults: ClassVar[Mapping[str, Any]] = {"schedule": "gated"}
+
+    def __init__(self, cfg: EnvConfig, sim: STRASSimulator, task: PathTask) -> None:
+        v = cfg.vision
+        if cfg.backlash.sensing_latency:
+            raise ConfigError("sensing_latency is only modelled in model-mode sensing")
+        board = BoardModel(cfg.surface, v.render, task.path.mean(axis=0))  # centred on the path
+        self.renderer = CameraRenderer(cfg.camera, cfg.surface, cfg.robot, v.render, board)
+        self.bscan = BScanSimulator(v.bscan, cfg.robot.sheath_radius)
+        self.perception = VisionPerception(sim.kin, board, task.target_px, v, cfg.oct.range_mm)
+        self.occluders = list(v.occluders)  # may be extended at run time (tests, reports)
+        self.image_size = v.image_size
+        self.timings: dict[str, float] = {}
+        self.last_reading: ImageReading | None = None
+        self.frame = 0
+
+    def reset(self) -> None:
+        self.frame = 0
+        self.renderer.reset_random_features()
+        self.perception.reset()
+        self.last_reading = None
+
+    def read(self, sim: STRASSimulator, state: SimState, rng: Any) -> ImageReading:
+        """Render the camera frame and the B-scan of the true state (noise from ``rng``)."""
+        t0 = time.perf_counter()
+        axis_ck = instrument_axis_ck(sim.true_kin, state)
+        img = self.renderer.render(
+            state.camera, axis_ck, state.direction, self.occluders, self.frame, rng
+        )
+        t1 = time.perf_counter()
+        bscan = self.bscan.render(sim.surface, state.tip, state.direction, rng)
+        self.timings.update(render=t1 - t0, bscan=time.perf_counter() - t1)
+        self.frame += 1
+        return ImageReading(img, bscan)
+
+    def observe(
+        self, sim: STRASSimulator, state: SimState, q_cmd: np.ndarray, index: int, rng: Any
+    ) -> Features:
+        self.last_reading = self.read(sim, state, rng)
+        return self.perception.observe(self.last_reading, q_cmd, index, rng)
+
+    def spaces(self) -> dict[str, spaces.Box]:
+        h, w = self.image_size
+        b = self.bscan.cfg
+        return {
+            "camera": spaces.Box(0, 255, (h, w, 3), dtype=np.uint8),
+            "oct": spaces.Box(0, 255, (b.rows, b.n_alines, 1), dtype=np.uint8),
+        }
+
+    def observation(self) -> dict[str, np.ndarray]:
+        r = self.last_reading
+        assert r is not None
+        return {"camera": downsample(r.camera, self.image_size), "oct": r.bscan[:, :, None].copy()}
+
+    def render(self, env: Any) -> np.ndarray:
+        return draw_vision_overlay(env)
+
+
+SENSING_MODES: dict[str, type[SensingMode]] = {
+    "model": ModelSensing,
+    "vision": VisionSensing,
+}

@@ -1,0 +1,266 @@
+"""Vision-mode perception (paper §VI): features computed only from the camera frame and B-scan.
+
+Pipeline per frame, one function per stage: the model prediction from the commanded motion;
+marker tracking (:mod:`~octscan_env.perception.markers`: colour segmentation + a Kalman filter per
+marker carrying the estimate through missed detections); registration of the instrument model to
+the filtered markers (:mod:`~octscan_env.perception.registration`, eqs 21-22) accumulated into
+the estimated ``q_ins``; the board pose (:mod:`~octscan_env.perception.board_pose`, ChArUco +
+``solvePnP`` every ``charuco_every`` frames) -> surface normal ``m`` and camera translation
+(propagated by the commanded camera motion in between); contact from the B-scan
+(:mod:`~octscan_env.perception.contact`, §VI-B).
+
+It receives sensor data (:class:`~octscan_env.sensors.readings.ImageReading`), the commanded
+joints and the current target index; never the simulator or the task.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+
+from octscan_env.config import VisionConfig
+from octscan_env.perception.base import Features
+from octscan_env.perception.board_pose import BoardEstimator, BoardPose
+from octscan_env.perception.contact import ContactDetection, detect_contact
+from octscan_env.perception.markers import MARKER_NAMES, MarkerTracker, segment_marker
+from octscan_env.perception.registration import marker_points, register_markers
+from octscan_env.sensors.board import BoardModel
+from octscan_env.sensors.readings import ImageReading
+from octscan_env.sim.kinematics import Kinematics
+from octscan_env.sim.oct import ContactState
+from octscan_env.sim.tissue import Cylinder, Plane
+
+
+class VisionPerception:
+    """Features from images only (same :class:`~octscan_env.perception.base.Perception` protocol
+    as :class:`~octscan_env.perception.model.ModelPerception`).
+
+    ``q[3:5]`` (camera) is the commanded one (tendon commands); ``q_ins`` comes from the marker
+    registration; ``probe_px`` uses the ChArUco camera estimate (``camera_source``).
+    """
+
+    def __init__(
+        self,
+        kin: Kinematics,
+        board: BoardModel,
+        target_px: np.ndarray,
+        config: VisionConfig,
+        oct_range_mm: float,
+    ) -> None:
+        self.cfg = config
+        self.kin = kin  # nominal model (what the pipeline knows)
+        self.target_px = np.asarray(target_px, dtype=float)  # (N, 2) [px] path drawn on frame 0
+        self.board = BoardEstimator(board, kin.K, config.charuco_window)
+        self._range_mm = oct_range_mm  # [mm]
+        self._r_sheath = kin.robot.sheath_radius  # [mm]
+        self.trackers = [
+            MarkerTracker(config.kf_meas_std, config.kf_accel_var) for _ in MARKER_NAMES
+        ]
+        self._box = np.asarray(config.reg_box, dtype=float)
+        self._prior = np.asarray(config.reg_prior, dtype=float)
+        self._encoder = np.asarray(config.reg_encoder, dtype=float)
+        self.timings: dict[str, float] = {}
+        self.reset()
+
+    def reset(self) -> None:
+        self.frame = 0
+        for t in self.trackers:
+            t.reset()
+        self.q_ins: np.ndarray | None = None
+        self._q_cmd_prev: np.ndarray | None = None
+        self.board_pose: BoardPose | None = None
+        self._board_t0: np.ndarray | None = None
+        self._cam_ref = np.zeros(2)  # commanded camera at the first board detection
+        self._cam_est = np.zeros(2)  # [mm] estimated camera translation x-y
+        self._cam_cmd_at_est = np.zeros(2)
+        self._cam_now = np.zeros(2)
+        self.surface_est: Plane | Cylinder | None = None
+        # the surface r_sheath outside the tissue: where the drawn targets t_d = P + r m lie
+        self.axis_surface_est: Plane | Cylinder | None = None
+        self.normal_est = np.array([0.0, 0.0, -1.0])
+        self.last_contact: ContactDetection | None = None
+        self.detections: dict[str, Any] = {}
+
+    # ------------------------------------------------------------------ pipeline
+    def observe(
+        self,
+        reading: ImageReading,
+        q_cmd: np.ndarray,
+        target_index: int,
+        rng: np.random.Generator,
+    ) -> Features:
+        """Run the pipeline on one frame (``rng`` unused: the images already carry the noise)."""
+        t0 = time.perf_counter()
+        img = reading.camera
+        contact = detect_contact(reading.bscan, self.cfg.bscan, self._range_mm)
+        t1 = time.perf_counter()
+        q_prior, shifts = self._predict(q_cmd)
+        raw, filtered = self._track_markers(img, q_prior, shifts)
+        t2 = time.perf_counter()
+        q_ins, rms = register_markers(
+            self.kin,
+            q_prior,
+            filtered,
+            self._box,
+            self._prior,
+            self.cfg.reg_iterations,
+            self.cfg.reg_solver,
+            q_encoder=q_cmd[:3],
+            encoder_weight=self._encoder,
+        )
+        self.q_ins = q_ins
+        self._q_cmd_prev = np.array(q_cmd, dtype=float)
+        t3 = time.perf_counter()
+        ran_charuco = self._board_pose(img, q_cmd[3:5])
+        t4 = time.perf_counter()
+        feats = self._features(q_ins, q_cmd, target_index, raw, filtered, contact)
+        self.last_contact = contact
+        self.detections = {
+            "raw_px": raw,
+            "filtered_px": filtered.copy(),
+            "registration_rms_px": rms,
+            "charuco_ran": ran_charuco,
+            "charuco_corners": None
+            if self.board.last_corners is None
+            else self.board.last_corners.copy(),
+            "camera_est": self._cam_now.copy(),
+            "h_i": contact.h_i,
+        }
+        self.timings.update(contact=t1 - t0, tracking=t2 - t1, registration=t3 - t2)
+        if ran_charuco:
+            self.timings["charuco"] = t4 - t3
+        self.frame += 1
+        return feats
+
+    def _predict(self, q_cmd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Prior ``q_ins`` (3,) from the commanded motion, and the model shift (2, 2) of the markers."""
+        if self.q_ins is None or self._q_cmd_prev is None:
+            q_prior = np.array(q_cmd[:3], dtype=float)  # starts from the commanded configuration
+            return q_prior, np.zeros((2, 2))
+        q_prior = self.q_ins + (q_cmd[:3] - self._q_cmd_prev[:3])
+        shifts = self.kin.project(marker_points(self.kin, q_prior)[0]) - self.kin.project(
+            marker_points(self.kin, self.q_ins)[0]
+        )
+        return q_prior, shifts
+
+    def _track_markers(
+        self, img: np.ndarray, q_prior: np.ndarray, shifts: np.ndarray
+    ) -> tuple[list[np.ndarray | None], np.ndarray]:
+        """Raw detections (None when missed) and Kalman-filtered marker pixels (2, 2)."""
+        raw: list[np.ndarray | None] = []
+        filtered = np.zeros((2, 2))
+        for k, trk in enumerate(self.trackers):
+            z = self._track_one(img, k, trk, shifts[k])
+            raw.append(z)
+            filtered[k] = (
+                trk.position
+                if trk.initialized
+                else (self.kin.project(marker_points(self.kin, q_prior)[0])[k])
+            )
+        return raw, filtered
+
+    def _search(
+        self, img: np.ndarray, k: int, center: np.ndarray | None, half: int
+    ) -> np.ndarray | None:
+        c = self.cfg
+        roi = None
+        if center is not None:
+            roi = (
+                int(center[0]) - half,
+                int(center[1]) - half,
+                int(center[0]) + half + 1,
+                int(center[1]) + half + 1,
+            )
+        return segment_marker(img, c.hsv_low[k], c.hsv_high[k], c.min_marker_area, roi)[0]
+
+    def _track_one(
+        self, img: np.ndarray, k: int, trk: MarkerTracker, shift: np.ndarray
+    ) -> np.ndarray | None:
+        """Window search around the prediction, then a wider one, then the whole frame."""
+        c = self.cfg
+        pred = trk.predict(shift) if trk.initialized else None
+        z = self._search(img, k, pred, c.roi_half) if pred is not None else None
+        long_lost = trk.misses >= c.reinit_after
+        if z is None and pred is not None and not long_lost:
+            z = self._search(img, k, pred, 3 * c.roi_half)  # missed in the window: a wider one
+        elif z is None:  # no track yet, or lost for long: the whole frame
+            z = self._search(img, k, None, 0)
+        far = z is not None and pred is not None and float(np.hypot(*(z - pred))) > c.gate_px
+        if far and not long_lost:
+            z = None  # an outlier (another blob): trust the prediction
+        if z is None:
+            trk.misses += 1
+        else:
+            if not trk.initialized or far:
+                trk.init(z)  # first sighting, or re-acquisition after the prediction drifted
+            else:
+                trk.update(z)
+            trk.misses = 0
+        return z
+
+    def _board_pose(self, img: np.ndarray, cam_cmd: np.ndarray) -> bool:
+        """Every ``charuco_every`` frames: board pose -> surface estimate and camera translation."""
+        if not (self.frame % self.cfg.charuco_every == 0 or self.board_pose is None):
+            self._cam_now = self._cam_est + (cam_cmd - self._cam_cmd_at_est)
+            return False
+        pose = self.board.estimate(img, self.board_pose)
+        if pose is not None:
+            if self._board_t0 is None:
+                self._board_t0 = pose.t.copy()
+                self._cam_ref = np.array(cam_cmd, dtype=float)
+            self.board_pose = pose
+            # camera only translates: t_board,k = t_board,0 - (t_ck - t_c0)
+            self._cam_est = self._cam_ref + (self._board_t0 - pose.t)[:2]
+            self._cam_cmd_at_est = np.array(cam_cmd, dtype=float)
+            cam3 = np.array([*self._cam_est, 0.0])
+            self.surface_est = self.board.surface_c0(pose, cam3)
+            self.axis_surface_est = self.board.surface_c0(pose, cam3, self._r_sheath)
+        self._cam_now = self._cam_est + (cam_cmd - self._cam_cmd_at_est)  # propagated by command
+        return True
+
+    def _features(
+        self,
+        q_ins: np.ndarray,
+        q_cmd: np.ndarray,
+        target_index: int,
+        raw: list[np.ndarray | None],
+        filtered: np.ndarray,
+        contact: ContactDetection,
+    ) -> Features:
+        cam_cmd = q_cmd[3:5]
+        cam = self._cam_now if self.cfg.camera_source == "charuco" else cam_cmd
+        # normal at the current target (back-projected from the image path onto the estimated surface)
+        if self.axis_surface_est is not None:
+            idx = min(max(int(target_index), 0), len(self.target_px) - 1)
+            t_d = self.target_points_c0(np.array([idx]))[0]
+            self.normal_est = np.asarray(self.axis_surface_est.normal_at(t_d), dtype=float)
+        pose_est = self.kin.instrument_pose(q_ins)
+        tip_c0 = pose_est.tip + np.array([cam[0], cam[1], 0.0])
+        return Features(
+            np.concatenate([q_ins, cam_cmd]),
+            np.array(self.kin.project_point(tip_c0)),
+            filtered[1].copy(),
+            pose_est.direction,
+            self.normal_est.copy(),
+            ContactState(contact.state),
+            raw[0] is not None and raw[1] is not None,
+        )
+
+    def target_points_c0(self, indices: np.ndarray | None = None) -> np.ndarray:
+        """Targets t_d (N, 3) [mm] in F_c0: the drawn path pixels back-projected onto the surface
+        r_sheath outside the estimated tissue (the probe axis when the sheath touches it)."""
+        px = self.target_px if indices is None else self.target_px[indices]
+        rays = self.kin.back_project(px)  # (N, 3) from the camera centre at the first frame
+        if self.axis_surface_est is None:
+            return rays * 70.0
+        lam = self.axis_surface_est.intersect_rays(np.zeros_like(rays), rays)
+        return rays * np.where(np.isfinite(lam), lam, 70.0)[:, None]
+
+    def reprojected_path(self) -> np.ndarray:
+        """Desired path (N, 2) [px] in the current image, re-projected with the estimated camera motion."""
+        if self.axis_surface_est is None:
+            return self.target_px.copy()
+        cam = self._cam_now
+        return self.kin.project(self.target_points_c0() - np.array([cam[0], cam[1], 0.0]))

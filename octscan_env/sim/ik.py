@@ -1,0 +1,121 @@
+"""Damped least-squares inverse kinematics (start states, reachability sweeps)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from octscan_env.config import CameraConfig, RobotConfig
+from octscan_env.errors import UnreachableError
+from octscan_env.sim.kinematics import Kinematics
+
+
+def solve_ik(
+    kin: Kinematics,
+    target: np.ndarray,
+    q0: np.ndarray,
+    normal: np.ndarray | None = None,
+    camera_free: bool = True,
+    camera_weight: float = 1e-3,
+    iters: int = 80,
+    tol: float = 1e-9,
+) -> tuple[np.ndarray, float]:
+    """Find q (5,) putting the OCT point on ``target`` (F_c0) and, if ``normal`` is given,
+    the probe parallel to the surface (n.m = 0). Returns (q, position residual [mm]).
+
+    Joint limits are enforced by projection; the camera is held at ``q0[3:5]`` when
+    ``camera_free`` is False, otherwise weakly pulled to zero.
+    """
+    rob = kin.robot
+    lo, hi = np.asarray(rob.q_min), np.asarray(rob.q_max)
+    q = np.clip(np.asarray(q0, dtype=float).copy(), lo, hi)
+    target = np.asarray(target, dtype=float)
+    lam = 1e-3
+    mask = np.ones(5) if camera_free else np.array([1.0, 1.0, 1.0, 0.0, 0.0])
+
+    def residual(qq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        j = kin.jacobians(qq)
+        res = [j["t_c0"] - target]
+        jac = [j["J_r"]]
+        if normal is not None:
+            res.append(np.array([j["n"] @ normal]))
+            jac.append(np.concatenate([normal @ j["J_d"], np.zeros(3)])[None, :])
+        if camera_free:
+            res.append(camera_weight * qq[3:5])
+            jac.append(camera_weight * np.eye(5)[3:5])
+        return np.concatenate(res), np.vstack(jac) * mask
+
+    r, J = residual(q)
+    cost = float(r @ r)
+    for _ in range(iters):
+        H = J.T @ J + lam * np.eye(5)
+        step = -np.linalg.solve(H, J.T @ r)
+        q_new = np.clip(q + step, lo, hi)
+        r_new, J_new = residual(q_new)
+        cost_new = float(r_new @ r_new)
+        if cost_new < cost:
+            q, r, J, cost = q_new, r_new, J_new, cost_new
+            lam = max(lam * 0.3, 1e-9)
+            if cost < tol:
+                break
+        else:
+            lam *= 10.0
+            if lam > 1e8:
+                break
+    pos_res = float(np.linalg.norm(kin.tip_c0(q) - target))
+    return q, pos_res
+
+
+def central_branch(q: np.ndarray, robot: RobotConfig) -> np.ndarray:
+    """Same pose, with alpha as central in its range as possible: (alpha + k pi, (-1)^k beta).
+
+    The path makes alpha wind monotonically, so starting mid-range leaves room both ways.
+    """
+    lo, hi = robot.q_min[0], robot.q_max[0]
+    mid = 0.5 * (lo + hi)
+    best = q
+    for k in range(-3, 4):
+        a = q[0] + k * np.pi
+        b = q[1] * (-1) ** k
+        if (
+            lo <= a <= hi
+            and robot.q_min[1] <= b <= robot.q_max[1]
+            and abs(a - mid) < abs(best[0] - mid)
+        ):
+            best = np.array([a, b, *q[2:]])
+    return best
+
+
+def start_configuration(
+    kin: Kinematics, robot: RobotConfig, camera: CameraConfig, t0: np.ndarray, normal: np.ndarray
+) -> np.ndarray:
+    """IK for the OCT point at ``t0`` (3,) [mm], probe parallel to the surface of ``normal``,
+    camera at F_c0's origin; raises :class:`UnreachableError` when unreachable or not visible."""
+    best: tuple[float, np.ndarray] | None = None
+    for alpha in (0.0, np.pi / 2, np.pi, -np.pi / 2):
+        for beta in (-1.0, -0.5, 0.5, 1.0):
+            q0 = np.array([alpha, beta, 60.0, 0.0, 0.0])
+            q, res = solve_ik(kin, t0, q0, normal=normal, camera_free=False)
+            # prefer exact positions, then parallel probes, then a small |beta|
+            score = (
+                res * 100.0
+                + abs(kin.instrument_pose(q[:3]).direction @ normal)
+                + 1e-3 * abs(q[1])
+            )
+            if best is None or score < best[0]:
+                best = (score, q)
+    assert best is not None
+    q = central_branch(best[1], robot)
+    res = float(np.linalg.norm(kin.tip_c0(q) - t0))
+    if res > 0.05:
+        raise UnreachableError(
+            f"the path start {np.round(t0, 2).tolist()} mm cannot be reached: the closest start pose "
+            f"misses it by {res:.2f} mm; move the path start or the surface"
+        )
+    u, v = kin.project_point(kin.instrument_pose(q[:3]).tip)
+    u0, v0, u1, v1 = camera.visibility_rect
+    if not (u0 <= u <= u1 and v0 <= v <= v1):
+        raise UnreachableError(
+            f"the path start projects to ({u:.0f}, {v:.0f}) px, outside the visibility rectangle "
+            f"{camera.visibility_rect}; move the path start"
+        )
+    return q

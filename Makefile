@@ -1,5 +1,5 @@
 # Shortcuts; the README's two commands are the reference.
-.PHONY: install test test-all lint table1 bench
+.PHONY: install test test-all lint table1 bench docs
 
 install:
 	pip install torch==2.13.0 && pip install -e ".[dev]"
@@ -18,3 +18,6 @@ table1:
 
 bench:
 	octscan bench
+
+docs:
+	mkdocs build --strict

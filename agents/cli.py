@@ -41,7 +41,7 @@ def _env_kwargs(pairs: list[str] | None) -> dict[str, Any]:
 
 
 def cmd_table1(args: argparse.Namespace) -> int:
-    from baselines.evaluate import format_table1, table1
+    from baselines.table1 import format_table1, table1
 
     conventions = ["full", "half"] if args.convention == "both" else [args.convention]
     results = []
@@ -82,8 +82,8 @@ def _figure(
     import gymnasium as gym
 
     import octscan_env  # noqa: F401
-    from baselines.evaluate import run_episode
     from baselines.figures import figure4, figure6
+    from baselines.rollout import run_episode
     from baselines.servo import QPVisualServo
 
     env = gym.make(env_id, schedule=schedule, psi_deg=psi, **(env_kwargs or {}))
@@ -109,7 +109,7 @@ def cmd_figure(args: argparse.Namespace) -> int:
 
 
 def _make_policy_factory(policy: str, solver: str, seed: int) -> Any:
-    from baselines.evaluate import RandomPolicy
+    from baselines.rollout import RandomPolicy
     from baselines.servo import QPVisualServo
 
     if policy == "qp":
@@ -135,7 +135,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     import gymnasium as gym
 
     import octscan_env
-    from baselines.evaluate import METRICS, evaluate, per_episode
+    from baselines.metrics import per_episode
+    from baselines.rollout import METRICS, evaluate
 
     if args.env not in octscan_env.ENV_IDS:
         raise SystemExit(

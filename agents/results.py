@@ -3,20 +3,20 @@
 Training uses env seeds < 10000 (``agents.train``); this table uses seeds ``>= 10000`` (default
 10000 ... 10000 + episodes - 1), i.e. backlash widths and model errors never seen in training.
 Statistics: per-episode values (tracking phase), their mean over episodes and the half-width of
-the 95 % t-interval (scipy-free: t quantiles from :func:`baselines.evaluate.ci95`).
+the 95 % t-interval (:func:`baselines.metrics.ci95`, scipy.stats).
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
-import numpy as np
 
-from baselines.evaluate import EpisodeRecord, ci95, run_episode
+from baselines.metrics import aggregate, episode_row
+from baselines.rollout import Policy, evaluate
 
 MODELS_DIR = Path(__file__).resolve().parent / "models"
 DEFAULT_MODELS: dict[str, str] = {
@@ -38,53 +38,18 @@ COLUMNS: tuple[tuple[str, str], ...] = (
 )
 
 
-def episode_row(rec: EpisodeRecord) -> dict[str, float]:
-    """Per-episode scalars (tracking phase; NaN where the episode never tracked)."""
-
-    def stat(key: str, fn: Callable[[np.ndarray], float]) -> float:
-        e = rec.tracking_errors(key)
-        return float(fn(e)) if len(e) else math.nan
-
-    return {
-        "image_px_mean": stat("image_px", np.mean),
-        "image_px_max": stat("image_px", np.max),
-        "depth_mm_mean": stat("depth_mm", np.mean),
-        "orientation_mean": stat("orientation", np.mean),
-        "coverage": rec.coverage,
-        "steps": float(rec.steps),
-        "finished": float(rec.finished),
-        "max_indentation_mm": rec.max_indentation,
-        "safety_violations": float(rec.safety_violations),
-    }
-
-
-def aggregate(rows: Sequence[dict[str, float]]) -> dict[str, dict[str, float]]:
-    """Mean and 95 % t-interval half-width over episodes of every per-episode scalar."""
-    out: dict[str, dict[str, float]] = {}
-    for key in rows[0]:
-        v = np.asarray([r[key] for r in rows], dtype=float)
-        v = v[np.isfinite(v)]
-        out[key] = {
-            "mean": float(v.mean()) if len(v) else math.nan,
-            "ci95": ci95(v.tolist()) if len(v) > 1 else 0.0,
-            "n": len(v),
-        }
-    out["safety_violations"]["total"] = float(sum(r["safety_violations"] for r in rows))
-    return out
-
-
 def evaluate_policy_rows(
     env_id: str,
-    make_policy: Callable[[gym.Env], Any],
+    make_policy: Callable[[gym.Env], Policy],
     episodes: int,
     seed: int,
     env_kwargs: dict[str, Any] | None = None,
 ) -> list[dict[str, float]]:
-    env = gym.make(env_id, **(env_kwargs or {}))
-    policy = make_policy(env)
-    rows = [episode_row(run_episode(env, policy, seed + i)) for i in range(episodes)]
-    env.close()
-    return rows
+    """Per-episode rows (:func:`~baselines.metrics.episode_row`) on seeds ``seed, seed + 1...``."""
+    _, records = evaluate(
+        lambda: gym.make(env_id, **(env_kwargs or {})), make_policy, episodes, seed, progress=False
+    )
+    return [episode_row(r) for r in records]
 
 
 def markdown_table(results: dict[str, Any]) -> str:
@@ -161,4 +126,4 @@ def backlash_results(
     return out
 
 
-__all__ = ["aggregate", "backlash_results", "episode_row", "markdown_table"]
+__all__ = ["backlash_results", "evaluate_policy_rows", "markdown_table"]

@@ -20,6 +20,7 @@ import gymnasium as gym
 import numpy as np
 
 from agents.residual import ResidualWrapper, algo_class, metadata_path
+from baselines.rollout import ZeroPolicy, run_episode
 
 TRAIN_SEEDS = (0, 9_000)  # env seeds of training episodes [low, high)
 VALID_SEEDS = (9_000, 10_000)  # env seeds of the EvalCallback episodes
@@ -250,14 +251,8 @@ def base_policy_return(env_id: str, cfg: dict[str, Any], episodes: int) -> float
         residual_penalty=cfg["residual_penalty"],
         servo_kwargs=cfg["servo_kwargs"],
     )
-    total = 0.0
-    for i in range(episodes):
-        env.reset(seed=VALID_SEEDS[0] + i)
-        done = False
-        while not done:
-            _, r, te, tr, _ = env.step(np.zeros(5, dtype=np.float32))
-            total += float(r)
-            done = te or tr
+    zero = ZeroPolicy()
+    total = sum(run_episode(env, zero, VALID_SEEDS[0] + i).reward for i in range(episodes))
     env.close()
     return total / episodes
 

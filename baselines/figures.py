@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from baselines.evaluate import EpisodeRecord
+from baselines.rollout import EpisodeRecord
 
 
 def _plt() -> Any:

@@ -16,10 +16,11 @@ import numpy as np
 from tqdm import tqdm
 
 import octscan_env  # noqa: F401  (registers the ids)
+from baselines.rollout import METRICS, run_episode
 from baselines.servo import QPVisualServo
 from octscan_env.config import Occluder
-from octscan_env.perception.vision import VisionPerception
 from octscan_env.envs import OCTScanEnv
+from octscan_env.perception.vision import VisionPerception
 
 ENV_ID = "OCTScanVision-v0"
 OCCLUSION_START = 60  # [frame] first occluded frame of the simulated occlusion
@@ -58,6 +59,63 @@ def _stats(x: list[float] | np.ndarray) -> dict[str, float]:
     }
 
 
+class PerceptionProbe:
+    """:class:`~baselines.rollout.StepHooks` that compare the vision features with the truth."""
+
+    def __init__(self, occlusion_episode: bool) -> None:
+        self.occlusion_episode = occlusion_episode
+        self.raw_err: list[float] = []
+        self.filt_err: list[float] = []
+        self.q_err: list[np.ndarray] = []
+        self.normal_err: list[float] = []
+        self.cam_err: list[float] = []
+        self.confusion = np.zeros((3, 3), dtype=int)  # [true state, estimated state]
+        self.occ_err: list[float] = []
+        self.occ_missed = 0
+        self._index = 0
+
+    def before_step(self, env: gym.Env, step: int) -> None:
+        base: OCTScanEnv = env.unwrapped  # type: ignore[assignment]
+        sensors = base.sensing
+        if step == 0:
+            sensors.occluders.clear()
+        if self.occlusion_episode and sensors.frame == OCCLUSION_START:
+            u, v = (float(c) for c in true_marker_px(base)[1])
+            sensors.occluders.append(
+                Occluder((u, v), OCCLUSION_RADIUS, OCCLUSION_START, OCCLUSION_FRAMES)
+            )
+        self._index = base.task.index
+
+    def after_step(self, env: gym.Env, info: dict[str, Any]) -> None:
+        base: OCTScanEnv = env.unwrapped  # type: ignore[assignment]
+        sensors = base.sensing
+        det = sensors.perception.detections
+        truth = true_marker_px(base)
+        for k in range(2):
+            z = det["raw_px"][k]
+            if z is not None:
+                self.raw_err.append(float(np.hypot(*(z - truth[k]))))
+            self.filt_err.append(float(np.hypot(*(det["filtered_px"][k] - truth[k]))))
+        s, f = base.state, base.features
+        assert s is not None and f is not None
+        self.q_err.append(np.abs(f.q[:3] - s.q_true[:3]))
+        self.normal_err.append(_angle_deg(f.normal, base.task.normals[self._index]))
+        self.cam_err.append(float(np.hypot(*(det["camera_est"] - s.camera[:2]))))
+        self.confusion[info["contact_state"], info["contact_state_est"]] += 1
+        if any(o.active(sensors.frame - 1) for o in sensors.occluders):
+            self.occ_err.append(float(np.hypot(*(det["filtered_px"][1] - truth[1]))))
+            self.occ_missed += det["raw_px"][1] is None
+
+    def occlusion_summary(self) -> dict[str, Any]:
+        e = self.occ_err
+        return {
+            "frames": len(e),
+            "tip_detections_missed": int(self.occ_missed),
+            "max_kalman_error_px": float(max(e)) if e else float("nan"),
+            "mean_kalman_error_px": float(np.mean(e)) if e else float("nan"),
+        }
+
+
 def perception_report(
     episodes: int = 3,
     seed: int = 0,
@@ -73,77 +131,29 @@ def perception_report(
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     env = gym.make(ENV_ID, **(env_kwargs or {}))
-    base: OCTScanEnv = env.unwrapped  # type: ignore[assignment]
     policy = QPVisualServo.from_env(env)
-    raw_err: list[float] = []
-    filt_err: list[float] = []
-    q_err: list[np.ndarray] = []
-    normal_err: list[float] = []
-    cam_err: list[float] = []
-    confusion = np.zeros((3, 3), dtype=int)  # [true state, estimated state]
-    occl: dict[str, Any] = {}
+    probes = []
     for ep in tqdm(range(episodes), desc="perception episodes"):
-        obs, _ = env.reset(seed=seed + ep)
-        policy.reset()
-        p: VisionPerception = base.sensing.perception
-        sensors = base.sensing
-        sensors.occluders.clear()
-        occ_err: list[float] = []
-        occ_missed = 0
-        frame = 0
-        while True:
-            if occlusion and ep == 0 and sensors.frame == OCCLUSION_START:
-                u, v = (float(c) for c in true_marker_px(base)[1])
-                sensors.occluders.append(
-                    Occluder((u, v), OCCLUSION_RADIUS, OCCLUSION_START, OCCLUSION_FRAMES)
-                )
-            index = base.task.index
-            action, _ = policy.predict(obs)
-            obs, _, term, trunc, info = env.step(action)
-            frame += 1
-            truth = true_marker_px(base)
-            det = p.detections
-            for k in range(2):
-                z = det["raw_px"][k]
-                if z is not None:
-                    raw_err.append(float(np.hypot(*(z - truth[k]))))
-                filt_err.append(float(np.hypot(*(det["filtered_px"][k] - truth[k]))))
-            s = base.state
-            f = base.features
-            assert s is not None and f is not None
-            q_err.append(np.abs(f.q[:3] - s.q_true[:3]))
-            normal_err.append(_angle_deg(f.normal, base.task.normals[index]))
-            cam_err.append(float(np.hypot(*(det["camera_est"] - s.camera[:2]))))
-            confusion[info["contact_state"], info["contact_state_est"]] += 1
-            active = any(o.active(sensors.frame - 1) for o in sensors.occluders)
-            if active:
-                occ_err.append(float(np.hypot(*(det["filtered_px"][1] - truth[1]))))
-                occ_missed += det["raw_px"][1] is None
-            if term or trunc:
-                break
-        if ep == 0 and occlusion:
-            occl = {
-                "frames": len(occ_err),
-                "tip_detections_missed": int(occ_missed),
-                "max_kalman_error_px": float(max(occ_err)) if occ_err else float("nan"),
-                "mean_kalman_error_px": float(np.mean(occ_err)) if occ_err else float("nan"),
-            }
+        probe = PerceptionProbe(occlusion and ep == 0)
+        run_episode(env, policy, seed + ep, hooks=probe)
+        probes.append(probe)
     env.close()
-    qe = np.array(q_err)
+    qe = np.array([e for p in probes for e in p.q_err])
+    confusion = sum(p.confusion for p in probes)
     return {
         "episodes": episodes,
         "seed": seed,
-        "marker_px_raw": _stats(raw_err),
-        "marker_px_filtered": _stats(filt_err),
+        "marker_px_raw": _stats([e for p in probes for e in p.raw_err]),
+        "marker_px_filtered": _stats([e for p in probes for e in p.filt_err]),
         "q_ins_abs_error": {
             name: _stats(qe[:, i]) for i, name in enumerate(("alpha_rad", "beta_rad", "d_mm"))
         },
-        "normal_deg": _stats(normal_err),
-        "camera_translation_mm": _stats(cam_err),
+        "normal_deg": _stats([e for p in probes for e in p.normal_err]),
+        "camera_translation_mm": _stats([e for p in probes for e in p.cam_err]),
         "contact_confusion": confusion.tolist(),
         "contact_accuracy": float(np.trace(confusion) / confusion.sum()),
-        "occlusion": occl,
-        "charuco_every": base.cfg.vision.charuco_every,
+        "occlusion": probes[0].occlusion_summary() if occlusion else {},
+        "charuco_every": env.unwrapped.cfg.vision.charuco_every,
     }
 
 
@@ -155,43 +165,31 @@ def vision_closed_loop(
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     kwargs = {"path": "circle", "schedule": "gated", **(env_kwargs or {})}
     env = gym.make(ENV_ID, **kwargs)
-    base: OCTScanEnv = env.unwrapped  # type: ignore[assignment]
     policy = QPVisualServo.from_env(env)
-    keys = ("orientation", "image_px", "depth_mm", "position_mm")
-    errs: list[list[float]] = []
-    img_mm: list[float] = []
-    coverage: list[float] = []
-    violations = 0
-    steps = 0
-    finished = 0
-    for ep in tqdm(range(episodes), desc="closed-loop episodes"):
-        obs, _ = env.reset(seed=seed + ep)
-        policy.reset()
-        while True:
-            action, _ = policy.predict(obs)
-            obs, _, term, trunc, info = env.step(action)
-            steps += 1
-            violations += int(info["safety_violation"])
-            if info["tracking"]:
-                e = info["errors"]
-                errs.append([float(e[k]) for k in keys])
-                s = base.state
-                assert s is not None
-                # px -> mm at the depth of the tip
-                img_mm.append(float(e["image_px"]) * float(s.tip_ck[2]) / base.cfg.camera.fx)
-            if term or trunc:
-                coverage.append(float(info["coverage"]))
-                finished += int(info["path_finished"])
-                break
+    recs = [
+        run_episode(env, policy, seed + ep, record=True)
+        for ep in tqdm(range(episodes), desc="closed-loop episodes")
+    ]
+    fx = env.unwrapped.cfg.camera.fx
     env.close()
-    E = np.array(errs)
-    row: dict[str, Any] = {"episodes": episodes, "seed": seed, "steps": steps}
-    for i, k in enumerate(keys):
-        row[k] = {"avg": float(E[:, i].mean()), "max": float(E[:, i].max())}
+    row: dict[str, Any] = {"episodes": episodes, "seed": seed, "steps": sum(r.steps for r in recs)}
+    for k in METRICS:
+        e = np.concatenate([r.tracking_errors(k) for r in recs])
+        row[k] = {"avg": float(e.mean()), "max": float(e.max())}
+    # px -> mm at the depth of the tip (F_ck z of the OCT point)
+    img_mm = np.concatenate(
+        [
+            r.tracking_errors("image_px")
+            * np.asarray(r.trace["tip_depth"])[np.asarray(r.tracking)]
+            / fx
+            for r in recs
+        ]
+    )
     row["image_mm"] = {"avg": float(np.mean(img_mm)), "max": float(np.max(img_mm))}
-    row["coverage"] = {"mean": float(np.mean(coverage)), "min": float(np.min(coverage))}
-    row["paths_finished"] = finished
-    row["safety_violations"] = violations
+    cov = [r.coverage for r in recs]
+    row["coverage"] = {"mean": float(np.mean(cov)), "min": float(np.min(cov))}
+    row["paths_finished"] = sum(int(r.finished) for r in recs)
+    row["safety_violations"] = sum(r.safety_violations for r in recs)
     return row
 
 

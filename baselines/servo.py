@@ -19,10 +19,10 @@ from baselines.qp import (
     visibility_constraint,
 )
 from octscan_env.config import CameraConfig, RobotConfig
+from octscan_env.envs.task import gate_open
 from octscan_env.errors import ConfigError
 from octscan_env.sim.actuation import increment_bounds
 from octscan_env.sim.kinematics import Kinematics
-from octscan_env.envs.task import gate_open
 
 
 @dataclass(frozen=True)

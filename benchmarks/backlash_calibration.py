@@ -16,10 +16,10 @@ import json
 
 import gymnasium as gym
 import numpy as np
+from octscan_env.backlash import BacklashConfig
 
 import octscan_env  # noqa: F401  (registers the ids)
 from baselines.servo import QPVisualServo
-from octscan_env.backlash import BacklashConfig
 
 
 def run(

@@ -178,7 +178,7 @@ def test_committed_model_loads_and_predicts() -> None:
 
 def test_seeded_evaluation_is_deterministic() -> None:
     """Same seed, same episode, bit for bit: fresh policies, and a policy reused after another episode."""
-    from baselines.evaluate import run_episode
+    from baselines.rollout import run_episode
 
     env = gym.make("OCTScanBacklash-v0")
     pol = load_policy(MODEL, env)

@@ -11,10 +11,10 @@ import pytest
 
 import octscan_env
 from octscan_env.config import BacklashConfig, RobotConfig
+from octscan_env.errors import ConfigError
 from octscan_env.perception import DelayedPerception
 from octscan_env.sim.actuation import BacklashActuation, play_operator
 from octscan_env.sim.model_errors import perturb_robot, sample_episode_model
-from octscan_env.errors import ConfigError
 
 W = np.array([0.1, 0.2, 1.0, 0.05, 0.0])  # widths per joint (the last one: no backlash)
 
@@ -422,8 +422,8 @@ def test_inverse_backlash_bad_input() -> None:
 
 
 def test_inverse_backlash_reduces_the_qp_error() -> None:
-    from baselines.evaluate import run_episode
     from baselines.inverse_backlash import InverseBacklashServo
+    from baselines.rollout import run_episode
     from baselines.servo import QPVisualServo
 
     env = gym.make("OCTScanBacklash-v0")

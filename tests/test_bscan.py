@@ -7,11 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from octscan_env.config import BScanConfig
+from octscan_env.config import BScanConfig, SurfaceConfig
+from octscan_env.errors import ConfigError
 from octscan_env.perception.contact import detect_contact
 from octscan_env.sensors.bscan import BScanSimulator
-from octscan_env.config import SurfaceConfig
-from octscan_env.errors import ConfigError
 from octscan_env.sim.oct import ContactState, contact_state, oct_gap
 from octscan_env.sim.tissue import Plane, make_surface
 

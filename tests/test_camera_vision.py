@@ -11,19 +11,18 @@ import pytest
 
 import octscan_env  # noqa: F401
 from baselines.servo import QPVisualServo
-from octscan_env.config import Occluder, RenderConfig, VisionConfig
-from octscan_env.sensors.board import BoardModel
-from octscan_env.sensors.camera import CameraRenderer, downsample, render_camera
-from octscan_env.config import EnvConfig, SurfaceConfig
+from octscan_env.config import EnvConfig, Occluder, RenderConfig, SurfaceConfig, VisionConfig
 from octscan_env.errors import ConfigError
-from octscan_env.sim.kinematics import Kinematics
-from octscan_env.sim.simulator import STRASSimulator
 from octscan_env.perception.board_pose import BoardEstimator
 from octscan_env.perception.markers import MarkerTracker, segment_marker
 from octscan_env.perception.registration import (
     marker_points,
     register_markers,
 )
+from octscan_env.sensors.board import BoardModel
+from octscan_env.sensors.camera import CameraRenderer, downsample, render_camera
+from octscan_env.sim.kinematics import Kinematics
+from octscan_env.sim.simulator import STRASSimulator
 
 CFG = VisionConfig()
 
@@ -133,7 +132,9 @@ def test_tracker_reacquires_after_drift() -> None:
     for _ in range(n + 3):
         obs, *_ = e.step(pol.predict(obs)[0])
         truth = _truth_px(base.kin, base.state)[1]
-        errors.append(float(np.hypot(*(base.sensing.perception.detections["filtered_px"][1] - truth))))
+        errors.append(
+            float(np.hypot(*(base.sensing.perception.detections["filtered_px"][1] - truth)))
+        )
     assert errors[0] > 20.0  # really lost (detections gated out) ...
     assert errors[-1] < 1.0  # ... and re-acquired
     e.close()

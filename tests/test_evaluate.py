@@ -7,7 +7,7 @@ import json
 import pytest
 
 from agents.cli import main
-from baselines.evaluate import PAPER_TABLE1, table1
+from baselines.table1 import PAPER_TABLE1, table1
 
 
 def test_table1_no_error_row_at_or_below_paper() -> None:

@@ -8,9 +8,9 @@ import pytest
 
 import octscan_env  # noqa: F401
 from baselines.qp import SOLVERS, assemble_qp, make_solver, visibility_constraint
-from octscan_env.sim.actuation import increment_bounds as actuator_bounds
 from baselines.servo import QPVisualServo, ServoConfig
 from octscan_env.errors import ConfigError
+from octscan_env.sim.actuation import increment_bounds as actuator_bounds
 
 
 def _servo_problems(n: int = 60):

@@ -10,7 +10,13 @@ import pytest
 from octscan_env.config import PathConfig, SurfaceConfig
 from octscan_env.errors import UnreachableError
 from octscan_env.sim.kinematics import Kinematics
-from octscan_env.sim.oct import ContactState, aline_hit_distances, contact_state, eta_for_state, oct_gap
+from octscan_env.sim.oct import (
+    ContactState,
+    aline_hit_distances,
+    contact_state,
+    eta_for_state,
+    oct_gap,
+)
 from octscan_env.sim.paths import make_path
 from octscan_env.sim.tissue import Cylinder, Plane, make_surface
 

@@ -31,7 +31,7 @@ def finite(*values: float) -> bool:
     return all(math.isfinite(float(v)) for v in values)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _hints(cls: type) -> dict[str, Any]:
     return typing.get_type_hints(cls)
 

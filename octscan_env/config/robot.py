@@ -5,8 +5,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from octscan_env.errors import ConfigError
 from octscan_env.config.base import check_types, finite, require
+from octscan_env.errors import ConfigError
 
 JOINT_NAMES: tuple[str, ...] = ("alpha", "beta", "d", "q_c1", "q_c2")
 _N = 5

@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 import cv2
 import qpsolvers
 
-from octscan_env.config.base import check_types, finite, require
+from octscan_env.config.base import check_types, require
 
 
 @dataclass(frozen=True)
@@ -103,7 +103,9 @@ class RenderConfig:
             0 < self.marker_mm < self.square_mm,
             f"need 0 < marker_mm < square_mm, got {self.marker_mm}, {self.square_mm}",
         )
-        require(hasattr(cv2.aruco, self.dictionary), f"unknown ArUco dictionary {self.dictionary!r}")
+        require(
+            hasattr(cv2.aruco, self.dictionary), f"unknown ArUco dictionary {self.dictionary!r}"
+        )
         require(self.texture_px_per_mm > 0, "texture_px_per_mm must be > 0")
         require(self.margin_mm >= 0, "margin_mm must be >= 0")
         require(self.light_exponent >= 0, "light_exponent must be >= 0")
@@ -131,7 +133,10 @@ class Occluder:
     def __post_init__(self) -> None:
         check_types(self)
         check_types(self)
-        require(self.radius > 0 and self.frames >= 0 and self.start >= 0, "occluder radius must be > 0 px, start and frames >= 0")
+        require(
+            self.radius > 0 and self.frames >= 0 and self.start >= 0,
+            "occluder radius must be > 0 px, start and frames >= 0",
+        )
 
     def active(self, frame: int) -> bool:
         return self.start <= frame < self.start + self.frames

@@ -120,11 +120,17 @@ class OCTScanEnv(gym.Env):
     ) -> None:
         cfg = build_config(config, **keywords)
         if cfg.robot_model not in ROBOT_MODELS:
-            raise ConfigError(f"robot must be one of {sorted(ROBOT_MODELS)}, got {cfg.robot_model!r}")
+            raise ConfigError(
+                f"robot must be one of {sorted(ROBOT_MODELS)}, got {cfg.robot_model!r}"
+            )
         if cfg.sensing not in SENSING_MODES:
-            raise ConfigError(f"sensing must be one of {sorted(SENSING_MODES)}, got {cfg.sensing!r}")
+            raise ConfigError(
+                f"sensing must be one of {sorted(SENSING_MODES)}, got {cfg.sensing!r}"
+            )
         if cfg.sensing != "model" and cfg.perception.camera_estimate is not None:
-            raise ConfigError("camera_estimate is for model sensing: the vision pipeline estimates the camera")
+            raise ConfigError(
+                "camera_estimate is for model sensing: the vision pipeline estimates the camera"
+            )
         robot_cls, sensing_cls = ROBOT_MODELS[cfg.robot_model], SENSING_MODES[cfg.sensing]
         cfg = resolve_defaults(cfg, robot_cls.defaults, sensing_cls.defaults)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
@@ -140,7 +146,9 @@ class OCTScanEnv(gym.Env):
         self.robot_model: RobotModel = robot_cls(cfg)
         self.sensing: SensingMode = sensing_cls(cfg, self.sim, self.task)
         t0 = self.task.targets[0] + cfg.task.start_height * self.task.normals[0]
-        self.start_q = start_configuration(self.kin, cfg.robot, cfg.camera, t0, self.task.normals[0])
+        self.start_q = start_configuration(
+            self.kin, cfg.robot, cfg.camera, t0, self.task.normals[0]
+        )
         self._dq_max = np.asarray(cfg.robot.dq_max, dtype=float)
         self.action_space = spaces.Box(
             -self._dq_max.astype(np.float32), self._dq_max.astype(np.float32), dtype=np.float32
@@ -185,7 +193,9 @@ class OCTScanEnv(gym.Env):
         dq, clip, clipped = clip_increment(a, self.sim.q_cmd, self.cfg.robot)
         index, tracking = self.task.index, not self.task.positioning
         state = self._state = self.sim.step(dq)
-        feats = self._features = self.sensing.observe(self.sim, state, state.q_cmd, index, self.np_random)
+        feats = self._features = self.sensing.observe(
+            self.sim, state, state.q_cmd, index, self.np_random
+        )
         err = self.task.errors(state, self.kin, index)
         violation = state.indentation > self.cfg.contact.delta_max
         self.task.record(index, err, state.contact, tracking or self.cfg.task.schedule == "gated")

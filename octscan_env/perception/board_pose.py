@@ -12,6 +12,7 @@ from octscan_env.config import SurfaceConfig
 from octscan_env.sensors.board import BoardModel
 from octscan_env.sim.tissue import Cylinder, Plane, make_surface
 
+
 @dataclass
 class BoardPose:
     """Board pose in the current camera frame: X_ck = R X_board + t."""

@@ -9,6 +9,7 @@ from filterpy.kalman import KalmanFilter
 
 MARKER_NAMES = ("bend_end", "tip")
 
+
 def segment_marker(
     img: np.ndarray,
     low: tuple[int, int, int],

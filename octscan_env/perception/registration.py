@@ -7,6 +7,7 @@ import qpsolvers
 
 from octscan_env.sim.kinematics import Kinematics
 
+
 def marker_points(kin: Kinematics, q_ins: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Marker positions (2, 3) in F_ck and their Jacobians (2, 3, 3) w.r.t. q_ins."""
     pose = kin.instrument_pose(q_ins)

@@ -11,8 +11,6 @@ needed), log-compressed to uint8.
 
 from __future__ import annotations
 
-import math
-import cv2
 import numpy as np
 
 from octscan_env.config import BScanConfig

@@ -13,10 +13,8 @@ Frames: the surface is defined in F_c0; the camera F_ck is F_c0 translated by ``
 
 from __future__ import annotations
 
-import functools
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
 
 import cv2
 import numpy as np

@@ -97,9 +97,7 @@ def start_configuration(
             q, res = solve_ik(kin, t0, q0, normal=normal, camera_free=False)
             # prefer exact positions, then parallel probes, then a small |beta|
             score = (
-                res * 100.0
-                + abs(kin.instrument_pose(q[:3]).direction @ normal)
-                + 1e-3 * abs(q[1])
+                res * 100.0 + abs(kin.instrument_pose(q[:3]).direction @ normal) + 1e-3 * abs(q[1])
             )
             if best is None or score < best[0]:
                 best = (score, q)

@@ -6,8 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from octscan_env.sim.actuation import Actuation, IdealActuation
 from octscan_env.config import EnvConfig, RobotConfig
+from octscan_env.sim.actuation import Actuation, IdealActuation
 from octscan_env.sim.kinematics import Kinematics
 from octscan_env.sim.oct import ContactState, contact_state, oct_gap
 from octscan_env.sim.tissue import Cylinder, Plane, make_surface

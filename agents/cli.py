@@ -1,4 +1,4 @@
-"""The ``octscan`` command line: table1, evaluate, figure, bench, perception, train, results."""
+"""The ``octscan`` command line: table1, evaluate, models, figure, bench, perception, train, results."""
 
 from __future__ import annotations
 
@@ -7,6 +7,8 @@ import json
 import sys
 from pathlib import Path
 from typing import Any
+
+from agents.cli_agents import BUILTIN_POLICIES
 
 PROG = "octscan"
 
@@ -108,7 +110,7 @@ def cmd_figure(args: argparse.Namespace) -> int:
     return 0
 
 
-def _make_policy_factory(policy: str, solver: str, seed: int) -> Any:
+def _make_policy_factory(policy: str, solver: str, seed: int, trust_pickle: bool = False) -> Any:
     from baselines.evaluate import RandomPolicy
     from baselines.servo import QPVisualServo
 
@@ -120,15 +122,21 @@ def _make_policy_factory(policy: str, solver: str, seed: int) -> Any:
         from baselines.inverse_backlash import InverseBacklashServo  # type: ignore[import-not-found]
 
         return lambda env: InverseBacklashServo.from_env(env, solver=solver)
-    if policy.endswith(".zip"):
-        if not Path(policy).exists():
-            raise SystemExit(f"{PROG}: policy file {policy} does not exist")
-        from agents.residual import load_policy  # type: ignore[import-not-found]
+    from agents.cli_agents import agent_path
+    from agents.residual import load_policy
 
-        return lambda env: load_policy(policy, env)
-    raise SystemExit(
-        f"{PROG}: --policy must be qp, random, qp-inverse-backlash or a saved model .zip, got {policy!r}"
-    )
+    path = agent_path(policy)
+    return lambda env: load_policy(path, env, trust_pickle=trust_pickle)
+
+
+def cmd_models(args: argparse.Namespace) -> int:
+    from agents.cli_agents import models_table
+    from agents.registry import list_models
+
+    models = list_models()
+    print(models_table(models))
+    _write_json(models, args.json)
+    return 0
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
@@ -142,9 +150,13 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
             f"{PROG}: unknown env {args.env!r}; registered ids: {list(octscan_env.ENV_IDS)}"
         )
     kwargs = _env_kwargs(args.env_kwarg)
+    if args.policy not in BUILTIN_POLICIES:
+        from agents.cli_agents import check_agent
+
+        check_agent(args.policy, args.env, args.trust_pickle, args.force)
     metrics, records = evaluate(
         lambda: gym.make(args.env, **kwargs),
-        _make_policy_factory(args.policy, args.solver, args.seed),
+        _make_policy_factory(args.policy, args.solver, args.seed, args.trust_pickle),
         args.episodes,
         args.seed,
         desc=f"{args.policy} on {args.env}",
@@ -269,7 +281,17 @@ def build_parser() -> argparse.ArgumentParser:
     e = sub.add_parser("evaluate", help="evaluate a policy over seeded episodes")
     e.add_argument("--env", default="OCTScan-v0", help="environment id")
     e.add_argument(
-        "--policy", default="qp", help="qp | random | qp-inverse-backlash | PATH.zip (saved agent)"
+        "--policy",
+        default="qp",
+        help="qp | random | qp-inverse-backlash | a shipped model name (octscan models) | PATH.agent.zip",
+    )
+    e.add_argument(
+        "--trust-pickle",
+        action="store_true",
+        help="allow a plain (pickled) SB3 zip: loading it can run arbitrary code",
+    )
+    e.add_argument(
+        "--force", action="store_true", help="evaluate an agent on an env id other than its own"
     )
     e.add_argument("--episodes", type=_positive, default=10)
     e.add_argument("--seed", type=int, default=0)
@@ -282,6 +304,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     e.add_argument("--json", metavar="PATH")
     e.set_defaults(func=cmd_evaluate)
+
+    mo = sub.add_parser("models", help="list the shipped agents (name, algo, env, held-out score)")
+    mo.add_argument("--json", metavar="PATH", help="write the list as JSON")
+    mo.set_defaults(func=cmd_models)
 
     f = sub.add_parser("figure", help="write a fig-4 (or fig-6) style PNG of one QP-servo episode")
     f.add_argument("--out", default="figures/fig4.png")

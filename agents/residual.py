@@ -30,7 +30,6 @@ key                       size   content
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
@@ -321,20 +320,30 @@ def algo_class(algo: str) -> Any:
     return classes[algo]
 
 
-def load_policy(path: str | Path, env: gym.Env) -> ResidualPolicy:
-    """Load ``PATH.zip`` and its metadata ``PATH.json`` (algo, env id, scale, residual/pure, env kwargs)."""
-    p = Path(path)
-    if not p.exists():
-        raise FileNotFoundError(f"no model file {p}")
-    meta_p = metadata_path(p)
-    if not meta_p.exists():
-        raise FileNotFoundError(f"no metadata {meta_p} next to {p} (written by agents.train.train)")
-    meta = json.loads(meta_p.read_text())
-    for key in ("algo", "scale", "residual"):
-        if key not in meta:
-            raise ValueError(f"metadata {meta_p} lacks {key!r}")
-    model = algo_class(meta["algo"]).load(str(p), device="cpu")
-    return ResidualPolicy(model, env, meta["scale"], meta["residual"], meta.get("servo_kwargs"))
+def load_policy(path: str | Path, env: gym.Env, trust_pickle: bool = False) -> ResidualPolicy:
+    """A :class:`ResidualPolicy` from a shipped agent's name, an ``.agent.zip`` or an SB3 zip.
+
+    ``.agent.zip`` archives load without pickle (:func:`agents.agent_file.load_agent`); a plain
+    SB3 zip is pickled and is refused (:class:`~agents.agent_file.PickleRefusedError`) unless
+    ``trust_pickle`` (then loaded by SB3, with a warning). The agent's observation layout must
+    equal the features this env yields (:class:`~agents.agent_file.AgentMismatchError`).
+    """
+    from agents.agent_file import AgentMismatchError, is_agent_file, load_agent, same_layout
+    from agents.registry import resolve_model
+    from agents.sb3_zip import load_sb3_zip
+
+    p = resolve_model(path)
+    if is_agent_file(p):
+        model, meta = load_agent(p)
+    else:
+        model, meta = load_sb3_zip(p, trust_pickle=trust_pickle)
+    pol = ResidualPolicy(model, env, meta["scale"], meta["residual"], meta.get("servo_kwargs"))
+    if not same_layout(pol.features.space, model.observation_space):
+        raise AgentMismatchError(
+            f"{p}: the agent's observations {model.observation_space} differ from the features "
+            f"of this env {pol.features.space} (other preview length or residual flag?)"
+        )
+    return pol
 
 
 __all__ = [

@@ -20,10 +20,10 @@ from baselines.evaluate import EpisodeRecord, ci95, run_episode
 
 MODELS_DIR = Path(__file__).resolve().parent / "models"
 DEFAULT_MODELS: dict[str, str] = {
-    "QP + residual SAC": "residual_sac_backlash.zip",
-    "QP + residual PPO": "residual_ppo_backlash.zip",
-    "QP + residual TD3": "residual_td3_backlash.zip",
-    "pure SAC": "pure_sac_backlash.zip",
+    "QP + residual SAC": "residual_sac_backlash.agent.zip",
+    "QP + residual PPO": "residual_ppo_backlash.agent.zip",
+    "QP + residual TD3": "residual_td3_backlash.agent.zip",
+    "pure SAC": "pure_sac_backlash.agent.zip",
 }
 
 # (row key, label, unit)

@@ -19,6 +19,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from agents.agent_file import AGENT_SUFFIX, save_agent
 from agents.residual import ResidualWrapper, algo_class, metadata_path
 
 TRAIN_SEEDS = (0, 9_000)  # env seeds of training episodes [low, high)
@@ -274,7 +275,8 @@ def train(
     name: str | None = None,
     progress_bar: bool = True,
 ) -> Path:
-    """Train and save ``<out_dir>/<name>.zip`` + ``.json`` metadata + ``_curve.png``; returns the zip path.
+    """Train and save ``<out_dir>/<name>.zip`` + ``.json`` metadata + ``_curve.png`` + the pickle-free
+    ``<name>.agent.zip`` (:func:`agents.agent_file.save_agent`); returns the SB3 zip's path.
 
     ``resume``: a checkpoint zip to continue from (its replay buffer ``*_replay_buffer_*.pkl`` is
     loaded when one sits next to it); ``timesteps`` is then the total to reach.
@@ -428,6 +430,7 @@ def train(
         meta["qp_validation_return"] = qp
         metadata_path(zip_path).write_text(json.dumps(meta, indent=2))
         ref = ("QP servo alone (validation)", qp)
+    save_agent(model, out / f"{name}{AGENT_SUFFIX}", meta)  # the pickle-free archive to ship
     plot_curve(runs, evals, out / f"{name}_curve.png", f"{name} on {env_id}", ref)
     venv.close()
     eval_env.close()

@@ -1,0 +1,398 @@
+"""Pickle-free agent archives: ``NAME.agent.zip`` = ``metadata.json`` + ``policy.safetensors``.
+
+An SB3 ``model.save`` zip unpickles objects on load (its ``data`` member holds cloudpickled
+spaces and schedules), so opening one can run arbitrary code. An agent archive holds only JSON
+and a `safetensors <https://huggingface.co/docs/safetensors>`_ tensor table (a JSON header plus raw
+little-endian buffers; no code path), and :func:`load_agent` rebuilds the SB3 policy object from
+the metadata (algorithm, policy class alias, spaces, JSON-only ``policy_kwargs``), then loads the
+weights after checking every tensor's name, shape and dtype.
+
+``metadata.json`` (``format_version`` 1) holds at least: ``format``, ``format_version``, ``algo``
+(sac/td3/ppo), ``policy_class`` (an alias of the algorithm, e.g. ``MultiInputPolicy``),
+``env_id``, ``residual``, ``scale``, ``observation_space`` / ``action_space`` (see
+:func:`space_to_json`), ``policy_kwargs`` (JSON-only constructor keywords), ``feature_keys`` and
+``tensors`` (name -> shape); the training metadata of :func:`agents.train.train` (command, wall
+time, seeds, versions...) is kept alongside.
+"""
+
+from __future__ import annotations
+
+import inspect
+import json
+import math
+import platform
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+
+from octscan_env.errors import OctscanError
+
+FORMAT = "octscan-agent"
+FORMAT_VERSION = 1
+AGENT_SUFFIX = ".agent.zip"
+METADATA = "metadata.json"
+WEIGHTS = "policy.safetensors"
+MEMBERS = frozenset({METADATA, WEIGHTS})
+MAX_MEMBER_BYTES = 256 * 2**20  # [B] refuse larger members (zip bombs)
+ALGOS = ("sac", "td3", "ppo")
+# policy constructor keywords that take classes/callables: never read from a file
+FORBIDDEN_KWARGS = frozenset(
+    {
+        "observation_space",
+        "action_space",
+        "lr_schedule",
+        "activation_fn",
+        "features_extractor_class",
+        "optimizer_class",
+    }
+)
+
+
+class AgentError(OctscanError, ValueError):
+    """Root of the agent-file errors."""
+
+
+class AgentFileError(AgentError):
+    """An agent archive is malformed: not a zip, missing/unexpected members, bad JSON or tensors."""
+
+
+class AgentMismatchError(AgentError):
+    """An agent does not fit the env it is run on (observation layout, action space, env id)."""
+
+
+class PickleRefusedError(AgentError):
+    """A pickled SB3 zip was given without ``trust_pickle=True`` (``--trust-pickle``)."""
+
+
+# ----------------------------------------------------------------------------- spaces <-> JSON
+def _num(v: float) -> float | str:
+    return float(v) if math.isfinite(v) else str(float(v))  # JSON has no inf: "inf" / "-inf"
+
+
+def _bound(x: np.ndarray) -> Any:
+    """A Box bound as one number when uniform, else a nested list (infinities as strings)."""
+    flat = np.unique(x)
+    if flat.size == 1:
+        return _num(flat[0])
+    return np.vectorize(_num, otypes=[object])(x.astype(float)).tolist()
+
+
+def space_to_json(space: spaces.Space) -> dict[str, Any]:
+    """``Box`` / ``Dict`` of ``Box`` -> JSON (Dict keys kept in order as ``[key, space]`` pairs)."""
+    if isinstance(space, spaces.Box):
+        return {
+            "type": "Box",
+            "shape": list(space.shape),
+            "dtype": str(space.dtype),
+            "low": _bound(space.low),
+            "high": _bound(space.high),
+        }
+    if isinstance(space, spaces.Dict):
+        return {"type": "Dict", "spaces": [[k, space_to_json(s)] for k, s in space.spaces.items()]}
+    raise AgentFileError(f"only Box and Dict-of-Box spaces are supported, got {space}")
+
+
+def space_from_json(d: Any, where: str = "space") -> spaces.Space:
+    """Inverse of :func:`space_to_json`; raises :class:`AgentFileError` on a malformed entry."""
+    try:
+        if d["type"] == "Box":
+            shape = tuple(int(s) for s in d["shape"])
+            dtype = np.dtype(d["dtype"])
+            if dtype.kind != "f":
+                raise ValueError(f"dtype {dtype} is not floating")
+            low = np.broadcast_to(np.asarray(d["low"], dtype=dtype), shape)
+            high = np.broadcast_to(np.asarray(d["high"], dtype=dtype), shape)
+            return spaces.Box(low, high, shape, dtype=dtype)
+        if d["type"] == "Dict":
+            pairs = [(str(k), space_from_json(s, f"{where}[{k!r}]")) for k, s in d["spaces"]]
+            out = spaces.Dict(pairs)
+            if list(out.spaces) != [k for k, _ in pairs]:
+                raise ValueError("gymnasium reordered the Dict keys")
+            return out
+        raise ValueError(f"unknown space type {d['type']!r}")
+    except AgentFileError:
+        raise
+    except (KeyError, TypeError, ValueError) as exc:
+        raise AgentFileError(f"malformed {where} in {METADATA}: {exc!r}") from exc
+
+
+def same_layout(a: spaces.Space, b: spaces.Space) -> bool:
+    """Same type, Dict keys (in order), shapes, dtypes and bounds."""
+    return space_to_json(a) == space_to_json(b)
+
+
+# ----------------------------------------------------------------------------- archive members
+def _open_zip(path: Path) -> zipfile.ZipFile:
+    if not path.is_file():
+        raise FileNotFoundError(f"no model file {path}")
+    try:
+        return zipfile.ZipFile(path)
+    except zipfile.BadZipFile as exc:
+        raise AgentFileError(f"{path} is not a zip archive ({exc})") from exc
+
+
+def zip_members(path: str | Path) -> list[str]:
+    """Member names of a zip (``FileNotFoundError`` / :class:`AgentFileError` when not one)."""
+    with _open_zip(Path(path)) as zf:
+        return zf.namelist()
+
+
+def is_agent_file(path: str | Path) -> bool:
+    """A zip with a ``metadata.json`` member (validated fully only by :func:`read_metadata`)."""
+    return METADATA in zip_members(path)
+
+
+def is_sb3_zip(path: str | Path) -> bool:
+    """An SB3 ``model.save`` zip (``data`` + ``policy.pth``): loading it unpickles."""
+    names = set(zip_members(path))
+    return METADATA not in names and {"data", "policy.pth"} <= names
+
+
+def _read_members(path: Path, which: frozenset[str] = MEMBERS) -> dict[str, bytes]:
+    """Check the member list, then read the members in ``which``."""
+    with _open_zip(path) as zf:
+        infos = zf.infolist()
+        names = [i.filename for i in infos]
+        missing = sorted(MEMBERS - set(names))
+        extra = sorted(set(names) - MEMBERS)
+        if missing or extra or len(names) != len(set(names)):
+            raise AgentFileError(
+                f"{path}: an agent archive holds exactly {sorted(MEMBERS)}; "
+                f"missing {missing}, unexpected {extra}"
+                + (" (duplicate members)" if len(names) != len(set(names)) else "")
+            )
+        for info in infos:
+            if info.file_size > MAX_MEMBER_BYTES:
+                raise AgentFileError(f"{path}: member {info.filename} is too large")
+        try:
+            return {i.filename: zf.read(i) for i in infos if i.filename in which}
+        except (zipfile.BadZipFile, OSError, RuntimeError) as exc:
+            raise AgentFileError(f"{path}: cannot read the archive ({exc})") from exc
+
+
+def _check_metadata(meta: Any, path: Path) -> dict[str, Any]:
+    if not isinstance(meta, dict):
+        raise AgentFileError(f"{path}: {METADATA} must be a JSON object")
+    if meta.get("format") != FORMAT or meta.get("format_version") != FORMAT_VERSION:
+        raise AgentFileError(
+            f"{path}: not an {FORMAT} v{FORMAT_VERSION} archive "
+            f"(format={meta.get('format')!r}, format_version={meta.get('format_version')!r})"
+        )
+    types: dict[str, type | tuple[type, ...]] = {
+        "algo": str,
+        "policy_class": str,
+        "env_id": str,
+        "residual": bool,
+        "scale": (int, float),
+        "observation_space": dict,
+        "action_space": dict,
+        "policy_kwargs": dict,
+        "tensors": dict,
+    }
+    for key, typ in types.items():
+        if key not in meta:
+            raise AgentFileError(f"{path}: {METADATA} lacks {key!r}")
+        if not isinstance(meta[key], typ) or (typ is not bool and isinstance(meta[key], bool)):
+            raise AgentFileError(f"{path}: {METADATA}[{key!r}] has type {type(meta[key]).__name__}")
+    if meta["algo"] not in ALGOS:
+        raise AgentFileError(f"{path}: algo must be one of {list(ALGOS)}, got {meta['algo']!r}")
+    if not (math.isfinite(meta["scale"]) and meta["scale"] > 0):
+        raise AgentFileError(f"{path}: scale must be a finite number > 0, got {meta['scale']!r}")
+    bad = sorted(FORBIDDEN_KWARGS & set(meta["policy_kwargs"]))
+    if bad:
+        raise AgentFileError(f"{path}: policy_kwargs may not set {bad} (classes are never loaded)")
+    return meta
+
+
+def _parse_metadata(raw: bytes, path: Path) -> dict[str, Any]:
+    try:
+        meta = json.loads(raw.decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise AgentFileError(f"{path}: {METADATA} is not valid UTF-8 JSON ({exc})") from exc
+    return _check_metadata(meta, path)
+
+
+def read_metadata(path: str | Path) -> dict[str, Any]:
+    """The validated ``metadata.json`` of an agent archive (no torch import)."""
+    p = Path(path)
+    return _parse_metadata(_read_members(p, frozenset({METADATA}))[METADATA], p)
+
+
+# ----------------------------------------------------------------------------- save / load
+def algo_name(model: Any) -> str:
+    """``"sac"`` / ``"td3"`` / ``"ppo"`` of an SB3 model instance."""
+    name = type(model).__name__.lower()
+    if name not in ALGOS:
+        raise AgentFileError(f"unsupported SB3 algorithm {type(model).__name__}")
+    return name
+
+
+def _policy_alias(model: Any) -> str:
+    for alias, cls in type(model).policy_aliases.items():
+        if type(model.policy) is cls:
+            return alias
+    raise AgentFileError(f"policy class {type(model.policy).__name__} is not an SB3 alias")
+
+
+def _policy_kwargs(model: Any) -> dict[str, Any]:
+    kwargs = dict(model.policy_kwargs)
+    params = inspect.signature(type(model.policy)).parameters
+    if "use_sde" in params and hasattr(model, "use_sde"):  # on-policy: passed beside the kwargs
+        kwargs.setdefault("use_sde", bool(model.use_sde))
+    bad = sorted(FORBIDDEN_KWARGS & set(kwargs))
+    if bad:
+        raise AgentFileError(f"policy_kwargs {bad} cannot be stored (only JSON values are)")
+    try:
+        return json.loads(json.dumps(kwargs, allow_nan=False))
+    except (TypeError, ValueError) as exc:
+        raise AgentFileError(f"policy_kwargs must be JSON values: {exc}") from exc
+
+
+def _versions() -> dict[str, str]:
+    import gymnasium
+    import safetensors
+    import stable_baselines3
+    import torch
+
+    return {
+        "python": platform.python_version(),
+        "stable_baselines3": stable_baselines3.__version__,
+        "torch": torch.__version__,
+        "gymnasium": gymnasium.__version__,
+        "numpy": np.__version__,
+        "safetensors": safetensors.__version__,
+    }
+
+
+def save_agent(model: Any, path: str | Path, metadata: dict[str, Any]) -> Path:
+    """Write ``model``'s policy weights + ``metadata`` (needs ``env_id``, ``residual``, ``scale``).
+
+    The structural keys (algo, policy class, spaces, policy_kwargs, tensors, format) are taken
+    from the model and override any in ``metadata``; ``training_command`` defaults to
+    ``metadata["command"]``. Returns the path (``.agent.zip`` appended when missing).
+    """
+    from safetensors.torch import save as st_save
+
+    p = Path(path)
+    if not p.name.endswith(AGENT_SUFFIX):
+        p = p.with_name(p.name.removesuffix(".zip") + AGENT_SUFFIX)
+    state = {k: v.detach().cpu().contiguous().clone() for k, v in model.policy.state_dict().items()}
+    meta = dict(metadata)
+    meta.update(
+        format=FORMAT,
+        format_version=FORMAT_VERSION,
+        name=p.name.removesuffix(AGENT_SUFFIX),
+        algo=algo_name(model),
+        policy_class=_policy_alias(model),
+        observation_space=space_to_json(model.observation_space),
+        action_space=space_to_json(model.action_space),
+        policy_kwargs=_policy_kwargs(model),
+        tensors={k: list(v.shape) for k, v in state.items()},
+        saved_with=_versions(),
+    )
+    if isinstance(model.observation_space, spaces.Dict):
+        meta["feature_keys"] = list(model.observation_space.spaces)
+    meta.setdefault("training_command", meta.get("command"))
+    try:
+        text = json.dumps(meta, indent=2, allow_nan=False)
+    except (TypeError, ValueError) as exc:
+        raise AgentFileError(f"metadata must be JSON values (no NaN): {exc}") from exc
+    _check_metadata(json.loads(text), p)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    with zipfile.ZipFile(p, "w", compression=zipfile.ZIP_DEFLATED) as zf:
+        zf.writestr(METADATA, text)
+        zf.writestr(WEIGHTS, st_save(state))
+    return p
+
+
+def _load_tensors(raw: bytes, path: Path) -> dict[str, Any]:
+    from safetensors.torch import load as st_load
+
+    try:
+        return st_load(raw)
+    except Exception as exc:  # safetensors raises its own SafetensorError / OSError types
+        raise AgentFileError(f"{path}: {WEIGHTS} is not a valid safetensors table ({exc})") from exc
+
+
+def build_policy(meta: dict[str, Any]) -> Any:
+    """A fresh (untrained) SB3 policy of the archive's class, spaces and ``policy_kwargs``."""
+    from agents.residual import algo_class
+
+    cls = algo_class(meta["algo"])
+    if meta["policy_class"] not in cls.policy_aliases:
+        raise AgentFileError(
+            f"policy_class {meta['policy_class']!r} is not one of {sorted(cls.policy_aliases)}"
+        )
+    policy_cls = cls.policy_aliases[meta["policy_class"]]
+    obs_space = space_from_json(meta["observation_space"], "observation_space")
+    act_space = space_from_json(meta["action_space"], "action_space")
+    try:
+        policy = policy_cls(obs_space, act_space, lambda _: 0.0, **meta["policy_kwargs"])
+    except (TypeError, ValueError, KeyError) as exc:
+        raise AgentFileError(
+            f"cannot build {policy_cls.__name__} from the metadata: {exc}"
+        ) from exc
+    return policy.to("cpu")
+
+
+def _check_state(state: dict[str, Any], expected: dict[str, Any], path: Path) -> None:
+    missing = sorted(set(expected) - set(state))
+    extra = sorted(set(state) - set(expected))
+    if missing or extra:
+        raise AgentFileError(f"{path}: tensor names differ: missing {missing}, unexpected {extra}")
+    for k, ref in expected.items():
+        t = state[k]
+        if tuple(t.shape) != tuple(ref.shape) or t.dtype != ref.dtype:
+            raise AgentFileError(
+                f"{path}: tensor {k!r} is {t.dtype}{list(t.shape)}, "
+                f"the policy needs {ref.dtype}{list(ref.shape)}"
+            )
+
+
+def load_agent(path: str | Path, env: Any = None) -> tuple[Any, dict[str, Any]]:
+    """``(policy, metadata)`` from an agent archive, without pickle.
+
+    ``policy`` is the SB3 policy module in eval mode (``policy.predict(obs, deterministic=True)``
+    as ``model.predict``). ``env``: when given, its observation and action spaces must equal the
+    archive's (an env that yields the agent's own observations, e.g. a ``ResidualWrapper``).
+    """
+    p = Path(path)
+    members = _read_members(p)
+    meta = _parse_metadata(members[METADATA], p)
+    state = _load_tensors(members[WEIGHTS], p)
+    policy = build_policy(meta)
+    expected = policy.state_dict()
+    _check_state(state, expected, p)
+    if {k: list(v.shape) for k, v in state.items()} != meta["tensors"]:
+        raise AgentFileError(f"{p}: the tensor table does not match metadata['tensors']")
+    policy.load_state_dict(state, strict=True)
+    policy.set_training_mode(False)
+    if env is not None:
+        for which in ("observation_space", "action_space"):
+            if not same_layout(getattr(env, which), getattr(policy, which)):
+                raise AgentMismatchError(
+                    f"{p}: the env's {which} differs from the agent's "
+                    f"({getattr(env, which)} vs {getattr(policy, which)})"
+                )
+    return policy, meta
+
+
+__all__ = [
+    "AGENT_SUFFIX",
+    "AgentError",
+    "AgentFileError",
+    "AgentMismatchError",
+    "PickleRefusedError",
+    "build_policy",
+    "is_agent_file",
+    "is_sb3_zip",
+    "load_agent",
+    "read_metadata",
+    "same_layout",
+    "save_agent",
+    "space_from_json",
+    "space_to_json",
+]

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 import octscan_env  # noqa: F401
+from agents.agent_file import AgentFileError, PickleRefusedError
 from agents.residual import (
     ResidualFeatures,
     ResidualPolicy,
@@ -21,7 +22,9 @@ from baselines.servo import QPVisualServo
 
 pytest.importorskip("stable_baselines3")
 
-MODEL = Path(__file__).resolve().parents[1] / "agents" / "models" / "residual_sac_backlash.zip"
+MODEL = (
+    Path(__file__).resolve().parents[1] / "agents" / "models" / "residual_sac_backlash.agent.zip"
+)
 DQ_MAX = np.array([0.157, 0.157, 2.0, 2.0, 2.0])
 
 
@@ -153,8 +156,10 @@ def test_residual_policy_on_raw_env_matches_wrapper() -> None:
 
 # ----------------------------------------------------------------------------- committed model
 def test_committed_model_metadata() -> None:
+    from agents.agent_file import read_metadata
+
     assert MODEL.exists(), f"{MODEL} is missing"
-    meta = json.loads(MODEL.with_suffix(".json").read_text())
+    meta = read_metadata(MODEL)
     assert (
         meta["algo"] == "sac"
         and meta["env_id"] == "OCTScanBacklash-v0"
@@ -163,7 +168,7 @@ def test_committed_model_metadata() -> None:
     for key in ("command", "seed", "timesteps", "wall_time_s", "scale"):
         assert key in meta
     assert MODEL.stat().st_size < 5 * 2**20
-    assert MODEL.with_name(MODEL.stem + "_curve.png").exists()
+    assert MODEL.with_name("residual_sac_backlash_curve.png").exists()
 
 
 def test_committed_model_loads_and_predicts() -> None:
@@ -197,7 +202,7 @@ def test_load_policy_errors(tmp_path: Path) -> None:
     with pytest.raises(FileNotFoundError, match="no model"):
         load_policy(tmp_path / "none.zip", env)
     (tmp_path / "m.zip").write_bytes(b"")
-    with pytest.raises(FileNotFoundError, match="metadata"):
+    with pytest.raises(AgentFileError, match="not a zip"):
         load_policy(tmp_path / "m.zip", env)
 
 
@@ -259,7 +264,9 @@ def test_short_training_end_to_end(tmp_path: Path, algo: str) -> None:
     assert path.with_name(path.stem + "_curve.png").exists()
     assert list((tmp_path / f"{path.stem}_run" / "checkpoints").glob("*.zip"))
     env = gym.make("OCTScanBacklash-v0", config={"path": {"n_samples": 10}})
-    pol = load_policy(path, env)
+    with pytest.raises(PickleRefusedError):
+        load_policy(path, env)  # the SB3 checkpoint is pickled
+    pol = load_policy(path.with_name(path.stem + ".agent.zip"), env)
     obs, _ = env.reset(seed=10_000)
     dq, _ = pol.predict(obs)
     assert np.all(np.isfinite(dq))

@@ -1,4 +1,4 @@
-# Residual SAC on OCTScanBacklash-v0 (the committed agents/models/residual_sac_backlash.zip)
+# Residual SAC on OCTScanBacklash-v0 (the committed agents/models/residual_sac_backlash.agent.zip)
 residual: true
 scale: 0.5            # residual authority: fraction of dq_max
 residual_penalty: 0.1 # reward weight on -||a||^2 / 5

@@ -28,7 +28,8 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
-from octscan_env.errors import OctscanError
+from agents.errors import AgentError, AgentFileError, AgentMismatchError, PickleRefusedError
+from agents.space_json import same_layout, space_from_json, space_to_json
 
 FORMAT = "octscan-agent"
 FORMAT_VERSION = 1
@@ -37,6 +38,7 @@ METADATA = "metadata.json"
 WEIGHTS = "policy.safetensors"
 MEMBERS = frozenset({METADATA, WEIGHTS})
 MAX_MEMBER_BYTES = 256 * 2**20  # [B] refuse larger members (zip bombs)
+MAX_KWARG_SUM = 8192  # bound on the sum of policy_kwargs' integers (layer widths): memory guard
 ALGOS = ("sac", "td3", "ppo")
 # policy constructor keywords that take classes/callables: never read from a file
 FORBIDDEN_KWARGS = frozenset(
@@ -49,79 +51,6 @@ FORBIDDEN_KWARGS = frozenset(
         "optimizer_class",
     }
 )
-
-
-class AgentError(OctscanError, ValueError):
-    """Root of the agent-file errors."""
-
-
-class AgentFileError(AgentError):
-    """An agent archive is malformed: not a zip, missing/unexpected members, bad JSON or tensors."""
-
-
-class AgentMismatchError(AgentError):
-    """An agent does not fit the env it is run on (observation layout, action space, env id)."""
-
-
-class PickleRefusedError(AgentError):
-    """A pickled SB3 zip was given without ``trust_pickle=True`` (``--trust-pickle``)."""
-
-
-# ----------------------------------------------------------------------------- spaces <-> JSON
-def _num(v: float) -> float | str:
-    return float(v) if math.isfinite(v) else str(float(v))  # JSON has no inf: "inf" / "-inf"
-
-
-def _bound(x: np.ndarray) -> Any:
-    """A Box bound as one number when uniform, else a nested list (infinities as strings)."""
-    flat = np.unique(x)
-    if flat.size == 1:
-        return _num(flat[0])
-    return np.vectorize(_num, otypes=[object])(x.astype(float)).tolist()
-
-
-def space_to_json(space: spaces.Space) -> dict[str, Any]:
-    """``Box`` / ``Dict`` of ``Box`` -> JSON (Dict keys kept in order as ``[key, space]`` pairs)."""
-    if isinstance(space, spaces.Box):
-        return {
-            "type": "Box",
-            "shape": list(space.shape),
-            "dtype": str(space.dtype),
-            "low": _bound(space.low),
-            "high": _bound(space.high),
-        }
-    if isinstance(space, spaces.Dict):
-        return {"type": "Dict", "spaces": [[k, space_to_json(s)] for k, s in space.spaces.items()]}
-    raise AgentFileError(f"only Box and Dict-of-Box spaces are supported, got {space}")
-
-
-def space_from_json(d: Any, where: str = "space") -> spaces.Space:
-    """Inverse of :func:`space_to_json`; raises :class:`AgentFileError` on a malformed entry."""
-    try:
-        if d["type"] == "Box":
-            shape = tuple(int(s) for s in d["shape"])
-            dtype = np.dtype(d["dtype"])
-            if dtype.kind != "f":
-                raise ValueError(f"dtype {dtype} is not floating")
-            low = np.broadcast_to(np.asarray(d["low"], dtype=dtype), shape)
-            high = np.broadcast_to(np.asarray(d["high"], dtype=dtype), shape)
-            return spaces.Box(low, high, shape, dtype=dtype)
-        if d["type"] == "Dict":
-            pairs = [(str(k), space_from_json(s, f"{where}[{k!r}]")) for k, s in d["spaces"]]
-            out = spaces.Dict(pairs)
-            if list(out.spaces) != [k for k, _ in pairs]:
-                raise ValueError("gymnasium reordered the Dict keys")
-            return out
-        raise ValueError(f"unknown space type {d['type']!r}")
-    except AgentFileError:
-        raise
-    except (KeyError, TypeError, ValueError) as exc:
-        raise AgentFileError(f"malformed {where} in {METADATA}: {exc!r}") from exc
-
-
-def same_layout(a: spaces.Space, b: spaces.Space) -> bool:
-    """Same type, Dict keys (in order), shapes, dtypes and bounds."""
-    return space_to_json(a) == space_to_json(b)
 
 
 # ----------------------------------------------------------------------------- archive members
@@ -143,12 +72,6 @@ def zip_members(path: str | Path) -> list[str]:
 def is_agent_file(path: str | Path) -> bool:
     """A zip with a ``metadata.json`` member (validated fully only by :func:`read_metadata`)."""
     return METADATA in zip_members(path)
-
-
-def is_sb3_zip(path: str | Path) -> bool:
-    """An SB3 ``model.save`` zip (``data`` + ``policy.pth``): loading it unpickles."""
-    names = set(zip_members(path))
-    return METADATA not in names and {"data", "policy.pth"} <= names
 
 
 def _read_members(path: Path, which: frozenset[str] = MEMBERS) -> dict[str, bytes]:
@@ -204,7 +127,18 @@ def _check_metadata(meta: Any, path: Path) -> dict[str, Any]:
     bad = sorted(FORBIDDEN_KWARGS & set(meta["policy_kwargs"]))
     if bad:
         raise AgentFileError(f"{path}: policy_kwargs may not set {bad} (classes are never loaded)")
+    if _int_sum(meta["policy_kwargs"]) > MAX_KWARG_SUM:
+        raise AgentFileError(f"{path}: policy_kwargs sizes (net_arch...) sum to > {MAX_KWARG_SUM}")
     return meta
+
+
+def _int_sum(x: Any) -> int:
+    """Sum of |integers| anywhere in a JSON value (bounds the layer widths before building)."""
+    if isinstance(x, dict):
+        return sum(_int_sum(v) for v in x.values())
+    if isinstance(x, list):
+        return sum(_int_sum(v) for v in x)
+    return abs(x) if isinstance(x, int) and not isinstance(x, bool) else 0
 
 
 def _parse_metadata(raw: bytes, path: Path) -> dict[str, Any]:
@@ -388,7 +322,6 @@ __all__ = [
     "PickleRefusedError",
     "build_policy",
     "is_agent_file",
-    "is_sb3_zip",
     "load_agent",
     "read_metadata",
     "same_layout",

@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from agents.agent_file import AGENT_SUFFIX, read_metadata
-from octscan_env.errors import OctscanError
+from agents.errors import UnknownModelError
 
 ALIASES: dict[str, str] = {
     "residual_sac": "residual_sac_backlash",
@@ -21,10 +21,6 @@ ALIASES: dict[str, str] = {
     "residual_td3": "residual_td3_backlash",
     "pure_sac": "pure_sac_backlash",
 }
-
-
-class UnknownModelError(OctscanError, LookupError):
-    """Neither an existing file nor the name of a shipped agent."""
 
 
 def models_dir() -> Path:

@@ -14,7 +14,8 @@ import zipfile
 from pathlib import Path
 from typing import Any
 
-from agents.agent_file import AgentFileError, PickleRefusedError, is_sb3_zip
+from agents.agent_file import METADATA, zip_members
+from agents.errors import AgentFileError, PickleRefusedError
 
 DEFAULT_SCALE = 0.5  # agents.train.DEFAULTS["scale"], assumed when no metadata JSON is found
 # keys of an SB3 zip's ``data`` JSON that tell the algorithm (read as plain JSON, no unpickling)
@@ -29,6 +30,12 @@ def sidecar_path(model_path: str | Path) -> Path:
     """``PATH.json`` next to ``PATH.zip`` (written by :func:`agents.train.train`)."""
     p = Path(model_path)
     return p.with_suffix(".json") if p.suffix == ".zip" else p.with_name(p.name + ".json")
+
+
+def is_sb3_zip(path: str | Path) -> bool:
+    """An SB3 ``model.save`` zip (``data`` + ``policy.pth``): loading it unpickles."""
+    names = set(zip_members(path))
+    return METADATA not in names and {"data", "policy.pth"} <= names
 
 
 def refusal(path: str | Path) -> str:
@@ -107,4 +114,4 @@ def load_sb3_zip(path: str | Path, trust_pickle: bool = False) -> tuple[Any, dic
     return model, meta
 
 
-__all__ = ["DEFAULT_SCALE", "load_sb3_zip", "refusal", "sb3_metadata", "sidecar_path"]
+__all__ = ["DEFAULT_SCALE", "is_sb3_zip", "load_sb3_zip", "refusal", "sb3_metadata", "sidecar_path"]

@@ -156,6 +156,10 @@ def test_malformed_archives_raise_clear_errors(sac_file: tuple[Any, Path], tmp_p
             "activation_fn",
         ),
         ({METADATA: json.dumps({**meta, "policy_class": "Evil"}).encode()}, "policy_class"),
+        (
+            {METADATA: json.dumps({**meta, "policy_kwargs": {"net_arch": [10**6] * 3}}).encode()},
+            "sum to",
+        ),
         ({WEIGHTS: st_save(bad_shape)}, f"tensor {key!r}"),
         ({WEIGHTS: st_save(dropped)}, "tensor names differ"),
         ({WEIGHTS: b"\x00" * 16}, "safetensors"),
@@ -306,6 +310,17 @@ def test_resolve_model_from_another_cwd(tmp_path: Path, monkeypatch: pytest.Monk
 
 
 # ----------------------------------------------------------------------------- CLI
+def test_listing_models_needs_no_torch() -> None:
+    import subprocess
+    import sys
+
+    code = (
+        "import sys; from agents.registry import list_models; assert len(list_models()) == 4; "
+        "assert 'torch' not in sys.modules and 'stable_baselines3' not in sys.modules"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True)
+
+
 def test_cli_models_json(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "models.json"
     assert main(["models", "--json", str(out)]) == 0

@@ -144,8 +144,8 @@ def _int_sum(x: Any) -> int:
 def _parse_metadata(raw: bytes, path: Path) -> dict[str, Any]:
     try:
         meta = json.loads(raw.decode("utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise AgentFileError(f"{path}: {METADATA} is not valid UTF-8 JSON ({exc})") from exc
+    except (UnicodeDecodeError, ValueError, RecursionError) as exc:  # JSONDecodeError: ValueError
+        raise AgentFileError(f"{path}: {METADATA} is not valid UTF-8 JSON ({exc!r})") from exc
     return _check_metadata(meta, path)
 
 

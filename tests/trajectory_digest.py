@@ -16,12 +16,8 @@ import numpy as np
 import octscan_env
 
 DATA = Path(__file__).parent / "data" / "trajectories.npz"
-STEPS = {
-    "OCTScan-v0": 150,
-    "OCTScanBacklash-v0": 150,
-    "OCTScanVision-v0": 110,
-    "OCTScanBacklashVision-v0": 110,
-}
+STEPS = {"OCTScan-v0": 150, "OCTScanBacklash-v0": 150, "OCTScanVision-v0": 110,
+         "OCTScanBacklashVision-v0": 110}
 IMAGE_KEYS = ("camera", "oct")
 POLICIES = ("random", "qp")
 

@@ -5,7 +5,7 @@ Usage: python benchmarks/backlash_calibration.py [--episodes 20] [--seed 10000] 
 
 ``--scale`` multiplies the default width ranges (to see the sensitivity). Prints, per scale, the
 mean over episodes of the per-episode mean image error (tracking phase), the mean and the worst
-of the per-episode maxima, coverage and steps. Results are in ``octscan_env/backlash_env.py``.
+of the per-episode maxima, coverage and steps. Results are in the ``OCTScanEnv`` docstring (octscan_env/envs/octscan.py).
 """
 
 from __future__ import annotations
@@ -16,10 +16,10 @@ import json
 
 import gymnasium as gym
 import numpy as np
-from octscan_env.backlash import BacklashConfig
 
 import octscan_env  # noqa: F401  (registers the ids)
 from baselines.servo import QPVisualServo
+from octscan_env.config import BacklashConfig
 
 
 def run(

@@ -17,7 +17,3 @@ class ActionError(OctscanError, ValueError):
 
 class UnreachableError(ConfigError):
     """The requested path start (or a path point) cannot be reached or seen by the robot."""
-
-
-class SolverError(OctscanError, RuntimeError):
-    """A QP solver failed even after the recovery steps."""

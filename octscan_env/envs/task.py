@@ -10,7 +10,7 @@ from octscan_env.config import RewardConfig, TaskConfig
 from octscan_env.sim.kinematics import Kinematics
 from octscan_env.sim.oct import ContactState
 from octscan_env.sim.simulator import SimState
-from octscan_env.sim.tissue import Cylinder, Plane
+from octscan_env.sim.tissue import Surface
 
 
 def gate_open(
@@ -27,7 +27,7 @@ class PathTask:
         self,
         cfg: TaskConfig,
         path: np.ndarray,
-        surface: Plane | Cylinder,
+        surface: Surface,
         kin: Kinematics,
         r_sheath: float,
     ) -> None:
@@ -45,7 +45,6 @@ class PathTask:
         self.finished = False
         self.covered = np.zeros(self.n, dtype=bool)
         self._n_covered = 0
-        self.best_error = np.full(self.n, np.inf)
         self.started = False  # gated schedule: the gate has opened once
 
     @property
@@ -77,8 +76,6 @@ class PathTask:
 
     def record(self, index: int, err: dict[str, float], contact: int, tracking: bool) -> None:
         """Coverage: a sample is scanned when the probe is within tolerance and sees the tissue."""
-        if tracking and err["position_mm"] < self.best_error[index]:
-            self.best_error[index] = err["position_mm"]
         if (
             tracking
             and not self.covered[index]
@@ -103,11 +100,6 @@ class PathTask:
             return 1
         self.index += 1
         return 1
-
-    def preview(self, k: int) -> np.ndarray:
-        """Target pixels of the next ``k`` samples (k, 2), the last one repeated past the end."""
-        idx = np.minimum(np.arange(self.index, self.index + k), self.n - 1)
-        return self.target_px[idx]
 
     @property
     def coverage(self) -> float:

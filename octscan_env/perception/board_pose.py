@@ -10,7 +10,7 @@ import numpy as np
 
 from octscan_env.config import SurfaceConfig
 from octscan_env.sensors.board import BoardModel
-from octscan_env.sim.tissue import Cylinder, Plane, make_surface
+from octscan_env.sim.tissue import Plane, Surface, make_surface
 
 
 @dataclass
@@ -84,9 +84,7 @@ class BoardEstimator:
         err = float(np.sqrt(np.mean(np.sum((proj.reshape(-1, 2) - img_pts) ** 2, axis=1))))
         return BoardPose(cv2.Rodrigues(rvec)[0], tvec.ravel(), len(ids), err)
 
-    def surface_c0(
-        self, pose: BoardPose, camera_t: np.ndarray, offset: float = 0.0
-    ) -> Plane | Cylinder:
+    def surface_c0(self, pose: BoardPose, camera_t: np.ndarray, offset: float = 0.0) -> Surface:
         """The tissue surface in F_c0 as estimated from the board pose and camera translation.
 
         ``offset`` [mm] > 0 gives the parallel surface that far outside the tissue (e.g. the probe

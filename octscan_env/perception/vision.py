@@ -30,7 +30,7 @@ from octscan_env.sensors.board import BoardModel
 from octscan_env.sensors.readings import ImageReading
 from octscan_env.sim.kinematics import Kinematics
 from octscan_env.sim.oct import ContactState
-from octscan_env.sim.tissue import Cylinder, Plane
+from octscan_env.sim.tissue import Surface
 
 
 class VisionPerception:
@@ -76,9 +76,9 @@ class VisionPerception:
         self._cam_est = np.zeros(2)  # [mm] estimated camera translation x-y
         self._cam_cmd_at_est = np.zeros(2)
         self._cam_now = np.zeros(2)
-        self.surface_est: Plane | Cylinder | None = None
+        self.surface_est: Surface | None = None
         # the surface r_sheath outside the tissue: where the drawn targets t_d = P + r m lie
-        self.axis_surface_est: Plane | Cylinder | None = None
+        self.axis_surface_est: Surface | None = None
         self.normal_est = np.array([0.0, 0.0, -1.0])
         self.last_contact: ContactDetection | None = None
         self.detections: dict[str, Any] = {}

@@ -13,7 +13,7 @@ import cv2
 import numpy as np
 
 from octscan_env.config import RenderConfig, SurfaceConfig
-from octscan_env.sim.tissue import Cylinder, Plane, make_surface
+from octscan_env.sim.tissue import Cylinder, Plane, Surface, make_surface
 
 
 @functools.lru_cache(maxsize=4)
@@ -54,7 +54,7 @@ class BoardModel:
         c = render
         self.cfg = render
         self.surface_cfg = surface
-        self.surface: Plane | Cylinder = make_surface(surface)
+        self.surface: Surface = make_surface(surface)
         self.board = charuco_board(c.board_squares, c.square_mm, c.marker_mm, c.dictionary)
         sx, sy = c.board_squares
         self.board_size = np.array([sx * c.square_mm, sy * c.square_mm])  # [mm]

@@ -15,7 +15,7 @@ import numpy as np
 
 from octscan_env.config import BScanConfig
 from octscan_env.sim.oct import aline_hit_distances
-from octscan_env.sim.tissue import Cylinder, Plane
+from octscan_env.sim.tissue import Surface
 
 
 class BScanSimulator:
@@ -37,7 +37,7 @@ class BScanSimulator:
         self._band_db[c.h_s :] = c.signal_db - 4.0
         self._lo = c.signal_db - c.dynamic_range_db
 
-    def hit_gaps(self, surface: Plane | Cylinder, tip: np.ndarray, n: np.ndarray) -> np.ndarray:
+    def hit_gaps(self, surface: Surface, tip: np.ndarray, n: np.ndarray) -> np.ndarray:
         """Gap outside the sheath (n_alines,) [mm] along each A-line (inf: no tissue)."""
         _, dist = aline_hit_distances(surface, tip, n, self.cfg.n_alines)
         return dist - self.r_sheath
@@ -84,7 +84,7 @@ class BScanSimulator:
         return img
 
     def render(
-        self, surface: Plane | Cylinder, tip: np.ndarray, n: np.ndarray, rng: np.random.Generator
+        self, surface: Surface, tip: np.ndarray, n: np.ndarray, rng: np.random.Generator
     ) -> np.ndarray:
         """B-scan of the probe at ``tip`` (3,) with direction ``n`` (3,), both in the surface frame."""
         return self.synthesize(self.hit_gaps(surface, tip, n), rng)

@@ -23,7 +23,7 @@ from octscan_env.config import CameraConfig, Occluder, RenderConfig, RobotConfig
 from octscan_env.sensors.board import BoardModel, board_texture, charuco_board
 from octscan_env.sim.kinematics import Kinematics
 from octscan_env.sim.simulator import SimState
-from octscan_env.sim.tissue import Cylinder, Plane
+from octscan_env.sim.tissue import Plane, Surface
 
 _SHIFT = 4  # fractional bits for sub-pixel polygon vertices
 _ONE = 1 << _SHIFT
@@ -46,7 +46,7 @@ class CameraRenderer:
         self.geometry = board or BoardModel(surface, self.cfg)
         g = self.geometry
         self.surface_cfg = surface
-        self.surface: Plane | Cylinder = g.surface
+        self.surface: Surface = g.surface
         self.kin = Kinematics(robot, camera)
         self.K = self.kin.K
         self.radius = self.cfg.instrument_radius or robot.sheath_radius  # [mm]
@@ -149,7 +149,7 @@ class CameraRenderer:
             hit = np.isfinite(lam) & (lam > 0)
             lam_s = np.where(hit, lam, 1.0)
             X = origins + dirs * lam_s[:, None]  # (G, 3) F_c0
-            w = s._perp(X)
+            w = s.perp(X)
             normals = s.sign * w / np.linalg.norm(w, axis=1, keepdims=True)
             cos_inc = np.abs(np.einsum("ij,ij->i", normals, dirs))
             light = self._vignette * cos_inc * (self.cfg.light_ref_mm / lam_s) ** 2

@@ -7,7 +7,7 @@ from enum import IntEnum
 
 import numpy as np
 
-from octscan_env.sim.tissue import Cylinder, Plane, aline_directions
+from octscan_env.sim.tissue import Plane, Surface, aline_directions
 
 
 class ContactState(IntEnum):
@@ -19,7 +19,7 @@ class ContactState(IntEnum):
 
 
 def oct_gap(
-    surface: Plane | Cylinder, tip: np.ndarray, n: np.ndarray, r_sheath: float, n_alines: int = 64
+    surface: Surface, tip: np.ndarray, n: np.ndarray, r_sheath: float, n_alines: int = 64
 ) -> float:
     """Shortest distance d_OCT (mm) from the sheath to the tissue within the OCT imaging plane.
 
@@ -28,7 +28,11 @@ def oct_gap(
     """
     sd = surface.signed_distance(tip)
     if isinstance(surface, Plane):
-        nm = float(n[0] * surface._m[0] + n[1] * surface._m[1] + n[2] * surface._m[2])
+        nm = float(
+            n[0] * surface.normal_xyz[0]
+            + n[1] * surface.normal_xyz[1]
+            + n[2] * surface.normal_xyz[2]
+        )
         sin2 = 1.0 - nm * nm
         if sin2 < 1e-12:
             return math.inf if sd > 0 else sd - r_sheath
@@ -40,7 +44,7 @@ def oct_gap(
 
 
 def aline_hit_distances(
-    surface: Plane | Cylinder, tip: np.ndarray, n: np.ndarray, n_alines: int
+    surface: Surface, tip: np.ndarray, n: np.ndarray, n_alines: int
 ) -> tuple[np.ndarray, np.ndarray]:
     """A-line angles (n_alines,) [rad] and distance from the probe axis to the tissue along each (inf: none)."""
     theta, dirs = aline_directions(n, n_alines)

@@ -9,7 +9,7 @@ import numpy as np
 from octscan_env.config import PathConfig
 from octscan_env.errors import UnreachableError
 from octscan_env.sim.kinematics import Kinematics
-from octscan_env.sim.tissue import Cylinder, Plane, project_along_optical_axis
+from octscan_env.sim.tissue import Surface, project_along_optical_axis
 
 
 def resample(points: np.ndarray, spacing: float) -> np.ndarray:
@@ -42,7 +42,7 @@ def path_xy(cfg: PathConfig) -> np.ndarray:
     raise ValueError(f"path_xy does not handle {cfg.kind!r}")
 
 
-def make_path(cfg: PathConfig, surface: Plane | Cylinder, kin: Kinematics) -> np.ndarray:
+def make_path(cfg: PathConfig, surface: Surface, kin: Kinematics) -> np.ndarray:
     """Path points (N, 3) on the surface in F_c0.
 
     Circle, line and ellipse are defined in x-y and put on the surface along the optical axis

@@ -10,7 +10,7 @@ from octscan_env.config import EnvConfig, RobotConfig
 from octscan_env.sim.actuation import Actuation, IdealActuation
 from octscan_env.sim.kinematics import Kinematics
 from octscan_env.sim.oct import ContactState, contact_state, oct_gap
-from octscan_env.sim.tissue import Cylinder, Plane, make_surface
+from octscan_env.sim.tissue import Surface, make_surface
 
 
 @dataclass
@@ -43,7 +43,7 @@ class STRASSimulator:
         self.cfg = cfg
         self.kin = Kinematics(cfg.robot, cfg.camera)  # nominal model (what controllers know)
         self.true_kin = Kinematics(true_robot or cfg.robot, cfg.camera)  # what the robot really is
-        self.surface: Plane | Cylinder = make_surface(cfg.surface)
+        self.surface: Surface = make_surface(cfg.surface)
         self.actuation: Actuation = actuation or IdealActuation()
         self.q_cmd = np.zeros(5)
         self.state: SimState | None = None

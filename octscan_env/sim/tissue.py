@@ -11,11 +11,21 @@ from octscan_env.config import SurfaceConfig
 
 
 class Surface(Protocol):
+    """What a tissue surface offers the simulator, the sensors and the perception (F_c0, mm)."""
+
     kind: str
 
-    def signed_distance(self, p: np.ndarray) -> float: ...
-    def normal_at(self, p: np.ndarray) -> np.ndarray: ...
-    def intersect_rays(self, origins: np.ndarray, dirs: np.ndarray) -> np.ndarray: ...
+    def signed_distance(self, p: np.ndarray) -> float:
+        """Distance of point ``p`` (3,) to the surface, positive on the camera side."""
+        ...
+
+    def normal_at(self, p: np.ndarray) -> np.ndarray:
+        """Unit normal (3,) toward the camera at the surface point nearest ``p``."""
+        ...
+
+    def intersect_rays(self, origins: np.ndarray, dirs: np.ndarray) -> np.ndarray:
+        """Distance along each unit ray (N, 3) to the surface; inf where it is never hit."""
+        ...
 
 
 class Plane:
@@ -28,10 +38,10 @@ class Plane:
         n = np.asarray(normal, dtype=float)
         self.normal = n / np.linalg.norm(n)  # (3,)
         self._offset = float(self.normal @ self.point)
-        self._m = tuple(float(c) for c in self.normal)
+        self.normal_xyz = tuple(float(c) for c in self.normal)  # scalar math beats (3,) arrays
 
     def signed_distance(self, p: np.ndarray) -> float:
-        m = self._m
+        m = self.normal_xyz
         return m[0] * p[0] + m[1] * p[1] + m[2] * p[2] - self._offset
 
     def normal_at(self, p: np.ndarray) -> np.ndarray:
@@ -73,7 +83,7 @@ class Cylinder:
             np.asarray(point, dtype=float) - self.sign * self.radius * m
         )  # (3,) a point on the axis
 
-    def _perp(self, p: np.ndarray) -> np.ndarray:
+    def perp(self, p: np.ndarray) -> np.ndarray:
         w = np.asarray(p, dtype=float) - self.center
         return (
             w - np.multiply.outer(w @ self.axis, self.axis)
@@ -82,11 +92,11 @@ class Cylinder:
         )
 
     def signed_distance(self, p: np.ndarray) -> float:
-        r = float(np.linalg.norm(self._perp(p)))
+        r = float(np.linalg.norm(self.perp(p)))
         return self.sign * (r - self.radius)
 
     def normal_at(self, p: np.ndarray) -> np.ndarray:
-        w = self._perp(p)
+        w = self.perp(p)
         nrm = np.linalg.norm(w)
         if nrm < 1e-12:
             return np.array([0.0, 0.0, -1.0])
@@ -116,7 +126,7 @@ class Cylinder:
         return np.where(inside, 0.0, lam)
 
 
-def make_surface(cfg: SurfaceConfig) -> Plane | Cylinder:
+def make_surface(cfg: SurfaceConfig) -> Surface:
     if cfg.kind == "plane":
         return Plane(np.asarray(cfg.point), np.asarray(cfg.normal))
     return Cylinder(
@@ -124,7 +134,7 @@ def make_surface(cfg: SurfaceConfig) -> Plane | Cylinder:
     )
 
 
-def project_along_optical_axis(surface: Plane | Cylinder, xy: np.ndarray) -> np.ndarray:
+def project_along_optical_axis(surface: Surface, xy: np.ndarray) -> np.ndarray:
     """Points (N, 3) on the surface with the given x-y (N, 2), found along +z from z = 0."""
     xy = np.atleast_2d(np.asarray(xy, dtype=float))
     origins = np.column_stack([xy, np.zeros(len(xy))])

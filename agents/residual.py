@@ -38,7 +38,7 @@ import numpy as np
 from gymnasium import spaces
 
 from baselines.servo import QPVisualServo
-from octscan_env.sim.actuation import play_operator
+from octscan_env.sim.actuation import increment_bounds, play_operator
 
 PREVIEW_SCALE = 50.0  # [px] scale of the preview offsets
 CLIP = 10.0  # scaled features are clipped to +- this
@@ -146,8 +146,7 @@ def compose_action(
         raise ValueError(f"residual action must be finite, got {a.tolist()}")
     a = np.clip(a, -1.0, 1.0)
     dq = a * dq_max if base_dq is None else np.asarray(base_dq, dtype=float) + scale * a * dq_max
-    lo = np.maximum(-dq_max, q_min - q_cmd)
-    hi = np.minimum(dq_max, q_max - q_cmd)
+    lo, hi = increment_bounds(q_cmd, q_min, q_max, dq_max)
     return np.minimum(np.maximum(dq, lo), hi)
 
 

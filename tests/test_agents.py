@@ -216,7 +216,7 @@ def test_train_rejects_bad_arguments(tmp_path: Path) -> None:
         train("sac", timesteps=10, seed=10_000, out_dir=tmp_path)
     bad = tmp_path / "bad.yaml"
     bad.write_text("learning_rate: 0.1\n")
-    with pytest.raises(ValueError, match="unknown keys"):
+    with pytest.raises(ValueError, match="unknown TrainConfig keys"):
         load_config(bad, "sac")
 
 

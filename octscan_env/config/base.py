@@ -77,6 +77,10 @@ def _check_value(path: str, hint: Any, value: Any) -> None:
         if not isinstance(value, str):
             raise _type_error(path, "a string", value)
         return
+    if origin in (dict, Mapping):
+        if not isinstance(value, Mapping):
+            raise _type_error(path, "a mapping", value)
+        return
     if origin is tuple:
         args = typing.get_args(hint)
         if not isinstance(value, tuple):

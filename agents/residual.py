@@ -40,8 +40,23 @@ from gymnasium import spaces
 from baselines.servo import QPVisualServo
 from octscan_env.sim.actuation import increment_bounds, play_operator
 
+BASE_POLICIES = ("qp", "adaptive_inverse")  # the base the residual corrects
 PREVIEW_SCALE = 50.0  # [px] scale of the preview offsets
 CLIP = 10.0  # scaled features are clipped to +- this
+
+
+def make_base_policy(
+    env: gym.Env, base: str = "qp", servo_kwargs: dict[str, Any] | None = None
+) -> Any:
+    """The base policy of a residual agent: the QP servo, or the QP servo with the adaptive
+    (online-estimated widths, non-privileged) inverse-backlash feed-forward."""
+    if base == "qp":
+        return QPVisualServo.from_env(env, **(servo_kwargs or {}))
+    if base == "adaptive_inverse":
+        from baselines.inverse_backlash import AdaptiveInverseBacklashServo
+
+        return AdaptiveInverseBacklashServo.from_env(env, **(servo_kwargs or {}))
+    raise ValueError(f"base must be one of {list(BASE_POLICIES)}, got {base!r}")
 
 
 class ResidualFeatures:
@@ -159,6 +174,7 @@ class ResidualWrapper(gym.Wrapper):
         residual: ``False`` gives the pure-RL variant (no base policy, no ``base_action`` key).
         residual_penalty: reward weight on ``-||a||^2 / 5`` (keeps the agent near the QP servo).
         servo_kwargs: overrides for :meth:`QPVisualServo.from_env` (e.g. ``solver``).
+        base_policy: the base policy the residual corrects (:func:`make_base_policy`).
     """
 
     def __init__(
@@ -168,6 +184,7 @@ class ResidualWrapper(gym.Wrapper):
         residual: bool = True,
         residual_penalty: float = 0.0,
         servo_kwargs: dict[str, Any] | None = None,
+        base_policy: str = "qp",
     ) -> None:
         super().__init__(env)
         if not (np.isfinite(scale) and scale > 0):
@@ -182,7 +199,7 @@ class ResidualWrapper(gym.Wrapper):
         self.dq_max = np.asarray(rob.dq_max, dtype=float)
         self.q_min = np.asarray(rob.q_min, dtype=float)
         self.q_max = np.asarray(rob.q_max, dtype=float)
-        self.servo = QPVisualServo.from_env(env, **(servo_kwargs or {})) if self.residual else None
+        self.servo = make_base_policy(env, base_policy, servo_kwargs) if self.residual else None
         self.features = ResidualFeatures(env, with_base_action=self.residual)
         self.observation_space = self.features.space
         self.action_space = spaces.Box(-1.0, 1.0, (5,), dtype=np.float32)
@@ -248,6 +265,7 @@ class ResidualPolicy:
         scale: float,
         residual: bool,
         servo_kwargs: dict[str, Any] | None = None,
+        base_policy: str = "qp",
     ) -> None:
         base = env.unwrapped
         rob = base.cfg.robot
@@ -255,7 +273,7 @@ class ResidualPolicy:
         self.env = base
         self.scale = float(scale)
         self.residual = bool(residual)
-        self.servo = QPVisualServo.from_env(env, **(servo_kwargs or {})) if residual else None
+        self.servo = make_base_policy(env, base_policy, servo_kwargs) if residual else None
         self.features = ResidualFeatures(env, with_base_action=residual)
         self.dq_max = np.asarray(rob.dq_max, dtype=float)
         self.q_min = np.asarray(rob.q_min, dtype=float)
@@ -336,7 +354,14 @@ def load_policy(path: str | Path, env: gym.Env, trust_pickle: bool = False) -> R
         model, meta = load_agent(p)
     else:
         model, meta = load_sb3_zip(p, trust_pickle=trust_pickle)
-    pol = ResidualPolicy(model, env, meta["scale"], meta["residual"], meta.get("servo_kwargs"))
+    pol = ResidualPolicy(
+        model,
+        env,
+        meta["scale"],
+        meta["residual"],
+        meta.get("servo_kwargs"),
+        meta.get("base_policy", "qp"),
+    )
     if not same_layout(pol.features.space, model.observation_space):
         raise AgentMismatchError(
             f"{p}: the agent's observations {model.observation_space} differ from the features "

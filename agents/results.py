@@ -90,12 +90,15 @@ def backlash_results(
         raise ValueError(f"evaluation seeds must be held out (>= {HELD_OUT_SEED}), got seed={seed}")
     if episodes < 2:
         raise ValueError(f"episodes must be >= 2 for a confidence interval, got {episodes}")
-    from baselines.inverse_backlash import InverseBacklashServo
+    from baselines.inverse_backlash import AdaptiveInverseBacklashServo, InverseBacklashServo
     from baselines.servo import QPVisualServo
 
     policies: dict[str, Callable[[gym.Env], Any]] = {
         "QP": lambda env: QPVisualServo.from_env(env),
         "QP + inverse backlash (true widths)": lambda env: InverseBacklashServo.from_env(env),
+        "QP + adaptive inverse backlash (estimated widths)": lambda env: (
+            AdaptiveInverseBacklashServo.from_env(env)
+        ),
     }
     if models is None:
         models = {k: MODELS_DIR / v for k, v in DEFAULT_MODELS.items() if (MODELS_DIR / v).exists()}

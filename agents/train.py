@@ -114,6 +114,7 @@ def make_wrapped_env(env_id: str, cfg: TrainConfig) -> ResidualWrapper:
         residual=cfg.residual,
         residual_penalty=cfg.residual_penalty,
         servo_kwargs=dict(cfg.servo_kwargs),
+        base_policy=cfg.base_policy,
     )
 
 

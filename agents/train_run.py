@@ -189,6 +189,7 @@ class TrainRun:
             "residual": cfg.residual,
             "scale": cfg.scale,
             "residual_penalty": cfg.residual_penalty,
+            "base_policy": cfg.base_policy,
             "env_kwargs": cfg.to_dict()["env_kwargs"],
             "servo_kwargs": cfg.to_dict()["servo_kwargs"],
             "train_config": cfg.to_dict(),

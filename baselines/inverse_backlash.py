@@ -135,4 +135,70 @@ class InverseBacklashServo:
         return dq.astype(np.float32), state
 
 
-__all__ = ["InverseBacklashServo"]
+class AdaptiveInverseBacklashServo(InverseBacklashServo):
+    """Inverse-backlash feed-forward with widths ESTIMATED online (no privileged information).
+
+    The instrument joints are observed (markers): their gap ``q_cmd - q`` stays within
+    ``+- w/2`` and spans the band after reversals, so the envelope of the low-pass filtered gap
+    (EMA, to keep the marker noise out) estimates each width, clipped to the configured range.
+    Until a joint has reversed (envelope below half the range's low end) it uses the middle of
+    the range; the camera tendons, which the servo cannot observe, always use the middle.
+    Measured (10 held-out seeds, gated circle, ``OCTScanBacklash-v0``): 2.39 px mean image error
+    (QP 5.66, these widths fixed at mid-range 3.03, true widths 1.88).
+    """
+
+    def __init__(
+        self,
+        servo: QPVisualServo,
+        width_low: np.ndarray,
+        width_high: np.ndarray,
+        smoothing: float = 0.3,
+        deadzone: float = 1e-4,
+    ) -> None:
+        self.width_low = self._check(width_low)  # (5,) joint space
+        self.width_high = self._check(width_high)  # (5,)
+        if not 0 < smoothing <= 1:
+            raise ValueError(f"smoothing must be in (0, 1], got {smoothing}")
+        self.smoothing = float(smoothing)  # EMA weight of the newest gap
+        super().__init__(servo, widths=0.5 * (self.width_low + self.width_high), deadzone=deadzone)
+        self._new_episode()
+
+    @classmethod
+    def from_env(cls, env: Any, **servo_overrides: Any) -> AdaptiveInverseBacklashServo:
+        """The env's configured width RANGE (prior knowledge), never the episode's draws."""
+        bl = env.unwrapped.cfg.backlash
+        servo = QPVisualServo.from_env(env, **servo_overrides)
+        return cls(servo, np.asarray(bl.width_low), np.asarray(bl.width_high))
+
+    def _new_episode(self) -> None:
+        super()._new_episode()
+        self._ema: np.ndarray | None = None  # (3,) filtered instrument gap
+        self._lo = np.full(3, np.inf)
+        self._hi = np.full(3, -np.inf)
+        self.widths = 0.5 * (self.width_low + self.width_high)
+
+    def predict(
+        self,
+        observation: dict[str, np.ndarray],
+        state: Any = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = True,
+    ) -> tuple[np.ndarray, Any]:
+        if episode_start is not None and np.any(episode_start):
+            self.reset()
+        q = np.asarray(observation["q"], dtype=float)
+        gap = np.asarray(observation["q_cmd"], dtype=float)[:3] - q[:3]  # (3,)
+        a = self.smoothing
+        self._ema = gap if self._ema is None else (1 - a) * self._ema + a * gap
+        self._lo = np.minimum(self._lo, self._ema)
+        self._hi = np.maximum(self._hi, self._ema)
+        span = self._hi - self._lo  # (3,)
+        lo, hi = self.width_low[:3], self.width_high[:3]
+        mid = 0.5 * (lo + hi)
+        self.widths = np.concatenate(
+            [np.where(span > 0.5 * lo, np.clip(span, lo, hi), mid), self.widths[3:]]
+        )
+        return super().predict(observation, state, None, deterministic)
+
+
+__all__ = ["AdaptiveInverseBacklashServo", "InverseBacklashServo"]

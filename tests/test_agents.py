@@ -289,7 +289,11 @@ def test_backlash_results_table() -> None:
     from agents.results import backlash_results
 
     res = backlash_results(episodes=2, seed=10_000, models={})
-    assert set(res["rows"]) == {"QP", "QP + inverse backlash (true widths)"}
+    assert set(res["rows"]) == {
+        "QP",
+        "QP + inverse backlash (true widths)",
+        "QP + adaptive inverse backlash (estimated widths)",
+    }
     assert "| QP |" in res["markdown"]
     with pytest.raises(ValueError, match="held out"):
         backlash_results(episodes=2, seed=5)

@@ -1,0 +1,112 @@
+"""Inverse-backlash references: true widths (privileged) and online-estimated widths (adaptive)."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import octscan_env  # noqa: F401
+
+
+class _ScriptedServo:
+    """Stands in for the QP servo: replays fixed increments (the compensation is under test)."""
+
+    def __init__(self, kin: object, dq_seq: list[np.ndarray]) -> None:
+        self.kin = kin
+        self.dq_max = np.array([0.157, 0.157, 2.0, 2.0, 2.0])
+        self.seq = list(dq_seq)
+        self.last_info: dict = {}
+
+    def reset(self) -> None:
+        pass
+
+    def predict(self, obs: dict) -> tuple[np.ndarray, None]:
+        return self.seq.pop(0).astype(np.float32), None
+
+
+def test_inverse_backlash_adds_the_width_on_reversal() -> None:
+    from baselines.inverse_backlash import InverseBacklashServo
+
+    env = gym.make("OCTScanBacklash-v0")
+    kin = env.unwrapped.kin
+    w = np.array([0.1, 0.0, 0.0, 0.0, 0.0])
+    up, down = np.array([0.02, 0, 0, 0, 0]), np.array([-0.02, 0, 0, 0, 0])
+    pol = InverseBacklashServo(_ScriptedServo(kin, [up, up, down]), widths=w)
+    obs = {"q": np.zeros(5), "q_cmd": np.zeros(5), "probe_px": np.zeros(2)}
+    dq1, _ = pol.predict(obs)  # first motion: take up half the band (centre assumed)
+    assert dq1[0] == pytest.approx(0.02 + 0.05)
+    obs["q_cmd"] = obs["q_cmd"] + dq1
+    dq2, _ = pol.predict(obs)  # engaged: plain increment
+    assert dq2[0] == pytest.approx(0.02)
+    obs["q_cmd"] = obs["q_cmd"] + dq2
+    dq3, _ = pol.predict(obs)  # reversal: cross the whole band
+    assert dq3[0] == pytest.approx(-0.02 - 0.1)
+
+
+def test_inverse_backlash_bad_input() -> None:
+    from baselines.inverse_backlash import InverseBacklashServo
+    from baselines.servo import QPVisualServo
+
+    env = gym.make("OCTScanBacklash-v0")
+    servo = QPVisualServo.from_env(env)
+    with pytest.raises(ValueError, match="widths"):
+        InverseBacklashServo(servo)
+    with pytest.raises(ValueError, match=">= 0"):
+        InverseBacklashServo(servo, widths=np.array([0.1, -1, 0, 0, 0]))
+
+
+def test_inverse_backlash_reduces_the_qp_error() -> None:
+    from baselines.inverse_backlash import InverseBacklashServo
+    from baselines.rollout import run_episode
+    from baselines.servo import QPVisualServo
+
+    env = gym.make("OCTScanBacklash-v0")
+    qp = run_episode(env, QPVisualServo.from_env(env), 10_002)
+    ib = run_episode(env, InverseBacklashServo.from_env(env), 10_002)
+    assert ib.tracking_errors("image_px").mean() < 0.6 * qp.tracking_errors("image_px").mean()
+    assert ib.coverage >= qp.coverage
+
+
+def test_adaptive_widths_converge_to_the_true_ones() -> None:
+    """On a commanded sine through a play operator, the estimate reaches the true widths."""
+    from baselines.inverse_backlash import AdaptiveInverseBacklashServo
+    from octscan_env.sim.actuation import play_operator
+
+    env = gym.make("OCTScanBacklash-v0")
+    kin = env.unwrapped.kin
+    lo, hi = np.array([0.05, 0.05, 0.3, 0.05, 0.05]), np.array([0.13, 0.13, 0.8, 0.13, 0.13])
+    true_w = np.array([0.11, 0.06, 0.5, 0.1, 0.1])
+    steps = 120
+    seq = [np.zeros(5) for _ in range(steps)]
+    pol = AdaptiveInverseBacklashServo(_ScriptedServo(kin, seq), lo, hi, smoothing=1.0)
+    pol.reset()
+    rng = np.random.default_rng(0)
+    y = np.zeros(5)
+    for k in range(steps):
+        x = (
+            0.3
+            * np.sin(np.array([k, k, 10 * k, k, k]) * 2 * np.pi / 40)
+            * np.array([1, 1, 5, 1, 1])
+        )
+        y = play_operator(x, y, true_w)
+        q = np.concatenate([y[:3] + rng.normal(0, 1e-4, 3), x[3:5]])
+        pol.predict({"q": q, "q_cmd": x, "probe_px": np.zeros(2)})
+    np.testing.assert_allclose(pol.widths[:3], true_w[:3], atol=2e-3)
+    # the camera tendons are not observed: they keep the middle of the range
+    np.testing.assert_allclose(pol.widths[3:], 0.5 * (lo + hi)[3:])
+
+
+def test_adaptive_inverse_beats_the_qp_without_privileged_widths() -> None:
+    from baselines.inverse_backlash import AdaptiveInverseBacklashServo
+    from baselines.rollout import run_episode
+    from baselines.servo import QPVisualServo
+
+    env = gym.make("OCTScanBacklash-v0")
+    pol = AdaptiveInverseBacklashServo.from_env(env)
+    assert pol.env is None  # never reads the episode's draws
+    qp = run_episode(env, QPVisualServo.from_env(env), 10_003)
+    ad = run_episode(env, pol, 10_003)
+    assert ad.tracking_errors("image_px").mean() < 0.7 * qp.tracking_errors("image_px").mean()
+    with pytest.raises(ValueError, match="smoothing"):
+        AdaptiveInverseBacklashServo(pol.servo, np.zeros(5), np.ones(5), smoothing=0.0)

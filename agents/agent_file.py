@@ -12,7 +12,10 @@ weights after checking every tensor's name, shape and dtype.
 ``env_id``, ``residual``, ``scale``, ``observation_space`` / ``action_space`` (see
 :func:`space_to_json`), ``policy_kwargs`` (JSON-only constructor keywords), ``feature_keys`` and
 ``tensors`` (name -> shape); the training metadata of :func:`agents.train.train` (command, wall
-time, seeds, versions...) is kept alongside.
+time, seeds, versions...) is kept alongside. ``policy_format`` (default ``"sb3"``) ``"mlp"``
+marks an archive of a plain torch MLP instead (:mod:`agents.mlp_policy`, written by
+:func:`save_mlp_agent`, e.g. by the RLlib engine); it loads to an
+:class:`~agents.mlp_policy.MlpAgent`.
 """
 
 from __future__ import annotations
@@ -29,6 +32,7 @@ import numpy as np
 from gymnasium import spaces
 
 from agents.errors import AgentError, AgentFileError, AgentMismatchError, PickleRefusedError
+from agents.mlp_policy import POLICY_FORMATS, check_mlp_metadata, load_mlp_agent
 from agents.space_json import same_layout, space_from_json, space_to_json
 
 FORMAT = "octscan-agent"
@@ -129,6 +133,11 @@ def _check_metadata(meta: Any, path: Path) -> dict[str, Any]:
         raise AgentFileError(f"{path}: policy_kwargs may not set {bad} (classes are never loaded)")
     if _int_sum(meta["policy_kwargs"]) > MAX_KWARG_SUM:
         raise AgentFileError(f"{path}: policy_kwargs sizes (net_arch...) sum to > {MAX_KWARG_SUM}")
+    fmt = meta.get("policy_format", "sb3")  # "mlp": a plain torch MLP (agents.mlp_policy)
+    if fmt not in POLICY_FORMATS:
+        raise AgentFileError(f"{path}: policy_format must be one of {list(POLICY_FORMATS)}")
+    if fmt == "mlp":
+        check_mlp_metadata(meta, str(path))
     return meta
 
 
@@ -208,11 +217,7 @@ def save_agent(model: Any, path: str | Path, metadata: dict[str, Any]) -> Path:
     from the model and override any in ``metadata``; ``training_command`` defaults to
     ``metadata["command"]``. Returns the path (``.agent.zip`` appended when missing).
     """
-    from safetensors.torch import save as st_save
-
-    p = Path(path)
-    if not p.name.endswith(AGENT_SUFFIX):
-        p = p.with_name(p.name.removesuffix(".zip") + AGENT_SUFFIX)
+    p = _agent_path(path)
     state = {k: v.detach().cpu().contiguous().clone() for k, v in model.policy.state_dict().items()}
     meta = dict(metadata)
     meta.update(
@@ -229,6 +234,20 @@ def save_agent(model: Any, path: str | Path, metadata: dict[str, Any]) -> Path:
     )
     if isinstance(model.observation_space, spaces.Dict):
         meta["feature_keys"] = list(model.observation_space.spaces)
+    return _write_archive(p, meta, state)
+
+
+def _agent_path(path: str | Path) -> Path:
+    p = Path(path)
+    if not p.name.endswith(AGENT_SUFFIX):
+        p = p.with_name(p.name.removesuffix(".zip") + AGENT_SUFFIX)
+    return p
+
+
+def _write_archive(p: Path, meta: dict[str, Any], state: dict[str, Any]) -> Path:
+    """Validate ``meta`` and write ``metadata.json`` + ``policy.safetensors`` to ``p``."""
+    from safetensors.torch import save as st_save
+
     meta.setdefault("training_command", meta.get("command"))
     try:
         text = json.dumps(meta, indent=2, allow_nan=False)
@@ -240,6 +259,37 @@ def save_agent(model: Any, path: str | Path, metadata: dict[str, Any]) -> Path:
         zf.writestr(METADATA, text)
         zf.writestr(WEIGHTS, st_save(state))
     return p
+
+
+def save_mlp_agent(
+    net: Any,
+    mlp: dict[str, Any],
+    observation_space: spaces.Dict,
+    action_space: spaces.Box,
+    path: str | Path,
+    metadata: dict[str, Any],
+) -> Path:
+    """Write a ``policy_format: "mlp"`` archive (:mod:`agents.mlp_policy`) of ``net``
+    (a ``torch.nn.Sequential``; ``mlp`` = sizes, activations, output); ``metadata`` needs
+    ``algo``, ``env_id``, ``residual``, ``scale``."""
+    p = _agent_path(path)
+    state = {k: v.detach().cpu().contiguous().clone() for k, v in net.state_dict().items()}
+    meta = dict(metadata)
+    meta.update(
+        format=FORMAT,
+        format_version=FORMAT_VERSION,
+        name=p.name.removesuffix(AGENT_SUFFIX),
+        policy_format="mlp",
+        policy_class="Sequential",
+        mlp=mlp,
+        observation_space=space_to_json(observation_space),
+        action_space=space_to_json(action_space),
+        policy_kwargs={},
+        feature_keys=list(observation_space.spaces),
+        tensors={k: list(v.shape) for k, v in state.items()},
+        saved_with=_versions(),
+    )
+    return _write_archive(p, meta, state)
 
 
 def _load_tensors(raw: bytes, path: Path) -> dict[str, Any]:
@@ -290,20 +340,23 @@ def load_agent(path: str | Path, env: Any = None) -> tuple[Any, dict[str, Any]]:
     """``(policy, metadata)`` from an agent archive, without pickle.
 
     ``policy`` is the SB3 policy module in eval mode (``policy.predict(obs, deterministic=True)``
-    as ``model.predict``). ``env``: when given, its observation and action spaces must equal the
+    as ``model.predict``), or an :class:`~agents.mlp_policy.MlpAgent` (same ``predict``) for a
+    ``policy_format: "mlp"`` archive. ``env``: when given, its observation and action spaces must equal the
     archive's (an env that yields the agent's own observations, e.g. a ``ResidualWrapper``).
     """
     p = Path(path)
     members = _read_members(p)
     meta = _parse_metadata(members[METADATA], p)
     state = _load_tensors(members[WEIGHTS], p)
-    policy = build_policy(meta)
-    expected = policy.state_dict()
-    _check_state(state, expected, p)
+    mlp = meta.get("policy_format", "sb3") == "mlp"
+    policy: Any = load_mlp_agent(meta, state, str(p)) if mlp else build_policy(meta)
+    if not mlp:
+        _check_state(state, policy.state_dict(), p)
     if {k: list(v.shape) for k, v in state.items()} != meta["tensors"]:
         raise AgentFileError(f"{p}: the tensor table does not match metadata['tensors']")
-    policy.load_state_dict(state, strict=True)
-    policy.set_training_mode(False)
+    if not mlp:
+        policy.load_state_dict(state, strict=True)
+        policy.set_training_mode(False)
     if env is not None:
         for which in ("observation_space", "action_space"):
             if not same_layout(getattr(env, which), getattr(policy, which)):
@@ -326,6 +379,7 @@ __all__ = [
     "read_metadata",
     "same_layout",
     "save_agent",
+    "save_mlp_agent",
     "space_from_json",
     "space_to_json",
 ]

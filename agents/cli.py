@@ -222,6 +222,10 @@ def cmd_perception(args: argparse.Namespace) -> int:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
+    if args.engine == "rllib":  # --- rllib engine (issue 11.6) ---
+        from agents.rllib_engine import cmd_train_rllib
+
+        return cmd_train_rllib(args)  # --- end rllib engine ---
     from agents.train import train  # type: ignore[import-not-found]
 
     path = train(
@@ -356,6 +360,20 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--out", default="runs", help="output directory")
     tr.add_argument("--n-envs", type=_positive, default=1)
     tr.add_argument("--resume", metavar="CHECKPOINT.zip")
+    # --- rllib engine (issue 11.6) ---
+    tr.add_argument(
+        "--engine",
+        choices=["sb3", "rllib"],
+        default="sb3",
+        help="sb3 (default) or rllib (PPO on Ray env runners; --n-envs = envs per runner)",
+    )
+    tr.add_argument(
+        "--num-env-runners", type=int, default=2, metavar="K", help="rllib: env-runner actors"
+    )
+    tr.add_argument(
+        "--ray-address", metavar="ADDR", help="rllib: Ray cluster address (default: a local Ray)"
+    )
+    # --- end rllib engine ---
     tr.set_defaults(func=cmd_train)
 
     r = sub.add_parser(

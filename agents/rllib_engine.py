@@ -28,7 +28,8 @@ import numpy as np
 
 from agents.agent_file import AGENT_SUFFIX, AgentFileError, save_mlp_agent
 from agents.config import TrainConfig, load_train_config, validate
-from agents.mlp_policy import MlpAgent, activation_name, build_mlp, flatten_features
+from agents.mlp_policy import MlpAgent
+from agents.rllib_export import export_gap, export_module
 from agents.train import (
     TRAIN_SEEDS,
     SeedRangeWrapper,
@@ -127,55 +128,6 @@ def ppo_config(
     )
 
 
-def _linear_and_acts(seqs: list[Any]) -> tuple[list[Any], list[str]]:
-    """The Linear layers and the activations between them of consecutive ``Sequential`` s."""
-    import torch.nn as nn
-
-    linears: list[Any] = []
-    acts: list[str] = []
-    for m in (m for s in seqs for m in s):
-        if isinstance(m, nn.Linear):
-            if len(linears) != len(acts):
-                acts.append("identity")  # two Linear layers in a row: not expressible
-            linears.append(m)
-        elif activation_name(m) is not None and len(acts) < len(linears):
-            acts.append(activation_name(m))
-        else:
-            raise AgentFileError(f"cannot export the RLlib network: unsupported layer {m}")
-    if len(acts) != len(linears) - 1 or "identity" in acts:
-        raise AgentFileError("cannot export the RLlib network: not a Linear/activation chain")
-    return linears, acts
-
-
-def export_module(module: Any, n_act: int) -> tuple[Any, dict[str, Any]]:
-    """Copy a default PPO RLModule's actor into ``(Sequential, mlp metadata)`` (mean output)."""
-    import torch
-
-    enc = module.encoder.actor_encoder.net.mlp
-    linears, acts = _linear_and_acts([enc, module.pi.net.mlp])
-    sizes = [linears[0].in_features] + [lin.out_features for lin in linears[:-1]] + [n_act]
-    net = build_mlp(sizes, acts)
-    dst = [m for m in net if isinstance(m, torch.nn.Linear)]
-    with torch.no_grad():
-        for src, out in zip(linears, dst, strict=True):
-            rows = out.out_features  # the last layer keeps the mean rows (log-std rows dropped)
-            out.weight.copy_(src.weight[:rows])
-            out.bias.copy_(src.bias[:rows])
-    return net.eval(), {"sizes": sizes, "activations": acts, "output": "clip"}
-
-
-def rllib_actions(module: Any, x: np.ndarray) -> np.ndarray:
-    """RLlib's deterministic actions ``(n, n_act)`` for flat observations ``x`` ``(n, n_in)``."""
-    import torch
-    from ray.rllib.core.columns import Columns
-
-    with torch.no_grad():
-        out = module.forward_inference({Columns.OBS: torch.as_tensor(x, dtype=torch.float32)})
-        dist = module.get_inference_action_dist_cls().from_logits(out[Columns.ACTION_DIST_INPUTS])
-        a = dist.to_deterministic().sample().numpy()
-    return np.clip(a, -1.0, 1.0)  # the env's action bounds (RLlib unsquashes/clips to them)
-
-
 def sample_observations(env_id: str, cfg: TrainConfig, n: int, seed: int) -> list[dict]:
     """``n`` Dict observations of the zero-residual policy on training-range episodes."""
     env = SeedRangeWrapper(make_wrapped_env(env_id, cfg), *TRAIN_SEEDS, seed=seed)
@@ -189,13 +141,6 @@ def sample_observations(env_id: str, cfg: TrainConfig, n: int, seed: int) -> lis
         out.append(obs)
     env.close()
     return out
-
-
-def export_gap(module: Any, agent: MlpAgent, observations: list[dict]) -> float:
-    """Max |exported MLP action - RLlib action| over ``observations``."""
-    keys = agent.feature_keys
-    x = np.stack([flatten_features(o, keys) for o in observations])  # (n, n_in)
-    return float(np.max(np.abs(agent.actions(x) - rllib_actions(module, x))))
 
 
 def init_near_zero(algo: Any, gain: float) -> None:
@@ -284,6 +229,22 @@ def _metadata(
     }
 
 
+def _train_and_export(
+    config: Any, cfg: TrainConfig, call: dict[str, Any], out: Path, name: str
+) -> Path:
+    """Build the algorithm (env-runner actors), train, export; the wall time includes the build."""
+    t0 = time.perf_counter()
+    trainer = config.build_algo()
+    try:
+        init_near_zero(trainer, cfg.init_gain)
+        steps, curve = _learn(trainer, call["timesteps"])
+        wall = time.perf_counter() - t0
+        meta = _metadata(call["env_id"], cfg, call, steps, wall) | {"curve": curve}
+        return _export(trainer.get_module(), call["env_id"], cfg, call["seed"], out, name, meta)
+    finally:
+        trainer.stop()
+
+
 def train_rllib(
     algo: str = "ppo",
     env_id: str = "OCTScanBacklash-v0",
@@ -294,6 +255,7 @@ def train_rllib(
     out_dir: str | Path = "runs",
     seed: int = 0,
     name: str | None = None,
+    num_envs_per_env_runner: int = 1,
 ) -> Path:
     """Train with RLlib and write ``<name>.agent.zip`` (``policy_format: "mlp"``) and
     ``<name>.json`` (training command, wall time, engine ``"rllib"``, return curve, export
@@ -306,7 +268,8 @@ def train_rllib(
     check_train_args(algo, timesteps, 1, seed)
     cfg = load_train_config(config_path, algo)
     validate(cfg, algo, env_id)
-    config = ppo_config(env_id, cfg, num_env_runners, seed)  # config errors before Ray starts
+    # config errors before Ray starts
+    config = ppo_config(env_id, cfg, num_env_runners, seed, num_envs_per_env_runner)
     kind = "residual" if cfg.residual else "pure"
     name = name or f"{kind}_{algo}_rllib_{env_id.split('-')[0].lower()}"
     call = {
@@ -316,28 +279,12 @@ def train_rllib(
         "seed": seed,
         "config_path": None if config_path is None else str(config_path),
         "num_env_runners": num_env_runners,
+        "num_envs_per_env_runner": num_envs_per_env_runner,
         "ray_address": ray_address,
     }
     started = start_ray(ray_address, num_env_runners)
     try:
-        t0 = time.perf_counter()
-        trainer = config.build_algo()
-        try:
-            init_near_zero(trainer, cfg.init_gain)
-            steps, curve = _learn(trainer, timesteps)
-            wall = time.perf_counter() - t0
-            module = trainer.get_module()
-            return _export(
-                module,
-                env_id,
-                cfg,
-                seed,
-                Path(out_dir),
-                name,
-                _metadata(env_id, cfg, call, steps, wall) | {"curve": curve},
-            )
-        finally:
-            trainer.stop()
+        return _train_and_export(config, cfg, call, Path(out_dir), name)
     finally:
         if started:
             import ray
@@ -374,11 +321,33 @@ def _export(
     return path
 
 
+def cmd_train_rllib(args: Any) -> int:
+    """``octscan train --engine rllib ...`` (the ``train`` subcommand's parsed arguments)."""
+    if args.algo not in RLLIB_ALGOS:
+        raise SystemExit(
+            f"octscan: error: --engine rllib trains {list(RLLIB_ALGOS)}; pass --algo ppo"
+        )
+    if args.resume is not None:
+        raise SystemExit("octscan: error: --resume is not supported with --engine rllib")
+    path = train_rllib(
+        algo=args.algo,
+        env_id=args.env,
+        timesteps=args.timesteps,
+        num_env_runners=args.num_env_runners,
+        ray_address=args.ray_address,
+        config_path=args.config,
+        out_dir=args.out,
+        seed=args.seed,
+        num_envs_per_env_runner=args.n_envs,
+    )
+    print(f"saved {path}")
+    return 0
+
+
 __all__ = [
     "RLLIB_ALGOS",
+    "cmd_train_rllib",
     "env_creator",
-    "export_module",
     "ppo_config",
-    "rllib_actions",
     "train_rllib",
 ]

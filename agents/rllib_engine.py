@@ -19,6 +19,7 @@ RLlib's (``n_steps`` per runner -> train batch, ``batch_size`` -> minibatch, ``n
 
 from __future__ import annotations
 
+import os
 import time
 from pathlib import Path
 from typing import Any
@@ -165,12 +166,13 @@ def init_near_zero(algo: Any, gain: float) -> None:
 
 
 def start_ray(ray_address: str | None, num_env_runners: int) -> bool:
-    """Connect to ``ray_address``, or start a local Ray sized for the runners (+1 for the
-    learner); ``False`` when Ray was already running (then it is left running)."""
+    """Connect to ``ray_address`` (default: ``$RAY_ADDRESS``), or start a local Ray sized for the
+    runners (+1 for the learner); ``False`` when Ray was already running (then left running)."""
     import ray
 
     if ray.is_initialized():
         return False
+    ray_address = ray_address or os.environ.get("RAY_ADDRESS") or None
     if ray_address is None:
         ray.init(num_cpus=num_env_runners + 1, include_dashboard=False, log_to_driver=False)
     else:

@@ -24,15 +24,15 @@ def linear_chain(seqs: list[Any]) -> tuple[list[Any], list[str]]:
     linears: list[Any] = []
     acts: list[str] = []
     for m in (m for s in seqs for m in s):
-        if isinstance(m, nn.Linear):
-            if len(linears) != len(acts):
-                acts.append("identity")  # two Linear layers in a row: not expressible
+        if isinstance(m, nn.Linear) and len(acts) == len(linears):
             linears.append(m)
-        elif activation_name(m) is not None and len(acts) < len(linears):
+        elif activation_name(m) is not None and len(acts) == len(linears) - 1:
             acts.append(activation_name(m))
         else:
-            raise AgentFileError(f"cannot export the RLlib network: unsupported layer {m}")
-    if len(acts) != len(linears) - 1 or "identity" in acts:
+            raise AgentFileError(
+                f"cannot export the RLlib network: {m} breaks the Linear/act chain"
+            )
+    if not linears or len(acts) != len(linears) - 1:
         raise AgentFileError("cannot export the RLlib network: not a Linear/activation chain")
     return linears, acts
 
@@ -63,7 +63,7 @@ def rllib_actions(module: Any, x: np.ndarray) -> np.ndarray:
         out = module.forward_inference({Columns.OBS: torch.as_tensor(x, dtype=torch.float32)})
         dist = module.get_inference_action_dist_cls().from_logits(out[Columns.ACTION_DIST_INPUTS])
         a = dist.to_deterministic().sample().numpy()
-    return np.clip(a, -1.0, 1.0)  # the env's action bounds (RLlib unsquashes/clips to them)
+    return np.clip(a, -1.0, 1.0)  # what the env applies: compose_action clips to [-1, 1]
 
 
 def export_gap(module: Any, agent: MlpAgent, observations: list[dict]) -> float:

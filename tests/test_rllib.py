@@ -32,7 +32,12 @@ from agents.rllib_engine import (  # noqa: E402
     sample_observations,
     train_rllib,
 )
-from agents.rllib_export import export_gap, export_module, rllib_actions  # noqa: E402
+from agents.rllib_export import (  # noqa: E402
+    export_gap,
+    export_module,
+    linear_chain,
+    rllib_actions,
+)
 from agents.train import TRAIN_SEEDS, SeedRangeWrapper, make_wrapped_env  # noqa: E402
 from octscan_env.errors import ConfigError  # noqa: E402
 
@@ -108,6 +113,15 @@ def test_exported_mlp_matches_rllib_actions(random_module) -> None:
     with torch.no_grad():
         module.pi.net.mlp[0].bias[5:].add_(3.0)
     assert export_gap(module, agent, obs) <= 1e-5
+
+
+def test_only_linear_activation_chains_export() -> None:
+    nn = torch.nn
+    linears, acts = linear_chain([nn.Sequential(nn.Linear(3, 4), nn.ReLU()), [nn.Linear(4, 2)]])
+    assert len(linears) == 2 and acts == ["relu"]
+    for bad in ([nn.Linear(3, 4), nn.Linear(4, 2)], [nn.Linear(3, 4), nn.LayerNorm(4)], []):
+        with pytest.raises(AgentFileError, match="cannot export"):
+            linear_chain([bad])
 
 
 def test_mlp_archive_round_trip_and_validation(random_module, tmp_path: Path) -> None:

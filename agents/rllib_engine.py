@@ -174,7 +174,12 @@ def start_ray(ray_address: str | None, num_env_runners: int) -> bool:
         return False
     ray_address = ray_address or os.environ.get("RAY_ADDRESS") or None
     if ray_address is None:
-        ray.init(num_cpus=num_env_runners + 1, include_dashboard=False, log_to_driver=False)
+        ray.init(  # "local": a new instance, even when a cluster runs on this machine
+            address="local",
+            num_cpus=num_env_runners + 1,
+            include_dashboard=False,
+            log_to_driver=False,
+        )
     else:
         ray.init(address=ray_address, log_to_driver=False)
     return True

@@ -28,9 +28,20 @@ _ENTRY_POINTS = {
     "OCTScanBacklashVision-v0": "octscan_env.backlash_vision_env:OCTScanBacklashVisionEnv",
 }
 
+# native batched envs (gym.make_vec(..., vectorization_mode="vector_entry_point"))
+_VECTOR_ENTRY_POINTS = {
+    "OCTScan-v0": "octscan_env.vector_env:OCTScanVectorEnv",
+    "OCTScanBacklash-v0": "octscan_env.vector_env:OCTScanBacklashVectorEnv",
+}
+
 for _id in ENV_IDS:
     if _id not in registry:
-        register(id=_id, entry_point=_ENTRY_POINTS[_id], max_episode_steps=MAX_EPISODE_STEPS)
+        register(
+            id=_id,
+            entry_point=_ENTRY_POINTS[_id],
+            vector_entry_point=_VECTOR_ENTRY_POINTS.get(_id),
+            max_episode_steps=MAX_EPISODE_STEPS,
+        )
 
 __all__ = [
     "ENV_IDS",

@@ -50,8 +50,16 @@ def sample_cone(
     return cos_t * a + sin_t * (math.cos(phi) * e1 + math.sin(phi) * e2)
 
 
+NOISE_BLOCK = 64  # [steps] per-step noise is pre-drawn in blocks of this many rows
+
+
 class ModelPerception:
-    """Fast perception for RL and Table I: no rendering, noise drawn from the env's RNG."""
+    """Fast perception for RL and Table I: no rendering, noise drawn from the env's RNG.
+
+    The per-step noise comes from pre-drawn blocks: ``rng.random((B, 5))`` and
+    ``rng.standard_normal((B, 9))`` every ``B = NOISE_BLOCK`` observations (and afresh after
+    ``reset``), row ``i`` at the ``i``-th observation; the batched env draws exactly the same.
+    """
 
     def __init__(self, cfg: PerceptionConfig, kin: Kinematics) -> None:
         self.cfg = cfg
@@ -61,17 +69,26 @@ class ModelPerception:
         self._noisy_q = bool(np.any(self._q_noise > 0))
         self._last_px: np.ndarray | None = None
         self._last_tip_px: np.ndarray | None = None
+        self._u_block = np.empty((NOISE_BLOCK, 5))  # (B, 5) dropout, cone (2), contact flip (2)
+        self._z_block = np.empty((NOISE_BLOCK, 9))  # (B, 9) pixel noise (4), q noise (5)
+        self._row = NOISE_BLOCK  # next row; a full index means "draw a new block"
 
     def reset(self) -> None:
         self._last_px = None
         self._last_tip_px = None
+        self._row = NOISE_BLOCK
 
     def observe(
         self, state: SimState, true_normal: np.ndarray, rng: np.random.Generator
     ) -> Features:
         c = self.cfg
-        u = rng.random(5)  # one call: dropout, cone (2), contact flip (2)
-        z = rng.standard_normal(9)  # one call: pixel noise (4), q noise (5)
+        if self._row >= NOISE_BLOCK:
+            self._u_block = rng.random((NOISE_BLOCK, 5))
+            self._z_block = rng.standard_normal((NOISE_BLOCK, 9))
+            self._row = 0
+        u = self._u_block[self._row]  # (5,) dropout, cone (2), contact flip (2)
+        z = self._z_block[self._row]  # (9,) pixel noise (4), q noise (5)
+        self._row += 1
         q = state.q_true + self._q_noise * z[4:9] if self._noisy_q else state.q_true.copy()
         detected = not (c.dropout_prob > 0 and u[0] < c.dropout_prob) or self._last_px is None
         if detected:

@@ -1,0 +1,157 @@
+"""STRAS kinematics over a batch: the formulas of :mod:`octscan_env.kinematics` on (N, .) arrays.
+
+Every function takes joints ``q_ins`` of shape (N, 3) (and per-env lengths of shape (N,) or
+scalars) and returns arrays with a leading batch dimension; the results equal the scalar
+:class:`~octscan_env.kinematics.Kinematics` to rounding (tested).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from octscan_env.config import CameraConfig, RobotConfig
+from octscan_env.kinematics import _SERIES_BETA
+
+FloatOrArray = float | np.ndarray
+
+
+def bend_functions(beta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """f, g, f', g' of :func:`octscan_env.kinematics.bend_functions` for beta (N,)."""
+    sb, cb = np.sin(beta), np.cos(beta)
+    small = np.abs(beta) < _SERIES_BETA
+    b = np.where(small, 1.0, beta) if small.any() else beta  # (N,) safe divisor
+    bb = b * b
+    f = (1.0 - cb) / b
+    g = sb / b
+    fp = (b * sb - (1.0 - cb)) / bb
+    gp = (b * cb - sb) / bb
+    if small.any():
+        s = np.flatnonzero(small)
+        bs = beta[s]
+        b2 = bs * bs
+        f[s] = bs * (0.5 - b2 / 24.0 + b2 * b2 / 720.0)
+        fp[s] = 0.5 - b2 / 8.0 + b2 * b2 / 144.0
+        g[s] = 1.0 - b2 / 6.0 + b2 * b2 / 120.0
+        gp[s] = bs * (-1.0 / 3.0 + b2 / 30.0)
+    return f, g, fp, gp
+
+
+@dataclass(frozen=True)
+class BatchPose:
+    """Instrument poses in F_ck; Jacobians only when asked for."""
+
+    tip: np.ndarray  # (N, 3) [mm] OCT point t
+    bend_end: np.ndarray  # (N, 3) [mm] end of the bending section p_b
+    direction: np.ndarray  # (N, 3) unit probe direction n
+    J_ins: np.ndarray | None = None  # (N, 3, 3) dt/d[alpha, beta, d]
+    J_bend: np.ndarray | None = None  # (N, 3, 3) dp_b/d[alpha, beta, d]
+    J_d: np.ndarray | None = None  # (N, 3, 2) dn/d[alpha, beta]
+
+
+class BatchKinematics:
+    """Batched forward kinematics, Jacobians and projections for one robot + camera model."""
+
+    def __init__(self, robot: RobotConfig, camera: CameraConfig) -> None:
+        self.robot = robot
+        self.camera = camera
+        c, s = math.cos(robot.channel_tilt), math.sin(robot.channel_tilt)
+        self.ch2cam_R = np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])  # (3, 3)
+        self.ch2cam_t = np.asarray(robot.channel_exit, dtype=float)  # (3,) [mm]
+        self._identity_R = robot.channel_tilt == 0.0
+        self.J_c = np.asarray(robot.camera_jacobian, dtype=float)  # (3, 2)
+        self.J_c_inv = np.linalg.inv(self.J_c[:2, :])  # (2, 2)
+
+    # ----------------------------------------------------------------- instrument
+    def direction(self, q_ins: np.ndarray) -> np.ndarray:
+        """Unit probe direction n (N, 3) only (no lengths involved)."""
+        alpha, beta = q_ins[:, 0], q_ins[:, 1]
+        sb = np.sin(beta)
+        n = np.stack([np.cos(alpha) * sb, np.sin(alpha) * sb, np.cos(beta)], axis=1)  # (N, 3)
+        return n if self._identity_R else n @ self.ch2cam_R.T
+
+    def instrument_pose(
+        self,
+        q_ins: np.ndarray,
+        bend_length: FloatOrArray | None = None,
+        probe_length: FloatOrArray | None = None,
+        jacobians: bool = True,
+    ) -> BatchPose:
+        """Poses for ``q_ins`` (N, 3); lengths default to the robot's (scalars or (N,) arrays)."""
+        s_len = self.robot.bend_length if bend_length is None else bend_length
+        lp = self.robot.probe_length if probe_length is None else probe_length
+        alpha, beta, d = q_ins[:, 0], q_ins[:, 1], q_ins[:, 2]
+        ca, sa = np.cos(alpha), np.sin(alpha)
+        cb, sb = np.cos(beta), np.sin(beta)
+        f, g, fp, gp = bend_functions(beta)
+        rad = s_len * f  # (N,) lateral offset of the bending end
+        pb = np.stack([ca * rad, sa * rad, d + s_len * g], axis=1)  # (N, 3)
+        n = np.stack([ca * sb, sa * sb, cb], axis=1)  # (N, 3)
+        lp_col = lp[:, None] if isinstance(lp, np.ndarray) else lp
+        t = pb + lp_col * n  # (N, 3)
+        R, o = self.ch2cam_R, self.ch2cam_t
+        if not jacobians:
+            if self._identity_R:
+                return BatchPose(t + o, pb + o, n)
+            return BatchPose(t @ R.T + o, pb @ R.T + o, n @ R.T)
+        lat_t = rad + lp * sb
+        dlat_b = s_len * fp
+        dlat_t = dlat_b + lp * cb
+        N = len(alpha)
+        J_ins = np.zeros((N, 3, 3))
+        J_ins[:, 0, 0], J_ins[:, 0, 1] = -sa * lat_t, ca * dlat_t
+        J_ins[:, 1, 0], J_ins[:, 1, 1] = ca * lat_t, sa * dlat_t
+        J_ins[:, 2, 1], J_ins[:, 2, 2] = s_len * gp - lp * sb, 1.0
+        J_bend = np.zeros((N, 3, 3))
+        J_bend[:, 0, 0], J_bend[:, 0, 1] = -sa * rad, ca * dlat_b
+        J_bend[:, 1, 0], J_bend[:, 1, 1] = ca * rad, sa * dlat_b
+        J_bend[:, 2, 1], J_bend[:, 2, 2] = s_len * gp, 1.0
+        J_d = np.zeros((N, 3, 2))
+        J_d[:, 0, 0], J_d[:, 0, 1] = -sa * sb, ca * cb
+        J_d[:, 1, 0], J_d[:, 1, 1] = ca * sb, sa * cb
+        J_d[:, 2, 1] = -sb
+        if self._identity_R:
+            return BatchPose(t + o, pb + o, n, J_ins, J_bend, J_d)
+        return BatchPose(t @ R.T + o, pb @ R.T + o, n @ R.T, R @ J_ins, R @ J_bend, R @ J_d)
+
+    # ----------------------------------------------------------------- camera
+    def q_to_x(self, q: np.ndarray) -> np.ndarray:
+        """Configurations (N, 5) -> joints (N, 5) [alpha, beta, d, q_c1, q_c2]."""
+        x = q.copy()
+        x[:, 3:5] = q[:, 3:5] @ self.J_c_inv.T
+        return x
+
+    def x_to_q(self, x: np.ndarray) -> np.ndarray:
+        q = x.copy()
+        q[:, 3:5] = x[:, 3:5] @ self.J_c[:2].T
+        return q
+
+    def tip_c0(self, q: np.ndarray) -> np.ndarray:
+        """OCT points (N, 3) in the virtual camera frame F_c0."""
+        tip = self.instrument_pose(q[:, :3], jacobians=False).tip.copy()
+        tip[:, :2] += q[:, 3:5]
+        return tip
+
+    # ----------------------------------------------------------------- projection
+    def project(self, p: np.ndarray) -> np.ndarray:
+        """Pixels (N, 2) of points (N, 3) in the frame they are expressed in."""
+        cam = self.camera
+        z = p[:, 2]
+        return np.stack([cam.fx * p[:, 0] / z + cam.cx, cam.fy * p[:, 1] / z + cam.cy], axis=1)
+
+    def interaction_matrix(self, p: np.ndarray) -> np.ndarray:
+        """L = d(pixel)/d(point) (N, 2, 3) [px/mm] at points p (N, 3)."""
+        fx, fy = self.camera.fx, self.camera.fy
+        x, y, z = p[:, 0], p[:, 1], p[:, 2]
+        iz = 1.0 / z
+        L = np.zeros((len(z), 2, 3))
+        L[:, 0, 0] = fx * iz
+        L[:, 0, 2] = -fx * x * iz * iz
+        L[:, 1, 1] = fy * iz
+        L[:, 1, 2] = -fy * y * iz * iz
+        return L
+
+
+__all__ = ["BatchKinematics", "BatchPose", "bend_functions"]

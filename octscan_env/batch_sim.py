@@ -1,0 +1,146 @@
+"""Batched domain model for the vector env: tissue, OCT gap, contact, backlash, noise cones.
+
+Array versions of :mod:`octscan_env.tissue`, :mod:`octscan_env.oct`,
+:func:`octscan_env.backlash.play_operator` and :func:`octscan_env.perception.sample_cone`; the
+operations follow the scalar code one for one so the results agree to rounding.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from octscan_env.tissue import Cylinder, Plane
+
+_HELPER_X = np.array([1.0, 0.0, 0.0])
+_HELPER_Y = np.array([0.0, 1.0, 0.0])
+
+
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise cross product of (N, 3) arrays (explicit: np.cross is slow on small rows)."""
+    a0, a1, a2 = a[:, 0], a[:, 1], a[:, 2]
+    b0, b1, b2 = b[:, 0], b[:, 1], b[:, 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=1)
+
+
+def dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise dot product (N,) of (N, 3) arrays, summed left to right like the scalar code."""
+    return a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1] + a[:, 2] * b[:, 2]
+
+
+def orthonormal_basis(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rows of :func:`octscan_env.tissue.orthonormal_basis` for unit rows n (N, 3)."""
+    helper = np.where((np.abs(n[:, 0]) < 0.9)[:, None], _HELPER_X, _HELPER_Y)  # (N, 3)
+    e1 = cross(n, helper)
+    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
+    return e1, cross(n, e1)
+
+
+class BatchSurface:
+    """Signed distance, normals and OCT gaps of a :class:`Plane` or :class:`Cylinder` over rows."""
+
+    def __init__(self, surface: Plane | Cylinder) -> None:
+        self.surface = surface
+        self.is_plane = isinstance(surface, Plane)
+
+    def signed_distance(self, p: np.ndarray) -> np.ndarray:
+        s = self.surface
+        if isinstance(s, Plane):
+            m = s._m
+            return m[0] * p[:, 0] + m[1] * p[:, 1] + m[2] * p[:, 2] - s._offset
+        return s.sign * (np.linalg.norm(self._perp(p), axis=1) - s.radius)
+
+    def _perp(self, p: np.ndarray) -> np.ndarray:
+        s = self.surface
+        assert isinstance(s, Cylinder)
+        w = p - s.center
+        return w - (w @ s.axis)[:, None] * s.axis
+
+    def normal_at(self, p: np.ndarray) -> np.ndarray:
+        s = self.surface
+        if isinstance(s, Plane):
+            return np.broadcast_to(s.normal, p.shape)
+        w = self._perp(p)
+        nrm = np.linalg.norm(w, axis=1, keepdims=True)
+        out = s.sign * w / np.where(nrm < 1e-12, 1.0, nrm)
+        return np.where(nrm < 1e-12, np.array([0.0, 0.0, -1.0]), out)
+
+    def oct_gap(self, tip: np.ndarray, n: np.ndarray, r: float, n_alines: int) -> np.ndarray:
+        """d_OCT (N,) [mm] as :func:`octscan_env.oct.oct_gap` (plane closed form, cylinder rays)."""
+        sd = self.signed_distance(tip)
+        s = self.surface
+        if isinstance(s, Plane):
+            m = s._m
+            nm = n[:, 0] * m[0] + n[:, 1] * m[1] + n[:, 2] * m[2]
+            sin2 = 1.0 - nm * nm
+            gap = sd / np.sqrt(np.maximum(sin2, 1e-12)) - r
+            return np.where(sin2 < 1e-12, np.where(sd > 0, np.inf, sd - r), gap)
+        return np.where(sd <= 0, sd - r, self._aline_min(tip, n, n_alines) - r)
+
+    def _aline_min(self, tip: np.ndarray, n: np.ndarray, n_alines: int) -> np.ndarray:
+        """Shortest A-line distance (N,) from the probe axis to the cylinder (inf: none)."""
+        s = self.surface
+        assert isinstance(s, Cylinder)
+        e1, e2 = orthonormal_basis(n)
+        theta = np.linspace(0.0, 2.0 * math.pi, n_alines, endpoint=False)
+        c, si = np.cos(theta)[None, :, None], np.sin(theta)[None, :, None]
+        dirs = c * e1[:, None, :] + si * e2[:, None, :]  # (N, A, 3)
+        w = self._perp(tip)  # (N, 3)
+        u = dirs - (dirs @ s.axis)[..., None] * s.axis  # (N, A, 3)
+        A = np.einsum("naj,naj->na", u, u)
+        B = 2.0 * np.einsum("nj,naj->na", w, u)
+        C = np.einsum("nj,nj->n", w, w)[:, None] - s.radius**2  # (N, 1)
+        disc = B * B - 4.0 * A * C
+        sq = np.sqrt(np.maximum(disc, 0.0))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            if s.convex:
+                lam = (-B - sq) / (2.0 * A)
+                ok = (disc >= 0) & (A > 1e-15) & (lam >= 0)
+                inside = C < 0
+            else:
+                lam = (-B + sq) / (2.0 * A)
+                ok = (A > 1e-15) & (lam >= 0)
+                inside = C > 0
+        lam = np.where(ok, lam, np.inf)
+        return np.where(inside, 0.0, lam).min(axis=1)
+
+
+def contact_state(gap: np.ndarray, range_mm: float, contact_tol: float) -> np.ndarray:
+    """Contact states (N,) int64: 2 (III) if gap <= tol, 1 (II) within range, else 0 (I)."""
+    return np.where(gap <= contact_tol, 2, np.where(gap <= range_mm, 1, 0))
+
+
+def play_operator(x: np.ndarray, y: np.ndarray, width: np.ndarray) -> np.ndarray:
+    """Backlash play operator on rows: y clipped to [x - w/2, x + w/2]."""
+    h = 0.5 * width
+    return np.minimum(np.maximum(y, x - h), x + h)
+
+
+def sample_cone(
+    axis: np.ndarray, half_angle: float, u1: np.ndarray, u2: np.ndarray, sampling: str
+) -> np.ndarray:
+    """Rows of :func:`octscan_env.perception.sample_cone` for axes (N, 3) and uniforms (N,)."""
+    if half_angle <= 0.0:
+        return axis
+    if sampling == "cap":
+        cos_t = 1.0 - u1 * (1.0 - math.cos(half_angle))
+    else:
+        cos_t = np.cos(u1 * half_angle)
+    sin_t = np.sqrt(np.maximum(0.0, 1.0 - cos_t * cos_t))
+    phi = 2.0 * math.pi * u2
+    e1, e2 = orthonormal_basis(axis)
+    return cos_t[:, None] * axis + sin_t[:, None] * (
+        np.cos(phi)[:, None] * e1 + np.sin(phi)[:, None] * e2
+    )
+
+
+__all__ = [
+    "BatchSurface",
+    "contact_state",
+    "cross",
+    "dot",
+    "orthonormal_basis",
+    "play_operator",
+    "sample_cone",
+]

@@ -1,0 +1,331 @@
+"""Native batched ``OCTScan-v0`` / ``OCTScanBacklash-v0``: N envs stepped with array code.
+
+``gym.make_vec("OCTScan-v0", num_envs=N, vectorization_mode="vector_entry_point")`` returns an
+:class:`OCTScanVectorEnv`. Sub-env ``k`` reset with ``seed=s`` behaves as the single env reset
+with ``seed=s + k``: each sub-env keeps its own ``numpy`` Generator and draws what the single env
+draws, in the same order (per-episode draws at its reset, per-step noise in blocks of
+:data:`~octscan_env.perception.NOISE_BLOCK` rows); the physics is the scalar model on arrays.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from gymnasium.utils import seeding
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from octscan_env.backlash import sample_episode_model
+from octscan_env.backlash_env import OCTScanBacklashEnv
+from octscan_env.batch_kinematics import BatchKinematics
+from octscan_env.batch_sim import BatchSurface, contact_state, dot, play_operator, sample_cone
+from octscan_env.env import OCTScanEnv
+from octscan_env.errors import ActionError, ConfigError
+from octscan_env.perception import NOISE_BLOCK
+from octscan_env.vector_step import step_all
+from octscan_env.vector_task import BatchTask
+
+ROBOTS = ("ideal", "backlash")
+_FEATURES = ("q", "probe_px", "tip_px", "probe_dir", "normal", "contact")
+
+
+class OCTScanVectorEnv(VectorEnv):
+    """``num_envs`` copies of the model-mode env (``robot`` "ideal" or "backlash") in arrays.
+
+    Takes the single env's keyword arguments (``config``, ``path``, ``schedule``, ``backlash``...),
+    plus ``max_episode_steps`` (truncation, as gymnasium's ``TimeLimit``) and ``autoreset_mode``
+    (``NEXT_STEP``, gymnasium's default, or ``SAME_STEP`` with ``infos["final_obs"]``).
+    ``infos`` holds (N,) arrays (``errors`` and ``reward_terms`` are dicts of them), each with a
+    ``_name`` mask of the envs it is valid for (envs autoreset in this step are excluded).
+    """
+
+    def __init__(
+        self,
+        num_envs: int = 1,
+        robot: str = "ideal",
+        max_episode_steps: int | None = None,
+        autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
+        **env_kwargs: Any,
+    ) -> None:
+        if robot not in ROBOTS:
+            raise ConfigError(f"robot must be one of {ROBOTS}, got {robot!r}")
+        if num_envs < 1:
+            raise ConfigError(f"num_envs must be >= 1, got {num_envs}")
+        mode = AutoresetMode(autoreset_mode)
+        if mode not in (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP):
+            raise ConfigError(f"autoreset_mode must be NEXT_STEP or SAME_STEP, got {mode}")
+        cls = OCTScanBacklashEnv if robot == "backlash" else OCTScanEnv
+        self.template = cls(**env_kwargs)  # configuration, start pose, task and spaces
+        self.cfg = cfg = self.template.cfg
+        self.robot = robot
+        self.num_envs = N = int(num_envs)
+        self.max_episode_steps = max_episode_steps
+        self.metadata = {"autoreset_mode": mode, "render_modes": []}
+        self.render_mode = None
+        self.single_observation_space = self.template.observation_space
+        self.single_action_space = self.template.action_space
+        self.observation_space = batch_space(self.single_observation_space, N)
+        self.action_space = batch_space(self.single_action_space, N)
+        self.bkin = BatchKinematics(cfg.robot, cfg.camera)
+        self.surface = BatchSurface(self.template.sim.surface)
+        self.task = BatchTask(self.template.task, N)
+        self._layout = self.template._layout
+        self._flat_low, self._flat_high = self.template._flat_low, self.template._flat_high
+        rob = cfg.robot
+        self._q_min, self._q_max = np.asarray(rob.q_min), np.asarray(rob.q_max)
+        self._dq_max = np.asarray(rob.dq_max, dtype=float)
+        dmm, drad = cfg.task.start_noise
+        self._start_scale = np.array([drad, drad, dmm, 0.0, 0.0])
+        pc = cfg.perception
+        self._q_noise = np.asarray(pc.q_noise, dtype=float)
+        self._noisy_q = bool(np.any(self._q_noise > 0))
+        self._backlash = robot == "backlash"
+        tmpl = self.template
+        self._commanded = self._backlash and tmpl.camera_estimate == "commanded"  # type: ignore[attr-defined]
+        self._latency = self._backlash and tmpl.backlash_cfg.sensing_latency == 1  # type: ignore[attr-defined]
+        self.rngs: list[np.random.Generator | None] = [None] * N
+        self._alloc(N)
+
+    # ------------------------------------------------------------------ state
+    def _alloc(self, N: int) -> None:
+        rob = self.cfg.robot
+        self.q_cmd = np.zeros((N, 5))  # (N, 5) commanded configuration
+        self.x_true = np.zeros((N, 5))  # (N, 5) true joints (backlash output)
+        self.widths = np.zeros((N, 5))  # (N, 5) backlash band widths
+        self.offset0 = np.zeros((N, 5))  # (N, 5) initial x_true - x_cmd
+        self.bend_length = np.full(N, rob.bend_length)  # (N,) [mm] true s
+        self.probe_length = np.full(N, rob.probe_length)  # (N,) [mm] true L_p
+        self.jc = np.broadcast_to(self.bkin.J_c, (N, 3, 2)).copy()  # (N, 3, 2) true J_c
+        self.draws: list[dict[str, Any]] = [{} for _ in range(N)]
+        self.prev_action = np.zeros((N, 5))
+        self.elapsed = np.zeros(N, dtype=np.int64)
+        self.autoreset = np.zeros(N, dtype=bool)
+        self.u_block = np.zeros((N, NOISE_BLOCK, 5))  # (N, B, 5) pre-drawn uniforms
+        self.z_block = np.zeros((N, NOISE_BLOCK, 9))  # (N, B, 9) pre-drawn normals
+        self.row = np.full(N, NOISE_BLOCK, dtype=np.int64)
+        self.last_px = np.zeros((N, 2))
+        self.last_tip_px = np.zeros((N, 2))
+        self.has_last = np.zeros(N, dtype=bool)
+        self.state: dict[str, np.ndarray] = {}
+        dims = {"q": 5, "probe_px": 2, "tip_px": 2, "probe_dir": 3, "normal": 3}
+        self.feats = {k: np.zeros((N, d)) for k, d in dims.items()}
+        self.feats["contact"] = np.zeros(N, dtype=np.int64)
+        self.delayed = {k: v.copy() for k, v in self.feats.items()}
+
+    # ------------------------------------------------------------------ physics
+    def _simulate(self, q_cmd: np.ndarray, y: np.ndarray, idx: Any) -> dict[str, np.ndarray]:
+        """True state of the envs ``idx`` (slice or indices) at commanded q (n, 5), previous y."""
+        cfg = self.cfg
+        x_cmd = self.bkin.q_to_x(q_cmd)
+        x = play_operator(x_cmd, y, self.widths[idx]) if self._backlash else x_cmd
+        if self._backlash:
+            jc, xc = self.jc[idx], x[:, 3:5]
+            camera = jc[:, :, 0] * xc[:, :1] + jc[:, :, 1] * xc[:, 1:2]  # (n, 3)
+            pose = self.bkin.instrument_pose(
+                x[:, :3], self.bend_length[idx], self.probe_length[idx], jacobians=False
+            )
+        else:
+            camera = x[:, 3:5] @ self.bkin.J_c.T  # (n, 3)
+            pose = self.bkin.instrument_pose(x[:, :3], jacobians=False)
+        q_true = np.concatenate([x[:, :3], camera[:, :2]], axis=1)
+        tip_kin = pose.tip + camera
+        r = cfg.robot.sheath_radius
+        pen = r - self.surface.signed_distance(tip_kin)
+        touch = pen > 0.0
+        pen = np.where(touch, pen, 0.0)
+        delta = cfg.contact.kappa * pen
+        shift = (pen - delta)[:, None] * self.surface.normal_at(tip_kin)  # (n, 3)
+        tip = tip_kin + shift
+        gap = self.surface.oct_gap(tip, pose.direction, r, cfg.oct.n_alines)
+        return {
+            "q_cmd": q_cmd,
+            "x_true": x,
+            "q_true": q_true,
+            "tip": tip,
+            "tip_ck": pose.tip + shift,
+            "direction": pose.direction,
+            "indentation": delta,
+            "force": cfg.contact.k_tissue * delta,
+            "gap": gap,
+            "contact": contact_state(gap, cfg.oct.range_mm, cfg.oct.contact_tol),
+        }
+
+    def _noise_rows(self, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """This step's noise rows (n, 5), (n, 9) of the envs ``idx``; refills spent blocks."""
+        row = self.row[idx]
+        for k in idx[row >= NOISE_BLOCK]:
+            rng = self.rngs[k]
+            assert rng is not None
+            rng.random(out=self.u_block[k])
+            rng.standard_normal(out=self.z_block[k])
+        row = np.where(row >= NOISE_BLOCK, 0, row)
+        self.row[idx] = row + 1
+        return self.u_block[idx, row], self.z_block[idx, row]
+
+    def _perceive(self, s: dict[str, np.ndarray], m: np.ndarray, idx: np.ndarray) -> None:
+        """Model perception (noise, dropout hold, cone, flips) of the envs ``idx``; stores feats."""
+        pc = self.cfg.perception
+        u, z = self._noise_rows(idx)
+        q, tip = s["q_true"], s["tip"]
+        if self._commanded:  # camera from the encoders (CommandedCameraPerception)
+            q = np.concatenate([q[:, :3], s["q_cmd"][:, 3:5]], axis=1)
+            tip = s["tip_ck"].copy()
+            tip[:, :2] += s["q_cmd"][:, 3:5]
+        q = q + self._q_noise * z[:, 4:9] if self._noisy_q else q.copy()
+        sn = pc.pixel_noise
+        probe_px = self.bkin.project(tip) + sn * z[:, 0:2]
+        tip_px = self.bkin.project(s["tip_ck"]) + sn * z[:, 2:4]
+        if pc.dropout_prob > 0:  # missed detection: hold the last estimate
+            hold = ((u[:, 0] < pc.dropout_prob) & self.has_last[idx])[:, None]
+            probe_px = np.where(hold, self.last_px[idx], probe_px)
+            tip_px = np.where(hold, self.last_tip_px[idx], tip_px)
+        self.last_px[idx], self.last_tip_px[idx], self.has_last[idx] = probe_px, tip_px, True
+        normal = sample_cone(m, pc.half_angle, u[:, 1], u[:, 2], pc.psi_sampling)
+        contact = s["contact"]
+        if pc.contact_flip_prob > 0:
+            flip = u[:, 3] < pc.contact_flip_prob
+            contact = np.where(flip, (contact + 1 + (u[:, 4] * 2).astype(np.int64)) % 3, contact)
+        cur = {
+            "q": q,
+            "probe_px": probe_px,
+            "tip_px": tip_px,
+            "probe_dir": self.bkin.direction(q[:, :3]),
+            "normal": normal,
+            "contact": contact,
+        }
+        for k, v in cur.items():
+            if self._latency:  # DelayedPerception: last step's features
+                self.feats[k][idx] = self.delayed[k][idx]
+                self.delayed[k][idx] = v
+            else:
+                self.feats[k][idx] = v
+
+    # ------------------------------------------------------------------ reset
+    def reset(
+        self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        """Reset all envs (or ``options["reset_mask"]``); ``seed=s`` seeds env k with ``s + k``."""
+        N = self.num_envs
+        mask = np.ones(N, dtype=bool)
+        if options is not None and "reset_mask" in options:
+            mask = np.asarray(options["reset_mask"], dtype=bool)
+        seeds = [None if seed is None else seed + k for k in range(N)]
+        if isinstance(seed, list | tuple):
+            seeds = list(seed)
+        for k in np.flatnonzero(mask):
+            if seeds[k] is not None or self.rngs[k] is None:
+                self.rngs[k] = seeding.np_random(seeds[k])[0]
+        idx = np.flatnonzero(mask)
+        self._reset_envs(idx)
+        self.autoreset[idx] = False
+        return self._observation(), self._reset_info(idx)
+
+    def _reset_envs(self, idx: np.ndarray) -> None:
+        """New episodes for the envs ``idx``: per-env draws in the single env's order."""
+        cfg = self.cfg
+        q0 = np.empty((len(idx), 5))
+        off = np.zeros((len(idx), 5))
+        for j, k in enumerate(idx):
+            rng = self.rngs[k]
+            assert rng is not None
+            if self._backlash:
+                robot, act, draws = sample_episode_model(
+                    self.template.backlash_cfg,  # type: ignore[attr-defined]
+                    cfg.robot,
+                    rng,
+                )
+                self.widths[k], self.draws[k] = act.widths, draws
+                self.bend_length[k], self.probe_length[k] = robot.bend_length, robot.probe_length
+                self.jc[k] = robot.camera_jacobian
+            q0[j] = self.template.start_q + rng.uniform(-1.0, 1.0, 5) * self._start_scale
+            if self._backlash:
+                u = rng.uniform(-1.0, 1.0, 5)
+                if self.template.backlash_cfg.initial == "random":  # type: ignore[attr-defined]
+                    off[j] = 0.5 * self.widths[k] * u
+        q0 = np.clip(q0, cfg.robot.q_min, cfg.robot.q_max)
+        self.offset0[idx] = off
+        self.row[idx] = NOISE_BLOCK  # fresh noise block at the first observation
+        self.has_last[idx] = False
+        self.prev_action[idx] = 0.0
+        self.elapsed[idx] = 0
+        self.task.reset(idx)
+        s = self._simulate(q0, self.bkin.q_to_x(q0) + off, idx)
+        self._store(s, idx)
+        self._perceive(s, self.task.normals[np.zeros(len(idx), dtype=np.int64)], idx)
+        if self._latency:
+            for k in _FEATURES:
+                self.delayed[k][idx] = self.feats[k][idx]
+
+    def _store(self, s: dict[str, np.ndarray], idx: Any) -> None:
+        self.q_cmd[idx] = s["q_cmd"]
+        self.x_true[idx] = s["x_true"]
+        for k, v in s.items():
+            if k not in self.state:
+                self.state[k] = np.zeros((self.num_envs, *v.shape[1:]), dtype=v.dtype)
+            self.state[k][idx] = v
+
+    def _reset_info(self, idx: np.ndarray) -> dict[str, Any]:
+        info: dict[str, Any] = {"target_index": np.zeros(self.num_envs, dtype=np.int64)}
+        if self._backlash:
+            info["backlash_offset0"] = self.offset0.copy()
+            info["backlash_widths"] = self.widths.copy()
+        mask = np.zeros(self.num_envs, dtype=bool)
+        mask[idx] = True
+        for k in list(info):
+            info["_" + k] = mask
+        return info
+
+    # ------------------------------------------------------------------ observation
+    def _observation(self) -> dict[str, np.ndarray]:
+        f, t = self.feats, self.task
+        N, k = self.num_envs, self.cfg.task.preview
+        onehot = np.zeros((N, 3))
+        onehot[np.arange(N), f["contact"]] = 1.0
+        ahead = np.minimum(t.index[:, None] + 1 + np.arange(k), t.n - 1)  # (N, k)
+        progress = np.where(t.finished, 1.0, t.index / max(1, t.n - 1))
+        flat = np.concatenate(
+            [
+                f["q"],
+                self.q_cmd,
+                f["probe_px"],
+                t.target_px[t.index],
+                f["tip_px"],
+                f["probe_dir"],
+                f["normal"],
+                onehot,
+                f["q"][:, 3:5],
+                t.target_px[ahead].reshape(N, 2 * k),
+                self.prev_action,
+                progress[:, None],
+            ],
+            axis=1,
+        )
+        flat = np.clip(flat, self._flat_low, self._flat_high).astype(np.float32)
+        return {name: flat[:, sl] for name, sl in self._layout.items()}
+
+    # ------------------------------------------------------------------ step
+    def step(
+        self, actions: np.ndarray
+    ) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        if not self.state:
+            raise RuntimeError("call reset() before step()")
+        a = np.asarray(actions, dtype=float)
+        if a.shape != (self.num_envs, 5):
+            raise ActionError(f"actions must have shape ({self.num_envs}, 5), got {a.shape}")
+        if not np.isfinite(a).all():
+            raise ActionError("actions must be finite")
+        return step_all(self, a)
+
+    def close_extras(self, **kwargs: Any) -> None:
+        self.template.close()
+
+
+class OCTScanBacklashVectorEnv(OCTScanVectorEnv):
+    """``OCTScanBacklash-v0`` batched (``OCTScanVectorEnv`` with ``robot="backlash"``)."""
+
+    def __init__(self, num_envs: int = 1, **kwargs: Any) -> None:
+        super().__init__(num_envs, robot="backlash", **kwargs)
+
+
+__all__ = ["OCTScanBacklashVectorEnv", "OCTScanVectorEnv"]

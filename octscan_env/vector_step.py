@@ -1,0 +1,144 @@
+"""One step of :class:`octscan_env.vector_env.OCTScanVectorEnv` (the body of ``OCTScanEnv.step``
+on (N, .) arrays, then gymnasium's autoreset)."""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from gymnasium.vector import AutoresetMode
+
+from octscan_env.batch_sim import dot
+
+if TYPE_CHECKING:
+    from octscan_env.vector_env import OCTScanVectorEnv
+
+RewardTerms = dict[str, np.ndarray]
+
+
+def _reward(
+    env: OCTScanVectorEnv,
+    err: dict[str, np.ndarray],
+    advanced: np.ndarray,
+    violation: np.ndarray,
+    dq: np.ndarray,
+) -> tuple[RewardTerms, np.ndarray]:
+    """Named terms of :func:`octscan_env.task.reward_terms` and their weighted sum (N,)."""
+    tc = env.cfg.task
+    a = dq / env._dq_max
+    terms = {
+        "image": -np.minimum(err["image_px"] / tc.e_i_threshold, 5.0),
+        "orientation": -np.minimum(err["orientation"] / tc.e_o_threshold, 5.0),
+        "depth": -np.minimum(err["depth_mm"] / 1.0, 5.0),
+        "progress": advanced.astype(float),
+        "safety": np.where(violation, -1.0, 0.0),
+        "effort": -(a * a).sum(axis=1),
+    }
+    w = env.cfg.reward.as_dict()
+    reward = np.zeros(len(dq))
+    for k, v in terms.items():
+        reward = reward + w[k] * v
+    return terms, reward
+
+
+def step_all(
+    env: OCTScanVectorEnv, a: np.ndarray
+) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+    """Step every env with checked actions ``a`` (N, 5) float64; autoreset as configured."""
+    N = env.num_envs
+    every = slice(None)
+    stepping = ~env.autoreset  # (N,) envs that really step (the others reset now)
+    q_cmd = env.q_cmd
+    lo = np.maximum(-env._dq_max, env._q_min - q_cmd)
+    hi = np.minimum(env._dq_max, env._q_max - q_cmd)
+    dq = np.minimum(np.maximum(a, lo), hi)
+    clip = dq - a
+    clipped = np.any(np.abs(clip) > 1e-6 * (1.0 + np.abs(a) + np.abs(q_cmd)), axis=1)
+    task = env.task
+    index = task.index.copy()
+    tracking = ~task.positioning()
+    s = env._simulate(q_cmd + dq, env.x_true, every)
+    env._store(s, every)
+    live = np.flatnonzero(stepping)
+    all_live = len(live) == N
+    m = task.normals[index]
+    if all_live:
+        env._perceive(s, m, np.arange(N))
+    else:  # envs due for a reset must not draw noise
+        env._perceive({k: v[live] for k, v in s.items()}, m[live], live)
+    f = env.feats
+    err = task.errors(s["tip"], s["direction"], env.bkin.project(s["tip"]), index)
+    err["gap_mm"] = s["gap"]
+    err["indentation_mm"] = s["indentation"]
+    violation = s["indentation"] > env.cfg.contact.delta_max
+    task.record(index, err["position_mm"], s["contact"], tracking | task.gated)
+    tc = env.cfg.task
+    e_o = np.abs(dot(f["probe_dir"], f["normal"]))
+    pd = task.target_px[index]
+    e_i = np.hypot(f["probe_px"][:, 0] - pd[:, 0], f["probe_px"][:, 1] - pd[:, 1])
+    gate = (e_o < tc.e_o_threshold) & (e_i < tc.e_i_threshold) & (f["contact"] == 2)
+    advanced = task.advance(gate)
+    terms, reward = _reward(env, err, advanced, violation, dq)
+    terminated = task.finished | violation
+    env.prev_action = dq
+    env.elapsed += 1
+    truncated = (
+        env.elapsed >= env.max_episode_steps
+        if env.max_episode_steps is not None
+        else np.zeros(N, dtype=bool)
+    )
+    info: dict[str, Any] = {
+        "errors": err,
+        "reward_terms": terms,
+        "action_clipped": clipped,
+        "action_clip": clip,
+        "target_index": index,
+        "next_target_index": task.index.copy(),
+        "tracking": tracking,
+        "contact_state": s["contact"],
+        "contact_state_est": f["contact"].copy(),
+        "indentation_mm": s["indentation"],
+        "force_n": s["force"],
+        "safety_violation": violation,
+        "coverage": task.coverage,
+        "path_finished": task.finished.copy(),
+        "is_success": task.finished & ~violation,
+        "gate": gate,
+    }
+    if env._backlash:
+        info["joint_gap"] = env.bkin.q_to_x(env.q_cmd) - env.x_true  # (N, 5)
+    return _autoreset(env, stepping, reward, terminated, truncated, info)
+
+
+def _autoreset(
+    env: OCTScanVectorEnv,
+    stepping: np.ndarray,
+    reward: np.ndarray,
+    terminated: np.ndarray,
+    truncated: np.ndarray,
+    info: dict[str, Any],
+) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+    """NEXT_STEP: reset the envs done last step; SAME_STEP: reset those done now."""
+    for k in list(info):
+        info["_" + k] = stepping
+    if env.metadata["autoreset_mode"] == AutoresetMode.NEXT_STEP:
+        due = np.flatnonzero(~stepping)
+        if len(due):
+            env._reset_envs(due)
+            reward[due] = 0.0
+            terminated[due] = False
+            truncated[due] = False
+        env.autoreset = terminated | truncated
+        return env._observation(), reward, terminated, truncated, info
+    done = np.flatnonzero(terminated | truncated)
+    obs = env._observation()
+    if len(done):
+        mask = terminated | truncated
+        info["final_obs"] = {k: v.copy() for k, v in obs.items()}
+        info["_final_obs"] = mask
+        env._reset_envs(done)
+        obs = env._observation()
+    return obs, reward, terminated, truncated, info
+
+
+__all__ = ["step_all"]

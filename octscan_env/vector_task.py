@@ -1,0 +1,88 @@
+"""The path task of :class:`octscan_env.task.PathTask` for N envs at once (per-env indices)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from octscan_env.task import PathTask
+
+
+class BatchTask:
+    """Shared targets of one :class:`PathTask`, per-env index, schedule and coverage arrays."""
+
+    def __init__(self, task: PathTask, num_envs: int) -> None:
+        self.cfg = task.cfg
+        self.gated = task.cfg.schedule == "gated"
+        self.targets = task.targets  # (T, 3) t_d
+        self.normals = task.normals  # (T, 3) m
+        self.target_px = task.target_px  # (T, 2)
+        self.n = task.n
+        N = num_envs
+        self.index = np.zeros(N, dtype=np.int64)  # target the next step aims at
+        self.steps = np.zeros(N, dtype=np.int64)
+        self.finished = np.zeros(N, dtype=bool)
+        self.started = np.zeros(N, dtype=bool)
+        self.covered = np.zeros((N, self.n), dtype=bool)
+        self.n_covered = np.zeros(N, dtype=np.int64)
+        self.best_error = np.full((N, self.n), np.inf)
+
+    def reset(self, idx: np.ndarray) -> None:
+        self.index[idx] = 0
+        self.steps[idx] = 0
+        self.finished[idx] = False
+        self.started[idx] = False
+        self.covered[idx] = False
+        self.n_covered[idx] = 0
+        self.best_error[idx] = np.inf
+
+    def positioning(self) -> np.ndarray:
+        """(N,) positioning phase (timed: first steps; gated: before the first gate)."""
+        if self.gated:
+            return ~self.started
+        return self.steps < self.cfg.positioning_steps
+
+    def errors(
+        self, tip: np.ndarray, n: np.ndarray, px: np.ndarray, index: np.ndarray
+    ) -> dict[str, np.ndarray]:
+        """Errors (N,) of the true tip (N, 3), direction n and tip pixel px (N, 2) vs ``index``."""
+        td = self.targets[index]
+        m = self.normals[index]
+        pd = self.target_px[index]
+        dx, dy, dz = tip[:, 0] - td[:, 0], tip[:, 1] - td[:, 1], tip[:, 2] - td[:, 2]
+        depth = dx * m[:, 0] + dy * m[:, 1] + dz * m[:, 2]
+        return {
+            "orientation": np.abs(n[:, 0] * m[:, 0] + n[:, 1] * m[:, 1] + n[:, 2] * m[:, 2]),
+            "image_px": np.hypot(px[:, 0] - pd[:, 0], px[:, 1] - pd[:, 1]),
+            "depth_mm": np.abs(depth),
+            "depth_signed_mm": depth,
+            "position_mm": np.sqrt(dx * dx + dy * dy + dz * dz),
+        }
+
+    def record(
+        self, index: np.ndarray, pos: np.ndarray, contact: np.ndarray, tracking: np.ndarray
+    ) -> None:
+        """Coverage and best errors (as :meth:`PathTask.record`); ``tracking`` (N,) bool."""
+        ar = np.arange(len(index))
+        best = self.best_error[ar, index]
+        upd = tracking & (pos < best)
+        self.best_error[ar, index] = np.where(upd, pos, best)
+        new = tracking & ~self.covered[ar, index] & (pos <= self.cfg.coverage_tol) & (contact != 0)
+        self.covered[ar[new], index[new]] = True
+        self.n_covered += new
+
+    def advance(self, gate: np.ndarray) -> np.ndarray:
+        """Move the targets after a step; (N,) bool of the envs that advanced."""
+        self.steps += 1
+        go = gate if self.gated else self.steps > self.cfg.positioning_steps
+        self.started |= go
+        at_end = self.index >= self.n - 1
+        self.finished |= go & at_end
+        self.index += go & ~at_end
+        return go
+
+    @property
+    def coverage(self) -> np.ndarray:
+        return self.n_covered / self.n
+
+
+__all__ = ["BatchTask"]

@@ -16,7 +16,6 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from octscan_env.backlash import sample_episode_model
 from octscan_env.backlash_env import OCTScanBacklashEnv
 from octscan_env.batch_kinematics import BatchKinematics
 from octscan_env.batch_sim import BatchSurface, contact_state, dot, play_operator, sample_cone
@@ -97,7 +96,7 @@ class OCTScanVectorEnv(VectorEnv):
         self.bend_length = np.full(N, rob.bend_length)  # (N,) [mm] true s
         self.probe_length = np.full(N, rob.probe_length)  # (N,) [mm] true L_p
         self.jc = np.broadcast_to(self.bkin.J_c, (N, 3, 2)).copy()  # (N, 3, 2) true J_c
-        self.draws: list[dict[str, Any]] = [{} for _ in range(N)]
+        self.model_u = np.zeros((N, 11))  # (N, 11) uniforms of the per-episode model draw
         self.prev_action = np.zeros((N, 5))
         self.elapsed = np.zeros(N, dtype=np.int64)
         self.autoreset = np.zeros(N, dtype=bool)
@@ -151,22 +150,31 @@ class OCTScanVectorEnv(VectorEnv):
             "contact": contact_state(gap, cfg.oct.range_mm, cfg.oct.contact_tol),
         }
 
-    def _noise_rows(self, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """This step's noise rows (n, 5), (n, 9) of the envs ``idx``; refills spent blocks."""
+    def _noise_rows(
+        self, idx: Any, live: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """This step's noise rows (n, 5), (n, 9) of the envs ``idx`` (indices, or ``slice(None)``
+        for all); refills spent blocks, only of the ``live`` envs (due resets must not draw)."""
+        rows = np.arange(self.num_envs)[idx]
         row = self.row[idx]
-        for k in idx[row >= NOISE_BLOCK]:
+        spent = row >= NOISE_BLOCK
+        if live is not None:
+            spent &= live
+        for k in rows[spent]:
             rng = self.rngs[k]
             assert rng is not None
             rng.random(out=self.u_block[k])
             rng.standard_normal(out=self.z_block[k])
-        row = np.where(row >= NOISE_BLOCK, 0, row)
+        row = np.where(spent, 0, np.minimum(row, NOISE_BLOCK - 1))
         self.row[idx] = row + 1
-        return self.u_block[idx, row], self.z_block[idx, row]
+        return self.u_block[rows, row], self.z_block[rows, row]
 
-    def _perceive(self, s: dict[str, np.ndarray], m: np.ndarray, idx: np.ndarray) -> None:
+    def _perceive(
+        self, s: dict[str, np.ndarray], m: np.ndarray, idx: Any, live: np.ndarray | None = None
+    ) -> None:
         """Model perception (noise, dropout hold, cone, flips) of the envs ``idx``; stores feats."""
         pc = self.cfg.perception
-        u, z = self._noise_rows(idx)
+        u, z = self._noise_rows(idx, live)
         q, tip = s["q_true"], s["tip"]
         if self._commanded:  # camera from the encoders (CommandedCameraPerception)
             q = np.concatenate([q[:, :3], s["q_cmd"][:, 3:5]], axis=1)
@@ -226,23 +234,19 @@ class OCTScanVectorEnv(VectorEnv):
         cfg = self.cfg
         q0 = np.empty((len(idx), 5))
         off = np.zeros((len(idx), 5))
+        model_u = np.empty((len(idx), 11))
         for j, k in enumerate(idx):
             rng = self.rngs[k]
             assert rng is not None
-            if self._backlash:
-                robot, act, draws = sample_episode_model(
-                    self.template.backlash_cfg,  # type: ignore[attr-defined]
-                    cfg.robot,
-                    rng,
-                )
-                self.widths[k], self.draws[k] = act.widths, draws
-                self.bend_length[k], self.probe_length[k] = robot.bend_length, robot.probe_length
-                self.jc[k] = robot.camera_jacobian
+            if self._backlash:  # as sample_episode_model: one call of 11 uniforms
+                model_u[j] = rng.random(11)
             q0[j] = self.template.start_q + rng.uniform(-1.0, 1.0, 5) * self._start_scale
             if self._backlash:
-                u = rng.uniform(-1.0, 1.0, 5)
-                if self.template.backlash_cfg.initial == "random":  # type: ignore[attr-defined]
-                    off[j] = 0.5 * self.widths[k] * u
+                off[j] = rng.uniform(-1.0, 1.0, 5)
+        if self._backlash:
+            self._set_models(idx, model_u)
+            random_start = self.template.backlash_cfg.initial == "random"  # type: ignore[attr-defined]
+            off = 0.5 * self.widths[idx] * off if random_start else np.zeros_like(off)
         q0 = np.clip(q0, cfg.robot.q_min, cfg.robot.q_max)
         self.offset0[idx] = off
         self.row[idx] = NOISE_BLOCK  # fresh noise block at the first observation
@@ -253,9 +257,30 @@ class OCTScanVectorEnv(VectorEnv):
         s = self._simulate(q0, self.bkin.q_to_x(q0) + off, idx)
         self._store(s, idx)
         self._perceive(s, self.task.normals[np.zeros(len(idx), dtype=np.int64)], idx)
-        if self._latency:
+        if self._latency:  # nothing older than the reset: observe the current features
             for k in _FEATURES:
-                self.delayed[k][idx] = self.feats[k][idx]
+                self.feats[k][idx] = self.delayed[k][idx]
+
+    def _set_models(self, idx: np.ndarray, u: np.ndarray) -> None:
+        """True robots of :func:`octscan_env.backlash.sample_episode_model` from its uniforms u (n, 11)."""
+        bc = self.template.backlash_cfg  # type: ignore[attr-defined]
+        lo, hi = np.asarray(bc.width_low), np.asarray(bc.width_high)
+        self.widths[idx] = lo + (hi - lo) * u[:, :5]
+
+        def lerp(r: tuple[float, float], t: np.ndarray) -> np.ndarray:
+            return r[0] + (r[1] - r[0]) * t
+
+        rob = self.cfg.robot
+        self.bend_length[idx] = rob.bend_length * lerp(bc.bend_length_scale, u[:, 5])
+        self.probe_length[idx] = rob.probe_length * lerp(bc.probe_length_scale, u[:, 6])
+        gains = np.stack([lerp(bc.jc_gain_scale, u[:, 7]), lerp(bc.jc_gain_scale, u[:, 8])], 1)
+        rot = lerp(bc.jc_rotation, u[:, 9])
+        c, s = np.cos(rot), np.sin(rot)
+        R = np.stack([np.stack([c, -s], 1), np.stack([s, c], 1)], 1)  # (n, 2, 2)
+        jc = self.bkin.J_c  # (3, 2) nominal
+        xy = (R @ jc[:2]) * gains[:, None, :]  # R J_c diag(gains)
+        self.jc[idx] = np.concatenate([xy, jc[None, 2:] * gains[:, None, :]], axis=1)
+        self.model_u[idx] = u
 
     def _store(self, s: dict[str, np.ndarray], idx: Any) -> None:
         self.q_cmd[idx] = s["q_cmd"]

@@ -59,13 +59,8 @@ def step_all(
     tracking = ~task.positioning()
     s = env._simulate(q_cmd + dq, env.x_true, every)
     env._store(s, every)
-    live = np.flatnonzero(stepping)
-    all_live = len(live) == N
-    m = task.normals[index]
-    if all_live:
-        env._perceive(s, m, np.arange(N))
-    else:  # envs due for a reset must not draw noise
-        env._perceive({k: v[live] for k, v in s.items()}, m[live], live)
+    # all envs; those due for a reset do not draw noise (their features are overwritten)
+    env._perceive(s, task.normals[index], every, stepping)
     f = env.feats
     err = task.errors(s["tip"], s["direction"], env.bkin.project(s["tip"]), index)
     err["gap_mm"] = s["gap"]

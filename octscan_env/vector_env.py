@@ -71,6 +71,9 @@ class OCTScanVectorEnv(VectorEnv):
         self.task = BatchTask(self.template.task, N)
         self._layout = self.template._layout
         self._flat_low, self._flat_high = self.template._flat_low, self.template._flat_high
+        k, T = cfg.task.preview, self.task.n
+        ahead = np.minimum(np.arange(T)[:, None] + 1 + np.arange(k), T - 1)  # (T, k)
+        self._preview_table = self.task.target_px[ahead].reshape(T, 2 * k)  # (T, 2k) [px]
         rob = cfg.robot
         self._q_min, self._q_max = np.asarray(rob.q_min), np.asarray(rob.q_max)
         self._dq_max = np.asarray(rob.dq_max, dtype=float)
@@ -303,31 +306,28 @@ class OCTScanVectorEnv(VectorEnv):
 
     # ------------------------------------------------------------------ observation
     def _observation(self) -> dict[str, np.ndarray]:
-        f, t = self.feats, self.task
-        N, k = self.num_envs, self.cfg.task.preview
-        onehot = np.zeros((N, 3))
-        onehot[np.arange(N), f["contact"]] = 1.0
-        ahead = np.minimum(t.index[:, None] + 1 + np.arange(k), t.n - 1)  # (N, k)
-        progress = np.where(t.finished, 1.0, t.index / max(1, t.n - 1))
-        flat = np.concatenate(
-            [
-                f["q"],
-                self.q_cmd,
-                f["probe_px"],
-                t.target_px[t.index],
-                f["tip_px"],
-                f["probe_dir"],
-                f["normal"],
-                onehot,
-                f["q"][:, 3:5],
-                t.target_px[ahead].reshape(N, 2 * k),
-                self.prev_action,
-                progress[:, None],
-            ],
-            axis=1,
-        )
-        flat = np.clip(flat, self._flat_low, self._flat_high).astype(np.float32)
-        return {name: flat[:, sl] for name, sl in self._layout.items()}
+        """Batched Dict observation: the single env's flat layout, filled column block by block
+        into float32 and clipped there (casting then clipping to float32 bounds equals the single
+        env's clipping then casting)."""
+        f, t, L = self.feats, self.task, self._layout
+        N = self.num_envs
+        flat = np.empty((N, len(self._flat_low)), dtype=np.float32)
+        flat[:, L["q"]] = f["q"]
+        flat[:, L["q_cmd"]] = self.q_cmd
+        flat[:, L["probe_px"]] = f["probe_px"]
+        flat[:, L["target_px"]] = t.target_px[t.index]
+        flat[:, L["tip_px"]] = f["tip_px"]
+        flat[:, L["probe_dir"]] = f["probe_dir"]
+        flat[:, L["normal"]] = f["normal"]
+        flat[:, L["contact"]] = 0.0
+        flat[np.arange(N), L["contact"].start + f["contact"]] = 1.0
+        flat[:, L["camera_mm"]] = f["q"][:, 3:5]
+        flat[:, L["path_preview"]] = self._preview_table[t.index]
+        flat[:, L["prev_action"]] = self.prev_action
+        flat[:, L["progress"]] = np.where(t.finished, 1.0, t.index / max(1, t.n - 1))[:, None]
+        np.maximum(flat, self._flat_low, out=flat)
+        np.minimum(flat, self._flat_high, out=flat)
+        return {name: flat[:, sl] for name, sl in L.items()}
 
     # ------------------------------------------------------------------ step
     def step(

@@ -81,16 +81,26 @@ class QPVisualServo:
         self.last_info: dict[str, Any] = {}
 
     @classmethod
-    def from_env(
-        cls, env: Any, config: ServoConfig | None = None, **overrides: Any
-    ) -> QPVisualServo:
-        """Servo with the nominal robot/camera model and eta of an env (wrapped or not)."""
+    def from_env(cls, env: Any, config: ServoConfig | None = None, **overrides: Any) -> Any:
+        """Servo with the nominal robot/camera model and eta of an env (wrapped or not).
+
+        Given a batched env (``gymnasium.vector.VectorEnv`` with a ``cfg``, e.g.
+        ``OCTScanVectorEnv``) it returns a :class:`baselines.batched_servo.BatchedQPServo`.
+        """
+        import gymnasium as gym
+
         base = env.unwrapped if hasattr(env, "unwrapped") else env
         cfg = config or ServoConfig(
             eta=tuple(base.cfg.oct.eta),
             e_o_threshold=base.cfg.task.e_o_threshold,
             e_i_threshold=base.cfg.task.e_i_threshold,
         )
+        if isinstance(base, gym.vector.VectorEnv):
+            from baselines.batched_servo import BatchedQPServo
+
+            if overrides:
+                cfg = dataclasses.replace(cfg, **overrides)
+            return BatchedQPServo(base.num_envs, base.cfg.robot, base.cfg.camera, cfg)
         return cls(base.cfg.robot, base.cfg.camera, cfg, **overrides)
 
     def reset(self) -> None:

@@ -1,0 +1,210 @@
+"""The QP visual servo for a batched env: N QPs built with array code, solved in one call.
+
+Same problem as :meth:`baselines.servo.QPVisualServo.build_problem` (eqs 6-20: orientation,
+image, depth, camera and regularisation objectives, visibility constraint, actuator bounds),
+assembled for the whole batch, then solved with proxsuite's ``BatchQP`` + ``solve_in_parallel``
+(same dense ProxQP settings as :class:`baselines.qp.ProxQPSolver`, one warm-started QP per env).
+The single servo's recoveries are kept per env: a cold retry with proxsuite's default proximal
+step, then the relaxed visibility constraint, then no motion.
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Any
+
+import numpy as np
+import proxsuite
+
+from baselines.servo import ServoConfig
+from octscan_env.batch_kinematics import BatchKinematics
+from octscan_env.config import CameraConfig, RobotConfig
+
+_PQ = proxsuite.proxqp
+_SOLVED = _PQ.QPSolverOutput.PROXQP_SOLVED
+_N_VAR, _N_IN = 5, 4  # dq (5); visibility rows (4)
+
+
+class BatchedQPServo:
+    """``predict(batched_obs) -> (N, 5)`` actions of N independent QP servos."""
+
+    def __init__(
+        self,
+        num_envs: int,
+        robot: RobotConfig,
+        camera: CameraConfig,
+        config: ServoConfig | None = None,
+        num_threads: int | None = None,
+    ) -> None:
+        self.config = cfg = config or ServoConfig()
+        self.num_envs = num_envs
+        self.bkin = BatchKinematics(robot, camera)
+        self.rect = camera.visibility_rect
+        self.q_min = np.asarray(robot.q_min, dtype=float)
+        self.q_max = np.asarray(robot.q_max, dtype=float)
+        self.dq_max = np.asarray(robot.dq_max, dtype=float)
+        self.num_threads = num_threads or max(1, min(2, os.cpu_count() or 1))
+        self.eps_abs, self.rho, self.max_iter = 1e-9, 1e-8, 500  # as ProxQPSolver
+        self._eta = np.asarray(cfg.eta, dtype=float)
+        self._batch = _PQ.dense.BatchQP(num_envs)
+        for _ in range(num_envs):
+            self._batch.insert(self._new_qp())
+        self._qps = [self._batch.get(i) for i in range(num_envs)]
+        self._fresh = np.ones(num_envs, dtype=bool)  # (N,) init (cold) instead of update
+        self.mode = np.array(["positioning"] * num_envs, dtype=object)
+        self.last_info: dict[str, np.ndarray] = {}
+
+    def _new_qp(self) -> Any:
+        qp = _PQ.dense.QP(_N_VAR, 0, _N_IN, True)
+        qp.settings.eps_abs = self.eps_abs
+        qp.settings.eps_rel = 0.0
+        qp.settings.verbose = False
+        qp.settings.max_iter = self.max_iter
+        qp.settings.initial_guess = _PQ.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
+        return qp
+
+    def reset(self, mask: np.ndarray | None = None) -> None:
+        """New episodes (all, or the envs in ``mask``): no warm start carries over."""
+        m = np.ones(self.num_envs, dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
+        self._fresh |= m
+        self.mode[m] = "positioning"
+
+    # ------------------------------------------------------------------ the QPs
+    def build_problems(self, obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """All N problems of eq (6): P (N, 5, 5), g (N, 5), C (N, 4, 5), u (N, 4), bounds, estimates."""
+        c = self.config
+        q = np.asarray(obs["q"], dtype=float)
+        q_cmd = np.asarray(obs["q_cmd"], dtype=float)
+        N = len(q)
+        pose = self.bkin.instrument_pose(q[:, :3])
+        assert pose.J_ins is not None and pose.J_d is not None
+        n = pose.direction
+        m = np.asarray(obs["normal"], dtype=float)
+        m = m / np.linalg.norm(m, axis=1, keepdims=True)
+        t_c0 = pose.tip.copy()
+        t_c0[:, :2] += q[:, 3:5]
+        J_r = np.zeros((N, 3, 5))
+        J_r[:, :, :3] = pose.J_ins
+        J_r[:, 0, 3] = J_r[:, 1, 4] = 1.0  # [J_ins E], eq (3)
+        J = self.bkin.interaction_matrix(t_c0) @ J_r  # (N, 2, 5)
+        J_m_ins = self.bkin.interaction_matrix(pose.tip) @ pose.J_ins  # (N, 2, 3)
+        e = np.asarray(obs["probe_px"], dtype=float) - np.asarray(obs["target_px"], dtype=float)
+        state = np.argmax(obs["contact"], axis=1)
+        eta = self._eta[state]
+        nm = np.einsum("ni,ni->n", n, m)
+        row_o = np.zeros((N, 5))
+        row_o[:, :2] = np.einsum("ni,nij->nj", m, pose.J_d)  # m' J_da, eq (10)
+        row_d = np.einsum("ni,nij->nj", m, J_r)  # m' J_r, eq (16)
+        H_cam = np.zeros((5, 5))
+        H_cam[3, 3] = H_cam[4, 4] = 1.0
+        c_cam = np.zeros((N, 5))
+        c_cam[:, 3:5] = q[:, 3:5]
+        Jt = J.transpose(0, 2, 1)
+        H = (
+            c.chi_o * (row_o[:, :, None] * row_o[:, None, :])
+            + c.chi_i * (Jt @ J)
+            + c.chi_d * (row_d[:, :, None] * row_d[:, None, :])
+            + c.chi_c * H_cam
+            + c.chi_a * np.eye(5)
+        )
+        g = (
+            c.chi_o * (row_o * nm[:, None])
+            + c.chi_i * np.einsum("nji,nj->ni", J, e)
+            + c.chi_d * (row_d * eta[:, None])
+            + c.chi_c * c_cam
+        )
+        A_c = np.zeros((N, 2, 5))
+        A_c[:, :, :3] = J_m_ins
+        s_m = np.asarray(obs["tip_px"], dtype=float)
+        S_l = (np.array(self.rect[:2]) - s_m) / c.horizon
+        S_u = (np.array(self.rect[2:]) - s_m) / c.horizon
+        lb = np.maximum(-self.dq_max, self.q_min - q_cmd)
+        ub = np.maximum(np.minimum(self.dq_max, self.q_max - q_cmd), lb)
+        return {
+            "P": 0.5 * (H + H.transpose(0, 2, 1)),
+            "g": g,
+            "C": np.concatenate([A_c, -A_c], axis=1),
+            "u": np.concatenate([S_u, -S_l], axis=1),
+            "lb": lb,
+            "ub": ub,
+            "e_o": np.abs(nm),
+            "e_i": np.hypot(e[:, 0], e[:, 1]),
+            "contact": state,
+            "eta": eta,
+        }
+
+    def _init(self, i: int, p: dict[str, np.ndarray], u: np.ndarray, rho: float | None) -> None:
+        self._qps[i].init(
+            p["P"][i], p["g"][i], None, None, p["C"][i], self._lo, u[i], p["lb"][i], p["ub"][i],
+            rho=rho,
+        )  # fmt: skip
+
+    def _solve_one(self, i: int, p: dict[str, np.ndarray], u: np.ndarray) -> bool:
+        """Fresh QP for env i (fast proximal step, then proxsuite's default); True if solved."""
+        qp = self._qps[i]
+        for rho in (self.rho, None):
+            self._init(i, p, u, rho)
+            qp.solve()
+            if qp.results.info.status == _SOLVED:
+                return True
+        return False
+
+    def solve(self, p: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Actions (N, 5), relaxed (N,) and failed (N,) flags for the problems ``p``."""
+        N = self.num_envs
+        self._lo = np.full(_N_IN, -1e20)
+        u = p["u"]
+        for i in range(N):
+            if self._fresh[i]:
+                self._init(i, p, u, self.rho)
+            else:
+                self._qps[i].update(
+                    H=p["P"][i], g=p["g"][i], C=p["C"][i], l=self._lo, u=u[i],
+                    l_box=p["lb"][i], u_box=p["ub"][i], update_preconditioner=False,
+                )  # fmt: skip
+        self._fresh[:] = False
+        _PQ.dense.solve_in_parallel(self._batch, num_threads=self.num_threads)
+        ok = np.array([qp.results.info.status == _SOLVED for qp in self._qps])
+        relaxed = np.zeros(N, dtype=bool)
+        for i in np.flatnonzero(~ok):  # rare: the single servo's recoveries, env by env
+            self._fresh[i] = True  # as ProxQPSolver: re-initialise after a retry
+            self._init(i, p, u, None)
+            self._qps[i].solve()
+            if self._qps[i].results.info.status == _SOLVED:
+                ok[i] = True
+                continue
+            relaxed[i] = True
+            ok[i] = self._solve_one(i, p, np.maximum(u, 0.0))
+        x = np.array([qp.results.x for qp in self._qps])  # (N, 5)
+        dq = np.where(ok[:, None], np.clip(x, p["lb"], p["ub"]), 0.0)
+        return dq, relaxed, ~ok
+
+    # ------------------------------------------------------------------ SB3 protocol
+    def predict(
+        self,
+        observation: dict[str, np.ndarray],
+        state: Any = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = True,
+    ) -> tuple[np.ndarray, Any]:
+        """Actions (N, 5) float32 for batched observations; ``episode_start`` resets those envs."""
+        if episode_start is not None:
+            self.reset(np.asarray(episode_start, dtype=bool))
+        p = self.build_problems(observation)
+        dq, relaxed, failed = self.solve(p)
+        c = self.config
+        gate = (p["e_o"] < c.e_o_threshold) & (p["e_i"] < c.e_i_threshold) & (p["contact"] == 2)
+        self.mode = np.where(gate, "tracking", "positioning").astype(object)
+        self.last_info = {
+            "e_o": p["e_o"],
+            "e_i": p["e_i"],
+            "contact": p["contact"],
+            "eta": p["eta"],
+            "visibility_relaxed": relaxed,
+            "solver_failed": failed,
+            "mode": self.mode,
+        }
+        return dq.astype(np.float32), state
+
+
+__all__ = ["BatchedQPServo"]

@@ -223,9 +223,10 @@ class OCTScanVectorEnv(VectorEnv):
         mask = np.ones(N, dtype=bool)
         if options is not None and "reset_mask" in options:
             mask = np.asarray(options["reset_mask"], dtype=bool)
-        seeds = [None if seed is None else seed + k for k in range(N)]
         if isinstance(seed, list | tuple):
             seeds = list(seed)
+        else:
+            seeds = [None if seed is None else seed + k for k in range(N)]
         for k in np.flatnonzero(mask):
             if seeds[k] is not None or self.rngs[k] is None:
                 self.rngs[k] = seeding.np_random(seeds[k])[0]

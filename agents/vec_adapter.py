@@ -42,7 +42,7 @@ class OCTScanSB3VecEnv(VecEnv):
     def reset(self) -> VecEnvObs:
         seeds = self._seeds
         seed: list[int | None] | None = None if all(s is None for s in seeds) else list(seeds)
-        obs, info = self.venv.reset(seed=seed)
+        obs, _ = self.venv.reset(seed=seed)
         self._reset_seeds()
         self._reset_options()
         self.reset_infos = [{} for _ in range(self.num_envs)]

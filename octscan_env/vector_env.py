@@ -18,7 +18,7 @@ from gymnasium.vector.utils import batch_space
 
 from octscan_env.backlash_env import OCTScanBacklashEnv
 from octscan_env.batch_kinematics import BatchKinematics
-from octscan_env.batch_sim import BatchSurface, contact_state, dot, play_operator, sample_cone
+from octscan_env.batch_sim import BatchSurface, contact_state, play_operator, sample_cone
 from octscan_env.env import OCTScanEnv
 from octscan_env.errors import ActionError, ConfigError
 from octscan_env.perception import NOISE_BLOCK
@@ -170,7 +170,8 @@ class OCTScanVectorEnv(VectorEnv):
             rng.standard_normal(out=self.z_block[k])
         row = np.where(spent, 0, np.minimum(row, NOISE_BLOCK - 1))
         self.row[idx] = row + 1
-        flat = rows * NOISE_BLOCK + row  # np.take on the flattened blocks: 3x faster than [rows, row]
+        # np.take on the flattened blocks: 3x faster than [rows, row]
+        flat = rows * NOISE_BLOCK + row
         u = self.u_block.reshape(-1, 5).take(flat, axis=0)
         return u, self.z_block.reshape(-1, 9).take(flat, axis=0)
 

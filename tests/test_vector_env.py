@@ -131,7 +131,11 @@ def test_sub_env_equals_single_env(env_id: str, kwargs: dict[str, Any]) -> None:
     """Sub-env k reset with seed s == single env reset with s + k, over resets (NEXT_STEP)."""
     n, steps, seed, limit = 4, 250, 11, 70
     venv = gym.make_vec(
-        env_id, num_envs=n, vectorization_mode="vector_entry_point", max_episode_steps=limit, **kwargs
+        env_id,
+        num_envs=n,
+        vectorization_mode="vector_entry_point",
+        max_episode_steps=limit,
+        **kwargs,
     )
     singles = [gym.make(env_id, max_episode_steps=limit, **kwargs) for _ in range(n)]
     obs, _ = venv.reset(seed=seed)

@@ -1,0 +1,198 @@
+"""Throughput of the batched env and the batched QP servo against N, beside Pendulum-v1.
+
+Run: ``python -m benchmarks.bench_vector --json out.json --plot out.png``. Each (id, N) is
+measured in a fresh process (so its peak RSS is its own), medians over ``--runs`` runs;
+Pendulum-v1 (gymnasium, random actions) is measured in the same run for the ratio.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import resource
+import statistics
+import time
+from concurrent.futures import ProcessPoolExecutor
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+IDS = ("OCTScan-v0", "OCTScanBacklash-v0")
+RANDOM_NS = (1, 16, 256, 1024, 4096, 16384)
+SERVO_NS = (1, 16, 256, 1024)
+
+
+def _rss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux: KiB
+
+
+def _pendulum(steps: int, seed: int, unwrapped: bool) -> float:
+    env = gym.make("Pendulum-v1")
+    env = env.unwrapped if unwrapped else env
+    rng = np.random.default_rng(seed)
+    actions = rng.uniform(-2.0, 2.0, size=(steps, 1)).astype(np.float32)
+    env.reset(seed=seed)
+    t0 = time.perf_counter()
+    for i, a in enumerate(actions):
+        _, _, term, trunc, _ = env.step(a)
+        if term or trunc or (unwrapped and i % 200 == 199):
+            env.reset()
+    return steps / (time.perf_counter() - t0)
+
+
+def _random_run(env_id: str, n: int, runs: int, seed: int) -> dict[str, Any]:
+    """Env-steps/s of ``n`` batched envs with pre-drawn random actions (worker process)."""
+    import octscan_env  # noqa: F401
+
+    venv = gym.make_vec(env_id, num_envs=n, vectorization_mode="vector_entry_point")
+    high = venv.single_action_space.high
+    rng = np.random.default_rng(seed)
+    actions = (rng.uniform(-1, 1, (4, n, 5)) * high).astype(np.float32)  # pre-drawn
+    steps = int(np.clip(400_000 // n, 20, 3000))
+    venv.reset(seed=seed)
+    for i in range(3):
+        venv.step(actions[i % 4])
+    rates, ends = [], 0
+    for _ in range(runs):
+        t0 = time.perf_counter()
+        for i in range(steps):
+            _, _, term, trunc, _ = venv.step(actions[i % 4])
+            ends += int(term.sum() + trunc.sum())
+        rates.append(n * steps / (time.perf_counter() - t0))
+    return {
+        "n": n,
+        "steps": steps,
+        "runs": rates,
+        "env_steps_per_s": statistics.median(rates),
+        "episode_ends_per_env_step": ends / (runs * steps * n),
+        "peak_rss_mb": _rss_mb(),
+    }
+
+
+def _servo_run(env_id: str, n: int, runs: int, seed: int) -> dict[str, Any]:
+    """Env-steps/s of the batched closed loop (batched env + BatchedQPServo) (worker process)."""
+    import octscan_env  # noqa: F401
+    from baselines.servo import QPVisualServo
+
+    venv = gym.make_vec(env_id, num_envs=n, vectorization_mode="vector_entry_point")
+    servo = QPVisualServo.from_env(venv)
+    steps = int(np.clip(20_000 // n, 10, 600))
+    obs, _ = venv.reset(seed=seed)
+    rates = []
+    for _ in range(runs):
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            act, _ = servo.predict(obs)
+            obs, _, term, trunc, _ = venv.step(act)
+            servo.reset(term | trunc)
+        rates.append(n * steps / (time.perf_counter() - t0))
+    return {
+        "n": n,
+        "steps": steps,
+        "runs": rates,
+        "env_steps_per_s": statistics.median(rates),
+        "peak_rss_mb": _rss_mb(),
+    }
+
+
+def _in_fresh_process(fn: Any, *args: Any) -> dict[str, Any]:
+    ctx = get_context("spawn")
+    with ProcessPoolExecutor(max_workers=1, mp_context=ctx) as ex:
+        return ex.submit(fn, *args).result()
+
+
+def bench_vector(
+    runs: int = 3,
+    seed: int = 0,
+    random_ns: tuple[int, ...] = RANDOM_NS,
+    servo_ns: tuple[int, ...] = SERVO_NS,
+) -> dict[str, Any]:
+    pend = [_pendulum(20_000, seed, unwrapped=False) for _ in range(runs)]
+    pend_u = [_pendulum(20_000, seed, unwrapped=True) for _ in range(runs)]
+    res: dict[str, Any] = {
+        "machine": {"python": platform.python_version(), "cpu": platform.processor()},
+        "pendulum_v1_make_steps_per_s": statistics.median(pend),
+        "pendulum_v1_unwrapped_steps_per_s": statistics.median(pend_u),
+        "random": {},
+        "closed_loop": {},
+    }
+    for env_id in IDS:
+        res["random"][env_id] = [
+            _in_fresh_process(_random_run, env_id, n, runs, seed) for n in random_ns
+        ]
+        res["closed_loop"][env_id] = [
+            _in_fresh_process(_servo_run, env_id, n, runs, seed) for n in servo_ns
+        ]
+    ref = res["pendulum_v1_unwrapped_steps_per_s"]
+    for kind in ("random", "closed_loop"):
+        for rows in res[kind].values():
+            for r in rows:
+                r["x_pendulum_unwrapped"] = r["env_steps_per_s"] / ref
+    return res
+
+
+def format_table(res: dict[str, Any]) -> str:
+    ref = res["pendulum_v1_unwrapped_steps_per_s"]
+    lines = [
+        f"Pendulum-v1: {ref:,.0f} steps/s unwrapped, "
+        f"{res['pendulum_v1_make_steps_per_s']:,.0f} through gym.make",
+        f"{'mode':<12} {'id':<20} {'N':>6} {'env-steps/s':>13} {'x Pendulum':>10} {'RSS MB':>8}",
+    ]
+    for kind in ("random", "closed_loop"):
+        for env_id, rows in res[kind].items():
+            for r in rows:
+                lines.append(
+                    f"{kind:<12} {env_id:<20} {r['n']:>6} {r['env_steps_per_s']:>13,.0f} "
+                    f"{r['env_steps_per_s'] / ref:>10.2f} {r['peak_rss_mb']:>8.0f}"
+                )
+    return "\n".join(lines)
+
+
+def plot(res: dict[str, Any], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.4))
+    for kind, style in (("random", "-o"), ("closed_loop", "--s")):
+        for env_id, rows in res[kind].items():
+            ns = [r["n"] for r in rows]
+            ax.plot(ns, [r["env_steps_per_s"] for r in rows], style, label=f"{env_id} {kind}")
+    ax.axhline(res["pendulum_v1_unwrapped_steps_per_s"], color="k", lw=0.8, ls=":")
+    ax.text(1, res["pendulum_v1_unwrapped_steps_per_s"] * 1.1, "Pendulum-v1 (1 env)", fontsize=8)
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("number of envs N")
+    ax.set_ylabel("env-steps / s")
+    ax.set_title("Batched OCTScan env and QP servo (one process)")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--runs", type=int, default=3)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--json", type=Path, default=None, help="write the results here")
+    ap.add_argument("--plot", type=Path, default=None, help="write the log-log plot here")
+    ap.add_argument("--random-ns", type=int, nargs="+", default=list(RANDOM_NS))
+    ap.add_argument("--servo-ns", type=int, nargs="+", default=list(SERVO_NS))
+    args = ap.parse_args(argv)
+    res = bench_vector(args.runs, args.seed, tuple(args.random_ns), tuple(args.servo_ns))
+    print(format_table(res))
+    if args.json is not None:
+        args.json.write_text(json.dumps(res, indent=2))
+    if args.plot is not None:
+        plot(res, args.plot)
+
+
+if __name__ == "__main__":
+    main()

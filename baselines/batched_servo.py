@@ -10,7 +10,6 @@ step, then the relaxed visibility constraint, then no motion.
 
 from __future__ import annotations
 
-import os
 from typing import Any
 
 import numpy as np
@@ -22,7 +21,10 @@ from octscan_env.config import CameraConfig, RobotConfig
 
 _PQ = proxsuite.proxqp
 _SOLVED = _PQ.QPSolverOutput.PROXQP_SOLVED
-_N_VAR, _N_IN = 5, 4  # dq (5); visibility rows (4)
+_N_VAR, _N_VIS = 5, 4  # dq (5); visibility rows (4)
+# BatchQP's QPs have no box block (init_qp_in_place(dim, n_eq, n_in); inserted box QPs stall
+# in solve_in_parallel with proxsuite 0.8), so the actuator bounds are 5 more inequality rows
+_N_IN = _N_VIS + _N_VAR
 
 
 class BatchedQPServo:
@@ -43,19 +45,18 @@ class BatchedQPServo:
         self.q_min = np.asarray(robot.q_min, dtype=float)
         self.q_max = np.asarray(robot.q_max, dtype=float)
         self.dq_max = np.asarray(robot.dq_max, dtype=float)
-        self.num_threads = num_threads or max(1, min(2, os.cpu_count() or 1))
+        # one thread by default: on the shared 2-core machine 2 OpenMP threads measured 2x slower
+        self.num_threads = num_threads or 1
         self.eps_abs, self.rho, self.max_iter = 1e-9, 1e-8, 500  # as ProxQPSolver
         self._eta = np.asarray(cfg.eta, dtype=float)
         self._batch = _PQ.dense.BatchQP(num_envs)
-        for _ in range(num_envs):
-            self._batch.insert(self._new_qp())
-        self._qps = [self._batch.get(i) for i in range(num_envs)]
+        self._qps = [self._new_qp() for _ in range(num_envs)]
         self._fresh = np.ones(num_envs, dtype=bool)  # (N,) init (cold) instead of update
         self.mode = np.array(["positioning"] * num_envs, dtype=object)
         self.last_info: dict[str, np.ndarray] = {}
 
     def _new_qp(self) -> Any:
-        qp = _PQ.dense.QP(_N_VAR, 0, _N_IN, True)
+        qp = self._batch.init_qp_in_place(_N_VAR, 0, _N_IN)
         qp.settings.eps_abs = self.eps_abs
         qp.settings.eps_rel = 0.0
         qp.settings.verbose = False
@@ -120,11 +121,13 @@ class BatchedQPServo:
         S_u = (np.array(self.rect[2:]) - s_m) / c.horizon
         lb = np.maximum(-self.dq_max, self.q_min - q_cmd)
         ub = np.maximum(np.minimum(self.dq_max, self.q_max - q_cmd), lb)
+        eye = np.broadcast_to(np.eye(_N_VAR), (N, _N_VAR, _N_VAR))
         return {
             "P": 0.5 * (H + H.transpose(0, 2, 1)),
             "g": g,
-            "C": np.concatenate([A_c, -A_c], axis=1),
-            "u": np.concatenate([S_u, -S_l], axis=1),
+            "C": np.concatenate([A_c, -A_c, eye], axis=1),  # (N, 9, 5) visibility, bounds
+            "l": np.concatenate([np.full((N, _N_VIS), -1e20), lb], axis=1),  # (N, 9)
+            "u": np.concatenate([S_u, -S_l, ub], axis=1),  # (N, 9)
             "lb": lb,
             "ub": ub,
             "e_o": np.abs(nm),
@@ -134,10 +137,7 @@ class BatchedQPServo:
         }
 
     def _init(self, i: int, p: dict[str, np.ndarray], u: np.ndarray, rho: float | None) -> None:
-        self._qps[i].init(
-            p["P"][i], p["g"][i], None, None, p["C"][i], self._lo, u[i], p["lb"][i], p["ub"][i],
-            rho=rho,
-        )  # fmt: skip
+        self._qps[i].init(p["P"][i], p["g"][i], None, None, p["C"][i], p["l"][i], u[i], rho=rho)
 
     def _solve_one(self, i: int, p: dict[str, np.ndarray], u: np.ndarray) -> bool:
         """Fresh QP for env i (fast proximal step, then proxsuite's default); True if solved."""
@@ -152,15 +152,14 @@ class BatchedQPServo:
     def solve(self, p: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Actions (N, 5), relaxed (N,) and failed (N,) flags for the problems ``p``."""
         N = self.num_envs
-        self._lo = np.full(_N_IN, -1e20)
         u = p["u"]
         for i in range(N):
             if self._fresh[i]:
                 self._init(i, p, u, self.rho)
             else:
                 self._qps[i].update(
-                    H=p["P"][i], g=p["g"][i], C=p["C"][i], l=self._lo, u=u[i],
-                    l_box=p["lb"][i], u_box=p["ub"][i], update_preconditioner=False,
+                    H=p["P"][i], g=p["g"][i], C=p["C"][i], l=p["l"][i], u=u[i],
+                    update_preconditioner=False,
                 )  # fmt: skip
         self._fresh[:] = False
         _PQ.dense.solve_in_parallel(self._batch, num_threads=self.num_threads)
@@ -174,7 +173,9 @@ class BatchedQPServo:
                 ok[i] = True
                 continue
             relaxed[i] = True
-            ok[i] = self._solve_one(i, p, np.maximum(u, 0.0))
+            relax = u.copy()
+            relax[:, :_N_VIS] = np.maximum(u[:, :_N_VIS], 0.0)
+            ok[i] = self._solve_one(i, p, relax)
         x = np.array([qp.results.x for qp in self._qps])  # (N, 5)
         dq = np.where(ok[:, None], np.clip(x, p["lb"], p["ub"]), 0.0)
         return dq, relaxed, ~ok

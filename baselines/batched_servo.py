@@ -15,9 +15,11 @@ from typing import Any
 import numpy as np
 import proxsuite
 
+from baselines.batched_qp import solve_active_set
 from baselines.servo import ServoConfig
 from octscan_env.batch_kinematics import BatchKinematics
 from octscan_env.config import CameraConfig, RobotConfig
+from octscan_env.errors import ConfigError
 
 _PQ = proxsuite.proxqp
 _SOLVED = _PQ.QPSolverOutput.PROXQP_SOLVED
@@ -37,7 +39,11 @@ class BatchedQPServo:
         camera: CameraConfig,
         config: ServoConfig | None = None,
         num_threads: int | None = None,
+        solver: str = "proxqp",
     ) -> None:
+        if solver not in ("proxqp", "active_set"):
+            raise ConfigError(f"solver must be 'proxqp' or 'active_set', got {solver!r}")
+        self.solver = solver
         self.config = cfg = config or ServoConfig()
         self.num_envs = num_envs
         self.bkin = BatchKinematics(robot, camera)
@@ -52,6 +58,8 @@ class BatchedQPServo:
         self._batch = _PQ.dense.BatchQP(num_envs)
         self._qps = [self._new_qp() for _ in range(num_envs)]
         self._fresh = np.ones(num_envs, dtype=bool)  # (N,) init (cold) instead of update
+        self._box = np.zeros((num_envs, _N_VAR), dtype=np.int8)  # active-set warm start
+        self._rows = np.zeros((num_envs, _N_VIS), dtype=bool)
         self.mode = np.array(["positioning"] * num_envs, dtype=object)
         self.last_info: dict[str, np.ndarray] = {}
 
@@ -68,6 +76,8 @@ class BatchedQPServo:
         """New episodes (all, or the envs in ``mask``): no warm start carries over."""
         m = np.ones(self.num_envs, dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
         self._fresh |= m
+        self._box[m] = 0
+        self._rows[m] = False
         self.mode[m] = "positioning"
 
     # ------------------------------------------------------------------ the QPs
@@ -151,6 +161,35 @@ class BatchedQPServo:
 
     def solve(self, p: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Actions (N, 5), relaxed (N,) and failed (N,) flags for the problems ``p``."""
+        if self.solver == "active_set":
+            return self._solve_active_set(p)
+        return self._solve_proxqp(p)
+
+    def _solve_active_set(
+        self, p: dict[str, np.ndarray]
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Exact KKT solutions (:func:`solve_active_set`); ProxQP for the QPs it leaves."""
+        G, h = p["C"][:, :_N_VIS], p["u"][:, :_N_VIS]
+        r = solve_active_set(p["P"], p["g"], G, h, p["lb"], p["ub"], (self._box, self._rows))
+        self._box = np.where(r.converged[:, None], r.box, 0).astype(np.int8)
+        self._rows = r.converged[:, None] & r.rows
+        x, ok = r.x.copy(), r.converged.copy()
+        relaxed = np.zeros(self.num_envs, dtype=bool)
+        u = p["u"]
+        for i in np.flatnonzero(~ok):  # cycling or infeasible: the single servo's path
+            self._fresh[i] = True
+            ok[i] = self._solve_one(i, p, u)
+            if not ok[i]:
+                relaxed[i] = True
+                relax = u.copy()
+                relax[:, :_N_VIS] = np.maximum(u[:, :_N_VIS], 0.0)
+                ok[i] = self._solve_one(i, p, relax)
+            x[i] = self._qps[i].results.x
+        dq = np.where(ok[:, None], np.clip(x, p["lb"], p["ub"]), 0.0)
+        return dq, relaxed, ~ok
+
+    def _solve_proxqp(self, p: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """All QPs with proxsuite's BatchQP + solve_in_parallel (warm-started, as the single servo)."""
         N = self.num_envs
         u = p["u"]
         for i in range(N):

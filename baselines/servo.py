@@ -85,7 +85,8 @@ class QPVisualServo:
         """Servo with the nominal robot/camera model and eta of an env (wrapped or not).
 
         Given a batched env (``gymnasium.vector.VectorEnv`` with a ``cfg``, e.g.
-        ``OCTScanVectorEnv``) it returns a :class:`baselines.batched_servo.BatchedQPServo`.
+        ``OCTScanVectorEnv``) it returns a :class:`baselines.batched_servo.BatchedQPServo`
+        (``batch_solver="proxqp"`` or ``"active_set"`` in ``overrides``).
         """
         import gymnasium as gym
 
@@ -98,9 +99,12 @@ class QPVisualServo:
         if isinstance(base, gym.vector.VectorEnv):
             from baselines.batched_servo import BatchedQPServo
 
+            solver = overrides.pop("batch_solver", "proxqp")
             if overrides:
                 cfg = dataclasses.replace(cfg, **overrides)
-            return BatchedQPServo(base.num_envs, base.cfg.robot, base.cfg.camera, cfg)
+            return BatchedQPServo(
+                base.num_envs, base.cfg.robot, base.cfg.camera, cfg, solver=solver
+            )
         return cls(base.cfg.robot, base.cfg.camera, cfg, **overrides)
 
     def reset(self) -> None:

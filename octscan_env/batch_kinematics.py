@@ -22,13 +22,14 @@ def bend_functions(beta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray
     """f, g, f', g' of :func:`octscan_env.kinematics.bend_functions` for beta (N,)."""
     sb, cb = np.sin(beta), np.cos(beta)
     small = np.abs(beta) < _SERIES_BETA
-    b = np.where(small, 1.0, beta) if small.any() else beta  # (N,) safe divisor
+    any_small = bool(small.any())
+    b = np.where(small, 1.0, beta) if any_small else beta  # (N,) safe divisor
     bb = b * b
     f = (1.0 - cb) / b
     g = sb / b
     fp = (b * sb - (1.0 - cb)) / bb
     gp = (b * cb - sb) / bb
-    if small.any():
+    if any_small:
         s = np.flatnonzero(small)
         bs = beta[s]
         b2 = bs * bs

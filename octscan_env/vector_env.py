@@ -77,6 +77,7 @@ class OCTScanVectorEnv(VectorEnv):
         rob = cfg.robot
         self._q_min, self._q_max = np.asarray(rob.q_min), np.asarray(rob.q_max)
         self._dq_max = np.asarray(rob.dq_max, dtype=float)
+        self._weights = cfg.reward.as_dict()  # reward weights by term name
         dmm, drad = cfg.task.start_noise
         self._start_scale = np.array([drad, drad, dmm, 0.0, 0.0])
         pc = cfg.perception
@@ -128,7 +129,8 @@ class OCTScanVectorEnv(VectorEnv):
                 x[:, :3], self.bend_length[idx], self.probe_length[idx], jacobians=False
             )
         else:
-            camera = x[:, 3:5] @ self.bkin.J_c.T  # (n, 3)
+            J, x3, x4 = self.bkin.J_c, x[:, 3], x[:, 4]
+            camera = np.stack([J[i, 0] * x3 + J[i, 1] * x4 for i in range(3)], axis=1)  # (n, 3)
             pose = self.bkin.instrument_pose(x[:, :3], jacobians=False)
         q_true = np.concatenate([x[:, :3], camera[:, :2]], axis=1)
         tip_kin = pose.tip + camera
@@ -167,7 +169,7 @@ class OCTScanVectorEnv(VectorEnv):
             rng = self.rngs[k]
             assert rng is not None
             rng.random(out=self.u_block[k])
-            rng.standard_normal(out=self.z_block[k])
+            self.z_block[k] = rng.standard_normal((NOISE_BLOCK, 9))  # faster than out=
         row = np.where(spent, 0, np.minimum(row, NOISE_BLOCK - 1))
         self.row[idx] = row + 1
         # np.take on the flattened blocks: 3x faster than [rows, row]
@@ -239,21 +241,19 @@ class OCTScanVectorEnv(VectorEnv):
     def _reset_envs(self, idx: np.ndarray) -> None:
         """New episodes for the envs ``idx``: per-env draws in the single env's order."""
         cfg = self.cfg
-        q0 = np.empty((len(idx), 5))
-        off = np.zeros((len(idx), 5))
-        model_u = np.empty((len(idx), 11))
-        for j, k in enumerate(idx):
-            rng = self.rngs[k]
-            assert rng is not None
-            if self._backlash:  # as sample_episode_model: one call of 11 uniforms
-                model_u[j] = rng.random(11)
-            q0[j] = self.template.start_q + rng.uniform(-1.0, 1.0, 5) * self._start_scale
-            if self._backlash:
-                off[j] = rng.uniform(-1.0, 1.0, 5)
-        if self._backlash:
+        rngs = [self.rngs[k] for k in idx]
+        if self._backlash:  # as sample_episode_model (11 uniforms), start noise, band offsets
+            draws = [(r.random(11), r.uniform(-1.0, 1.0, 5), r.uniform(-1.0, 1.0, 5)) for r in rngs]  # type: ignore[union-attr]
+            model_u = np.array([d[0] for d in draws])  # (n, 11)
+            start_u = np.array([d[1] for d in draws])  # (n, 5)
             self._set_models(idx, model_u)
             random_start = self.template.backlash_cfg.initial == "random"  # type: ignore[attr-defined]
-            off = 0.5 * self.widths[idx] * off if random_start else np.zeros_like(off)
+            off = np.array([d[2] for d in draws]) if random_start else np.zeros((len(idx), 5))
+            off = 0.5 * self.widths[idx] * off if random_start else off
+        else:
+            start_u = np.array([r.uniform(-1.0, 1.0, 5) for r in rngs])  # type: ignore[union-attr]
+            off = np.zeros((len(idx), 5))
+        q0 = self.template.start_q + start_u * self._start_scale  # (n, 5)
         q0 = np.clip(q0, cfg.robot.q_min, cfg.robot.q_max)
         self.offset0[idx] = off
         self.row[idx] = NOISE_BLOCK  # fresh noise block at the first observation

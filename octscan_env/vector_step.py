@@ -34,7 +34,7 @@ def _reward(
         "safety": np.where(violation, -1.0, 0.0),
         "effort": -(a * a).sum(axis=1),
     }
-    w = env.cfg.reward.as_dict()
+    w = env._weights
     reward = np.zeros(len(dq))
     for k, v in terms.items():
         reward = reward + w[k] * v

@@ -13,12 +13,7 @@ from baselines.servo import QPVisualServo
 
 @pytest.mark.parametrize("env_id", ["OCTScan-v0", "OCTScanBacklash-v0"])
 def test_batched_servo_matches_single_servo(env_id: str) -> None:
-    """Same actions as one single servo per env, within the solver's tolerance.
-
-    proxsuite stops at eps_abs = 1e-9 on the residuals; with the servo's ill-conditioned M
-    (eigenvalues 1e-6 .. 1e4) the single servo's own warm- and cold-started solutions differ by
-    up to ~3e-5 on these batches, so the bound is 5e-5 (median differences are ~4e-6).
-    """
+    """Same actions as one single servo per env (ProxQP both), within 1e-5 (measured ~6e-8)."""
     n = 8
     venv = gym.make_vec(env_id, num_envs=n, vectorization_mode="vector_entry_point")
     servo = QPVisualServo.from_env(venv)
@@ -38,8 +33,50 @@ def test_batched_servo_matches_single_servo(env_id: str) -> None:
         for k in np.flatnonzero(term | trunc):  # the next step resets those envs
             singles[k].reset()
         servo.reset(term | trunc)
-    assert worst < 5e-5, worst
+    assert worst < 1e-5, worst
     assert tracking > 0  # the gate opened: the comparison covers both modes
+
+
+def test_active_set_solver_is_optimal_and_agrees() -> None:
+    """The NumPy active-set solver returns KKT points: feasible, objective <= ProxQP's.
+
+    ProxQP stops at eps_abs = 1e-9 on the residuals; along the weakest direction of the servo's
+    M (eigenvalues down to ~1e-5) that leaves up to ~1e-2 in dq on rare steps, so the actions
+    agree with the ProxQP servo in the median (1e-5) and the exact solver is never worse.
+    """
+    from baselines.batched_qp import solve_active_set
+
+    n = 32
+    venv = gym.make_vec("OCTScanBacklash-v0", num_envs=n, vectorization_mode="vector_entry_point")
+    prox = QPVisualServo.from_env(venv)
+    exact = QPVisualServo.from_env(venv, batch_solver="active_set")
+    obs, _ = venv.reset(seed=2)
+    diffs, n_conv = [], 0
+    for _ in range(60):
+        p = prox.build_problems(obs)
+        G, h = p["C"][:, :4], p["u"][:, :4]
+        res = solve_active_set(p["P"], p["g"], G, h, p["lb"], p["ub"], max_iter=30)
+        a_p, _ = prox.predict(obs)
+        a_e, _ = exact.predict(obs)
+        x = res.x[res.converged]
+        n_conv += len(x)
+        assert np.all(np.einsum("nij,nj->ni", G[res.converged], x) <= h[res.converged] + 1e-7)
+        assert np.all((x >= p["lb"][res.converged] - 1e-9) & (x <= p["ub"][res.converged] + 1e-9))
+
+        def f(z: np.ndarray, k: np.ndarray) -> np.ndarray:
+            return 0.5 * np.einsum("ni,nij,nj->n", z, p["P"][k], z) + np.einsum(
+                "ni,ni->n", p["g"][k], z
+            )
+
+        k = res.converged
+        ref = a_p[k].astype(float)
+        assert np.all(f(x, k) <= f(ref, k) + 1e-6 * (1 + np.abs(f(ref, k))))
+        diffs.append(np.abs(a_e - a_p).max(axis=1))
+        obs, _, term, trunc, _ = venv.step(a_p)
+        prox.reset(term | trunc)
+        exact.reset(term | trunc)
+    assert n_conv > 0.9 * 60 * n
+    assert float(np.median(np.concatenate(diffs))) < 1e-5
 
 
 def test_sb3_ppo_trains_on_the_batched_env() -> None:

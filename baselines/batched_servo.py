@@ -106,24 +106,7 @@ class BatchedQPServo:
         row_o = np.zeros((N, 5))
         row_o[:, :2] = np.einsum("ni,nij->nj", m, pose.J_d)  # m' J_da, eq (10)
         row_d = np.einsum("ni,nij->nj", m, J_r)  # m' J_r, eq (16)
-        H_cam = np.zeros((5, 5))
-        H_cam[3, 3] = H_cam[4, 4] = 1.0
-        c_cam = np.zeros((N, 5))
-        c_cam[:, 3:5] = q[:, 3:5]
-        Jt = J.transpose(0, 2, 1)
-        H = (
-            c.chi_o * (row_o[:, :, None] * row_o[:, None, :])
-            + c.chi_i * (Jt @ J)
-            + c.chi_d * (row_d[:, :, None] * row_d[:, None, :])
-            + c.chi_c * H_cam
-            + c.chi_a * np.eye(5)
-        )
-        g = (
-            c.chi_o * (row_o * nm[:, None])
-            + c.chi_i * np.einsum("nji,nj->ni", J, e)
-            + c.chi_d * (row_d * eta[:, None])
-            + c.chi_c * c_cam
-        )
+        H, g = self._objectives(row_o, nm, J, e, row_d, eta, q)
         A_c = np.zeros((N, 2, 5))
         A_c[:, :, :3] = J_m_ins
         s_m = np.asarray(obs["tip_px"], dtype=float)
@@ -145,6 +128,38 @@ class BatchedQPServo:
             "contact": state,
             "eta": eta,
         }
+
+    def _objectives(
+        self,
+        row_o: np.ndarray,
+        nm: np.ndarray,
+        J: np.ndarray,
+        e: np.ndarray,
+        row_d: np.ndarray,
+        eta: np.ndarray,
+        q: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Weighted sum (eq 6) of the orientation, image, depth, camera, regularisation terms."""
+        c = self.config
+        N = len(q)
+        H_cam = np.zeros((5, 5))
+        H_cam[3, 3] = H_cam[4, 4] = 1.0
+        c_cam = np.zeros((N, 5))
+        c_cam[:, 3:5] = q[:, 3:5]
+        H = (
+            c.chi_o * (row_o[:, :, None] * row_o[:, None, :])
+            + c.chi_i * (J.transpose(0, 2, 1) @ J)
+            + c.chi_d * (row_d[:, :, None] * row_d[:, None, :])
+            + c.chi_c * H_cam
+            + c.chi_a * np.eye(5)
+        )
+        g = (
+            c.chi_o * (row_o * nm[:, None])
+            + c.chi_i * np.einsum("nji,nj->ni", J, e)
+            + c.chi_d * (row_d * eta[:, None])
+            + c.chi_c * c_cam
+        )
+        return H, g
 
     def _init(self, i: int, p: dict[str, np.ndarray], u: np.ndarray, rho: float | None) -> None:
         self._qps[i].init(p["P"][i], p["g"][i], None, None, p["C"][i], p["l"][i], u[i], rho=rho)

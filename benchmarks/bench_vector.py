@@ -24,6 +24,7 @@ import numpy as np
 IDS = ("OCTScan-v0", "OCTScanBacklash-v0")
 RANDOM_NS = (1, 16, 256, 1024, 4096, 16384)
 SERVO_NS = (1, 16, 256, 1024)
+SOLVERS = ("proxqp", "active_set")  # BatchedQPServo solvers
 
 
 def _rss_mb() -> float:
@@ -73,13 +74,13 @@ def _random_run(env_id: str, n: int, runs: int, seed: int) -> dict[str, Any]:
     }
 
 
-def _servo_run(env_id: str, n: int, runs: int, seed: int) -> dict[str, Any]:
+def _servo_run(env_id: str, n: int, runs: int, seed: int, solver: str) -> dict[str, Any]:
     """Env-steps/s of the batched closed loop (batched env + BatchedQPServo) (worker process)."""
     import octscan_env  # noqa: F401
     from baselines.servo import QPVisualServo
 
     venv = gym.make_vec(env_id, num_envs=n, vectorization_mode="vector_entry_point")
-    servo = QPVisualServo.from_env(venv)
+    servo = QPVisualServo.from_env(venv, batch_solver=solver)
     steps = int(np.clip(20_000 // n, 10, 600))
     obs, _ = venv.reset(seed=seed)
     rates = []
@@ -124,9 +125,10 @@ def bench_vector(
         res["random"][env_id] = [
             _in_fresh_process(_random_run, env_id, n, runs, seed) for n in random_ns
         ]
-        res["closed_loop"][env_id] = [
-            _in_fresh_process(_servo_run, env_id, n, runs, seed) for n in servo_ns
-        ]
+        for solver in SOLVERS:
+            res["closed_loop"][f"{env_id} {solver}"] = [
+                _in_fresh_process(_servo_run, env_id, n, runs, seed, solver) for n in servo_ns
+            ]
     ref = res["pendulum_v1_unwrapped_steps_per_s"]
     for kind in ("random", "closed_loop"):
         for rows in res[kind].values():
@@ -140,13 +142,13 @@ def format_table(res: dict[str, Any]) -> str:
     lines = [
         f"Pendulum-v1: {ref:,.0f} steps/s unwrapped, "
         f"{res['pendulum_v1_make_steps_per_s']:,.0f} through gym.make",
-        f"{'mode':<12} {'id':<20} {'N':>6} {'env-steps/s':>13} {'x Pendulum':>10} {'RSS MB':>8}",
+        f"{'mode':<12} {'id (solver)':<31} {'N':>6} {'env-steps/s':>13} {'x Pendulum':>10} {'RSS MB':>8}",
     ]
     for kind in ("random", "closed_loop"):
         for env_id, rows in res[kind].items():
             for r in rows:
                 lines.append(
-                    f"{kind:<12} {env_id:<20} {r['n']:>6} {r['env_steps_per_s']:>13,.0f} "
+                    f"{kind:<12} {env_id:<31} {r['n']:>6} {r['env_steps_per_s']:>13,.0f} "
                     f"{r['env_steps_per_s'] / ref:>10.2f} {r['peak_rss_mb']:>8.0f}"
                 )
     return "\n".join(lines)

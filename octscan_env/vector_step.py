@@ -41,6 +41,15 @@ def _reward(
     return terms, reward
 
 
+def _gate(env: OCTScanVectorEnv, index: np.ndarray) -> np.ndarray:
+    """Algorithm 1's gate (N,) from the estimated features against target ``index``."""
+    f, tc = env.feats, env.cfg.task
+    e_o = np.abs(dot(f["probe_dir"], f["normal"]))
+    pd = env.task.target_px[index]
+    e_i = np.hypot(f["probe_px"][:, 0] - pd[:, 0], f["probe_px"][:, 1] - pd[:, 1])
+    return (e_o < tc.e_o_threshold) & (e_i < tc.e_i_threshold) & (f["contact"] == 2)
+
+
 def step_all(
     env: OCTScanVectorEnv, a: np.ndarray
 ) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
@@ -67,11 +76,7 @@ def step_all(
     err["indentation_mm"] = s["indentation"]
     violation = s["indentation"] > env.cfg.contact.delta_max
     task.record(index, err["position_mm"], s["contact"], tracking | task.gated)
-    tc = env.cfg.task
-    e_o = np.abs(dot(f["probe_dir"], f["normal"]))
-    pd = task.target_px[index]
-    e_i = np.hypot(f["probe_px"][:, 0] - pd[:, 0], f["probe_px"][:, 1] - pd[:, 1])
-    gate = (e_o < tc.e_o_threshold) & (e_i < tc.e_i_threshold) & (f["contact"] == 2)
+    gate = _gate(env, index)
     advanced = task.advance(gate)
     terms, reward = _reward(env, err, advanced, violation, dq)
     terminated = task.finished | violation

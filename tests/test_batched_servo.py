@@ -37,6 +37,10 @@ def test_batched_servo_matches_single_servo(env_id: str) -> None:
     assert tracking > 0  # the gate opened: the comparison covers both modes
 
 
+def _objective(P: np.ndarray, g: np.ndarray, x: np.ndarray) -> np.ndarray:
+    return 0.5 * np.einsum("ni,nij,nj->n", x, P, x) + np.einsum("ni,ni->n", g, x)
+
+
 def test_active_set_solver_is_optimal_and_agrees() -> None:
     """The NumPy active-set solver returns KKT points: feasible, objective <= ProxQP's.
 
@@ -63,14 +67,10 @@ def test_active_set_solver_is_optimal_and_agrees() -> None:
         assert np.all(np.einsum("nij,nj->ni", G[res.converged], x) <= h[res.converged] + 1e-7)
         assert np.all((x >= p["lb"][res.converged] - 1e-9) & (x <= p["ub"][res.converged] + 1e-9))
 
-        def f(z: np.ndarray, k: np.ndarray) -> np.ndarray:
-            return 0.5 * np.einsum("ni,nij,nj->n", z, p["P"][k], z) + np.einsum(
-                "ni,ni->n", p["g"][k], z
-            )
-
         k = res.converged
         ref = a_p[k].astype(float)
-        assert np.all(f(x, k) <= f(ref, k) + 1e-6 * (1 + np.abs(f(ref, k))))
+        f_x, f_ref = _objective(p["P"][k], p["g"][k], x), _objective(p["P"][k], p["g"][k], ref)
+        assert np.all(f_x <= f_ref + 1e-6 * (1 + np.abs(f_ref)))
         diffs.append(np.abs(a_e - a_p).max(axis=1))
         obs, _, term, trunc, _ = venv.step(a_p)
         prox.reset(term | trunc)

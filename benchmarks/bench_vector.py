@@ -45,6 +45,13 @@ def _pendulum(steps: int, seed: int, unwrapped: bool) -> float:
     return steps / (time.perf_counter() - t0)
 
 
+def _load() -> list[float]:
+    """1, 5, 15 min load averages (the machine is shared: read the figures with them)."""
+    import os
+
+    return list(os.getloadavg())
+
+
 def _random_run(env_id: str, n: int, runs: int, seed: int) -> dict[str, Any]:
     """Env-steps/s of ``n`` batched envs with pre-drawn random actions (worker process)."""
     import octscan_env  # noqa: F401
@@ -57,18 +64,20 @@ def _random_run(env_id: str, n: int, runs: int, seed: int) -> dict[str, Any]:
     venv.reset(seed=seed)
     for i in range(3):
         venv.step(actions[i % 4])
-    rates, ends = [], 0
+    rates, cpu_rates, ends = [], [], 0
     for _ in range(runs):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         for i in range(steps):
             _, _, term, trunc, _ = venv.step(actions[i % 4])
             ends += int(term.sum() + trunc.sum())
         rates.append(n * steps / (time.perf_counter() - t0))
+        cpu_rates.append(n * steps / (time.process_time() - c0))
     return {
         "n": n,
         "steps": steps,
         "runs": rates,
         "env_steps_per_s": statistics.median(rates),
+        "env_steps_per_cpu_s": statistics.median(cpu_rates),
         "episode_ends_per_env_step": ends / (runs * steps * n),
         "peak_rss_mb": _rss_mb(),
     }
@@ -83,19 +92,21 @@ def _servo_run(env_id: str, n: int, runs: int, seed: int, solver: str) -> dict[s
     servo = QPVisualServo.from_env(venv, batch_solver=solver)
     steps = int(np.clip(20_000 // n, 10, 600))
     obs, _ = venv.reset(seed=seed)
-    rates = []
+    rates, cpu_rates = [], []
     for _ in range(runs):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         for _ in range(steps):
             act, _ = servo.predict(obs)
             obs, _, term, trunc, _ = venv.step(act)
             servo.reset(term | trunc)
         rates.append(n * steps / (time.perf_counter() - t0))
+        cpu_rates.append(n * steps / (time.process_time() - c0))
     return {
         "n": n,
         "steps": steps,
         "runs": rates,
         "env_steps_per_s": statistics.median(rates),
+        "env_steps_per_cpu_s": statistics.median(cpu_rates),
         "peak_rss_mb": _rss_mb(),
     }
 
@@ -115,7 +126,11 @@ def bench_vector(
     pend = [_pendulum(20_000, seed, unwrapped=False) for _ in range(runs)]
     pend_u = [_pendulum(20_000, seed, unwrapped=True) for _ in range(runs)]
     res: dict[str, Any] = {
-        "machine": {"python": platform.python_version(), "cpu": platform.processor()},
+        "machine": {
+            "python": platform.python_version(),
+            "cpu": platform.processor(),
+            "load_before": _load(),
+        },
         "pendulum_v1_make_steps_per_s": statistics.median(pend),
         "pendulum_v1_unwrapped_steps_per_s": statistics.median(pend_u),
         "random": {},
@@ -129,6 +144,7 @@ def bench_vector(
             res["closed_loop"][f"{env_id} {solver}"] = [
                 _in_fresh_process(_servo_run, env_id, n, runs, seed, solver) for n in servo_ns
             ]
+    res["machine"]["load_after"] = _load()
     ref = res["pendulum_v1_unwrapped_steps_per_s"]
     for kind in ("random", "closed_loop"):
         for rows in res[kind].values():
@@ -142,14 +158,17 @@ def format_table(res: dict[str, Any]) -> str:
     lines = [
         f"Pendulum-v1: {ref:,.0f} steps/s unwrapped, "
         f"{res['pendulum_v1_make_steps_per_s']:,.0f} through gym.make",
-        f"{'mode':<12} {'id (solver)':<31} {'N':>6} {'env-steps/s':>13} {'x Pendulum':>10} {'RSS MB':>8}",
+        f"load average {res['machine']['load_before'][0]:.1f} -> {res['machine']['load_after'][0]:.1f}",
+        f"{'mode':<12} {'id (solver)':<31} {'N':>6} {'env-steps/s':>13} {'x Pendulum':>10} "
+        f"{'per CPU-s':>11} {'RSS MB':>8}",
     ]
     for kind in ("random", "closed_loop"):
         for env_id, rows in res[kind].items():
             for r in rows:
                 lines.append(
                     f"{kind:<12} {env_id:<31} {r['n']:>6} {r['env_steps_per_s']:>13,.0f} "
-                    f"{r['env_steps_per_s'] / ref:>10.2f} {r['peak_rss_mb']:>8.0f}"
+                    f"{r['env_steps_per_s'] / ref:>10.2f} {r['env_steps_per_cpu_s']:>11,.0f} "
+                    f"{r['peak_rss_mb']:>8.0f}"
                 )
     return "\n".join(lines)
 

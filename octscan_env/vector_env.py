@@ -83,6 +83,13 @@ class OCTScanVectorEnv(VectorEnv):
         pc = cfg.perception
         self._q_noise = np.asarray(pc.q_noise, dtype=float)
         self._noisy_q = bool(np.any(self._q_noise > 0))
+        self._uses_noise = (
+            self._noisy_q
+            or pc.pixel_noise > 0
+            or pc.dropout_prob > 0
+            or pc.half_angle > 0
+            or pc.contact_flip_prob > 0
+        )
         self._backlash = robot == "backlash"
         tmpl = self.template
         self._commanded = self._backlash and tmpl.camera_estimate == "commanded"  # type: ignore[attr-defined]
@@ -156,7 +163,7 @@ class OCTScanVectorEnv(VectorEnv):
         }
 
     def _noise_rows(
-        self, idx: Any, live: np.ndarray | None = None
+        self, idx: Any, live: np.ndarray | None = None, gather: bool = True
     ) -> tuple[np.ndarray, np.ndarray]:
         """This step's noise rows (n, 5), (n, 9) of the envs ``idx`` (indices, or ``slice(None)``
         for all); refills spent blocks, only of the ``live`` envs (due resets must not draw)."""
@@ -172,6 +179,8 @@ class OCTScanVectorEnv(VectorEnv):
             self.z_block[k] = rng.standard_normal((NOISE_BLOCK, 9))  # faster than out=
         row = np.where(spent, 0, np.minimum(row, NOISE_BLOCK - 1))
         self.row[idx] = row + 1
+        if not gather:  # noise-free perception: the blocks are drawn (same RNG stream), unused
+            return self.u_block[:0, 0], self.z_block[:0, 0]
         # np.take on the flattened blocks: 3x faster than [rows, row]
         flat = rows * NOISE_BLOCK + row
         u = self.u_block.reshape(-1, 5).take(flat, axis=0)
@@ -182,7 +191,7 @@ class OCTScanVectorEnv(VectorEnv):
     ) -> None:
         """Model perception (noise, dropout hold, cone, flips) of the envs ``idx``; stores feats."""
         pc = self.cfg.perception
-        u, z = self._noise_rows(idx, live)
+        u, z = self._noise_rows(idx, live, self._uses_noise)
         q, tip = s["q_true"], s["tip"]
         if self._commanded:  # camera from the encoders (CommandedCameraPerception)
             q = np.concatenate([q[:, :3], s["q_cmd"][:, 3:5]], axis=1)
@@ -190,13 +199,16 @@ class OCTScanVectorEnv(VectorEnv):
             tip[:, :2] += s["q_cmd"][:, 3:5]
         q = q + self._q_noise * z[:, 4:9] if self._noisy_q else q.copy()
         sn = pc.pixel_noise
-        probe_px = self.bkin.project(tip) + sn * z[:, 0:2]
-        tip_px = self.bkin.project(s["tip_ck"]) + sn * z[:, 2:4]
+        probe_px = self.bkin.project(tip)
+        tip_px = self.bkin.project(s["tip_ck"])
+        if sn > 0:  # (x + 0 * z == x: skipping the zero noise is exact)
+            probe_px += sn * z[:, 0:2]
+            tip_px += sn * z[:, 2:4]
         if pc.dropout_prob > 0:  # missed detection: hold the last estimate
             hold = ((u[:, 0] < pc.dropout_prob) & self.has_last[idx])[:, None]
             probe_px = np.where(hold, self.last_px[idx], probe_px)
             tip_px = np.where(hold, self.last_tip_px[idx], tip_px)
-        self.last_px[idx], self.last_tip_px[idx], self.has_last[idx] = probe_px, tip_px, True
+            self.last_px[idx], self.last_tip_px[idx], self.has_last[idx] = probe_px, tip_px, True
         normal = sample_cone(m, pc.half_angle, u[:, 1], u[:, 2], pc.psi_sampling)
         contact = s["contact"]
         if pc.contact_flip_prob > 0:

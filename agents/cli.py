@@ -187,6 +187,15 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
         res["vision"] = bench_vision(runs=args.runs)
         print(json.dumps(res["vision"], indent=2, default=float))
+    if args.vector:  # batched env and batched servo against N (benchmarks/bench_vector.py)
+        from pathlib import Path
+
+        from benchmarks.bench_vector import bench_vector, format_table, plot
+
+        res["vector"] = bench_vector(runs=min(args.runs, 3))
+        print(format_table(res["vector"]))
+        if args.vector_plot:
+            plot(res["vector"], Path(args.vector_plot))
     _write_json(res, args.json)
     return 0
 
@@ -298,6 +307,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--runs", type=_positive, default=5)
     b.add_argument("--steps", type=_positive, default=2000)
     b.add_argument("--vision", action="store_true", help="also run the vision-pipeline benchmark")
+    b.add_argument("--vector", action="store_true", help="also the batched env / servo vs N")
+    b.add_argument("--vector-plot", metavar="PNG", help="log-log plot of the --vector results")
     b.add_argument("--json", metavar="PATH")
     b.set_defaults(func=cmd_bench)
 

@@ -218,7 +218,8 @@ class OCTScanVectorEnv(VectorEnv):
             "q": q,
             "probe_px": probe_px,
             "tip_px": tip_px,
-            "probe_dir": self.bkin.direction(q[:, :3]),
+            # n of the estimated joints (no joint noise: the true n, same formula and bits)
+            "probe_dir": self.bkin.direction(q[:, :3]) if self._noisy_q else s["direction"],
             "normal": normal,
             "contact": contact,
         }

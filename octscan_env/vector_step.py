@@ -118,7 +118,11 @@ def _autoreset(
     truncated: np.ndarray,
     info: dict[str, Any],
 ) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
-    """NEXT_STEP: reset the envs done last step; SAME_STEP: reset those done now."""
+    """NEXT_STEP: reset the envs done last step; SAME_STEP: reset those done now.
+
+    As gymnasium's vector envs: the reset envs' reset info (``backlash_*``) is merged in, and in
+    SAME_STEP mode ``final_obs`` / ``final_info`` hold the done envs' last step.
+    """
     for k in list(info):
         info["_" + k] = stepping
     if env.metadata["autoreset_mode"] == AutoresetMode.NEXT_STEP:
@@ -128,6 +132,7 @@ def _autoreset(
             reward[due] = 0.0
             terminated[due] = False
             truncated[due] = False
+            _merge_reset_info(info, env._reset_info(due))
         env.autoreset = terminated | truncated
         return env._observation(), reward, terminated, truncated, info
     done = np.flatnonzero(terminated | truncated)
@@ -135,10 +140,19 @@ def _autoreset(
     if len(done):
         mask = terminated | truncated
         info["final_obs"] = {k: v.copy() for k, v in obs.items()}
-        info["_final_obs"] = mask
+        info["final_info"] = {k: v for k, v in info.items() if k != "final_obs"}
+        info["_final_obs"] = info["_final_info"] = mask
         env._reset_envs(done)
+        _merge_reset_info(info, env._reset_info(done))
         obs = env._observation()
     return obs, reward, terminated, truncated, info
+
+
+def _merge_reset_info(info: dict[str, Any], reset_info: dict[str, Any]) -> None:
+    """Add the reset-only keys (with their masks); step keys keep their step values."""
+    for k, v in reset_info.items():
+        if not k.startswith("_") and k not in info:
+            info[k], info["_" + k] = v, reset_info["_" + k]
 
 
 __all__ = ["step_all"]

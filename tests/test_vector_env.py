@@ -151,8 +151,13 @@ def test_sub_env_equals_single_env(env_id: str, kwargs: dict[str, Any]) -> None:
         obs, r, term, trunc, info = venv.step(a)
         for k, env in enumerate(singles):
             if done[k]:  # NEXT_STEP: this step resets sub-env k, as reset() does the single env
-                o, _ = env.reset()
+                o, ri = env.reset()
                 assert r[k] == 0.0 and not term[k] and not trunc[k] and not info["_errors"][k]
+                if "backlash" in ri:  # the reset info of the sub-envs reset in this step
+                    assert info["_backlash_widths"][k]
+                    np.testing.assert_allclose(
+                        info["backlash_widths"][k], ri["backlash"]["widths"], rtol=1e-12
+                    )
                 done[k] = False
             else:
                 o, rk, tk, trk, ik = env.step(a[k])
@@ -194,6 +199,7 @@ def test_spaces_actions_and_same_step() -> None:
         o_n, _, _, trunc_n, _ = nxt.step(a)
         o_s, _, _, trunc_s, info_s = same.step(a)
     assert trunc_n.all() and trunc_s.all() and info_s["_final_obs"].all()
+    assert info_s["final_info"]["errors"]["position_mm"].shape == (3,)
     for key in o_n:
         np.testing.assert_array_equal(info_s["final_obs"][key], o_n[key])
     o_n, *_ = nxt.step(a)  # the reset step

@@ -17,6 +17,11 @@ PRESETS: dict[str, dict[str, Any]] = {
     "OCTScanBacklashVision-v0": {"robot": "backlash", "sensing": "vision"},
 }
 ENV_IDS: tuple[str, ...] = tuple(PRESETS)
+# native batched envs (gym.make_vec(..., vectorization_mode="vector_entry_point")), model sensing
+VECTOR_ENTRY_POINTS: dict[str, str] = {
+    "OCTScan-v0": "octscan_env.envs.vector_env:OCTScanVectorEnv",
+    "OCTScanBacklash-v0": "octscan_env.envs.vector_env:OCTScanBacklashVectorEnv",
+}
 
 
 def register_envs() -> None:
@@ -26,6 +31,7 @@ def register_envs() -> None:
             register(
                 id=env_id,
                 entry_point=ENTRY_POINT,
+                vector_entry_point=VECTOR_ENTRY_POINTS.get(env_id),
                 max_episode_steps=MAX_EPISODE_STEPS,
                 kwargs=dict(kwargs),
             )

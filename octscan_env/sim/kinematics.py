@@ -13,12 +13,12 @@ import numpy as np
 
 from octscan_env.config import CameraConfig, RobotConfig
 
-_SERIES_BETA = 1e-3  # [rad] below this the series expansions are exact to double precision
+SERIES_BETA = 1e-3  # [rad] below this the series expansions are exact to double precision
 
 
 def bend_functions(beta: float) -> tuple[float, float, float, float]:
     """f = (1 - cos b)/b, g = sin b / b and their derivatives f', g' (smooth through b = 0)."""
-    if abs(beta) < _SERIES_BETA:
+    if abs(beta) < SERIES_BETA:
         b2 = beta * beta
         f = beta * (0.5 - b2 / 24.0 + b2 * b2 / 720.0)
         fp = 0.5 - b2 / 8.0 + b2 * b2 / 144.0

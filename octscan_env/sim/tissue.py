@@ -37,12 +37,12 @@ class Plane:
         self.point = np.asarray(point, dtype=float)  # (3,) [mm]
         n = np.asarray(normal, dtype=float)
         self.normal = n / np.linalg.norm(n)  # (3,)
-        self._offset = float(self.normal @ self.point)
+        self.offset = float(self.normal @ self.point)
         self.normal_xyz = tuple(float(c) for c in self.normal)  # scalar math beats (3,) arrays
 
     def signed_distance(self, p: np.ndarray) -> float:
         m = self.normal_xyz
-        return m[0] * p[0] + m[1] * p[1] + m[2] * p[2] - self._offset
+        return m[0] * p[0] + m[1] * p[1] + m[2] * p[2] - self.offset
 
     def normal_at(self, p: np.ndarray) -> np.ndarray:
         return self.normal
@@ -51,7 +51,7 @@ class Plane:
         """Distance along each unit ray (N, 3) to the surface; inf where it is never hit."""
         origins = np.atleast_2d(origins)
         dirs = np.atleast_2d(dirs)
-        sd = origins @ self.normal - self._offset  # (N,)
+        sd = origins @ self.normal - self.offset  # (N,)
         dn = dirs @ self.normal  # (N,)
         with np.errstate(divide="ignore", invalid="ignore"):
             lam = -sd / dn

@@ -54,8 +54,10 @@ class PathConfig:
     kind: str = "circle"  # "circle" | "line" | "ellipse" | "polyline"
     start_xy: tuple[float, float] = (-30.0, 0.0)  # [mm] P_start x-y in F_c0
     radius: float = 30.0  # [mm] circle radius (paper: 30)
-    n_samples: int = 189  # one lap of the paper's circle
-    spacing: float = 1.0  # [mm] x-y arc length between samples (line, ellipse, polyline)
+    # circle samples; None: one lap at ``spacing``, floor(2 pi R / spacing) + 1 (189 for the
+    # paper's R = 30 mm); an int keeps only the first n_samples of the lap (short episodes)
+    n_samples: int | None = None
+    spacing: float = 1.0  # [mm] x-y arc length between samples (every path kind)
     direction_deg: float = 0.0  # [deg] line direction in the x-y plane
     length: float = 40.0  # [mm] line length
     semi_axes: tuple[float, float] = (30.0, 18.0)  # [mm] ellipse semi-axes (x, y)
@@ -68,7 +70,11 @@ class PathConfig:
             f"unknown path kind {self.kind!r}",
         )
         require(self.radius > 0, f"path radius must be > 0 mm, got {self.radius}")
-        require(self.n_samples >= 2, f"n_samples must be >= 2, got {self.n_samples}")
+        require(
+            self.n_samples is None or 2 <= self.n_samples <= self.lap_samples(),
+            f"n_samples must be None (one lap) or in [2, {self.lap_samples()}] (one lap of "
+            f"R = {self.radius} mm at {self.spacing} mm), got {self.n_samples}",
+        )
         require(self.spacing > 0, f"spacing must be > 0 mm, got {self.spacing}")
         require(self.length > 0, f"line length must be > 0 mm, got {self.length}")
         require(
@@ -80,6 +86,14 @@ class PathConfig:
                 len(self.polyline_px) >= 2,
                 "a polyline path needs at least 2 vertices (polyline_px)",
             )
+
+    def lap_samples(self) -> int:
+        """Samples of one circle lap at ``spacing``: floor(2 pi R / spacing) + 1."""
+        return math.floor(2.0 * math.pi * self.radius / self.spacing + 1e-9) + 1
+
+    def circle_samples(self) -> int:
+        """Samples of the circle path: ``n_samples``, or one lap when it is None."""
+        return self.lap_samples() if self.n_samples is None else self.n_samples
 
 
 @dataclass(frozen=True)

@@ -18,7 +18,7 @@ from octscan_env.envs.task import PathTask, gate_open, reward_terms, weighted_su
 from octscan_env.errors import ActionError, ConfigError
 from octscan_env.perception.base import Features
 from octscan_env.sim.actuation import clip_increment
-from octscan_env.sim.ik import start_configuration
+from octscan_env.sim.feasibility import check_scene_cached
 from octscan_env.sim.paths import make_path
 from octscan_env.sim.simulator import SimState, STRASSimulator
 
@@ -145,10 +145,14 @@ class OCTScanEnv(gym.Env):
         self.task = PathTask(cfg.task, path, self.sim.surface, self.kin, cfg.robot.sheath_radius)
         self.robot_model: RobotModel = robot_cls(cfg)
         self.sensing: SensingMode = sensing_cls(cfg, self.sim, self.task)
-        t0 = self.task.targets[0] + cfg.task.start_height * self.task.normals[0]
-        self.start_q = start_configuration(
-            self.kin, cfg.robot, cfg.camera, t0, self.task.normals[0]
+        self.feasibility = check_scene_cached(
+            self.kin,
+            self.task.targets,
+            self.task.normals,
+            cfg.task.start_height,
+            cfg.task.e_o_threshold,
         )
+        self.start_q = self.feasibility.start_q
         self._dq_max = np.asarray(cfg.robot.dq_max, dtype=float)
         self.action_space = spaces.Box(
             -self._dq_max.astype(np.float32), self._dq_max.astype(np.float32), dtype=np.float32

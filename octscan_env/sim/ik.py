@@ -18,19 +18,25 @@ def solve_ik(
     camera_weight: float = 1e-3,
     iters: int = 80,
     tol: float = 1e-9,
+    limits: tuple[np.ndarray, np.ndarray] | None = None,
+    camera_goal: np.ndarray | None = None,
+    xtol: float = 0.0,
 ) -> tuple[np.ndarray, float]:
     """Find q (5,) putting the OCT point on ``target`` (F_c0) and, if ``normal`` is given,
     the probe parallel to the surface (n.m = 0). Returns (q, position residual [mm]).
 
     Joint limits are enforced by projection; the camera is held at ``q0[3:5]`` when
-    ``camera_free`` is False, otherwise weakly pulled to zero.
+    ``camera_free`` is False, otherwise weakly pulled to ``camera_goal`` (2,) [mm] (default the
+    origin). ``limits`` (lo, hi) (5,) replace the robot's joint limits (e.g. an unbounded alpha for
+    a winding sweep); ``xtol`` [-] stops once an accepted step is shorter than it.
     """
     rob = kin.robot
-    lo, hi = np.asarray(rob.q_min), np.asarray(rob.q_max)
+    lo, hi = limits if limits is not None else (np.asarray(rob.q_min), np.asarray(rob.q_max))
     q = np.clip(np.asarray(q0, dtype=float).copy(), lo, hi)
     target = np.asarray(target, dtype=float)
     lam = 1e-3
     mask = np.ones(5) if camera_free else np.array([1.0, 1.0, 1.0, 0.0, 0.0])
+    goal = np.zeros(2) if camera_goal is None else np.asarray(camera_goal, dtype=float)
 
     def residual(qq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         j = kin.jacobians(qq)
@@ -40,7 +46,7 @@ def solve_ik(
             res.append(np.array([j["n"] @ normal]))
             jac.append(np.concatenate([normal @ j["J_d"], np.zeros(3)])[None, :])
         if camera_free:
-            res.append(camera_weight * qq[3:5])
+            res.append(camera_weight * (qq[3:5] - goal))
             jac.append(camera_weight * np.eye(5)[3:5])
         return np.concatenate(res), np.vstack(jac) * mask
 
@@ -53,9 +59,10 @@ def solve_ik(
         r_new, J_new = residual(q_new)
         cost_new = float(r_new @ r_new)
         if cost_new < cost:
+            short = float(np.abs(q_new - q).max()) < xtol
             q, r, J, cost = q_new, r_new, J_new, cost_new
             lam = max(lam * 0.3, 1e-9)
-            if cost < tol:
+            if cost < tol or short:
                 break
         else:
             lam *= 10.0

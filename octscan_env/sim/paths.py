@@ -27,9 +27,9 @@ def path_xy(cfg: PathConfig) -> np.ndarray:
     """x-y samples (N, 2) of a circle, line or ellipse in F_c0 (not for polylines)."""
     x0, y0 = cfg.start_xy
     if cfg.kind == "circle":
-        k = np.arange(cfg.n_samples, dtype=float)
         r = cfg.radius
-        return np.column_stack([x0 + r - r * np.cos(k / r), y0 - r * np.sin(k / r)])
+        phi = np.arange(cfg.circle_samples(), dtype=float) * cfg.spacing / r  # (N,) [rad]
+        return np.column_stack([x0 + r - r * np.cos(phi), y0 - r * np.sin(phi)])
     if cfg.kind == "line":
         s = np.arange(0.0, cfg.length + 1e-9, cfg.spacing)
         a = math.radians(cfg.direction_deg)

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 
 from octscan_env.config.base import check_types, finite, from_dict, replace, require
 from octscan_env.config.robot import JOINT_NAMES, BacklashConfig, CameraConfig, RobotConfig
+from octscan_env.config.scenario import ScenarioConfig
 from octscan_env.config.scene import ContactConfig, OCTConfig, PathConfig, SurfaceConfig
 from octscan_env.config.sensing import (
     BScanConfig,
@@ -41,6 +42,7 @@ class EnvConfig:
     reward: RewardConfig = field(default_factory=RewardConfig)
     backlash: BacklashConfig = field(default_factory=BacklashConfig)  # robot_model="backlash"
     vision: VisionConfig = field(default_factory=VisionConfig)  # sensing="vision"
+    scenario: ScenarioConfig = field(default_factory=ScenarioConfig)  # fixed or random scenes
 
     def __post_init__(self) -> None:
         check_types(self)
@@ -59,6 +61,7 @@ __all__ = [
     "PerceptionConfig",
     "RenderConfig",
     "RewardConfig",
+    "ScenarioConfig",
     "SurfaceConfig",
     "TaskConfig",
     "VisionConfig",

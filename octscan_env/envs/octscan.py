@@ -9,7 +9,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from octscan_env.config import EnvConfig
+from octscan_env.config import EnvConfig, PathConfig, SurfaceConfig, replace
 from octscan_env.envs.observation import FeatureObservation
 from octscan_env.envs.options import build_config, resolve_defaults
 from octscan_env.envs.robots import ROBOT_MODELS, RobotModel
@@ -20,6 +20,7 @@ from octscan_env.perception.base import Features
 from octscan_env.sim.actuation import clip_increment
 from octscan_env.sim.feasibility import check_scene_cached
 from octscan_env.sim.paths import make_path
+from octscan_env.sim.scenario import first_feasible, scene_info
 from octscan_env.sim.simulator import SimState, STRASSimulator
 
 
@@ -139,20 +140,10 @@ class OCTScanEnv(gym.Env):
             )
         self.cfg = cfg
         self.render_mode = render_mode
-        self.sim = STRASSimulator(cfg)
-        self.kin = self.sim.kin
-        path = make_path(cfg.path, self.sim.surface, self.kin)
-        self.task = PathTask(cfg.task, path, self.sim.surface, self.kin, cfg.robot.sheath_radius)
         self.robot_model: RobotModel = robot_cls(cfg)
-        self.sensing: SensingMode = sensing_cls(cfg, self.sim, self.task)
-        self.feasibility = check_scene_cached(
-            self.kin,
-            self.task.targets,
-            self.task.normals,
-            cfg.task.start_height,
-            cfg.task.e_o_threshold,
-        )
-        self.start_q = self.feasibility.start_q
+        self._sensing_cls = sensing_cls
+        self._build_scene(cfg)
+        self.scene_info: dict[str, Any] = {"kind": "fixed", "draws": 0, **self._scene_summary()}
         self._dq_max = np.asarray(cfg.robot.dq_max, dtype=float)
         self.action_space = spaces.Box(
             -self._dq_max.astype(np.float32), self._dq_max.astype(np.float32), dtype=np.float32
@@ -174,6 +165,8 @@ class OCTScanEnv(gym.Env):
         super().reset(seed=seed)
         rng = self.np_random
         self.episode_id += 1
+        if self.cfg.scenario.kind == "random":
+            self._draw_scene(rng)
         self.sim.set_model(*self.robot_model.sample_episode(rng))
         dmm, drad = self.cfg.task.start_noise
         q0 = self.start_q + rng.uniform(-1.0, 1.0, 5) * np.array([drad, drad, dmm, 0.0, 0.0])
@@ -183,7 +176,12 @@ class OCTScanEnv(gym.Env):
         self._prev_action = np.zeros(5)
         self._state = self.sim.reset(q0, rng)
         self._features = self.sensing.observe(self.sim, self._state, self._state.q_cmd, 0, rng)
-        info = {"target_index": 0, "phase": "positioning", **self.robot_model.info()}
+        info = {
+            "target_index": 0,
+            "phase": "positioning",
+            "scene": self.scene_info,
+            **self.robot_model.info(),
+        }
         self.last_info = info
         return self._observation(), info
 
@@ -217,6 +215,43 @@ class OCTScanEnv(gym.Env):
         if self.render_mode != "rgb_array":
             return None
         return self.sensing.render(self)
+
+    # ------------------------------------------------------------------ scene
+    def _build_scene(self, cfg: EnvConfig) -> None:
+        """Simulator, task, sensing and the start pose of the scene of ``cfg``; raises
+        :class:`~octscan_env.errors.UnreachableError` when the whole-path sweep rejects it."""
+        sim = STRASSimulator(cfg)
+        path = make_path(cfg.path, sim.surface, sim.kin)
+        task = PathTask(cfg.task, path, sim.surface, sim.kin, cfg.robot.sheath_radius)
+        tc = cfg.task
+        feas = check_scene_cached(
+            sim.kin, task.targets, task.normals, tc.start_height, tc.e_o_threshold
+        )
+        self.scene_cfg, self.sim, self.kin, self.task = cfg, sim, sim.kin, task
+        self.feasibility, self.start_q = feas, feas.start_q
+        self.sensing: SensingMode = self._sensing_cls(cfg, sim, task)
+
+    def _draw_scene(self, rng: np.random.Generator) -> None:
+        """A new feasible random scene from ``rng`` (re-drawn while the sweep rejects it)."""
+
+        def build(surface: SurfaceConfig, path: PathConfig) -> None:
+            self._build_scene(replace(self.cfg, surface=surface, path=path))
+
+        _, _, _, draws, reasons = first_feasible(self.cfg.scenario, self.cfg.camera, rng, build)
+        self.scene_info = {
+            "kind": "random",
+            "draws": draws,
+            "rejected": reasons,
+            **self._scene_summary(),
+        }
+
+    def _scene_summary(self) -> dict[str, Any]:
+        c = self.scene_cfg
+        return {
+            **scene_info(c.surface, c.path),
+            "n_samples": self.task.n,
+            "feasibility": self.feasibility.summary(),
+        }
 
     # ------------------------------------------------------------------ step parts
     def _gate(self, feats: Features, index: int) -> bool:

@@ -9,7 +9,13 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
-from octscan_env.config import EnvConfig, PathConfig, SurfaceConfig, from_dict, replace
+from octscan_env.config import (
+    EnvConfig,
+    PathConfig,
+    SurfaceConfig,
+    from_dict,
+    replace,
+)
 from octscan_env.errors import ConfigError
 
 # keyword -> (section, field) of EnvConfig; None section: a top-level field
@@ -38,14 +44,20 @@ DEFAULTED: dict[str, tuple[str, str]] = {
 
 
 def build_config(config: EnvConfig | Mapping[str, Any] | None, **keywords: Any) -> EnvConfig:
-    """The config with the keyword shortcuts (``path``, ``surface`` and :data:`SHORTCUTS`) applied."""
+    """The config with the keyword shortcuts (``path``, ``surface``, ``scenario`` ("fixed" |
+    "random" or a dict / :class:`ScenarioConfig`) and :data:`SHORTCUTS`) applied."""
     if config is not None and not isinstance(config, EnvConfig | Mapping):
         raise ConfigError(
             f"config must be an EnvConfig or a mapping of its sections, got {type(config).__name__}"
         )
     cfg = from_dict(EnvConfig, config)
     path, surface = keywords.pop("path", None), keywords.pop("surface", None)
+    scenario = keywords.pop("scenario", None)
     changes: dict[str, Any] = {}
+    if scenario is not None:
+        changes["scenario"] = (
+            replace(cfg.scenario, kind=scenario) if isinstance(scenario, str) else scenario
+        )
     if path is not None:
         changes["path"] = PathConfig(kind=path) if isinstance(path, str) else path
     if surface is not None:

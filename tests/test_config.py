@@ -82,12 +82,12 @@ def test_configs_are_frozen() -> None:
 
 
 def test_unreachable_start_is_rejected() -> None:
-    with pytest.raises(UnreachableError, match="cannot be reached"):
+    with pytest.raises(UnreachableError, match="start pose.*not reached"):
         gym.make("OCTScan-v0", surface={"point": [0.0, 0.0, 300.0]})
 
 
 def test_start_outside_image_is_rejected() -> None:
-    with pytest.raises(ValueError, match=r"visibility rectangle|cannot be reached"):
+    with pytest.raises(ValueError, match=r"cannot be scanned.*(visibility rectangle|not reached)"):
         gym.make("OCTScan-v0", path={"kind": "line", "start_xy": [-80.0, 0.0]})
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Mapping
 from typing import Any
 
@@ -179,7 +180,7 @@ class OCTScanEnv(gym.Env):
         info = {
             "target_index": 0,
             "phase": "positioning",
-            "scene": self.scene_info,
+            "scene": copy.deepcopy(self.scene_info),
             **self.robot_model.info(),
         }
         self.last_info = info

@@ -82,7 +82,7 @@ def test_configs_are_frozen() -> None:
 
 
 def test_unreachable_start_is_rejected() -> None:
-    with pytest.raises(UnreachableError, match="start pose.*not reached"):
+    with pytest.raises(UnreachableError, match=r"start pose.*not reached"):
         gym.make("OCTScan-v0", surface={"point": [0.0, 0.0, 300.0]})
 
 

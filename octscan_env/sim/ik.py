@@ -1,11 +1,9 @@
-"""Damped least-squares inverse kinematics (start states, reachability sweeps)."""
+"""Damped least-squares inverse kinematics (start states and the feasibility sweep)."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from octscan_env.config import CameraConfig, RobotConfig
-from octscan_env.errors import UnreachableError
 from octscan_env.sim.kinematics import Kinematics
 
 
@@ -70,57 +68,3 @@ def solve_ik(
                 break
     pos_res = float(np.linalg.norm(kin.tip_c0(q) - target))
     return q, pos_res
-
-
-def central_branch(q: np.ndarray, robot: RobotConfig) -> np.ndarray:
-    """Same pose, with alpha as central in its range as possible: (alpha + k pi, (-1)^k beta).
-
-    The path makes alpha wind monotonically, so starting mid-range leaves room both ways.
-    """
-    lo, hi = robot.q_min[0], robot.q_max[0]
-    mid = 0.5 * (lo + hi)
-    best = q
-    for k in range(-3, 4):
-        a = q[0] + k * np.pi
-        b = q[1] * (-1) ** k
-        if (
-            lo <= a <= hi
-            and robot.q_min[1] <= b <= robot.q_max[1]
-            and abs(a - mid) < abs(best[0] - mid)
-        ):
-            best = np.array([a, b, *q[2:]])
-    return best
-
-
-def start_configuration(
-    kin: Kinematics, robot: RobotConfig, camera: CameraConfig, t0: np.ndarray, normal: np.ndarray
-) -> np.ndarray:
-    """IK for the OCT point at ``t0`` (3,) [mm], probe parallel to the surface of ``normal``,
-    camera at F_c0's origin; raises :class:`UnreachableError` when unreachable or not visible."""
-    best: tuple[float, np.ndarray] | None = None
-    for alpha in (0.0, np.pi / 2, np.pi, -np.pi / 2):
-        for beta in (-1.0, -0.5, 0.5, 1.0):
-            q0 = np.array([alpha, beta, 60.0, 0.0, 0.0])
-            q, res = solve_ik(kin, t0, q0, normal=normal, camera_free=False)
-            # prefer exact positions, then parallel probes, then a small |beta|
-            score = (
-                res * 100.0 + abs(kin.instrument_pose(q[:3]).direction @ normal) + 1e-3 * abs(q[1])
-            )
-            if best is None or score < best[0]:
-                best = (score, q)
-    assert best is not None
-    q = central_branch(best[1], robot)
-    res = float(np.linalg.norm(kin.tip_c0(q) - t0))
-    if res > 0.05:
-        raise UnreachableError(
-            f"the path start {np.round(t0, 2).tolist()} mm cannot be reached: the closest start pose "
-            f"misses it by {res:.2f} mm; move the path start or the surface"
-        )
-    u, v = kin.project_point(kin.instrument_pose(q[:3]).tip)
-    u0, v0, u1, v1 = camera.visibility_rect
-    if not (u0 <= u <= u1 and v0 <= v <= v1):
-        raise UnreachableError(
-            f"the path start projects to ({u:.0f}, {v:.0f}) px, outside the visibility rectangle "
-            f"{camera.visibility_rect}; move the path start"
-        )
-    return q

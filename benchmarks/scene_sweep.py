@@ -1,0 +1,176 @@
+"""Scene sweep: the gated QP servo on random scenes and on a held-out list of fixed scenes.
+
+Usage: python benchmarks/scene_sweep.py [--env OCTScan-v0] [--episodes 100] [--seed 10000]
+[--fixed-episodes 5] [--out docs/results/scene_sweep.json]
+
+Random part: ``--episodes`` episodes of ``scenario="random"`` (seeds ``seed, seed + 1, ...``);
+each reset draws a feasible scene. Fixed part: every scene of :data:`FIXED_SCENES` is built (the
+whole-path feasibility sweep accepts or rejects it, with the reason) and the accepted ones run
+``--fixed-episodes`` episodes. Targets (issue 9): >= 95 % finish the path, median coverage >= 0.98,
+0 safety violations. Also measures the cost of the feasibility sweep (uncached) and of a reset.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+import octscan_env  # noqa: F401  (registers the ids)
+from baselines.rollout import EpisodeRecord, run_episode
+from baselines.servo import QPVisualServo
+from octscan_env.errors import UnreachableError
+from octscan_env.sim.feasibility import check_scene
+
+
+def tilted(deg: float, azimuth_deg: float = 0.0) -> list[float]:
+    t, a = math.radians(deg), math.radians(azimuth_deg)
+    return [-math.sin(t) * math.cos(a), -math.sin(t) * math.sin(a), -math.cos(t)]
+
+
+# held-out fixed scenes: tilted planes, depths, cylinders, small circles, other paths
+FIXED_SCENES: dict[str, dict[str, Any]] = {
+    "default": {},
+    "tilt10-az0": {"surface": {"normal": tilted(10)}},
+    "tilt20-az0": {"surface": {"normal": tilted(20)}},
+    "tilt20-az270": {"surface": {"normal": tilted(20, 270)}},
+    "tilt25-az45": {
+        "surface": {"normal": tilted(25, 45)},
+        "path": {"radius": 20.0, "start_xy": [-20, 0]},
+    },
+    "frontal": {"surface": {"normal": [0.0, 0.0, -1.0]}},
+    "frontal-r15": {
+        "surface": {"normal": [0.0, 0.0, -1.0]},
+        "path": {"radius": 15.0, "start_xy": [-15, 0]},
+    },
+    "plane-z60": {"surface": {"point": [0.0, 0.0, 60.0]}},
+    "plane-z75": {"surface": {"point": [0.0, 0.0, 75.0]}},
+    "plane-z80": {"surface": {"point": [0.0, 0.0, 80.0]}},
+    "circle-r20": {"path": {"radius": 20.0}},
+    "circle-r20-centred": {"path": {"radius": 20.0, "start_xy": [-20, 0]}},
+    "circle-r25-centred": {"path": {"radius": 25.0, "start_xy": [-25, 0]}},
+    "convex-r100": {"surface": {"kind": "cylinder", "radius": 100.0, "convex": True}},
+    "convex-r200": {"surface": {"kind": "cylinder", "radius": 200.0, "convex": True}},
+    "concave-r100": {"surface": {"kind": "cylinder", "radius": 100.0, "convex": False}},
+    "concave-r150-r20": {
+        "surface": {"kind": "cylinder", "radius": 150.0, "convex": False},
+        "path": {"radius": 20.0, "start_xy": [-20, 0]},
+    },
+    "ellipse": {"path": {"kind": "ellipse"}},
+    "line": {"path": {"kind": "line", "start_xy": [-20, -5], "length": 40.0}},
+}
+
+
+def episode(env: gym.Env, policy: QPVisualServo, seed: int) -> dict[str, Any]:
+    t0 = time.perf_counter()
+    rec: EpisodeRecord = run_episode(env, policy, seed)
+    base = env.unwrapped
+    scene = base.scene_info
+    row = {
+        "seed": seed,
+        "finished": rec.finished,
+        "coverage": rec.coverage,
+        "safety_violations": rec.safety_violations,
+        "steps": rec.steps,
+        "seconds": time.perf_counter() - t0,
+        "draws": scene["draws"],
+        "surface": scene["surface"],
+        "path": scene["path"],
+        "n_samples": scene["n_samples"],
+        "sweep_s": scene["feasibility"]["sweep_s"],
+    }
+    if not rec.finished:
+        row["final_q"] = np.round(base.state.q_true, 3).tolist()
+        row["stalled_at"] = int(base.task.index)
+    return row
+
+
+def summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    cov = [r["coverage"] for r in rows]
+    return {
+        "episodes": len(rows),
+        "finished_frac": float(np.mean([r["finished"] for r in rows])),
+        "coverage_median": float(np.median(cov)),
+        "coverage_mean": float(np.mean(cov)),
+        "safety_violation_episodes": int(sum(r["safety_violations"] > 0 for r in rows)),
+        "draws_mean": float(np.mean([r["draws"] for r in rows])),
+    }
+
+
+def random_part(env_id: str, episodes: int, seed: int) -> dict[str, Any]:
+    env = gym.make(env_id, scenario="random", schedule="gated")
+    policy = QPVisualServo.from_env(env)
+    rows, resets = [], []
+    for s in range(seed, seed + episodes):
+        t0 = time.perf_counter()
+        env.reset(seed=s)
+        resets.append(time.perf_counter() - t0)
+        rows.append(episode(env, policy, s))
+        print(
+            f"seed {s}: draws {rows[-1]['draws']} finished {rows[-1]['finished']} "
+            f"coverage {rows[-1]['coverage']:.3f} {rows[-1]['surface']['kind']} "
+            f"{rows[-1]['path']['kind']}",
+            flush=True,
+        )
+    return {"summary": {**summary(rows), "reset_s_mean": float(np.mean(resets))}, "episodes": rows}
+
+
+def fixed_part(env_id: str, episodes: int, seed: int) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for name, config in FIXED_SCENES.items():
+        try:
+            env = gym.make(env_id, config=config, schedule="gated")
+        except UnreachableError as e:
+            out[name] = {"feasible": False, "reason": str(e), "config": config}
+            print(f"{name}: rejected: {e}", flush=True)
+            continue
+        policy = QPVisualServo.from_env(env)
+        rows = [episode(env, policy, s) for s in range(seed, seed + episodes)]
+        out[name] = {"feasible": True, "config": config, **summary(rows), "episodes": rows}
+        print(f"{name}: {summary(rows)}", flush=True)
+    return out
+
+
+def sweep_cost(env_id: str, repeats: int = 5) -> dict[str, float]:
+    """Uncached cost of the feasibility sweep on the default scene."""
+    base = gym.make(env_id).unwrapped
+    t, task = [], base.task
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        check_scene(base.kin, task.targets, task.normals, base.cfg.task.start_height, 0.1)
+        t.append(time.perf_counter() - t0)
+    return {"default_scene_s_median": float(np.median(t)), "samples": task.n}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--env", default="OCTScan-v0")
+    ap.add_argument("--episodes", type=int, default=100)
+    ap.add_argument("--fixed-episodes", type=int, default=5)
+    ap.add_argument("--seed", type=int, default=10000)
+    ap.add_argument("--out", default="docs/results/scene_sweep.json")
+    args = ap.parse_args()
+    result = {
+        "env": args.env,
+        "schedule": "gated",
+        "policy": "QPVisualServo.from_env (paper defaults)",
+        "seed": args.seed,
+        "sweep_cost": sweep_cost(args.env),
+        "random": random_part(args.env, args.episodes, args.seed),
+        "fixed": fixed_part(args.env, args.fixed_episodes, args.seed),
+    }
+    print(json.dumps({"sweep_cost": result["sweep_cost"], "random": result["random"]["summary"]}))
+    fixed = {k: v.get("finished_frac", v.get("reason")) for k, v in result["fixed"].items()}
+    print(json.dumps(fixed, indent=1))
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(json.dumps(result, indent=1, default=float))
+
+
+if __name__ == "__main__":
+    main()

@@ -91,7 +91,9 @@ class OCTScanEnv(gym.Env):
 
     ## Starting State
     The probe ``start_height`` mm above the first path sample (inverse kinematics, camera at the
-    origin of F_c0), perturbed uniformly by ``start_noise`` on ``alpha``, ``beta`` (rad) and ``d``
+    origin of F_c0), on the branch the whole-path feasibility sweep found at construction
+    (:mod:`octscan_env.sim.feasibility`; an unscannable scene raises
+    :class:`~octscan_env.errors.UnreachableError` naming the first infeasible sample), perturbed uniformly by ``start_noise`` on ``alpha``, ``beta`` (rad) and ``d``
     (mm); with backlash, each joint also starts at a random position inside its dead band.
 
     ## Episode End
@@ -105,6 +107,8 @@ class OCTScanEnv(gym.Env):
     for the ideal robot in model mode, gated otherwise), ``psi_deg``, ``psi_convention`` ("full" |
     "half"), ``psi_sampling`` ("cap" | "angle"), ``pixel_noise``, ``dropout_prob``, ``q_noise``,
     ``camera_estimate`` ("true" | "commanded"), ``backlash`` and ``vision`` (sections as dicts),
+    ``scenario`` ("fixed" | "random" or a :class:`~octscan_env.config.ScenarioConfig` dict: a new
+    feasible scene from the env's RNG at every reset, described in ``info["scene"]``),
     ``image_size`` (height, width), ``render_mode`` ("rgb_array"). Keywords override the config.
 
     ## Version History

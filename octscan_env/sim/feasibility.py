@@ -3,7 +3,7 @@
 A scene can be scanned when every target ``t_d = P + r m`` of the path is reached with the probe
 parallel to the surface (``|n.m| < e_o,t``), its tip inside the visibility rectangle of the real
 image and every joint (camera included) inside its limits, all on ONE branch: each sample is
-warm-started from the previous one, so the sweep follows the branch a local servo follows. The
+warm-started from the previous one, so the sweep follows one branch continuously from the start. The
 rotation ``alpha`` winds along a closed path and is swept unbounded; the winding is then shifted
 by ``k pi`` (with ``beta -> (-1)^k beta``, the same pose) to fit the joint range. The start pose is
 taken on that branch. :func:`check_scene` raises :class:`UnreachableError` naming the first
@@ -47,8 +47,8 @@ START_GRID = [(a, b) for a in (0.0, np.pi / 2, np.pi, -np.pi / 2) for b in (-1.0
 class Feasibility:
     """A feasible scene: the start pose and the IK pose of every sample, on one branch."""
 
-    start_q: np.ndarray  # (5,) start configuration (camera at the origin of F_c0 when possible)
-    path_q: np.ndarray  # (N, 5) IK configuration of each path sample
+    start_q: np.ndarray  # (5,) start configuration, camera at the origin of F_c0 (read-only)
+    path_q: np.ndarray  # (N, 5) IK configuration of each path sample (read-only)
     orientation: float  # [-] worst |n.m| along the path
     residual: float  # [mm] worst position residual
     alpha_margin: float  # [rad] distance of the alpha winding to its joint limits
@@ -281,6 +281,8 @@ def check_scene(
         path_q, fail = _sweep(kin, targets, normals, q_s, e_o_threshold)
         out = fail or _on_branch(kin, q_s, path_q, targets, normals, c)
         if isinstance(out, Feasibility):
+            out.start_q.flags.writeable = False
+            out.path_q.flags.writeable = False
             return dataclasses.replace(out, seconds=time.perf_counter() - t_start)
         if out.index > furthest.index:
             furthest = out

@@ -49,6 +49,18 @@ FIXED_SCENES: dict[str, dict[str, Any]] = {
         "surface": {"normal": [0.0, 0.0, -1.0]},
         "path": {"radius": 15.0, "start_xy": [-15, 0]},
     },
+    "frontal-r15-offset": {
+        "surface": {"normal": [0.0, 0.0, -1.0]},
+        "path": {"radius": 15.0, "start_xy": [-10, 0]},
+    },
+    "frontal-r10": {
+        "surface": {"normal": [0.0, 0.0, -1.0]},
+        "path": {"radius": 10.0, "start_xy": [-10, 0]},
+    },
+    "frontal-line": {
+        "surface": {"normal": [0.0, 0.0, -1.0]},
+        "path": {"kind": "line", "start_xy": [-20, -5], "length": 40.0},
+    },
     "plane-z60": {"surface": {"point": [0.0, 0.0, 60.0]}},
     "plane-z75": {"surface": {"point": [0.0, 0.0, 75.0]}},
     "plane-z80": {"surface": {"point": [0.0, 0.0, 80.0]}},

@@ -40,7 +40,7 @@ def check_branch(env: gym.Env) -> None:
         {},
         {"surface": {"normal": tilted(10.0)}},  # default tilt 30 deg, turned by -20 deg about y
         {"surface": {"normal": tilted(20.0, 270.0)}},
-        {"surface": {"normal": (0.0, 0.0, -1.0)}, "path": {"radius": 15.0, "start_xy": [-15, 0]}},
+        {"surface": {"normal": (0.0, 0.0, -1.0)}, "path": {"radius": 15.0, "start_xy": [-10, 0]}},
         {"surface": {"kind": "cylinder", "radius": 100.0, "convex": True}},
     ],
     ids=["default", "tilt10", "tilt20-az270", "frontal-r15", "convex"],

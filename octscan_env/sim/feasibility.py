@@ -27,6 +27,9 @@ from octscan_env.sim.kinematics import Kinematics
 
 POS_TOL = 0.05  # [mm] position residual under which a sample is reached
 XTOL = 1e-4  # [rad, mm] IK stops once a step is this short (warm starts converge in a few)
+# [mm] the sweep keeps the camera this far inside its range: the QP servo has no joint-limit
+# avoidance and stalls with the camera in a corner of its range (benchmarks/scene_sweep.py)
+CAMERA_MARGIN = 3.0
 JUMP_STEPS = 3.0  # a branch is continuous when no joint moves more than this many dq_max per sample
 # retries around the previous pose when the warm start alone fails (LM is local)
 RETRIES = (
@@ -78,8 +81,11 @@ class _Failure:
 
 
 def _limits(robot: RobotConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Joint limits (5,) of the sweep: alpha unbounded, the camera CAMERA_MARGIN inside."""
     lo, hi = np.array(robot.q_min, dtype=float), np.array(robot.q_max, dtype=float)
     lo[0], hi[0] = -np.inf, np.inf  # alpha winds; fitted to its range afterwards
+    lo[3:5] += CAMERA_MARGIN
+    hi[3:5] -= CAMERA_MARGIN
     return lo, hi
 
 
@@ -87,15 +93,16 @@ def _why(
     kin: Kinematics, q: np.ndarray, res: float, target: np.ndarray, normal: np.ndarray, e_o: float
 ) -> str | None:
     """Why pose ``q`` (5,) does not scan ``target`` (3,), or None when it does."""
-    rob, cam = kin.robot, kin.camera
+    cam = kin.camera
+    lo, hi = _limits(kin.robot)
     pose = kin.instrument_pose(q[:3])
     if res > POS_TOL:
         at = [
             f"{n}={q[j]:.2f}"
             for j, n in ((1, "beta"), (2, "d"), (3, "q_x"), (4, "q_y"))
-            if min(q[j] - rob.q_min[j], rob.q_max[j] - q[j]) < 1e-6
+            if min(q[j] - lo[j], hi[j] - q[j]) < 1e-6
         ]
-        lim = f" ({', '.join(at)} at the joint limit)" if at else ""
+        lim = f" ({', '.join(at)} at the limit of the sweep)" if at else ""
         return f"not reached: the closest pose misses it by {res:.2f} mm{lim}"
     orient = abs(float(pose.direction @ normal))
     if orient >= e_o:

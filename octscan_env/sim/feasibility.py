@@ -26,7 +26,7 @@ from octscan_env.sim.ik import solve_ik
 from octscan_env.sim.kinematics import Kinematics
 
 POS_TOL = 0.05  # [mm] position residual under which a sample is reached
-XTOL = 1e-4  # [rad, mm] IK stops once a step is this short (warm starts converge in a few)
+XTOL = 1e-4  # [rad, mm] IK stops once a step is this short
 # [mm] the sweep keeps the camera this far inside its range: the QP servo has no joint-limit
 # avoidance and stalls with the camera in a corner of its range (benchmarks/scene_sweep.py)
 CAMERA_MARGIN = 3.0

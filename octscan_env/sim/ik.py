@@ -19,6 +19,7 @@ def solve_ik(
     limits: tuple[np.ndarray, np.ndarray] | None = None,
     camera_goal: np.ndarray | None = None,
     xtol: float = 0.0,
+    lam0: float = 1e-3,
 ) -> tuple[np.ndarray, float]:
     """Find q (5,) putting the OCT point on ``target`` (F_c0) and, if ``normal`` is given,
     the probe parallel to the surface (n.m = 0). Returns (q, position residual [mm]).
@@ -26,23 +27,24 @@ def solve_ik(
     Joint limits are enforced by projection; the camera is held at ``q0[3:5]`` when
     ``camera_free`` is False, otherwise weakly pulled to ``camera_goal`` (2,) [mm] (default the
     origin). ``limits`` (lo, hi) (5,) replace the robot's joint limits (e.g. an unbounded alpha for
-    a winding sweep); ``xtol`` [-] stops once an accepted step is shorter than it.
+    a winding sweep); ``xtol`` [rad, mm] stops once an accepted step is shorter than it; ``lam0`` is
+    the initial Levenberg-Marquardt damping (small for warm starts).
     """
     rob = kin.robot
     lo, hi = limits if limits is not None else (np.asarray(rob.q_min), np.asarray(rob.q_max))
     q = np.clip(np.asarray(q0, dtype=float).copy(), lo, hi)
     target = np.asarray(target, dtype=float)
-    lam = 1e-3
+    lam = lam0
     mask = np.ones(5) if camera_free else np.array([1.0, 1.0, 1.0, 0.0, 0.0])
     goal = np.zeros(2) if camera_goal is None else np.asarray(camera_goal, dtype=float)
 
     def residual(qq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        j = kin.jacobians(qq)
-        res = [j["t_c0"] - target]
-        jac = [j["J_r"]]
+        pose = kin.instrument_pose(qq[:3])  # t_c0 and J_r as in Kinematics.jacobians, eq (3)
+        res = [pose.tip + np.array([qq[3], qq[4], 0.0]) - target]
+        jac = [np.hstack([pose.J_ins, _E32])]
         if normal is not None:
-            res.append(np.array([j["n"] @ normal]))
-            jac.append(np.concatenate([normal @ j["J_d"], np.zeros(3)])[None, :])
+            res.append(np.array([pose.direction @ normal]))
+            jac.append(np.concatenate([normal @ pose.J_d, np.zeros(3)])[None, :])
         if camera_free:
             res.append(camera_weight * (qq[3:5] - goal))
             jac.append(camera_weight * np.eye(5)[3:5])
@@ -68,3 +70,6 @@ def solve_ik(
                 break
     pos_res = float(np.linalg.norm(kin.tip_c0(q) - target))
     return q, pos_res
+
+
+_E32 = np.array([[1.0, 0.0], [0.0, 1.0], [0.0, 0.0]])  # (3, 2) E in eq (3)

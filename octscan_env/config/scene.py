@@ -59,8 +59,8 @@ class PathConfig:
     n_samples: int | None = None
     spacing: float = 1.0  # [mm] x-y arc length between samples (every path kind)
     direction_deg: float = 0.0  # [deg] line direction in the x-y plane
-    length: float = 40.0  # [mm] line length
-    semi_axes: tuple[float, float] = (30.0, 18.0)  # [mm] ellipse semi-axes (x, y)
+    length: float = 30.0  # [mm] line length (ends on the optical axis from the default start)
+    semi_axes: tuple[float, float] = (30.0, 24.0)  # [mm] ellipse semi-axes (x, y)
     polyline_px: tuple[tuple[float, float], ...] = ()  # [px] vertices drawn on the initial image
 
     def __post_init__(self) -> None:

@@ -41,7 +41,10 @@ class ScenarioConfig:
 
     def __post_init__(self) -> None:
         check_types(self)
-        require(self.kind in ("fixed", "random"), f"scenario kind must be 'fixed' or 'random', got {self.kind!r}")  # fmt: skip
+        require(
+            self.kind in ("fixed", "random"),
+            f"scenario kind must be 'fixed' or 'random', got {self.kind!r}",
+        )
         _range("tilt_deg", self.tilt_deg, 0.0, 80.0)
         _range("depth", self.depth, 1.0, 500.0)
         _range("cylinder_radius", self.cylinder_radius, 1.0, 1e4)

@@ -146,8 +146,17 @@ def _solve_sample(
     k = 0
     while k < len(goals) + len(RETRIES) - 1:
         goal, dq = (goals[k], RETRIES[0]) if k < len(goals) else (None, RETRIES[k - len(goals) + 1])
-        q, res = solve_ik(kin, target, q_prev + dq, normal=normal, camera_weight=1e-3, iters=60,
-                          limits=lims, camera_goal=goal, xtol=XTOL)  # fmt: skip
+        q, res = solve_ik(
+            kin,
+            target,
+            q_prev + dq,
+            normal=normal,
+            camera_weight=1e-3,
+            iters=60,
+            limits=lims,
+            camera_goal=goal,
+            xtol=XTOL,
+        )
         why = _why(kin, q, res, target, normal, e_o)
         if k == 0 and why is not None:
             goals.append(_visible_goal(kin, q) if "visibility" in why else None)
@@ -203,8 +212,9 @@ def _start_candidates(kin: Kinematics, t0: np.ndarray, normal: np.ndarray) -> li
     """Distinct start poses (camera at the origin) from a grid of guesses, best score first."""
     scored: list[tuple[float, np.ndarray]] = []
     for alpha, beta in START_GRID:
-        q, res = solve_ik(kin, t0, np.array([alpha, beta, 60.0, 0.0, 0.0]), normal=normal,
-                          camera_free=False)  # fmt: skip
+        q, res = solve_ik(
+            kin, t0, np.array([alpha, beta, 60.0, 0.0, 0.0]), normal=normal, camera_free=False
+        )
         score = res * 100.0 + abs(kin.instrument_pose(q[:3]).direction @ normal) + 1e-3 * abs(q[1])
         scored.append((score, q))
     scored.sort(key=lambda t: t[0])

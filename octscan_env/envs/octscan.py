@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Mapping
 from typing import Any
 
@@ -9,7 +10,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from octscan_env.config import EnvConfig
+from octscan_env.config import EnvConfig, PathConfig, SurfaceConfig, replace
 from octscan_env.envs.observation import FeatureObservation
 from octscan_env.envs.options import build_config, resolve_defaults
 from octscan_env.envs.robots import ROBOT_MODELS, RobotModel
@@ -18,8 +19,9 @@ from octscan_env.envs.task import PathTask, gate_open, reward_terms, weighted_su
 from octscan_env.errors import ActionError, ConfigError
 from octscan_env.perception.base import Features
 from octscan_env.sim.actuation import clip_increment
-from octscan_env.sim.ik import start_configuration
+from octscan_env.sim.feasibility import check_scene_cached
 from octscan_env.sim.paths import make_path
+from octscan_env.sim.scenario import first_feasible, scene_info
 from octscan_env.sim.simulator import SimState, STRASSimulator
 
 
@@ -89,7 +91,9 @@ class OCTScanEnv(gym.Env):
 
     ## Starting State
     The probe ``start_height`` mm above the first path sample (inverse kinematics, camera at the
-    origin of F_c0), perturbed uniformly by ``start_noise`` on ``alpha``, ``beta`` (rad) and ``d``
+    origin of F_c0), on the branch the whole-path feasibility sweep found at construction
+    (:mod:`octscan_env.sim.feasibility`; an unscannable scene raises
+    :class:`~octscan_env.errors.UnreachableError` naming the first infeasible sample), perturbed uniformly by ``start_noise`` on ``alpha``, ``beta`` (rad) and ``d``
     (mm); with backlash, each joint also starts at a random position inside its dead band.
 
     ## Episode End
@@ -103,6 +107,8 @@ class OCTScanEnv(gym.Env):
     for the ideal robot in model mode, gated otherwise), ``psi_deg``, ``psi_convention`` ("full" |
     "half"), ``psi_sampling`` ("cap" | "angle"), ``pixel_noise``, ``dropout_prob``, ``q_noise``,
     ``camera_estimate`` ("true" | "commanded"), ``backlash`` and ``vision`` (sections as dicts),
+    ``scenario`` ("fixed" | "random" or a :class:`~octscan_env.config.ScenarioConfig` dict: a new
+    feasible scene from the env's RNG at every reset, described in ``info["scene"]``),
     ``image_size`` (height, width), ``render_mode`` ("rgb_array"). Keywords override the config.
 
     ## Version History
@@ -139,16 +145,10 @@ class OCTScanEnv(gym.Env):
             )
         self.cfg = cfg
         self.render_mode = render_mode
-        self.sim = STRASSimulator(cfg)
-        self.kin = self.sim.kin
-        path = make_path(cfg.path, self.sim.surface, self.kin)
-        self.task = PathTask(cfg.task, path, self.sim.surface, self.kin, cfg.robot.sheath_radius)
         self.robot_model: RobotModel = robot_cls(cfg)
-        self.sensing: SensingMode = sensing_cls(cfg, self.sim, self.task)
-        t0 = self.task.targets[0] + cfg.task.start_height * self.task.normals[0]
-        self.start_q = start_configuration(
-            self.kin, cfg.robot, cfg.camera, t0, self.task.normals[0]
-        )
+        self._sensing_cls = sensing_cls
+        self._build_scene(cfg)
+        self.scene_info: dict[str, Any] = {"kind": "fixed", "draws": 0, **self._scene_summary()}
         self._dq_max = np.asarray(cfg.robot.dq_max, dtype=float)
         self.action_space = spaces.Box(
             -self._dq_max.astype(np.float32), self._dq_max.astype(np.float32), dtype=np.float32
@@ -170,6 +170,8 @@ class OCTScanEnv(gym.Env):
         super().reset(seed=seed)
         rng = self.np_random
         self.episode_id += 1
+        if self.cfg.scenario.kind == "random":
+            self._draw_scene(rng)
         self.sim.set_model(*self.robot_model.sample_episode(rng))
         dmm, drad = self.cfg.task.start_noise
         q0 = self.start_q + rng.uniform(-1.0, 1.0, 5) * np.array([drad, drad, dmm, 0.0, 0.0])
@@ -179,7 +181,12 @@ class OCTScanEnv(gym.Env):
         self._prev_action = np.zeros(5)
         self._state = self.sim.reset(q0, rng)
         self._features = self.sensing.observe(self.sim, self._state, self._state.q_cmd, 0, rng)
-        info = {"target_index": 0, "phase": "positioning", **self.robot_model.info()}
+        info = {
+            "target_index": 0,
+            "phase": "positioning",
+            "scene": copy.deepcopy(self.scene_info),
+            **self.robot_model.info(),
+        }
         self.last_info = info
         return self._observation(), info
 
@@ -213,6 +220,43 @@ class OCTScanEnv(gym.Env):
         if self.render_mode != "rgb_array":
             return None
         return self.sensing.render(self)
+
+    # ------------------------------------------------------------------ scene
+    def _build_scene(self, cfg: EnvConfig) -> None:
+        """Simulator, task, sensing and the start pose of the scene of ``cfg``; raises
+        :class:`~octscan_env.errors.UnreachableError` when the whole-path sweep rejects it."""
+        sim = STRASSimulator(cfg)
+        path = make_path(cfg.path, sim.surface, sim.kin)
+        task = PathTask(cfg.task, path, sim.surface, sim.kin, cfg.robot.sheath_radius)
+        tc = cfg.task
+        feas = check_scene_cached(
+            sim.kin, task.targets, task.normals, tc.start_height, tc.e_o_threshold
+        )
+        self.scene_cfg, self.sim, self.kin, self.task = cfg, sim, sim.kin, task
+        self.feasibility, self.start_q = feas, feas.start_q
+        self.sensing: SensingMode = self._sensing_cls(cfg, sim, task)
+
+    def _draw_scene(self, rng: np.random.Generator) -> None:
+        """A new feasible random scene from ``rng`` (re-drawn while the sweep rejects it)."""
+
+        def build(surface: SurfaceConfig, path: PathConfig) -> None:
+            self._build_scene(replace(self.cfg, surface=surface, path=path))
+
+        _, _, _, draws, reasons = first_feasible(self.cfg.scenario, self.cfg.camera, rng, build)
+        self.scene_info = {
+            "kind": "random",
+            "draws": draws,
+            "rejected": reasons,
+            **self._scene_summary(),
+        }
+
+    def _scene_summary(self) -> dict[str, Any]:
+        c = self.scene_cfg
+        return {
+            **scene_info(c.surface, c.path),
+            "n_samples": self.task.n,
+            "feasibility": self.feasibility.summary(),
+        }
 
     # ------------------------------------------------------------------ step parts
     def _gate(self, feats: Features, index: int) -> bool:

@@ -111,7 +111,8 @@ CASES: list[tuple[str, dict[str, Any]]] = [
             "psi_deg": 8.0,
             "config": {
                 "perception": {"psi_sampling": "angle"},
-                "surface": {"kind": "cylinder", "convex": False},
+                "surface": {"kind": "cylinder", "convex": False, "radius": 150.0},
+                "path": {"kind": "line"},
             },
         },
     ),

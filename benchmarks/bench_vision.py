@@ -1,7 +1,11 @@
 """Latency of each vision stage and OCTScanVision-v0 throughput with the QP servo, on one core.
 
-Run: ``python -m benchmarks.bench_vision [--runs 5] [--steps 300] [--json]``. The process is pinned
-to one CPU (``os.sched_setaffinity``) and OpenCV to one thread; every number is the median over
+Run: ``python -m benchmarks.bench_vision [--runs 5] [--steps 300] [--surface plane cylinder]
+[--json]``: the plane (default scene) and the cylinder scene (``surface="cylinder"``). Stages:
+``capture`` (instrument centre line, B-scan synthesis; the camera frame is lazy), ``contact``
+(B-scan processing), ``tracking`` (marker windows rendered on demand, segmentation, Kalman),
+``registration``, ``charuco`` (full frame rendered + board pose, every ``charuco_every`` frames).
+The process is pinned to one CPU (``os.sched_setaffinity``) and OpenCV to one thread; every number is the median over
 ``runs`` runs (per-stage latencies: median over all frames of each run, then median over runs).
 Wall-clock steps/s depend on what else runs on that core; steps per CPU-second are reported too.
 """
@@ -21,7 +25,7 @@ import numpy as np
 import octscan_env  # noqa: F401  (registers the ids)
 from baselines.servo import QPVisualServo
 
-STAGES = ("render", "bscan", "contact", "tracking", "registration", "charuco")
+STAGES = ("capture", "contact", "tracking", "registration", "charuco")
 
 
 def _pin_one_core() -> int | None:
@@ -32,8 +36,10 @@ def _pin_one_core() -> int | None:
     return cpu
 
 
-def _one_run(steps: int, seed: int) -> tuple[float, dict[str, float], float, float]:
-    env = gym.make("OCTScanVision-v0")
+def _one_run(
+    steps: int, seed: int, surface: str = "plane"
+) -> tuple[float, dict[str, float], float, float]:
+    env = gym.make("OCTScanVision-v0", surface=surface)
     policy = QPVisualServo.from_env(env)
     sensing = env.unwrapped.sensing
     p = sensing.perception
@@ -69,22 +75,28 @@ def _one_run(steps: int, seed: int) -> tuple[float, dict[str, float], float, flo
 
 
 def bench_vision(
-    runs: int = 5, steps: int = 300, seed: int = 0, pin: bool = True
+    runs: int = 5, steps: int = 300, seed: int = 0, pin: bool = True, surface: str = "plane"
 ) -> dict[str, Any]:
-    """Median per-stage latency [ms] and closed-loop steps/s of OCTScanVision-v0 with the QP servo."""
+    """Median per-stage latency [ms] and closed-loop steps/s of OCTScanVision-v0 with the QP servo
+    (``surface``: ``"plane"`` or ``"cylinder"``)."""
     if runs < 1 or steps < 1:
         raise ValueError(f"runs and steps must be >= 1, got {runs}, {steps}")
     cpu = _pin_one_core() if pin else None
     threads = cv2.getNumThreads()
     cv2.setNumThreads(1)
     try:
-        results = [_one_run(steps, seed + r) for r in range(runs)]
+        results = [_one_run(steps, seed + r, surface) for r in range(runs)]
     finally:
         cv2.setNumThreads(threads)
     rates = [r[0] for r in results]
-    stages = {k: float(np.median([r[1][k] for r in results if k in r[1]])) for k in STAGES}
+    stages = {
+        k: float(np.median([r[1][k] for r in results if k in r[1]]))
+        for k in STAGES
+        if any(k in r[1] for r in results)
+    }
     charuco_every = gym.make("OCTScanVision-v0").unwrapped.cfg.vision.charuco_every
     return {
+        "surface": surface,
         "cpu": cpu,
         "runs": runs,
         "steps_per_run": steps,
@@ -105,9 +117,10 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--runs", type=int, default=5)
     ap.add_argument("--steps", type=int, default=300)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--surface", nargs="+", default=["plane", "cylinder"])
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
-    out = bench_vision(args.runs, args.steps, args.seed)
+    out = {s: bench_vision(args.runs, args.steps, args.seed, surface=s) for s in args.surface}
     print(json.dumps(out, indent=None if args.json else 2))
 
 

@@ -76,7 +76,7 @@ def draw_vision_overlay(env: Any) -> np.ndarray:
     reading = env.sensing.last_reading
     if reading is None:
         raise RuntimeError("call reset() before render()")
-    img = reading.camera.copy()
+    img = reading.frame.full().copy()  # the full frame is rendered here if nobody asked yet
     cam = env.cfg.camera
     path_px = p.reprojected_path()  # desired path in the current image (estimated camera motion)
     cv2.polylines(

@@ -28,7 +28,8 @@ from octscan_env.perception import (
 )
 from octscan_env.sensors.board import BoardModel
 from octscan_env.sensors.bscan import BScanSimulator
-from octscan_env.sensors.camera import CameraRenderer, downsample, instrument_axis_ck
+from octscan_env.sensors.camera import CameraRenderer, instrument_axis_ck
+from octscan_env.sensors.camera_frame import CameraSensor
 from octscan_env.sensors.readings import ImageReading, StateReading
 from octscan_env.sim.simulator import SimState, STRASSimulator
 
@@ -102,6 +103,7 @@ class VisionSensing:
             raise ConfigError("sensing_latency is only modelled in model-mode sensing")
         board = BoardModel(cfg.surface, v.render, task.path.mean(axis=0))  # centred on the path
         self.renderer = CameraRenderer(cfg.camera, cfg.surface, cfg.robot, v.render, board)
+        self.camera = CameraSensor(self.renderer)
         self.bscan = BScanSimulator(v.bscan, cfg.robot.sheath_radius)
         self.perception = VisionPerception(sim.kin, board, task.target_px, v, cfg.oct.range_mm)
         self.occluders = list(v.occluders)  # may be extended at run time (tests, reports)
@@ -112,22 +114,22 @@ class VisionSensing:
 
     def reset(self) -> None:
         self.frame = 0
-        self.renderer.reset_random_features()
+        self.camera.reset()
         self.perception.reset()
         self.last_reading = None
 
     def read(self, sim: STRASSimulator, state: SimState, rng: Any) -> ImageReading:
-        """Render the camera frame and the B-scan of the true state (noise from ``rng``)."""
+        """Capture the camera frame (lazy: views are rendered when asked for) and render the
+        B-scan of the true state (noise from ``rng``)."""
         t0 = time.perf_counter()
         axis_ck = instrument_axis_ck(sim.true_kin, state)
-        img = self.renderer.render(
-            state.camera, axis_ck, state.direction, self.occluders, self.frame, rng
+        frame = self.camera.capture(
+            state.camera, axis_ck, state.direction, rng, self.occluders, self.frame
         )
-        t1 = time.perf_counter()
         bscan = self.bscan.render(sim.surface, state.tip, state.direction, rng)
-        self.timings.update(render=t1 - t0, bscan=time.perf_counter() - t1)
+        self.timings["capture"] = time.perf_counter() - t0
         self.frame += 1
-        return ImageReading(img, bscan)
+        return ImageReading(frame, bscan)
 
     def observe(
         self, sim: STRASSimulator, state: SimState, q_cmd: np.ndarray, index: int, rng: Any
@@ -146,7 +148,11 @@ class VisionSensing:
     def observation(self) -> dict[str, np.ndarray]:
         r = self.last_reading
         assert r is not None
-        return {"camera": downsample(r.camera, self.image_size), "oct": r.bscan[:, :, None].copy()}
+        # rendered at the observation size directly (no full-resolution frame needed)
+        return {
+            "camera": r.frame.downsampled(self.image_size),
+            "oct": r.bscan[:, :, None].copy(),
+        }
 
     def render(self, env: Any) -> np.ndarray:
         return draw_vision_overlay(env)

@@ -21,10 +21,6 @@ class ContactDetection:
     processed: np.ndarray  # (rows, n_alines) uint8 binary image after filtering (255 = tissue)
 
 
-_NEIGHBOURS = np.ones((3, 3), dtype=np.float32)  # 8-neighbourhood, centre excluded
-_NEIGHBOURS[1, 1] = 0.0
-
-
 def detect_contact(img: np.ndarray, cfg: BScanConfig, range_mm: float) -> ContactDetection:
     """Paper §VI-B: threshold, drop the bands, remove isolated pixels, drop small groups, find h_i.
 
@@ -41,19 +37,12 @@ def detect_contact(img: np.ndarray, cfg: BScanConfig, range_mm: float) -> Contac
         raise ValueError(f"range_mm must be > 0, got {range_mm}")
     _, binary = cv2.threshold(img, cfg.threshold, 1, cv2.THRESH_BINARY)
     binary[: cfg.band] = 0  # rows closer than h_s + h_m are the sheath and marker bands
-    n = cfg.n_alines
     # isolated pixels: neighbour count; A-lines wrap around (360 deg) so pad by one column each side
     padded = cv2.copyMakeBorder(binary, 0, 0, 1, 1, cv2.BORDER_WRAP)
-    count = cv2.filter2D(padded, cv2.CV_16S, _NEIGHBOURS, borderType=cv2.BORDER_CONSTANT)[:, 1:-1]
+    box = cv2.boxFilter(padded, cv2.CV_16S, (3, 3), normalize=False, borderType=cv2.BORDER_CONSTANT)
+    count = box[:, 1:-1] - binary  # white 8-neighbours (the 3x3 sum without the centre)
     binary[count < cfg.min_neighbours] = 0
-    # groups of pixels: area of each 8-connected component, on the image repeated twice side by
-    # side so a group crossing the 0/360 deg seam is seen whole in the middle
-    doubled = np.hstack([binary, binary])
-    _, labels, stats, _ = cv2.connectedComponentsWithStats(doubled, connectivity=8)
-    area = stats[:, cv2.CC_STAT_AREA].copy()
-    area[0] = 0  # background
-    big = np.maximum(area[labels[:, :n]], area[labels[:, n:]])  # (rows, n_alines)
-    mask = big >= cfg.min_area
+    mask = _large_groups(binary, cfg.min_area)  # (rows, n_alines) bool
     processed = mask.astype(np.uint8) * 255
     rows = np.flatnonzero(mask.any(axis=1))
     if rows.size == 0:
@@ -67,3 +56,30 @@ def detect_contact(img: np.ndarray, cfg: BScanConfig, range_mm: float) -> Contac
     else:
         state = ContactState.NONE
     return ContactDetection(state, h_i, gap, processed)
+
+
+def _large_groups(binary: np.ndarray, min_area: int) -> np.ndarray:
+    """Pixels (rows, n_alines) bool of the 8-connected groups of at least ``min_area`` pixels,
+    with the A-lines wrapping around (360 deg)."""
+    n = binary.shape[1]
+    # groups of pixels: area of each 8-connected component, with the A-lines wrapping around
+    empty = np.flatnonzero(~binary.any(axis=0))
+    if empty.size:
+        # roll an empty A-line to the image border: no group crosses the seam of the rolled image
+        j = int(empty[0])
+        _, labels, stats, _ = cv2.connectedComponentsWithStats(
+            np.roll(binary, -j, axis=1), connectivity=8
+        )
+        keep = stats[:, cv2.CC_STAT_AREA] >= min_area
+        keep[0] = False  # background
+        mask = np.roll(np.take(keep, labels), j, axis=1)  # (rows, n_alines)
+    else:
+        # tissue in every A-line: the image repeated twice side by side, so a group crossing the
+        # 0/360 deg seam is seen whole in the middle
+        doubled = np.hstack([binary, binary])
+        _, labels, stats, _ = cv2.connectedComponentsWithStats(doubled, connectivity=8)
+        area = stats[:, cv2.CC_STAT_AREA].copy()
+        area[0] = 0  # background
+        big = np.maximum(area[labels[:, :n]], area[labels[:, n:]])  # (rows, n_alines)
+        mask = big >= min_area
+    return mask

@@ -10,7 +10,9 @@ the estimated ``q_ins``; the board pose (:mod:`~octscan_env.perception.board_pos
 (:mod:`~octscan_env.perception.contact`, §VI-B).
 
 It receives sensor data (:class:`~octscan_env.sensors.readings.ImageReading`), the commanded
-joints and the current target index; never the simulator or the task.
+joints and the current target index; never the simulator or the task. The camera frame is lazy
+(:class:`~octscan_env.sensors.camera_frame.CameraFrame`): the pipeline asks for the marker search
+windows only, and for the full frame on ChArUco frames and whole-frame marker searches.
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ from octscan_env.perception.contact import ContactDetection, detect_contact
 from octscan_env.perception.markers import MARKER_NAMES, MarkerTracker, segment_marker
 from octscan_env.perception.registration import marker_points, register_markers
 from octscan_env.sensors.board import BoardModel
+from octscan_env.sensors.camera_frame import CameraFrame
 from octscan_env.sensors.readings import ImageReading
 from octscan_env.sim.kinematics import Kinematics
 from octscan_env.sim.oct import ContactState
@@ -93,11 +96,11 @@ class VisionPerception:
     ) -> Features:
         """Run the pipeline on one frame (``rng`` unused: the images already carry the noise)."""
         t0 = time.perf_counter()
-        img = reading.camera
+        frame = reading.frame
         contact = detect_contact(reading.bscan, self.cfg.bscan, self._range_mm)
         t1 = time.perf_counter()
         q_prior, shifts = self._predict(q_cmd)
-        raw, filtered = self._track_markers(img, q_prior, shifts)
+        raw, filtered = self._track_markers(frame, q_prior, shifts)
         t2 = time.perf_counter()
         q_ins, rms = register_markers(
             self.kin,
@@ -113,7 +116,7 @@ class VisionPerception:
         self.q_ins = q_ins
         self._q_cmd_prev = np.array(q_cmd, dtype=float)
         t3 = time.perf_counter()
-        ran_charuco = self._board_pose(img, q_cmd[3:5])
+        ran_charuco = self._board_pose(frame, q_cmd[3:5])
         t4 = time.perf_counter()
         feats = self._features(q_ins, q_cmd, target_index, raw, filtered, contact)
         self.last_contact = contact
@@ -146,13 +149,19 @@ class VisionPerception:
         return q_prior, shifts
 
     def _track_markers(
-        self, img: np.ndarray, q_prior: np.ndarray, shifts: np.ndarray
+        self, frame: CameraFrame, q_prior: np.ndarray, shifts: np.ndarray
     ) -> tuple[list[np.ndarray | None], np.ndarray]:
         """Raw detections (None when missed) and Kalman-filtered marker pixels (2, 2)."""
         raw: list[np.ndarray | None] = []
         filtered = np.zeros((2, 2))
+        preds = [
+            trk.predict(shifts[k]) if trk.initialized else None
+            for k, trk in enumerate(self.trackers)
+        ]
+        # one render covers both windows when they are close
+        frame.prepare_regions([self._window(p, self.cfg.roi_half) for p in preds if p is not None])
         for k, trk in enumerate(self.trackers):
-            z = self._track_one(img, k, trk, shifts[k])
+            z = self._track_one(frame, k, trk, preds[k])
             raw.append(z)
             filtered[k] = (
                 trk.position
@@ -161,32 +170,39 @@ class VisionPerception:
             )
         return raw, filtered
 
+    @staticmethod
+    def _window(center: np.ndarray, half: int) -> tuple[int, int, int, int]:
+        """Search window (u0, v0, u1, v1) [px] of half size ``half`` around ``center`` (2,)."""
+        u, v = int(center[0]), int(center[1])
+        return (u - half, v - half, u + half + 1, v + half + 1)
+
     def _search(
-        self, img: np.ndarray, k: int, center: np.ndarray | None, half: int
+        self, frame: CameraFrame, k: int, center: np.ndarray | None, half: int
     ) -> np.ndarray | None:
+        """Marker ``k``'s centroid [px] in the window around ``center`` (only that region is
+        rendered), or in the whole frame when ``center`` is None."""
         c = self.cfg
-        roi = None
-        if center is not None:
-            roi = (
-                int(center[0]) - half,
-                int(center[1]) - half,
-                int(center[0]) + half + 1,
-                int(center[1]) + half + 1,
-            )
-        return segment_marker(img, c.hsv_low[k], c.hsv_high[k], c.min_marker_area, roi)[0]
+        low, high, area = c.hsv_low[k], c.hsv_high[k], c.min_marker_area
+        if center is None:
+            return segment_marker(frame.full(), low, high, area)[0]
+        u0, v0, u1, v1 = self._window(center, half)
+        u0, v0, u1, v1 = max(0, u0), max(0, v0), min(frame.width, u1), min(frame.height, v1)
+        if u1 - u0 < 2 or v1 - v0 < 2:
+            return None
+        z = segment_marker(frame.region(u0, v0, u1, v1), low, high, area)[0]
+        return None if z is None else z + np.array([u0, v0])
 
     def _track_one(
-        self, img: np.ndarray, k: int, trk: MarkerTracker, shift: np.ndarray
+        self, frame: CameraFrame, k: int, trk: MarkerTracker, pred: np.ndarray | None
     ) -> np.ndarray | None:
         """Window search around the prediction, then a wider one, then the whole frame."""
         c = self.cfg
-        pred = trk.predict(shift) if trk.initialized else None
-        z = self._search(img, k, pred, c.roi_half) if pred is not None else None
+        z = self._search(frame, k, pred, c.roi_half) if pred is not None else None
         long_lost = trk.misses >= c.reinit_after
         if z is None and pred is not None and not long_lost:
-            z = self._search(img, k, pred, 3 * c.roi_half)  # missed in the window: a wider one
+            z = self._search(frame, k, pred, 3 * c.roi_half)  # missed in the window: a wider one
         elif z is None:  # no track yet, or lost for long: the whole frame
-            z = self._search(img, k, None, 0)
+            z = self._search(frame, k, None, 0)
         far = z is not None and pred is not None and float(np.hypot(*(z - pred))) > c.gate_px
         if far and not long_lost:
             z = None  # an outlier (another blob): trust the prediction
@@ -200,12 +216,12 @@ class VisionPerception:
             trk.misses = 0
         return z
 
-    def _board_pose(self, img: np.ndarray, cam_cmd: np.ndarray) -> bool:
+    def _board_pose(self, frame: CameraFrame, cam_cmd: np.ndarray) -> bool:
         """Every ``charuco_every`` frames: board pose -> surface estimate and camera translation."""
         if not (self.frame % self.cfg.charuco_every == 0 or self.board_pose is None):
             self._cam_now = self._cam_est + (cam_cmd - self._cam_cmd_at_est)
             return False
-        pose = self.board.estimate(img, self.board_pose)
+        pose = self.board.estimate(frame.full(), self.board_pose)
         if pose is not None:
             if self._board_t0 is None:
                 self._board_t0 = pose.t.copy()

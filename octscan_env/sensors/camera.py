@@ -13,7 +13,6 @@ Frames: the surface is defined in F_c0; the camera F_ck is F_c0 translated by ``
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 
 import cv2
@@ -21,12 +20,13 @@ import numpy as np
 
 from octscan_env.config import CameraConfig, Occluder, RenderConfig, RobotConfig, SurfaceConfig
 from octscan_env.sensors.board import BoardModel, board_texture, charuco_board
+from octscan_env.sensors.camera_grid import CylinderRayGrid
+from octscan_env.sensors.instrument_draw import ONE as _ONE
+from octscan_env.sensors.instrument_draw import SHIFT as _SHIFT
+from octscan_env.sensors.instrument_draw import draw_instrument, instrument_primitives
 from octscan_env.sim.kinematics import Kinematics
 from octscan_env.sim.simulator import SimState
 from octscan_env.sim.tissue import Plane, Surface
-
-_SHIFT = 4  # fractional bits for sub-pixel polygon vertices
-_ONE = 1 << _SHIFT
 
 
 class CameraRenderer:
@@ -70,16 +70,17 @@ class CameraRenderer:
             [(uu - camera.cx) / camera.fx, (vv - camera.cy) / camera.fy, np.ones_like(uu)], axis=-1
         ).reshape(-1, 3)  # (gh * gw, 3) un-normalised rays, z = 1
         self._grid_norm = np.linalg.norm(self._grid_rays, axis=1)  # (gh * gw,)
-        self._vignette = (1.0 / self._grid_norm) ** c.light_exponent  # cos^k of the off-axis angle
-        self._grid_dirs = self._grid_rays / self._grid_norm[:, None]  # (G, 3) unit rays
+        self.vignette = (1.0 / self._grid_norm) ** c.light_exponent  # cos^k of the off-axis angle
+        self.grid_dirs = self._grid_rays / self._grid_norm[:, None]  # (G, 3) unit rays
         self._white = all(g == 1.0 for g in c.tint)
         if isinstance(self.surface, Plane):
             # (G,) m.r, < 0 where the ray meets the plane
-            dm = self._grid_dirs @ self.surface.normal
+            dm = self.grid_dirs @ self.surface.normal
             self._plane_hit = dm < -1e-9
             # light at camera height h above the plane = _plane_light / h^2
-            self._plane_light = self._vignette * np.abs(dm) ** 3 * c.light_ref_mm**2
+            self._plane_light = self.vignette * np.abs(dm) ** 3 * c.light_ref_mm**2
         self._specular: list[tuple[int, int]] = []
+        self._cyl_grid: CylinderRayGrid | None = None  # built on first use (cylinder only)
         self._noise: tuple[np.ndarray, np.ndarray] | None = None
 
     def __getstate__(self) -> dict[str, object]:
@@ -110,7 +111,7 @@ class CameraRenderer:
         end and the OCT tip; ``direction`` (3,): probe direction n.
         """
         img = self._tissue(np.asarray(camera_t, dtype=float))
-        for u, v in self._specular_spots(rng):
+        for u, v in self.specular_spots(rng):
             cv2.circle(
                 img, (u, v), round(self.cfg.specular_radius), (255, 255, 255), -1, cv2.LINE_AA
             )
@@ -125,56 +126,74 @@ class CameraRenderer:
             self._add_noise(img, rng)
         return img
 
-    def _tissue(self, camera_t: np.ndarray) -> np.ndarray:
-        cam = self.camera
-        W, H = cam.width, cam.height
-        gw, gh = self.cfg.grid
+    def coarse_light(self, camera_t: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        """Lighting factor (G,) on the coarse grid and, for a cylinder, the grid's surface points
+        (G, 3) in F_c0 (None for a plane)."""
         s = self.surface
         a = self.cfg.ambient
         if isinstance(s, Plane):
             # light = vignette |m.r| (ref / lam)^2 with lam = h / (-m.r), h = camera height above
             # the plane: a precomputed grid times 1 / h^2 (the camera only translates)
             h = s.signed_distance(camera_t)
-            light = (
-                np.minimum(self._plane_light / max(h, 1e-6) ** 2, 1.0)
-                if h > 0
-                else np.zeros_like(self._plane_light)
-            )
-            light = np.where(self._plane_hit & (h > 0), a + (1 - a) * light, 0.0)
-            X = None
-        else:
-            origins = np.broadcast_to(camera_t, self._grid_rays.shape)
-            dirs = self._grid_dirs
-            lam = s.intersect_rays(origins, dirs)  # (G,) [mm]
-            hit = np.isfinite(lam) & (lam > 0)
-            lam_s = np.where(hit, lam, 1.0)
-            X = origins + dirs * lam_s[:, None]  # (G, 3) F_c0
-            w = s.perp(X)
-            normals = s.sign * w / np.linalg.norm(w, axis=1, keepdims=True)
-            cos_inc = np.abs(np.einsum("ij,ij->i", normals, dirs))
-            light = self._vignette * cos_inc * (self.cfg.light_ref_mm / lam_s) ** 2
-            light = np.where(hit, a + (1 - a) * np.minimum(light, 1.0), 0.0)  # (G,)
+            if h <= 0:
+                return np.zeros_like(self._plane_light), None
+            light = np.minimum(self._plane_light / max(h, 1e-6) ** 2, 1.0)
+            return np.where(self._plane_hit, a + (1 - a) * light, 0.0), None
+        origins = np.broadcast_to(camera_t, self._grid_rays.shape)
+        dirs = self.grid_dirs
+        lam = s.intersect_rays(origins, dirs)  # (G,) [mm]
+        hit = np.isfinite(lam) & (lam > 0)
+        lam_s = np.where(hit, lam, 1.0)
+        X = origins + dirs * lam_s[:, None]  # (G, 3) F_c0
+        w = s.perp(X)
+        normals = s.sign * w / np.linalg.norm(w, axis=1, keepdims=True)
+        cos_inc = np.abs(np.einsum("ij,ij->i", normals, dirs))
+        light = self.vignette * cos_inc * (self.cfg.light_ref_mm / lam_s) ** 2
+        return np.where(hit, a + (1 - a) * np.minimum(light, 1.0), 0.0), X  # (G,)
+
+    def homography(self, camera_t: np.ndarray) -> np.ndarray:
+        """(3, 3) texture pixel -> image pixel of the plane seen from F_ck = F_c0 + camera_t."""
+        # board (x, y, 1) -> F_ck point -> pixel: K [e1 e2 (O - cam)]
+        board2img = self.K @ np.column_stack([self.e1, self.e2, self.board2c0_t - camera_t])
+        return board2img @ self.tex2board
+
+    def cylinder_texture_grid(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Texture pixel coordinates (gh, gw) float32 x and y of the coarse grid's points X (G, 3)."""
+        gw, gh = self.cfg.grid
+        xy = self.geometry.cylinder_board_xy(X)  # (G, 2) [mm]
+        ppm, pad = self.cfg.texture_px_per_mm, self.cfg.margin_mm * self.cfg.texture_px_per_mm
+        mx = (xy[:, 0] * ppm + pad).astype(np.float32).reshape(gh, gw)
+        my = (xy[:, 1] * ppm + pad).astype(np.float32).reshape(gh, gw)
+        return mx, my
+
+    def coarse_grids(
+        self, camera_t: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+        """Light (G,) on the coarse grid and, for a cylinder, its texture pixel coordinates x, y
+        (gh, gw) float32 (precomputed ray directions; see :mod:`octscan_env.sensors.camera_grid`)."""
+        if isinstance(self.surface, Plane):
+            return self.coarse_light(camera_t)[0], None, None
+        if self._cyl_grid is None:
+            self._cyl_grid = CylinderRayGrid(self)
+        return self._cyl_grid(camera_t)
+
+    def _tissue(self, camera_t: np.ndarray) -> np.ndarray:
+        W, H = self.camera.width, self.camera.height
+        gw, gh = self.cfg.grid
+        light, mx, my = self.coarse_grids(camera_t)
         # light on the coarse grid, upsampled; it multiplies the grey texture
         shade = np.clip(light * 255.0, 0, 255).astype(np.uint8).reshape(gh, gw)
         shade = cv2.resize(shade, (W, H), interpolation=cv2.INTER_LINEAR)
-        if isinstance(s, Plane):
-            # board (x, y, 1) -> F_ck point -> pixel: K [e1 e2 (O - cam)]
-            board2img = self.K @ np.column_stack([self.e1, self.e2, self.board2c0_t - camera_t])
-            Hm = board2img @ self.tex2board
+        if mx is None or my is None:
             grey = cv2.warpPerspective(
                 self.texture,
-                Hm,
+                self.homography(camera_t),
                 (W, H),
                 flags=cv2.INTER_LINEAR,
                 borderMode=cv2.BORDER_CONSTANT,
                 borderValue=self.cfg.tissue_grey,
             )
         else:
-            assert X is not None
-            xy = self.geometry.cylinder_board_xy(X)  # (G, 2) [mm]
-            ppm, pad = self.cfg.texture_px_per_mm, self.cfg.margin_mm * self.cfg.texture_px_per_mm
-            mx = (xy[:, 0] * ppm + pad).astype(np.float32).reshape(gh, gw)
-            my = (xy[:, 1] * ppm + pad).astype(np.float32).reshape(gh, gw)
             map_x = cv2.resize(mx, (W, H), interpolation=cv2.INTER_LINEAR)
             map_y = cv2.resize(my, (W, H), interpolation=cv2.INTER_LINEAR)
             grey = cv2.remap(
@@ -191,7 +210,7 @@ class CameraRenderer:
         # tinted light: per-channel gain (merging scaled copies beats cv2.multiply by a scalar)
         return cv2.merge([cv2.convertScaleAbs(lit, alpha=g) for g in self.cfg.tint])
 
-    def _specular_spots(self, rng: np.random.Generator | None) -> list[tuple[int, int]]:
+    def specular_spots(self, rng: np.random.Generator | None) -> list[tuple[int, int]]:
         if self.cfg.n_specular and not self._specular and rng is not None:
             W, H = self.camera.width, self.camera.height
             uv = rng.uniform([0.15 * W, 0.15 * H], [0.85 * W, 0.85 * H], (self.cfg.n_specular, 2))
@@ -223,80 +242,20 @@ class CameraRenderer:
 
     def _draw_instrument(self, img: np.ndarray, axis_ck: np.ndarray, direction: np.ndarray) -> None:
         c = self.cfg
-        cap_end = axis_ck[-1] + c.tip_cap * direction
-        pts = np.vstack([axis_ck, cap_end])  # (M + 1, 3) centre line incl. the tip cap
-        seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
-        s = np.concatenate([[0.0], np.cumsum(seg)])  # arc length at each point
-        s_bend, s_tip = s[-3], s[-2]
-        half = c.marker_length / 2
-        marks = np.array([[s_bend - half, s_bend + half], [s_tip - half, s_tip + half]])  # (2, 2)
-        # body: straight part subdivided so the width follows the depth; markers as own pieces
-        breaks = np.unique(np.concatenate([s, np.linspace(0.0, s[1], 6), marks.ravel()]))
-        breaks = breaks[(breaks >= 0) & (breaks <= s[-1])]
-        P = np.column_stack([np.interp(breaks, s, pts[:, k]) for k in range(3)])  # (B, 3)
-        A, Bp = P[:-1].copy(), P[1:].copy()  # (S, 3) segment ends
-        near = c.near_mm
-        keep = (A[:, 2] >= near) | (Bp[:, 2] >= near)
-        mid = 0.5 * (breaks[:-1] + breaks[1:])[keep]
-        A, Bp = A[keep], Bp[keep]
-        # clip at the near plane
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t = (near - A[:, 2]) / (Bp[:, 2] - A[:, 2])
-        cut = A + t[:, None] * (Bp - A)
-        A = np.where((A[:, 2] < near)[:, None], cut, A)
-        Bp = np.where((Bp[:, 2] < near)[:, None], cut, Bp)
-        which = np.full(len(mid), -1)
-        for k in range(2):
-            which[(mid >= marks[k, 0]) & (mid <= marks[k, 1])] = k
-        radius = np.where(which >= 0, c.marker_radius, self.radius)
-        f = 0.5 * (self.camera.fx + self.camera.fy)
-        w0, w1 = radius * f / A[:, 2], radius * f / Bp[:, 2]  # [px] half widths
-        uv0, uv1 = self.kin.project(A), self.kin.project(Bp)  # (S, 2)
-        zmid = 0.5 * (A[:, 2] + Bp[:, 2])
-        light = np.clip(0.8 * (c.light_ref_mm / np.maximum(zmid, 1.0)) ** 2, 0.35, 1.0)
-        body = np.asarray(c.sheath_rgb, dtype=float)
-        ok = np.all(np.abs(np.hstack([uv0, uv1])) < 1e5, axis=1)
-        q0 = np.round(uv0 * _ONE).astype(np.int64)
-        q1 = np.round(uv1 * _ONE).astype(np.int64)
-        for i in np.argsort(-zmid):  # painter: far first, so nearer parts occlude
-            if which[i] >= 0 or not ok[i]:
-                continue
-            col = tuple(int(v) for v in body * light[i])
-            # thick line = quad with round caps (the joints); width follows the depth
-            cv2.line(
-                img,
-                (int(q0[i, 0]), int(q0[i, 1])),
-                (int(q1[i, 0]), int(q1[i, 1])),
-                col,
-                max(1, round(w0[i] + w1[i])),
-                cv2.LINE_8,
-                _SHIFT,
-            )
-        for i in np.flatnonzero(which >= 0):
-            if ok[i]:
-                col = tuple(
-                    int(v)
-                    for v in np.asarray(c.marker_rgb[which[i]], dtype=float) * max(light[i], 0.85)
-                )
-                self._band(img, uv0[i], uv1[i], w0[i], w1[i], col)
-
-    def _band(
-        self,
-        img: np.ndarray,
-        uv0: np.ndarray,
-        uv1: np.ndarray,
-        w0: float,
-        w1: float,
-        col: tuple[int, ...],
-    ) -> None:
-        """Marker band: anti-aliased quad with sub-pixel vertices (its centroid is the marker)."""
-        d = uv1 - uv0
-        L = math.hypot(d[0], d[1])
-        if L < 1e-6:
-            return
-        nrm = np.array([-d[1], d[0]]) / L
-        quad = np.array([uv0 + w0 * nrm, uv1 + w1 * nrm, uv1 - w1 * nrm, uv0 - w0 * nrm])
-        cv2.fillConvexPoly(img, np.round(quad * _ONE).astype(np.int32), col, cv2.LINE_AA, _SHIFT)
+        prim = instrument_primitives(
+            self.kin,
+            axis_ck,
+            direction,
+            radius=self.radius,
+            marker_radius=c.marker_radius,
+            marker_length=c.marker_length,
+            tip_cap=c.tip_cap,
+            near=c.near_mm,
+            light_ref=c.light_ref_mm,
+            sheath_rgb=c.sheath_rgb,
+            marker_rgb=c.marker_rgb,
+        )
+        draw_instrument(img, prim)
 
 
 def instrument_axis_ck(kin: Kinematics, state: SimState) -> np.ndarray:

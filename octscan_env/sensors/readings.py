@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from octscan_env.sensors.camera_frame import CameraFrame
 from octscan_env.sim.simulator import SimState
 
 
@@ -22,7 +23,12 @@ class StateReading:
 
 @dataclass
 class ImageReading:
-    """Vision mode: the endoscopic frame and the OCT B-scan."""
+    """Vision mode: the endoscopic frame (lazy: rendered view by view) and the OCT B-scan."""
 
-    camera: np.ndarray  # (H, W, 3) uint8 RGB frame at full resolution
+    frame: CameraFrame  # full / region / downsampled views, each rendered on first request
     bscan: np.ndarray  # (rows, n_alines) uint8 polar B-scan
+
+    @property
+    def camera(self) -> np.ndarray:
+        """(H, W, 3) uint8 RGB frame at full resolution (rendered on first access)."""
+        return self.frame.full()

@@ -1,0 +1,193 @@
+"""The instrument as 2D drawing primitives, computed once per frame and drawn into any view.
+
+:func:`instrument_primitives` turns the instrument centre line (F_ck) into projected pieces:
+sheath segments (thick lines, painter's order far to near) and the two marker bands (anti-aliased
+quads whose centroid is the marker). :func:`draw_instrument` draws them into an output image
+related to the full-resolution image by ``x_out = s (u - o) + (s - 1) / 2`` per axis (``s = 1``: a
+crop at offset ``o``; ``o = 0``: a resize to scale ``s``), skipping pieces outside the view.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from octscan_env.sim.kinematics import Kinematics
+
+SHIFT = 4  # fractional bits for sub-pixel vertices
+ONE = 1 << SHIFT
+
+
+@dataclass(frozen=True)
+class InstrumentPrimitives:
+    """Projected pieces of the instrument in full-resolution pixels, in drawing order (sheath far
+    to near, then the markers). Plain Python lists: a frame has ~20 pieces, where per-call NumPy
+    overhead would dominate."""
+
+    uv0: list[tuple[float, float]]  # [px] piece start
+    uv1: list[tuple[float, float]]  # [px] piece end
+    w0: list[float]  # [px] half width at the start
+    w1: list[float]  # [px] half width at the end
+    colour: list[tuple[int, int, int]]  # RGB
+    marker: list[bool]  # a marker band (else a sheath segment)
+    box: list[tuple[float, float, float, float]]  # [px] bounding box (incl. the width)
+
+
+def _arc_breaks(s: list[float], marks: list[float]) -> list[float]:
+    """Sorted unique arc lengths: the centre-line points, 5 subdivisions of the straight part and
+    the marker band ends, within [0, s[-1]]."""
+    step = s[1] / 5
+    lin = [k * step for k in range(5)] + [s[1]]
+    return sorted({b for b in s + lin + marks if 0.0 <= b <= s[-1]})
+
+
+def _interp_points(
+    breaks: list[float], s: list[float], pts: list[list[float]]
+) -> list[list[float]]:
+    """Points (B, 3) at arc lengths ``breaks`` along the polyline ``pts`` (arc lengths ``s``)."""
+    out, j, n = [], 0, len(s)
+    for b in breaks:
+        while j < n - 2 and s[j + 1] < b:
+            j += 1
+        L = s[j + 1] - s[j]
+        t = 0.0 if L <= 0 else min(max((b - s[j]) / L, 0.0), 1.0)
+        a, c = pts[j], pts[j + 1]
+        out.append([a[0] + t * (c[0] - a[0]), a[1] + t * (c[1] - a[1]), a[2] + t * (c[2] - a[2])])
+    return out
+
+
+def _centre_line(
+    axis_ck: np.ndarray, direction: np.ndarray, tip_cap: float, marker_length: float
+) -> tuple[list[float], list[list[float]], list[float]]:
+    """Arc lengths of the piece ends, the points (B, 3) there and the marker band ends [mm]."""
+    pts = np.asarray(axis_ck, dtype=float).tolist()
+    d = [float(v) for v in direction]
+    e = pts[-1]
+    pts.append([e[0] + tip_cap * d[0], e[1] + tip_cap * d[1], e[2] + tip_cap * d[2]])
+    s = [0.0]
+    for a, b in itertools.pairwise(pts):
+        s.append(s[-1] + math.dist(a, b))  # arc length at each point
+    half = marker_length / 2
+    marks = [s[-3] - half, s[-3] + half, s[-2] - half, s[-2] + half]
+    breaks = _arc_breaks(s, marks)
+    return breaks, _interp_points(breaks, s, pts), marks
+
+
+def instrument_primitives(
+    kin: Kinematics,
+    axis_ck: np.ndarray,
+    direction: np.ndarray,
+    *,
+    radius: float,
+    marker_radius: float,
+    marker_length: float,
+    tip_cap: float,
+    near: float,
+    light_ref: float,
+    sheath_rgb: tuple[int, int, int],
+    marker_rgb: tuple[tuple[int, int, int], tuple[int, int, int]],
+) -> InstrumentPrimitives:
+    """Pieces of the instrument of centre line ``axis_ck`` (M, 3) whose last two points are the
+    bending end and the OCT tip; ``direction`` (3,) the probe direction; lengths in mm."""
+    breaks, P, marks = _centre_line(axis_ck, direction, tip_cap, marker_length)
+    cam = kin.camera
+    fx, fy, cx, cy = cam.fx, cam.fy, cam.cx, cam.cy
+    f = 0.5 * (fx + fy)
+    body: list[tuple[float, int]] = []
+    bands: list[int] = []
+    pieces: list[tuple] = []
+    for i in range(len(P) - 1):
+        A, B = P[i], P[i + 1]
+        if A[2] < near and B[2] < near:
+            continue
+        if A[2] < near or B[2] < near:  # clip at the near plane
+            t = (near - A[2]) / (B[2] - A[2])
+            cut = [A[k] + t * (B[k] - A[k]) for k in range(3)]
+            A, B = (cut, B) if A[2] < near else (A, cut)
+        mid = 0.5 * (breaks[i] + breaks[i + 1])
+        which = 1 if marks[2] <= mid <= marks[3] else (0 if marks[0] <= mid <= marks[1] else -1)
+        r = marker_radius if which >= 0 else radius
+        w0, w1 = r * f / A[2], r * f / B[2]  # [px] half widths
+        uv0 = (fx * A[0] / A[2] + cx, fy * A[1] / A[2] + cy)
+        uv1 = (fx * B[0] / B[2] + cx, fy * B[1] / B[2] + cy)
+        if max(abs(uv0[0]), abs(uv0[1]), abs(uv1[0]), abs(uv1[1])) >= 1e5:
+            continue
+        zmid = 0.5 * (A[2] + B[2])
+        light = min(max(0.8 * (light_ref / max(zmid, 1.0)) ** 2, 0.35), 1.0)
+        rgb, gain = (sheath_rgb, light) if which < 0 else (marker_rgb[which], max(light, 0.85))
+        col = (int(rgb[0] * gain), int(rgb[1] * gain), int(rgb[2] * gain))
+        w = max(w0, w1) + 1.0
+        box = (min(uv0[0], uv1[0]) - w, min(uv0[1], uv1[1]) - w,
+               max(uv0[0], uv1[0]) + w, max(uv0[1], uv1[1]) + w)  # fmt: skip
+        if which < 0:
+            body.append((-zmid, len(pieces)))
+        else:
+            bands.append(len(pieces))
+        pieces.append((uv0, uv1, w0, w1, col, which >= 0, box))
+    order = [i for _, i in sorted(body, key=lambda zi: zi[0])] + bands  # painter: far first
+    cols = list(zip(*[pieces[i] for i in order], strict=True)) if order else [[]] * 7
+    return InstrumentPrimitives(*(list(c) for c in cols))
+
+
+def draw_instrument(
+    img: np.ndarray,
+    prim: InstrumentPrimitives,
+    scale: tuple[float, float] = (1.0, 1.0),
+    offset: tuple[float, float] = (0.0, 0.0),
+) -> None:
+    """Draw ``prim`` into ``img``: a view with ``x_out = s (u - o) + (s - 1) / 2`` per axis."""
+    sx, sy = scale
+    H, W = img.shape[:2]
+    # view rectangle back in full-resolution pixels
+    lo_u, lo_v = offset[0] - 0.5 + 0.5 / sx, offset[1] - 0.5 + 0.5 / sy
+    hi_u, hi_v = lo_u + W / sx, lo_v + H / sy
+    bx, by = sx * (0.5 - offset[0]) - 0.5, sy * (0.5 - offset[1]) - 0.5
+    sw = 0.5 * (sx + sy)
+    for i, box in enumerate(prim.box):
+        if box[2] < lo_u or box[0] > hi_u or box[3] < lo_v or box[1] > hi_v:
+            continue
+        (u0, v0), (u1, v1) = prim.uv0[i], prim.uv1[i]
+        p0 = (sx * u0 + bx, sy * v0 + by)
+        p1 = (sx * u1 + bx, sy * v1 + by)
+        w0, w1 = prim.w0[i] * sw, prim.w1[i] * sw
+        if prim.marker[i]:
+            _band(img, p0, p1, w0, w1, prim.colour[i])
+        else:
+            # thick line = quad with round caps (the joints); width follows the depth
+            cv2.line(
+                img,
+                (round(p0[0] * ONE), round(p0[1] * ONE)),
+                (round(p1[0] * ONE), round(p1[1] * ONE)),
+                prim.colour[i],
+                max(1, round(w0 + w1)),
+                cv2.LINE_8,
+                SHIFT,
+            )
+
+
+def _band(
+    img: np.ndarray,
+    p0: tuple[float, float],
+    p1: tuple[float, float],
+    w0: float,
+    w1: float,
+    col: tuple[int, int, int],
+) -> None:
+    """Marker band: anti-aliased quad with sub-pixel vertices (its centroid is the marker)."""
+    dx, dy = p1[0] - p0[0], p1[1] - p0[1]
+    L = math.hypot(dx, dy)
+    if L < 1e-6:
+        return
+    nx, ny = -dy / L, dx / L
+    quad = [
+        (p0[0] + w0 * nx, p0[1] + w0 * ny),
+        (p1[0] + w1 * nx, p1[1] + w1 * ny),
+        (p1[0] - w1 * nx, p1[1] - w1 * ny),
+        (p0[0] - w0 * nx, p0[1] - w0 * ny),
+    ]
+    q = np.array([(round(x * ONE), round(y * ONE)) for x, y in quad], dtype=np.int32)
+    cv2.fillConvexPoly(img, q, col, cv2.LINE_AA, SHIFT)

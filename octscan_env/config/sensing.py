@@ -236,6 +236,20 @@ class VisionConfig:
     charuco_every: int = 20  # [frames] ChArUco pose estimation period (1: every frame)
     charuco_window: int = 11  # [px] single adaptive-threshold window of the ArUco detector (speed)
     camera_source: str = "charuco"  # camera translation for probe_px: "charuco" | "command"
+    # "pnp": a full solvePnP at every ChArUco frame (paper §VI-C); "translation": the first pose's
+    # rotation is kept (the camera only translates) and only the 3 translation unknowns are fitted
+    camera_fit: str = "translation"
+    # camera translation through the tendons' play (perception.estimator.CameraPlayTracker): the
+    # board sees the motion since the first frame; the play filter gives the initial offset
+    camera_play: bool = True
+    camera_meas_std: float = 0.05  # [mm] accuracy of the board's camera translation
+    # q_ins estimator: "ekf" (perception.estimator.InstrumentEKF: commanded motion through the
+    # play + markers + contact) or "registration" (the paper's eq 21, reg_* fields)
+    estimator: str = "ekf"
+    ekf_meas_std: float = 1.0  # [px] marker pixel noise of the EKF
+    ekf_process_std: tuple[float, float, float] = (0.005, 0.005, 0.05)  # [rad, rad, mm] per step
+    ekf_contact_std: float = 0.5  # [mm] tip-on-axis-surface pseudo-measurement in contact
+    ekf_play_update: bool = True  # soft bound |q_true - q_cmd| <= w_max / 2 every frame
     image_size: tuple[int, int] = (144, 180)  # [px] (height, width) of the camera observation
     occluders: tuple[Occluder, ...] = ()
 
@@ -264,6 +278,17 @@ class VisionConfig:
         require(
             self.camera_source in ("charuco", "command"),
             "camera_source must be 'charuco' or 'command'",
+        )
+        require(
+            self.estimator in ("ekf", "registration"), "estimator must be 'ekf' or 'registration'"
+        )
+        require(
+            self.ekf_meas_std > 0 and self.ekf_contact_std > 0 and self.camera_meas_std > 0,
+            "EKF and camera noise parameters must be > 0",
+        )
+        require(
+            self.camera_fit in ("pnp", "translation"),
+            "camera_fit must be 'pnp' or 'translation'",
         )
         require(
             36 <= self.image_size[0] <= 2048 and 36 <= self.image_size[1] <= 2048,

@@ -103,7 +103,11 @@ class VisionSensing:
         board = BoardModel(cfg.surface, v.render, task.path.mean(axis=0))  # centred on the path
         self.renderer = CameraRenderer(cfg.camera, cfg.surface, cfg.robot, v.render, board)
         self.bscan = BScanSimulator(v.bscan, cfg.robot.sheath_radius)
-        self.perception = VisionPerception(sim.kin, board, task.target_px, v, cfg.oct.range_mm)
+        b = cfg.backlash
+        play = (b.width_low, b.width_high) if cfg.robot_model == "backlash" else None
+        self.perception = VisionPerception(
+            sim.kin, board, task.target_px, v, cfg.oct.range_mm, play_widths=play
+        )
         self.occluders = list(v.occluders)  # may be extended at run time (tests, reports)
         self.image_size = v.image_size
         self.timings: dict[str, float] = {}

@@ -51,16 +51,56 @@ class BoardEstimator:
         self.__dict__.update(state)
         self.detector = self._make_detector()
 
-    def estimate(self, img_rgb: np.ndarray, guess: BoardPose | None = None) -> BoardPose | None:
+    def detect(self, img_rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """ChArUco corner ids (N,) and pixels (N, 2), or None below 6 corners."""
         grey = cv2.cvtColor(img_rgb, cv2.COLOR_RGB2GRAY)
         corners, ids, _, _ = self.detector.detectBoard(grey)
         if ids is None or len(ids) < 6:
             self.last_corners = None
             return None
-        ids = ids.ravel()
         img_pts = corners.reshape(-1, 2).astype(np.float64)
-        obj = self.obj[ids]
         self.last_corners = img_pts
+        return ids.ravel(), img_pts
+
+    def translation(
+        self, ids: np.ndarray, img_pts: np.ndarray, ref: BoardPose, guess: np.ndarray
+    ) -> np.ndarray:
+        """Camera translation (3,) [mm] since the reference pose: ``X_ck = R X + t - c``.
+
+        The camera only translates, so the rotation of the reference pose holds: a 3-unknown
+        Gauss-Newton fit (no rotation/translation ambiguity of a full ``solvePnP`` on a small
+        board; the surface estimated from ``ref`` and the camera track stay consistent).
+        """
+        X = self.obj[ids] @ ref.R.T + ref.t  # (N, 3) corners in the reference camera frame
+        fx, fy = self.K[0, 0], self.K[1, 1]
+        c = np.array(guess, dtype=float)
+        for _ in range(4):
+            P = X - c  # (N, 3)
+            z = P[:, 2]
+            r = np.column_stack([fx * P[:, 0] / z, fy * P[:, 1] / z]) + self.K[:2, 2] - img_pts
+            J = np.zeros((2 * len(z), 3))  # d residual / d c = -d proj / d P
+            J[0::2, 0] = -fx / z
+            J[0::2, 2] = fx * P[:, 0] / z**2
+            J[1::2, 1] = -fy / z
+            J[1::2, 2] = fy * P[:, 1] / z**2
+            dc = np.linalg.lstsq(J, -r.ravel(), rcond=None)[0]
+            c = c + dc
+            if np.max(np.abs(dc)) < 1e-4:
+                break
+        return c
+
+    def estimate(self, img_rgb: np.ndarray, guess: BoardPose | None = None) -> BoardPose | None:
+        det = self.detect(img_rgb)
+        if det is None:
+            return None
+        ids, img_pts = det
+        return self.fit_pose(ids, img_pts, guess)
+
+    def fit_pose(
+        self, ids: np.ndarray, img_pts: np.ndarray, guess: BoardPose | None = None
+    ) -> BoardPose | None:
+        """Full 6-DoF ``solvePnP`` of the detected corners (from ``guess`` when given)."""
+        obj = self.obj[ids]
         if guess is not None:
             rvec0 = cv2.Rodrigues(guess.R)[0]
             ok, rvec, tvec = cv2.solvePnP(

@@ -24,6 +24,7 @@ from octscan_env.config import VisionConfig
 from octscan_env.perception.base import Features
 from octscan_env.perception.board_pose import BoardEstimator, BoardPose
 from octscan_env.perception.contact import ContactDetection, detect_contact
+from octscan_env.perception.estimator import CameraPlayTracker, InstrumentEKF
 from octscan_env.perception.markers import MARKER_NAMES, MarkerTracker, segment_marker
 from octscan_env.perception.registration import marker_points, register_markers
 from octscan_env.sensors.board import BoardModel
@@ -48,7 +49,10 @@ class VisionPerception:
         target_px: np.ndarray,
         config: VisionConfig,
         oct_range_mm: float,
+        play_widths: tuple[tuple[float, ...], tuple[float, ...]] | None = None,
     ) -> None:
+        """``play_widths``: the nominal (low, high) backlash widths (5,) of the joints (prior
+        knowledge of the robot, not the episode's draw); None: no play (ideal robot)."""
         self.cfg = config
         self.kin = kin  # nominal model (what the pipeline knows)
         self.target_px = np.asarray(target_px, dtype=float)  # (N, 2) [px] path drawn on frame 0
@@ -61,6 +65,15 @@ class VisionPerception:
         self._box = np.asarray(config.reg_box, dtype=float)
         self._prior = np.asarray(config.reg_prior, dtype=float)
         self._encoder = np.asarray(config.reg_encoder, dtype=float)
+        lo, hi = (np.zeros(5), np.zeros(5)) if play_widths is None else map(np.array, play_widths)
+        self.ekf = InstrumentEKF(
+            kin,
+            (lo[:3], hi[:3]),
+            config.ekf_meas_std,
+            np.array(config.ekf_process_std),
+            config.ekf_contact_std,
+        )
+        self.camera_play = CameraPlayTracker(kin, (lo[3:], hi[3:]), config.camera_meas_std)
         self.timings: dict[str, float] = {}
         self.reset()
 
@@ -68,6 +81,8 @@ class VisionPerception:
         self.frame = 0
         for t in self.trackers:
             t.reset()
+        self.ekf.initialized = False
+        self.camera_play.reset(np.zeros(2))
         self.q_ins: np.ndarray | None = None
         self._q_cmd_prev: np.ndarray | None = None
         self.board_pose: BoardPose | None = None
@@ -99,21 +114,11 @@ class VisionPerception:
         q_prior, shifts = self._predict(q_cmd)
         raw, filtered = self._track_markers(img, q_prior, shifts)
         t2 = time.perf_counter()
-        q_ins, rms = register_markers(
-            self.kin,
-            q_prior,
-            filtered,
-            self._box,
-            self._prior,
-            self.cfg.reg_iterations,
-            self.cfg.reg_solver,
-            q_encoder=q_cmd[:3],
-            encoder_weight=self._encoder,
-        )
+        ran_charuco = self._board_pose(img, q_cmd[3:5])
+        t3 = time.perf_counter()
+        q_ins, rms = self._estimate_q_ins(q_prior, q_cmd, filtered, contact)
         self.q_ins = q_ins
         self._q_cmd_prev = np.array(q_cmd, dtype=float)
-        t3 = time.perf_counter()
-        ran_charuco = self._board_pose(img, q_cmd[3:5])
         t4 = time.perf_counter()
         feats = self._features(q_ins, q_cmd, target_index, raw, filtered, contact)
         self.last_contact = contact
@@ -128,22 +133,59 @@ class VisionPerception:
             "camera_est": self._cam_now.copy(),
             "h_i": contact.h_i,
         }
-        self.timings.update(contact=t1 - t0, tracking=t2 - t1, registration=t3 - t2)
+        self.timings.update(contact=t1 - t0, tracking=t2 - t1, registration=t4 - t3)
         if ran_charuco:
-            self.timings["charuco"] = t4 - t3
+            self.timings["charuco"] = t3 - t2
         self.frame += 1
         return feats
 
     def _predict(self, q_cmd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Prior ``q_ins`` (3,) from the commanded motion, and the model shift (2, 2) of the markers."""
+        self.camera_play.predict(q_cmd[3:5])
         if self.q_ins is None or self._q_cmd_prev is None:
             q_prior = np.array(q_cmd[:3], dtype=float)  # starts from the commanded configuration
+            self.ekf.reset(q_prior)
             return q_prior, np.zeros((2, 2))
-        q_prior = self.q_ins + (q_cmd[:3] - self._q_cmd_prev[:3])
+        if self.cfg.estimator == "ekf":
+            self.ekf.predict(q_cmd)  # the commanded increments through the play operator
+            q_prior = self.ekf.q
+        else:
+            q_prior = self.q_ins + (q_cmd[:3] - self._q_cmd_prev[:3])
         shifts = self.kin.project(marker_points(self.kin, q_prior)[0]) - self.kin.project(
             marker_points(self.kin, self.q_ins)[0]
         )
         return q_prior, shifts
+
+    def _estimate_q_ins(
+        self,
+        q_prior: np.ndarray,
+        q_cmd: np.ndarray,
+        filtered: np.ndarray,
+        contact: ContactDetection,
+    ) -> tuple[np.ndarray, float]:
+        """``q_ins`` (3,) by the EKF or by the registration of eq 21; RMS marker residual [px]."""
+        if self.cfg.estimator == "registration":
+            return register_markers(
+                self.kin,
+                q_prior,
+                filtered,
+                self._box,
+                self._prior,
+                self.cfg.reg_iterations,
+                self.cfg.reg_solver,
+                q_encoder=q_cmd[:3],
+                encoder_weight=self._encoder,
+            )
+        self.ekf.update_markers(filtered, self.cfg.reg_iterations)
+        if self.cfg.ekf_play_update:
+            self.ekf.update_play(q_cmd)
+        if contact.state == ContactState.CONTACT and self.axis_surface_est is not None:
+            self.ekf.update_contact(self.axis_surface_est, self._cam_now)
+        q = self.ekf.q
+        rms = float(
+            np.sqrt(np.mean((self.kin.project(marker_points(self.kin, q)[0]) - filtered) ** 2))
+        )
+        return q, rms
 
     def _track_markers(
         self, img: np.ndarray, q_prior: np.ndarray, shifts: np.ndarray
@@ -204,21 +246,48 @@ class VisionPerception:
         """Every ``charuco_every`` frames: board pose -> surface estimate and camera translation."""
         if not (self.frame % self.cfg.charuco_every == 0 or self.board_pose is None):
             self._cam_now = self._cam_est + (cam_cmd - self._cam_cmd_at_est)
+            if self.cfg.camera_play and self.camera_play.anchored:
+                self._cam_now = self.camera_play.camera
             return False
-        pose = self.board.estimate(img, self.board_pose)
-        if pose is not None:
-            if self._board_t0 is None:
-                self._board_t0 = pose.t.copy()
-                self._cam_ref = np.array(cam_cmd, dtype=float)
-            self.board_pose = pose
-            # camera only translates: t_board,k = t_board,0 - (t_ck - t_c0)
-            self._cam_est = self._cam_ref + (self._board_t0 - pose.t)[:2]
+        det = self.board.detect(img)
+        if det is not None and self.board_pose is not None and self.cfg.camera_fit == "translation":
+            assert self._board_t0 is not None
+            guess = np.array([*(self._cam_now - self._cam_ref), 0.0])
+            c = self.board.translation(*det, self.board_pose, guess)  # since the reference pose
+            self._cam_est = self._cam_ref + c[:2]
             self._cam_cmd_at_est = np.array(cam_cmd, dtype=float)
-            cam3 = np.array([*self._cam_est, 0.0])
-            self.surface_est = self.board.surface_c0(pose, cam3)
-            self.axis_surface_est = self.board.surface_c0(pose, cam3, self._r_sheath)
+            self.camera_play.update(c[:2])
+            if self.cfg.camera_play:
+                self._update_surface(self.board_pose, self.camera_play.anchor)
+        elif det is not None:
+            pose = self.board.fit_pose(*det, self.board_pose)
+            if pose is not None:
+                self._set_pose(pose, cam_cmd)
         self._cam_now = self._cam_est + (cam_cmd - self._cam_cmd_at_est)  # propagated by command
+        if self.cfg.camera_play and self.camera_play.anchored:
+            self._cam_now = self.camera_play.camera  # propagated through the tendons' play
         return True
+
+    def _set_pose(self, pose: BoardPose, cam_cmd: np.ndarray) -> None:
+        """A full board pose: camera translation since the first one, and the surface in F_c0."""
+        if self._board_t0 is None:
+            self._board_t0 = pose.t.copy()
+            self._cam_ref = np.array(cam_cmd, dtype=float)
+        self.board_pose = pose
+        # camera only translates: t_board,k = t_board,0 - (t_ck - t_c0)
+        self._cam_est = self._cam_ref + (self._board_t0 - pose.t)[:2]
+        self._cam_cmd_at_est = np.array(cam_cmd, dtype=float)
+        if self.cfg.camera_fit == "translation" or not self.camera_play.anchored:
+            self.camera_play.update(self._cam_est - self._cam_ref)
+        self._update_surface(
+            pose, self.camera_play.anchor if self.cfg.camera_play else self._cam_est
+        )
+
+    def _update_surface(self, pose: BoardPose, cam: np.ndarray) -> None:
+        """Tissue and axis surfaces in F_c0 from a board pose seen with the camera at ``cam``."""
+        cam3 = np.array([cam[0], cam[1], 0.0])
+        self.surface_est = self.board.surface_c0(pose, cam3)
+        self.axis_surface_est = self.board.surface_c0(pose, cam3, self._r_sheath)
 
     def _features(
         self,

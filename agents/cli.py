@@ -208,11 +208,13 @@ def cmd_perception(args: argparse.Namespace) -> int:
     from baselines.perception_report import figure_fig5, perception_report, vision_closed_loop
 
     kw = {"surface": args.surface} if args.surface else None
-    rep = perception_report(episodes=args.episodes, seed=args.seed, env_kwargs=kw)
+    rep = perception_report(episodes=args.episodes, seed=args.seed, env_kwargs=kw, env_id=args.env)
     print(json.dumps(rep, indent=2, default=float))
     out: dict[str, Any] = {"perception": rep}
     if args.closed_loop:
-        row = vision_closed_loop(episodes=args.episodes, seed=args.seed, env_kwargs=kw)
+        row = vision_closed_loop(
+            episodes=args.episodes, seed=args.seed, env_kwargs=kw, env_id=args.env
+        )
         print(json.dumps(row, indent=2, default=float))
         out["closed_loop"] = row
     if args.fig5:
@@ -332,9 +334,15 @@ def build_parser() -> argparse.ArgumentParser:
     pr.add_argument("--episodes", type=_positive, default=3)
     pr.add_argument("--seed", type=int, default=0)
     pr.add_argument(
+        "--env",
+        choices=["OCTScanVision-v0", "OCTScanBacklashVision-v0"],
+        default="OCTScanVision-v0",
+        help="vision env id",
+    )
+    pr.add_argument(
         "--closed-loop",
         action="store_true",
-        help="also run the QP servo closed loop on OCTScanVision-v0",
+        help="also run the QP servo closed loop on the env",
     )
     pr.add_argument(
         "--surface", choices=["plane", "cylinder"], help="tissue surface (default plane)"

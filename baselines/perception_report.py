@@ -1,6 +1,8 @@
 """Accuracy of the vision pipeline against ground truth, and the QP servo closed on it.
 
-Run: ``python -m baselines.perception_report [--episodes N] [--seed S] [--json] [--fig5 PATH]``.
+Run: ``python -m baselines.perception_report [--env ID] [--episodes N] [--seed S] [--json]
+[--fig5 PATH]``. The q_ins estimation error and its drift (error trend over the episode: mean of
+the last ``DRIFT_WINDOW`` steps minus the first, and the least-squares slope) are reported per joint.
 """
 
 from __future__ import annotations
@@ -26,6 +28,8 @@ ENV_ID = "OCTScanVision-v0"
 OCCLUSION_START = 60  # [frame] first occluded frame of the simulated occlusion
 OCCLUSION_FRAMES = 10
 OCCLUSION_RADIUS = 60.0  # [px] covers the tip marker over the 10 frames
+DRIFT_WINDOW = 50  # [steps] first / last window of the drift statistic
+Q_NAMES = ("alpha_rad", "beta_rad", "d_mm")
 
 
 def true_marker_px(env: OCTScanEnv) -> np.ndarray:
@@ -38,6 +42,30 @@ def true_marker_px(env: OCTScanEnv) -> np.ndarray:
 def _angle_deg(a: np.ndarray, b: np.ndarray) -> float:
     c = float(np.dot(a, b) / (np.linalg.norm(a) * np.linalg.norm(b)))
     return math.degrees(math.acos(max(-1.0, min(1.0, c))))
+
+
+def q_drift(q_err: np.ndarray, window: int = DRIFT_WINDOW) -> dict[str, dict[str, float]]:
+    """Drift of the absolute q_ins errors (T, 3) of one episode, per joint: mean of the last
+    ``window`` steps, of the first, their difference and the slope [unit / 100 steps]."""
+    e = np.asarray(q_err, dtype=float)
+    n = min(window, len(e))
+    t = np.arange(len(e))
+    out = {}
+    for i, name in enumerate(Q_NAMES):
+        first, last = float(e[:n, i].mean()), float(e[-n:, i].mean())
+        slope = float(np.polyfit(t, e[:, i], 1)[0] * 100.0) if len(e) > 1 else 0.0
+        out[name] = {"first": first, "last": last, "last_minus_first": last - first, "slope": slope}
+    return out
+
+
+def _mean_drift(drifts: list[dict[str, dict[str, float]]]) -> dict[str, dict[str, float]]:
+    """Episode mean of :func:`q_drift` (and the worst last-minus-first)."""
+    out: dict[str, dict[str, float]] = {}
+    for name in Q_NAMES:
+        rows = [d[name] for d in drifts]
+        out[name] = {k: float(np.mean([r[k] for r in rows])) for k in rows[0]}
+        out[name]["worst_last_minus_first"] = float(max(r["last_minus_first"] for r in rows))
+    return out
 
 
 def _stats(x: list[float] | np.ndarray) -> dict[str, float]:
@@ -121,8 +149,9 @@ def perception_report(
     seed: int = 0,
     occlusion: bool = True,
     env_kwargs: dict[str, Any] | None = None,
+    env_id: str = ENV_ID,
 ) -> dict[str, Any]:
-    """Vision features vs ground truth over seeded QP-servo episodes of OCTScanVision-v0.
+    """Vision features vs ground truth over seeded QP-servo episodes of a vision env.
 
     The first episode gets a simulated occlusion: a dark disc over the tip marker from frame
     ``OCCLUSION_START`` for ``OCCLUSION_FRAMES`` frames. ``env_kwargs`` go to ``gym.make``
@@ -130,7 +159,7 @@ def perception_report(
     """
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
-    env = gym.make(ENV_ID, **(env_kwargs or {}))
+    env = gym.make(env_id, **(env_kwargs or {}))
     policy = QPVisualServo.from_env(env)
     probes = []
     for ep in tqdm(range(episodes), desc="perception episodes"):
@@ -141,13 +170,14 @@ def perception_report(
     qe = np.array([e for p in probes for e in p.q_err])
     confusion = sum(p.confusion for p in probes)
     return {
+        "env_id": env_id,
+        "estimator": env.unwrapped.cfg.vision.estimator,
         "episodes": episodes,
         "seed": seed,
         "marker_px_raw": _stats([e for p in probes for e in p.raw_err]),
         "marker_px_filtered": _stats([e for p in probes for e in p.filt_err]),
-        "q_ins_abs_error": {
-            name: _stats(qe[:, i]) for i, name in enumerate(("alpha_rad", "beta_rad", "d_mm"))
-        },
+        "q_ins_abs_error": {name: _stats(qe[:, i]) for i, name in enumerate(Q_NAMES)},
+        "q_ins_drift": _mean_drift([q_drift(np.array(p.q_err)) for p in probes]),
         "normal_deg": _stats([e for p in probes for e in p.normal_err]),
         "camera_translation_mm": _stats([e for p in probes for e in p.cam_err]),
         "contact_confusion": confusion.tolist(),
@@ -158,13 +188,16 @@ def perception_report(
 
 
 def vision_closed_loop(
-    episodes: int = 3, seed: int = 0, env_kwargs: dict[str, Any] | None = None
+    episodes: int = 3,
+    seed: int = 0,
+    env_kwargs: dict[str, Any] | None = None,
+    env_id: str = ENV_ID,
 ) -> dict[str, Any]:
-    """Table-I-style row: QP servo on OCTScanVision-v0 (ideal robot, circle, gated schedule)."""
+    """Table-I-style row: QP servo on a vision env (circle, gated schedule by default)."""
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     kwargs = {"path": "circle", "schedule": "gated", **(env_kwargs or {})}
-    env = gym.make(ENV_ID, **kwargs)
+    env = gym.make(env_id, **kwargs)
     policy = QPVisualServo.from_env(env)
     recs = [
         run_episode(env, policy, seed + ep, record=True)
@@ -172,7 +205,12 @@ def vision_closed_loop(
     ]
     fx = env.unwrapped.cfg.camera.fx
     env.close()
-    row: dict[str, Any] = {"episodes": episodes, "seed": seed, "steps": sum(r.steps for r in recs)}
+    row: dict[str, Any] = {
+        "env_id": env_id,
+        "episodes": episodes,
+        "seed": seed,
+        "steps": sum(r.steps for r in recs),
+    }
     for k in METRICS:
         e = np.concatenate([r.tracking_errors(k) for r in recs])
         row[k] = {"avg": float(e.mean()), "max": float(e.max())}
@@ -193,15 +231,7 @@ def vision_closed_loop(
     return row
 
 
-def figure_fig5(path: str | Path, seed: int = 0, steps: int = 80) -> Path:
-    """PNG in the style of the paper's fig 5: camera view with detections, raw and processed B-scan."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    env = gym.make(ENV_ID)
-    base: OCTScanEnv = env.unwrapped  # type: ignore[assignment]
+def _fig5_rollout(env: gym.Env, seed: int, steps: int) -> None:
     policy = QPVisualServo.from_env(env)
     obs, _ = env.reset(seed=seed)
     for _ in range(steps):
@@ -209,13 +239,11 @@ def figure_fig5(path: str | Path, seed: int = 0, steps: int = 80) -> Path:
         obs, _, term, trunc, _ = env.step(action)
         if term or trunc:
             break
-    p: VisionPerception = base.sensing.perception
-    reading = base.sensing.last_reading
-    assert reading is not None and p.last_contact is not None
-    fig = plt.figure(figsize=(13, 5.2))
-    gs = fig.add_gridspec(2, 3, width_ratios=[2.4, 1, 1])
-    ax = fig.add_subplot(gs[:, 0])
-    ax.imshow(reading.camera)
+
+
+def _fig5_camera(ax: Any, plt: Any, base: OCTScanEnv, p: VisionPerception, img: np.ndarray) -> None:
+    """(a-c) camera view: ChArUco corners, re-projected path, markers, estimated normal."""
+    ax.imshow(img)
     corners = p.detections.get("charuco_corners")
     if corners is not None:
         ax.plot(corners[:, 0], corners[:, 1], "c.", ms=3, label="ChArUco corners")
@@ -244,9 +272,13 @@ def figure_fig5(path: str | Path, seed: int = 0, steps: int = 80) -> Path:
     ax.set_title("(a-c) endoscopic view: board pose, re-projected path, probe markers")
     ax.legend(loc="lower right", fontsize=7)
     ax.axis("off")
+
+
+def _fig5_bscans(ax2: Any, ax3: Any, base: OCTScanEnv, p: VisionPerception, bscan: Any) -> None:
+    """(d) raw B-scan with the band rows, (e) processed B-scan with the contact state."""
     b = base.cfg.vision.bscan
-    ax2 = fig.add_subplot(gs[:, 1])
-    ax2.imshow(reading.bscan, cmap="gray", aspect="auto", extent=(0, 360, b.rows, 0))
+    assert p.last_contact is not None
+    ax2.imshow(bscan, cmap="gray", aspect="auto", extent=(0, 360, b.rows, 0))
     ax2.axhline(b.h_s, color="tab:blue", lw=0.8)
     ax2.axhline(b.band, color="tab:orange", lw=0.8)
     hi = p.detections.get("h_i")
@@ -255,11 +287,29 @@ def figure_fig5(path: str | Path, seed: int = 0, steps: int = 80) -> Path:
     ax2.set_title(f"(d) B-scan: h_s={b.h_s}, h_m={b.h_m}, h_i={hi}")
     ax2.set_xlabel("A-line angle [deg]")
     ax2.set_ylabel("depth [px]")
-    ax3 = fig.add_subplot(gs[:, 2])
     ax3.imshow(p.last_contact.processed, cmap="gray", aspect="auto", extent=(0, 360, b.rows, 0))
     state = ("I", "II", "III")[int(base.features.contact)]  # type: ignore[union-attr]
     ax3.set_title(f"(e) processed: state {state}")
     ax3.set_xlabel("A-line angle [deg]")
+
+
+def figure_fig5(path: str | Path, seed: int = 0, steps: int = 80, env_id: str = ENV_ID) -> Path:
+    """PNG in the style of the paper's fig 5: camera view with detections, raw and processed B-scan."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    env = gym.make(env_id)
+    base: OCTScanEnv = env.unwrapped  # type: ignore[assignment]
+    _fig5_rollout(env, seed, steps)
+    p: VisionPerception = base.sensing.perception
+    reading = base.sensing.last_reading
+    assert reading is not None and p.last_contact is not None
+    fig = plt.figure(figsize=(13, 5.2))
+    gs = fig.add_gridspec(2, 3, width_ratios=[2.4, 1, 1])
+    _fig5_camera(fig.add_subplot(gs[:, 0]), plt, base, p, reading.camera)
+    _fig5_bscans(fig.add_subplot(gs[:, 1]), fig.add_subplot(gs[:, 2]), base, p, reading.bscan)
     fig.tight_layout()
     out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -276,11 +326,12 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--json", action="store_true", help="print JSON only")
     ap.add_argument("--fig5", type=str, default=None, help="also write the fig-5 style PNG here")
     ap.add_argument("--surface", type=str, default=None, help="plane (default) or cylinder")
+    ap.add_argument("--env", type=str, default=ENV_ID, help="vision env id")
     args = ap.parse_args(argv)
     kw = {"surface": args.surface} if args.surface else None
     out = {
-        "perception": perception_report(args.episodes, args.seed, env_kwargs=kw),
-        "closed_loop": vision_closed_loop(args.episodes, args.seed, env_kwargs=kw),
+        "perception": perception_report(args.episodes, args.seed, env_kwargs=kw, env_id=args.env),
+        "closed_loop": vision_closed_loop(args.episodes, args.seed, env_kwargs=kw, env_id=args.env),
     }
     if args.fig5:
         out["fig5"] = str(figure_fig5(args.fig5, seed=args.seed))

@@ -88,17 +88,26 @@ def _figure(
     from baselines.rollout import run_episode
     from baselines.servo import QPVisualServo
 
+    if kind == "fig6":  # both schedules on the same seed
+        recs = {}
+        for sched in ("timed", "gated"):
+            env = gym.make(env_id, schedule=sched, psi_deg=psi, **(env_kwargs or {}))
+            pol = QPVisualServo.from_env(env, solver=solver)
+            recs[sched] = run_episode(env, pol, seed=seed, record=True)
+        title = f"{env_id}, QP servo, psi={psi:g} deg, seed {seed}"
+        print(f"wrote {figure6(env, recs, path, title=title)}")
+        return
     env = gym.make(env_id, schedule=schedule, psi_deg=psi, **(env_kwargs or {}))
     pol = QPVisualServo.from_env(env, solver=solver)
     rec = run_episode(env, pol, seed=seed, record=True)
     title = f"{env_id}, QP servo, {schedule} schedule, psi={psi:g} deg, seed {seed}"
-    out = (figure4 if kind == "fig4" else figure6)(env, rec, path, title=title)
-    print(f"wrote {out}")
+    print(f"wrote {figure4(env, rec, path, title=title)}")
 
 
 def cmd_figure(args: argparse.Namespace) -> int:
+    default_out = "docs/figures/fig6.png" if args.kind == "fig6" else "figures/fig4.png"
     _figure(
-        args.out,
+        args.out or default_out,
         args.psi,
         args.seed,
         args.solver,
@@ -312,8 +321,13 @@ def build_parser() -> argparse.ArgumentParser:
     mo.add_argument("--json", metavar="PATH", help="write the list as JSON")
     mo.set_defaults(func=cmd_models)
 
-    f = sub.add_parser("figure", help="write a fig-4 (or fig-6) style PNG of one QP-servo episode")
-    f.add_argument("--out", default="figures/fig4.png")
+    f = sub.add_parser(
+        "figure",
+        help="fig-4 style PNG of one QP-servo episode, or fig 6 (timed and gated on one seed)",
+    )
+    f.add_argument(
+        "--out", default=None, help="PNG (default figures/fig4.png, docs/figures/fig6.png)"
+    )
     f.add_argument("--kind", choices=["fig4", "fig6"], default="fig4")
     f.add_argument("--env", default="OCTScan-v0")
     f.add_argument("--schedule", choices=["timed", "gated"], default="timed")

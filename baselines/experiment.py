@@ -1,6 +1,6 @@
 """Closed-loop accuracy of the QP servo on OCTScanBacklashVision-v0 (paper §VI-D, fig 6).
 
-Run: ``python -m benchmarks.backlash_vision_eval --episodes 20 --seed 10000 --schedule gated
+Run: ``python -m baselines.experiment --episodes 20 --seed 10000 --schedule gated
 [--estimator ekf] [--e-i 10]``. Prints the pooled/episode metrics as JSON.
 """
 
@@ -64,7 +64,11 @@ def main(argv: list[str] | None = None) -> None:
     config: dict[str, Any] = {"vision": vision} if vision else {}
     if args.e_i is not None:
         config["task"] = {"e_i_threshold": args.e_i}
-    print(json.dumps(evaluate_backlash_vision(args.episodes, args.seed, args.schedule, config or None)))
+    print(
+        json.dumps(
+            evaluate_backlash_vision(args.episodes, args.seed, args.schedule, config or None)
+        )
+    )
 
 
 if __name__ == "__main__":

@@ -84,18 +84,13 @@ def _figure(
     import gymnasium as gym
 
     import octscan_env  # noqa: F401
-    from baselines.figures import figure4, figure6
+    from baselines.experiment import fig6_experiment
+    from baselines.figures import figure4
     from baselines.rollout import run_episode
     from baselines.servo import QPVisualServo
 
     if kind == "fig6":  # both schedules on the same seed
-        recs = {}
-        for sched in ("timed", "gated"):
-            env = gym.make(env_id, schedule=sched, psi_deg=psi, **(env_kwargs or {}))
-            pol = QPVisualServo.from_env(env, solver=solver)
-            recs[sched] = run_episode(env, pol, seed=seed, record=True)
-        title = f"{env_id}, QP servo, psi={psi:g} deg, seed {seed}"
-        print(f"wrote {figure6(env, recs, path, title=title)}")
+        print(f"wrote {fig6_experiment(path, env_id, seed, psi, solver, env_kwargs)}")
         return
     env = gym.make(env_id, schedule=schedule, psi_deg=psi, **(env_kwargs or {}))
     pol = QPVisualServo.from_env(env, solver=solver)
@@ -105,17 +100,9 @@ def _figure(
 
 
 def cmd_figure(args: argparse.Namespace) -> int:
-    default_out = "docs/figures/fig6.png" if args.kind == "fig6" else "figures/fig4.png"
-    _figure(
-        args.out or default_out,
-        args.psi,
-        args.seed,
-        args.solver,
-        args.env,
-        args.schedule,
-        args.kind,
-        _env_kwargs(args.env_kwarg),
-    )
+    out = args.out or ("docs/figures/fig6.png" if args.kind == "fig6" else "figures/fig4.png")
+    a = args
+    _figure(out, a.psi, a.seed, a.solver, a.env, a.schedule, a.kind, _env_kwargs(a.env_kwarg))
     return 0
 
 
@@ -258,13 +245,8 @@ def cmd_results(args: argparse.Namespace) -> int:
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
-        prog=PROG,
-        description="octscan: STRAS + OCT path scanning simulator, QP visual servo and RL agents",
-    )
-    sub = p.add_subparsers(dest="command", required=True)
-
+def _add_eval_parsers(sub: Any) -> None:
+    """``table1`` and ``evaluate``."""
     t = sub.add_parser(
         "table1",
         help="reproduce the paper's Table I (QP servo, timed schedule, psi = 0/33/62/84 deg)",
@@ -317,10 +299,9 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--json", metavar="PATH")
     e.set_defaults(func=cmd_evaluate)
 
-    mo = sub.add_parser("models", help="list the shipped agents (name, algo, env, held-out score)")
-    mo.add_argument("--json", metavar="PATH", help="write the list as JSON")
-    mo.set_defaults(func=cmd_models)
 
+def _add_report_parsers(sub: Any) -> None:
+    """``figure``, ``bench`` and ``perception``."""
     f = sub.add_parser(
         "figure",
         help="fig-4 style PNG of one QP-servo episode, or fig 6 (timed and gated on one seed)",
@@ -368,6 +349,21 @@ def build_parser() -> argparse.ArgumentParser:
     )
     pr.add_argument("--json", metavar="PATH")
     pr.set_defaults(func=cmd_perception)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog=PROG,
+        description="octscan: STRAS + OCT path scanning simulator, QP visual servo and RL agents",
+    )
+    sub = p.add_subparsers(dest="command", required=True)
+
+    _add_eval_parsers(sub)
+    mo = sub.add_parser("models", help="list the shipped agents (name, algo, env, held-out score)")
+    mo.add_argument("--json", metavar="PATH", help="write the list as JSON")
+    mo.set_defaults(func=cmd_models)
+
+    _add_report_parsers(sub)
 
     tr = sub.add_parser("train", help="train an SB3 agent (residual on the QP servo by default)")
     tr.add_argument("--algo", choices=["sac", "td3", "ppo"], default="sac")

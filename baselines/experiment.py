@@ -8,11 +8,13 @@ from __future__ import annotations
 
 import argparse
 import json
+from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
 
 import octscan_env  # noqa: F401
+from baselines.figures import figure6
 from baselines.metrics import summarize
 from baselines.rollout import run_episode
 from baselines.servo import QPVisualServo
@@ -47,6 +49,24 @@ def evaluate_backlash_vision(
             for r in recs
         ],
     }
+
+
+def fig6_experiment(
+    path: str | Path,
+    env_id: str = ENV_ID,
+    seed: int = 10000,
+    psi: float = 0.0,
+    solver: str = "proxqp",
+    env_kwargs: dict[str, Any] | None = None,
+) -> Path:
+    """Paper fig 6: one seed without (timed) and with (gated) the error threshold."""
+    recs = {}
+    for sched in ("timed", "gated"):
+        env = gym.make(env_id, schedule=sched, psi_deg=psi, **(env_kwargs or {}))
+        pol = QPVisualServo.from_env(env, solver=solver)
+        recs[sched] = run_episode(env, pol, seed=seed, record=True)
+    title = f"{env_id}, QP servo, psi={psi:g} deg, seed {seed}"
+    return figure6(env, recs, path, title=title)
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -244,7 +244,11 @@ class VisionConfig:
     camera_play: bool = True
     camera_meas_std: float = 0.05  # [mm] accuracy of the board's camera translation
     # q_ins estimator: "ekf" (perception.estimator.InstrumentEKF: commanded motion through the
-    # play + markers + contact) or "registration" (the paper's eq 21, reg_* fields)
+    # play + markers + contact) or "registration" (the paper's eq 21, reg_* fields). Measured with
+    # the QP servo, OCTScanBacklashVision-v0 gated, 20 seeds from 10000 (python -m
+    # baselines.experiment): ekf 2.65 px mean image error / coverage 0.969; registration 4.45 /
+    # 0.889; ekf with camera_play=False 5.81 / 0.667, with camera_fit="pnp" 3.53 / 0.896; before
+    # (registration, pnp, no play) 8.87 / 0.609
     estimator: str = "ekf"
     ekf_meas_std: float = 1.0  # [px] marker pixel noise of the EKF
     ekf_process_std: tuple[float, float, float] = (0.005, 0.005, 0.05)  # [rad, rad, mm] per step

@@ -2,12 +2,14 @@
 
 Pipeline per frame, one function per stage: the model prediction from the commanded motion;
 marker tracking (:mod:`~octscan_env.perception.markers`: colour segmentation + a Kalman filter per
-marker carrying the estimate through missed detections); registration of the instrument model to
-the filtered markers (:mod:`~octscan_env.perception.registration`, eqs 21-22) accumulated into
-the estimated ``q_ins``; the board pose (:mod:`~octscan_env.perception.board_pose`, ChArUco +
-``solvePnP`` every ``charuco_every`` frames) -> surface normal ``m`` and camera translation
-(propagated by the commanded camera motion in between); contact from the B-scan
-(:mod:`~octscan_env.perception.contact`, §VI-B).
+marker carrying the estimate through missed detections); the board pose
+(:mod:`~octscan_env.perception.board_pose`, ChArUco every ``charuco_every`` frames: a full
+``solvePnP`` once, then translation-only fits) -> surface normal ``m`` and camera translation,
+fused with the tendons' play (:class:`~octscan_env.perception.estimator.CameraPlayTracker`);
+``q_ins`` by the EKF of :mod:`~octscan_env.perception.estimator` (commanded motion through the
+play, markers, contact) or by the registration of eqs 21-22
+(:mod:`~octscan_env.perception.registration`; ``VisionConfig.estimator``); contact from the
+B-scan (:mod:`~octscan_env.perception.contact`, §VI-B).
 
 It receives sensor data (:class:`~octscan_env.sensors.readings.ImageReading`), the commanded
 joints and the current target index; never the simulator or the task.
@@ -38,8 +40,9 @@ class VisionPerception:
     """Features from images only (same :class:`~octscan_env.perception.base.Perception` protocol
     as :class:`~octscan_env.perception.model.ModelPerception`).
 
-    ``q[3:5]`` (camera) is the commanded one (tendon commands); ``q_ins`` comes from the marker
-    registration; ``probe_px`` uses the ChArUco camera estimate (``camera_source``).
+    ``q[3:5]`` (camera) is the commanded one (tendon commands); ``q_ins`` comes from the
+    estimator (``VisionConfig.estimator``); ``probe_px`` uses the ChArUco camera estimate
+    (``camera_source``).
     """
 
     def __init__(

@@ -40,3 +40,18 @@ def test_backlash_vision_targets(
         assert r["coverage"]["avg"] >= coverage
     assert r["orientation"]["avg"] <= 0.02
     assert r["safety_violations"] == 0
+
+
+def test_perception_report_on_the_backlash_robot() -> None:
+    """q_ins error and its drift are reported for the backlash vision env, and stay bounded."""
+    from baselines.perception_report import perception_report
+
+    rep = perception_report(
+        episodes=1, seed=10000, occlusion=False, env_id="OCTScanBacklashVision-v0"
+    )
+    assert rep["env_id"] == "OCTScanBacklashVision-v0" and rep["estimator"] == "ekf"
+    err, drift = rep["q_ins_abs_error"], rep["q_ins_drift"]
+    assert err["alpha_rad"]["mean"] < 0.02 and err["beta_rad"]["mean"] < 0.05
+    assert err["d_mm"]["mean"] < 0.5
+    assert drift["beta_rad"]["last_minus_first"] < 0.02 and drift["d_mm"]["last_minus_first"] < 0.3
+    assert rep["camera_translation_mm"]["median"] < 0.3

@@ -246,14 +246,22 @@ class VisionConfig:
     # q_ins estimator: "ekf" (perception.estimator.InstrumentEKF: commanded motion through the
     # play + markers + contact) or "registration" (the paper's eq 21, reg_* fields). Measured with
     # the QP servo, OCTScanBacklashVision-v0 gated, 20 seeds from 10000 (python -m
-    # baselines.experiment): ekf 2.65 px mean image error / coverage 0.969; registration 4.45 /
-    # 0.889; ekf with camera_play=False 5.81 / 0.667, with camera_fit="pnp" 3.53 / 0.896; before
-    # (registration, pnp, no play) 8.87 / 0.609
+    # baselines.experiment), probe_from_marker=False: ekf 2.65 px mean image error / coverage
+    # 0.969; registration 4.45 / 0.889; ekf with camera_play=False 5.81 / 0.667, with
+    # camera_fit="pnp" 3.53 / 0.896, ekf_play_update=False 2.55 / 0.963 (median episode max 17.7
+    # vs 14.6 px); before (registration, pnp, no play) 8.87 / 0.609. probe_from_marker=True
+    # (default): 2.22 / 0.970
     estimator: str = "ekf"
     ekf_meas_std: float = 1.0  # [px] marker pixel noise of the EKF
     ekf_process_std: tuple[float, float, float] = (0.005, 0.005, 0.05)  # [rad, rad, mm] per step
     ekf_contact_std: float = 0.5  # [mm] tip-on-axis-surface pseudo-measurement in contact
     ekf_play_update: bool = True  # soft bound |q_true - q_cmd| <= w_max / 2 every frame
+    # probe_px from the tracked tip marker's pixel at the estimated depth (True) or from the
+    # estimated joints through the nominal model (False: off by the model errors)
+    probe_from_marker: bool = True
+    # [mm] in contact, the depth is the tip ray's intersection with the estimated axis surface
+    # when within this of the model depth (0: always the model depth)
+    contact_depth_gate: float = 3.0
     image_size: tuple[int, int] = (144, 180)  # [px] (height, width) of the camera observation
     occluders: tuple[Occluder, ...] = ()
 

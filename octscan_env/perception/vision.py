@@ -309,7 +309,18 @@ class VisionPerception:
             t_d = self.target_points_c0(np.array([idx]))[0]
             self.normal_est = np.asarray(self.axis_surface_est.normal_at(t_d), dtype=float)
         pose_est = self.kin.instrument_pose(q_ins)
-        tip_c0 = pose_est.tip + np.array([cam[0], cam[1], 0.0])
+        tip_ck = pose_est.tip
+        if self.cfg.probe_from_marker and self.trackers[1].initialized:
+            # the tip marker's pixel (direct) at the model's depth (what two markers cannot give)
+            ray = self.kin.back_project(filtered[1])  # (3,) unit ray
+            tip_ck = ray * (pose_est.tip[2] / ray[2])
+            if contact.state == ContactState.CONTACT and self.axis_surface_est is not None:
+                # in contact the probe axis touches the axis surface: depth from the board
+                cam3 = np.array([[cam[0], cam[1], 0.0]])
+                lam = float(self.axis_surface_est.intersect_rays(cam3, ray[None])[0])
+                if np.isfinite(lam) and abs(lam * ray[2] - tip_ck[2]) < self.cfg.contact_depth_gate:
+                    tip_ck = lam * ray
+        tip_c0 = tip_ck + np.array([cam[0], cam[1], 0.0])
         return Features(
             np.concatenate([q_ins, cam_cmd]),
             np.array(self.kin.project_point(tip_c0)),

@@ -39,6 +39,7 @@ def evaluate_backlash_vision(
         "orientation": s["orientation"],
         "coverage": s["coverage"],
         "safety_violations": s["safety_violations"],
+        "steps": s["steps"],
         "per_episode": [
             {
                 "seed": r.seed,

@@ -85,7 +85,6 @@ class VisionPerception:
         for t in self.trackers:
             t.reset()
         self.ekf.initialized = False
-        self.camera_play.reset(np.zeros(2))
         self.q_ins: np.ndarray | None = None
         self._q_cmd_prev: np.ndarray | None = None
         self.board_pose: BoardPose | None = None
@@ -144,11 +143,12 @@ class VisionPerception:
 
     def _predict(self, q_cmd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Prior ``q_ins`` (3,) from the commanded motion, and the model shift (2, 2) of the markers."""
-        self.camera_play.predict(q_cmd[3:5])
         if self.q_ins is None or self._q_cmd_prev is None:
             q_prior = np.array(q_cmd[:3], dtype=float)  # starts from the commanded configuration
             self.ekf.reset(q_prior)
+            self.camera_play.reset(q_cmd[3:5])
             return q_prior, np.zeros((2, 2))
+        self.camera_play.predict(q_cmd[3:5])
         if self.cfg.estimator == "ekf":
             self.ekf.predict(q_cmd)  # the commanded increments through the play operator
             q_prior = self.ekf.q

@@ -21,8 +21,9 @@ class TaskConfig:
     # camera sees the probe at 6.49 px/mm (fx / z over the tracking steps of the backlash vision
     # experiment), so the paper's 1.21 mm is 7.9 px. Measured on OCTScanBacklashVision-v0, gated, 20
     # seeds from 10000 (python -m baselines.experiment --e-i X): 10 px 2.22 px mean / coverage
-    # 0.970 / 307 steps; 7.9 px 2.30 / 0.980 / 314 steps; 6.5 px 2.51 / 0.985 / 327 steps. Kept at 10 (the
-    # paper's value; the experiment's targets are met with it); 7.9 is the same gate in mm.
+    # 0.970 / 307 steps; 7.9 px 2.30 / 0.980 / 314 steps; 6.5 px 2.51 / 0.985 / 327 steps.
+    # Kept at 10 (the paper's value; the experiment's targets are met with it); 7.9 is the same
+    # gate in mm.
     e_i_threshold: float = 10.0
     preview: int = 5  # number of future targets in the observation
     coverage_tol: float = 1.0  # [mm] 3D error under which a path sample counts as scanned

@@ -84,29 +84,25 @@ def _figure(
     import gymnasium as gym
 
     import octscan_env  # noqa: F401
-    from baselines.figures import figure4, figure6
+    from baselines.experiment import fig6_experiment
+    from baselines.figures import figure4
     from baselines.rollout import run_episode
     from baselines.servo import QPVisualServo
 
+    if kind == "fig6":  # both schedules on the same seed
+        print(f"wrote {fig6_experiment(path, env_id, seed, psi, solver, env_kwargs)}")
+        return
     env = gym.make(env_id, schedule=schedule, psi_deg=psi, **(env_kwargs or {}))
     pol = QPVisualServo.from_env(env, solver=solver)
     rec = run_episode(env, pol, seed=seed, record=True)
     title = f"{env_id}, QP servo, {schedule} schedule, psi={psi:g} deg, seed {seed}"
-    out = (figure4 if kind == "fig4" else figure6)(env, rec, path, title=title)
-    print(f"wrote {out}")
+    print(f"wrote {figure4(env, rec, path, title=title)}")
 
 
 def cmd_figure(args: argparse.Namespace) -> int:
-    _figure(
-        args.out,
-        args.psi,
-        args.seed,
-        args.solver,
-        args.env,
-        args.schedule,
-        args.kind,
-        _env_kwargs(args.env_kwarg),
-    )
+    out = args.out or ("docs/figures/fig6.png" if args.kind == "fig6" else "figures/fig4.png")
+    a = args
+    _figure(out, a.psi, a.seed, a.solver, a.env, a.schedule, a.kind, _env_kwargs(a.env_kwarg))
     return 0
 
 
@@ -217,11 +213,13 @@ def cmd_perception(args: argparse.Namespace) -> int:
     from baselines.perception_report import figure_fig5, perception_report, vision_closed_loop
 
     kw = {"surface": args.surface} if args.surface else None
-    rep = perception_report(episodes=args.episodes, seed=args.seed, env_kwargs=kw)
+    rep = perception_report(episodes=args.episodes, seed=args.seed, env_kwargs=kw, env_id=args.env)
     print(json.dumps(rep, indent=2, default=float))
     out: dict[str, Any] = {"perception": rep}
     if args.closed_loop:
-        row = vision_closed_loop(episodes=args.episodes, seed=args.seed, env_kwargs=kw)
+        row = vision_closed_loop(
+            episodes=args.episodes, seed=args.seed, env_kwargs=kw, env_id=args.env
+        )
         print(json.dumps(row, indent=2, default=float))
         out["closed_loop"] = row
     if args.fig5:
@@ -260,13 +258,8 @@ def cmd_results(args: argparse.Namespace) -> int:
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
-        prog=PROG,
-        description="octscan: STRAS + OCT path scanning simulator, QP visual servo and RL agents",
-    )
-    sub = p.add_subparsers(dest="command", required=True)
-
+def _add_eval_parsers(sub: Any) -> None:
+    """``table1`` and ``evaluate``."""
     t = sub.add_parser(
         "table1",
         help="reproduce the paper's Table I (QP servo, timed schedule, psi = 0/33/62/84 deg)",
@@ -319,12 +312,16 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--json", metavar="PATH")
     e.set_defaults(func=cmd_evaluate)
 
-    mo = sub.add_parser("models", help="list the shipped agents (name, algo, env, held-out score)")
-    mo.add_argument("--json", metavar="PATH", help="write the list as JSON")
-    mo.set_defaults(func=cmd_models)
 
-    f = sub.add_parser("figure", help="write a fig-4 (or fig-6) style PNG of one QP-servo episode")
-    f.add_argument("--out", default="figures/fig4.png")
+def _add_report_parsers(sub: Any) -> None:
+    """``figure``, ``bench`` and ``perception``."""
+    f = sub.add_parser(
+        "figure",
+        help="fig-4 style PNG of one QP-servo episode, or fig 6 (timed and gated on one seed)",
+    )
+    f.add_argument(
+        "--out", default=None, help="PNG (default figures/fig4.png, docs/figures/fig6.png)"
+    )
     f.add_argument("--kind", choices=["fig4", "fig6"], default="fig4")
     f.add_argument("--env", default="OCTScan-v0")
     f.add_argument("--schedule", choices=["timed", "gated"], default="timed")
@@ -347,9 +344,15 @@ def build_parser() -> argparse.ArgumentParser:
     pr.add_argument("--episodes", type=_positive, default=3)
     pr.add_argument("--seed", type=int, default=0)
     pr.add_argument(
+        "--env",
+        choices=["OCTScanVision-v0", "OCTScanBacklashVision-v0"],
+        default="OCTScanVision-v0",
+        help="vision env id",
+    )
+    pr.add_argument(
         "--closed-loop",
         action="store_true",
-        help="also run the QP servo closed loop on OCTScanVision-v0",
+        help="also run the QP servo closed loop on the env",
     )
     pr.add_argument(
         "--surface", choices=["plane", "cylinder"], help="tissue surface (default plane)"
@@ -361,6 +364,21 @@ def build_parser() -> argparse.ArgumentParser:
     )
     pr.add_argument("--json", metavar="PATH")
     pr.set_defaults(func=cmd_perception)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog=PROG,
+        description="octscan: STRAS + OCT path scanning simulator, QP visual servo and RL agents",
+    )
+    sub = p.add_subparsers(dest="command", required=True)
+
+    _add_eval_parsers(sub)
+    mo = sub.add_parser("models", help="list the shipped agents (name, algo, env, held-out score)")
+    mo.add_argument("--json", metavar="PATH", help="write the list as JSON")
+    mo.set_defaults(func=cmd_models)
+
+    _add_report_parsers(sub)
 
     tr = sub.add_parser("train", help="train an SB3 agent (residual on the QP servo by default)")
     tr.add_argument("--algo", choices=["sac", "td3", "ppo"], default="sac")

@@ -40,6 +40,9 @@ MEMBERS = frozenset({METADATA, WEIGHTS})
 MAX_MEMBER_BYTES = 256 * 2**20  # [B] refuse larger members (zip bombs)
 MAX_KWARG_SUM = 8192  # bound on the sum of policy_kwargs' integers (layer widths): memory guard
 ALGOS = ("sac", "td3", "ppo")
+# metadata["algo"]: an SB3 algorithm, or "bc" (behaviour cloning: the weights are an SB3 policy
+# of algorithm metadata["policy_algo"], trained by supervised learning, agents.bc)
+TRAINERS = (*ALGOS, "bc")
 # policy constructor keywords that take classes/callables: never read from a file
 FORBIDDEN_KWARGS = frozenset(
     {
@@ -120,8 +123,10 @@ def _check_metadata(meta: Any, path: Path) -> dict[str, Any]:
             raise AgentFileError(f"{path}: {METADATA} lacks {key!r}")
         if not isinstance(meta[key], typ) or (typ is not bool and isinstance(meta[key], bool)):
             raise AgentFileError(f"{path}: {METADATA}[{key!r}] has type {type(meta[key]).__name__}")
-    if meta["algo"] not in ALGOS:
-        raise AgentFileError(f"{path}: algo must be one of {list(ALGOS)}, got {meta['algo']!r}")
+    if meta["algo"] not in TRAINERS:
+        raise AgentFileError(f"{path}: algo must be one of {list(TRAINERS)}, got {meta['algo']!r}")
+    if meta["algo"] == "bc" and meta.get("policy_algo") not in ALGOS:
+        raise AgentFileError(f"{path}: a bc agent needs policy_algo in {list(ALGOS)}")
     if not (math.isfinite(meta["scale"]) and meta["scale"] > 0):
         raise AgentFileError(f"{path}: scale must be a finite number > 0, got {meta['scale']!r}")
     bad = sorted(FORBIDDEN_KWARGS & set(meta["policy_kwargs"]))
@@ -205,7 +210,7 @@ def save_agent(model: Any, path: str | Path, metadata: dict[str, Any]) -> Path:
     """Write ``model``'s policy weights + ``metadata`` (needs ``env_id``, ``residual``, ``scale``).
 
     The structural keys (algo, policy class, spaces, policy_kwargs, tensors, format) are taken
-    from the model and override any in ``metadata``; ``training_command`` defaults to
+    from the model and override any in ``metadata`` (except ``algo="bc"``, kept); ``training_command`` defaults to
     ``metadata["command"]``. Returns the path (``.agent.zip`` appended when missing).
     """
     from safetensors.torch import save as st_save
@@ -219,7 +224,8 @@ def save_agent(model: Any, path: str | Path, metadata: dict[str, Any]) -> Path:
         format=FORMAT,
         format_version=FORMAT_VERSION,
         name=p.name.removesuffix(AGENT_SUFFIX),
-        algo=algo_name(model),
+        algo="bc" if metadata.get("algo") == "bc" else algo_name(model),
+        policy_algo=algo_name(model),
         policy_class=_policy_alias(model),
         observation_space=space_to_json(model.observation_space),
         action_space=space_to_json(model.action_space),
@@ -255,7 +261,7 @@ def build_policy(meta: dict[str, Any]) -> Any:
     """A fresh (untrained) SB3 policy of the archive's class, spaces and ``policy_kwargs``."""
     from agents.residual import algo_class
 
-    cls = algo_class(meta["algo"])
+    cls = algo_class(meta.get("policy_algo", meta["algo"]))
     if meta["policy_class"] not in cls.policy_aliases:
         raise AgentFileError(
             f"policy_class {meta['policy_class']!r} is not one of {sorted(cls.policy_aliases)}"

@@ -1,0 +1,142 @@
+"""Behaviour cloning from a Minari demonstration dataset into a safe ``.agent.zip``.
+
+The clone is a *pure* policy (no QP servo at run time): an SB3 PPO ``MultiInputPolicy`` whose
+deterministic action (the Gaussian mean) is regressed, by mean squared error, on the
+demonstrator's action ``dq / dq_max`` (clipped to ``[-1, 1]``), from the agent features of
+:class:`agents.residual.ResidualFeatures` (``with_base_action=False``), recomputed by replaying
+every episode's raw observations in order (``play_state`` depends on the command history). At
+run time :class:`agents.residual.ResidualPolicy` with ``residual=False`` applies
+``dq = clip(a * dq_max)``: exactly the action the clone was fitted to. The value head is unused
+(left untrained). Saved with metadata ``algo: "bc"``, ``policy_algo: "ppo"``.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from agents.residual import ResidualFeatures, ResidualWrapper
+
+
+def dataset_arrays(dataset: Any, env: gym.Env) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """``(features, targets)``: agent features ``{key: (N, d)}`` and actions ``(N, 5)`` in [-1, 1]."""
+    feats = ResidualFeatures(env, with_base_action=False)
+    dq_max = feats.dq_max  # (5,)
+    rows: dict[str, list[np.ndarray]] = {k: [] for k in feats.space.spaces}
+    targets: list[np.ndarray] = []
+    for ep in dataset.iterate_episodes():
+        feats.reset()
+        obs = ep.observations  # {key: (T + 1, d)}
+        for t in range(len(ep.actions)):
+            f = feats({k: np.asarray(v[t]) for k, v in obs.items()})
+            for k, v in f.items():
+                rows[k].append(v)
+        targets.append(np.clip(np.asarray(ep.actions, dtype=float) / dq_max, -1.0, 1.0))
+    if not targets:
+        raise ValueError("the dataset holds no episode")
+    x = {k: np.stack(v).astype(np.float32) for k, v in rows.items()}
+    return x, np.concatenate(targets).astype(np.float32)
+
+
+def _fit(
+    policy: Any,
+    x: dict[str, np.ndarray],
+    y: np.ndarray,
+    epochs: int,
+    batch_size: int,
+    lr: float,
+    seed: int,
+) -> list[float]:
+    """Adam on the MSE of the policy's deterministic action; returns the loss of every epoch."""
+    import torch
+
+    gen = torch.Generator().manual_seed(seed)
+    xt = {k: torch.as_tensor(v) for k, v in x.items()}
+    yt = torch.as_tensor(y)
+    params = [
+        *policy.features_extractor.parameters(),
+        *policy.mlp_extractor.policy_net.parameters(),
+        *policy.action_net.parameters(),
+    ]
+    opt = torch.optim.Adam(params, lr=lr)
+    policy.set_training_mode(True)
+    losses = []
+    n = len(yt)
+    for _ in range(epochs):
+        perm = torch.randperm(n, generator=gen)
+        total = 0.0
+        for i in range(0, n, batch_size):
+            idx = perm[i : i + batch_size]
+            latent = policy.mlp_extractor.forward_actor(
+                policy.extract_features({k: v[idx] for k, v in xt.items()})
+            )
+            loss = torch.nn.functional.mse_loss(policy.action_net(latent), yt[idx])
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            total += loss.item() * len(idx)
+        losses.append(total / n)
+    policy.set_training_mode(False)
+    return losses
+
+
+def train_bc(
+    dataset_name: str,
+    out: str | Path,
+    epochs: int = 30,
+    batch_size: int = 256,
+    lr: float = 1e-3,
+    net_arch: tuple[int, ...] = (256, 256),
+    seed: int = 0,
+    command: str | None = None,
+) -> Path:
+    """Clone the dataset's policy; writes ``out`` (a directory -> ``DIR/bc_<env>.agent.zip``)."""
+    import minari
+    import torch
+    from stable_baselines3 import PPO
+
+    from agents.agent_file import AGENT_SUFFIX, save_agent
+
+    t0 = time.perf_counter()
+    torch.manual_seed(seed)
+    ds = minari.load_dataset(dataset_name)
+    env = ds.recover_environment()
+    env_id = env.spec.id if env.spec is not None else "unknown"
+    x, y = dataset_arrays(ds, env)
+    model = PPO(
+        "MultiInputPolicy",
+        ResidualWrapper(env, residual=False),
+        policy_kwargs={"net_arch": list(net_arch)},
+        device="cpu",
+        seed=seed,
+    )
+    losses = _fit(model.policy, x, y, epochs, batch_size, lr, seed)
+    p = Path(out)
+    if not p.name.endswith(AGENT_SUFFIX):
+        p = p / f"bc_{env_id.removesuffix('-v0').lower()}{AGENT_SUFFIX}"
+    meta = {
+        "algo": "bc",
+        "env_id": env_id,
+        "env_kwargs": dict(env.spec.kwargs) if env.spec is not None else {},
+        "residual": False,
+        "scale": 1.0,
+        "dataset": dataset_name,
+        "dataset_episodes": int(ds.total_episodes),
+        "samples": len(y),
+        "epochs": epochs,
+        "batch_size": batch_size,
+        "lr": lr,
+        "seed": seed,
+        "final_mse": losses[-1],
+        "wall_time_s": time.perf_counter() - t0,
+        "command": command,
+    }
+    env.close()
+    return save_agent(model, p, meta)
+
+
+__all__ = ["dataset_arrays", "train_bc"]

@@ -366,6 +366,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--seed", type=int, default=10_000)
     r.add_argument("--json", metavar="PATH")
     r.set_defaults(func=cmd_results)
+    from agents.cli_data import add_parsers  # dataset, bc, benchmark
+
+    add_parsers(sub)
     return p
 
 

@@ -3,7 +3,9 @@
 ``collect_dataset`` wraps the env in Minari's ``DataCollector`` and rolls the policy out with
 :func:`baselines.rollout.run_episode`; the dataset holds the raw env observations, the actions
 (physical joint increments), rewards, terminations/truncations and, as infos, the per-step errors
-(``info["errors"]`` as float arrays; NaN at reset, where the env reports none). Datasets go to
+of ``info["errors"]`` as flat float keys (``ep.infos["image_px"]``: ``(T + 1,)``, NaN at reset,
+where the env reports none; flat because Minari 0.5's arrow reader does not rebuild nested info
+dicts). Datasets go to
 ``MINARI_DATASETS_PATH`` (default ``~/.minari/datasets``), stored in Minari's arrow format.
 
 Seeds: demonstrations are training data, so they must come from the training range
@@ -26,10 +28,10 @@ DEMO_SEED = 5_000  # first env seed of a demonstration dataset (inside the train
 ERROR_KEYS = ("orientation", "image_px", "depth_mm", "depth_signed_mm", "position_mm", "gap_mm")
 
 
-def error_info(info: dict[str, Any]) -> dict[str, np.ndarray]:
-    """``info["errors"]`` as 1-element float arrays of fixed keys (NaN where absent)."""
+def error_info(info: dict[str, Any]) -> dict[str, float]:
+    """``info["errors"]`` as floats of fixed keys (NaN where absent)."""
     err = info.get("errors", {})
-    return {k: np.array([float(err.get(k, np.nan))], dtype=np.float64) for k in ERROR_KEYS}
+    return {k: float(err.get(k, np.nan)) for k in ERROR_KEYS}
 
 
 def _callback_class() -> type:
@@ -40,7 +42,7 @@ def _callback_class() -> type:
 
         def __call__(self, env: gym.Env, **kwargs: Any) -> Any:
             data = super().__call__(env, **kwargs)
-            data["info"] = {"errors": error_info(kwargs.get("info") or {})}
+            data["info"] = error_info(kwargs.get("info") or {})
             return data
 
     return ErrorsStepData
@@ -93,6 +95,8 @@ def collect_dataset(
     ds = env.create_dataset(
         dataset_id=name,
         algorithm_name=algorithm_name,
+        author="octscan developers",
+        code_permalink="https://github.com/octscan/octscan",
         description=f"{algorithm_name or 'policy'} on {env_id}, env seeds {seed}..{seed + episodes - 1}",
     )
     env.close()

@@ -1,0 +1,174 @@
+"""``octscan dataset`` / ``octscan bc`` / ``octscan benchmark``: demonstrations, imitation, the suite.
+
+Registered in :func:`agents.cli.build_parser` by :func:`add_parsers`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import shlex
+import sys
+from pathlib import Path
+from typing import Any
+
+PROG = "octscan"
+POLICY_HELP = (
+    "qp | inverse_backlash | random | a shipped model name (octscan models) | PATH.agent.zip"
+)
+
+
+def _positive(value: str) -> int:
+    v = int(value)
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {v}")
+    return v
+
+
+def _write_json(data: Any, path: str | None) -> None:
+    if path:
+        p = Path(path)
+        p.parent.mkdir(parents=True, exist_ok=True)
+        p.write_text(json.dumps(data, indent=2, default=float))
+        print(f"wrote {p}")
+
+
+def _command() -> str:
+    return " ".join([PROG, *map(shlex.quote, sys.argv[1:])])
+
+
+def cmd_dataset(args: argparse.Namespace) -> int:
+    import octscan_env
+    from agents.benchmark import policy_factory
+    from agents.dataset import collect_dataset
+
+    if args.env not in octscan_env.ENV_IDS:
+        raise SystemExit(
+            f"{PROG}: error: unknown env {args.env!r}; ids: {list(octscan_env.ENV_IDS)}"
+        )
+    try:
+        ds = collect_dataset(
+            args.env,
+            policy_factory(args.policy, seed=args.seed),
+            args.episodes,
+            args.name,
+            seed=args.seed,
+            algorithm_name=args.policy,
+        )
+    except ValueError as exc:
+        raise SystemExit(f"{PROG}: error: {exc}") from exc
+    print(
+        f"wrote Minari dataset {args.name}: {ds.total_episodes} episodes, {ds.total_steps} steps "
+        f"({args.policy} on {args.env}, seeds {args.seed}..{args.seed + args.episodes - 1})"
+    )
+    return 0
+
+
+def cmd_bc(args: argparse.Namespace) -> int:
+    from agents.bc import train_bc
+
+    path = train_bc(
+        args.dataset,
+        args.out,
+        epochs=args.epochs,
+        batch_size=args.batch_size,
+        lr=args.lr,
+        seed=args.seed,
+        command=_command(),
+    )
+    print(f"saved {path}")
+    return 0
+
+
+def _print_benchmark(res: dict[str, Any]) -> None:
+    print(f"benchmark of {res['policy']}")
+    for t in res["tasks"]:
+        head = f"  {t['task']:16s} {t['env_id']:26s} seeds {t['seeds'][0]}-{t['seeds'][1]}"
+        if t["status"] != "ok":
+            print(f"{head}  {t['reason']}")
+            continue
+        m = t["metrics"]
+        px, cov = m["image_px_mean"], m["coverage"]
+        px_s = (
+            "no tracking"
+            if not math.isfinite(px["mean"])
+            else f"{px['mean']:.2f} +- {px['ci95']:.2f} px"
+        )
+        print(
+            f"{head}  image {px_s}  coverage {cov['mean']:.3f} +- {cov['ci95']:.3f}  "
+            f"safety {int(m['safety_violations']['total'])}"
+        )
+
+
+def cmd_benchmark(args: argparse.Namespace) -> int:
+    from agents.benchmark import TASK_NAMES, run_benchmark
+
+    tasks = args.tasks.split(",") if args.tasks else None
+    if tasks is not None and not set(tasks) <= set(TASK_NAMES):
+        raise SystemExit(f"{PROG}: error: --tasks must be among {','.join(TASK_NAMES)}")
+    if args.leaderboard:
+        from agents.leaderboard import leaderboard
+
+        board = leaderboard(args.leaderboard, tasks, args.episodes)
+        print(board["markdown"])
+        print(f"wrote {args.leaderboard} and {Path(args.leaderboard).with_suffix('.json')}")
+        return 0
+    if args.policy is None:
+        raise SystemExit(f"{PROG}: error: benchmark needs --policy or --leaderboard")
+    try:
+        res = run_benchmark(args.policy, tasks, args.episodes, force=args.force)
+    except (ValueError, FileNotFoundError) as exc:
+        raise SystemExit(f"{PROG}: error: {exc}") from exc
+    _print_benchmark(res)
+    _write_json(res, args.json)
+    return 0
+
+
+def add_parsers(sub: Any) -> None:
+    """Add the ``dataset``, ``bc`` and ``benchmark`` sub-commands to ``sub``."""
+    from agents.dataset import DEMO_SEED
+
+    d = sub.add_parser("dataset", help="write a policy's episodes as a Minari dataset")
+    d.add_argument("--env", default="OCTScanBacklash-v0", help="environment id")
+    d.add_argument("--policy", default="qp", help=POLICY_HELP)
+    d.add_argument("--episodes", type=_positive, default=100)
+    d.add_argument("--name", required=True, help="Minari dataset id NAMESPACE/NAME-vN")
+    d.add_argument(
+        "--seed",
+        type=int,
+        default=DEMO_SEED,
+        help=f"first env seed (training range; default {DEMO_SEED})",
+    )
+    d.set_defaults(func=cmd_dataset)
+
+    b = sub.add_parser("bc", help="behaviour cloning of a Minari dataset into an .agent.zip")
+    b.add_argument("--dataset", required=True, help="Minari dataset id")
+    b.add_argument("--out", default="runs/bc", help="output directory or PATH.agent.zip")
+    b.add_argument("--epochs", type=_positive, default=30)
+    b.add_argument("--batch-size", type=_positive, default=256)
+    b.add_argument("--lr", type=float, default=1e-3)
+    b.add_argument("--seed", type=int, default=0)
+    b.set_defaults(func=cmd_bc)
+
+    from agents.benchmark import TASK_NAMES
+
+    k = sub.add_parser(
+        "benchmark", help="the fixed benchmark suite on held-out seeds (or the leaderboard)"
+    )
+    k.add_argument("--policy", help=POLICY_HELP)
+    k.add_argument(
+        "--episodes", type=_positive, help="episodes per task (default: 20 model mode, 10 vision)"
+    )
+    k.add_argument("--tasks", help=f"comma-separated subset of {','.join(TASK_NAMES)}")
+    k.add_argument("--force", action="store_true", help="run agents on tasks of other env ids")
+    k.add_argument("--json", metavar="PATH")
+    k.add_argument(
+        "--leaderboard",
+        metavar="PATH.md",
+        help="run every leaderboard row; write the markdown table and PATH.json",
+    )
+    k.set_defaults(func=cmd_benchmark)
+
+
+__all__ = ["add_parsers", "cmd_bc", "cmd_benchmark", "cmd_dataset"]

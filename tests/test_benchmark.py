@@ -1,0 +1,160 @@
+"""Demonstration datasets (Minari), behaviour cloning and the benchmark suite."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from agents.benchmark import (
+    BENCHMARK_SEEDS,
+    SEED_SPAN,
+    TASKS,
+    Task,
+    check_seed_plan,
+    get_tasks,
+    not_applicable,
+)
+from agents.cli import main
+
+minari = pytest.importorskip("minari")
+pytest.importorskip("stable_baselines3")
+
+
+@pytest.fixture
+def minari_path(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+    path = tmp_path / "datasets"
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(path))
+    return path
+
+
+@pytest.fixture
+def qp_dataset(minari_path: Path) -> str:
+    name = "octscan/test-qp-v0"
+    argv = ["dataset", "--env", "OCTScanBacklash-v0", "--policy", "qp", "--episodes", "2"]
+    assert main([*argv, "--name", name]) == 0
+    return name
+
+
+def test_dataset_round_trip(qp_dataset: str, minari_path: Path) -> None:
+    import gymnasium as gym
+
+    from agents.dataset import DEMO_SEED, ERROR_KEYS
+    from baselines.rollout import run_episode
+    from baselines.servo import QPVisualServo
+
+    assert (minari_path / "octscan" / "test-qp-v0").is_dir()  # honours MINARI_DATASETS_PATH
+    ds = minari.load_dataset(qp_dataset)
+    assert ds.total_episodes == 2
+    env = gym.make("OCTScanBacklash-v0")
+    pol = QPVisualServo.from_env(env)
+    for i, ep in enumerate(ds.iterate_episodes()):
+        rec = run_episode(env, pol, DEMO_SEED + i)  # same seed, same deterministic servo
+        t = len(ep.actions)
+        assert t == rec.steps == len(ep.rewards) == len(ep.terminations) == len(ep.truncations)
+        assert set(ep.observations) == set(env.observation_space.spaces)
+        assert all(len(v) == t + 1 for v in ep.observations.values())
+        assert bool(ep.terminations[-1] or ep.truncations[-1])
+        assert set(ep.infos) == set(ERROR_KEYS)
+        img = np.asarray(ep.infos["image_px"], dtype=float)  # (t + 1,): NaN at reset
+        assert img.shape == (t + 1,)
+        assert np.isnan(img[0])
+        np.testing.assert_allclose(img[1:], rec.errors["image_px"])
+        np.testing.assert_allclose(np.sum(ep.rewards), rec.reward, rtol=1e-6)
+
+
+def test_dataset_refuses_held_out_seeds(minari_path: Path) -> None:
+    from agents.dataset import check_demo_seeds
+
+    for seed in (8_999, 10_000, 20_000):
+        with pytest.raises(ValueError, match="training range"):
+            check_demo_seeds(seed, 2)
+    with pytest.raises(SystemExit, match="training range"):
+        main(["dataset", "--episodes", "1", "--seed", "20000", "--name", "octscan/x-v0"])
+
+
+def test_bc_produces_loadable_agent(qp_dataset: str, tmp_path: Path) -> None:
+    import gymnasium as gym
+
+    from agents.agent_file import read_metadata
+    from agents.residual import load_policy
+    from baselines.rollout import run_episode
+
+    out = tmp_path / "bc"
+    assert main(["bc", "--dataset", qp_dataset, "--out", str(out), "--epochs", "2"]) == 0
+    (path,) = out.glob("*.agent.zip")
+    meta = read_metadata(path)
+    assert meta["algo"] == "bc" and meta["policy_algo"] == "ppo"
+    assert meta["env_id"] == "OCTScanBacklash-v0" and meta["residual"] is False
+    assert meta["dataset"] == qp_dataset and meta["samples"] > 0
+    assert np.isfinite(meta["final_mse"])
+    env = gym.make("OCTScanBacklash-v0")
+    rec = run_episode(env, load_policy(path, env), seed=21_000, max_steps=5)
+    assert rec.steps == 5
+
+
+def test_seed_plan_disjoint_from_training_and_evaluation() -> None:
+    from agents.dataset import DEMO_SEED
+    from agents.train import HELD_OUT_SEED, TRAIN_SEEDS, VALID_SEEDS
+
+    check_seed_plan()
+    evaluation = (HELD_OUT_SEED, 20_000)  # octscan evaluate / results
+    assert TRAIN_SEEDS[1] <= VALID_SEEDS[0] and VALID_SEEDS[1] <= HELD_OUT_SEED
+    assert BENCHMARK_SEEDS[0] >= evaluation[1]
+    spans = [set(range(t.seed, t.seed + SEED_SPAN)) for t in TASKS]
+    assert sum(len(s) for s in spans) == len(set().union(*spans))  # pairwise disjoint
+    for s in spans:
+        assert min(s) >= HELD_OUT_SEED and min(s) >= evaluation[1]
+    assert TRAIN_SEEDS[0] <= DEMO_SEED < TRAIN_SEEDS[1]
+    with pytest.raises(ValueError, match="overlap"):
+        check_seed_plan((*TASKS, Task("x", "OCTScan-v0", TASKS[0].seed + 1, 1)))
+    with pytest.raises(ValueError, match="must lie"):
+        check_seed_plan((Task("x", "OCTScan-v0", 10_000, 1),))
+    with pytest.raises(ValueError, match="episodes"):
+        TASKS[0].seeds(SEED_SPAN + 1)
+
+
+def test_suite_names_and_applicability() -> None:
+    names = [t.name for t in get_tasks()]
+    assert names[:4] == ["ideal", "backlash", "vision", "backlash-vision"]
+    assert "random-scenes" in names
+    ideal, backlash = get_tasks(["ideal", "backlash"])
+    assert not_applicable("qp", ideal) is None
+    assert not_applicable("inverse_backlash", ideal).startswith("n/a")
+    assert not_applicable("inverse_backlash", backlash) is None
+    assert not_applicable("residual_sac", ideal).startswith("n/a")
+    assert not_applicable("residual_sac", ideal, force=True) is None
+    assert not_applicable("residual_sac", backlash) is None
+    with pytest.raises(ValueError, match="unknown tasks"):
+        get_tasks(["nope"])
+
+
+def test_benchmark_cli_json(tmp_path: Path) -> None:
+    out = tmp_path / "bench.json"
+    argv = ["benchmark", "--policy", "qp", "--tasks", "ideal,backlash", "--episodes", "1"]
+    assert main([*argv, "--json", str(out)]) == 0
+    res = json.loads(out.read_text())
+    assert res["policy"] == "qp"
+    assert [t["task"] for t in res["tasks"]] == ["ideal", "backlash"]
+    for t, task in zip(res["tasks"], get_tasks(["ideal", "backlash"]), strict=True):
+        assert {"task", "env_id", "seeds", "metrics"} <= set(t)
+        assert t["env_id"] == task.env_id and t["status"] == "ok"
+        assert t["seeds"] == [task.seed, task.seed]
+        m = t["metrics"]
+        assert {"image_px_mean", "coverage", "safety_violations"} <= set(m)
+        assert set(m["image_px_mean"]) == {"mean", "ci95", "n"} and m["coverage"]["n"] == 1
+        assert np.isfinite(m["image_px_mean"]["mean"])
+
+
+def test_benchmark_cli_skips_inapplicable(tmp_path: Path) -> None:
+    out = tmp_path / "bench.json"
+    argv = ["benchmark", "--policy", "residual_sac", "--tasks", "ideal", "--episodes", "1"]
+    assert main([*argv, "--json", str(out)]) == 0
+    (t,) = json.loads(out.read_text())["tasks"]
+    assert t["status"] == "n/a" and t["metrics"] is None and "OCTScanBacklash-v0" in t["reason"]
+    with pytest.raises(SystemExit, match="--tasks"):
+        main(["benchmark", "--policy", "qp", "--tasks", "nope"])
+    with pytest.raises(SystemExit, match="--policy or --leaderboard"):
+        main(["benchmark"])

@@ -53,6 +53,7 @@ def _fit(
 ) -> list[float]:
     """Adam on the MSE of the policy's deterministic action; returns the loss of every epoch."""
     import torch
+    from tqdm.auto import tqdm
 
     gen = torch.Generator().manual_seed(seed)
     xt = {k: torch.as_tensor(v) for k, v in x.items()}
@@ -66,7 +67,8 @@ def _fit(
     policy.set_training_mode(True)
     losses = []
     n = len(yt)
-    for _ in range(epochs):
+    bar = tqdm(range(epochs), desc="bc epochs", leave=False)
+    for _ in bar:
         perm = torch.randperm(n, generator=gen)
         total = 0.0
         for i in range(0, n, batch_size):
@@ -80,6 +82,7 @@ def _fit(
             opt.step()
             total += loss.item() * len(idx)
         losses.append(total / n)
+        bar.set_postfix(mse=f"{losses[-1]:.4f}")
     policy.set_training_mode(False)
     return losses
 
@@ -93,6 +96,7 @@ def train_bc(
     net_arch: tuple[int, ...] = (256, 256),
     seed: int = 0,
     command: str | None = None,
+    threads: int = 1,
 ) -> Path:
     """Clone the dataset's policy; writes ``out`` (a directory -> ``DIR/bc_<env>.agent.zip``)."""
     import minari
@@ -103,6 +107,7 @@ def train_bc(
 
     t0 = time.perf_counter()
     torch.manual_seed(seed)
+    torch.set_num_threads(threads)  # a small MLP: more threads only contend on a shared machine
     ds = minari.load_dataset(dataset_name)
     env = ds.recover_environment()
     env_id = env.spec.id if env.spec is not None else "unknown"

@@ -57,7 +57,7 @@ def models_table(models: list[dict[str, Any]]) -> str:
         score = "-"
         if held.get("mean") is not None:
             score = f"{held['mean']:.2f} +- {held['ci95']:.2f} (n={held['n']})"
-        kind = "residual" if m["residual"] else "pure RL"
+        kind = "BC" if m["algo"] == "bc" else ("residual" if m["residual"] else "pure RL")
         wall = "-" if m["wall_time_s"] is None else f"{m['wall_time_s']:.0f}"
         lines.append(
             f"{m['name']:24s} {','.join(m['aliases']):14s} {m['algo']:5s} {kind:9s} "

@@ -102,9 +102,13 @@ def _print_benchmark(res: dict[str, Any]) -> None:
 
 
 def cmd_benchmark(args: argparse.Namespace) -> int:
-    from agents.benchmark import TASK_NAMES, run_benchmark
+    from agents.benchmark import BUILTIN, TASK_NAMES, run_benchmark
 
     tasks = args.tasks.split(",") if args.tasks else None
+    if args.leaderboard or args.policy not in BUILTIN:
+        import torch
+
+        torch.set_num_threads(args.threads)  # small MLPs: extra threads only contend
     if tasks is not None and not set(tasks) <= set(TASK_NAMES):
         raise SystemExit(f"{PROG}: error: --tasks must be among {','.join(TASK_NAMES)}")
     if args.leaderboard:
@@ -162,6 +166,7 @@ def add_parsers(sub: Any) -> None:
     )
     k.add_argument("--tasks", help=f"comma-separated subset of {','.join(TASK_NAMES)}")
     k.add_argument("--force", action="store_true", help="run agents on tasks of other env ids")
+    k.add_argument("--threads", type=_positive, default=1, help="torch threads of agent policies")
     k.add_argument("--json", metavar="PATH")
     k.add_argument(
         "--leaderboard",

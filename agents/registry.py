@@ -20,6 +20,7 @@ ALIASES: dict[str, str] = {
     "residual_ppo": "residual_ppo_backlash",
     "residual_td3": "residual_td3_backlash",
     "pure_sac": "pure_sac_backlash",
+    "bc": "bc_backlash",
 }
 
 

@@ -210,8 +210,9 @@ def save_agent(model: Any, path: str | Path, metadata: dict[str, Any]) -> Path:
     """Write ``model``'s policy weights + ``metadata`` (needs ``env_id``, ``residual``, ``scale``).
 
     The structural keys (algo, policy class, spaces, policy_kwargs, tensors, format) are taken
-    from the model and override any in ``metadata`` (except ``algo="bc"``, kept); ``training_command`` defaults to
-    ``metadata["command"]``. Returns the path (``.agent.zip`` appended when missing).
+    from the model and override any in ``metadata`` (except ``algo="bc"``, kept, with
+    ``policy_algo`` the model's); ``training_command`` defaults to ``metadata["command"]``.
+    Returns the path (``.agent.zip`` appended when missing).
     """
     from safetensors.torch import save as st_save
 

@@ -36,6 +36,7 @@ pytest.importorskip("safetensors")
 ENV_ID = "OCTScanBacklash-v0"
 META = {"env_id": ENV_ID, "residual": True, "scale": 0.4, "command": "pytest"}
 SHIPPED = {
+    "bc_backlash",
     "pure_sac_backlash",
     "residual_ppo_backlash",
     "residual_sac_backlash",
@@ -287,6 +288,9 @@ def test_list_models() -> None:
     assert "octscan train --algo sac" in sac["training_command"]
     assert sac["held_out"]["seeds"][0] >= 10_000 and "image_px_mean" in sac["held_out"]["metrics"]
     assert models["pure_sac_backlash"]["residual"] is False
+    bc = models["bc_backlash"]
+    assert bc["algo"] == "bc" and bc["residual"] is False and bc["aliases"] == ["bc"]
+    assert "octscan bc --dataset" in bc["training_command"]
     for m in models.values():
         assert Path(m["path"]).is_file() and m["size_bytes"] < 2 * 2**20
         assert read_metadata(m["path"])["format"] == "octscan-agent"
@@ -315,7 +319,7 @@ def test_listing_models_needs_no_torch() -> None:
     import sys
 
     code = (
-        "import sys; from agents.registry import list_models; assert len(list_models()) == 4; "
+        f"import sys; from agents.registry import list_models; assert len(list_models()) == {len(SHIPPED)}; "
         "assert 'torch' not in sys.modules and 'stable_baselines3' not in sys.modules"
     )
     subprocess.run([sys.executable, "-c", code], check=True)

@@ -31,6 +31,7 @@ nav:
   - Design notes: design.md
   - Extending: extending.md
   - Results: results.md
+  - Leaderboard: results/leaderboard.md
   - API reference: api.md
 
 markdown_extensions:

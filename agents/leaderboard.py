@@ -16,6 +16,11 @@ from typing import Any
 
 from agents.benchmark import get_tasks, run_benchmark
 
+HEADER = (
+    "`octscan benchmark --leaderboard PATH.md`: every baseline and shipped agent on the benchmark "
+    "suite (`agents/benchmark.py`), held-out seeds 20000-24999."
+)
+
 
 def leaderboard_rows() -> list[tuple[str, str]]:
     """``(label, policy)`` of every leaderboard row."""
@@ -23,8 +28,10 @@ def leaderboard_rows() -> list[tuple[str, str]]:
 
     rows = [("QP", "qp"), ("QP + inverse backlash (true widths)", "inverse_backlash")]
     for m in list_models():
-        kind = "BC" if m["algo"] == "bc" else ("residual" if m["residual"] else "pure")
-        rows.append((f"{m['name']} ({kind} {m['algo']})", m["name"]))
+        kind = (
+            "BC" if m["algo"] == "bc" else ("residual " if m["residual"] else "pure ") + m["algo"]
+        )
+        rows.append((f"{m['name']} ({kind})", m["name"]))
     return rows
 
 
@@ -81,7 +88,7 @@ def leaderboard(
     board["markdown"] = markdown(board)
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
-    p.write_text(board["markdown"] + "\n")
+    p.write_text(f"# Leaderboard\n\n{HEADER}\n\n{board['markdown']}\n")
     p.with_suffix(".json").write_text(json.dumps(board, indent=2, default=float))
     return board
 

@@ -38,10 +38,21 @@ def _command() -> str:
     return " ".join([PROG, *map(shlex.quote, sys.argv[1:])])
 
 
+def _check_policy(policy: str) -> None:
+    """An unknown policy name or a missing file: ``octscan: error:`` exit."""
+    from agents.benchmark import BUILTIN
+    from agents.cli_agents import agent_path
+
+    if policy not in BUILTIN:
+        agent_path(policy)
+
+
 def cmd_dataset(args: argparse.Namespace) -> int:
     import octscan_env
     from agents.benchmark import policy_factory
     from agents.dataset import collect_dataset
+
+    _check_policy(args.policy)
 
     if args.env not in octscan_env.ENV_IDS:
         raise SystemExit(
@@ -120,6 +131,7 @@ def cmd_benchmark(args: argparse.Namespace) -> int:
         return 0
     if args.policy is None:
         raise SystemExit(f"{PROG}: error: benchmark needs --policy or --leaderboard")
+    _check_policy(args.policy)
     try:
         res = run_benchmark(args.policy, tasks, args.episodes, force=args.force)
     except (ValueError, FileNotFoundError) as exc:

@@ -158,3 +158,7 @@ def test_benchmark_cli_skips_inapplicable(tmp_path: Path) -> None:
         main(["benchmark", "--policy", "qp", "--tasks", "nope"])
     with pytest.raises(SystemExit, match="--policy or --leaderboard"):
         main(["benchmark"])
+    with pytest.raises(SystemExit, match="shipped model"):
+        main(["benchmark", "--policy", "no_such_agent"])
+    with pytest.raises(SystemExit, match="shipped model"):
+        main(["dataset", "--policy", "no_such_agent", "--name", "octscan/x-v0"])

@@ -13,6 +13,7 @@ run time :class:`agents.residual.ResidualPolicy` with ``residual=False`` applies
 from __future__ import annotations
 
 import time
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
@@ -22,27 +23,52 @@ import numpy as np
 from agents.residual import ResidualFeatures, ResidualWrapper
 
 
-def dataset_arrays(dataset: Any, env: gym.Env) -> tuple[dict[str, np.ndarray], np.ndarray]:
-    """``(features, targets)``: agent features ``{key: (N, d)}`` and actions ``(N, 5)`` in [-1, 1]."""
+def episode_arrays(
+    episodes: Iterable[tuple[Iterable[dict[str, np.ndarray]], np.ndarray]], env: gym.Env
+) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """``(features, targets)`` of episodes given as (raw observations in order, actions ``(T, 5)``):
+    agent features ``{key: (N, d)}`` and actions ``dq / dq_max`` clipped to [-1, 1], ``(N, 5)``."""
     feats = ResidualFeatures(env, with_base_action=False)
-    dq_max = feats.dq_max  # (5,)
     rows: dict[str, list[np.ndarray]] = {k: [] for k in feats.space.spaces}
     targets: list[np.ndarray] = []
-    for ep in dataset.iterate_episodes():
+    for observations, actions in episodes:
         feats.reset()
-        obs = ep.observations  # {key: (T + 1, d)}
-        for t in range(len(ep.actions)):
-            f = feats({k: np.asarray(v[t]) for k, v in obs.items()})
-            for k, v in f.items():
+        for o in observations:
+            for k, v in feats(o).items():
                 rows[k].append(v)
-        targets.append(np.clip(np.asarray(ep.actions, dtype=float) / dq_max, -1.0, 1.0))
+        targets.append(np.clip(np.asarray(actions, dtype=float) / feats.dq_max, -1.0, 1.0))
     if not targets:
-        raise ValueError("the dataset holds no episode")
+        raise ValueError("no episode to learn from")
     x = {k: np.stack(v).astype(np.float32) for k, v in rows.items()}
     return x, np.concatenate(targets).astype(np.float32)
 
 
-def _fit(
+def dataset_arrays(dataset: Any, env: gym.Env) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """:func:`episode_arrays` of a Minari dataset (observations ``{key: (T + 1, d)}``)."""
+
+    def steps(ep: Any) -> Iterable[dict[str, np.ndarray]]:
+        return (
+            {k: np.asarray(v[t]) for k, v in ep.observations.items()}
+            for t in range(len(ep.actions))
+        )
+
+    return episode_arrays(((steps(ep), ep.actions) for ep in dataset.iterate_episodes()), env)
+
+
+def new_model(env: gym.Env, net_arch: tuple[int, ...], seed: int) -> Any:
+    """An untrained SB3 PPO model whose policy is the clone (pure features of ``env``)."""
+    from stable_baselines3 import PPO
+
+    return PPO(
+        "MultiInputPolicy",
+        ResidualWrapper(env, residual=False),
+        policy_kwargs={"net_arch": list(net_arch)},
+        device="cpu",
+        seed=seed,
+    )
+
+
+def fit(
     policy: Any,
     x: dict[str, np.ndarray],
     y: np.ndarray,
@@ -101,7 +127,6 @@ def train_bc(
     """Clone the dataset's policy; writes ``out`` (a directory -> ``DIR/bc_<env>.agent.zip``)."""
     import minari
     import torch
-    from stable_baselines3 import PPO
 
     from agents.agent_file import AGENT_SUFFIX, save_agent
 
@@ -112,14 +137,8 @@ def train_bc(
     env = ds.recover_environment()
     env_id = env.spec.id if env.spec is not None else "unknown"
     x, y = dataset_arrays(ds, env)
-    model = PPO(
-        "MultiInputPolicy",
-        ResidualWrapper(env, residual=False),
-        policy_kwargs={"net_arch": list(net_arch)},
-        device="cpu",
-        seed=seed,
-    )
-    losses = _fit(model.policy, x, y, epochs, batch_size, lr, seed)
+    model = new_model(env, net_arch, seed)
+    losses = fit(model.policy, x, y, epochs, batch_size, lr, seed)
     p = Path(out)
     if not p.name.endswith(AGENT_SUFFIX):
         p = p / f"bc_{env_id.removesuffix('-v0').lower()}{AGENT_SUFFIX}"
@@ -144,4 +163,4 @@ def train_bc(
     return save_agent(model, p, meta)
 
 
-__all__ = ["dataset_arrays", "train_bc"]
+__all__ = ["dataset_arrays", "episode_arrays", "fit", "new_model", "train_bc"]

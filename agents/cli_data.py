@@ -79,6 +79,20 @@ def cmd_dataset(args: argparse.Namespace) -> int:
 def cmd_bc(args: argparse.Namespace) -> int:
     from agents.bc import train_bc
 
+    if args.dagger_rounds:
+        from agents.dagger import train_dagger
+
+        path = train_dagger(
+            args.dataset,
+            args.out,
+            rounds=args.dagger_rounds,
+            episodes=args.dagger_episodes,
+            epochs=args.epochs,
+            seed=args.seed,
+            command=_command(),
+        )
+        print(f"saved {path}")
+        return 0
     path = train_bc(
         args.dataset,
         args.out,
@@ -165,6 +179,13 @@ def add_parsers(sub: Any) -> None:
     b.add_argument("--batch-size", type=_positive, default=256)
     b.add_argument("--lr", type=float, default=1e-3)
     b.add_argument("--seed", type=int, default=0)
+    b.add_argument(
+        "--dagger-rounds",
+        type=int,
+        default=0,
+        help="after BC, DAgger rounds (clone rolled out, states labelled by the QP servo)",
+    )
+    b.add_argument("--dagger-episodes", type=_positive, default=40, help="rollouts per round")
     b.set_defaults(func=cmd_bc)
 
     from agents.benchmark import TASK_NAMES

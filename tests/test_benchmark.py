@@ -162,3 +162,17 @@ def test_benchmark_cli_skips_inapplicable(tmp_path: Path) -> None:
         main(["benchmark", "--policy", "no_such_agent"])
     with pytest.raises(SystemExit, match="shipped model"):
         main(["dataset", "--policy", "no_such_agent", "--name", "octscan/x-v0"])
+
+
+def test_dagger_adds_expert_labelled_states(qp_dataset: str, tmp_path: Path) -> None:
+    from agents.agent_file import read_metadata
+    from agents.dagger import DAGGER_SEED
+
+    out = tmp_path / "dagger.agent.zip"
+    argv = ["bc", "--dataset", qp_dataset, "--out", str(out), "--epochs", "1"]
+    assert main([*argv, "--dagger-rounds", "1", "--dagger-episodes", "1"]) == 0
+    meta = read_metadata(out)
+    assert meta["algo"] == "bc" and meta["imitation"] == "dagger"
+    demo_steps = minari.load_dataset(qp_dataset).total_steps
+    assert meta["samples"] > demo_steps  # the clone's own rollout was added, labelled
+    assert meta["dagger_seeds"] == [DAGGER_SEED, DAGGER_SEED]

@@ -24,13 +24,15 @@ HEADER = (
 
 def leaderboard_rows() -> list[tuple[str, str]]:
     """``(label, policy)`` of every leaderboard row."""
+    from agents.agent_file import read_metadata
     from agents.registry import list_models
 
     rows = [("QP", "qp"), ("QP + inverse backlash (true widths)", "inverse_backlash")]
     for m in list_models():
-        kind = (
-            "BC" if m["algo"] == "bc" else ("residual " if m["residual"] else "pure ") + m["algo"]
-        )
+        kind = ("residual " if m["residual"] else "pure ") + m["algo"]
+        if m["algo"] == "bc":
+            dagger = read_metadata(m["path"]).get("imitation") == "dagger"
+            kind = "BC of QP + DAgger" if dagger else "BC of QP"
         rows.append((f"{m['name']} ({kind})", m["name"]))
     return rows
 

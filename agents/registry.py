@@ -21,6 +21,7 @@ ALIASES: dict[str, str] = {
     "residual_td3": "residual_td3_backlash",
     "pure_sac": "pure_sac_backlash",
     "bc": "bc_backlash",
+    "dagger": "dagger_backlash",
 }
 
 

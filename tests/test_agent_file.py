@@ -37,6 +37,7 @@ ENV_ID = "OCTScanBacklash-v0"
 META = {"env_id": ENV_ID, "residual": True, "scale": 0.4, "command": "pytest"}
 SHIPPED = {
     "bc_backlash",
+    "dagger_backlash",
     "pure_sac_backlash",
     "residual_ppo_backlash",
     "residual_sac_backlash",

@@ -1,0 +1,212 @@
+"""The paper's numbers and figures: ``table1``, ``figure``, ``perception``, ``results``, ``bench``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from typing import Any
+
+from agents.cli.common import (
+    FIGURE_SUFFIXES,
+    SOLVERS,
+    Formatter,
+    add_env_kwarg,
+    add_json,
+    atomic_output,
+    env_id,
+    env_kwargs,
+    finite_float,
+    positive_int,
+    seed_int,
+    write_json,
+)
+
+
+def _parser(sub: Any, name: str, help_text: str) -> argparse.ArgumentParser:
+    return sub.add_parser(name, help=help_text, description=help_text, formatter_class=Formatter)
+
+
+def _seed(p: argparse.ArgumentParser, default: int = 0) -> None:
+    p.add_argument("--seed", type=seed_int, default=default, help="first env seed")
+
+
+# ----------------------------------------------------------------------------- table1
+def add_table1(sub: Any) -> None:
+    t = _parser(sub, "table1", "reproduce the paper's Table I (QP servo, timed, psi = 0/33/62/84)")
+    t.add_argument("--episodes", type=positive_int, default=10, help="episodes per row")
+    t.add_argument(
+        "--convention",
+        choices=["full", "half", "both"],
+        default="full",
+        help="psi as the cone's full aperture or its half-angle",
+    )
+    t.add_argument(
+        "--sampling",
+        choices=["cap", "angle"],
+        default="cap",
+        help="cone sampling: uniform over solid angle, or uniform tilt angle",
+    )
+    _seed(t)
+    t.add_argument("--solver", choices=SOLVERS, default="proxqp", help="QP solver of the servo")
+    add_json(t, "the table")
+    t.add_argument(
+        "--figure", metavar="PNG", default=None, help="also write a fig-4 figure of the psi=0 run"
+    )
+    t.set_defaults(func=cmd_table1, outputs={"json": (), "figure": FIGURE_SUFFIXES})
+
+
+def cmd_table1(args: argparse.Namespace) -> int:
+    from baselines.table1 import format_table1, table1
+
+    conventions = ["full", "half"] if args.convention == "both" else [args.convention]
+    results = []
+    for conv in conventions:
+        res = table1(
+            episodes=args.episodes,
+            convention=conv,
+            seed=args.seed,
+            solver=args.solver,
+            sampling=args.sampling,
+        )
+        print(format_table1(res) + "\n")
+        results.append(res)
+    write_json(results[0] if len(results) == 1 else {"tables": results}, args.json)
+    if args.figure:
+        figure_of_episode(args.figure, "OCTScan-v0", {"schedule": "timed"}, args.seed, args.solver)
+    return 0
+
+
+# ----------------------------------------------------------------------------- figure
+def add_figure(sub: Any) -> None:
+    f = _parser(sub, "figure", "write a fig-4 (or fig-6) style figure of one QP-servo episode")
+    f.add_argument("--out", default="figures/fig4.png", help="output image (.png, .pdf, .svg)")
+    f.add_argument("--kind", choices=["fig4", "fig6"], default="fig4", help="figure layout")
+    f.add_argument("--env", type=env_id, default="OCTScan-v0", help="environment id")
+    f.add_argument(
+        "--schedule", choices=["timed", "gated"], default="timed", help="target schedule"
+    )
+    f.add_argument(
+        "--psi", type=finite_float, default=0.0, help="normal disturbance cone psi [deg]"
+    )
+    _seed(f)
+    f.add_argument("--solver", choices=SOLVERS, default="proxqp", help="QP solver of the servo")
+    add_env_kwarg(f)
+    f.set_defaults(func=cmd_figure, outputs={"out": FIGURE_SUFFIXES})
+
+
+def cmd_figure(args: argparse.Namespace) -> int:
+    kwargs = {"schedule": args.schedule, "psi_deg": args.psi, **env_kwargs(args.env_kwarg)}
+    figure_of_episode(args.out, args.env, kwargs, args.seed, args.solver, args.kind)
+    return 0
+
+
+def figure_of_episode(
+    path: str,
+    env: str,
+    kwargs: dict[str, Any],
+    seed: int,
+    solver: str,
+    kind: str = "fig4",
+) -> None:
+    """Run one QP-servo episode and write its fig-4 / fig-6 style figure to ``path`` atomically."""
+    import gymnasium as gym
+
+    from baselines.figures import figure4, figure6
+    from baselines.rollout import run_episode
+    from baselines.servo import QPVisualServo
+
+    e = gym.make(env, **kwargs)
+    rec = run_episode(e, QPVisualServo.from_env(e, solver=solver), seed=seed, record=True)
+    cfg = e.unwrapped.cfg
+    title = (
+        f"{env}, QP servo, {cfg.task.schedule} schedule, psi={cfg.perception.psi_deg:g} deg, "
+        f"seed {seed}"
+    )
+    with atomic_output(path) as tmp:
+        (figure4 if kind == "fig4" else figure6)(e, rec, str(tmp), title=title)
+    print(f"wrote {path}")
+
+
+# ----------------------------------------------------------------------------- perception
+def add_perception(sub: Any) -> None:
+    pr = _parser(sub, "perception", "vision-pipeline accuracy report against ground truth")
+    pr.add_argument("--episodes", type=positive_int, default=3, help="number of episodes")
+    _seed(pr)
+    pr.add_argument(
+        "--closed-loop",
+        action="store_true",
+        help="also run the QP servo closed loop on OCTScanVision-v0",
+    )
+    pr.add_argument(
+        "--surface", choices=["plane", "cylinder"], default="plane", help="tissue surface"
+    )
+    pr.add_argument(
+        "--fig5",
+        metavar="PNG",
+        default=None,
+        help="also write the fig-5 style figure (camera view, raw and processed B-scan)",
+    )
+    add_json(pr, "the report")
+    pr.set_defaults(func=cmd_perception, outputs={"json": (), "fig5": FIGURE_SUFFIXES})
+
+
+def cmd_perception(args: argparse.Namespace) -> int:
+    from baselines.perception_report import figure_fig5, perception_report, vision_closed_loop
+
+    kw = {"surface": args.surface}
+    rep = perception_report(episodes=args.episodes, seed=args.seed, env_kwargs=kw)
+    print(json.dumps(rep, indent=2, default=float))
+    out: dict[str, Any] = {"perception": rep}
+    if args.closed_loop:
+        row = vision_closed_loop(episodes=args.episodes, seed=args.seed, env_kwargs=kw)
+        print(json.dumps(row, indent=2, default=float))
+        out["closed_loop"] = row
+    if args.fig5:
+        with atomic_output(args.fig5) as tmp:
+            figure_fig5(str(tmp), seed=args.seed)
+        print(f"wrote {args.fig5}")
+    write_json(out, args.json)
+    return 0
+
+
+# ----------------------------------------------------------------------------- results
+def add_results(sub: Any) -> None:
+    from agents.train import HELD_OUT_SEED
+
+    r = _parser(sub, "results", "backlash results table (QP, inverse backlash, residual, pure RL)")
+    r.add_argument("--episodes", type=positive_int, default=20, help="held-out episodes per row")
+    _seed(r, HELD_OUT_SEED)
+    add_json(r, "the table")
+    r.set_defaults(func=cmd_results, outputs={"json": ()})
+
+
+def cmd_results(args: argparse.Namespace) -> int:
+    from agents.results import backlash_results
+
+    res = backlash_results(episodes=args.episodes, seed=args.seed)
+    print(res.get("markdown", json.dumps(res, indent=2, default=float)))
+    write_json(res, args.json)
+    return 0
+
+
+# ----------------------------------------------------------------------------- bench
+def add_bench(sub: Any) -> None:
+    b = _parser(sub, "bench", "throughput / latency benchmarks (medians of several runs)")
+    b.add_argument("--runs", type=positive_int, default=5, help="runs (medians are reported)")
+    b.add_argument("--steps", type=positive_int, default=2000, help="env steps per run")
+    b.add_argument("--vision", action="store_true", help="also run the vision-pipeline benchmark")
+    add_json(b, "the measurements")
+    b.set_defaults(func=cmd_bench, outputs={"json": ()})
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    from baselines.bench import bench_core, format_bench
+    from baselines.bench_vision import bench_vision
+
+    res: dict[str, Any] = {"core": bench_core(runs=args.runs, steps=args.steps)}
+    print(format_bench(res["core"]))
+    if args.vision:
+        res["vision"] = bench_vision(runs=args.runs)
+        print(json.dumps(res["vision"], indent=2, default=float))
+    write_json(res, args.json)
+    return 0

@@ -1,0 +1,217 @@
+"""Policies on the command line: ``--policy NAME|PATH`` checks, ``evaluate``, ``models``, ``record``."""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from agents.cli.common import (
+    SOLVERS,
+    CLIError,
+    Formatter,
+    add_env_kwarg,
+    add_json,
+    env_id,
+    env_kwargs,
+    positive_int,
+    seed_int,
+    warn,
+    write_json,
+)
+
+BUILTIN_POLICIES = ("qp", "random", "qp-inverse-backlash")
+POLICY_HELP = (
+    "qp | random | qp-inverse-backlash | a shipped model name (octscan models) | PATH.agent.zip"
+)
+
+
+def agent_path(policy: str) -> Path:
+    """``--policy`` NAME or PATH -> the agent file."""
+    from agents.registry import UnknownModelError, resolve_model
+
+    try:
+        return resolve_model(policy)
+    except FileNotFoundError as exc:
+        raise CLIError(f"policy file {policy} does not exist ({exc})") from exc
+    except UnknownModelError as exc:
+        raise CLIError(
+            f"--policy must be {', '.join(BUILTIN_POLICIES)}, a shipped model name (octscan "
+            f"models) or a saved agent file; {exc}"
+        ) from exc
+
+
+def check_agent(policy: str, env: str, trust_pickle: bool, force: bool) -> None:
+    """Refuse untrusted pickled zips, and agents run on another env id than their own."""
+    from agents.agent_file import is_agent_file, read_metadata
+    from agents.sb3_zip import refusal, sb3_metadata
+
+    path = agent_path(policy)
+    if is_agent_file(path):
+        own = read_metadata(path)["env_id"]
+    elif not trust_pickle:
+        raise CLIError(refusal(path))
+    else:
+        own = (sb3_metadata(path) or {}).get("env_id")
+    if own is None:
+        warn(f"{path} records no env id; cannot check it against {env}")
+    elif own != env and not force:
+        raise CLIError(
+            f"{path.name} was trained on {own}, not {env}; pass --force to run it there anyway"
+        )
+
+
+def policy_factory(args: argparse.Namespace) -> Callable[[Any], Any]:
+    """``--policy`` -> a function env -> policy (agents checked first, before any work)."""
+    from baselines.rollout import RandomPolicy
+    from baselines.servo import QPVisualServo
+
+    policy, solver = args.policy, args.solver
+    if policy == "qp":
+        return lambda env: QPVisualServo.from_env(env, solver=solver)
+    if policy == "random":
+        return lambda env: RandomPolicy(env.action_space, seed=args.seed)
+    if policy == "qp-inverse-backlash":
+        from baselines.inverse_backlash import InverseBacklashServo
+
+        return lambda env: InverseBacklashServo.from_env(env, solver=solver)
+    from agents.residual import load_policy
+
+    check_agent(policy, args.env, args.trust_pickle, args.force)
+    path = agent_path(policy)
+    return lambda env: load_policy(path, env, trust_pickle=args.trust_pickle)
+
+
+def add_policy_options(p: argparse.ArgumentParser, env_default: str) -> None:
+    """``--env``, ``--policy``, ``--solver``, ``--trust-pickle``, ``--force``, ``--env-kwarg``."""
+    p.add_argument("--env", type=env_id, default=env_default, help="environment id")
+    p.add_argument("--policy", default="qp", help=POLICY_HELP)
+    p.add_argument("--solver", choices=SOLVERS, default="proxqp", help="QP solver of the servo")
+    p.add_argument(
+        "--trust-pickle",
+        action="store_true",
+        help="allow a plain (pickled) SB3 zip: loading it can run arbitrary code",
+    )
+    p.add_argument(
+        "--force", action="store_true", help="run an agent on an env id other than its own"
+    )
+    add_env_kwarg(p)
+
+
+# ----------------------------------------------------------------------------- evaluate
+def add_evaluate(sub: Any) -> None:
+    from agents.train import HELD_OUT_SEED
+
+    e = sub.add_parser(
+        "evaluate", help="evaluate a policy over seeded episodes", formatter_class=Formatter
+    )
+    add_policy_options(e, "OCTScan-v0")
+    e.add_argument("--episodes", type=positive_int, default=10, help="number of episodes")
+    e.add_argument(
+        "--seed",
+        type=seed_int,
+        default=HELD_OUT_SEED,
+        help=f"first env seed (episodes use seed, seed+1, ...); held-out seeds are >= "
+        f"{HELD_OUT_SEED}, training uses [0, {HELD_OUT_SEED})",
+    )
+    add_json(e, "the metrics and per-episode rows")
+    e.set_defaults(func=cmd_evaluate, outputs={"json": ()})
+
+
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    import gymnasium as gym
+
+    from agents.train import HELD_OUT_SEED
+    from baselines.metrics import per_episode
+    from baselines.rollout import evaluate
+
+    kwargs = env_kwargs(args.env_kwarg)
+    make_policy = policy_factory(args)
+    if args.seed < HELD_OUT_SEED:
+        warn(
+            f"seeds {args.seed}..{args.seed + args.episodes - 1} overlap the training range "
+            f"[0, {HELD_OUT_SEED}); use --seed >= {HELD_OUT_SEED} for held-out numbers"
+        )
+    gym.make(args.env, **kwargs).close()  # bad keywords fail here, before any episode
+    metrics, records = evaluate(
+        lambda: gym.make(args.env, **kwargs),
+        make_policy,
+        args.episodes,
+        args.seed,
+        desc=f"{args.policy} on {args.env}",
+    )
+    print(format_metrics(args, metrics))
+    out = {
+        "env_id": args.env,
+        "policy": args.policy,
+        "episodes": args.episodes,
+        "seed": args.seed,
+        "env_kwargs": kwargs,
+        "metrics": metrics,
+        "success_rate": metrics["success_rate"],
+        "per_episode": per_episode(records),
+    }
+    write_json(out, args.json)
+    return 0
+
+
+def format_metrics(args: argparse.Namespace, metrics: dict[str, Any]) -> str:
+    """The evaluate summary printed to the terminal."""
+    from baselines.rollout import METRICS
+
+    lines = [
+        f"{args.policy} on {args.env}: {args.episodes} episodes from seed {args.seed} "
+        "(tracking phase)"
+    ]
+    for k in METRICS:
+        m = metrics[k]
+        lines.append(
+            f"  {k:12s} avg {m['avg']:.3f} +- {m['ci95']:.3f} (95% CI over episodes)   "
+            f"max {m['max']:.3f}"
+        )
+    cov = metrics["coverage"]
+    lines.append(f"  coverage     {100 * cov['avg']:.1f}% (min {100 * cov['min']:.1f}%)")
+    lines.append(
+        f"  success rate {100 * metrics['success_rate']:.0f}%   safety violations "
+        f"{metrics['safety_violations']}   steps {metrics['steps']['avg']:.0f}"
+    )
+    return "\n".join(lines)
+
+
+# ----------------------------------------------------------------------------- models
+def add_models(sub: Any) -> None:
+    mo = sub.add_parser(
+        "models",
+        help="list the shipped agents (name, algo, env, held-out score)",
+        formatter_class=Formatter,
+    )
+    add_json(mo, "the list")
+    mo.set_defaults(func=cmd_models, outputs={"json": ()})
+
+
+def cmd_models(args: argparse.Namespace) -> int:
+    from agents.registry import list_models
+
+    models = list_models()
+    print(models_table(models))
+    write_json(models, args.json)
+    return 0
+
+
+def models_table(models: list[dict[str, Any]]) -> str:
+    """Plain-text table of :func:`agents.registry.list_models` rows."""
+    head = f"{'name':24s} {'aliases':14s} {'algo':5s} {'kind':9s} {'env id':20s} {'wall [s]':>9s}"
+    lines = [head + "  held-out image error [px] (mean +- 95% CI)"]
+    for m in models:
+        held = (m.get("held_out") or {}).get("metrics", {}).get("image_px_mean", {})
+        score = "-"
+        if held.get("mean") is not None:
+            score = f"{held['mean']:.2f} +- {held['ci95']:.2f} (n={held['n']})"
+        kind = "residual" if m["residual"] else "pure RL"
+        wall = "-" if m["wall_time_s"] is None else f"{m['wall_time_s']:.0f}"
+        lines.append(
+            f"{m['name']:24s} {','.join(m['aliases']):14s} {m['algo']:5s} {kind:9s} "
+            f"{m['env_id']:20s} {wall:>9s}  {score}"
+        )
+    return "\n".join(lines)

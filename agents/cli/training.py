@@ -1,0 +1,123 @@
+"""``octscan train``: checks everything it can before training, removes a failed run's files."""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import shutil
+import zipfile
+from pathlib import Path
+from typing import Any
+
+from agents.cli.common import (
+    CLIError,
+    Formatter,
+    check_directory,
+    env_id,
+    positive_int,
+    seed_int,
+)
+
+
+def add_train(sub: Any) -> None:
+    from agents.train import ALGO_DEFAULTS, TRAIN_SEEDS
+
+    help_text = "train an SB3 agent (residual on the QP servo by default)"
+    tr = sub.add_parser("train", help=help_text, description=help_text, formatter_class=Formatter)
+    tr.add_argument("--algo", choices=sorted(ALGO_DEFAULTS), default="sac", help="SB3 algorithm")
+    tr.add_argument("--env", type=env_id, default="OCTScanBacklash-v0", help="environment id")
+    tr.add_argument(
+        "--timesteps", type=positive_int, default=50_000, help="total env steps to reach"
+    )
+    tr.add_argument(
+        "--seed",
+        type=seed_int,
+        default=0,
+        help=f"training seed, in [0, {TRAIN_SEEDS[1]}) (evaluation uses held-out seeds)",
+    )
+    tr.add_argument(
+        "--config", metavar="FILE.yaml", default=None, help="hyper-parameters (YAML mapping)"
+    )
+    tr.add_argument("--out", default="runs", help="output directory")
+    tr.add_argument("--n-envs", type=positive_int, default=1, help="parallel training envs")
+    tr.add_argument(
+        "--resume", metavar="CHECKPOINT.zip", default=None, help="continue from a checkpoint"
+    )
+    tr.add_argument(
+        "--progress-bar",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="show SB3's progress bar",
+    )
+    tr.set_defaults(func=cmd_train, outputs={})
+
+
+def preflight(args: argparse.Namespace) -> None:
+    """Every check that does not need training: seed range, YAML, env keywords, resume, --out."""
+    import gymnasium as gym
+
+    from agents.train import TRAIN_SEEDS, load_config
+
+    if not TRAIN_SEEDS[0] <= args.seed < TRAIN_SEEDS[1]:
+        raise CLIError(
+            f"--seed {args.seed}: training seeds must be in [{TRAIN_SEEDS[0]}, {TRAIN_SEEDS[1]})"
+        )
+    if args.config is not None and not Path(args.config).is_file():
+        raise CLIError(f"--config {args.config}: no such file")
+    cfg = load_config(args.config, args.algo)
+    if not isinstance(cfg.get("env_kwargs"), dict):
+        raise CLIError(f"--config {args.config}: env_kwargs must be a mapping")
+    gym.make(args.env, **cfg["env_kwargs"]).close()
+    if args.resume is not None:
+        r = Path(args.resume)
+        if not r.is_file():
+            raise CLIError(f"--resume {args.resume}: no such file")
+        if not zipfile.is_zipfile(r):
+            raise CLIError(f"--resume {args.resume}: not a zip archive (corrupt checkpoint?)")
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise CLIError(f"--out {args.out}: exists and is not a directory")
+    check_directory(out, "--out", args.out)
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    import agents.train as training
+
+    preflight(args)
+    out = Path(args.out)
+    before = set(out.iterdir()) if out.is_dir() else None
+    try:
+        path = training.train(
+            algo=args.algo,
+            env_id=args.env,
+            timesteps=args.timesteps,
+            seed=args.seed,
+            config_path=args.config,
+            out_dir=args.out,
+            n_envs=args.n_envs,
+            resume=args.resume,
+            progress_bar=args.progress_bar,
+        )
+    except KeyboardInterrupt as exc:  # the checkpoint (if train saved one) is kept
+        checkpoint = getattr(exc, "checkpoint", None)
+        exc.args = (
+            (f"training interrupted; checkpoint saved to {checkpoint}",) if checkpoint else ()
+        )
+        raise
+    except BaseException:
+        remove_new_entries(out, before)
+        raise
+    print(f"saved {path}")
+    return 0
+
+
+def remove_new_entries(out: Path, before: set[Path] | None) -> None:
+    """Delete what a failed run created in ``out`` (the whole ``out`` if it did not exist)."""
+    if not out.exists():
+        return
+    if before is None:
+        shutil.rmtree(out, ignore_errors=True)
+        return
+    for entry in set(out.iterdir()) - before:
+        with contextlib.suppress(OSError):
+            shutil.rmtree(entry) if entry.is_dir() else entry.unlink()

@@ -1,0 +1,101 @@
+"""Latency of each vision stage and OCTScanVision-v0 throughput with the QP servo, on one core.
+
+Run: ``octscan bench --vision`` or ``python benchmarks/bench_vision.py [--runs 5] [--steps 300]``. The process is pinned
+to one CPU (``os.sched_setaffinity``) and OpenCV to one thread; every number is the median over
+``runs`` runs (per-stage latencies: median over all frames of each run, then median over runs).
+Wall-clock steps/s depend on what else runs on that core; steps per CPU-second are reported too.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from typing import Any
+
+import cv2
+import gymnasium as gym
+import numpy as np
+
+import octscan_env  # noqa: F401  (registers the ids)
+from baselines.servo import QPVisualServo
+
+STAGES = ("render", "bscan", "contact", "tracking", "registration", "charuco")
+
+
+def _pin_one_core() -> int | None:
+    if not hasattr(os, "sched_setaffinity"):
+        return None
+    cpu = sorted(os.sched_getaffinity(0))[0]
+    os.sched_setaffinity(0, {cpu})
+    return cpu
+
+
+def _one_run(steps: int, seed: int) -> tuple[float, dict[str, float], float, float]:
+    env = gym.make("OCTScanVision-v0")
+    policy = QPVisualServo.from_env(env)
+    sensing = env.unwrapped.sensing
+    p = sensing.perception
+    obs, _ = env.reset(seed=seed)
+    policy.reset()
+    per_stage: dict[str, list[float]] = {k: [] for k in STAGES}
+    obs_times: list[float] = []
+    done_steps = 0
+    t0 = time.perf_counter()
+    c0 = time.process_time()
+    while done_steps < steps:
+        action, _ = policy.predict(obs)
+        ts = time.perf_counter()
+        obs, _, term, trunc, _ = env.step(action)
+        obs_times.append(time.perf_counter() - ts)
+        done_steps += 1
+        timings = {**sensing.timings, **p.timings}
+        for k in STAGES:
+            if k in timings and (k != "charuco" or p.detections.get("charuco_ran")):
+                per_stage[k].append(timings[k])
+        if term or trunc:
+            obs, _ = env.reset()
+            policy.reset()
+    rate = done_steps / (time.perf_counter() - t0)
+    cpu_rate = done_steps / (time.process_time() - c0)
+    env.close()
+    return (
+        rate,
+        {k: float(np.median(v)) * 1e3 for k, v in per_stage.items() if v},
+        float(np.median(obs_times)) * 1e3,
+        cpu_rate,
+    )
+
+
+def bench_vision(
+    runs: int = 5, steps: int = 300, seed: int = 0, pin: bool = True
+) -> dict[str, Any]:
+    """Median per-stage latency [ms] and closed-loop steps/s of OCTScanVision-v0 with the QP servo."""
+    if runs < 1 or steps < 1:
+        raise ValueError(f"runs and steps must be >= 1, got {runs}, {steps}")
+    cpu = _pin_one_core() if pin else None
+    threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    try:
+        results = [_one_run(steps, seed + r) for r in range(runs)]
+    finally:
+        cv2.setNumThreads(threads)
+    rates = [r[0] for r in results]
+    stages = {k: float(np.median([r[1][k] for r in results if k in r[1]])) for k in STAGES}
+    charuco_every = gym.make("OCTScanVision-v0").unwrapped.cfg.vision.charuco_every
+    return {
+        "cpu": cpu,
+        "runs": runs,
+        "steps_per_run": steps,
+        "stage_latency_ms": stages,
+        "charuco_every": charuco_every,
+        "charuco_amortized_ms": stages["charuco"] / charuco_every,
+        "env_step_ms": float(np.median([r[2] for r in results])),
+        "closed_loop_steps_per_s": float(np.median(rates)),
+        "closed_loop_steps_per_s_all_runs": rates,
+        # steps per second of this process's CPU time: the same loop without the time the shared
+        # core spent on other processes
+        "closed_loop_steps_per_cpu_s": float(np.median([r[3] for r in results])),
+    }
+
+
+__all__ = ["STAGES", "bench_vision"]

@@ -145,8 +145,12 @@ def check_directory(d: Path, option: str, path: str) -> None:
         anc = anc.parent
     if not anc.is_dir():
         raise CLIError(f"{option} {path}: {anc} is not a directory")
-    if not os.access(anc, os.W_OK | os.X_OK):
-        raise CLIError(f"{option} {path}: directory {anc} is not writable")
+    try:  # a real probe: os.access says yes to root everywhere, /proc included
+        fd, probe = tempfile.mkstemp(prefix=".octscan-probe-", dir=anc)
+    except OSError as exc:
+        raise CLIError(f"{option} {path}: directory {anc} is not writable ({exc.strerror})") from None
+    os.close(fd)
+    os.unlink(probe)
 
 
 @contextlib.contextmanager

@@ -171,7 +171,7 @@ def cmd_perception(args: argparse.Namespace) -> int:
 
 # ----------------------------------------------------------------------------- results
 def add_results(sub: Any) -> None:
-    from agents.train import HELD_OUT_SEED
+    from agents.seeds import HELD_OUT_SEED
 
     r = _parser(sub, "results", "backlash results table (QP, inverse backlash, residual, pure RL)")
     r.add_argument("--episodes", type=positive_int, default=20, help="held-out episodes per row")

@@ -101,7 +101,7 @@ def add_policy_options(p: argparse.ArgumentParser, env_default: str) -> None:
 
 # ----------------------------------------------------------------------------- evaluate
 def add_evaluate(sub: Any) -> None:
-    from agents.train import HELD_OUT_SEED
+    from agents.seeds import HELD_OUT_SEED
 
     e = sub.add_parser(
         "evaluate", help="evaluate a policy over seeded episodes", formatter_class=Formatter
@@ -122,7 +122,7 @@ def add_evaluate(sub: Any) -> None:
 def cmd_evaluate(args: argparse.Namespace) -> int:
     import gymnasium as gym
 
-    from agents.train import HELD_OUT_SEED
+    from agents.seeds import HELD_OUT_SEED
     from baselines.metrics import per_episode
     from baselines.rollout import evaluate
 

@@ -17,7 +17,7 @@ from agents.cli.policies import add_policy_options, policy_factory
 
 
 def add_record(sub: Any) -> None:
-    from agents.train import HELD_OUT_SEED
+    from agents.seeds import HELD_OUT_SEED
 
     help_text = (
         "write an mp4 of one episode (diagnostic view for model ids, endoscopic view with "

@@ -20,11 +20,11 @@ from agents.cli.common import (
 
 
 def add_train(sub: Any) -> None:
-    from agents.train import ALGO_DEFAULTS, TRAIN_SEEDS
+    from agents.seeds import ALGOS, TRAIN_SEEDS
 
     help_text = "train an SB3 agent (residual on the QP servo by default)"
     tr = sub.add_parser("train", help=help_text, description=help_text, formatter_class=Formatter)
-    tr.add_argument("--algo", choices=sorted(ALGO_DEFAULTS), default="sac", help="SB3 algorithm")
+    tr.add_argument("--algo", choices=ALGOS, default="sac", help="SB3 algorithm")
     tr.add_argument("--env", type=env_id, default="OCTScanBacklash-v0", help="environment id")
     tr.add_argument(
         "--timesteps", type=positive_int, default=50_000, help="total env steps to reach"
@@ -56,7 +56,8 @@ def preflight(args: argparse.Namespace) -> None:
     """Every check that does not need training: seed range, YAML, env keywords, resume, --out."""
     import gymnasium as gym
 
-    from agents.train import TRAIN_SEEDS, load_config
+    from agents.seeds import TRAIN_SEEDS
+    from agents.train import load_config
 
     if not TRAIN_SEEDS[0] <= args.seed < TRAIN_SEEDS[1]:
         raise CLIError(

@@ -2,13 +2,35 @@
 
 from __future__ import annotations
 
+import importlib.util
 import math
 from dataclasses import dataclass, field
 
 import cv2
-import qpsolvers
 
 from octscan_env.config.base import check_types, require
+
+
+# qpsolvers name -> the module that provides it (checked without importing qpsolvers, which
+# imports every backend it finds, jax included: seconds at start-up)
+QP_SOLVER_MODULES: dict[str, str] = {
+    "daqp": "daqp",
+    "proxqp": "proxsuite",
+    "quadprog": "quadprog",
+    "osqp": "osqp",
+    "clarabel": "clarabel",
+    "cvxopt": "cvxopt",
+    "ecos": "ecos",
+    "highs": "highspy",
+    "piqp": "piqp",
+    "scs": "scs",
+}
+
+
+def solver_available(name: str) -> bool:
+    """Whether QP solver ``name`` (a qpsolvers name) is known and its module installed."""
+    module = QP_SOLVER_MODULES.get(name)
+    return module is not None and importlib.util.find_spec(module) is not None
 
 
 @dataclass(frozen=True)
@@ -253,8 +275,9 @@ class VisionConfig:
         require(all(w >= 0 for w in self.reg_prior), "reg_prior must be >= 0")
         require(all(w >= 0 for w in self.reg_encoder), "reg_encoder must be >= 0")
         require(
-            self.reg_solver in qpsolvers.available_solvers,
-            f"QP solver {self.reg_solver!r} is not available",
+            solver_available(self.reg_solver),
+            f"VisionConfig.reg_solver: QP solver {self.reg_solver!r} is not installed (one of "
+            f"{sorted(s for s in QP_SOLVER_MODULES if solver_available(s))})",
         )
         require(self.charuco_every >= 1, "charuco_every must be >= 1 frame")
         require(

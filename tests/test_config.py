@@ -39,7 +39,7 @@ from octscan_env.errors import ConfigError, OctscanError, UnreachableError
         (lambda: SurfaceConfig(normal=(0.0, 0.0, -2.0)), "unit vector"),
         (lambda: SurfaceConfig(normal=(0.0, 0.0, 1.0)), "toward the camera"),
         (lambda: SurfaceConfig(kind="sphere"), "kind"),
-        (lambda: CameraConfig(fx=-1.0), "focal"),
+        (lambda: CameraConfig(fx=-1.0), "fx"),
         (lambda: CameraConfig(visibility_rect=(100, 0, 50, 10)), "visibility_rect"),
         (lambda: PathConfig(radius=0.0), "radius"),
         (lambda: PathConfig(kind="polyline"), "polyline"),

@@ -44,6 +44,13 @@ class EnvConfig:
 
     def __post_init__(self) -> None:
         check_types(self)
+        cam = self.camera
+        for i, (u, v) in enumerate(self.path.polyline_px if self.path.kind == "polyline" else ()):
+            require(
+                0 <= u <= cam.width and 0 <= v <= cam.height,
+                f"PathConfig.polyline_px[{i}] = {(u, v)} is outside the {cam.width}x{cam.height} "
+                "px image",
+            )
 
 
 __all__ = [

@@ -99,11 +99,73 @@ def _check_value(path: str, hint: Any, value: Any) -> None:
 
 
 def check_types(obj: Any) -> None:
-    """Check every field of dataclass ``obj`` against its annotation (see module docstring)."""
+    """Check every field of dataclass ``obj`` against its annotation (see module docstring),
+    then against the documented interval of its class's ``RANGES`` table (:func:`check_ranges`)."""
     cls = type(obj)
     for name, hint in _hints(cls).items():
         if name in cls.__dataclass_fields__:
             _check_value(f"{cls.__name__}.{name}", hint, getattr(obj, name))
+    check_ranges(obj)
+
+
+@functools.cache
+def interval(spec: str) -> tuple[float, float, bool, bool]:
+    """``"(0, 1e4]"`` -> (low, high, low_open, high_open); ``inf`` allowed as a bound."""
+    text = spec.strip()
+    if len(text) < 5 or text[0] not in "[(" or text[-1] not in "])" or "," not in text:
+        raise ValueError(f"bad interval {spec!r}")
+    lo, hi = (float(v) for v in text[1:-1].split(","))
+    return lo, hi, text[0] == "(", text[-1] == ")"
+
+
+def _inside(value: float, spec: str) -> bool:
+    lo, hi, lo_open, hi_open = interval(spec)
+    above = value > lo if lo_open else value >= lo
+    below = value < hi if hi_open else value <= hi
+    return above and below
+
+
+def _numbers(value: Any) -> list[float]:
+    """The numbers in a (nested tuple of) numbers, or None; non-numbers are skipped."""
+    if isinstance(value, tuple):
+        return [x for v in value for x in _numbers(v)]
+    if isinstance(value, numbers.Real) and not isinstance(value, bool):
+        return [float(value)]
+    return []
+
+
+def check_ranges(obj: Any) -> None:
+    """Every number of each field named in ``type(obj).RANGES`` (element-wise for tuples) lies in
+    its interval, written like ``"(0, 1e4]"`` with the unit after it: ``"(0, 1e4] mm"``; an entry
+    in words (``"unit vector"``) documents a constraint the section's ``__post_init__`` checks."""
+    cls = type(obj)
+    for name, spec in getattr(cls, "RANGES", {}).items():
+        if spec[:1] not in "[(":  # documented in words, checked by the section itself
+            continue
+        cut = max(spec.find("]"), spec.find(")")) + 1
+        bounds, unit = spec[:cut], spec[cut:].strip()
+        for v in _numbers(getattr(obj, name)):
+            if not _inside(v, bounds):
+                value = getattr(obj, name)
+                raise ConfigError(
+                    f"{cls.__name__}.{name} must be in {bounds}{' ' + unit if unit else ''}, "
+                    f"got {value!r}"
+                )
+
+
+def numeric_fields(cls: type) -> list[str]:
+    """Fields of dataclass ``cls`` whose annotation holds int or float (for the RANGES test)."""
+    out = []
+    for name, hint in _hints(cls).items():
+        if name in cls.__dataclass_fields__ and _has_number(hint):
+            out.append(name)
+    return out
+
+
+def _has_number(hint: Any) -> bool:
+    if hint in (int, float):
+        return True
+    return any(_has_number(a) for a in typing.get_args(hint) if a is not Ellipsis)
 
 
 def _dataclass_of(hint: Any) -> type | None:

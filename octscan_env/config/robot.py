@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import ClassVar
 
 from octscan_env.config.base import check_types, finite, require
 from octscan_env.errors import ConfigError
@@ -24,6 +25,17 @@ class CameraConfig:
     cy: float = 285.0  # [px]
     # visibility rectangle (u_min, v_min, u_max, v_max) for the probe tip in the real image
     visibility_rect: tuple[float, float, float, float] = (20.0, 20.0, 700.0, 556.0)  # [px]
+
+    # documented interval of every number (element-wise for tuples), checked by check_types
+    RANGES: ClassVar[dict[str, str]] = {
+        "width": "[16, 8192] px",
+        "height": "[16, 8192] px",
+        "fx": "(0, 1e5] px",
+        "fy": "(0, 1e5] px",
+        "cx": "[0, 8192] px",
+        "cy": "[0, 8192] px",
+        "visibility_rect": "[0, 8192] px",
+    }
 
     def __post_init__(self) -> None:
         check_types(self)
@@ -63,6 +75,19 @@ class RobotConfig:
         (0.0, 15.4),
         (0.0, 0.0),
     )  # [mm/mm]
+
+    # documented interval of every number (element-wise for tuples), checked by check_types
+    RANGES: ClassVar[dict[str, str]] = {
+        "channel_exit": "[-200, 200] mm",
+        "channel_tilt": "(-1.5707963, 1.5707963) rad",
+        "bend_length": "(0, 200] mm",
+        "probe_length": "(0, 200] mm",
+        "sheath_radius": "(0, 10] mm",
+        "q_min": "[-1000, 1000] rad or mm",
+        "q_max": "[-1000, 1000] rad or mm",
+        "dq_max": "(0, 100] rad or mm per step",
+        "camera_jacobian": "[-1000, 1000] mm/mm",
+    }
 
     def __post_init__(self) -> None:
         check_types(self)
@@ -130,6 +155,17 @@ class BacklashConfig:
     jc_gain_scale: tuple[float, float] = (0.97, 1.03)  # each of the two tendon -> camera gains
     jc_rotation: tuple[float, float] = (-0.02, 0.02)  # [rad] rotation of J_c's x-y block
     sensing_latency: int = 0  # [steps] 0 or 1: features observed one step late
+
+    # documented interval of every number (element-wise for tuples), checked by check_types
+    RANGES: ClassVar[dict[str, str]] = {
+        "width_low": "[0, 10] rad or mm",
+        "width_high": "[0, 10] rad or mm",
+        "bend_length_scale": "[0.001, 10]",
+        "probe_length_scale": "[0.001, 10]",
+        "jc_gain_scale": "[0.001, 10]",
+        "jc_rotation": "[-3.1415927, 3.1415927] rad",
+        "sensing_latency": "[0, 1] steps",
+    }
 
     def __post_init__(self) -> None:
         check_types(self)

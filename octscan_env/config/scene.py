@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import ClassVar
 
 from octscan_env.config.base import check_types, finite, require
 
@@ -22,6 +23,14 @@ class SurfaceConfig:
     radius: float = 100.0  # [mm] cylinder radius
     axis: tuple[float, float, float] = (0.0, 1.0, 0.0)  # cylinder axis (orthogonalised to normal)
     convex: bool = True
+
+    # documented interval of every number (element-wise for tuples), checked by check_types
+    RANGES: ClassVar[dict[str, str]] = {
+        "point": "[-1000, 1000] mm",
+        "normal": "unit vector, negative z",
+        "radius": "(0, 1e5] mm",
+        "axis": "[-1000, 1000]",
+    }
 
     def __post_init__(self) -> None:
         check_types(self)
@@ -47,6 +56,10 @@ class SurfaceConfig:
             require(abs(dot) < 0.99, "cylinder axis must not be parallel to the normal")
 
 
+MAX_PATH_SAMPLES = 5000  # samples of one path (n_samples, length / spacing)
+MAX_POLYLINE_VERTICES = 200
+
+
 @dataclass(frozen=True)
 class PathConfig:
     """Desired scan path. Circle follows the paper: P(k) = P_start + [R - R cos(k/R), -R sin(k/R)]."""
@@ -60,6 +73,18 @@ class PathConfig:
     length: float = 40.0  # [mm] line length
     semi_axes: tuple[float, float] = (30.0, 18.0)  # [mm] ellipse semi-axes (x, y)
     polyline_px: tuple[tuple[float, float], ...] = ()  # [px] vertices drawn on the initial image
+
+    # documented interval of every number (element-wise for tuples), checked by check_types
+    RANGES: ClassVar[dict[str, str]] = {
+        "start_xy": "[-1000, 1000] mm",
+        "radius": "(0, 1000] mm",
+        "n_samples": "[2, 5000]",
+        "spacing": "[0.01, 100] mm",
+        "direction_deg": "[-360, 360] deg",
+        "length": "(0, 5000] mm",
+        "semi_axes": "(0, 1000] mm",
+        "polyline_px": "[-1e5, 1e5] px",
+    }
 
     def __post_init__(self) -> None:
         check_types(self)
@@ -77,9 +102,29 @@ class PathConfig:
         )
         if self.kind == "polyline":
             require(
-                len(self.polyline_px) >= 2,
-                "a polyline path needs at least 2 vertices (polyline_px)",
+                2 <= len(self.polyline_px) <= MAX_POLYLINE_VERTICES,
+                f"PathConfig.polyline_px needs 2 to {MAX_POLYLINE_VERTICES} vertices, got "
+                f"{len(self.polyline_px)}",
             )
+        n = self.expected_samples()
+        require(
+            n is None or n <= MAX_PATH_SAMPLES,
+            f"PathConfig: a {self.kind} path of {n} samples is over the limit of "
+            f"{MAX_PATH_SAMPLES} (n_samples, or length / spacing)",
+        )
+
+    def expected_samples(self) -> int | None:
+        """Number of path samples (circle, line, ellipse); None for a polyline (needs the scene)."""
+        if self.kind == "circle":
+            return self.n_samples
+        if self.kind == "line":
+            return math.floor(self.length / self.spacing + 1e-9) + 1
+        if self.kind == "ellipse":  # Ramanujan's perimeter
+            a, b = self.semi_axes
+            h = ((a - b) / (a + b)) ** 2
+            perimeter = math.pi * (a + b) * (1 + 3 * h / (10 + math.sqrt(4 - 3 * h)))
+            return math.floor(perimeter / self.spacing + 1e-9) + 1
+        return None
 
 
 @dataclass(frozen=True)
@@ -94,6 +139,14 @@ class OCTConfig:
         -0.1,
     )  # [mm] eta_1, eta_2, eta_3 for states I, II, III
     n_alines: int = 64  # A-lines per revolution used for curved-surface gap and B-scans
+
+    # documented interval of every number (element-wise for tuples), checked by check_types
+    RANGES: ClassVar[dict[str, str]] = {
+        "range_mm": "(0, 20] mm",
+        "contact_tol": "[0, 5] mm",
+        "eta": "[-10, 10] mm",
+        "n_alines": "[8, 4096]",
+    }
 
     def __post_init__(self) -> None:
         check_types(self)
@@ -114,6 +167,13 @@ class ContactConfig:
     kappa: float = 0.3  # [-] fraction of the kinematic penetration taken by the tissue
     k_tissue: float = 0.2  # [N/mm] tissue stiffness
     delta_max: float = 3.0  # [mm] indentation beyond which the step is a safety violation
+
+    # documented interval of every number (element-wise for tuples), checked by check_types
+    RANGES: ClassVar[dict[str, str]] = {
+        "kappa": "[0, 1]",
+        "k_tissue": "(0, 1000] N/mm",
+        "delta_max": "(0, 100] mm",
+    }
 
     def __post_init__(self) -> None:
         check_types(self)

@@ -5,11 +5,11 @@ from __future__ import annotations
 import importlib.util
 import math
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import cv2
 
 from octscan_env.config.base import check_types, require
-
 
 # qpsolvers name -> the module that provides it (checked without importing qpsolvers, which
 # imports every backend it finds, jax included: seconds at start-up)
@@ -52,6 +52,15 @@ class PerceptionConfig:
         "cap"  # "cap": uniform over the cone's solid angle; "angle": tilt angle uniform
     )
     contact_flip_prob: float = 0.0  # [-] probability of a wrong contact state
+
+    # documented interval of every number (element-wise for tuples), checked by check_types
+    RANGES: ClassVar[dict[str, str]] = {
+        "pixel_noise": "[0, 100] px",
+        "dropout_prob": "[0, 1)",
+        "q_noise": "[0, 10] rad or mm",
+        "psi_deg": "[0, 360) deg",
+        "contact_flip_prob": "[0, 1)",
+    }
 
     def __post_init__(self) -> None:
         check_types(self)
@@ -117,6 +126,31 @@ class RenderConfig:
     specular_radius: float = 6.0  # [px]
     noise_std: float = 0.0  # [grey levels] additive sensor noise
 
+    # documented interval of every number (element-wise for tuples), checked by check_types
+    RANGES: ClassVar[dict[str, str]] = {
+        "board_squares": "[3, 100]",
+        "square_mm": "(0, 100] mm",
+        "marker_mm": "(0, 100] mm",
+        "texture_px_per_mm": "(0, 50] px/mm",
+        "margin_mm": "[0, 500] mm",
+        "tissue_grey": "[0, 255]",
+        "tint": "[0, 2]",
+        "light_exponent": "[0, 20]",
+        "light_ref_mm": "(0, 1000] mm",
+        "ambient": "[0, 1)",
+        "grid": "[4, 512]",
+        "instrument_radius": "(0, 10] mm",
+        "sheath_rgb": "[0, 255]",
+        "marker_rgb": "[0, 255]",
+        "marker_length": "(0, 20] mm",
+        "marker_radius": "(0, 10] mm",
+        "tip_cap": "(0, 50] mm",
+        "near_mm": "(0, 100] mm",
+        "n_specular": "[0, 100]",
+        "specular_radius": "(0, 100] px",
+        "noise_std": "[0, 100] grey levels",
+    }
+
     def __post_init__(self) -> None:
         check_types(self)
         sx, sy = self.board_squares
@@ -152,6 +186,14 @@ class Occluder:
     start: int  # first frame index covered
     frames: int  # number of frames covered
 
+    # documented interval of every number (element-wise for tuples), checked by check_types
+    RANGES: ClassVar[dict[str, str]] = {
+        "center": "[-1e4, 1e4] px",
+        "radius": "(0, 1e4] px",
+        "start": "[0, 1e9] frames",
+        "frames": "[0, 1e9] frames",
+    }
+
     def __post_init__(self) -> None:
         check_types(self)
         check_types(self)
@@ -185,6 +227,27 @@ class BScanConfig:
     min_neighbours: int = 2  # [-] a white pixel with fewer white 8-neighbours is noise
     min_area: int = 12  # [px] connected groups smaller than this are noise
     contact_px: int = 0  # [px] h_i <= h_s + h_m + contact_px counts as contact
+
+    # documented interval of every number (element-wise for tuples), checked by check_types
+    RANGES: ClassVar[dict[str, str]] = {
+        "rows": "[36, 1024] px",
+        "n_alines": "[36, 4096] px",
+        "pixel_size": "(0, 1] mm/px",
+        "h_s": "[1, 1000] px",
+        "h_m": "[0, 1000] px",
+        "mu_t": "[0, 100] 1/mm",
+        "dynamic_range_db": "(0, 200] dB",
+        "signal_db": "[-200, 200] dB",
+        "noise_floor_db": "[-200, 200] dB",
+        "additive_std": "[0, 255] grey levels",
+        "salt_prob": "[0, 0.05)",
+        "cluster_rate": "[0, 100]",
+        "cluster_size": "[1, 100] px",
+        "threshold": "(0, 255) grey",
+        "min_neighbours": "[0, 8]",
+        "min_area": "[1, 1e6] px",
+        "contact_px": "[0, 1000] px",
+    }
 
     def __post_init__(self) -> None:
         check_types(self)
@@ -260,6 +323,25 @@ class VisionConfig:
     camera_source: str = "charuco"  # camera translation for probe_px: "charuco" | "command"
     image_size: tuple[int, int] = (144, 180)  # [px] (height, width) of the camera observation
     occluders: tuple[Occluder, ...] = ()
+
+    # documented interval of every number (element-wise for tuples), checked by check_types
+    RANGES: ClassVar[dict[str, str]] = {
+        "hsv_low": "[0, 255]",
+        "hsv_high": "[0, 255]",
+        "min_marker_area": "[1, 1e6] px",
+        "roi_half": "[8, 1024] px",
+        "gate_px": "(0, 1e4] px",
+        "reinit_after": "[1, 1e6] frames",
+        "kf_meas_std": "(0, 1000] px",
+        "kf_accel_var": "(0, 1e4] px^2",
+        "reg_iterations": "[1, 100]",
+        "reg_box": "(0, 100] rad or mm",
+        "reg_prior": "[0, 1e6] px^2/unit^2",
+        "reg_encoder": "[0, 1e6] px^2/unit^2",
+        "charuco_every": "[1, 1e6] frames",
+        "charuco_window": "[3, 255] px",
+        "image_size": "[36, 2048] px",
+    }
 
     def __post_init__(self) -> None:
         check_types(self)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
+from typing import ClassVar
 
 from octscan_env.config.base import check_types, finite, require
 
@@ -25,6 +26,17 @@ class TaskConfig:
         2.0,
         0.1,
     )  # [mm, rad] uniform perturbation of start position / joints
+
+    # documented interval of every number (element-wise for tuples), checked by check_types
+    RANGES: ClassVar[dict[str, str]] = {
+        "positioning_steps": "[0, 1e6] steps",
+        "e_o_threshold": "(0, 1]",
+        "e_i_threshold": "(0, 1e4] px",
+        "preview": "[1, 100] targets",
+        "coverage_tol": "(0, 100] mm",
+        "start_height": "[0, 100] mm",
+        "start_noise": "[0, 10] mm, rad",
+    }
 
     def __post_init__(self) -> None:
         check_types(self)
@@ -50,6 +62,16 @@ class RewardConfig:
     progress: float = 1.0  # term: +1 per path sample advanced
     safety: float = 10.0  # term: -1 on a safety violation
     effort: float = 0.01  # term: -||dq / dq_max||^2
+
+    # documented interval of every number (element-wise for tuples), checked by check_types
+    RANGES: ClassVar[dict[str, str]] = {
+        "image": "[-1e6, 1e6]",
+        "orientation": "[-1e6, 1e6]",
+        "depth": "[-1e6, 1e6]",
+        "progress": "[-1e6, 1e6]",
+        "safety": "[-1e6, 1e6]",
+        "effort": "[-1e6, 1e6]",
+    }
 
     def __post_init__(self) -> None:
         check_types(self)

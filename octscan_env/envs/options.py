@@ -6,10 +6,14 @@ Precedence: the config (or its dict) first, then the keyword shortcuts on top; t
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from typing import Any
 
+import numpy as np
+
 from octscan_env.config import EnvConfig, PathConfig, SurfaceConfig, from_dict, replace
+from octscan_env.config.scene import MAX_PATH_SAMPLES
 from octscan_env.errors import ConfigError
 
 # keyword -> (section, field) of EnvConfig; None section: a top-level field
@@ -64,7 +68,29 @@ def build_config(config: EnvConfig | Mapping[str, Any] | None, **keywords: Any) 
     cfg = replace(cfg, **changes) if changes else cfg
     for section, values in sections.items():
         cfg = replace(cfg, **{section: replace(getattr(cfg, section), **values)})
+    check_polyline_size(cfg)
     return cfg
+
+
+def check_polyline_size(cfg: EnvConfig) -> None:
+    """Refuse a polyline whose back-projected length / spacing exceeds ``MAX_PATH_SAMPLES``
+    (a vertex that grazes the surface lands far away), before any sample is allocated."""
+    if cfg.path.kind != "polyline":
+        return
+    from octscan_env.sim.kinematics import Kinematics
+    from octscan_env.sim.tissue import make_surface
+
+    rays = Kinematics(cfg.robot, cfg.camera).back_project(np.asarray(cfg.path.polyline_px, float))
+    lam = make_surface(cfg.surface).intersect_rays(np.zeros_like(rays), rays)  # (V,)
+    if not np.all(np.isfinite(lam)):
+        return  # make_path names the vertices that miss the surface
+    length = float(np.linalg.norm(np.diff(rays * lam[:, None], axis=0), axis=1).sum())  # [mm]
+    n = math.floor(length / cfg.path.spacing) + 1
+    if n > MAX_PATH_SAMPLES:
+        raise ConfigError(
+            f"PathConfig: the polyline is {length:.4g} mm long on the surface, {n} samples at "
+            f"spacing {cfg.path.spacing} mm; the limit is {MAX_PATH_SAMPLES}"
+        )
 
 
 def resolve_defaults(

@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 
 from octscan_env.config import RewardConfig, TaskConfig
+from octscan_env.errors import UnreachableError
 from octscan_env.sim.kinematics import Kinematics
 from octscan_env.sim.oct import ContactState
 from octscan_env.sim.simulator import SimState
@@ -18,6 +20,19 @@ def gate_open(
 ) -> bool:
     """Algorithm 1, line 14: advance when orientation and image errors are small and in contact."""
     return e_o < e_o_threshold and e_i < e_i_threshold and int(contact) == int(ContactState.CONTACT)
+
+
+def check_targets_in_image(targets: np.ndarray, target_px: np.ndarray, camera: Any) -> None:
+    """Every target (N, 3) lies in front of the camera and projects (N, 2) inside the image."""
+    u, v = target_px[:, 0], target_px[:, 1]
+    inside = (targets[:, 2] > 0) & (u >= 0) & (u <= camera.width) & (v >= 0) & (v <= camera.height)
+    if not inside.all():
+        bad = np.flatnonzero(~inside)
+        raise UnreachableError(
+            f"{bad.size} of {len(targets)} path samples project outside the {camera.width}x"
+            f"{camera.height} px image (first: sample {bad[0]} at "
+            f"({u[bad[0]]:.0f}, {v[bad[0]]:.0f}) px); shorten or move the path"
+        )
 
 
 class PathTask:
@@ -37,6 +52,7 @@ class PathTask:
         self.targets = self.path + r_sheath * self.normals  # (N, 3) t_d = P + r m
         self.target_px = kin.project(self.targets)  # (N, 2) p_i,d in the virtual camera
         self.n = len(self.path)
+        check_targets_in_image(self.targets, self.target_px, kin.camera)
         self.reset()
 
     def reset(self) -> None:

@@ -140,7 +140,7 @@ def check_ranges(obj: Any) -> None:
     in words (``"unit vector"``) documents a constraint the section's ``__post_init__`` checks."""
     cls = type(obj)
     for name, spec in getattr(cls, "RANGES", {}).items():
-        if spec[:1] not in "[(":  # documented in words, checked by the section itself
+        if not spec or spec[0] not in "[(":  # documented in words, checked by the section itself
             continue
         cut = max(spec.find("]"), spec.find(")")) + 1
         bounds, unit = spec[:cut], spec[cut:].strip()

@@ -90,47 +90,44 @@ class RobotConfig:
     }
 
     def __post_init__(self) -> None:
-        check_types(self)
-        require(
-            len(self.channel_exit) == 3 and finite(*self.channel_exit),
-            "channel_exit must be 3 finite numbers [mm]",
-        )
-        require(self.bend_length > 0, f"bend_length must be > 0 mm, got {self.bend_length}")
-        require(self.probe_length > 0, f"probe_length must be > 0 mm, got {self.probe_length}")
-        require(self.sheath_radius > 0, f"sheath_radius must be > 0 mm, got {self.sheath_radius}")
-        require(
-            abs(self.channel_tilt) < math.pi / 2, "channel_tilt must be within (-pi/2, pi/2) rad"
-        )
+        check_types(self)  # with RANGES: lengths, signs and sizes of every single field
         for name in ("q_min", "q_max", "dq_max"):
             v = getattr(self, name)
             require(
                 len(v) == 5 and finite(*v),
-                f"{name} must be 5 finite numbers [alpha, beta, d, q_x, q_y]",
+                f"RobotConfig.{name} must be 5 finite numbers [alpha, beta, d, q_x, q_y], got {v!r}",
             )
         for i, (lo, hi) in enumerate(zip(self.q_min, self.q_max, strict=True)):
-            require(lo < hi, f"inverted position limits for joint {i}: q_min={lo} >= q_max={hi}")
+            require(
+                lo < hi,
+                f"RobotConfig: inverted position limits for joint {i}: q_min={lo} >= q_max={hi}",
+            )
         require(
-            all(v > 0 for v in self.dq_max),
-            f"dq_max must be > 0 for every joint, got {self.dq_max}",
-        )
-        require(self.q_min[2] >= 0, "insertion d cannot be negative (q_min[2] >= 0)")
-        require(
-            len(self.camera_jacobian) == 3 and all(len(r) == 2 for r in self.camera_jacobian),
-            "camera_jacobian must be 3x2",
+            self.q_min[2] >= 0,
+            f"RobotConfig.q_min[2] (insertion d) cannot be negative, got {self.q_min[2]}",
         )
         jc = self.camera_jacobian
+        require(
+            len(jc) == 3 and all(len(r) == 2 for r in jc),
+            f"RobotConfig.camera_jacobian must be 3x2, got {jc!r}",
+        )
         det = jc[0][0] * jc[1][1] - jc[0][1] * jc[1][0]
-        require(abs(det) > 1e-9, "camera_jacobian's x-y block must be invertible")
+        require(
+            abs(det) > 1e-9,
+            f"RobotConfig.camera_jacobian's x-y block must be invertible, got {jc!r}",
+        )
 
 
 def _pair(name: str, value: tuple[float, float], low_ok: float = -math.inf) -> None:
     if len(value) != 2 or not all(math.isfinite(float(v)) for v in value):
-        raise ConfigError(f"{name} must be a (low, high) pair of finite numbers, got {value!r}")
+        raise ConfigError(
+            f"BacklashConfig.{name} must be a (low, high) pair of finite numbers, got {value!r}"
+        )
     lo, hi = value
     if lo > hi:
-        raise ConfigError(f"{name} must have low <= high, got {value!r}")
+        raise ConfigError(f"BacklashConfig.{name} must have low <= high, got {value!r}")
     if lo < low_ok:
-        raise ConfigError(f"{name} must be >= {low_ok}, got {value!r}")
+        raise ConfigError(f"BacklashConfig.{name} must be >= {low_ok}, got {value!r}")
 
 
 @dataclass(frozen=True)
@@ -172,11 +169,13 @@ class BacklashConfig:
         for name in ("width_low", "width_high"):
             v = getattr(self, name)
             if len(v) != _N or not all(math.isfinite(float(c)) and c >= 0 for c in v):
-                raise ConfigError(f"{name} must be 5 finite widths >= 0 {JOINT_NAMES}, got {v!r}")
+                raise ConfigError(
+                    f"BacklashConfig.{name} must be 5 finite widths >= 0 {JOINT_NAMES}, got {v!r}"
+                )
         for i, (lo, hi) in enumerate(zip(self.width_low, self.width_high, strict=True)):
             if lo > hi:
                 raise ConfigError(
-                    f"width_low[{i}] ({JOINT_NAMES[i]}) = {lo} > width_high[{i}] = {hi}"
+                    f"BacklashConfig.width_low[{i}] ({JOINT_NAMES[i]}) = {lo} > width_high[{i}] = {hi}"
                 )
         if self.initial not in ("random", "center"):
             raise ConfigError(f"initial must be 'random' or 'center', got {self.initial!r}")

@@ -6,7 +6,7 @@ import math
 from dataclasses import dataclass
 from typing import ClassVar
 
-from octscan_env.config.base import check_types, finite, require
+from octscan_env.config.base import check_types, require
 
 
 @dataclass(frozen=True)
@@ -36,24 +36,23 @@ class SurfaceConfig:
         check_types(self)
         require(
             self.kind in ("plane", "cylinder"),
-            f"surface kind must be 'plane' or 'cylinder', got {self.kind!r}",
-        )
-        require(
-            len(self.point) == 3 and finite(*self.point),
-            "surface point must be 3 finite numbers [mm]",
+            f"SurfaceConfig.kind must be 'plane' or 'cylinder', got {self.kind!r}",
         )
         nn = math.sqrt(sum(c * c for c in self.normal))
-        require(abs(nn - 1.0) < 1e-3, f"surface normal must be a unit vector, got norm {nn:.6f}")
         require(
-            self.normal[2] < 0, "surface normal must point toward the camera (negative z component)"
+            abs(nn - 1.0) < 1e-3,
+            f"SurfaceConfig.normal must be a unit vector, got {self.normal!r} (norm {nn:.6f})",
         )
-        require(self.radius > 0, f"cylinder radius must be > 0 mm, got {self.radius}")
+        require(
+            self.normal[2] < 0,
+            f"SurfaceConfig.normal must point toward the camera (negative z), got {self.normal!r}",
+        )
         if self.kind == "cylinder":
             a = self.axis
             na = math.sqrt(sum(c * c for c in a))
-            require(na > 1e-9, "cylinder axis must be non-zero")
+            require(na > 1e-9, f"SurfaceConfig.axis must be non-zero, got {a!r}")
             dot = sum(x * y for x, y in zip(a, self.normal, strict=True)) / na
-            require(abs(dot) < 0.99, "cylinder axis must not be parallel to the normal")
+            require(abs(dot) < 0.99, f"SurfaceConfig.axis {a!r} must not be parallel to the normal")
 
 
 MAX_PATH_SAMPLES = 5000  # samples of one path (n_samples, length / spacing)
@@ -90,7 +89,7 @@ class PathConfig:
         check_types(self)
         require(
             self.kind in ("circle", "line", "ellipse", "polyline"),
-            f"unknown path kind {self.kind!r}",
+            f"PathConfig.kind must be circle, line, ellipse or polyline, got {self.kind!r}",
         )
         require(self.radius > 0, f"path radius must be > 0 mm, got {self.radius}")
         require(self.n_samples >= 2, f"n_samples must be >= 2, got {self.n_samples}")
@@ -150,14 +149,11 @@ class OCTConfig:
 
     def __post_init__(self) -> None:
         check_types(self)
-        require(self.range_mm > 0, f"OCT range must be > 0 mm, got {self.range_mm}")
-        require(self.contact_tol >= 0, "contact_tol must be >= 0 mm")
         e1, e2, e3 = self.eta
         require(
             e1 > e2 > 0 > e3 and -e3 < e2,
-            f"eta must satisfy eta1 > eta2 > 0 > eta3 and -eta3 < eta2 (paper §IV-D), got {self.eta}",
+            f"OCTConfig.eta must satisfy eta1 > eta2 > 0 > eta3 and -eta3 < eta2 (paper §IV-D), got {self.eta}",
         )
-        require(self.n_alines >= 8, "n_alines must be >= 8")
 
 
 @dataclass(frozen=True)

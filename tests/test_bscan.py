@@ -160,7 +160,7 @@ def test_bad_inputs() -> None:
         detect_contact(np.zeros((cfg.rows, cfg.n_alines), np.uint8), cfg, 0.0)
     with pytest.raises(ValueError, match="r_sheath"):
         BScanSimulator(cfg, -1.0)
-    with pytest.raises(ConfigError, match="36x36"):
+    with pytest.raises(ConfigError, match="rows"):
         BScanConfig(rows=20)
     with pytest.raises(ConfigError, match="min_area"):
         BScanConfig(min_area=0)

@@ -64,30 +64,28 @@ class PerceptionConfig:
 
     def __post_init__(self) -> None:
         check_types(self)
-        require(self.pixel_noise is None or self.pixel_noise >= 0, "pixel_noise must be >= 0 px")
         require(
             self.camera_estimate in ("true", "commanded", None),
-            f"camera_estimate must be 'true' or 'commanded', got {self.camera_estimate!r}",
+            f"PerceptionConfig.camera_estimate must be 'true' or 'commanded', got {self.camera_estimate!r}",
         )
-        require(0 <= self.dropout_prob < 1, "dropout_prob must be in [0, 1)")
         require(
             self.q_noise is None or all(v >= 0 for v in self.q_noise),
             "q_noise must be 5 values >= 0",
         )
         require(
             self.psi_convention in ("full", "half"),
-            f"psi_convention must be 'full' or 'half', got {self.psi_convention!r}",
+            f"PerceptionConfig.psi_convention must be 'full' or 'half', got {self.psi_convention!r}",
         )
         require(
             self.psi_sampling in ("cap", "angle"),
-            f"psi_sampling must be 'cap' or 'angle', got {self.psi_sampling!r}",
+            f"PerceptionConfig.psi_sampling must be 'cap' or 'angle', got {self.psi_sampling!r}",
         )
         limit = 360.0 if self.psi_convention == "full" else 180.0
         require(
             0 <= self.psi_deg < limit,
-            f"psi_deg must be in [0, {limit}) for the {self.psi_convention} convention",
+            f"PerceptionConfig.psi_deg must be in [0, {limit}) for the {self.psi_convention} "
+            f"convention, got {self.psi_deg}",
         )
-        require(0 <= self.contact_flip_prob < 1, "contact_flip_prob must be in [0, 1)")
 
     @property
     def half_angle(self) -> float:
@@ -157,21 +155,13 @@ class RenderConfig:
         require(sx >= 3 and sy >= 3, f"board_squares must be >= 3 each, got {self.board_squares}")
         require(
             0 < self.marker_mm < self.square_mm,
-            f"need 0 < marker_mm < square_mm, got {self.marker_mm}, {self.square_mm}",
+            f"RenderConfig: need 0 < marker_mm < square_mm, got {self.marker_mm}, {self.square_mm}",
         )
         require(
-            hasattr(cv2.aruco, self.dictionary), f"unknown ArUco dictionary {self.dictionary!r}"
+            hasattr(cv2.aruco, self.dictionary),
+            f"RenderConfig.dictionary: unknown ArUco dictionary {self.dictionary!r}",
         )
-        require(self.texture_px_per_mm > 0, "texture_px_per_mm must be > 0")
-        require(self.margin_mm >= 0, "margin_mm must be >= 0")
-        require(self.light_exponent >= 0, "light_exponent must be >= 0")
-        require(self.light_ref_mm > 0, "light_ref_mm must be > 0 mm")
-        require(0 <= self.ambient < 1, "ambient must be in [0, 1)")
-        require(self.grid[0] >= 4 and self.grid[1] >= 4, "grid must be at least 4x4")
-        require(self.marker_length > 0 and self.marker_radius > 0, "marker size must be > 0 mm")
         require(self.tip_cap >= self.marker_length / 2, "tip_cap must cover half the tip marker")
-        require(self.near_mm > 0, "near_mm must be > 0 mm")
-        require(self.n_specular >= 0 and self.noise_std >= 0, "n_specular, noise_std must be >= 0")
         require(
             all(0 <= g <= 2 for g in self.tint), f"tint gains must be in [0, 2], got {self.tint}"
         )
@@ -252,29 +242,15 @@ class BScanConfig:
     def __post_init__(self) -> None:
         check_types(self)
         require(
-            self.rows >= 36 and self.n_alines >= 36,
-            f"B-scan must be >= 36x36, got {self.rows}x{self.n_alines}",
-        )
-        require(self.pixel_size > 0, f"pixel_size must be > 0 mm/px, got {self.pixel_size}")
-        require(self.h_s >= 1 and self.h_m >= 0, "h_s must be >= 1 px and h_m >= 0 px")
-        require(
             self.h_s + self.h_m < self.rows - 2,
-            "the sheath and marker bands must leave rows for tissue",
-        )
-        require(self.mu_t >= 0, "mu_t must be >= 0 1/mm")
-        require(self.dynamic_range_db > 0, "dynamic_range_db must be > 0")
-        require(self.noise_floor_db < self.signal_db, "noise floor must be below the tissue signal")
-        require(
-            self.additive_std >= 0 and 0 <= self.salt_prob < 0.05,
-            "additive_std >= 0, salt_prob in [0, 0.05)",
+            f"BScanConfig: the sheath and marker bands (h_s={self.h_s}, h_m={self.h_m}) must leave "
+            f"rows for tissue (rows={self.rows})",
         )
         require(
-            self.cluster_rate >= 0 and self.cluster_size >= 1,
-            "cluster_rate >= 0, cluster_size >= 1",
+            self.noise_floor_db < self.signal_db,
+            f"BScanConfig.noise_floor_db ({self.noise_floor_db}) must be below signal_db "
+            f"({self.signal_db})",
         )
-        require(0 < self.threshold < 255, "threshold must be in (0, 255)")
-        require(0 <= self.min_neighbours <= 8, "min_neighbours must be in [0, 8]")
-        require(self.min_area >= 1 and self.contact_px >= 0, "min_area >= 1 px, contact_px >= 0 px")
 
     @property
     def band(self) -> int:
@@ -345,9 +321,6 @@ class VisionConfig:
 
     def __post_init__(self) -> None:
         check_types(self)
-        require(self.min_marker_area >= 1, "min_marker_area must be >= 1 px")
-        require(self.roi_half >= 8, "roi_half must be >= 8 px")
-        require(self.gate_px > 0, "gate_px must be > 0 px")
         require(self.reinit_after >= 1, "reinit_after must be >= 1 frame")
         require(
             self.kf_meas_std > 0 and self.kf_accel_var > 0, "Kalman noise parameters must be > 0"

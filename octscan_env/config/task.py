@@ -6,7 +6,7 @@ import dataclasses
 from dataclasses import dataclass
 from typing import ClassVar
 
-from octscan_env.config.base import check_types, finite, require
+from octscan_env.config.base import check_types, require
 
 
 @dataclass(frozen=True)
@@ -42,14 +42,8 @@ class TaskConfig:
         check_types(self)
         require(
             self.schedule in ("timed", "gated", None),
-            f"schedule must be 'timed' or 'gated', got {self.schedule!r}",
+            f"TaskConfig.schedule must be 'timed' or 'gated', got {self.schedule!r}",
         )
-        require(self.positioning_steps >= 0, "positioning_steps must be >= 0")
-        require(self.e_o_threshold > 0 and self.e_i_threshold > 0, "gate thresholds must be > 0")
-        require(self.preview >= 1, "preview must be >= 1")
-        require(self.coverage_tol > 0, "coverage_tol must be > 0 mm")
-        require(self.start_height >= 0, "start_height must be >= 0 mm")
-        require(all(v >= 0 for v in self.start_noise), "start_noise must be >= 0")
 
 
 @dataclass(frozen=True)
@@ -75,7 +69,6 @@ class RewardConfig:
 
     def __post_init__(self) -> None:
         check_types(self)
-        require(finite(*dataclasses.astuple(self)), "reward weights must be finite")
 
     def as_dict(self) -> dict[str, float]:
         # shallow (fields are floats): dataclasses.asdict deep-copies and was 19 % of a step

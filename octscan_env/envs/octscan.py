@@ -278,7 +278,10 @@ class OCTScanEnv(gym.Env):
 
 def check_action(action: Any) -> np.ndarray:
     """The action as a float (5,) array; :class:`ActionError` if it is not 5 finite real numbers."""
-    arr = np.asarray(action)
+    try:
+        arr = np.asarray(action)
+    except (ValueError, TypeError) as exc:  # ragged nested sequences
+        raise ActionError(f"action must be 5 real numbers, got {action!r} ({exc})") from None
     if arr.dtype.kind not in "fiub":  # complex, strings, objects: not real numbers
         raise ActionError(
             f"action must be 5 real numbers [d_alpha, d_beta, d_d, d_q_x, d_q_y], got dtype {arr.dtype}"

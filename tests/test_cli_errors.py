@@ -242,3 +242,28 @@ def test_sigint_is_one_line_and_130(tmp_path: Path) -> None:
     assert err.strip().splitlines()[-1] == "octscan: interrupted"
     assert not (work / "e.json").exists()
     assert not [p for p in work.iterdir() if p.name.startswith(".e.json")]
+
+
+@pytest.mark.slow
+def test_sigint_during_training_is_one_line_and_130(tmp_path: Path) -> None:
+    """Tiny settings; whatever train saves on the way out, the CLI prints one line, exits 130."""
+    work = _workdir(tmp_path)
+    (work / "tiny.yaml").write_text(
+        "n_eval_episodes: 1\neval_freq: 100000\ncheckpoint_freq: 100000\n"
+        "algo_kwargs: {learning_starts: 50, batch_size: 32, buffer_size: 2000}\n"
+    )
+    argv = ["train", "--config", "tiny.yaml", "--timesteps", "100000", "--no-progress-bar"]
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "agents.cli", *argv],
+        cwd=work,
+        env=_env(),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    time.sleep(40.0)  # imports and a few hundred training steps
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in out + err
+    assert err.strip().splitlines()[-1].startswith("octscan: ")

@@ -15,26 +15,10 @@ import os
 import sys
 import zipfile
 
-from agents.cli.common import PROG, CLIError, Formatter, Parser, check_output
-from agents.cli.paper import add_bench, add_figure, add_perception, add_results, add_table1
-from agents.cli.policies import BUILTIN_POLICIES, add_evaluate, add_models
-from agents.cli.record import add_record
-from agents.cli.training import add_train
-
-COMMANDS = (
-    add_table1,
-    add_evaluate,
-    add_models,
-    add_record,
-    add_figure,
-    add_bench,
-    add_perception,
-    add_train,
-    add_results,
-)
+PROG = "octscan"
 # errors a user can cause (bad values, files, configs): one line, exit 1
 USER_ERRORS: tuple[type[BaseException], ...] = (
-    ValueError,  # includes ConfigError, AgentError, json/YAML value errors
+    ValueError,  # includes ConfigError, AgentError, CLIError, json/YAML value errors
     TypeError,
     KeyError,
     LookupError,
@@ -56,6 +40,13 @@ def version() -> str:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The ``octscan`` parser: one ``add_<command>(subparsers)`` per subcommand."""
+    from agents.cli.common import Formatter, Parser
+    from agents.cli.paper import add_bench, add_figure, add_perception, add_results, add_table1
+    from agents.cli.policies import add_evaluate, add_models
+    from agents.cli.record import add_record
+    from agents.cli.training import add_train
+
     p = Parser(
         prog=PROG,
         description="octscan: STRAS + OCT path scanning simulator, QP visual servo and RL agents",
@@ -63,7 +54,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--version", action="version", version=f"{PROG} {version()}")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for add in COMMANDS:
+    commands = (add_table1, add_evaluate, add_models, add_record, add_figure, add_bench)
+    for add in (*commands, add_perception, add_train, add_results):
         add(sub)
     return p
 
@@ -76,18 +68,23 @@ def one_line(exc: BaseException) -> str:
     return text or type(exc).__name__
 
 
+def run(argv: list[str] | None) -> int:
+    """Parse (usage errors exit 2), check the output paths, run the subcommand."""
+    from agents.cli.common import check_output
+
+    args = build_parser().parse_args(argv)
+    for dest, suffixes in args.outputs.items():
+        check_output(getattr(args, dest), f"--{dest.replace('_', '-')}", suffixes)
+    return int(args.func(args) or 0)
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)  # usage errors: one line, exit 2
+    """Entry point: every error is one ``octscan: error:`` line (imports included)."""
     try:
-        for dest, suffixes in args.outputs.items():
-            check_output(getattr(args, dest), f"--{dest.replace('_', '-')}", suffixes)
-        return int(args.func(args) or 0)
+        return run(argv)
     except KeyboardInterrupt as exc:
         print(f"\n{PROG}: {one_line(exc) if exc.args else 'interrupted'}", file=sys.stderr)
         raise SystemExit(130) from None
-    except CLIError as exc:
-        raise SystemExit(f"{PROG}: error: {one_line(exc)}") from None
     except USER_ERRORS as exc:
         if os.environ.get("OCTSCAN_DEBUG"):
             raise
@@ -95,10 +92,14 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as exc:
         if os.environ.get("OCTSCAN_DEBUG"):
             raise
+        from octscan_env.errors import OctscanError
+
+        if isinstance(exc, OctscanError):
+            raise SystemExit(f"{PROG}: error: {one_line(exc)}") from None
         raise SystemExit(
             f"{PROG}: error: unexpected {type(exc).__name__}: {one_line(exc)} "
             "(set OCTSCAN_DEBUG=1 for the traceback; please report it)"
         ) from None
 
 
-__all__ = ["BUILTIN_POLICIES", "PROG", "build_parser", "main"]
+__all__ = ["PROG", "build_parser", "main", "run", "version"]

@@ -19,7 +19,7 @@ SOLVERS = ("proxqp", "daqp", "quadprog")
 FIGURE_SUFFIXES = (".png", ".pdf", ".svg", ".jpg", ".jpeg")
 
 
-class CLIError(OctscanError):
+class CLIError(OctscanError, ValueError):
     """A user error found by the command line itself (printed as one ``octscan: error:`` line)."""
 
 
@@ -148,7 +148,9 @@ def check_directory(d: Path, option: str, path: str) -> None:
     try:  # a real probe: os.access says yes to root everywhere, /proc included
         fd, probe = tempfile.mkstemp(prefix=".octscan-probe-", dir=anc)
     except OSError as exc:
-        raise CLIError(f"{option} {path}: directory {anc} is not writable ({exc.strerror})") from None
+        raise CLIError(
+            f"{option} {path}: directory {anc} is not writable ({exc.strerror})"
+        ) from None
     os.close(fd)
     os.unlink(probe)
 

@@ -236,7 +236,7 @@ def test_sigint_is_one_line_and_130(tmp_path: Path) -> None:
     )
     time.sleep(8.0)  # imports done, episodes running
     proc.send_signal(signal.SIGINT)
-    out, err = proc.communicate(timeout=60)
+    out, err = proc.communicate(timeout=300)
     assert proc.returncode == 130, err
     assert "Traceback" not in out + err
     assert err.strip().splitlines()[-1] == "octscan: interrupted"

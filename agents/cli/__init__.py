@@ -78,10 +78,31 @@ def run(argv: list[str] | None) -> int:
     return int(args.func(args) or 0)
 
 
+def end_progress_bars() -> None:
+    """Close open tqdm bars so that the error starts on its own line."""
+    std = sys.modules.get("tqdm.std")
+    bars = list(getattr(std.tqdm, "_instances", ())) if std is not None else []
+    for bar in bars:
+        bar.close()
+    if bars:
+        print(file=sys.stderr)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point: every error is one ``octscan: error:`` line (imports included)."""
     try:
         return run(argv)
+    except SystemExit:
+        raise
+    except BaseException:
+        end_progress_bars()
+        return handle_error()
+
+
+def handle_error() -> int:
+    """Re-raise the exception being handled as a one-line ``SystemExit``."""
+    try:
+        raise
     except KeyboardInterrupt as exc:
         print(f"\n{PROG}: {one_line(exc) if exc.args else 'interrupted'}", file=sys.stderr)
         raise SystemExit(130) from None

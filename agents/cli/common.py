@@ -99,6 +99,8 @@ def env_kwargs(pairs: Sequence[str] | None) -> dict[str, Any]:
         key, sep, raw = pair.partition("=")
         if not sep or not key.strip():
             raise CLIError(f"--env-kwarg expects KEY=VALUE, got {pair!r}")
+        if key.strip() == "render_mode":
+            raise CLIError("--env-kwarg render_mode: the command sets the render mode itself")
         try:
             out[key.strip()] = json.loads(raw)
         except json.JSONDecodeError:

@@ -19,7 +19,8 @@ import pytest
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
-import octscan_env  # noqa: F401  (registers the ids)
+import octscan_env  # registers the ids
+import octscan_env.config
 from octscan_env.config import EnvConfig
 from octscan_env.config.base import interval
 
@@ -172,3 +173,57 @@ def test_random_configs_fast(case: tuple[str, dict[str, Any]], seed: int) -> Non
 @given(configs(), st.integers(0, 2**31 - 1))
 def test_random_configs(case: tuple[str, dict[str, Any]], seed: int) -> None:
     check_config(*case, seed)
+
+
+SECTION_CLASSES = [
+    getattr(octscan_env.config, name)
+    for name in octscan_env.config.__all__
+    if isinstance(getattr(octscan_env.config, name), type)
+    and dataclasses.is_dataclass(getattr(octscan_env.config, name))
+]
+
+
+@pytest.mark.parametrize("cls", SECTION_CLASSES, ids=lambda c: c.__name__)
+def test_every_number_has_a_documented_range(cls: type) -> None:
+    from octscan_env.config.base import numeric_fields
+
+    ranges = getattr(cls, "RANGES", {})
+    assert set(numeric_fields(cls)) <= set(ranges), f"{cls.__name__}: fields without a range"
+    assert set(ranges) <= {f.name for f in dataclasses.fields(cls)}  # no stale entries
+    for spec in ranges.values():
+        if spec[0] in "[(":
+            lo, hi, _, _ = interval(spec[: max(spec.find("]"), spec.find(")")) + 1])
+            assert lo < hi
+
+
+@pytest.mark.parametrize(
+    ("section", "field", "value"),
+    [
+        ("path", "n_samples", 100_000_000),
+        ("path", "spacing", 1e-9),
+        ("oct", "range_mm", 1e30),
+        ("oct", "contact_tol", 1e30),
+        ("task", "e_i_threshold", 1e300),
+        ("robot", "dq_max", [1e300] * 5),
+        ("contact", "k_tissue", 1e12),
+        ("perception", "pixel_noise", 1e9),
+    ],
+)
+def test_out_of_range_message_names_field_and_value(section: str, field: str, value: Any) -> None:
+    with pytest.raises(ValueError, match=rf"\.{field} must be in .*got") as exc:
+        gym.make("OCTScan-v0", config={section: {field: value}})
+    assert repr(value if not isinstance(value, list) else tuple(value)) in str(exc.value)
+
+
+@pytest.mark.parametrize(
+    "path",
+    [
+        {"kind": "line", "length": 400.0},  # targets far outside the image
+        {"kind": "line", "length": 1e9},  # 1e9 samples
+        {"kind": "polyline", "polyline_px": [[100, 100], [900, 100]]},  # vertex off the image
+        {"kind": "polyline", "polyline_px": [[100, 100, 1], [300, 100, 1]]},  # 3 coordinates
+    ],
+)
+def test_paths_that_cannot_be_scanned_are_refused_at_construction(path: dict[str, Any]) -> None:
+    with pytest.raises(ValueError, match=r"PathConfig|path sample"):
+        gym.make("OCTScanBacklash-v0", config={"path": path})

@@ -98,7 +98,7 @@ def field_value(draw: st.DrawFn, section: str, cls: type, name: str, default: An
             return draw(st.sampled_from([True, False, "yes", 1]))
         if isinstance(default, tuple) and default and isinstance(default[0], float):
             return [c * draw(st.floats(0.5, 1.5)) for c in default]
-        return default
+        return draw(st.just(default))
     if isinstance(default, tuple):
         length = len(default) if draw(st.integers(0, 9)) > 0 else draw(st.sampled_from([0, 1, 3]))
         items = list(default) + [default[-1] if default else 0.0] * max(0, length - len(default))

@@ -1,4 +1,9 @@
-"""``octscan train``: checks everything it can before training, removes a failed run's files."""
+"""``octscan train``: checks everything it can before training, removes a failed run's files.
+
+Ctrl-C: the files are kept (``agents.train.train`` may save a checkpoint on the way out; if the
+``KeyboardInterrupt`` it re-raises carries a ``checkpoint`` attribute, its path is printed) and
+the command exits with status 130 and one line.
+"""
 
 from __future__ import annotations
 

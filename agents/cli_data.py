@@ -41,7 +41,7 @@ def _command() -> str:
 def _check_policy(policy: str) -> None:
     """An unknown policy name or a missing file: ``octscan: error:`` exit."""
     from agents.benchmark import BUILTIN
-    from agents.cli_agents import agent_path
+    from agents.cli.policies import agent_path
 
     if policy not in BUILTIN:
         agent_path(policy)
@@ -155,58 +155,82 @@ def cmd_benchmark(args: argparse.Namespace) -> int:
     return 0
 
 
+def _non_negative(value: str) -> int:
+    n = int(value)
+    if n < 0:
+        raise ValueError(f"must be >= 0, got {n}")
+    return n
+
+
+def _finite_positive(value: str) -> float:
+    x = float(value)
+    if not (x > 0 and x < float("inf")):
+        raise ValueError(f"must be a finite number > 0, got {value}")
+    return x
+
+
 def add_parsers(sub: Any) -> None:
     """Add the ``dataset``, ``bc`` and ``benchmark`` sub-commands to ``sub``."""
+    from agents.cli.common import Formatter, env_id, seed_int
     from agents.dataset import DEMO_SEED
 
-    d = sub.add_parser("dataset", help="write a policy's episodes as a Minari dataset")
-    d.add_argument("--env", default="OCTScanBacklash-v0", help="environment id")
+    def parser(name: str, help_text: str) -> Any:
+        return sub.add_parser(
+            name, help=help_text, description=help_text, formatter_class=Formatter
+        )
+
+    d = parser("dataset", "write a policy's episodes as a Minari dataset")
+    d.add_argument("--env", type=env_id, default="OCTScanBacklash-v0", help="environment id")
     d.add_argument("--policy", default="qp", help=POLICY_HELP)
-    d.add_argument("--episodes", type=_positive, default=100)
+    d.add_argument("--episodes", type=_positive, default=100, help="episodes to record")
     d.add_argument("--name", required=True, help="Minari dataset id NAMESPACE/NAME-vN")
     d.add_argument(
         "--seed",
-        type=int,
+        type=seed_int,
         default=DEMO_SEED,
-        help=f"first env seed (training range; default {DEMO_SEED})",
+        help="first env seed (inside the training range)",
     )
-    d.set_defaults(func=cmd_dataset)
+    d.set_defaults(func=cmd_dataset, outputs={})
 
-    b = sub.add_parser("bc", help="behaviour cloning of a Minari dataset into an .agent.zip")
+    b = parser("bc", "behaviour cloning of a Minari dataset into an .agent.zip")
     b.add_argument("--dataset", required=True, help="Minari dataset id")
     b.add_argument("--out", default="runs/bc", help="output directory or PATH.agent.zip")
-    b.add_argument("--epochs", type=_positive, default=30)
-    b.add_argument("--batch-size", type=_positive, default=256)
-    b.add_argument("--lr", type=float, default=1e-3)
-    b.add_argument("--seed", type=int, default=0)
+    b.add_argument("--epochs", type=_positive, default=30, help="passes over the dataset")
+    b.add_argument("--batch-size", type=_positive, default=256, help="minibatch size")
+    b.add_argument("--lr", type=_finite_positive, default=1e-3, help="Adam learning rate")
+    b.add_argument("--seed", type=seed_int, default=0, help="torch and rollout seed")
     b.add_argument(
         "--dagger-rounds",
-        type=int,
+        type=_non_negative,
         default=0,
         help="after BC, DAgger rounds (clone rolled out, states labelled by the QP servo)",
     )
     b.add_argument("--dagger-episodes", type=_positive, default=40, help="rollouts per round")
-    b.set_defaults(func=cmd_bc)
+    b.set_defaults(func=cmd_bc, outputs={})
 
     from agents.benchmark import TASK_NAMES
 
-    k = sub.add_parser(
-        "benchmark", help="the fixed benchmark suite on held-out seeds (or the leaderboard)"
-    )
-    k.add_argument("--policy", help=POLICY_HELP)
+    k = parser("benchmark", "the fixed benchmark suite on held-out seeds (or the leaderboard)")
+    k.add_argument("--policy", default=None, help=POLICY_HELP)
     k.add_argument(
-        "--episodes", type=_positive, help="episodes per task (default: 20 model mode, 10 vision)"
+        "--episodes",
+        type=_positive,
+        default=None,
+        help="episodes per task (None: 20 in model mode, 10 in vision mode)",
     )
-    k.add_argument("--tasks", help=f"comma-separated subset of {','.join(TASK_NAMES)}")
+    k.add_argument(
+        "--tasks", default=None, help=f"comma-separated subset of {','.join(TASK_NAMES)} (all)"
+    )
     k.add_argument("--force", action="store_true", help="run agents on tasks of other env ids")
     k.add_argument("--threads", type=_positive, default=1, help="torch threads of agent policies")
-    k.add_argument("--json", metavar="PATH")
+    k.add_argument("--json", metavar="PATH", default=None, help="write the results as JSON")
     k.add_argument(
         "--leaderboard",
         metavar="PATH.md",
+        default=None,
         help="run every leaderboard row; write the markdown table and PATH.json",
     )
-    k.set_defaults(func=cmd_benchmark)
+    k.set_defaults(func=cmd_benchmark, outputs={"json": (), "leaderboard": (".md",)})
 
 
 __all__ = ["add_parsers", "cmd_bc", "cmd_benchmark", "cmd_dataset"]

@@ -31,12 +31,9 @@ import numpy as np
 from agents.agent_file import AGENT_SUFFIX
 from agents.config import ALGOS, TrainConfig, load_train_config, validate
 from agents.residual import ResidualWrapper, algo_class
+from agents.seeds import HELD_OUT_SEED, TRAIN_SEEDS, VALID_SEEDS
 from baselines.rollout import ZeroPolicy, run_episode
 from octscan_env.errors import OctscanError
-
-TRAIN_SEEDS = (0, 9_000)  # env seeds of training episodes [low, high)
-VALID_SEEDS = (9_000, 10_000)  # env seeds of the EvalCallback episodes
-HELD_OUT_SEED = 10_000  # evaluation seeds start here
 
 
 class TrainingInterrupted(OctscanError, KeyboardInterrupt):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar
 
 from octscan_env.config.base import check_types, finite, require
 
@@ -38,6 +39,18 @@ class ScenarioConfig:
     ellipse_ratio: tuple[float, float] = (0.5, 1.0)  # [-] minor / major semi-axis
     polyline_vertices: tuple[int, int] = (3, 5)  # vertex count range (inclusive)
     max_draws: int = 30  # draws per reset before giving up (UnreachableError)
+
+    # documented interval of every number (element-wise for tuples), checked by check_types
+    RANGES: ClassVar[dict[str, str]] = {
+        "tilt_deg": "[0, 80] deg",
+        "depth": "[1, 500] mm",
+        "cylinder_radius": "[1, 1e4] mm",
+        "path_size": "[0.5, 200] mm",
+        "center_radius": "[0, 100] mm",
+        "ellipse_ratio": "[0.05, 1]",
+        "polyline_vertices": "[2, 200]",
+        "max_draws": "[1, 1000]",
+    }
 
     def __post_init__(self) -> None:
         check_types(self)

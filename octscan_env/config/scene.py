@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import ClassVar
 
-from octscan_env.config.base import check_types, finite, require
+from octscan_env.config.base import check_types, require
 
 
 @dataclass(frozen=True)
@@ -23,28 +24,39 @@ class SurfaceConfig:
     axis: tuple[float, float, float] = (0.0, 1.0, 0.0)  # cylinder axis (orthogonalised to normal)
     convex: bool = True
 
+    # documented interval of every number (element-wise for tuples), checked by check_types
+    RANGES: ClassVar[dict[str, str]] = {
+        "point": "[-1000, 1000] mm",
+        "normal": "unit vector, negative z",
+        "radius": "(0, 1e5] mm",
+        "axis": "[-1000, 1000]",
+    }
+
     def __post_init__(self) -> None:
         check_types(self)
         require(
             self.kind in ("plane", "cylinder"),
-            f"surface kind must be 'plane' or 'cylinder', got {self.kind!r}",
-        )
-        require(
-            len(self.point) == 3 and finite(*self.point),
-            "surface point must be 3 finite numbers [mm]",
+            f"SurfaceConfig.kind must be 'plane' or 'cylinder', got {self.kind!r}",
         )
         nn = math.sqrt(sum(c * c for c in self.normal))
-        require(abs(nn - 1.0) < 1e-3, f"surface normal must be a unit vector, got norm {nn:.6f}")
         require(
-            self.normal[2] < 0, "surface normal must point toward the camera (negative z component)"
+            abs(nn - 1.0) < 1e-3,
+            f"SurfaceConfig.normal must be a unit vector, got {self.normal!r} (norm {nn:.6f})",
         )
-        require(self.radius > 0, f"cylinder radius must be > 0 mm, got {self.radius}")
+        require(
+            self.normal[2] < 0,
+            f"SurfaceConfig.normal must point toward the camera (negative z), got {self.normal!r}",
+        )
         if self.kind == "cylinder":
             a = self.axis
             na = math.sqrt(sum(c * c for c in a))
-            require(na > 1e-9, "cylinder axis must be non-zero")
+            require(na > 1e-9, f"SurfaceConfig.axis must be non-zero, got {a!r}")
             dot = sum(x * y for x, y in zip(a, self.normal, strict=True)) / na
-            require(abs(dot) < 0.99, "cylinder axis must not be parallel to the normal")
+            require(abs(dot) < 0.99, f"SurfaceConfig.axis {a!r} must not be parallel to the normal")
+
+
+MAX_PATH_SAMPLES = 5000  # samples of one path (n_samples, length / spacing)
+MAX_POLYLINE_VERTICES = 200
 
 
 @dataclass(frozen=True)
@@ -63,11 +75,23 @@ class PathConfig:
     semi_axes: tuple[float, float] = (30.0, 24.0)  # [mm] ellipse semi-axes (x, y)
     polyline_px: tuple[tuple[float, float], ...] = ()  # [px] vertices drawn on the initial image
 
+    # documented interval of every number (element-wise for tuples), checked by check_types
+    RANGES: ClassVar[dict[str, str]] = {
+        "start_xy": "[-1000, 1000] mm",
+        "radius": "(0, 1000] mm",
+        "n_samples": "[2, 5000]",
+        "spacing": "[0.01, 100] mm",
+        "direction_deg": "[-360, 360] deg",
+        "length": "(0, 5000] mm",
+        "semi_axes": "(0, 1000] mm",
+        "polyline_px": "[-1e5, 1e5] px",
+    }
+
     def __post_init__(self) -> None:
         check_types(self)
         require(
             self.kind in ("circle", "line", "ellipse", "polyline"),
-            f"unknown path kind {self.kind!r}",
+            f"PathConfig.kind must be circle, line, ellipse or polyline, got {self.kind!r}",
         )
         require(self.radius > 0, f"path radius must be > 0 mm, got {self.radius}")
         require(
@@ -83,9 +107,29 @@ class PathConfig:
         )
         if self.kind == "polyline":
             require(
-                len(self.polyline_px) >= 2,
-                "a polyline path needs at least 2 vertices (polyline_px)",
+                2 <= len(self.polyline_px) <= MAX_POLYLINE_VERTICES,
+                f"PathConfig.polyline_px needs 2 to {MAX_POLYLINE_VERTICES} vertices, got "
+                f"{len(self.polyline_px)}",
             )
+        n = self.expected_samples()
+        require(
+            n is None or n <= MAX_PATH_SAMPLES,
+            f"PathConfig: a {self.kind} path of {n} samples is over the limit of "
+            f"{MAX_PATH_SAMPLES} (n_samples, or length / spacing)",
+        )
+
+    def expected_samples(self) -> int | None:
+        """Number of path samples (circle, line, ellipse); None for a polyline (needs the scene)."""
+        if self.kind == "circle":
+            return self.n_samples
+        if self.kind == "line":
+            return math.floor(self.length / self.spacing + 1e-9) + 1
+        if self.kind == "ellipse":  # Ramanujan's perimeter
+            a, b = self.semi_axes
+            h = ((a - b) / (a + b)) ** 2
+            perimeter = math.pi * (a + b) * (1 + 3 * h / (10 + math.sqrt(4 - 3 * h)))
+            return math.floor(perimeter / self.spacing + 1e-9) + 1
+        return None
 
     def lap_samples(self) -> int:
         """Samples of one circle lap at ``spacing``: floor(2 pi R / spacing) + 1."""
@@ -109,16 +153,21 @@ class OCTConfig:
     )  # [mm] eta_1, eta_2, eta_3 for states I, II, III
     n_alines: int = 64  # A-lines per revolution used for curved-surface gap and B-scans
 
+    # documented interval of every number (element-wise for tuples), checked by check_types
+    RANGES: ClassVar[dict[str, str]] = {
+        "range_mm": "(0, 20] mm",
+        "contact_tol": "[0, 5] mm",
+        "eta": "[-10, 10] mm",
+        "n_alines": "[8, 4096]",
+    }
+
     def __post_init__(self) -> None:
         check_types(self)
-        require(self.range_mm > 0, f"OCT range must be > 0 mm, got {self.range_mm}")
-        require(self.contact_tol >= 0, "contact_tol must be >= 0 mm")
         e1, e2, e3 = self.eta
         require(
             e1 > e2 > 0 > e3 and -e3 < e2,
-            f"eta must satisfy eta1 > eta2 > 0 > eta3 and -eta3 < eta2 (paper §IV-D), got {self.eta}",
+            f"OCTConfig.eta must satisfy eta1 > eta2 > 0 > eta3 and -eta3 < eta2 (paper §IV-D), got {self.eta}",
         )
-        require(self.n_alines >= 8, "n_alines must be >= 8")
 
 
 @dataclass(frozen=True)
@@ -128,6 +177,13 @@ class ContactConfig:
     kappa: float = 0.3  # [-] fraction of the kinematic penetration taken by the tissue
     k_tissue: float = 0.2  # [N/mm] tissue stiffness
     delta_max: float = 3.0  # [mm] indentation beyond which the step is a safety violation
+
+    # documented interval of every number (element-wise for tuples), checked by check_types
+    RANGES: ClassVar[dict[str, str]] = {
+        "kappa": "[0, 1]",
+        "k_tissue": "(0, 1000] N/mm",
+        "delta_max": "(0, 100] mm",
+    }
 
     def __post_init__(self) -> None:
         check_types(self)

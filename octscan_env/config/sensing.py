@@ -2,13 +2,35 @@
 
 from __future__ import annotations
 
+import importlib.util
 import math
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import cv2
-import qpsolvers
 
 from octscan_env.config.base import check_types, require
+
+# qpsolvers name -> the module that provides it (checked without importing qpsolvers, which
+# imports every backend it finds, jax included: seconds at start-up)
+QP_SOLVER_MODULES: dict[str, str] = {
+    "daqp": "daqp",
+    "proxqp": "proxsuite",
+    "quadprog": "quadprog",
+    "osqp": "osqp",
+    "clarabel": "clarabel",
+    "cvxopt": "cvxopt",
+    "ecos": "ecos",
+    "highs": "highspy",
+    "piqp": "piqp",
+    "scs": "scs",
+}
+
+
+def solver_available(name: str) -> bool:
+    """Whether QP solver ``name`` (a qpsolvers name) is known and its module installed."""
+    module = QP_SOLVER_MODULES.get(name)
+    return module is not None and importlib.util.find_spec(module) is not None
 
 
 @dataclass(frozen=True)
@@ -31,32 +53,39 @@ class PerceptionConfig:
     )
     contact_flip_prob: float = 0.0  # [-] probability of a wrong contact state
 
+    # documented interval of every number (element-wise for tuples), checked by check_types
+    RANGES: ClassVar[dict[str, str]] = {
+        "pixel_noise": "[0, 100] px",
+        "dropout_prob": "[0, 1)",
+        "q_noise": "[0, 10] rad or mm",
+        "psi_deg": "[0, 360) deg",
+        "contact_flip_prob": "[0, 1)",
+    }
+
     def __post_init__(self) -> None:
         check_types(self)
-        require(self.pixel_noise is None or self.pixel_noise >= 0, "pixel_noise must be >= 0 px")
         require(
             self.camera_estimate in ("true", "commanded", None),
-            f"camera_estimate must be 'true' or 'commanded', got {self.camera_estimate!r}",
+            f"PerceptionConfig.camera_estimate must be 'true' or 'commanded', got {self.camera_estimate!r}",
         )
-        require(0 <= self.dropout_prob < 1, "dropout_prob must be in [0, 1)")
         require(
             self.q_noise is None or all(v >= 0 for v in self.q_noise),
             "q_noise must be 5 values >= 0",
         )
         require(
             self.psi_convention in ("full", "half"),
-            f"psi_convention must be 'full' or 'half', got {self.psi_convention!r}",
+            f"PerceptionConfig.psi_convention must be 'full' or 'half', got {self.psi_convention!r}",
         )
         require(
             self.psi_sampling in ("cap", "angle"),
-            f"psi_sampling must be 'cap' or 'angle', got {self.psi_sampling!r}",
+            f"PerceptionConfig.psi_sampling must be 'cap' or 'angle', got {self.psi_sampling!r}",
         )
         limit = 360.0 if self.psi_convention == "full" else 180.0
         require(
             0 <= self.psi_deg < limit,
-            f"psi_deg must be in [0, {limit}) for the {self.psi_convention} convention",
+            f"PerceptionConfig.psi_deg must be in [0, {limit}) for the {self.psi_convention} "
+            f"convention, got {self.psi_deg}",
         )
-        require(0 <= self.contact_flip_prob < 1, "contact_flip_prob must be in [0, 1)")
 
     @property
     def half_angle(self) -> float:
@@ -95,27 +124,44 @@ class RenderConfig:
     specular_radius: float = 6.0  # [px]
     noise_std: float = 0.0  # [grey levels] additive sensor noise
 
+    # documented interval of every number (element-wise for tuples), checked by check_types
+    RANGES: ClassVar[dict[str, str]] = {
+        "board_squares": "[3, 100]",
+        "square_mm": "(0, 100] mm",
+        "marker_mm": "(0, 100] mm",
+        "texture_px_per_mm": "(0, 50] px/mm",
+        "margin_mm": "[0, 500] mm",
+        "tissue_grey": "[0, 255]",
+        "tint": "[0, 2]",
+        "light_exponent": "[0, 20]",
+        "light_ref_mm": "(0, 1000] mm",
+        "ambient": "[0, 1)",
+        "grid": "[4, 512]",
+        "instrument_radius": "(0, 10] mm",
+        "sheath_rgb": "[0, 255]",
+        "marker_rgb": "[0, 255]",
+        "marker_length": "(0, 20] mm",
+        "marker_radius": "(0, 10] mm",
+        "tip_cap": "(0, 50] mm",
+        "near_mm": "(0, 100] mm",
+        "n_specular": "[0, 100]",
+        "specular_radius": "(0, 100] px",
+        "noise_std": "[0, 100] grey levels",
+    }
+
     def __post_init__(self) -> None:
         check_types(self)
         sx, sy = self.board_squares
         require(sx >= 3 and sy >= 3, f"board_squares must be >= 3 each, got {self.board_squares}")
         require(
             0 < self.marker_mm < self.square_mm,
-            f"need 0 < marker_mm < square_mm, got {self.marker_mm}, {self.square_mm}",
+            f"RenderConfig: need 0 < marker_mm < square_mm, got {self.marker_mm}, {self.square_mm}",
         )
         require(
-            hasattr(cv2.aruco, self.dictionary), f"unknown ArUco dictionary {self.dictionary!r}"
+            hasattr(cv2.aruco, self.dictionary),
+            f"RenderConfig.dictionary: unknown ArUco dictionary {self.dictionary!r}",
         )
-        require(self.texture_px_per_mm > 0, "texture_px_per_mm must be > 0")
-        require(self.margin_mm >= 0, "margin_mm must be >= 0")
-        require(self.light_exponent >= 0, "light_exponent must be >= 0")
-        require(self.light_ref_mm > 0, "light_ref_mm must be > 0 mm")
-        require(0 <= self.ambient < 1, "ambient must be in [0, 1)")
-        require(self.grid[0] >= 4 and self.grid[1] >= 4, "grid must be at least 4x4")
-        require(self.marker_length > 0 and self.marker_radius > 0, "marker size must be > 0 mm")
         require(self.tip_cap >= self.marker_length / 2, "tip_cap must cover half the tip marker")
-        require(self.near_mm > 0, "near_mm must be > 0 mm")
-        require(self.n_specular >= 0 and self.noise_std >= 0, "n_specular, noise_std must be >= 0")
         require(
             all(0 <= g <= 2 for g in self.tint), f"tint gains must be in [0, 2], got {self.tint}"
         )
@@ -129,6 +175,14 @@ class Occluder:
     radius: float  # [px]
     start: int  # first frame index covered
     frames: int  # number of frames covered
+
+    # documented interval of every number (element-wise for tuples), checked by check_types
+    RANGES: ClassVar[dict[str, str]] = {
+        "center": "[-1e4, 1e4] px",
+        "radius": "(0, 1e4] px",
+        "start": "[0, 1e9] frames",
+        "frames": "[0, 1e9] frames",
+    }
 
     def __post_init__(self) -> None:
         check_types(self)
@@ -164,32 +218,39 @@ class BScanConfig:
     min_area: int = 12  # [px] connected groups smaller than this are noise
     contact_px: int = 0  # [px] h_i <= h_s + h_m + contact_px counts as contact
 
+    # documented interval of every number (element-wise for tuples), checked by check_types
+    RANGES: ClassVar[dict[str, str]] = {
+        "rows": "[36, 1024] px",
+        "n_alines": "[36, 4096] px",
+        "pixel_size": "(0, 1] mm/px",
+        "h_s": "[1, 1000] px",
+        "h_m": "[0, 1000] px",
+        "mu_t": "[0, 100] 1/mm",
+        "dynamic_range_db": "(0, 200] dB",
+        "signal_db": "[-200, 200] dB",
+        "noise_floor_db": "[-200, 200] dB",
+        "additive_std": "[0, 255] grey levels",
+        "salt_prob": "[0, 0.05)",
+        "cluster_rate": "[0, 100]",
+        "cluster_size": "[1, 100] px",
+        "threshold": "(0, 255) grey",
+        "min_neighbours": "[0, 8]",
+        "min_area": "[1, 1e6] px",
+        "contact_px": "[0, 1000] px",
+    }
+
     def __post_init__(self) -> None:
         check_types(self)
         require(
-            self.rows >= 36 and self.n_alines >= 36,
-            f"B-scan must be >= 36x36, got {self.rows}x{self.n_alines}",
-        )
-        require(self.pixel_size > 0, f"pixel_size must be > 0 mm/px, got {self.pixel_size}")
-        require(self.h_s >= 1 and self.h_m >= 0, "h_s must be >= 1 px and h_m >= 0 px")
-        require(
             self.h_s + self.h_m < self.rows - 2,
-            "the sheath and marker bands must leave rows for tissue",
-        )
-        require(self.mu_t >= 0, "mu_t must be >= 0 1/mm")
-        require(self.dynamic_range_db > 0, "dynamic_range_db must be > 0")
-        require(self.noise_floor_db < self.signal_db, "noise floor must be below the tissue signal")
-        require(
-            self.additive_std >= 0 and 0 <= self.salt_prob < 0.05,
-            "additive_std >= 0, salt_prob in [0, 0.05)",
+            f"BScanConfig: the sheath and marker bands (h_s={self.h_s}, h_m={self.h_m}) must leave "
+            f"rows for tissue (rows={self.rows})",
         )
         require(
-            self.cluster_rate >= 0 and self.cluster_size >= 1,
-            "cluster_rate >= 0, cluster_size >= 1",
+            self.noise_floor_db < self.signal_db,
+            f"BScanConfig.noise_floor_db ({self.noise_floor_db}) must be below signal_db "
+            f"({self.signal_db})",
         )
-        require(0 < self.threshold < 255, "threshold must be in (0, 255)")
-        require(0 <= self.min_neighbours <= 8, "min_neighbours must be in [0, 8]")
-        require(self.min_area >= 1 and self.contact_px >= 0, "min_area >= 1 px, contact_px >= 0 px")
 
     @property
     def band(self) -> int:
@@ -265,11 +326,32 @@ class VisionConfig:
     image_size: tuple[int, int] = (144, 180)  # [px] (height, width) of the camera observation
     occluders: tuple[Occluder, ...] = ()
 
+    # documented interval of every number (element-wise for tuples), checked by check_types
+    RANGES: ClassVar[dict[str, str]] = {
+        "hsv_low": "[0, 255]",
+        "hsv_high": "[0, 255]",
+        "min_marker_area": "[1, 1e6] px",
+        "roi_half": "[8, 1024] px",
+        "gate_px": "(0, 1e4] px",
+        "reinit_after": "[1, 1e6] frames",
+        "kf_meas_std": "(0, 1000] px",
+        "kf_accel_var": "(0, 1e4] px^2",
+        "reg_iterations": "[1, 100]",
+        "reg_box": "(0, 100] rad or mm",
+        "reg_prior": "[0, 1e6] px^2/unit^2",
+        "reg_encoder": "[0, 1e6] px^2/unit^2",
+        "charuco_every": "[1, 1e6] frames",
+        "charuco_window": "[3, 255] px",
+        "camera_meas_std": "(0, 100] mm",
+        "ekf_meas_std": "(0, 1000] px",
+        "ekf_process_std": "(0, 10] rad or mm",
+        "ekf_contact_std": "(0, 100] mm",
+        "contact_depth_gate": "[0, 100] mm",
+        "image_size": "[36, 2048] px",
+    }
+
     def __post_init__(self) -> None:
         check_types(self)
-        require(self.min_marker_area >= 1, "min_marker_area must be >= 1 px")
-        require(self.roi_half >= 8, "roi_half must be >= 8 px")
-        require(self.gate_px > 0, "gate_px must be > 0 px")
         require(self.reinit_after >= 1, "reinit_after must be >= 1 frame")
         require(
             self.kf_meas_std > 0 and self.kf_accel_var > 0, "Kalman noise parameters must be > 0"
@@ -279,8 +361,9 @@ class VisionConfig:
         require(all(w >= 0 for w in self.reg_prior), "reg_prior must be >= 0")
         require(all(w >= 0 for w in self.reg_encoder), "reg_encoder must be >= 0")
         require(
-            self.reg_solver in qpsolvers.available_solvers,
-            f"QP solver {self.reg_solver!r} is not available",
+            solver_available(self.reg_solver),
+            f"VisionConfig.reg_solver: QP solver {self.reg_solver!r} is not installed (one of "
+            f"{sorted(s for s in QP_SOLVER_MODULES if solver_available(s))})",
         )
         require(self.charuco_every >= 1, "charuco_every must be >= 1 frame")
         require(

@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
+from typing import ClassVar
 
-from octscan_env.config.base import check_types, finite, require
+from octscan_env.config.base import check_types, require
 
 
 @dataclass(frozen=True)
@@ -33,18 +34,23 @@ class TaskConfig:
         0.1,
     )  # [mm, rad] uniform perturbation of start position / joints
 
+    # documented interval of every number (element-wise for tuples), checked by check_types
+    RANGES: ClassVar[dict[str, str]] = {
+        "positioning_steps": "[0, 1e6] steps",
+        "e_o_threshold": "(0, 1]",
+        "e_i_threshold": "(0, 1e4] px",
+        "preview": "[1, 100] targets",
+        "coverage_tol": "(0, 100] mm",
+        "start_height": "[0, 100] mm",
+        "start_noise": "[0, 10] mm, rad",
+    }
+
     def __post_init__(self) -> None:
         check_types(self)
         require(
             self.schedule in ("timed", "gated", None),
-            f"schedule must be 'timed' or 'gated', got {self.schedule!r}",
+            f"TaskConfig.schedule must be 'timed' or 'gated', got {self.schedule!r}",
         )
-        require(self.positioning_steps >= 0, "positioning_steps must be >= 0")
-        require(self.e_o_threshold > 0 and self.e_i_threshold > 0, "gate thresholds must be > 0")
-        require(self.preview >= 1, "preview must be >= 1")
-        require(self.coverage_tol > 0, "coverage_tol must be > 0 mm")
-        require(self.start_height >= 0, "start_height must be >= 0 mm")
-        require(all(v >= 0 for v in self.start_noise), "start_noise must be >= 0")
 
 
 @dataclass(frozen=True)
@@ -58,9 +64,18 @@ class RewardConfig:
     safety: float = 10.0  # term: -1 on a safety violation
     effort: float = 0.01  # term: -||dq / dq_max||^2
 
+    # documented interval of every number (element-wise for tuples), checked by check_types
+    RANGES: ClassVar[dict[str, str]] = {
+        "image": "[-1e6, 1e6]",
+        "orientation": "[-1e6, 1e6]",
+        "depth": "[-1e6, 1e6]",
+        "progress": "[-1e6, 1e6]",
+        "safety": "[-1e6, 1e6]",
+        "effort": "[-1e6, 1e6]",
+    }
+
     def __post_init__(self) -> None:
         check_types(self)
-        require(finite(*dataclasses.astuple(self)), "reward weights must be finite")
 
     def as_dict(self) -> dict[str, float]:
         # shallow (fields are floats): dataclasses.asdict deep-copies and was 19 % of a step

@@ -94,7 +94,9 @@ class OCTScanEnv(gym.Env):
 
     ## Episode End
     ``terminated`` when the last path sample has been scanned, or on a safety violation
-    (indentation above ``delta_max``). Truncation only through ``max_episode_steps`` (600).
+    (indentation, or penetration of the bending section or rigid probe, above ``delta_max``;
+    ``info["errors"]["shaft_penetration_mm"]``). Truncation only through ``max_episode_steps``
+    (600).
 
     ## Arguments
     ``config`` (:class:`~octscan_env.config.EnvConfig` or nested dict, unknown keys rejected) and
@@ -197,7 +199,7 @@ class OCTScanEnv(gym.Env):
             self.sim, state, state.q_cmd, index, self.np_random
         )
         err = self.task.errors(state, self.kin, index)
-        violation = state.indentation > self.cfg.contact.delta_max
+        violation = max(state.indentation, state.shaft_penetration) > self.cfg.contact.delta_max
         self.task.record(index, err, state.contact, tracking or self.cfg.task.schedule == "gated")
         gate = self._gate(feats, index)
         advanced = self.task.advance(gate)
@@ -249,6 +251,8 @@ class OCTScanEnv(gym.Env):
             "contact_state_est": int(feats.contact),
             "indentation_mm": state.indentation,
             "force_n": state.force,
+            "shaft_penetration_mm": state.shaft_penetration,  # whole instrument, after deflection
+            "commanded_penetration_mm": state.commanded_penetration,  # before the contact model
             "safety_violation": bool(violation),
             "coverage": self.task.coverage,
             "path_finished": self.task.finished,

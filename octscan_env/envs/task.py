@@ -72,6 +72,8 @@ class PathTask:
             "position_mm": math.sqrt(dx * dx + dy * dy + dz * dz),
             "gap_mm": state.gap,
             "indentation_mm": state.indentation,
+            "shaft_penetration_mm": state.shaft_penetration,
+            "commanded_penetration_mm": state.commanded_penetration,
         }
 
     def record(self, index: int, err: dict[str, float], contact: int, tracking: bool) -> None:

@@ -120,6 +120,38 @@ class Kinematics:
         arr = arr @ self.ch2cam_R.T + self.ch2cam_t
         return np.vstack([arr, pose.tip])
 
+    def centre_line(
+        self, q_ins: np.ndarray, pose: Pose, n_bend: int = 4, n_probe: int = 3
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Collision samples of the instrument centre line in F_ck, vectorised, from ``pose``.
+
+        Points (n_bend + n_probe + 2, 3) [mm]: the channel exit, the start of the bending section,
+        ``n_bend`` points along the arc (the last is ``pose.bend_end``) and ``n_probe`` along the
+        rigid probe (the last is ``pose.tip``). Weights (same length) in [0, 1]: how much of a tip
+        displacement each point follows (0 on the straight part, linear along the arc, 1 on the
+        rigid probe), for the contact deflection of :class:`~octscan_env.sim.simulator.STRASSimulator`.
+        """
+        alpha, beta, d = float(q_ins[0]), float(q_ins[1]), float(q_ins[2])
+        s_len = self.robot.bend_length
+        frac = np.arange(1, n_bend + 1) / n_bend  # (n_bend,)
+        if abs(beta) < 1e-9:
+            lat, ax = 0.5 * beta * s_len * frac * frac, s_len * frac
+        else:
+            b = beta * frac
+            lat, ax = (s_len / beta) * (1.0 - np.cos(b)), (s_len / beta) * np.sin(b)
+        arc = np.empty((n_bend + 2, 3))  # F_ch
+        arc[0] = 0.0
+        arc[1] = (0.0, 0.0, d)
+        arc[2:, 0] = math.cos(alpha) * lat
+        arc[2:, 1] = math.sin(alpha) * lat
+        arc[2:, 2] = d + ax
+        arc = arc @ self.ch2cam_R.T + self.ch2cam_t
+        arc[-1] = pose.bend_end  # exactly the pose's point
+        t = np.arange(1, n_probe + 1) / n_probe  # (n_probe,)
+        rigid = pose.bend_end + np.outer(t, pose.tip - pose.bend_end)  # (n_probe, 3)
+        weights = np.concatenate([[0.0, 0.0], frac, np.ones(n_probe)])
+        return np.vstack([arc, rigid]), weights
+
     # ----------------------------------------------------------------- camera
     def tendons_to_camera(self, q_tendon: np.ndarray) -> np.ndarray:
         """Camera translation t_ck in F_c0 from tendon displacements, eq (1); shape (3,)."""

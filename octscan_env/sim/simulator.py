@@ -8,9 +8,9 @@ import numpy as np
 
 from octscan_env.config import EnvConfig, RobotConfig
 from octscan_env.sim.actuation import Actuation, IdealActuation
-from octscan_env.sim.kinematics import Kinematics
+from octscan_env.sim.kinematics import Kinematics, Pose
 from octscan_env.sim.oct import ContactState, contact_state, oct_gap
-from octscan_env.sim.tissue import Surface, make_surface
+from octscan_env.sim.tissue import Surface, make_surface, signed_distances
 
 
 @dataclass
@@ -29,6 +29,12 @@ class SimState:
     force: float  # [N] contact force k_tissue * delta
     gap: float  # [mm] d_OCT (negative when indenting)
     contact: ContactState
+    # [mm] deepest tissue penetration of the whole instrument (bending section + rigid probe,
+    # sheath radius included) after the contact deflection; >= indentation
+    shaft_penetration: float = 0.0
+    # [mm] deepest penetration of the commanded (undeflected) instrument: what the command asks,
+    # before the contact model absorbs it
+    commanded_penetration: float = 0.0
 
 
 class STRASSimulator:
@@ -90,6 +96,7 @@ class STRASSimulator:
         else:
             pen, delta = 0.0, 0.0
             tip, bend_end, tip_ck = tip_kin, pose.bend_end + camera, pose.tip
+        shaft, commanded = self._shaft_penetration(x_true[:3], pose, camera, tip - tip_kin, r)
         gap = oct_gap(self.surface, tip, pose.direction, r, self.cfg.oct.n_alines)
         state = contact_state(gap, self.cfg.oct.range_mm, self.cfg.oct.contact_tol)
         return SimState(
@@ -105,4 +112,19 @@ class STRASSimulator:
             force=cc.k_tissue * delta,
             gap=gap,
             contact=state,
+            shaft_penetration=shaft,
+            commanded_penetration=commanded,
         )
+
+    def _shaft_penetration(
+        self, q_ins: np.ndarray, pose: Pose, camera: np.ndarray, shift: np.ndarray, r: float
+    ) -> tuple[float, float]:
+        """Deepest penetration [mm] of the instrument centre line minus the sheath radius, after
+        the contact deflection ``shift`` (3,) of the tip and as commanded (no deflection)."""
+        pts, w = self.true_kin.centre_line(q_ins, pose)  # (M, 3) F_ck, (M,)
+        pts = pts + camera
+        commanded = max(0.0, float(np.max(r - signed_distances(self.surface, pts))))
+        if not np.any(shift):
+            return commanded, commanded
+        deflected = pts + np.outer(w, shift)  # (M, 3)
+        return max(0.0, float(np.max(r - signed_distances(self.surface, deflected)))), commanded

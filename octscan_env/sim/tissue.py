@@ -44,6 +44,10 @@ class Plane:
         m = self.normal_xyz
         return m[0] * p[0] + m[1] * p[1] + m[2] * p[2] - self._offset
 
+    def signed_distances(self, pts: np.ndarray) -> np.ndarray:
+        """Signed distances (N,) of points (N, 3), vectorised."""
+        return pts @ self.normal - self._offset
+
     def normal_at(self, p: np.ndarray) -> np.ndarray:
         return self.normal
 
@@ -95,6 +99,10 @@ class Cylinder:
         r = float(np.linalg.norm(self.perp(p)))
         return self.sign * (r - self.radius)
 
+    def signed_distances(self, pts: np.ndarray) -> np.ndarray:
+        """Signed distances (N,) of points (N, 3), vectorised."""
+        return self.sign * (np.linalg.norm(self.perp(pts), axis=1) - self.radius)
+
     def normal_at(self, p: np.ndarray) -> np.ndarray:
         w = self.perp(p)
         nrm = np.linalg.norm(w)
@@ -124,6 +132,14 @@ class Cylinder:
                 inside = C > 0
         lam = np.where(ok, lam, np.inf)
         return np.where(inside, 0.0, lam)
+
+
+def signed_distances(surface: Surface, pts: np.ndarray) -> np.ndarray:
+    """Signed distances (N,) of points (N, 3): the surface's vectorised method when it has one."""
+    fn = getattr(surface, "signed_distances", None)
+    if fn is not None:
+        return np.asarray(fn(pts), dtype=float)
+    return np.array([surface.signed_distance(p) for p in pts])
 
 
 def make_surface(cfg: SurfaceConfig) -> Surface:

@@ -62,6 +62,29 @@ def visibility_constraint(
     return np.vstack([A_c, -A_c]), np.concatenate([S_u, -S_l])
 
 
+# (31, 5) every non-empty subset of the 5 joints as a 0/1 row
+_SUBSETS = np.array([[(k >> j) & 1 for j in range(5)] for k in range(1, 32)], dtype=float)
+
+
+def indentation_constraint(a: np.ndarray, pending: np.ndarray, allowance: float) -> Inequality:
+    """Robust bound on the motion into the tissue in one step (our addition to the paper's QP).
+
+    ``a = m' J_r`` (5,) is the rate of the signed distance to the tissue per joint, ``pending``
+    (5,) the commanded-but-not-yet-realised joint motion ``q_cmd - q``. Under backlash a joint's
+    true increment lies anywhere between 0 and ``pending_j + dq_j``, so the worst-case motion into
+    the tissue is ``sum_j max(0, -a_j (pending_j + dq_j))``; keeping it ``<= allowance`` is the
+    31 linear rows ``-sum_{j in S} a_j (pending_j + dq_j) <= allowance`` over the joint subsets S.
+    """
+    G = -_SUBSETS * a  # (31, 5)
+    h = allowance + _SUBSETS @ (a * pending)  # (31,)
+    return G, h
+
+
+def worst_case_inward(a: np.ndarray, pending: np.ndarray, dq: np.ndarray) -> float:
+    """``sum_j max(0, -a_j (pending_j + dq_j))`` [mm]: what :func:`indentation_constraint` bounds."""
+    return float(np.maximum(0.0, -a * (pending + dq)).sum())
+
+
 def assemble_qp(
     objectives: Sequence[tuple[float, Objective]],
     inequalities: Sequence[Inequality] = (),

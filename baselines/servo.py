@@ -1,4 +1,9 @@
-"""The paper's QP visual servo (Algorithm 1) as a policy with stable-baselines3's ``predict()``."""
+"""The paper's QP visual servo (Algorithm 1) as a policy with stable-baselines3's ``predict()``.
+
+``ServoConfig.safety`` (default on) adds our safety layer (:mod:`baselines.safety`): a hard bound
+on the indentation, a hold on a missed detection and the latency prediction;
+``ServoConfig.paper()`` (or ``safety=False``) is the paper's servo exactly.
+"""
 
 from __future__ import annotations
 
@@ -13,11 +18,13 @@ from baselines.qp import (
     camera_objective,
     depth_objective,
     image_objective,
+    indentation_constraint,
     make_solver,
     orientation_objective,
     regularization_objective,
     visibility_constraint,
 )
+from baselines.safety import IndentationEstimate, is_detected, observed_gap, predict_latency
 from octscan_env.config import CameraConfig, RobotConfig
 from octscan_env.envs.task import gate_open
 from octscan_env.errors import ConfigError
@@ -39,6 +46,21 @@ class ServoConfig:
     e_o_threshold: float = 0.1  # [-] e_o,t
     e_i_threshold: float = 10.0  # [px] e_i,t
     solver: str = "proxqp"  # "proxqp" | "daqp" | "quadprog"
+    # ---- our safety layer (not in the paper); safety=False is the paper's servo exactly
+    safety: bool = True  # master switch of the three below
+    indentation_limit: bool = True  # hard QP bound on the worst-case motion into the tissue
+    hold_on_dropout: bool = True  # missed detection: no image objective, no motion into tissue
+    predict_latency: bool = True  # predict the features over latency_steps (last increments)
+    latency_steps: int = 0  # [steps] 0 or 1: sensing latency of the env (from_env sets it)
+    delta_max: float = 3.0  # [mm] indentation limit of the env
+    delta_margin: float = 1.0  # [mm] kept below delta_max (model errors, normal disturbance)
+    range_mm: float = 3.0  # [mm] OCT perception range (state I: gap >= range)
+    contact_tol: float = 0.0  # [mm] gap at or below which the OCT reports contact
+
+    @classmethod
+    def paper(cls, **kwargs: Any) -> ServoConfig:
+        """The paper's servo (Algorithm 1, eqs 6-20), without our safety layer."""
+        return cls(safety=False, **kwargs)
 
     def __post_init__(self) -> None:
         if min(self.chi_o, self.chi_i, self.chi_d) <= 0:
@@ -49,6 +71,12 @@ class ServoConfig:
             )
         if self.horizon < 1:
             raise ConfigError(f"horizon N must be >= 1, got {self.horizon}")
+        if self.latency_steps not in (0, 1):
+            raise ConfigError(f"latency_steps must be 0 or 1, got {self.latency_steps}")
+        if not (0 <= self.delta_margin < self.delta_max):
+            raise ConfigError(
+                f"need 0 <= delta_margin < delta_max, got {self.delta_margin}, {self.delta_max}"
+            )
 
 
 class QPVisualServo:
@@ -77,6 +105,7 @@ class QPVisualServo:
         self.solver = make_solver(cfg.solver)
         self.mode = "positioning"
         self.last_info: dict[str, Any] = {}
+        self.indentation = IndentationEstimate()
 
     @classmethod
     def from_env(
@@ -84,10 +113,15 @@ class QPVisualServo:
     ) -> QPVisualServo:
         """Servo with the nominal robot/camera model and eta of an env (wrapped or not)."""
         base = env.unwrapped if hasattr(env, "unwrapped") else env
+        ec = base.cfg
         cfg = config or ServoConfig(
-            eta=tuple(base.cfg.oct.eta),
-            e_o_threshold=base.cfg.task.e_o_threshold,
-            e_i_threshold=base.cfg.task.e_i_threshold,
+            eta=tuple(ec.oct.eta),
+            e_o_threshold=ec.task.e_o_threshold,
+            e_i_threshold=ec.task.e_i_threshold,
+            latency_steps=ec.backlash.sensing_latency,
+            delta_max=ec.contact.delta_max,
+            range_mm=ec.oct.range_mm,
+            contact_tol=ec.oct.contact_tol,
         )
         return cls(base.cfg.robot, base.cfg.camera, cfg, **overrides)
 
@@ -97,6 +131,7 @@ class QPVisualServo:
         self.solver = make_solver(self.config.solver)
         self.mode = "positioning"
         self.last_info = {}
+        self.indentation.reset()
 
     # ------------------------------------------------------------------ SB3 protocol
     def predict(
@@ -120,9 +155,16 @@ class QPVisualServo:
 
     # ------------------------------------------------------------------ the QP
     def build_problem(
-        self, obs: dict[str, np.ndarray], relax_visibility: bool = False
+        self,
+        obs: dict[str, np.ndarray],
+        relax_visibility: bool = False,
+        guard: Guard | None = None,
     ) -> tuple[Any, dict[str, float]]:
-        """Assemble the QP of eq (6) for one observation; also returns the estimated errors."""
+        """Assemble the QP of eq (6) for one observation; also returns the estimated errors.
+
+        ``guard`` (our safety layer, None for the paper's servo) drops the image objective on a
+        hold and adds :func:`~baselines.qp.indentation_constraint`.
+        """
         c = self.config
         q = np.asarray(obs["q"], dtype=float)
         q_cmd = np.asarray(obs["q_cmd"], dtype=float)
@@ -140,12 +182,18 @@ class QPVisualServo:
             (c.chi_c, camera_objective(q[3:5])),
             (c.chi_a, regularization_objective()),
         ]
+        if guard is not None and guard.hold:
+            del objectives[1]  # stale image position: do not chase it
         s_m = np.asarray(obs["tip_px"], dtype=float)
         G, h = visibility_constraint(jac["J_m_ins"], s_m, self.rect, c.horizon)  # real camera
         if relax_visibility:
             h = np.maximum(h, 0.0)  # allow standing still where the probe is already outside
+        inequalities = [(G, h)]
+        if guard is not None and guard.allowance is not None:
+            a = m @ jac["J_r"]  # (5,) signed-distance rate per joint
+            inequalities.append(indentation_constraint(a, guard.pending, guard.allowance))
         bounds = increment_bounds(q_cmd, self.q_min, self.q_max, self.dq_max)
-        problem = assemble_qp(objectives, [(G, h)], bounds)
+        problem = assemble_qp(objectives, inequalities, bounds)
         est = {
             "e_o": abs(float(n @ m)),
             "e_i": float(np.hypot(e[0], e[1])),
@@ -154,14 +202,39 @@ class QPVisualServo:
         }
         return problem, est
 
+    def guard(self, obs: dict[str, np.ndarray]) -> tuple[dict[str, np.ndarray], Guard]:
+        """Our safety layer's inputs: the (latency-predicted) observation and the :class:`Guard`."""
+        c = self.config
+        raw = obs
+        if c.predict_latency and c.latency_steps == 1:
+            obs = predict_latency(raw, self.kin, c.range_mm, c.contact_tol)
+        hold = c.hold_on_dropout and not is_detected(raw)
+        allowance = None
+        q_raw = np.asarray(raw["q"], dtype=float)
+        pending = np.asarray(raw["q_cmd"], dtype=float) - q_raw  # (5,) not yet realised
+        if c.indentation_limit:
+            m = np.asarray(raw["normal"], dtype=float)
+            m = m / np.linalg.norm(m)
+            a = m @ self.kin.jacobians(q_raw)["J_r"]  # (5,)
+            inward_last = -float(a @ np.asarray(raw["prev_action"], dtype=float))
+            state = int(np.argmax(raw["contact"]))
+            ind = self.indentation.update(observed_gap(raw, c.range_mm), state, inward_last)
+            allowance = max(0.0, c.delta_max - c.delta_margin - ind)
+            if hold:
+                allowance = 0.0  # stale measurement: nothing into the tissue
+        return obs, Guard(hold, allowance, pending)
+
     def compute(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         """Solve the QP; fall back to a relaxed visibility constraint, then to no motion."""
-        problem, est = self.build_problem(obs)
+        guard = None
+        if self.config.safety:
+            obs, guard = self.guard(obs)
+        problem, est = self.build_problem(obs, guard=guard)
         relaxed = False
         result = self.solver.solve(problem)
         if result.x is None:
             relaxed = True
-            problem, est = self.build_problem(obs, relax_visibility=True)
+            problem, est = self.build_problem(obs, relax_visibility=True, guard=guard)
             result = self.solver.solve(problem)
         failed = result.x is None
         dq = np.zeros(5) if failed else np.clip(result.x, problem.lb, problem.ub)
@@ -177,4 +250,17 @@ class QPVisualServo:
             "solver_failed": failed,
             "mode": self.mode,
         }
+        if guard is not None:
+            self.last_info.update(
+                hold=guard.hold, allowance_mm=guard.allowance, indentation_est=self.indentation.value
+            )
         return dq
+
+
+@dataclass(frozen=True)
+class Guard:
+    """Inputs of our safety layer for one step."""
+
+    hold: bool  # missed detection: no image objective
+    allowance: float | None  # [mm] worst-case motion into the tissue allowed (None: no bound)
+    pending: np.ndarray  # (5,) q_cmd - q: commanded motion not yet realised (backlash, latency)

@@ -23,12 +23,14 @@ STEPS = {
     "OCTScanBacklashVision-v0": 110,
 }
 IMAGE_KEYS = ("camera", "oct")
+# keys added after the recording: left out so the recorded trajectories stay comparable
+LATER_KEYS = ("oct_gap", "detected")
 POLICIES = ("random", "qp")
 
 
 def _flat(obs: dict[str, np.ndarray]) -> np.ndarray:
     return np.concatenate(
-        [np.asarray(obs[k], dtype=np.float64).ravel() for k in sorted(obs) if k not in IMAGE_KEYS]
+        [np.asarray(obs[k], dtype=np.float64).ravel() for k in sorted(obs) if k not in IMAGE_KEYS + LATER_KEYS]
     )
 
 
@@ -41,12 +43,13 @@ def _img_hash(obs: dict[str, np.ndarray]) -> str:
 
 
 def record(env_id: str, policy: str = "random", seed: int = 123) -> dict[str, np.ndarray]:
-    """Random actions (half range) or the QP servo, ``STEPS[env_id]`` steps with resets."""
+    """Random actions (half range) or the paper's QP servo (``safety=False``), ``STEPS[env_id]``
+    steps with resets."""
     from baselines.servo import QPVisualServo
 
     env = gym.make(env_id)
     env.action_space.seed(seed)
-    servo = QPVisualServo.from_env(env) if policy == "qp" else None
+    servo = QPVisualServo.from_env(env, safety=False) if policy == "qp" else None
     obs, _ = env.reset(seed=seed)
     feats, rewards, hashes = [_flat(obs)], [], [_img_hash(obs)]
     for _ in range(STEPS[env_id]):

@@ -30,6 +30,7 @@ class PerceptionConfig:
         "cap"  # "cap": uniform over the cone's solid angle; "angle": tilt angle uniform
     )
     contact_flip_prob: float = 0.0  # [-] probability of a wrong contact state
+    gap_noise: float = 0.0  # [mm] std of the OCT gap estimate (observation ``oct_gap``)
 
     def __post_init__(self) -> None:
         check_types(self)
@@ -57,6 +58,7 @@ class PerceptionConfig:
             f"psi_deg must be in [0, {limit}) for the {self.psi_convention} convention",
         )
         require(0 <= self.contact_flip_prob < 1, "contact_flip_prob must be in [0, 1)")
+        require(self.gap_noise >= 0, "gap_noise must be >= 0 mm")
 
     @property
     def half_angle(self) -> float:

@@ -10,6 +10,7 @@ from octscan_env.envs.task import PathTask
 from octscan_env.perception.base import Features
 
 PX_LOW, PX_HIGH = -2000.0, 3000.0  # [px] bounds of pixel features (the probe may leave the image)
+GAP_CAP = 10.0  # [mm] |oct_gap| bound; a gap beyond it (or no tissue seen) reads GAP_CAP
 
 
 class FeatureObservation:
@@ -36,6 +37,8 @@ class FeatureObservation:
             ("path_preview", np.full(2 * k, PX_LOW), np.full(2 * k, PX_HIGH)),
             ("prev_action", -dq, dq),
             ("progress", np.zeros(1), np.ones(1)),
+            ("oct_gap", np.full(1, -GAP_CAP), np.full(1, GAP_CAP)),  # [mm] estimated d_OCT
+            ("detected", np.zeros(1), np.ones(1)),  # 1: the probe was detected this step
         ]
         self.layout: dict[str, slice] = {}
         i = 0
@@ -72,6 +75,8 @@ class FeatureObservation:
                 task.target_px[idx].ravel(),
                 prev_action,
                 [progress],
+                [min(f.gap, GAP_CAP)],
+                [1.0 if f.detected else 0.0],
             ]
         )  # (F,)
         flat = np.clip(flat, self.low, self.high).astype(np.float32)

@@ -75,7 +75,9 @@ class OCTScanEnv(gym.Env):
     ``tip_px`` (OCT point in the real image, for visibility, 2), ``probe_dir`` (n, 3), ``normal``
     (estimated m, 3), ``contact`` (one-hot states I/II/III, 3), ``camera_mm`` (2), ``path_preview``
     (the next ``preview`` target pixels, flattened), ``prev_action`` (5), ``progress`` (fraction of
-    the path done, 1). Vision sensing adds ``camera`` (uint8 H x W x 3, the frame downsampled to
+    the path done, 1), ``oct_gap`` (estimated OCT gap d_OCT, mm, 1, at most 10; negative when
+    indenting, which only model sensing sees) and ``detected`` (1 when the probe was detected this
+    step, else its image position is the last one, 1). Vision sensing adds ``camera`` (uint8 H x W x 3, the frame downsampled to
     ``vision.image_size``, default 144 x 180) and ``oct`` (uint8 B-scan, rows x A-lines x 1). With
     the backlash robot in model mode, the camera part of ``q`` is the encoder estimate
     (``camera_estimate="commanded"``), as on a real STRAS.

@@ -7,6 +7,8 @@ one line in the table.
 
 from __future__ import annotations
 
+import dataclasses
+import math
 import time
 from collections.abc import Mapping
 from typing import Any, ClassVar, Protocol
@@ -133,7 +135,10 @@ class VisionSensing:
         self, sim: STRASSimulator, state: SimState, q_cmd: np.ndarray, index: int, rng: Any
     ) -> Features:
         self.last_reading = self.read(sim, state, rng)
-        return self.perception.observe(self.last_reading, q_cmd, index, rng)
+        feats = self.perception.observe(self.last_reading, q_cmd, index, rng)
+        contact = self.perception.last_contact  # the B-scan's gap (>= 0: it cannot see indentation)
+        gap = math.inf if contact is None or contact.gap_mm is None else float(contact.gap_mm)
+        return dataclasses.replace(feats, gap=gap)
 
     def spaces(self) -> dict[str, spaces.Box]:
         h, w = self.image_size

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any, Protocol
 
@@ -21,6 +22,7 @@ class Features:
     normal: np.ndarray  # (3,) estimated surface normal m
     contact: ContactState
     detected: bool  # False when the probe detection was missed this step
+    gap: float = math.inf  # [mm] estimated OCT gap d_OCT (negative: indenting; inf: none seen)
 
 
 class Perception(Protocol):

@@ -1,0 +1,95 @@
+"""Our additions to the paper's servo: indentation bound, hold on dropout, latency prediction.
+
+All of it reads only the observation (``oct_gap``, ``contact``, ``detected``, ``prev_action``,
+``q``, ``q_cmd``) and the nominal model; nothing of the simulator.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from octscan_env.sim.kinematics import Kinematics
+from octscan_env.sim.oct import ContactState, contact_state
+
+GAP_CAP = 10.0  # [mm] the observation's bound on oct_gap (octscan_env.envs.observation)
+
+
+def observed_gap(obs: dict[str, np.ndarray], range_mm: float) -> float:
+    """The OCT gap [mm] of the observation; a lower bound from the contact state when absent.
+
+    State I (nothing within the range) or a capped reading: the gap is at least ``range_mm``.
+    """
+    state = int(np.argmax(obs["contact"]))
+    if "oct_gap" in obs:
+        gap = float(np.asarray(obs["oct_gap"]).ravel()[0])
+        if math.isfinite(gap) and gap < GAP_CAP - 1e-6:
+            return max(gap, range_mm) if state == int(ContactState.NONE) else gap
+    return range_mm if state == int(ContactState.NONE) else 0.0
+
+
+def is_detected(obs: dict[str, np.ndarray]) -> bool:
+    """False when the observation says the probe detection was missed (stale image position)."""
+    if "detected" not in obs:
+        return True
+    return bool(np.asarray(obs["detected"]).ravel()[0] > 0.5)
+
+
+def predict_latency(
+    obs: dict[str, np.ndarray],
+    kin: Kinematics,
+    range_mm: float,
+    contact_tol: float,
+) -> dict[str, np.ndarray]:
+    """Observation one step ahead: features of the previous step moved by the last increment.
+
+    With one step of sensing latency the features (``q``, ``probe_px``, ``tip_px``, ``oct_gap``,
+    ``contact``) describe the state before the last applied increment ``prev_action``; this
+    predicts them with the nominal Jacobians (first order). ``q_cmd`` and the targets are current.
+    """
+    dq = np.asarray(obs["prev_action"], dtype=float)  # (5,)
+    q = np.asarray(obs["q"], dtype=float)
+    jac = kin.jacobians(q)
+    m = np.asarray(obs["normal"], dtype=float)
+    m = m / np.linalg.norm(m)
+    out = dict(obs)
+    out["q"] = q + dq
+    out["probe_px"] = np.asarray(obs["probe_px"], dtype=float) + jac["J"] @ dq
+    out["tip_px"] = np.asarray(obs["tip_px"], dtype=float) + jac["J_m_ins"] @ dq[:3]
+    if "oct_gap" in obs:
+        gap = float(np.asarray(obs["oct_gap"]).ravel()[0])
+        if gap < GAP_CAP - 1e-6:
+            gap_pred = gap + float(m @ (jac["J_r"] @ dq))
+            onehot = np.zeros(3)
+            onehot[int(contact_state(gap_pred, range_mm, contact_tol))] = 1.0
+            out["oct_gap"] = np.array([gap_pred])
+            out["contact"] = onehot
+    return out
+
+
+class IndentationEstimate:
+    """Current indentation [mm] (negative: clearance) from the OCT gap and the commanded motion.
+
+    A B-scan cannot see an indentation (its gap is >= 0 in contact), so in contact state III the
+    estimate is the larger of the measured one and the commanded motion into the tissue integrated
+    since contact began (as if the tissue were rigid: an upper bound).
+    """
+
+    def __init__(self) -> None:
+        self.value = 0.0  # [mm]
+        self._integrated = 0.0  # [mm]
+
+    def reset(self) -> None:
+        self.value, self._integrated = 0.0, 0.0
+
+    def update(self, gap: float, state: int, inward_last: float) -> float:
+        """``gap`` [mm] observed, ``state`` the contact state, ``inward_last`` [mm] the last step's
+        nominal motion into the tissue (``-m' J_r dq``)."""
+        if state == int(ContactState.CONTACT):
+            self._integrated = max(0.0, self._integrated + inward_last, -gap)
+            self.value = self._integrated
+        else:
+            self._integrated = 0.0
+            self.value = -gap
+        return self.value

@@ -66,17 +66,21 @@ def visibility_constraint(
 _SUBSETS = np.array([[(k >> j) & 1 for j in range(5)] for k in range(1, 32)], dtype=float)
 
 
-def indentation_constraint(a: np.ndarray, pending: np.ndarray, allowance: float) -> Inequality:
+def indentation_constraint(
+    a: np.ndarray, pending: np.ndarray, allowance: float, subsets: np.ndarray | None = None
+) -> Inequality:
     """Robust bound on the motion into the tissue in one step (our addition to the paper's QP).
 
     ``a = m' J_r`` (5,) is the rate of the signed distance to the tissue per joint, ``pending``
     (5,) the commanded-but-not-yet-realised joint motion ``q_cmd - q``. Under backlash a joint's
     true increment lies anywhere between 0 and ``pending_j + dq_j``, so the worst-case motion into
     the tissue is ``sum_j max(0, -a_j (pending_j + dq_j))``; keeping it ``<= allowance`` is the
-    31 linear rows ``-sum_{j in S} a_j (pending_j + dq_j) <= allowance`` over the joint subsets S.
+    31 linear rows ``-sum_{j in S} a_j (pending_j + dq_j) <= allowance`` over the joint subsets S
+    (or only the rows of ``subsets`` (k, 5), 0/1: cutting planes, see ``QPVisualServo``).
     """
-    G = -_SUBSETS * a  # (31, 5)
-    h = allowance + _SUBSETS @ (a * pending)  # (31,)
+    S = _SUBSETS if subsets is None else np.asarray(subsets, dtype=float)  # (k, 5)
+    G = -S * a  # (k, 5)
+    h = allowance + S @ (a * pending)  # (k,)
     return G, h
 
 

@@ -49,7 +49,7 @@ class ServoConfig:
     # ---- our safety layer (not in the paper); safety=False is the paper's servo exactly
     safety: bool = True  # master switch of the three below
     indentation_limit: bool = True  # hard QP bound on the worst-case motion into the tissue
-    hold_on_dropout: bool = True  # missed detection: no image objective, no motion into tissue
+    hold_on_dropout: bool = True  # missed detection: no image/camera objective, nothing inward
     predict_latency: bool = True  # predict the features over latency_steps (last increments)
     latency_steps: int = 0  # [steps] 0 or 1: sensing latency of the env (from_env sets it)
     delta_max: float = 3.0  # [mm] indentation limit of the env
@@ -183,15 +183,18 @@ class QPVisualServo:
             (c.chi_a, regularization_objective()),
         ]
         if guard is not None and guard.hold:
-            del objectives[1]  # stale image position: do not chase it
+            # stale image position: neither chase it nor re-centre the camera (moves the probe)
+            objectives = [objectives[0], objectives[2], objectives[4]]
         s_m = np.asarray(obs["tip_px"], dtype=float)
         G, h = visibility_constraint(jac["J_m_ins"], s_m, self.rect, c.horizon)  # real camera
         if relax_visibility:
             h = np.maximum(h, 0.0)  # allow standing still where the probe is already outside
         inequalities = [(G, h)]
         if guard is not None and guard.allowance is not None:
-            a = m @ jac["J_r"]  # (5,) signed-distance rate per joint
-            inequalities.append(indentation_constraint(a, guard.pending, guard.allowance))
+            if guard.cuts is None or len(guard.cuts):
+                inequalities.append(
+                    indentation_constraint(guard.a, guard.pending, guard.allowance, guard.cuts)
+                )
         bounds = increment_bounds(q_cmd, self.q_min, self.q_max, self.dq_max)
         problem = assemble_qp(objectives, inequalities, bounds)
         est = {
@@ -212,30 +215,49 @@ class QPVisualServo:
         allowance = None
         q_raw = np.asarray(raw["q"], dtype=float)
         pending = np.asarray(raw["q_cmd"], dtype=float) - q_raw  # (5,) not yet realised
+        m = np.asarray(raw["normal"], dtype=float)
+        a = (m / np.linalg.norm(m)) @ self.kin.jacobians(q_raw)["J_r"]  # (5,)
         if c.indentation_limit:
-            m = np.asarray(raw["normal"], dtype=float)
-            m = m / np.linalg.norm(m)
-            a = m @ self.kin.jacobians(q_raw)["J_r"]  # (5,)
             inward_last = -float(a @ np.asarray(raw["prev_action"], dtype=float))
             state = int(np.argmax(raw["contact"]))
             ind = self.indentation.update(observed_gap(raw, c.range_mm), state, inward_last)
             allowance = max(0.0, c.delta_max - c.delta_margin - ind)
             if hold:
                 allowance = 0.0  # stale measurement: nothing into the tissue
-        return obs, Guard(hold, allowance, pending)
+        return obs, Guard(hold, allowance, pending, a)
+
+    def solve(
+        self, obs: dict[str, np.ndarray], relax: bool, guard: Guard | None
+    ) -> tuple[Any, dict[str, float], Any]:
+        """One QP solve; with an indentation bound, by cutting planes: the rows of the joint
+        subsets that move inward in the solution are added until the worst case is within the
+        allowance (usually none: the bound is rarely active), then all 31 rows."""
+        if guard is None or guard.allowance is None:
+            problem, est = self.build_problem(obs, relax, guard)
+            return problem, est, self.solver.solve(problem)
+        cuts = np.zeros((0, 5))
+        for _ in range(_MAX_CUTS):
+            problem, est = self.build_problem(obs, relax, dataclasses.replace(guard, cuts=cuts))
+            result = self.solver.solve(problem)
+            if result.x is None:
+                break
+            inward = -guard.a * (guard.pending + np.clip(result.x, problem.lb, problem.ub))
+            if np.maximum(inward, 0.0).sum() <= guard.allowance + 1e-7:
+                return problem, est, result
+            cuts = np.vstack([cuts, (inward > 0).astype(float)])
+        problem, est = self.build_problem(obs, relax, dataclasses.replace(guard, cuts=None))
+        return problem, est, self.solver.solve(problem)
 
     def compute(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         """Solve the QP; fall back to a relaxed visibility constraint, then to no motion."""
         guard = None
         if self.config.safety:
             obs, guard = self.guard(obs)
-        problem, est = self.build_problem(obs, guard=guard)
+        problem, est, result = self.solve(obs, False, guard)
         relaxed = False
-        result = self.solver.solve(problem)
         if result.x is None:
             relaxed = True
-            problem, est = self.build_problem(obs, relax_visibility=True, guard=guard)
-            result = self.solver.solve(problem)
+            problem, est, result = self.solve(obs, True, guard)
         failed = result.x is None
         dq = np.zeros(5) if failed else np.clip(result.x, problem.lb, problem.ub)
         c = self.config
@@ -261,6 +283,11 @@ class QPVisualServo:
 class Guard:
     """Inputs of our safety layer for one step."""
 
-    hold: bool  # missed detection: no image objective
+    hold: bool  # missed detection: no image or camera objective
     allowance: float | None  # [mm] worst-case motion into the tissue allowed (None: no bound)
     pending: np.ndarray  # (5,) q_cmd - q: commanded motion not yet realised (backlash, latency)
+    a: np.ndarray  # (5,) m' J_r: rate of the distance to the tissue per joint
+    cuts: np.ndarray | None = None  # (k, 5) 0/1 joint subsets of the bound's rows; None: all 31
+
+
+_MAX_CUTS = 6  # cutting-plane rounds before all 31 rows of the indentation bound are used

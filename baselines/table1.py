@@ -47,13 +47,19 @@ def table1(
     psis: Sequence[int] = (0, 33, 62, 84),
     progress: bool = True,
     env_id: str = "OCTScan-v0",
+    servo: str = "paper",
 ) -> dict[str, Any]:
-    """The paper's §V scenario (timed schedule, circle) for each psi row of Table I."""
+    """The paper's §V scenario (timed schedule, circle) for each psi row of Table I.
+
+    ``servo``: ``"paper"`` (Algorithm 1 exactly) or ``"safe"`` (with our safety layer).
+    """
     from baselines.servo import QPVisualServo
 
+    if servo not in ("paper", "safe"):
+        raise ValueError(f"servo must be 'paper' or 'safe', got {servo!r}")
     rows = []
     for psi in psis:
-        metrics, _ = evaluate(
+        metrics, records = evaluate(
             lambda psi=psi: gym.make(
                 env_id,
                 schedule="timed",
@@ -61,7 +67,7 @@ def table1(
                 psi_convention=convention,
                 psi_sampling=sampling,
             ),
-            lambda env: QPVisualServo.from_env(env, solver=solver),
+            lambda env: QPVisualServo.from_env(env, solver=solver, safety=servo == "safe"),
             episodes,
             seed,
             progress,
@@ -76,7 +82,9 @@ def table1(
                 "max_all": metrics[k]["max"],
             }
         row["coverage"] = metrics["coverage"]["avg"]
-        row["safety_violations"] = metrics["safety_violations"]
+        bad = [r.seed for r in records if r.safety_violations]
+        row["safety_violations"] = len(bad)  # episodes with any violation
+        row["safety_violation_seeds"] = bad
         rows.append(row)
     return {
         "convention": convention,
@@ -84,6 +92,7 @@ def table1(
         "episodes": episodes,
         "seed": seed,
         "solver": solver,
+        "servo": servo,
         "statistics": (
             "tracking phase only (after the 30 positioning steps); avg pooled over all episodes; max = median over "
             "episodes of each episode's max (the paper reports one run); max_all = worst over all episodes"
@@ -97,12 +106,15 @@ def format_table1(result: dict[str, Any]) -> str:
     """Paper-style text table, ours next to the paper's, average (max)."""
     conv = result["convention"]
     lines = [
-        f"Table I - QP visual servo, OCTScan-v0, timed schedule, circle; {result['episodes']} episodes per row",
+        f"Table I - QP visual servo ({result.get('servo', 'paper')}), OCTScan-v0, timed schedule, circle; "
+        f"{result['episodes']} episodes per row",
         f"cone convention: psi = {'full aperture (half-angle psi/2)' if conv == 'full' else 'half-angle'}; "
         f"{'uniform over the cone solid angle' if result.get('sampling', 'cap') == 'cap' else 'tilt angle uniform'}; "
         "tracking phase only (after the 30 positioning steps)",
-        "avg pooled over episodes; (max) = median of the episode maxima, [worst] over all episodes",
-        f"{'psi':>4} | {'orientation':>30} | {'image (px)':>23} | {'depth (mm)':>23} | {'3D (mm)':>23} | coverage",
+        "avg pooled over episodes; (max) = median of the episode maxima, [worst] over all episodes; "
+        "violations = episodes with a safety violation [their seeds]",
+        f"{'psi':>4} | {'orientation':>30} | {'image (px)':>23} | {'depth (mm)':>23} | {'3D (mm)':>23} | "
+        "coverage | violations",
         f"{'':>4} | {'ours':>18} {'paper':>11} | {'ours':>18} {'paper':>11} | {'ours':>18} {'paper':>11} | {'ours':>18} {'paper':>11} |",
     ]
     for row in result["rows"]:
@@ -113,5 +125,10 @@ def format_table1(result: dict[str, Any]) -> str:
             ours = f"{row[k]['avg']:.2f} ({row[k]['max']:.2f}) [{row[k]['max_all']:.2f}]"
             ref = f"{paper[k][0]:.2f} ({paper[k][1]:.2f})" if paper else "-"
             cells.append(f"{ours:>18} {ref:>11}")
-        lines.append(f"{psi:>4} | " + " | ".join(cells) + f" | {100 * row['coverage']:.1f}%")
+        viol = f"{row.get('safety_violations', 0)}"
+        if row.get("safety_violation_seeds"):
+            viol += f" {row['safety_violation_seeds']}"
+        lines.append(
+            f"{psi:>4} | " + " | ".join(cells) + f" | {100 * row['coverage']:7.1f}% | {viol}"
+        )
     return "\n".join(lines)

@@ -1,0 +1,125 @@
+"""Safety sweep: the paper's QP servo against ours (safety layer) under the issue-9 disturbances.
+
+Usage: python benchmarks/safety_sweep.py [--episodes 40] [--seed 10000] [--scenarios ...]
+[--servos paper safe] [--out docs/results/safety_sweep.json]
+
+Per scenario (``OCTScanBacklash-v0`` unless noted, gated schedule, held-out seeds) and servo:
+episodes with a safety violation (indentation or shaft penetration > delta_max) and their seeds,
+the deepest indentation / shaft penetration, the image error of the tracking phase (mean over
+episodes of the per-episode mean), coverage and how many episodes finished the path.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+import octscan_env  # noqa: F401  (registers the ids)
+from baselines.rollout import run_episode
+from baselines.servo import QPVisualServo
+
+SCENARIOS: dict[str, tuple[str, dict[str, Any]]] = {
+    "backlash": ("OCTScanBacklash-v0", {}),
+    "dropout_0.3": ("OCTScanBacklash-v0", {"dropout_prob": 0.3}),
+    "dropout_0.5": ("OCTScanBacklash-v0", {"dropout_prob": 0.5}),
+    "pixel_noise_2": ("OCTScanBacklash-v0", {"pixel_noise": 2.0}),
+    "psi_84": ("OCTScanBacklash-v0", {"psi_deg": 84.0}),
+    "latency_1": ("OCTScanBacklash-v0", {"backlash": {"sensing_latency": 1}}),
+    "ideal": ("OCTScan-v0", {}),
+    "ideal_dropout_0.3": ("OCTScan-v0", {"dropout_prob": 0.3}),
+    "ideal_latency_1": ("OCTScan-v0", {"backlash": {"sensing_latency": 1}}),
+}
+
+
+class DeepestPoint:
+    """Step hook: deepest shaft penetration and commanded penetration of an episode."""
+
+    def __init__(self) -> None:
+        self.shaft = 0.0
+        self.commanded = 0.0
+
+    def before_step(self, env: gym.Env, step: int) -> None:
+        pass
+
+    def after_step(self, env: gym.Env, info: dict[str, Any]) -> None:
+        self.shaft = max(self.shaft, float(info["shaft_penetration_mm"]))
+        self.commanded = max(self.commanded, float(info["commanded_penetration_mm"]))
+
+
+def run(env_id: str, kwargs: dict[str, Any], servo: str, episodes: int, seed: int) -> dict:
+    """One scenario with one servo (``paper`` or ``safe``)."""
+    env = gym.make(env_id, **kwargs)
+    pol = QPVisualServo.from_env(env, safety=servo == "safe")
+    seeds, img, cov, fin, ind, shaft, cmd, steps = [], [], [], [], [], [], [], []
+    t0 = time.perf_counter()
+    for k in range(episodes):
+        hook = DeepestPoint()
+        rec = run_episode(env, pol, seed + k, hooks=hook)
+        if rec.safety_violations:
+            seeds.append(seed + k)
+        e = rec.tracking_errors("image_px")
+        img.append(float(e.mean()) if len(e) else float("nan"))
+        cov.append(rec.coverage)
+        fin.append(rec.finished)
+        ind.append(rec.max_indentation)
+        shaft.append(hook.shaft)
+        cmd.append(hook.commanded)
+        steps.append(rec.steps)
+    env.close()
+    return {
+        "safety_violations": len(seeds),
+        "violation_seeds": seeds,
+        "image_px_mean": float(np.nanmean(img)),
+        "coverage_mean": float(np.mean(cov)),
+        "finished": int(np.sum(fin)),
+        "max_indentation_mm": float(np.max(ind)),
+        "max_shaft_penetration_mm": float(np.max(shaft)),
+        "max_commanded_penetration_mm": float(np.max(cmd)),
+        "steps_mean": float(np.mean(steps)),
+        "wall_s": time.perf_counter() - t0,
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--episodes", type=int, default=40)
+    ap.add_argument("--seed", type=int, default=10_000)
+    ap.add_argument("--scenarios", nargs="+", default=list(SCENARIOS), choices=list(SCENARIOS))
+    ap.add_argument("--servos", nargs="+", default=["paper", "safe"], choices=["paper", "safe"])
+    ap.add_argument("--out", type=Path, default=None, help="JSON file for the results")
+    args = ap.parse_args()
+    results: dict[str, Any] = {}
+    for name in args.scenarios:
+        env_id, kwargs = SCENARIOS[name]
+        for servo in args.servos:
+            r = run(env_id, kwargs, servo, args.episodes, args.seed)
+            results.setdefault(name, {"env_id": env_id, "kwargs": kwargs})[servo] = r
+            print(
+                f"{name:>18} {servo:>5}: violations {r['safety_violations']:>2}/{args.episodes} "
+                f"{r['violation_seeds'][:8]} image {r['image_px_mean']:.2f} px, coverage "
+                f"{r['coverage_mean']:.3f}, finished {r['finished']}, max indentation "
+                f"{r['max_indentation_mm']:.2f} mm, shaft {r['max_shaft_penetration_mm']:.2f} mm "
+                f"({r['wall_s']:.0f} s)",
+                flush=True,
+            )
+    for servo in args.servos:  # latency: error with one step of latency over the error without
+        for base, lat in (("backlash", "latency_1"), ("ideal", "ideal_latency_1")):
+            if base in results and lat in results:
+                ratio = results[lat][servo]["image_px_mean"] / results[base][servo]["image_px_mean"]
+                results[lat][servo]["image_ratio_to_no_latency"] = ratio
+                print(f"latency ratio ({servo}, {base}): {ratio:.2f}")
+    if args.out is not None:
+        meta = {"episodes": args.episodes, "seed": args.seed, "date": time.strftime("%Y-%m-%d")}
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps({"meta": meta, "scenarios": results}, indent=2) + "\n")
+        print("wrote", args.out)
+
+
+if __name__ == "__main__":
+    main()

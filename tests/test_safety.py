@@ -1,0 +1,152 @@
+"""Our safety layer of the QP servo, whole-probe collision and the violations of Table I."""
+
+from __future__ import annotations
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import octscan_env  # noqa: F401
+from baselines.qp import (
+    assemble_qp,
+    depth_objective,
+    indentation_constraint,
+    make_solver,
+    regularization_objective,
+    worst_case_inward,
+)
+from baselines.safety import IndentationEstimate, predict_latency
+from baselines.servo import QPVisualServo, ServoConfig
+from octscan_env.config import EnvConfig
+from octscan_env.sim.simulator import STRASSimulator
+from octscan_env.sim.tissue import Cylinder
+
+
+@pytest.mark.parametrize("solver", ["proxqp", "daqp"])
+def test_indentation_constraint_bounds_the_worst_case(solver: str) -> None:
+    """Objectives pushing hard into the tissue: the step stays within the allowance."""
+    rng = np.random.default_rng(0)
+    qp = make_solver(solver)
+    lb, ub = -np.full(5, 2.0), np.full(5, 2.0)
+    for _ in range(30):
+        a = rng.normal(size=5)
+        pending = rng.uniform(-0.3, 0.3, 5)
+        allowance = float(rng.uniform(0.0, 2.0))
+        J_r = np.outer(np.array([0.0, 0.0, 1.0]), a)  # (3, 5) so that m' J_r = a for m = z
+        push = depth_objective(J_r, np.array([0.0, 0.0, 1.0]), 5.0)  # wants a'dq = -5 (inward)
+        free = assemble_qp([(1.0, push), (1e-6, regularization_objective())], [], (lb, ub))
+        bounded = assemble_qp(
+            [(1.0, push), (1e-6, regularization_objective())],
+            [indentation_constraint(a, pending, allowance)],
+            (lb, ub),
+        )
+        x_free = qp.solve(free).x
+        x = qp.solve(bounded).x
+        assert x is not None and x_free is not None
+        assert worst_case_inward(a, pending, x) <= allowance + 1e-5
+        assert worst_case_inward(a, pending, x_free) > allowance  # the bound was active
+
+
+def test_indentation_estimate_integrates_in_contact() -> None:
+    est = IndentationEstimate()
+    assert est.update(1.5, 1, 0.0) == pytest.approx(-1.5)  # state II: clearance
+    assert est.update(0.0, 2, 0.4) == pytest.approx(0.4)  # B-scan blind in contact: integrate
+    assert est.update(0.0, 2, 0.3) == pytest.approx(0.7)
+    assert est.update(-1.0, 2, -0.1) == pytest.approx(1.0)  # measured deeper wins
+    assert est.update(0.5, 1, 0.0) == pytest.approx(-0.5)  # out of contact: reset
+
+
+def _in_contact(env_id: str = "OCTScan-v0", **kw: object) -> tuple[gym.Env, dict, QPVisualServo]:
+    env = gym.make(env_id, **kw)
+    pol = QPVisualServo.from_env(env)
+    obs, _ = env.reset(seed=3)
+    for _ in range(40):
+        obs, *_ = env.step(pol.predict(obs)[0])
+    return env, obs, pol
+
+
+def test_servo_hold_on_dropout_moves_nothing_into_tissue() -> None:
+    env, obs, pol = _in_contact()
+    stale = dict(obs)
+    stale["detected"] = np.zeros(1, dtype=np.float32)
+    stale["probe_px"] = obs["probe_px"] + np.array([60.0, -40.0], dtype=np.float32)  # far off
+    dq = pol.compute(stale)
+    assert pol.last_info["hold"] and pol.last_info["allowance_mm"] == 0.0
+    m = np.asarray(stale["normal"], dtype=float)
+    q = np.asarray(stale["q"], dtype=float)
+    a = (m / np.linalg.norm(m)) @ pol.kin.jacobians(q)["J_r"]
+    pending = np.asarray(stale["q_cmd"], dtype=float) - q
+    assert worst_case_inward(a, pending, dq) <= 1e-6
+    paper = QPVisualServo.from_env(env, safety=False)
+    dq_paper = paper.compute(stale)  # chases the stale image error
+    J = pol.kin.jacobians(q)["J"]
+    assert np.linalg.norm(J @ dq) < 0.2 * np.linalg.norm(J @ dq_paper)
+    env.close()
+
+
+def test_latency_prediction_recovers_the_current_state() -> None:
+    """Ideal robot, one step late: q + last increment is the true q; pixels to first order."""
+    env = gym.make("OCTScan-v0", backlash={"sensing_latency": 1})
+    pol = QPVisualServo.from_env(env)
+    assert pol.config.latency_steps == 1
+    obs, _ = env.reset(seed=5)
+    base = env.unwrapped
+    for _ in range(12):
+        obs, *_ = env.step(pol.predict(obs)[0])
+    pred = predict_latency(obs, pol.kin, pol.config.range_mm, pol.config.contact_tol)
+    s = base.state
+    np.testing.assert_allclose(pred["q"], s.q_true, atol=1e-4)  # float32 observation
+    true_px = np.array(base.kin.project_point(s.tip))
+    stale_err = np.linalg.norm(np.asarray(obs["probe_px"], dtype=float) - true_px)
+    pred_err = np.linalg.norm(pred["probe_px"] - true_px)
+    assert pred_err < 1.0 and pred_err < 0.2 * stale_err
+    env.close()
+
+
+def test_paper_config_switches_everything_off() -> None:
+    c = ServoConfig.paper()
+    assert not c.safety and ServoConfig().safety
+
+
+def test_shaft_penetration_in_concave_cylinder() -> None:
+    """Probe bent 90 deg (rigid probe perpendicular to the channel), tip touching the wall of a
+    lumen whose axis is the channel axis: the straight part sits at the known lateral distance."""
+    sim = STRASSimulator(EnvConfig())
+    kin = sim.kin
+    rob = kin.robot
+    q = np.array([0.0, math.pi / 2, 10.0, 0.0, 0.0])
+    pose = kin.instrument_pose(q[:3])
+    R_big, r = 60.0, rob.sheath_radius
+    ch_y = kin.ch2cam_R @ np.array([0.0, 1.0, 0.0])  # radial direction at the tip
+    ch_z = kin.ch2cam_R @ np.array([0.0, 0.0, 1.0])  # cylinder axis: the channel axis
+    center = pose.tip + (R_big - r) * ch_y  # the tip is R - r from the axis: just touching
+    sim.surface = Cylinder(pose.tip - r * ch_y, ch_y, ch_z, R_big, convex=False)
+    assert np.allclose(sim.surface.center, center)
+    st = sim.reset(q, np.random.default_rng(0))
+    assert st.indentation == pytest.approx(0.0, abs=1e-9)
+    lateral = rob.bend_length * (1 - math.cos(q[1])) / q[1] + rob.probe_length  # x of the tip
+    expected = math.hypot(lateral, R_big - r) - (R_big - r)
+    assert st.shaft_penetration == pytest.approx(expected, rel=1e-9)
+    assert st.commanded_penetration == pytest.approx(expected, rel=1e-9)
+
+
+def test_shaft_penetration_is_reported_and_a_violation() -> None:
+    env = gym.make("OCTScan-v0")
+    env.reset(seed=0)
+    _, _, _, _, info = env.step(np.zeros(5))
+    assert info["errors"]["shaft_penetration_mm"] >= info["indentation_mm"] - 1e-9
+    assert "commanded_penetration_mm" in info
+    env.close()
+
+
+def test_table1_json_reports_violation_episodes() -> None:
+    from baselines.table1 import format_table1, table1
+
+    res = table1(episodes=1, psis=(0,), progress=False)
+    row = res["rows"][0]
+    assert isinstance(row["safety_violations"], int)
+    assert row["safety_violations"] == len(row["safety_violation_seeds"])
+    assert res["servo"] == "paper"
+    assert "violations" in format_table1(res)

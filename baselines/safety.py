@@ -93,3 +93,48 @@ class IndentationEstimate:
             self._integrated = 0.0
             self.value = -gap
         return self.value
+
+
+_E32 = np.array([[1.0, 0.0], [0.0, 1.0], [0.0, 0.0]])  # (3, 2) camera translation in F_c0
+
+
+def probe_rates(kin: Kinematics, q: np.ndarray, m: np.ndarray) -> tuple[np.ndarray, float]:
+    """Distance-to-tissue rates (2, 5) of the tip and of the back of the rigid probe
+    (``m' [J_ins E]``, ``m' [J_bend E]``), and how much deeper [mm] the back sits than the tip
+    along ``m`` (``L_p n'm``, a locally planar tissue): the OCT sees only the tip."""
+    pose = kin.instrument_pose(q[:3])
+    J_tip = np.hstack([pose.J_ins, _E32])  # (3, 5)
+    J_back = np.hstack([pose.J_bend, _E32])  # (3, 5)
+    tilt = kin.robot.probe_length * float(pose.direction @ m)
+    return np.vstack([m @ J_tip, m @ J_back]), tilt
+
+
+class NormalFilter:
+    """Running mean of the observed surface normal (a per-step disturbance averages out), and
+    the spread of that mean (from the running variance of the observations)."""
+
+    def __init__(self, weight: float) -> None:
+        self.weight = weight
+        self.value: np.ndarray | None = None
+        self.var = 0.0  # running mean of |m_obs - mean|^2
+
+    def reset(self) -> None:
+        self.value = None
+        self.var = 0.0
+
+    @property
+    def spread(self) -> float:
+        """Standard deviation [-] of the running mean (0 for a noise-free normal)."""
+        w = self.weight
+        return math.sqrt(self.var * w / (2.0 - w)) if w < 1.0 else math.sqrt(self.var)
+
+    def update(self, m: np.ndarray) -> np.ndarray:
+        m = m / np.linalg.norm(m)
+        if self.value is None or self.weight >= 1.0:
+            self.value = m
+        else:
+            d = m - self.value
+            self.var = (1.0 - self.weight) * self.var + self.weight * float(d @ d)
+            v = (1.0 - self.weight) * self.value + self.weight * m
+            self.value = v / np.linalg.norm(v)
+        return self.value.copy()

@@ -24,7 +24,14 @@ from baselines.qp import (
     regularization_objective,
     visibility_constraint,
 )
-from baselines.safety import IndentationEstimate, is_detected, observed_gap, predict_latency
+from baselines.safety import (
+    IndentationEstimate,
+    NormalFilter,
+    is_detected,
+    observed_gap,
+    predict_latency,
+    probe_rates,
+)
 from octscan_env.config import CameraConfig, RobotConfig
 from octscan_env.envs.task import gate_open
 from octscan_env.errors import ConfigError
@@ -56,6 +63,8 @@ class ServoConfig:
     delta_margin: float = 1.0  # [mm] kept below delta_max (model errors, normal disturbance)
     range_mm: float = 3.0  # [mm] OCT perception range (state I: gap >= range)
     contact_tol: float = 0.0  # [mm] gap at or below which the OCT reports contact
+    normal_filter: float = 0.03  # [-] weight of a new normal in its running mean (1: no filter)
+    normal_sigmas: float = 1.0  # [-] spreads of the mean normal allowed for in the probe's tilt
 
     @classmethod
     def paper(cls, **kwargs: Any) -> ServoConfig:
@@ -73,6 +82,8 @@ class ServoConfig:
             raise ConfigError(f"horizon N must be >= 1, got {self.horizon}")
         if self.latency_steps not in (0, 1):
             raise ConfigError(f"latency_steps must be 0 or 1, got {self.latency_steps}")
+        if not (0 < self.normal_filter <= 1):
+            raise ConfigError(f"normal_filter must be in (0, 1], got {self.normal_filter}")
         if not (0 <= self.delta_margin < self.delta_max):
             raise ConfigError(
                 f"need 0 <= delta_margin < delta_max, got {self.delta_margin}, {self.delta_max}"
@@ -106,6 +117,7 @@ class QPVisualServo:
         self.mode = "positioning"
         self.last_info: dict[str, Any] = {}
         self.indentation = IndentationEstimate()
+        self.normal = NormalFilter(cfg.normal_filter)
 
     @classmethod
     def from_env(
@@ -132,6 +144,7 @@ class QPVisualServo:
         self.mode = "positioning"
         self.last_info = {}
         self.indentation.reset()
+        self.normal.reset()
 
     # ------------------------------------------------------------------ SB3 protocol
     def predict(
@@ -192,9 +205,10 @@ class QPVisualServo:
         inequalities = [(G, h)]
         if guard is not None and guard.allowance is not None:
             if guard.cuts is None or len(guard.cuts):
-                inequalities.append(
-                    indentation_constraint(guard.a, guard.pending, guard.allowance, guard.cuts)
-                )
+                for a_p, allow in zip(guard.a, guard.allowance, strict=True):
+                    inequalities.append(
+                        indentation_constraint(a_p, guard.pending, float(allow), guard.cuts)
+                    )
         bounds = increment_bounds(q_cmd, self.q_min, self.q_max, self.dq_max)
         problem = assemble_qp(objectives, inequalities, bounds)
         est = {
@@ -206,24 +220,30 @@ class QPVisualServo:
         return problem, est
 
     def guard(self, obs: dict[str, np.ndarray]) -> tuple[dict[str, np.ndarray], Guard]:
-        """Our safety layer's inputs: the (latency-predicted) observation and the :class:`Guard`."""
+        """Our safety layer's inputs: the (filtered, latency-predicted) observation and the
+        :class:`Guard` (bounds at the tip and at the back of the rigid probe)."""
         c = self.config
-        raw = obs
+        raw = dict(obs)
+        m = self.normal.update(np.asarray(obs["normal"], dtype=float))
+        raw["normal"] = m
+        obs = raw
         if c.predict_latency and c.latency_steps == 1:
             obs = predict_latency(raw, self.kin, c.range_mm, c.contact_tol)
         hold = c.hold_on_dropout and not is_detected(raw)
-        allowance = None
         q_raw = np.asarray(raw["q"], dtype=float)
         pending = np.asarray(raw["q_cmd"], dtype=float) - q_raw  # (5,) not yet realised
-        m = np.asarray(raw["normal"], dtype=float)
-        a = (m / np.linalg.norm(m)) @ self.kin.jacobians(q_raw)["J_r"]  # (5,)
+        a, tilt = probe_rates(self.kin, q_raw, m)  # (2, 5) tip, back of the probe; [mm]
+        allowance = None
         if c.indentation_limit:
-            inward_last = -float(a @ np.asarray(raw["prev_action"], dtype=float))
+            inward_last = -float(a[0] @ np.asarray(raw["prev_action"], dtype=float))
             state = int(np.argmax(raw["contact"]))
             ind = self.indentation.update(observed_gap(raw, c.range_mm), state, inward_last)
-            allowance = max(0.0, c.delta_max - c.delta_margin - ind)
+            lim = c.delta_max - c.delta_margin
+            # the back of the probe may sit deeper than the tip by L_p (n'm + k spread)
+            back = tilt + c.normal_sigmas * self.kin.robot.probe_length * self.normal.spread
+            allowance = np.maximum(0.0, lim - np.array([ind, ind + back]))  # (2,)
             if hold:
-                allowance = 0.0  # stale measurement: nothing into the tissue
+                allowance[:] = 0.0  # stale measurement: nothing into the tissue
         return obs, Guard(hold, allowance, pending, a)
 
     def solve(
@@ -242,9 +262,10 @@ class QPVisualServo:
             if result.x is None:
                 break
             inward = -guard.a * (guard.pending + np.clip(result.x, problem.lb, problem.ub))
-            if np.maximum(inward, 0.0).sum() <= guard.allowance + 1e-7:
+            excess = np.maximum(inward, 0.0).sum(axis=1) - guard.allowance  # (2,)
+            if np.all(excess <= 1e-7):
                 return problem, est, result
-            cuts = np.vstack([cuts, (inward > 0).astype(float)])
+            cuts = np.vstack([cuts, (inward[int(np.argmax(excess))] > 0).astype(float)])
         problem, est = self.build_problem(obs, relax, dataclasses.replace(guard, cuts=None))
         return problem, est, self.solver.solve(problem)
 
@@ -274,7 +295,9 @@ class QPVisualServo:
         }
         if guard is not None:
             self.last_info.update(
-                hold=guard.hold, allowance_mm=guard.allowance, indentation_est=self.indentation.value
+                hold=guard.hold,
+                allowance_mm=None if guard.allowance is None else guard.allowance.tolist(),
+                indentation_est=self.indentation.value,
             )
         return dq
 
@@ -284,9 +307,9 @@ class Guard:
     """Inputs of our safety layer for one step."""
 
     hold: bool  # missed detection: no image or camera objective
-    allowance: float | None  # [mm] worst-case motion into the tissue allowed (None: no bound)
+    allowance: np.ndarray | None  # (P,) [mm] worst-case inward motion allowed (None: no bound)
     pending: np.ndarray  # (5,) q_cmd - q: commanded motion not yet realised (backlash, latency)
-    a: np.ndarray  # (5,) m' J_r: rate of the distance to the tissue per joint
+    a: np.ndarray  # (P, 5) m' J: rate of the distance to the tissue per joint, P guarded points
     cuts: np.ndarray | None = None  # (k, 5) 0/1 joint subsets of the bound's rows; None: all 31
 
 

@@ -1,7 +1,7 @@
 """Safety sweep: the paper's QP servo against ours (safety layer) under the issue-9 disturbances.
 
 Usage: python benchmarks/safety_sweep.py [--episodes 40] [--seed 10000] [--scenarios ...]
-[--servos paper safe] [--out docs/results/safety_sweep.json]
+[--servos paper safe] [--out docs/results/safety_sweep.json] [--table1 N]
 
 Per scenario (``OCTScanBacklash-v0`` unless noted, gated schedule, held-out seeds) and servo:
 episodes with a safety violation (indentation or shaft penetration > delta_max) and their seeds,
@@ -93,8 +93,17 @@ def main() -> None:
     ap.add_argument("--scenarios", nargs="+", default=list(SCENARIOS), choices=list(SCENARIOS))
     ap.add_argument("--servos", nargs="+", default=["paper", "safe"], choices=["paper", "safe"])
     ap.add_argument("--out", type=Path, default=None, help="JSON file for the results")
+    ap.add_argument("--table1", type=int, default=0, help="also Table I, N episodes per row")
     args = ap.parse_args()
     results: dict[str, Any] = {}
+    if args.table1:
+        from baselines.table1 import format_table1, table1
+
+        for servo in args.servos:
+            res = table1(episodes=args.table1, servo=servo, progress=False)
+            print(format_table1(res), flush=True)
+            results[f"table1_{servo}"] = res
+        args.scenarios = []
     for name in args.scenarios:
         env_id, kwargs = SCENARIOS[name]
         for servo in args.servos:
@@ -110,7 +119,7 @@ def main() -> None:
             )
     for servo in args.servos:  # latency: error with one step of latency over the error without
         for base, lat in (("backlash", "latency_1"), ("ideal", "ideal_latency_1")):
-            if base in results and lat in results:
+            if base in results and lat in results and servo in results[lat]:
                 ratio = results[lat][servo]["image_px_mean"] / results[base][servo]["image_px_mean"]
                 results[lat][servo]["image_ratio_to_no_latency"] = ratio
                 print(f"latency ratio ({servo}, {base}): {ratio:.2f}")

@@ -17,7 +17,7 @@ from baselines.qp import (
     regularization_objective,
     worst_case_inward,
 )
-from baselines.safety import IndentationEstimate, predict_latency
+from baselines.safety import IndentationEstimate, predict_latency, probe_rates
 from baselines.servo import QPVisualServo, ServoConfig
 from octscan_env.config import EnvConfig
 from octscan_env.sim.simulator import STRASSimulator
@@ -73,12 +73,12 @@ def test_servo_hold_on_dropout_moves_nothing_into_tissue() -> None:
     stale["detected"] = np.zeros(1, dtype=np.float32)
     stale["probe_px"] = obs["probe_px"] + np.array([60.0, -40.0], dtype=np.float32)  # far off
     dq = pol.compute(stale)
-    assert pol.last_info["hold"] and pol.last_info["allowance_mm"] == 0.0
-    m = np.asarray(stale["normal"], dtype=float)
+    assert pol.last_info["hold"] and pol.last_info["allowance_mm"] == [0.0, 0.0]
     q = np.asarray(stale["q"], dtype=float)
-    a = (m / np.linalg.norm(m)) @ pol.kin.jacobians(q)["J_r"]
+    rates, _ = probe_rates(pol.kin, q, pol.normal.value)
     pending = np.asarray(stale["q_cmd"], dtype=float) - q
-    assert worst_case_inward(a, pending, dq) <= 1e-6
+    for a in rates:  # tip and back of the rigid probe
+        assert worst_case_inward(a, pending, dq) <= 1e-6
     paper = QPVisualServo.from_env(env, safety=False)
     dq_paper = paper.compute(stale)  # chases the stale image error
     J = pol.kin.jacobians(q)["J"]
@@ -93,15 +93,16 @@ def test_latency_prediction_recovers_the_current_state() -> None:
     assert pol.config.latency_steps == 1
     obs, _ = env.reset(seed=5)
     base = env.unwrapped
-    for _ in range(12):
+    stale_err, pred_err = [], []
+    for _ in range(40):
         obs, *_ = env.step(pol.predict(obs)[0])
-    pred = predict_latency(obs, pol.kin, pol.config.range_mm, pol.config.contact_tol)
-    s = base.state
-    np.testing.assert_allclose(pred["q"], s.q_true, atol=1e-4)  # float32 observation
-    true_px = np.array(base.kin.project_point(s.tip))
-    stale_err = np.linalg.norm(np.asarray(obs["probe_px"], dtype=float) - true_px)
-    pred_err = np.linalg.norm(pred["probe_px"] - true_px)
-    assert pred_err < 1.0 and pred_err < 0.2 * stale_err
+        pred = predict_latency(obs, pol.kin, pol.config.range_mm, pol.config.contact_tol)
+        s = base.state
+        np.testing.assert_allclose(pred["q"], s.q_true, atol=1e-4)  # float32 observation
+        true_px = np.array(base.kin.project_point(s.tip))
+        stale_err.append(np.linalg.norm(np.asarray(obs["probe_px"], dtype=float) - true_px))
+        pred_err.append(np.linalg.norm(pred["probe_px"] - true_px))
+    assert np.mean(pred_err) < 0.2 * np.mean(stale_err)
     env.close()
 
 

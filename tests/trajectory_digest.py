@@ -30,7 +30,11 @@ POLICIES = ("random", "qp")
 
 def _flat(obs: dict[str, np.ndarray]) -> np.ndarray:
     return np.concatenate(
-        [np.asarray(obs[k], dtype=np.float64).ravel() for k in sorted(obs) if k not in IMAGE_KEYS + LATER_KEYS]
+        [
+            np.asarray(obs[k], dtype=np.float64).ravel()
+            for k in sorted(obs)
+            if k not in IMAGE_KEYS + LATER_KEYS
+        ]
     )
 
 

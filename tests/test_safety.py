@@ -126,11 +126,15 @@ def test_shaft_penetration_in_concave_cylinder() -> None:
     sim.surface = Cylinder(pose.tip - r * ch_y, ch_y, ch_z, R_big, convex=False)
     assert np.allclose(sim.surface.center, center)
     st = sim.reset(q, np.random.default_rng(0))
-    assert st.indentation == pytest.approx(0.0, abs=1e-9)
     lateral = rob.bend_length * (1 - math.cos(q[1])) / q[1] + rob.probe_length  # x of the tip
     expected = math.hypot(lateral, R_big - r) - (R_big - r)
-    assert st.shaft_penetration == pytest.approx(expected, rel=1e-9)
+    assert expected > 3.0  # deeper than delta_max: a command the contact model must not hide
     assert st.commanded_penetration == pytest.approx(expected, rel=1e-9)
+    assert st.penetration == pytest.approx(0.0, abs=1e-9)  # the tip alone touches only
+    # the deepest point sets the contact: the instrument deflects, the tissue takes kappa of it
+    kappa = sim.cfg.contact.kappa
+    assert st.indentation == pytest.approx(kappa * expected, rel=1e-9)
+    assert st.shaft_penetration == pytest.approx(kappa * expected, rel=1e-6)
 
 
 def test_shaft_penetration_is_reported_and_a_violation() -> None:

@@ -122,14 +122,12 @@ class Kinematics:
 
     def centre_line(
         self, q_ins: np.ndarray, pose: Pose, n_bend: int = 4, n_probe: int = 3
-    ) -> tuple[np.ndarray, np.ndarray]:
+    ) -> np.ndarray:
         """Collision samples of the instrument centre line in F_ck, vectorised, from ``pose``.
 
         Points (n_bend + n_probe + 2, 3) [mm]: the channel exit, the start of the bending section,
         ``n_bend`` points along the arc (the last is ``pose.bend_end``) and ``n_probe`` along the
-        rigid probe (the last is ``pose.tip``). Weights (same length) in [0, 1]: how much of a tip
-        displacement each point follows (0 on the straight part, linear along the arc, 1 on the
-        rigid probe), for the contact deflection of :class:`~octscan_env.sim.simulator.STRASSimulator`.
+        rigid probe (the last is ``pose.tip``): the collision samples of the simulator.
         """
         alpha, beta, d = float(q_ins[0]), float(q_ins[1]), float(q_ins[2])
         s_len = self.robot.bend_length
@@ -149,8 +147,7 @@ class Kinematics:
         arc[-1] = pose.bend_end  # exactly the pose's point
         t = np.arange(1, n_probe + 1) / n_probe  # (n_probe,)
         rigid = pose.bend_end + np.outer(t, pose.tip - pose.bend_end)  # (n_probe, 3)
-        weights = np.concatenate([[0.0, 0.0], frac, np.ones(n_probe)])
-        return np.vstack([arc, rigid]), weights
+        return np.vstack([arc, rigid])
 
     # ----------------------------------------------------------------- camera
     def tendons_to_camera(self, q_tendon: np.ndarray) -> np.ndarray:

@@ -8,7 +8,7 @@ import numpy as np
 
 from octscan_env.config import EnvConfig, RobotConfig
 from octscan_env.sim.actuation import Actuation, IdealActuation
-from octscan_env.sim.kinematics import Kinematics, Pose
+from octscan_env.sim.kinematics import Kinematics
 from octscan_env.sim.oct import ContactState, contact_state, oct_gap
 from octscan_env.sim.tissue import Surface, make_surface, signed_distances
 
@@ -24,13 +24,13 @@ class SimState:
     tip_ck: np.ndarray  # (3,) [mm] true OCT point in F_ck
     bend_end: np.ndarray  # (3,) [mm] first marker
     direction: np.ndarray  # (3,) unit probe direction n
-    penetration: float  # [mm] how deep the kinematic probe would sit inside the tissue
-    indentation: float  # [mm] tissue indentation delta
+    penetration: float  # [mm] how deep the kinematic probe tip would sit inside the tissue
+    indentation: float  # [mm] tissue indentation delta at the deepest point of the instrument
     force: float  # [N] contact force k_tissue * delta
     gap: float  # [mm] d_OCT (negative when indenting)
     contact: ContactState
     # [mm] deepest tissue penetration of the whole instrument (bending section + rigid probe,
-    # sheath radius included) after the contact deflection; >= indentation
+    # sheath radius included) after the contact deflection
     shaft_penetration: float = 0.0
     # [mm] deepest penetration of the commanded (undeflected) instrument: what the command asks,
     # before the contact model absorbs it
@@ -86,17 +86,24 @@ class STRASSimulator:
         sd = self.surface.signed_distance(tip_kin)
         pen = r - sd
         cc = self.cfg.contact
-        if pen > 0.0:
+        pts = self.true_kin.centre_line(x_true[:3], pose) + camera  # (M, 3) F_c0, tip last
+        body = r - signed_distances(self.surface, pts[:-1])  # (M - 1,) bending section, probe
+        j = int(np.argmax(body))
+        # the deepest point of the whole instrument meets the tissue (the tip, usually)
+        deep, at = (float(body[j]), pts[j]) if body[j] > pen else (pen, tip_kin)
+        commanded = max(0.0, deep)
+        if deep > 0.0:
             # tissue and instrument share the penetration as springs in series
-            delta = cc.kappa * pen
-            shift = (pen - delta) * self.surface.normal_at(tip_kin)
+            delta = cc.kappa * deep
+            shift = (deep - delta) * self.surface.normal_at(at)
             tip = tip_kin + shift
             bend_end = pose.bend_end + camera + shift
             tip_ck = pose.tip + shift
+            shaft = max(0.0, float(np.max(r - signed_distances(self.surface, pts + shift))))
         else:
-            pen, delta = 0.0, 0.0
+            delta, shaft = 0.0, 0.0
             tip, bend_end, tip_ck = tip_kin, pose.bend_end + camera, pose.tip
-        shaft, commanded = self._shaft_penetration(x_true[:3], pose, camera, tip - tip_kin, r)
+        pen = max(0.0, pen)
         gap = oct_gap(self.surface, tip, pose.direction, r, self.cfg.oct.n_alines)
         state = contact_state(gap, self.cfg.oct.range_mm, self.cfg.oct.contact_tol)
         return SimState(
@@ -115,16 +122,3 @@ class STRASSimulator:
             shaft_penetration=shaft,
             commanded_penetration=commanded,
         )
-
-    def _shaft_penetration(
-        self, q_ins: np.ndarray, pose: Pose, camera: np.ndarray, shift: np.ndarray, r: float
-    ) -> tuple[float, float]:
-        """Deepest penetration [mm] of the instrument centre line minus the sheath radius, after
-        the contact deflection ``shift`` (3,) of the tip and as commanded (no deflection)."""
-        pts, w = self.true_kin.centre_line(q_ins, pose)  # (M, 3) F_ck, (M,)
-        pts = pts + camera
-        commanded = max(0.0, float(np.max(r - signed_distances(self.surface, pts))))
-        if not np.any(shift):
-            return commanded, commanded
-        deflected = pts + np.outer(w, shift)  # (M, 3)
-        return max(0.0, float(np.max(r - signed_distances(self.surface, deflected)))), commanded

@@ -48,10 +48,13 @@ def table1(
     progress: bool = True,
     env_id: str = "OCTScan-v0",
     servo: str = "paper",
+    whole_probe: bool = False,
 ) -> dict[str, Any]:
     """The paper's §V scenario (timed schedule, circle) for each psi row of Table I.
 
     ``servo``: ``"paper"`` (Algorithm 1 exactly) or ``"safe"`` (with our safety layer).
+    ``whole_probe``: False (default) is the paper's contact model, the tip only; True our whole-
+    instrument contact (``ContactConfig.whole_probe``).
     """
     from baselines.servo import QPVisualServo
 
@@ -62,6 +65,7 @@ def table1(
         metrics, records = evaluate(
             lambda psi=psi: gym.make(
                 env_id,
+                config={"contact": {"whole_probe": whole_probe}},
                 schedule="timed",
                 psi_deg=float(psi),
                 psi_convention=convention,
@@ -93,6 +97,7 @@ def table1(
         "seed": seed,
         "solver": solver,
         "servo": servo,
+        "whole_probe": whole_probe,
         "statistics": (
             "tracking phase only (after the 30 positioning steps); avg pooled over all episodes; max = median over "
             "episodes of each episode's max (the paper reports one run); max_all = worst over all episodes"

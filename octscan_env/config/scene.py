@@ -114,6 +114,10 @@ class ContactConfig:
     kappa: float = 0.3  # [-] fraction of the kinematic penetration taken by the tissue
     k_tissue: float = 0.2  # [N/mm] tissue stiffness
     delta_max: float = 3.0  # [mm] indentation beyond which the step is a safety violation
+    # True: the deepest point of the whole instrument (bending section, rigid probe, tip) meets
+    # the tissue, and its penetration beyond delta_max is a violation; False: the paper's model,
+    # the tip only (the shaft penetration is still reported in info, not a violation)
+    whole_probe: bool = True
 
     def __post_init__(self) -> None:
         check_types(self)

@@ -201,7 +201,10 @@ class OCTScanEnv(gym.Env):
             self.sim, state, state.q_cmd, index, self.np_random
         )
         err = self.task.errors(state, self.kin, index)
-        violation = max(state.indentation, state.shaft_penetration) > self.cfg.contact.delta_max
+        cc = self.cfg.contact
+        violation = (
+            state.shaft_penetration if cc.whole_probe else state.indentation
+        ) > cc.delta_max
         self.task.record(index, err, state.contact, tracking or self.cfg.task.schedule == "gated")
         gate = self._gate(feats, index)
         advanced = self.task.advance(gate)

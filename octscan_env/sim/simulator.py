@@ -90,8 +90,9 @@ class STRASSimulator:
         body = r - signed_distances(self.surface, pts[:-1])  # (M - 1,) bending section, probe
         j = int(np.argmax(body))
         # the deepest point of the whole instrument meets the tissue (the tip, usually)
-        deep, at = (float(body[j]), pts[j]) if body[j] > pen else (pen, tip_kin)
-        commanded = max(0.0, deep)
+        whole = cc.whole_probe and body[j] > pen
+        deep, at = (float(body[j]), pts[j]) if whole else (pen, tip_kin)
+        commanded = max(0.0, pen, float(body[j]))
         if deep > 0.0:
             # tissue and instrument share the penetration as springs in series
             delta = cc.kappa * deep
@@ -101,7 +102,7 @@ class STRASSimulator:
             tip_ck = pose.tip + shift
             shaft = max(0.0, float(np.max(r - signed_distances(self.surface, pts + shift))))
         else:
-            delta, shaft = 0.0, 0.0
+            delta, shaft = 0.0, max(0.0, float(body[j]))
             tip, bend_end, tip_ck = tip_kin, pose.bend_end + camera, pose.tip
         pen = max(0.0, pen)
         gap = oct_gap(self.surface, tip, pose.direction, r, self.cfg.oct.n_alines)

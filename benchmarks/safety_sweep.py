@@ -109,6 +109,7 @@ def main() -> None:
         for servo in args.servos:
             r = run(env_id, kwargs, servo, args.episodes, args.seed)
             results.setdefault(name, {"env_id": env_id, "kwargs": kwargs})[servo] = r
+            _write(args, results)  # after every run: a partial sweep is kept
             print(
                 f"{name:>18} {servo:>5}: violations {r['safety_violations']:>2}/{args.episodes} "
                 f"{r['violation_seeds'][:8]} image {r['image_px_mean']:.2f} px, coverage "
@@ -123,11 +124,17 @@ def main() -> None:
                 ratio = results[lat][servo]["image_px_mean"] / results[base][servo]["image_px_mean"]
                 results[lat][servo]["image_ratio_to_no_latency"] = ratio
                 print(f"latency ratio ({servo}, {base}): {ratio:.2f}")
+    _write(args, results)
     if args.out is not None:
-        meta = {"episodes": args.episodes, "seed": args.seed, "date": time.strftime("%Y-%m-%d")}
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps({"meta": meta, "scenarios": results}, indent=2) + "\n")
         print("wrote", args.out)
+
+
+def _write(args: argparse.Namespace, results: dict[str, Any]) -> None:
+    if args.out is None:
+        return
+    meta = {"episodes": args.episodes, "seed": args.seed, "date": time.strftime("%Y-%m-%d")}
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps({"meta": meta, "scenarios": results}, indent=2) + "\n")
 
 
 if __name__ == "__main__":

@@ -352,11 +352,11 @@ def test_explicit_schedule_and_noise_respected() -> None:
 
 
 def test_qp_servo_runs_and_errors_are_of_experiment_order() -> None:
-    """Two episodes of the calibration: backlash makes the QP servo's error several px."""
+    """Two episodes of the calibration: backlash makes the (paper's) QP servo's error several px."""
     from baselines.servo import QPVisualServo
 
     env = gym.make("OCTScanBacklash-v0")
-    pol = QPVisualServo.from_env(env)
+    pol = QPVisualServo.from_env(env, safety=False)  # the calibration is of the paper's servo
     means = []
     for seed in (10_000, 10_001):
         obs, _ = env.reset(seed=seed)
@@ -427,7 +427,7 @@ def test_inverse_backlash_reduces_the_qp_error() -> None:
     from baselines.servo import QPVisualServo
 
     env = gym.make("OCTScanBacklash-v0")
-    qp = run_episode(env, QPVisualServo.from_env(env), 10_002)
-    ib = run_episode(env, InverseBacklashServo.from_env(env), 10_002)
+    qp = run_episode(env, QPVisualServo.from_env(env, safety=False), 10_002)
+    ib = run_episode(env, InverseBacklashServo.from_env(env, safety=False), 10_002)
     assert ib.tracking_errors("image_px").mean() < 0.6 * qp.tracking_errors("image_px").mean()
     assert ib.coverage >= qp.coverage

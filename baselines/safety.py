@@ -73,10 +73,12 @@ class IndentationEstimate:
 
     A B-scan cannot see an indentation (its gap is >= 0 in contact), so in contact state III the
     estimate is the larger of the measured one and the commanded motion into the tissue integrated
-    since contact began (as if the tissue were rigid: an upper bound).
+    since contact began (as if the tissue were rigid: an upper bound). ``integrate=False`` when
+    the gap measurement does see the indentation (model sensing): then it is used as is.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, integrate: bool = True) -> None:
+        self.integrate = integrate
         self.value = 0.0  # [mm]
         self._integrated = 0.0  # [mm]
 
@@ -86,7 +88,7 @@ class IndentationEstimate:
     def update(self, gap: float, state: int, inward_last: float) -> float:
         """``gap`` [mm] observed, ``state`` the contact state, ``inward_last`` [mm] the last step's
         nominal motion into the tissue (``-m' J_r dq``)."""
-        if state == int(ContactState.CONTACT):
+        if state == int(ContactState.CONTACT) and self.integrate:
             self._integrated = max(0.0, self._integrated + inward_last, -gap)
             self.value = self._integrated
         else:

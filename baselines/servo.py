@@ -64,6 +64,9 @@ class ServoConfig:
     range_mm: float = 3.0  # [mm] OCT perception range (state I: gap >= range)
     contact_tol: float = 0.0  # [mm] gap at or below which the OCT reports contact
     normal_filter: float = 0.03  # [-] weight of a new normal in its running mean (1: no filter)
+    # the OCT gap cannot see an indentation (a B-scan): integrate the commanded motion in contact;
+    # False when the gap estimate does see it (model sensing; from_env sets it)
+    integrate_indentation: bool = True
     normal_sigmas: float = 1.0  # [-] spreads of the mean normal allowed for in the probe's tilt
 
     @classmethod
@@ -116,7 +119,7 @@ class QPVisualServo:
         self.solver = make_solver(cfg.solver)
         self.mode = "positioning"
         self.last_info: dict[str, Any] = {}
-        self.indentation = IndentationEstimate()
+        self.indentation = IndentationEstimate(cfg.integrate_indentation)
         self.normal = NormalFilter(cfg.normal_filter)
 
     @classmethod
@@ -134,6 +137,7 @@ class QPVisualServo:
             delta_max=ec.contact.delta_max,
             range_mm=ec.oct.range_mm,
             contact_tol=ec.oct.contact_tol,
+            integrate_indentation=ec.sensing != "model",
         )
         return cls(base.cfg.robot, base.cfg.camera, cfg, **overrides)
 

@@ -56,6 +56,8 @@ def test_indentation_estimate_integrates_in_contact() -> None:
     assert est.update(0.0, 2, 0.3) == pytest.approx(0.7)
     assert est.update(-1.0, 2, -0.1) == pytest.approx(1.0)  # measured deeper wins
     assert est.update(0.5, 1, 0.0) == pytest.approx(-0.5)  # out of contact: reset
+    seen = IndentationEstimate(integrate=False)  # model sensing: the gap sees the indentation
+    assert seen.update(-0.2, 2, 0.4) == pytest.approx(0.2)
 
 
 def _in_contact(env_id: str = "OCTScan-v0", **kw: object) -> tuple[gym.Env, dict, QPVisualServo]:

@@ -1,4 +1,9 @@
-"""The paper's QP visual servo (Algorithm 1) as a policy with stable-baselines3's ``predict()``."""
+"""The paper's QP visual servo (Algorithm 1) as a policy with stable-baselines3's ``predict()``.
+
+``ServoConfig.safety`` (default on) adds our safety layer (:mod:`baselines.safety`): a hard bound
+on the indentation, a hold on a missed detection and the latency prediction;
+``ServoConfig.paper()`` (or ``safety=False``) is the paper's servo exactly.
+"""
 
 from __future__ import annotations
 
@@ -13,10 +18,19 @@ from baselines.qp import (
     camera_objective,
     depth_objective,
     image_objective,
+    indentation_constraint,
     make_solver,
     orientation_objective,
     regularization_objective,
     visibility_constraint,
+)
+from baselines.safety import (
+    IndentationEstimate,
+    NormalFilter,
+    is_detected,
+    observed_gap,
+    predict_latency,
+    probe_rates,
 )
 from octscan_env.config import CameraConfig, RobotConfig
 from octscan_env.envs.task import gate_open
@@ -39,6 +53,26 @@ class ServoConfig:
     e_o_threshold: float = 0.1  # [-] e_o,t
     e_i_threshold: float = 10.0  # [px] e_i,t
     solver: str = "proxqp"  # "proxqp" | "daqp" | "quadprog"
+    # ---- our safety layer (not in the paper); safety=False is the paper's servo exactly
+    safety: bool = True  # master switch of the three below
+    indentation_limit: bool = True  # hard QP bound on the worst-case motion into the tissue
+    hold_on_dropout: bool = True  # missed detection: no image/camera objective, nothing inward
+    predict_latency: bool = True  # predict the features over latency_steps (last increments)
+    latency_steps: int = 0  # [steps] 0 or 1: sensing latency of the env (from_env sets it)
+    delta_max: float = 3.0  # [mm] indentation limit of the env
+    delta_margin: float = 1.0  # [mm] kept below delta_max (model errors, normal disturbance)
+    range_mm: float = 3.0  # [mm] OCT perception range (state I: gap >= range)
+    contact_tol: float = 0.0  # [mm] gap at or below which the OCT reports contact
+    normal_filter: float = 0.03  # [-] weight of a new normal in its running mean (1: no filter)
+    # the OCT gap cannot see an indentation (a B-scan): integrate the commanded motion in contact;
+    # False when the gap estimate does see it (model sensing; from_env sets it)
+    integrate_indentation: bool = True
+    normal_sigmas: float = 1.0  # [-] spreads of the mean normal allowed for in the probe's tilt
+
+    @classmethod
+    def paper(cls, **kwargs: Any) -> ServoConfig:
+        """The paper's servo (Algorithm 1, eqs 6-20), without our safety layer."""
+        return cls(safety=False, **kwargs)
 
     def __post_init__(self) -> None:
         if min(self.chi_o, self.chi_i, self.chi_d) <= 0:
@@ -49,6 +83,14 @@ class ServoConfig:
             )
         if self.horizon < 1:
             raise ConfigError(f"horizon N must be >= 1, got {self.horizon}")
+        if self.latency_steps not in (0, 1):
+            raise ConfigError(f"latency_steps must be 0 or 1, got {self.latency_steps}")
+        if not (0 < self.normal_filter <= 1):
+            raise ConfigError(f"normal_filter must be in (0, 1], got {self.normal_filter}")
+        if not (0 <= self.delta_margin < self.delta_max):
+            raise ConfigError(
+                f"need 0 <= delta_margin < delta_max, got {self.delta_margin}, {self.delta_max}"
+            )
 
 
 class QPVisualServo:
@@ -77,6 +119,8 @@ class QPVisualServo:
         self.solver = make_solver(cfg.solver)
         self.mode = "positioning"
         self.last_info: dict[str, Any] = {}
+        self.indentation = IndentationEstimate(cfg.integrate_indentation)
+        self.normal = NormalFilter(cfg.normal_filter)
 
     @classmethod
     def from_env(cls, env: Any, config: ServoConfig | None = None, **overrides: Any) -> Any:
@@ -89,10 +133,16 @@ class QPVisualServo:
         import gymnasium as gym
 
         base = env.unwrapped if hasattr(env, "unwrapped") else env
+        ec = base.cfg
         cfg = config or ServoConfig(
-            eta=tuple(base.cfg.oct.eta),
-            e_o_threshold=base.cfg.task.e_o_threshold,
-            e_i_threshold=base.cfg.task.e_i_threshold,
+            eta=tuple(ec.oct.eta),
+            e_o_threshold=ec.task.e_o_threshold,
+            e_i_threshold=ec.task.e_i_threshold,
+            latency_steps=ec.backlash.sensing_latency,
+            delta_max=ec.contact.delta_max,
+            range_mm=ec.oct.range_mm,
+            contact_tol=ec.oct.contact_tol,
+            integrate_indentation=ec.sensing != "model",
         )
         if isinstance(base, gym.vector.VectorEnv):
             from baselines.batched_servo import BatchedQPServo
@@ -111,6 +161,8 @@ class QPVisualServo:
         self.solver = make_solver(self.config.solver)
         self.mode = "positioning"
         self.last_info = {}
+        self.indentation.reset()
+        self.normal.reset()
 
     # ------------------------------------------------------------------ SB3 protocol
     def predict(
@@ -134,9 +186,16 @@ class QPVisualServo:
 
     # ------------------------------------------------------------------ the QP
     def build_problem(
-        self, obs: dict[str, np.ndarray], relax_visibility: bool = False
+        self,
+        obs: dict[str, np.ndarray],
+        relax_visibility: bool = False,
+        guard: Guard | None = None,
     ) -> tuple[Any, dict[str, float]]:
-        """Assemble the QP of eq (6) for one observation; also returns the estimated errors."""
+        """Assemble the QP of eq (6) for one observation; also returns the estimated errors.
+
+        ``guard`` (our safety layer, None for the paper's servo) drops the image objective on a
+        hold and adds :func:`~baselines.qp.indentation_constraint`.
+        """
         c = self.config
         q = np.asarray(obs["q"], dtype=float)
         q_cmd = np.asarray(obs["q_cmd"], dtype=float)
@@ -154,12 +213,22 @@ class QPVisualServo:
             (c.chi_c, camera_objective(q[3:5])),
             (c.chi_a, regularization_objective()),
         ]
+        if guard is not None and guard.hold:
+            # stale image position: neither chase it nor re-centre the camera (moves the probe)
+            objectives = [objectives[0], objectives[2], objectives[4]]
         s_m = np.asarray(obs["tip_px"], dtype=float)
         G, h = visibility_constraint(jac["J_m_ins"], s_m, self.rect, c.horizon)  # real camera
         if relax_visibility:
             h = np.maximum(h, 0.0)  # allow standing still where the probe is already outside
+        inequalities = [(G, h)]
+        if guard is not None and guard.allowance is not None:
+            if guard.cuts is None or len(guard.cuts):
+                for a_p, allow in zip(guard.a, guard.allowance, strict=True):
+                    inequalities.append(
+                        indentation_constraint(a_p, guard.pending, float(allow), guard.cuts)
+                    )
         bounds = increment_bounds(q_cmd, self.q_min, self.q_max, self.dq_max)
-        problem = assemble_qp(objectives, [(G, h)], bounds)
+        problem = assemble_qp(objectives, inequalities, bounds)
         est = {
             "e_o": abs(float(n @ m)),
             "e_i": float(np.hypot(e[0], e[1])),
@@ -168,15 +237,66 @@ class QPVisualServo:
         }
         return problem, est
 
+    def guard(self, obs: dict[str, np.ndarray]) -> tuple[dict[str, np.ndarray], Guard]:
+        """Our safety layer's inputs: the (filtered, latency-predicted) observation and the
+        :class:`Guard` (bounds at the tip and at the back of the rigid probe)."""
+        c = self.config
+        raw = dict(obs)
+        m = self.normal.update(np.asarray(obs["normal"], dtype=float))
+        raw["normal"] = m
+        obs = raw
+        if c.predict_latency and c.latency_steps == 1:
+            obs = predict_latency(raw, self.kin, c.range_mm, c.contact_tol)
+        hold = c.hold_on_dropout and not is_detected(raw)
+        q_raw = np.asarray(raw["q"], dtype=float)
+        pending = np.asarray(raw["q_cmd"], dtype=float) - q_raw  # (5,) not yet realised
+        a, tilt = probe_rates(self.kin, q_raw, m)  # (2, 5) tip, back of the probe; [mm]
+        allowance = None
+        if c.indentation_limit:
+            inward_last = -float(a[0] @ np.asarray(raw["prev_action"], dtype=float))
+            state = int(np.argmax(raw["contact"]))
+            ind = self.indentation.update(observed_gap(raw, c.range_mm), state, inward_last)
+            lim = c.delta_max - c.delta_margin
+            # the back of the probe may sit deeper than the tip by L_p (n'm + k spread)
+            back = tilt + c.normal_sigmas * self.kin.robot.probe_length * self.normal.spread
+            allowance = np.maximum(0.0, lim - np.array([ind, ind + back]))  # (2,)
+            if hold:
+                allowance[:] = 0.0  # stale measurement: nothing into the tissue
+        return obs, Guard(hold, allowance, pending, a)
+
+    def solve(
+        self, obs: dict[str, np.ndarray], relax: bool, guard: Guard | None
+    ) -> tuple[Any, dict[str, float], Any]:
+        """One QP solve; with an indentation bound, by cutting planes: the rows of the joint
+        subsets that move inward in the solution are added until the worst case is within the
+        allowance (usually none: the bound is rarely active), then all 31 rows."""
+        if guard is None or guard.allowance is None:
+            problem, est = self.build_problem(obs, relax, guard)
+            return problem, est, self.solver.solve(problem)
+        cuts = np.zeros((0, 5))
+        for _ in range(_MAX_CUTS):
+            problem, est = self.build_problem(obs, relax, dataclasses.replace(guard, cuts=cuts))
+            result = self.solver.solve(problem)
+            if result.x is None:
+                break
+            inward = -guard.a * (guard.pending + np.clip(result.x, problem.lb, problem.ub))
+            excess = np.maximum(inward, 0.0).sum(axis=1) - guard.allowance  # (2,)
+            if np.all(excess <= 1e-7):
+                return problem, est, result
+            cuts = np.vstack([cuts, (inward[int(np.argmax(excess))] > 0).astype(float)])
+        problem, est = self.build_problem(obs, relax, dataclasses.replace(guard, cuts=None))
+        return problem, est, self.solver.solve(problem)
+
     def compute(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         """Solve the QP; fall back to a relaxed visibility constraint, then to no motion."""
-        problem, est = self.build_problem(obs)
+        guard = None
+        if self.config.safety:
+            obs, guard = self.guard(obs)
+        problem, est, result = self.solve(obs, False, guard)
         relaxed = False
-        result = self.solver.solve(problem)
         if result.x is None:
             relaxed = True
-            problem, est = self.build_problem(obs, relax_visibility=True)
-            result = self.solver.solve(problem)
+            problem, est, result = self.solve(obs, True, guard)
         failed = result.x is None
         dq = np.zeros(5) if failed else np.clip(result.x, problem.lb, problem.ub)
         c = self.config
@@ -191,4 +311,24 @@ class QPVisualServo:
             "solver_failed": failed,
             "mode": self.mode,
         }
+        if guard is not None:
+            self.last_info.update(
+                hold=guard.hold,
+                allowance_mm=None if guard.allowance is None else guard.allowance.tolist(),
+                indentation_est=self.indentation.value,
+            )
         return dq
+
+
+@dataclass(frozen=True)
+class Guard:
+    """Inputs of our safety layer for one step."""
+
+    hold: bool  # missed detection: no image or camera objective
+    allowance: np.ndarray | None  # (P,) [mm] worst-case inward motion allowed (None: no bound)
+    pending: np.ndarray  # (5,) q_cmd - q: commanded motion not yet realised (backlash, latency)
+    a: np.ndarray  # (P, 5) m' J: rate of the distance to the tissue per joint, P guarded points
+    cuts: np.ndarray | None = None  # (k, 5) 0/1 joint subsets of the bound's rows; None: all 31
+
+
+_MAX_CUTS = 6  # cutting-plane rounds before all 31 rows of the indentation bound are used

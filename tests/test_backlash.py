@@ -352,11 +352,11 @@ def test_explicit_schedule_and_noise_respected() -> None:
 
 
 def test_qp_servo_runs_and_errors_are_of_experiment_order() -> None:
-    """Two episodes of the calibration: backlash makes the QP servo's error several px."""
+    """Two episodes of the calibration: backlash makes the (paper's) QP servo's error several px."""
     from baselines.servo import QPVisualServo
 
     env = gym.make("OCTScanBacklash-v0")
-    pol = QPVisualServo.from_env(env)
+    pol = QPVisualServo.from_env(env, safety=False)  # the calibration is of the paper's servo
     means = []
     for seed in (10_000, 10_001):
         obs, _ = env.reset(seed=seed)

@@ -62,8 +62,8 @@ def test_inverse_backlash_reduces_the_qp_error() -> None:
     from baselines.servo import QPVisualServo
 
     env = gym.make("OCTScanBacklash-v0")
-    qp = run_episode(env, QPVisualServo.from_env(env), 10_002)
-    ib = run_episode(env, InverseBacklashServo.from_env(env), 10_002)
+    qp = run_episode(env, QPVisualServo.from_env(env, safety=False), 10_002)
+    ib = run_episode(env, InverseBacklashServo.from_env(env, safety=False), 10_002)
     assert ib.tracking_errors("image_px").mean() < 0.6 * qp.tracking_errors("image_px").mean()
     assert ib.coverage >= qp.coverage
 

@@ -52,6 +52,7 @@ class PerceptionConfig:
         "cap"  # "cap": uniform over the cone's solid angle; "angle": tilt angle uniform
     )
     contact_flip_prob: float = 0.0  # [-] probability of a wrong contact state
+    gap_noise: float = 0.0  # [mm] std of the OCT gap estimate (observation ``oct_gap``)
 
     # documented interval of every number (element-wise for tuples), checked by check_types
     RANGES: ClassVar[dict[str, str]] = {
@@ -60,6 +61,7 @@ class PerceptionConfig:
         "q_noise": "[0, 10] rad or mm",
         "psi_deg": "[0, 360) deg",
         "contact_flip_prob": "[0, 1)",
+        "gap_noise": "[0, 100] mm",
     }
 
     def __post_init__(self) -> None:

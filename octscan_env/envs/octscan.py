@@ -77,7 +77,9 @@ class OCTScanEnv(gym.Env):
     ``tip_px`` (OCT point in the real image, for visibility, 2), ``probe_dir`` (n, 3), ``normal``
     (estimated m, 3), ``contact`` (one-hot states I/II/III, 3), ``camera_mm`` (2), ``path_preview``
     (the next ``preview`` target pixels, flattened), ``prev_action`` (5), ``progress`` (fraction of
-    the path done, 1). Vision sensing adds ``camera`` (uint8 H x W x 3, the frame downsampled to
+    the path done, 1), ``oct_gap`` (estimated OCT gap d_OCT, mm, 1, at most 10; negative when
+    indenting, which only model sensing sees) and ``detected`` (1 when the probe was detected this
+    step, else its image position is the last one, 1). Vision sensing adds ``camera`` (uint8 H x W x 3, the frame downsampled to
     ``vision.image_size``, default 144 x 180) and ``oct`` (uint8 B-scan, rows x A-lines x 1). With
     the backlash robot in model mode, the camera part of ``q`` is the encoder estimate
     (``camera_estimate="commanded"``), as on a real STRAS.
@@ -98,7 +100,9 @@ class OCTScanEnv(gym.Env):
 
     ## Episode End
     ``terminated`` when the last path sample has been scanned, or on a safety violation
-    (indentation above ``delta_max``). Truncation only through ``max_episode_steps`` (600).
+    (indentation, or penetration of the bending section or rigid probe, above ``delta_max``;
+    ``info["errors"]["shaft_penetration_mm"]``). Truncation only through ``max_episode_steps``
+    (600).
 
     ## Arguments
     ``config`` (:class:`~octscan_env.config.EnvConfig` or nested dict, unknown keys rejected) and
@@ -204,7 +208,10 @@ class OCTScanEnv(gym.Env):
             self.sim, state, state.q_cmd, index, self.np_random
         )
         err = self.task.errors(state, self.kin, index)
-        violation = state.indentation > self.cfg.contact.delta_max
+        cc = self.cfg.contact
+        violation = (
+            state.shaft_penetration if cc.whole_probe else state.indentation
+        ) > cc.delta_max
         self.task.record(index, err, state.contact, tracking or self.cfg.task.schedule == "gated")
         gate = self._gate(feats, index)
         advanced = self.task.advance(gate)
@@ -293,6 +300,8 @@ class OCTScanEnv(gym.Env):
             "contact_state_est": int(feats.contact),
             "indentation_mm": state.indentation,
             "force_n": state.force,
+            "shaft_penetration_mm": state.shaft_penetration,  # whole instrument, after deflection
+            "commanded_penetration_mm": state.commanded_penetration,  # before the contact model
             "safety_violation": bool(violation),
             "coverage": self.task.coverage,
             "path_finished": self.task.finished,

@@ -5,7 +5,8 @@ image, depth, camera and regularisation objectives, visibility constraint, actua
 assembled for the whole batch, then solved with proxsuite's ``BatchQP`` + ``solve_in_parallel``
 (same dense ProxQP settings as :class:`baselines.qp.ProxQPSolver`, one warm-started QP per env).
 The single servo's recoveries are kept per env: a cold retry with proxsuite's default proximal
-step, then the relaxed visibility constraint, then no motion.
+step, then the relaxed visibility constraint, then no motion. The safety layer of
+:mod:`baselines.safety` is not batched: this is the paper's servo (``ServoConfig.safety=False``).
 """
 
 from __future__ import annotations
@@ -44,7 +45,11 @@ class BatchedQPServo:
         if solver not in ("proxqp", "active_set"):
             raise ConfigError(f"solver must be 'proxqp' or 'active_set', got {solver!r}")
         self.solver = solver
-        self.config = cfg = config or ServoConfig()
+        self.config = cfg = config or ServoConfig.paper()
+        if cfg.safety:
+            raise ConfigError(
+                "the batched servo is the paper's servo: pass safety=False (ServoConfig.paper())"
+            )
         self.num_envs = num_envs
         self.bkin = BatchKinematics(robot, camera)
         self.rect = camera.visibility_rect

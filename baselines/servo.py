@@ -128,7 +128,8 @@ class QPVisualServo:
 
         Given a batched env (``gymnasium.vector.VectorEnv`` with a ``cfg``, e.g.
         ``OCTScanVectorEnv``) it returns a :class:`baselines.batched_servo.BatchedQPServo`
-        (``batch_solver="proxqp"`` or ``"active_set"`` in ``overrides``).
+        (``batch_solver="proxqp"`` or ``"active_set"`` in ``overrides``): the paper's servo
+        (``safety=False``), as the batched servo has no safety layer yet.
         """
         import gymnasium as gym
 
@@ -148,6 +149,8 @@ class QPVisualServo:
             from baselines.batched_servo import BatchedQPServo
 
             solver = overrides.pop("batch_solver", "proxqp")
+            if config is None:  # no batched safety layer yet: the paper's servo
+                cfg = dataclasses.replace(cfg, safety=False)
             if overrides:
                 cfg = dataclasses.replace(cfg, **overrides)
             return BatchedQPServo(

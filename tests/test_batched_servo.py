@@ -8,17 +8,21 @@ import pytest
 
 import octscan_env  # noqa: F401  (registers the ids)
 from baselines.batched_servo import BatchedQPServo
-from baselines.servo import QPVisualServo
+from baselines.servo import QPVisualServo, ServoConfig
+from octscan_env.errors import ConfigError
 
 
 @pytest.mark.parametrize("env_id", ["OCTScan-v0", "OCTScanBacklash-v0"])
 def test_batched_servo_matches_single_servo(env_id: str) -> None:
-    """Same actions as one single servo per env (ProxQP both), within 1e-5 (measured ~6e-8)."""
+    """Same actions as one single paper servo per env (ProxQP both), within 1e-5 (measured ~6e-8).
+
+    The batched servo has no safety layer: ``from_env`` of a batched env is the paper's servo.
+    """
     n = 8
     venv = gym.make_vec(env_id, num_envs=n, vectorization_mode="vector_entry_point")
     servo = QPVisualServo.from_env(venv)
-    assert isinstance(servo, BatchedQPServo)
-    singles = [QPVisualServo.from_env(venv.unwrapped.template) for _ in range(n)]
+    assert isinstance(servo, BatchedQPServo) and not servo.config.safety
+    singles = [QPVisualServo.from_env(venv.unwrapped.template, safety=False) for _ in range(n)]
     obs, _ = venv.reset(seed=5)
     worst, tracking = 0.0, 0
     for _ in range(120):
@@ -35,6 +39,12 @@ def test_batched_servo_matches_single_servo(env_id: str) -> None:
         servo.reset(term | trunc)
     assert worst < 1e-5, worst
     assert tracking > 0  # the gate opened: the comparison covers both modes
+
+
+def test_batched_servo_refuses_the_safety_layer() -> None:
+    venv = gym.make_vec("OCTScan-v0", num_envs=2, vectorization_mode="vector_entry_point")
+    with pytest.raises(ConfigError):
+        QPVisualServo.from_env(venv, config=ServoConfig())  # safety=True: not batched
 
 
 def _objective(P: np.ndarray, g: np.ndarray, x: np.ndarray) -> np.ndarray:

@@ -37,8 +37,10 @@ def test_batch_kinematics_match_scalar(tilt: float) -> None:
     bp = bkin.instrument_pose(q)
     L = bkin.interaction_matrix(bp.tip)
     px = bkin.project(bp.tip)
+    line = bkin.centre_line(q, bp)  # (n, 9, 3) collision samples
     for i in range(len(q)):
         p = kin.instrument_pose(q[i])
+        np.testing.assert_allclose(line[i], kin.centre_line(q[i], p), atol=1e-12)
         for name in ("tip", "bend_end", "direction", "J_ins", "J_bend", "J_d"):
             np.testing.assert_allclose(getattr(bp, name)[i], getattr(p, name), atol=1e-12)
         np.testing.assert_allclose(L[i], kin.interaction_matrix(p.tip), rtol=1e-13)
@@ -101,7 +103,7 @@ CASES: list[tuple[str, dict[str, Any]]] = [
             "dropout_prob": 0.3,
             "pixel_noise": 1.0,
             "q_noise": (0.01, 0.01, 0.1, 0.1, 0.1),
-            "config": {"perception": {"contact_flip_prob": 0.1}},
+            "config": {"perception": {"contact_flip_prob": 0.1, "gap_noise": 0.05}},
         },
     ),
     (
@@ -111,6 +113,7 @@ CASES: list[tuple[str, dict[str, Any]]] = [
             "psi_deg": 8.0,
             "config": {
                 "perception": {"psi_sampling": "angle"},
+                "contact": {"whole_probe": False},  # the paper's tip-only contact
                 "surface": {"kind": "cylinder", "convex": False, "radius": 150.0},
                 "path": {"kind": "line"},
             },

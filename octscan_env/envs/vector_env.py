@@ -16,16 +16,24 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
+from octscan_env.envs.observation import GAP_CAP
 from octscan_env.envs.octscan import OCTScanEnv
 from octscan_env.envs.vector_step import step_all
 from octscan_env.envs.vector_task import BatchTask
 from octscan_env.errors import ActionError, ConfigError
 from octscan_env.perception.model import NOISE_BLOCK
 from octscan_env.sim.batch_kinematics import BatchKinematics
-from octscan_env.sim.batch_sim import BatchSurface, contact_state, play_operator, sample_cone
+from octscan_env.sim.batch_sim import (
+    BatchSurface,
+    contact_state,
+    gap_estimates,
+    instrument_contact,
+    play_operator,
+    sample_cone,
+)
 
 ROBOTS = ("ideal", "backlash")
-_FEATURES = ("q", "probe_px", "tip_px", "probe_dir", "normal", "contact")
+_FEATURES = ("q", "probe_px", "tip_px", "probe_dir", "normal", "contact", "gap", "detected")
 
 
 class OCTScanVectorEnv(VectorEnv):
@@ -124,6 +132,8 @@ class OCTScanVectorEnv(VectorEnv):
         dims = {"q": 5, "probe_px": 2, "tip_px": 2, "probe_dir": 3, "normal": 3}
         self.feats = {k: np.zeros((N, d)) for k, d in dims.items()}
         self.feats["contact"] = np.zeros(N, dtype=np.int64)
+        self.feats["gap"] = np.zeros(N)  # [mm] estimated d_OCT
+        self.feats["detected"] = np.ones(N, dtype=bool)
         self.delayed = {k: v.copy() for k, v in self.feats.items()}
 
     # ------------------------------------------------------------------ physics
@@ -135,21 +145,21 @@ class OCTScanVectorEnv(VectorEnv):
         if self._backlash:
             jc, xc = self.jc[idx], x[:, 3:5]
             camera = jc[:, :, 0] * xc[:, :1] + jc[:, :, 1] * xc[:, 1:2]  # (n, 3)
+            bend = self.bend_length[idx]
             pose = self.bkin.instrument_pose(
-                x[:, :3], self.bend_length[idx], self.probe_length[idx], jacobians=False
+                x[:, :3], bend, self.probe_length[idx], jacobians=False
             )
         else:
             J, x3, x4 = self.bkin.J_c, x[:, 3], x[:, 4]
             camera = np.stack([J[i, 0] * x3 + J[i, 1] * x4 for i in range(3)], axis=1)  # (n, 3)
+            bend = None
             pose = self.bkin.instrument_pose(x[:, :3], jacobians=False)
         q_true = np.concatenate([x[:, :3], camera[:, :2]], axis=1)
         tip_kin = pose.tip + camera
-        r = cfg.robot.sheath_radius
-        pen = r - self.surface.signed_distance(tip_kin)
-        touch = pen > 0.0
-        pen = np.where(touch, pen, 0.0)
-        delta = cfg.contact.kappa * pen
-        shift = (pen - delta)[:, None] * self.surface.normal_at(tip_kin)  # (n, 3)
+        r, cc = cfg.robot.sheath_radius, cfg.contact
+        pts = self.bkin.centre_line(x[:, :3], pose, bend) + camera[:, None]  # (n, M, 3) F_c0
+        c = instrument_contact(self.surface, pts, tip_kin, r, cc.kappa, cc.whole_probe)
+        delta, shift = c["indentation"], c["shift"]
         tip = tip_kin + shift
         gap = self.surface.oct_gap(tip, pose.direction, r, cfg.oct.n_alines)
         return {
@@ -160,7 +170,9 @@ class OCTScanVectorEnv(VectorEnv):
             "tip_ck": pose.tip + shift,
             "direction": pose.direction,
             "indentation": delta,
-            "force": cfg.contact.k_tissue * delta,
+            "force": cc.k_tissue * delta,
+            "shaft_penetration": c["shaft"],
+            "commanded_penetration": c["commanded"],
             "gap": gap,
             "contact": contact_state(gap, cfg.oct.range_mm, cfg.oct.contact_tol),
         }
@@ -207,8 +219,10 @@ class OCTScanVectorEnv(VectorEnv):
         if sn > 0:  # (x + 0 * z == x: skipping the zero noise is exact)
             probe_px += sn * z[:, 0:2]
             tip_px += sn * z[:, 2:4]
+        detected = np.ones(len(probe_px), dtype=bool)
         if pc.dropout_prob > 0:  # missed detection: hold the last estimate
-            hold = ((u[:, 0] < pc.dropout_prob) & self.has_last[idx])[:, None]
+            detected = ~((u[:, 0] < pc.dropout_prob) & self.has_last[idx])
+            hold = ~detected[:, None]
             probe_px = np.where(hold, self.last_px[idx], probe_px)
             tip_px = np.where(hold, self.last_tip_px[idx], tip_px)
             self.last_px[idx], self.last_tip_px[idx], self.has_last[idx] = probe_px, tip_px, True
@@ -225,6 +239,8 @@ class OCTScanVectorEnv(VectorEnv):
             "probe_dir": self.bkin.direction(q[:, :3]) if self._noisy_q else s["direction"],
             "normal": normal,
             "contact": contact,
+            "gap": gap_estimates(s["gap"], self.rngs, idx, live, pc.gap_noise),
+            "detected": detected,
         }
         for k, v in cur.items():
             if self._latency:  # DelayedPerception: last step's features
@@ -345,6 +361,8 @@ class OCTScanVectorEnv(VectorEnv):
         flat[:, L["path_preview"]] = self._preview_table[t.index]
         flat[:, L["prev_action"]] = self.prev_action
         flat[:, L["progress"]] = np.where(t.finished, 1.0, t.index / max(1, t.n - 1))[:, None]
+        flat[:, L["oct_gap"]] = np.minimum(f["gap"], GAP_CAP)[:, None]
+        flat[:, L["detected"]] = f["detected"][:, None]
         np.maximum(flat, self._flat_low, out=flat)
         np.minimum(flat, self._flat_high, out=flat)
         return {name: flat[:, sl] for name, sl in L.items()}

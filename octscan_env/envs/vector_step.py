@@ -74,7 +74,10 @@ def step_all(
     err = task.errors(s["tip"], s["direction"], env.bkin.project(s["tip"]), index)
     err["gap_mm"] = s["gap"]
     err["indentation_mm"] = s["indentation"]
-    violation = s["indentation"] > env.cfg.contact.delta_max
+    err["shaft_penetration_mm"] = s["shaft_penetration"]
+    err["commanded_penetration_mm"] = s["commanded_penetration"]
+    cc = env.cfg.contact
+    violation = (s["shaft_penetration"] if cc.whole_probe else s["indentation"]) > cc.delta_max
     task.record(index, err["position_mm"], s["contact"], tracking | task.gated)
     gate = _gate(env, index)
     advanced = task.advance(gate)
@@ -99,6 +102,8 @@ def step_all(
         "contact_state_est": f["contact"].copy(),
         "indentation_mm": s["indentation"],
         "force_n": s["force"],
+        "shaft_penetration_mm": s["shaft_penetration"],  # whole instrument, after deflection
+        "commanded_penetration_mm": s["commanded_penetration"],  # before the contact model
         "safety_violation": violation,
         "coverage": task.coverage,
         "path_finished": task.finished.copy(),

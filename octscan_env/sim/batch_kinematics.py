@@ -117,6 +117,40 @@ class BatchKinematics:
             return BatchPose(t + o, pb + o, n, J_ins, J_bend, J_d)
         return BatchPose(t @ R.T + o, pb @ R.T + o, n @ R.T, R @ J_ins, R @ J_bend, R @ J_d)
 
+    def centre_line(
+        self,
+        q_ins: np.ndarray,
+        pose: BatchPose,
+        bend_length: FloatOrArray | None = None,
+        n_bend: int = 4,
+        n_probe: int = 3,
+    ) -> np.ndarray:
+        """Collision samples (N, n_bend + n_probe + 2, 3) [mm] of the centre lines in F_ck, as
+        :meth:`octscan_env.sim.kinematics.Kinematics.centre_line` (channel exit, start of the
+        bending section, ``n_bend`` arc points ending at ``bend_end``, ``n_probe`` probe points
+        ending at ``tip``)."""
+        s_len = self.robot.bend_length if bend_length is None else bend_length
+        s_col = s_len[:, None] if isinstance(s_len, np.ndarray) else s_len
+        alpha, beta, d = q_ins[:, 0], q_ins[:, 1], q_ins[:, 2]
+        N = len(alpha)
+        frac = np.arange(1, n_bend + 1) / n_bend  # (n_bend,)
+        small = (np.abs(beta) < 1e-9)[:, None]  # (N, 1) the single model's straight branch
+        b_col = np.where(small, 1.0, beta[:, None])  # (N, 1) safe divisor
+        bf = beta[:, None] * frac  # (N, n_bend)
+        radius = s_col / b_col
+        lat = np.where(small, 0.5 * bf * s_col * frac, radius * (1.0 - np.cos(bf)))
+        ax = np.where(small, s_col * frac, radius * np.sin(bf))  # (N, n_bend)
+        arc = np.zeros((N, n_bend + 2, 3))  # F_ch
+        arc[:, 1, 2] = d
+        arc[:, 2:, 0] = np.cos(alpha)[:, None] * lat
+        arc[:, 2:, 1] = np.sin(alpha)[:, None] * lat
+        arc[:, 2:, 2] = d[:, None] + ax
+        arc = arc @ self.ch2cam_R.T + self.ch2cam_t
+        arc[:, -1] = pose.bend_end  # exactly the pose's point
+        t = (np.arange(1, n_probe + 1) / n_probe)[None, :, None]  # (1, n_probe, 1)
+        rigid = pose.bend_end[:, None] + t * (pose.tip - pose.bend_end)[:, None]  # (N, n_probe, 3)
+        return np.concatenate([arc, rigid], axis=1)
+
     # ----------------------------------------------------------------- camera
     def q_to_x(self, q: np.ndarray) -> np.ndarray:
         """Configurations (N, 5) -> joints (N, 5) [alpha, beta, d, q_c1, q_c2]."""

@@ -8,6 +8,7 @@ operations follow the scalar code one for one so the results agree to rounding.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 
@@ -106,6 +107,57 @@ class BatchSurface:
         return np.where(inside, 0.0, lam).min(axis=1)
 
 
+def instrument_contact(
+    surface: BatchSurface,
+    pts: np.ndarray,
+    tip_kin: np.ndarray,
+    r: float,
+    kappa: float,
+    whole_probe: bool,
+) -> dict[str, np.ndarray]:
+    """Springs-in-series contact of :meth:`octscan_env.sim.simulator.STRASSimulator._evaluate`.
+
+    ``pts`` (N, M, 3) centre-line samples in F_c0 (tip last), ``tip_kin`` (N, 3) the kinematic
+    tip. The deepest point of the whole instrument (``whole_probe``) or the tip meets the tissue;
+    returns ``indentation`` (N,), ``shift`` (N, 3), ``shaft`` and ``commanded`` penetrations (N,).
+    """
+    N, M = pts.shape[:2]
+    pen = r - surface.signed_distance(tip_kin)  # (N,) tip
+    body = r - surface.signed_distance(pts[:, :-1].reshape(-1, 3)).reshape(N, M - 1)
+    ar = np.arange(N)
+    j = np.argmax(body, axis=1)  # (N,) first deepest sample, as np.argmax
+    bj = body[ar, j]
+    whole = bj > pen if whole_probe else np.zeros(N, dtype=bool)
+    deep = np.where(whole, bj, pen)
+    at = np.where(whole[:, None], pts[ar, j], tip_kin)  # (N, 3)
+    commanded = np.maximum(np.maximum(0.0, pen), bj)
+    touch = deep > 0.0
+    delta = np.where(touch, kappa * deep, 0.0)
+    shift = np.where(touch[:, None], (deep - delta)[:, None] * surface.normal_at(at), 0.0)
+    shaft = np.maximum(0.0, bj)
+    if touch.any():
+        moved = (pts + shift[:, None]).reshape(-1, 3)
+        deflected = (r - surface.signed_distance(moved)).reshape(N, M).max(axis=1)
+        shaft = np.where(touch, np.maximum(0.0, deflected), shaft)
+    return {"indentation": delta, "shift": shift, "shaft": shaft, "commanded": commanded}
+
+
+def gap_estimates(
+    gap: np.ndarray, rngs: list[Any], idx: Any, live: np.ndarray | None, sigma: float
+) -> np.ndarray:
+    """Estimated gaps (n,) of the envs ``idx``: true plus ``sigma`` normals, as the model
+    perception: one draw per finite gap of a ``live`` env (mask over all envs) from its own RNG,
+    after its noise block."""
+    if sigma <= 0:
+        return gap
+    out = gap.copy()
+    rows = np.arange(len(rngs))[idx]
+    draw = np.isfinite(gap) if live is None else np.isfinite(gap) & live[idx]
+    for i in np.flatnonzero(draw):
+        out[i] += sigma * float(rngs[rows[i]].standard_normal())
+    return out
+
+
 def contact_state(gap: np.ndarray, range_mm: float, contact_tol: float) -> np.ndarray:
     """Contact states (N,) int64: 2 (III) if gap <= tol, 1 (II) within range, else 0 (I)."""
     return np.where(gap <= contact_tol, 2, np.where(gap <= range_mm, 1, 0))
@@ -140,6 +192,8 @@ __all__ = [
     "contact_state",
     "cross",
     "dot",
+    "gap_estimates",
+    "instrument_contact",
     "orthonormal_basis",
     "play_operator",
     "sample_cone",

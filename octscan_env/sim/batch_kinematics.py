@@ -133,23 +133,44 @@ class BatchKinematics:
         s_col = s_len[:, None] if isinstance(s_len, np.ndarray) else s_len
         alpha, beta, d = q_ins[:, 0], q_ins[:, 1], q_ins[:, 2]
         N = len(alpha)
-        frac = np.arange(1, n_bend + 1) / n_bend  # (n_bend,)
-        small = (np.abs(beta) < 1e-9)[:, None]  # (N, 1) the single model's straight branch
-        b_col = np.where(small, 1.0, beta[:, None])  # (N, 1) safe divisor
-        bf = beta[:, None] * frac  # (N, n_bend)
-        radius = s_col / b_col
-        lat = np.where(small, 0.5 * bf * s_col * frac, radius * (1.0 - np.cos(bf)))
-        ax = np.where(small, s_col * frac, radius * np.sin(bf))  # (N, n_bend)
-        arc = np.zeros((N, n_bend + 2, 3))  # F_ch
-        arc[:, 1, 2] = d
-        arc[:, 2:, 0] = np.cos(alpha)[:, None] * lat
-        arc[:, 2:, 1] = np.sin(alpha)[:, None] * lat
-        arc[:, 2:, 2] = d[:, None] + ax
-        arc = arc @ self.ch2cam_R.T + self.ch2cam_t
-        arc[:, -1] = pose.bend_end  # exactly the pose's point
-        t = (np.arange(1, n_probe + 1) / n_probe)[None, :, None]  # (1, n_probe, 1)
-        rigid = pose.bend_end[:, None] + t * (pose.tip - pose.bend_end)[:, None]  # (N, n_probe, 3)
-        return np.concatenate([arc, rigid], axis=1)
+        # the arc's last sample is the pose's bend_end: only the n_bend - 1 before it are computed
+        frac = np.arange(1, n_bend) / n_bend  # (n_bend - 1,)
+        small = np.abs(beta) < 1e-9  # (N,) the single model's straight branch
+        any_small = bool(small.any())
+        b = np.where(small, 1.0, beta) if any_small else beta  # (N,) safe divisor
+        bf = b[:, None] * frac  # (N, n_bend - 1)
+        radius = s_col / b[:, None]
+        lat = radius * (1.0 - np.cos(bf))  # (N, n_bend - 1) in F_ch
+        ax = radius * np.sin(bf)
+        if any_small:
+            k = np.flatnonzero(small)
+            sk = s_len[k, None] if isinstance(s_len, np.ndarray) else s_len
+            lat[k] = 0.5 * beta[k, None] * sk * frac * frac
+            ax[k] = sk * frac
+        M = n_bend + n_probe + 2
+        xyz = np.empty((3, N, M))  # coordinates first: contiguous rows for the column work
+        ca, sa = np.cos(alpha)[:, None], np.sin(alpha)[:, None]
+        xyz[:, :, 0] = 0.0  # channel exit
+        xyz[:2, :, 1] = 0.0  # start of the bending section
+        xyz[2, :, 1] = d
+        xyz[0, :, 2 : n_bend + 1] = ca * lat
+        xyz[1, :, 2 : n_bend + 1] = sa * lat
+        xyz[2, :, 2 : n_bend + 1] = d[:, None] + ax
+        arc = xyz[:, :, : n_bend + 1]  # (3, N, n_bend + 1) F_ch -> F_ck
+        R, o = self.ch2cam_R, self.ch2cam_t
+        if self._identity_R:
+            for i in range(3):
+                arc[i] += o[i]
+        else:
+            x, y, z = arc[0].copy(), arc[1].copy(), arc[2].copy()
+            for i in range(3):
+                arc[i] = R[i, 0] * x + R[i, 1] * y + R[i, 2] * z + o[i]
+        t = np.arange(1, n_probe + 1) / n_probe  # (n_probe,)
+        pb, tip = pose.bend_end, pose.tip
+        for i in range(3):
+            xyz[i, :, n_bend + 1] = pb[:, i]  # exactly the pose's point
+            xyz[i, :, n_bend + 2 :] = pb[:, i, None] + t * (tip[:, i] - pb[:, i])[:, None]
+        return np.moveaxis(xyz, 0, -1)  # (N, M, 3) view
 
     # ----------------------------------------------------------------- camera
     def q_to_x(self, q: np.ndarray) -> np.ndarray:

@@ -47,16 +47,16 @@ class BatchSurface:
 
     def signed_distance(self, p: np.ndarray) -> np.ndarray:
         s = self.surface
-        if isinstance(s, Plane):
+        if isinstance(s, Plane):  # rows (..., 3)
             m = s.normal_xyz
-            return m[0] * p[:, 0] + m[1] * p[:, 1] + m[2] * p[:, 2] - s.offset
-        return s.sign * (np.linalg.norm(self._perp(p), axis=1) - s.radius)
+            return m[0] * p[..., 0] + m[1] * p[..., 1] + m[2] * p[..., 2] - s.offset
+        return s.sign * (np.linalg.norm(self._perp(p), axis=-1) - s.radius)
 
     def _perp(self, p: np.ndarray) -> np.ndarray:
         s = self.surface
         assert isinstance(s, Cylinder)
         w = p - s.center
-        return w - (w @ s.axis)[:, None] * s.axis
+        return w - (w @ s.axis)[..., None] * s.axis
 
     def normal_at(self, p: np.ndarray) -> np.ndarray:
         s = self.surface
@@ -121,9 +121,9 @@ def instrument_contact(
     tip. The deepest point of the whole instrument (``whole_probe``) or the tip meets the tissue;
     returns ``indentation`` (N,), ``shift`` (N, 3), ``shaft`` and ``commanded`` penetrations (N,).
     """
-    N, M = pts.shape[:2]
+    N = len(pts)
     pen = r - surface.signed_distance(tip_kin)  # (N,) tip
-    body = r - surface.signed_distance(pts[:, :-1].reshape(-1, 3)).reshape(N, M - 1)
+    body = r - surface.signed_distance(pts[:, :-1])  # (N, M - 1)
     ar = np.arange(N)
     j = np.argmax(body, axis=1)  # (N,) first deepest sample, as np.argmax
     bj = body[ar, j]
@@ -135,10 +135,10 @@ def instrument_contact(
     delta = np.where(touch, kappa * deep, 0.0)
     shift = np.where(touch[:, None], (deep - delta)[:, None] * surface.normal_at(at), 0.0)
     shaft = np.maximum(0.0, bj)
-    if touch.any():
-        moved = (pts + shift[:, None]).reshape(-1, 3)
-        deflected = (r - surface.signed_distance(moved)).reshape(N, M).max(axis=1)
-        shaft = np.where(touch, np.maximum(0.0, deflected), shaft)
+    k = np.flatnonzero(touch)
+    if len(k):  # the deflected instrument's deepest point
+        deflected = (r - surface.signed_distance(pts[k] + shift[k, None])).max(axis=1)
+        shaft[k] = np.maximum(0.0, deflected)
     return {"indentation": delta, "shift": shift, "shaft": shaft, "commanded": commanded}
 
 

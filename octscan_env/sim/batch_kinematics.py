@@ -130,33 +130,30 @@ class BatchKinematics:
         bending section, ``n_bend`` arc points ending at ``bend_end``, ``n_probe`` probe points
         ending at ``tip``)."""
         s_len = self.robot.bend_length if bend_length is None else bend_length
-        s_col = s_len[:, None] if isinstance(s_len, np.ndarray) else s_len
         alpha, beta, d = q_ins[:, 0], q_ins[:, 1], q_ins[:, 2]
         N = len(alpha)
         # the arc's last sample is the pose's bend_end: only the n_bend - 1 before it are computed
-        frac = np.arange(1, n_bend) / n_bend  # (n_bend - 1,)
+        frac = (np.arange(1, n_bend) / n_bend)[:, None]  # (n_bend - 1, 1)
         small = np.abs(beta) < 1e-9  # (N,) the single model's straight branch
         any_small = bool(small.any())
         b = np.where(small, 1.0, beta) if any_small else beta  # (N,) safe divisor
-        bf = b[:, None] * frac  # (N, n_bend - 1)
-        radius = s_col / b[:, None]
-        lat = radius * (1.0 - np.cos(bf))  # (N, n_bend - 1) in F_ch
+        bf = frac * b  # (n_bend - 1, N): sample-major, contiguous rows of N
+        radius = s_len / b  # (N,)
+        lat = radius * (1.0 - np.cos(bf))  # (n_bend - 1, N) in F_ch
         ax = radius * np.sin(bf)
         if any_small:
             k = np.flatnonzero(small)
-            sk = s_len[k, None] if isinstance(s_len, np.ndarray) else s_len
-            lat[k] = 0.5 * beta[k, None] * sk * frac * frac
-            ax[k] = sk * frac
-        M = n_bend + n_probe + 2
-        xyz = np.empty((3, N, M))  # coordinates first: contiguous rows for the column work
-        ca, sa = np.cos(alpha)[:, None], np.sin(alpha)[:, None]
-        xyz[:, :, 0] = 0.0  # channel exit
-        xyz[:2, :, 1] = 0.0  # start of the bending section
-        xyz[2, :, 1] = d
-        xyz[0, :, 2 : n_bend + 1] = ca * lat
-        xyz[1, :, 2 : n_bend + 1] = sa * lat
-        xyz[2, :, 2 : n_bend + 1] = d[:, None] + ax
-        arc = xyz[:, :, : n_bend + 1]  # (3, N, n_bend + 1) F_ch -> F_ck
+            sk = s_len[k] if isinstance(s_len, np.ndarray) else s_len
+            lat[:, k] = 0.5 * beta[k] * sk * frac * frac
+            ax[:, k] = sk * frac
+        xyz = np.empty((3, n_bend + n_probe + 2, N))  # coordinate, sample, env
+        xyz[:, 0] = 0.0  # channel exit
+        xyz[:2, 1] = 0.0  # start of the bending section
+        xyz[2, 1] = d
+        xyz[0, 2 : n_bend + 1] = np.cos(alpha) * lat
+        xyz[1, 2 : n_bend + 1] = np.sin(alpha) * lat
+        xyz[2, 2 : n_bend + 1] = d + ax
+        arc = xyz[:, : n_bend + 1]  # (3, n_bend + 1, N) F_ch -> F_ck
         R, o = self.ch2cam_R, self.ch2cam_t
         if self._identity_R:
             for i in range(3):
@@ -165,12 +162,11 @@ class BatchKinematics:
             x, y, z = arc[0].copy(), arc[1].copy(), arc[2].copy()
             for i in range(3):
                 arc[i] = R[i, 0] * x + R[i, 1] * y + R[i, 2] * z + o[i]
-        t = np.arange(1, n_probe + 1) / n_probe  # (n_probe,)
-        pb, tip = pose.bend_end, pose.tip
-        for i in range(3):
-            xyz[i, :, n_bend + 1] = pb[:, i]  # exactly the pose's point
-            xyz[i, :, n_bend + 2 :] = pb[:, i, None] + t * (tip[:, i] - pb[:, i])[:, None]
-        return np.moveaxis(xyz, 0, -1)  # (N, M, 3) view
+        t = (np.arange(1, n_probe + 1) / n_probe)[:, None]  # (n_probe, 1)
+        pb, tip = pose.bend_end.T, pose.tip.T  # (3, N)
+        xyz[:, n_bend + 1] = pb  # exactly the pose's point
+        xyz[:, n_bend + 2 :] = pb[:, None] + t * (tip - pb)[:, None]
+        return xyz.transpose(2, 1, 0)  # (N, M, 3) view
 
     # ----------------------------------------------------------------- camera
     def q_to_x(self, q: np.ndarray) -> np.ndarray:

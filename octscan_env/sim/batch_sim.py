@@ -123,13 +123,15 @@ def instrument_contact(
     """
     N = len(pts)
     pen = r - surface.signed_distance(tip_kin)  # (N,) tip
-    body = r - surface.signed_distance(pts[:, :-1])  # (N, M - 1)
+    body = (r - surface.signed_distance(pts[:, :-1])).T  # (M - 1, N) (sample-major pts)
     ar = np.arange(N)
-    j = np.argmax(body, axis=1)  # (N,) first deepest sample, as np.argmax
-    bj = body[ar, j]
+    j = np.argmax(body, axis=0)  # (N,) first deepest sample, as np.argmax
+    bj = body[j, ar]
     whole = bj > pen if whole_probe else np.zeros(N, dtype=bool)
     deep = np.where(whole, bj, pen)
-    at = np.where(whole[:, None], pts[ar, j], tip_kin)  # (N, 3)
+    at = tip_kin  # (N, 3) where the normal is taken (a plane's is the same everywhere)
+    if not surface.is_plane and whole.any():
+        at = np.where(whole[:, None], pts[ar, j], tip_kin)
     commanded = np.maximum(np.maximum(0.0, pen), bj)
     touch = deep > 0.0
     delta = np.where(touch, kappa * deep, 0.0)

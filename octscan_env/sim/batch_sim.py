@@ -8,6 +8,7 @@ operations follow the scalar code one for one so the results agree to rounding.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 
@@ -46,16 +47,16 @@ class BatchSurface:
 
     def signed_distance(self, p: np.ndarray) -> np.ndarray:
         s = self.surface
-        if isinstance(s, Plane):
+        if isinstance(s, Plane):  # rows (..., 3)
             m = s.normal_xyz
-            return m[0] * p[:, 0] + m[1] * p[:, 1] + m[2] * p[:, 2] - s.offset
-        return s.sign * (np.linalg.norm(self._perp(p), axis=1) - s.radius)
+            return m[0] * p[..., 0] + m[1] * p[..., 1] + m[2] * p[..., 2] - s.offset
+        return s.sign * (np.linalg.norm(self._perp(p), axis=-1) - s.radius)
 
     def _perp(self, p: np.ndarray) -> np.ndarray:
         s = self.surface
         assert isinstance(s, Cylinder)
         w = p - s.center
-        return w - (w @ s.axis)[:, None] * s.axis
+        return w - (w @ s.axis)[..., None] * s.axis
 
     def normal_at(self, p: np.ndarray) -> np.ndarray:
         s = self.surface
@@ -106,6 +107,59 @@ class BatchSurface:
         return np.where(inside, 0.0, lam).min(axis=1)
 
 
+def instrument_contact(
+    surface: BatchSurface,
+    pts: np.ndarray,
+    tip_kin: np.ndarray,
+    r: float,
+    kappa: float,
+    whole_probe: bool,
+) -> dict[str, np.ndarray]:
+    """Springs-in-series contact of :meth:`octscan_env.sim.simulator.STRASSimulator._evaluate`.
+
+    ``pts`` (N, M, 3) centre-line samples in F_c0 (tip last), ``tip_kin`` (N, 3) the kinematic
+    tip. The deepest point of the whole instrument (``whole_probe``) or the tip meets the tissue;
+    returns ``indentation`` (N,), ``shift`` (N, 3), ``shaft`` and ``commanded`` penetrations (N,).
+    """
+    N = len(pts)
+    pen = r - surface.signed_distance(tip_kin)  # (N,) tip
+    body = (r - surface.signed_distance(pts[:, :-1])).T  # (M - 1, N) (sample-major pts)
+    ar = np.arange(N)
+    j = np.argmax(body, axis=0)  # (N,) first deepest sample, as np.argmax
+    bj = body[j, ar]
+    whole = bj > pen if whole_probe else np.zeros(N, dtype=bool)
+    deep = np.where(whole, bj, pen)
+    at = tip_kin  # (N, 3) where the normal is taken (a plane's is the same everywhere)
+    if not surface.is_plane and whole.any():
+        at = np.where(whole[:, None], pts[ar, j], tip_kin)
+    commanded = np.maximum(np.maximum(0.0, pen), bj)
+    touch = deep > 0.0
+    delta = np.where(touch, kappa * deep, 0.0)
+    shift = np.where(touch[:, None], (deep - delta)[:, None] * surface.normal_at(at), 0.0)
+    shaft = np.maximum(0.0, bj)
+    k = np.flatnonzero(touch)
+    if len(k):  # the deflected instrument's deepest point
+        deflected = (r - surface.signed_distance(pts[k] + shift[k, None])).max(axis=1)
+        shaft[k] = np.maximum(0.0, deflected)
+    return {"indentation": delta, "shift": shift, "shaft": shaft, "commanded": commanded}
+
+
+def gap_estimates(
+    gap: np.ndarray, rngs: list[Any], idx: Any, live: np.ndarray | None, sigma: float
+) -> np.ndarray:
+    """Estimated gaps (n,) of the envs ``idx``: true plus ``sigma`` normals, as the model
+    perception: one draw per finite gap of a ``live`` env (mask over all envs) from its own RNG,
+    after its noise block."""
+    if sigma <= 0:
+        return gap
+    out = gap.copy()
+    rows = np.arange(len(rngs))[idx]
+    draw = np.isfinite(gap) if live is None else np.isfinite(gap) & live[idx]
+    for i in np.flatnonzero(draw):
+        out[i] += sigma * float(rngs[rows[i]].standard_normal())
+    return out
+
+
 def contact_state(gap: np.ndarray, range_mm: float, contact_tol: float) -> np.ndarray:
     """Contact states (N,) int64: 2 (III) if gap <= tol, 1 (II) within range, else 0 (I)."""
     return np.where(gap <= contact_tol, 2, np.where(gap <= range_mm, 1, 0))
@@ -140,6 +194,8 @@ __all__ = [
     "contact_state",
     "cross",
     "dot",
+    "gap_estimates",
+    "instrument_contact",
     "orthonormal_basis",
     "play_operator",
     "sample_cone",

@@ -17,10 +17,6 @@ from agents.errors import UnknownModelError
 
 ALIASES: dict[str, str] = {
     "residual_sac": "residual_sac_backlash",
-    "residual_ppo": "residual_ppo_backlash",
-    "residual_td3": "residual_td3_backlash",
-    "pure_sac": "pure_sac_backlash",
-    "bc": "bc_backlash",
     "dagger": "dagger_backlash",
 }
 

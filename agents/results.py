@@ -20,10 +20,8 @@ from baselines.rollout import Policy, evaluate
 
 MODELS_DIR = Path(__file__).resolve().parent / "models"
 DEFAULT_MODELS: dict[str, str] = {
-    "QP + residual SAC": "residual_sac_backlash.agent.zip",
-    "QP + residual PPO": "residual_ppo_backlash.agent.zip",
-    "QP + residual TD3": "residual_td3_backlash.agent.zip",
-    "pure SAC": "pure_sac_backlash.agent.zip",
+    "QP + adaptive inverse + residual SAC": "residual_sac_backlash.agent.zip",
+    "DAgger (BC of the QP servo)": "dagger_backlash.agent.zip",
 }
 
 # (row key, label, unit)

@@ -24,6 +24,7 @@ if __name__ == "__main__":
     ap.add_argument("--name", required=True, help="shipped name (file stem in agents/models)")
     ap.add_argument("--episodes", type=int, default=20, help="held-out episodes")
     ap.add_argument("--seed", type=int, default=HELD_OUT_SEED, help="first held-out seed")
+    ap.add_argument("--command", default=None, help="the training command to record")
     args = ap.parse_args()
     if args.seed < HELD_OUT_SEED:
         raise SystemExit(f"seeds must be held out (>= {HELD_OUT_SEED})")
@@ -40,7 +41,13 @@ if __name__ == "__main__":
         "seeds": [args.seed, args.seed + args.episodes - 1],
         "coverage": a["coverage"]["mean"],
         "safety_violations": a["safety_violations"]["total"],
+        "metrics": a,  # every per-episode scalar: mean, ci95, n
     }
     out = Path(__file__).resolve().parents[1] / "agents" / "models" / f"{args.name}.agent.zip"
-    copy_with_metadata(args.agent, out, {"held_out": held})
+    meta = read_metadata(args.agent)
+    if args.command:
+        meta_changes = {"held_out": held, "training_command": args.command, "command": args.command}
+    else:
+        meta_changes = {"held_out": held}
+    copy_with_metadata(args.agent, out, meta_changes)
     print(f"shipped {out}: {held}")

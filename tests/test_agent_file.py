@@ -35,14 +35,7 @@ pytest.importorskip("safetensors")
 
 ENV_ID = "OCTScanBacklash-v0"
 META = {"env_id": ENV_ID, "residual": True, "scale": 0.4, "command": "pytest"}
-SHIPPED = {
-    "bc_backlash",
-    "dagger_backlash",
-    "pure_sac_backlash",
-    "residual_ppo_backlash",
-    "residual_sac_backlash",
-    "residual_td3_backlash",
-}
+SHIPPED = {"dagger_backlash", "residual_sac_backlash"}
 
 
 def tiny_model(algo: str, residual: bool = True) -> Any:
@@ -288,9 +281,8 @@ def test_list_models() -> None:
     assert sac["aliases"] == ["residual_sac"] and sac["wall_time_s"] > 0
     assert "octscan train --algo sac" in sac["training_command"]
     assert sac["held_out"]["seeds"][0] >= 10_000 and "image_px_mean" in sac["held_out"]["metrics"]
-    assert models["pure_sac_backlash"]["residual"] is False
-    bc = models["bc_backlash"]
-    assert bc["algo"] == "bc" and bc["residual"] is False and bc["aliases"] == ["bc"]
+    bc = models["dagger_backlash"]
+    assert bc["algo"] == "bc" and bc["residual"] is False and bc["aliases"] == ["dagger"]
     assert "octscan bc --dataset" in bc["training_command"]
     for m in models.values():
         assert Path(m["path"]).is_file() and m["size_bytes"] < 2 * 2**20
@@ -303,7 +295,7 @@ def test_resolve_model_from_another_cwd(tmp_path: Path, monkeypatch: pytest.Monk
     monkeypatch.chdir(tmp_path)
     p = resolve_model("residual_sac")
     assert p.is_absolute() and p.name == "residual_sac_backlash.agent.zip" and p.is_file()
-    assert resolve_model("residual_td3_backlash").name == "residual_td3_backlash.agent.zip"
+    assert resolve_model("dagger_backlash").name == "dagger_backlash.agent.zip"
     with pytest.raises(UnknownModelError, match="residual_sac"):
         resolve_model("no_such_model")
     with pytest.raises(FileNotFoundError):

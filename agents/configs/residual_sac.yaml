@@ -1,21 +1,27 @@
-# Residual SAC on OCTScanBacklash-v0 (the committed agents/models/residual_sac_backlash.agent.zip)
+# Residual SAC on OCTScanBacklash-v0 (the shipped agents/models/residual_sac_backlash.agent.zip):
+# the residual corrects the QP servo + adaptive inverse-backlash feed-forward (online width
+# estimates, no privileged information); image error weighted up and progress down so the agent
+# does not trade accuracy for speed along the gated path
 residual: true
-scale: 0.5            # residual authority: fraction of dq_max
-residual_penalty: 0.1 # reward weight on -||a||^2 / 5
+base_policy: adaptive_inverse
+scale: 0.15
+residual_penalty: 0.3
 policy_kwargs:
   net_arch: [128, 128]
 algo_kwargs:
   learning_rate: 0.0003
-  buffer_size: 100000
+  buffer_size: 200000
   batch_size: 256
-  learning_starts: 1000
+  learning_starts: 2000
   gamma: 0.98
   tau: 0.01
   ent_coef: auto_0.05
-eval_freq: 5000
+eval_freq: 20000
 n_eval_episodes: 5
-checkpoint_freq: 10000
+checkpoint_freq: 50000
 env_kwargs:
   config:
     reward:
-      safety: 100.0   # a crash must cost more than finishing the path (the per-step terms are negative)
+      safety: 100.0
+      image: 3.0
+      progress: 0.5

@@ -23,11 +23,16 @@ ENV_ID = "OCTScanBacklashVision-v0"
 
 
 def evaluate_backlash_vision(
-    episodes: int, seed: int, schedule: str, config: dict[str, Any] | None = None
+    episodes: int,
+    seed: int,
+    schedule: str,
+    config: dict[str, Any] | None = None,
+    safety: bool = False,
 ) -> dict[str, Any]:
-    """Summary of ``episodes`` QP-servo episodes (seeds ``seed, seed + 1, ...``)."""
+    """Summary of ``episodes`` QP-servo episodes (seeds ``seed, seed + 1, ...``): the paper's
+    servo by default (the experiment of §VI-D), ours with ``safety=True``."""
     env = gym.make(ENV_ID, config=config, schedule=schedule)
-    policy = QPVisualServo.from_env(env)
+    policy = QPVisualServo.from_env(env, safety=safety)
     recs = [run_episode(env, policy, seed + i) for i in range(episodes)]
     env.close()
     s = summarize(recs)
@@ -64,7 +69,7 @@ def fig6_experiment(
     recs = {}
     for sched in ("timed", "gated"):
         env = gym.make(env_id, schedule=sched, psi_deg=psi, **(env_kwargs or {}))
-        pol = QPVisualServo.from_env(env, solver=solver)
+        pol = QPVisualServo.from_env(env, solver=solver, safety=False)
         recs[sched] = run_episode(env, pol, seed=seed, record=True)
     title = f"{env_id}, QP servo, psi={psi:g} deg, seed {seed}"
     return figure6(env, recs, path, title=title)

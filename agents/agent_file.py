@@ -268,22 +268,6 @@ def _write_archive(p: Path, meta: dict[str, Any], state: dict[str, Any]) -> Path
     return p
 
 
-def copy_with_metadata(src: str | Path, dst: str | Path, changes: dict[str, Any]) -> Path:
-    """Copy an agent archive to ``dst`` with its metadata updated by ``changes`` (e.g. the
-    held-out score measured after training); the weights are copied byte for byte."""
-    src_p = Path(src)
-    members = _read_members(src_p)
-    meta = {**_parse_metadata(members[METADATA], src_p), **changes}
-    text = json.dumps(meta, indent=2, allow_nan=False)
-    _check_metadata(json.loads(text), src_p)
-    out = Path(dst)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    with zipfile.ZipFile(out, "w", compression=zipfile.ZIP_DEFLATED) as zf:
-        zf.writestr(METADATA, text)
-        zf.writestr(WEIGHTS, members[WEIGHTS])
-    return out
-
-
 def save_mlp_agent(
     net: Any,
     mlp: dict[str, Any],

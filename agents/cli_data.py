@@ -169,6 +169,7 @@ def _finite_positive(value: str) -> float:
     return x
 
 
+# over 60 lines: the three sub-commands' options, listed in full so `--help` reads like the code
 def add_parsers(sub: Any) -> None:
     """Add the ``dataset``, ``bc`` and ``benchmark`` sub-commands to ``sub``."""
     from agents.cli.common import Formatter, env_id, seed_int

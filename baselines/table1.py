@@ -38,6 +38,7 @@ PAPER_TABLE1: dict[int, dict[str, tuple[float, float]]] = {
 }
 
 
+# over 60 lines: the four rows and the result's documentation in one place
 def table1(
     episodes: int = 10,
     convention: str = "full",

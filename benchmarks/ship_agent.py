@@ -12,7 +12,8 @@ import argparse
 from pathlib import Path
 
 import octscan_env  # noqa: F401
-from agents.agent_file import copy_with_metadata, read_metadata
+from agents.agent_copy import copy_with_metadata
+from agents.agent_file import read_metadata
 from agents.residual import load_policy
 from agents.results import evaluate_policy_rows
 from agents.seeds import HELD_OUT_SEED

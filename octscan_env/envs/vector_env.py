@@ -46,6 +46,7 @@ class OCTScanVectorEnv(VectorEnv):
     ``_name`` mask of the envs it is valid for (envs autoreset in this step are excluded).
     """
 
+    # over 60 lines: the batch state mirrors every part of the single env's set-up
     def __init__(
         self,
         num_envs: int = 1,

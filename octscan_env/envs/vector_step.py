@@ -50,6 +50,7 @@ def _gate(env: OCTScanVectorEnv, index: np.ndarray) -> np.ndarray:
     return (e_o < tc.e_o_threshold) & (e_i < tc.e_i_threshold) & (f["contact"] == 2)
 
 
+# over 60 lines: the fixed step sequence of the batch (one pass, no per-env calls)
 def step_all(
     env: OCTScanVectorEnv, a: np.ndarray
 ) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:

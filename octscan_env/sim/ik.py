@@ -7,6 +7,7 @@ import numpy as np
 from octscan_env.sim.kinematics import Kinematics
 
 
+# over 60 lines: damped least squares with its limit and camera options inline
 def solve_ik(
     kin: Kinematics,
     target: np.ndarray,

@@ -199,7 +199,8 @@ def _policy_kwargs(model: Any) -> dict[str, Any]:
         raise AgentFileError(f"policy_kwargs must be JSON values: {exc}") from exc
 
 
-def _versions() -> dict[str, str]:
+def versions() -> dict[str, str]:
+    """Library versions recorded in agent metadata and training runs."""
     import gymnasium
     import safetensors
     import stable_baselines3
@@ -237,7 +238,7 @@ def save_agent(model: Any, path: str | Path, metadata: dict[str, Any]) -> Path:
         action_space=space_to_json(model.action_space),
         policy_kwargs=_policy_kwargs(model),
         tensors={k: list(v.shape) for k, v in state.items()},
-        saved_with=_versions(),
+        saved_with=versions(),
     )
     if isinstance(model.observation_space, spaces.Dict):
         meta["feature_keys"] = list(model.observation_space.spaces)
@@ -294,7 +295,7 @@ def save_mlp_agent(
         policy_kwargs={},
         feature_keys=list(observation_space.spaces),
         tensors={k: list(v.shape) for k, v in state.items()},
-        saved_with=_versions(),
+        saved_with=versions(),
     )
     return _write_archive(p, meta, state)
 

@@ -6,32 +6,26 @@ Registered in :func:`agents.cli.build_parser` by :func:`add_parsers`.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import shlex
 import sys
 from pathlib import Path
 from typing import Any
 
+from agents.cli.common import (
+    Formatter,
+    env_id,
+    non_negative_int,
+    positive_float,
+    positive_int,
+    seed_int,
+    write_json,
+)
+
 PROG = "octscan"
 POLICY_HELP = (
     "qp | inverse_backlash | random | a shipped model name (octscan models) | PATH.agent.zip"
 )
-
-
-def _positive(value: str) -> int:
-    v = int(value)
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {v}")
-    return v
-
-
-def _write_json(data: Any, path: str | None) -> None:
-    if path:
-        p = Path(path)
-        p.parent.mkdir(parents=True, exist_ok=True)
-        p.write_text(json.dumps(data, indent=2, default=float))
-        print(f"wrote {p}")
 
 
 def _command() -> str:
@@ -151,28 +145,13 @@ def cmd_benchmark(args: argparse.Namespace) -> int:
     except (ValueError, FileNotFoundError) as exc:
         raise SystemExit(f"{PROG}: error: {exc}") from exc
     _print_benchmark(res)
-    _write_json(res, args.json)
+    write_json(res, args.json)
     return 0
-
-
-def _non_negative(value: str) -> int:
-    n = int(value)
-    if n < 0:
-        raise ValueError(f"must be >= 0, got {n}")
-    return n
-
-
-def _finite_positive(value: str) -> float:
-    x = float(value)
-    if not (x > 0 and x < float("inf")):
-        raise ValueError(f"must be a finite number > 0, got {value}")
-    return x
 
 
 # over 60 lines: the three sub-commands' options, listed in full so `--help` reads like the code
 def add_parsers(sub: Any) -> None:
     """Add the ``dataset``, ``bc`` and ``benchmark`` sub-commands to ``sub``."""
-    from agents.cli.common import Formatter, env_id, seed_int
     from agents.dataset import DEMO_SEED
 
     def parser(name: str, help_text: str) -> Any:
@@ -183,7 +162,7 @@ def add_parsers(sub: Any) -> None:
     d = parser("dataset", "write a policy's episodes as a Minari dataset")
     d.add_argument("--env", type=env_id, default="OCTScanBacklash-v0", help="environment id")
     d.add_argument("--policy", default="qp", help=POLICY_HELP)
-    d.add_argument("--episodes", type=_positive, default=100, help="episodes to record")
+    d.add_argument("--episodes", type=positive_int, default=100, help="episodes to record")
     d.add_argument("--name", required=True, help="Minari dataset id NAMESPACE/NAME-vN")
     d.add_argument(
         "--seed",
@@ -196,17 +175,17 @@ def add_parsers(sub: Any) -> None:
     b = parser("bc", "behaviour cloning of a Minari dataset into an .agent.zip")
     b.add_argument("--dataset", required=True, help="Minari dataset id")
     b.add_argument("--out", default="runs/bc", help="output directory or PATH.agent.zip")
-    b.add_argument("--epochs", type=_positive, default=30, help="passes over the dataset")
-    b.add_argument("--batch-size", type=_positive, default=256, help="minibatch size")
-    b.add_argument("--lr", type=_finite_positive, default=1e-3, help="Adam learning rate")
+    b.add_argument("--epochs", type=positive_int, default=30, help="passes over the dataset")
+    b.add_argument("--batch-size", type=positive_int, default=256, help="minibatch size")
+    b.add_argument("--lr", type=positive_float, default=1e-3, help="Adam learning rate")
     b.add_argument("--seed", type=seed_int, default=0, help="torch and rollout seed")
     b.add_argument(
         "--dagger-rounds",
-        type=_non_negative,
+        type=non_negative_int,
         default=0,
         help="after BC, DAgger rounds (clone rolled out, states labelled by the QP servo)",
     )
-    b.add_argument("--dagger-episodes", type=_positive, default=40, help="rollouts per round")
+    b.add_argument("--dagger-episodes", type=positive_int, default=40, help="rollouts per round")
     b.set_defaults(func=cmd_bc, outputs={})
 
     from agents.benchmark import TASK_NAMES
@@ -215,7 +194,7 @@ def add_parsers(sub: Any) -> None:
     k.add_argument("--policy", default=None, help=POLICY_HELP)
     k.add_argument(
         "--episodes",
-        type=_positive,
+        type=positive_int,
         default=None,
         help="episodes per task (None: 20 in model mode, 10 in vision mode)",
     )
@@ -223,7 +202,9 @@ def add_parsers(sub: Any) -> None:
         "--tasks", default=None, help=f"comma-separated subset of {','.join(TASK_NAMES)} (all)"
     )
     k.add_argument("--force", action="store_true", help="run agents on tasks of other env ids")
-    k.add_argument("--threads", type=_positive, default=1, help="torch threads of agent policies")
+    k.add_argument(
+        "--threads", type=positive_int, default=1, help="torch threads of agent policies"
+    )
     k.add_argument("--json", metavar="PATH", default=None, help="write the results as JSON")
     k.add_argument(
         "--leaderboard",

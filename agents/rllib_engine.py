@@ -27,7 +27,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from agents.agent_file import AGENT_SUFFIX, AgentFileError, save_mlp_agent
+from agents.agent_file import AGENT_SUFFIX, AgentFileError, save_mlp_agent, versions
 from agents.config import TrainConfig, load_train_config, validate
 from agents.mlp_policy import MlpAgent
 from agents.rllib_export import export_gap, export_module
@@ -37,7 +37,6 @@ from agents.train import (
     check_train_args,
     command_line,
     make_wrapped_env,
-    versions,
     write_json,
 )
 from octscan_env.config import from_dict

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import platform
 import shlex
 import shutil
 import sys
@@ -252,19 +251,6 @@ def _remove_created(paths: RunPaths, written: list[Path], created_out: bool) -> 
         p.unlink(missing_ok=True)
     if created_out and paths.out.exists() and not any(paths.out.iterdir()):
         paths.out.rmdir()
-
-
-def versions() -> dict[str, str]:
-    import gymnasium
-    import stable_baselines3
-    import torch
-
-    return {
-        "python": platform.python_version(),
-        "stable_baselines3": stable_baselines3.__version__,
-        "torch": torch.__version__,
-        "gymnasium": gymnasium.__version__,
-    }
 
 
 def command_line() -> str:

@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from agents.agent_file import AGENT_SUFFIX, save_agent
+from agents.agent_file import AGENT_SUFFIX, save_agent, versions
 from agents.config import TrainConfig
 from agents.curves import plot_curve
 from agents.residual import algo_class, metadata_path
@@ -23,7 +23,6 @@ from agents.train import (
     make_env_fn,
     make_wrapped_env,
     replay_buffer_for,
-    versions,
     warn_no_buffer,
     write_json,
 )

@@ -55,6 +55,22 @@ def positive_int(value: str) -> int:
     return v
 
 
+def non_negative_int(value: str) -> int:
+    """An integer >= 0."""
+    v = _int(value)
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {value!r}")
+    return v
+
+
+def positive_float(value: str) -> float:
+    """A finite real number > 0."""
+    v = finite_float(value)
+    if v <= 0:
+        raise argparse.ArgumentTypeError(f"must be > 0, got {value!r}")
+    return v
+
+
 def seed_int(value: str) -> int:
     """A seed: an integer in [0, 2**32)."""
     v = _int(value)

@@ -153,7 +153,11 @@ class OCTScanEnv(gym.Env):
         self._sensing_cls = sensing_cls
         self._build_scene(cfg)
         self.scene_info: dict[str, Any] = {"kind": "fixed", "draws": 0, **self._scene_summary()}
-        self._dq_max = np.asarray(cfg.robot.dq_max, dtype=float)
+        self._q_min = np.asarray(
+            cfg.robot.q_min, dtype=float
+        )  # (5,) limits, cached off the hot path
+        self._q_max = np.asarray(cfg.robot.q_max, dtype=float)  # (5,)
+        self._dq_max = np.asarray(cfg.robot.dq_max, dtype=float)  # (5,)
         self.action_space = spaces.Box(
             -self._dq_max.astype(np.float32), self._dq_max.astype(np.float32), dtype=np.float32
         )
@@ -201,7 +205,9 @@ class OCTScanEnv(gym.Env):
         if self._state is None:
             raise gym.error.ResetNeeded("call reset() before step()")
         a = check_action(action)
-        dq, clip, clipped = clip_increment(a, self.sim.q_cmd, self.cfg.robot)
+        dq, clip, clipped = clip_increment(
+            a, self.sim.q_cmd, self._q_min, self._q_max, self._dq_max
+        )
         index, tracking = self.task.index, not self.task.positioning
         state = self._state = self.sim.step(dq)
         feats = self._features = self.sensing.observe(

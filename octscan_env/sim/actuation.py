@@ -12,7 +12,7 @@ from typing import Protocol
 
 import numpy as np
 
-from octscan_env.config import JOINT_NAMES, RobotConfig
+from octscan_env.config import JOINT_NAMES
 
 _N = 5
 
@@ -95,12 +95,10 @@ def increment_bounds(
 
 
 def clip_increment(
-    dq: np.ndarray, q_cmd: np.ndarray, robot: RobotConfig
+    dq: np.ndarray, q_cmd: np.ndarray, q_min: np.ndarray, q_max: np.ndarray, dq_max: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, bool]:
     """``dq`` clipped to :func:`increment_bounds`, the clip (5,) and whether it mattered."""
-    lb, ub = increment_bounds(
-        q_cmd, np.asarray(robot.q_min), np.asarray(robot.q_max), np.asarray(robot.dq_max)
-    )
+    lb, ub = increment_bounds(q_cmd, q_min, q_max, dq_max)
     out = np.minimum(np.maximum(dq, lb), ub)
     clip = out - dq
     # relative tolerance: float32 observations/actions round-trip

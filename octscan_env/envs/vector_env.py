@@ -129,7 +129,7 @@ class OCTScanVectorEnv(VectorEnv):
         self.last_px = np.zeros((N, 2))
         self.last_tip_px = np.zeros((N, 2))
         self.has_last = np.zeros(N, dtype=bool)
-        self.state: dict[str, np.ndarray] = {}
+        self._ready = False  # reset() was called
         dims = {"q": 5, "probe_px": 2, "tip_px": 2, "probe_dir": 3, "normal": 3}
         self.feats = {k: np.zeros((N, d)) for k, d in dims.items()}
         self.feats["contact"] = np.zeros(N, dtype=np.int64)
@@ -188,11 +188,12 @@ class OCTScanVectorEnv(VectorEnv):
         spent = row >= NOISE_BLOCK
         if live is not None:
             spent &= live
-        for k in rows[spent]:
+        ub, zb = self.u_block, self.z_block
+        for k in rows[spent].tolist():
             rng = self.rngs[k]
             assert rng is not None
-            rng.random(out=self.u_block[k])
-            self.z_block[k] = rng.standard_normal((NOISE_BLOCK, 9))  # faster than out=
+            rng.random(out=ub[k])
+            rng.standard_normal(out=zb[k])
         row = np.where(spent, 0, np.minimum(row, NOISE_BLOCK - 1))
         self.row[idx] = row + 1
         if not gather:  # noise-free perception: the blocks are drawn (same RNG stream), unused
@@ -274,22 +275,10 @@ class OCTScanVectorEnv(VectorEnv):
     def _reset_envs(self, idx: np.ndarray) -> None:
         """New episodes for the envs ``idx``: per-env draws in the single env's order."""
         cfg = self.cfg
-        rngs = [self.rngs[k] for k in idx]
-        if self._backlash:  # as sample_episode_model (11 uniforms), start noise, band offsets
-            draws = [(r.random(11), r.uniform(-1.0, 1.0, 5), r.uniform(-1.0, 1.0, 5)) for r in rngs]  # type: ignore[union-attr]
-            model_u = np.array([d[0] for d in draws])  # (n, 11)
-            start_u = np.array([d[1] for d in draws])  # (n, 5)
-            self._set_models(idx, model_u)
-            random_start = self.cfg.backlash.initial == "random"
-            off = np.array([d[2] for d in draws]) if random_start else np.zeros((len(idx), 5))
-            off = 0.5 * self.widths[idx] * off if random_start else off
-        else:
-            start_u = np.array([r.uniform(-1.0, 1.0, 5) for r in rngs])  # type: ignore[union-attr]
-            off = np.zeros((len(idx), 5))
+        start_u, off = self._episode_draws(idx)
         q0 = self.template.start_q + start_u * self._start_scale  # (n, 5)
         q0 = np.clip(q0, cfg.robot.q_min, cfg.robot.q_max)
         self.offset0[idx] = off
-        self.row[idx] = NOISE_BLOCK  # fresh noise block at the first observation
         self.has_last[idx] = False
         self.prev_action[idx] = 0.0
         self.elapsed[idx] = 0
@@ -300,6 +289,31 @@ class OCTScanVectorEnv(VectorEnv):
         if self._latency:  # nothing older than the reset: observe the current features
             for k in _FEATURES:
                 self.feats[k][idx] = self.delayed[k][idx]
+
+    def _episode_draws(self, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Start-noise uniforms (n, 5) and band offsets (n, 5) of the envs ``idx``, and their
+        first noise blocks. The single env draws, one after the other: [backlash: the model's 11
+        uniforms], the start noise ``uniform(-1, 1, 5)``, [backlash: the band offsets
+        ``uniform(-1, 1, 5)``], then at its first observation ``random((B, 5))`` and
+        ``standard_normal((B, 9))``; consecutive uniforms are one ``random`` call here
+        (``uniform(-1, 1)`` is ``-1 + 2 * random()``, bit for bit): two calls per env."""
+        head = 21 if self._backlash else 5  # uniforms before the noise block
+        u = np.empty((len(idx), head + 5 * NOISE_BLOCK))  # (n, head + 5B)
+        ub, zb = self.u_block, self.z_block
+        for i, k in enumerate(idx.tolist()):
+            rng = self.rngs[k]
+            assert rng is not None
+            rng.random(out=u[i])
+            rng.standard_normal(out=zb[k])
+        ub[idx] = u[:, head:].reshape(len(idx), NOISE_BLOCK, 5)
+        self.row[idx] = 0  # the fresh block serves the first observation
+        if not self._backlash:
+            return 2.0 * u[:, :5] - 1.0, np.zeros((len(idx), 5))
+        self._set_models(idx, u[:, :11])
+        start_u = 2.0 * u[:, 11:16] - 1.0  # (n, 5)
+        if self.cfg.backlash.initial != "random":
+            return start_u, np.zeros((len(idx), 5))
+        return start_u, 0.5 * self.widths[idx] * (2.0 * u[:, 16:21] - 1.0)
 
     def _set_models(self, idx: np.ndarray, u: np.ndarray) -> None:
         """True robots of :func:`octscan_env.backlash.sample_episode_model` from its uniforms u (n, 11)."""
@@ -323,12 +337,10 @@ class OCTScanVectorEnv(VectorEnv):
         self.model_u[idx] = u
 
     def _store(self, s: dict[str, np.ndarray], idx: Any) -> None:
+        """Keep what the next step starts from (the rest of ``s`` lives in that step's info)."""
         self.q_cmd[idx] = s["q_cmd"]
         self.x_true[idx] = s["x_true"]
-        for k, v in s.items():
-            if k not in self.state:
-                self.state[k] = np.zeros((self.num_envs, *v.shape[1:]), dtype=v.dtype)
-            self.state[k][idx] = v
+        self._ready = True
 
     def _reset_info(self, idx: np.ndarray) -> dict[str, Any]:
         info: dict[str, Any] = {"target_index": np.zeros(self.num_envs, dtype=np.int64)}
@@ -372,7 +384,7 @@ class OCTScanVectorEnv(VectorEnv):
     def step(
         self, actions: np.ndarray
     ) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
-        if not self.state:
+        if not self._ready:
             raise RuntimeError("call reset() before step()")
         a = np.asarray(actions, dtype=float)
         if a.shape != (self.num_envs, 5):

@@ -37,7 +37,7 @@ def test_batch_kinematics_match_scalar(tilt: float) -> None:
     bp = bkin.instrument_pose(q)
     L = bkin.interaction_matrix(bp.tip)
     px = bkin.project(bp.tip)
-    line = bkin.centre_line(q, bp)  # (n, 9, 3) collision samples
+    line = bkin.centre_line(q, bp).transpose(2, 1, 0)  # (n, 9, 3) collision samples
     for i in range(len(q)):
         p = kin.instrument_pose(q[i])
         np.testing.assert_allclose(line[i], kin.centre_line(q[i], p), atol=1e-12)

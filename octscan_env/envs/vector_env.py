@@ -158,8 +158,9 @@ class OCTScanVectorEnv(VectorEnv):
         q_true = np.concatenate([x[:, :3], camera[:, :2]], axis=1)
         tip_kin = pose.tip + camera
         r, cc = cfg.robot.sheath_radius, cfg.contact
-        pts = self.bkin.centre_line(x[:, :3], pose, bend) + camera[:, None]  # (n, M, 3) F_c0
-        c = instrument_contact(self.surface, pts, tip_kin, r, cc.kappa, cc.whole_probe)
+        xyz = self.bkin.centre_line(x[:, :3], pose, bend)  # (3, M, n) F_ck
+        xyz += camera.T[:, None, :]  # F_c0
+        c = instrument_contact(self.surface, xyz, tip_kin, r, cc.kappa, cc.whole_probe)
         delta, shift = c["indentation"], c["shift"]
         tip = tip_kin + shift
         gap = self.surface.oct_gap(tip, pose.direction, r, cfg.oct.n_alines)

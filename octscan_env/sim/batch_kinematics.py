@@ -125,7 +125,8 @@ class BatchKinematics:
         n_bend: int = 4,
         n_probe: int = 3,
     ) -> np.ndarray:
-        """Collision samples (N, n_bend + n_probe + 2, 3) [mm] of the centre lines in F_ck, as
+        """Collision samples (3, n_bend + n_probe + 2, N) [mm] of the centre lines in F_ck
+        (coordinate, sample, env), as
         :meth:`octscan_env.sim.kinematics.Kinematics.centre_line` (channel exit, start of the
         bending section, ``n_bend`` arc points ending at ``bend_end``, ``n_probe`` probe points
         ending at ``tip``)."""
@@ -166,7 +167,7 @@ class BatchKinematics:
         pb, tip = pose.bend_end.T, pose.tip.T  # (3, N)
         xyz[:, n_bend + 1] = pb  # exactly the pose's point
         xyz[:, n_bend + 2 :] = pb[:, None] + t * (tip - pb)[:, None]
-        return xyz.transpose(2, 1, 0)  # (N, M, 3) view
+        return xyz  # (3, M, N)
 
     # ----------------------------------------------------------------- camera
     def q_to_x(self, q: np.ndarray) -> np.ndarray:

@@ -52,6 +52,14 @@ class BatchSurface:
             return m[0] * p[..., 0] + m[1] * p[..., 1] + m[2] * p[..., 2] - s.offset
         return s.sign * (np.linalg.norm(self._perp(p), axis=-1) - s.radius)
 
+    def signed_distance_cols(self, p: np.ndarray) -> np.ndarray:
+        """Signed distances (...) of points stored coordinate-first, p (3, ...)."""
+        s = self.surface
+        if isinstance(s, Plane):  # the same sums as signed_distance, on contiguous rows
+            m = s.normal_xyz
+            return m[0] * p[0] + m[1] * p[1] + m[2] * p[2] - s.offset
+        return self.signed_distance(np.moveaxis(p, 0, -1))
+
     def _perp(self, p: np.ndarray) -> np.ndarray:
         s = self.surface
         assert isinstance(s, Cylinder)
@@ -109,7 +117,7 @@ class BatchSurface:
 
 def instrument_contact(
     surface: BatchSurface,
-    pts: np.ndarray,
+    xyz: np.ndarray,
     tip_kin: np.ndarray,
     r: float,
     kappa: float,
@@ -117,29 +125,34 @@ def instrument_contact(
 ) -> dict[str, np.ndarray]:
     """Springs-in-series contact of :meth:`octscan_env.sim.simulator.STRASSimulator._evaluate`.
 
-    ``pts`` (N, M, 3) centre-line samples in F_c0 (tip last), ``tip_kin`` (N, 3) the kinematic
-    tip. The deepest point of the whole instrument (``whole_probe``) or the tip meets the tissue;
-    returns ``indentation`` (N,), ``shift`` (N, 3), ``shaft`` and ``commanded`` penetrations (N,).
+    ``xyz`` (3, M, N) centre-line samples in F_c0 (coordinate, sample, env; tip last),
+    ``tip_kin`` (N, 3) the kinematic tip. The deepest point of the whole instrument
+    (``whole_probe``) or the tip meets the tissue; returns ``indentation`` (N,), ``shift`` (N, 3),
+    ``shaft`` and ``commanded`` penetrations (N,).
     """
-    N = len(pts)
+    N = len(tip_kin)
     pen = r - surface.signed_distance(tip_kin)  # (N,) tip
-    body = (r - surface.signed_distance(pts[:, :-1])).T  # (M - 1, N) (sample-major pts)
-    ar = np.arange(N)
-    j = np.argmax(body, axis=0)  # (N,) first deepest sample, as np.argmax
-    bj = body[j, ar]
+    body = r - surface.signed_distance_cols(xyz[:, :-1])  # (M - 1, N) bending section, probe
+    bj = body.max(axis=0)  # (N,) the deepest sample's value (np.argmax picks the first of it)
     whole = bj > pen if whole_probe else np.zeros(N, dtype=bool)
     deep = np.where(whole, bj, pen)
     at = tip_kin  # (N, 3) where the normal is taken (a plane's is the same everywhere)
     if not surface.is_plane and whole.any():
-        at = np.where(whole[:, None], pts[ar, j], tip_kin)
+        j = np.argmax(body, axis=0)  # (N,) first deepest sample, as np.argmax
+        at = np.where(whole[:, None], xyz[:, j, np.arange(N)].T, tip_kin)
     commanded = np.maximum(np.maximum(0.0, pen), bj)
     touch = deep > 0.0
     delta = np.where(touch, kappa * deep, 0.0)
     shift = np.where(touch[:, None], (deep - delta)[:, None] * surface.normal_at(at), 0.0)
     shaft = np.maximum(0.0, bj)
     k = np.flatnonzero(touch)
-    if len(k):  # the deflected instrument's deepest point
-        deflected = (r - surface.signed_distance(pts[k] + shift[k, None])).max(axis=1)
+    if len(k) == N:  # the deflected instrument's deepest point (all envs touch: no gathers)
+        moved = xyz + shift.T[:, None, :]  # (3, M, N)
+        deflected = (r - surface.signed_distance_cols(moved)).max(axis=0)
+        shaft = np.maximum(0.0, deflected)
+    elif len(k):
+        moved = xyz[:, :, k] + shift[k].T[:, None, :]  # (3, M, n_touch)
+        deflected = (r - surface.signed_distance_cols(moved)).max(axis=0)
         shaft[k] = np.maximum(0.0, deflected)
     return {"indentation": delta, "shift": shift, "shaft": shaft, "commanded": commanded}
 

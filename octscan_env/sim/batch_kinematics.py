@@ -18,26 +18,36 @@ from octscan_env.sim.kinematics import SERIES_BETA
 FloatOrArray = float | np.ndarray
 
 
-def bend_functions(beta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """f, g, f', g' of :func:`octscan_env.kinematics.bend_functions` for beta (N,)."""
-    sb, cb = np.sin(beta), np.cos(beta)
+def bend_functions(
+    beta: np.ndarray,
+    sb: np.ndarray | None = None,
+    cb: np.ndarray | None = None,
+    derivatives: bool = True,
+) -> tuple[np.ndarray, ...]:
+    """f, g, f', g' of :func:`octscan_env.kinematics.bend_functions` for beta (N,) (only f, g
+    without ``derivatives``); ``sb``, ``cb`` are sin and cos of beta when already known."""
+    sb = np.sin(beta) if sb is None else sb
+    cb = np.cos(beta) if cb is None else cb
     small = np.abs(beta) < SERIES_BETA
     any_small = bool(small.any())
     b = np.where(small, 1.0, beta) if any_small else beta  # (N,) safe divisor
-    bb = b * b
-    f = (1.0 - cb) / b
+    one_m_cb = 1.0 - cb
+    f = one_m_cb / b
     g = sb / b
-    fp = (b * sb - (1.0 - cb)) / bb
-    gp = (b * cb - sb) / bb
+    if derivatives:
+        bb = b * b
+        fp = (b * sb - one_m_cb) / bb
+        gp = (b * cb - sb) / bb
     if any_small:
         s = np.flatnonzero(small)
         bs = beta[s]
         b2 = bs * bs
         f[s] = bs * (0.5 - b2 / 24.0 + b2 * b2 / 720.0)
-        fp[s] = 0.5 - b2 / 8.0 + b2 * b2 / 144.0
         g[s] = 1.0 - b2 / 6.0 + b2 * b2 / 120.0
-        gp[s] = bs * (-1.0 / 3.0 + b2 / 30.0)
-    return f, g, fp, gp
+        if derivatives:
+            fp[s] = 0.5 - b2 / 8.0 + b2 * b2 / 144.0
+            gp[s] = bs * (-1.0 / 3.0 + b2 / 30.0)
+    return (f, g, fp, gp) if derivatives else (f, g)
 
 
 @dataclass(frozen=True)
@@ -50,6 +60,8 @@ class BatchPose:
     J_ins: np.ndarray | None = None  # (N, 3, 3) dt/d[alpha, beta, d]
     J_bend: np.ndarray | None = None  # (N, 3, 3) dp_b/d[alpha, beta, d]
     J_d: np.ndarray | None = None  # (N, 3, 2) dn/d[alpha, beta]
+    cos_alpha: np.ndarray | None = None  # (N,) cos and sin of alpha, for the centre line
+    sin_alpha: np.ndarray | None = None
 
 
 class BatchKinematics:
@@ -86,7 +98,10 @@ class BatchKinematics:
         alpha, beta, d = q_ins[:, 0], q_ins[:, 1], q_ins[:, 2]
         ca, sa = np.cos(alpha), np.sin(alpha)
         cb, sb = np.cos(beta), np.sin(beta)
-        f, g, fp, gp = bend_functions(beta)
+        if not jacobians:
+            f, g = bend_functions(beta, sb, cb, derivatives=False)
+        else:
+            f, g, fp, gp = bend_functions(beta, sb, cb)
         rad = s_len * f  # (N,) lateral offset of the bending end
         pb = np.stack([ca * rad, sa * rad, d + s_len * g], axis=1)  # (N, 3)
         n = np.stack([ca * sb, sa * sb, cb], axis=1)  # (N, 3)
@@ -95,8 +110,10 @@ class BatchKinematics:
         R, o = self.ch2cam_R, self.ch2cam_t
         if not jacobians:
             if self._identity_R:
-                return BatchPose(t + o, pb + o, n)
-            return BatchPose(t @ R.T + o, pb @ R.T + o, n @ R.T)
+                t += o
+                pb += o
+                return BatchPose(t, pb, n, cos_alpha=ca, sin_alpha=sa)
+            return BatchPose(t @ R.T + o, pb @ R.T + o, n @ R.T, cos_alpha=ca, sin_alpha=sa)
         lat_t = rad + lp * sb
         dlat_b = s_len * fp
         dlat_t = dlat_b + lp * cb
@@ -151,8 +168,10 @@ class BatchKinematics:
         xyz[:, 0] = 0.0  # channel exit
         xyz[:2, 1] = 0.0  # start of the bending section
         xyz[2, 1] = d
-        xyz[0, 2 : n_bend + 1] = np.cos(alpha) * lat
-        xyz[1, 2 : n_bend + 1] = np.sin(alpha) * lat
+        ca = np.cos(alpha) if pose.cos_alpha is None else pose.cos_alpha
+        sa = np.sin(alpha) if pose.sin_alpha is None else pose.sin_alpha
+        np.multiply(ca, lat, out=xyz[0, 2 : n_bend + 1])
+        np.multiply(sa, lat, out=xyz[1, 2 : n_bend + 1])
         xyz[2, 2 : n_bend + 1] = d + ax
         arc = xyz[:, : n_bend + 1]  # (3, n_bend + 1, N) F_ch -> F_ck
         R, o = self.ch2cam_R, self.ch2cam_t

@@ -95,13 +95,9 @@ class OCTScanVectorEnv(VectorEnv):
         pc = cfg.perception
         self._q_noise = np.asarray(pc.q_noise, dtype=float)
         self._noisy_q = bool(np.any(self._q_noise > 0))
-        self._uses_noise = (
-            self._noisy_q
-            or pc.pixel_noise > 0
-            or pc.dropout_prob > 0
-            or pc.half_angle > 0
-            or pc.contact_flip_prob > 0
-        )
+        # which halves of the noise blocks the perception reads (the others are only drawn)
+        self._z_used = self._noisy_q or pc.pixel_noise > 0
+        self._u_used = pc.dropout_prob > 0 or pc.half_angle > 0 or pc.contact_flip_prob > 0
         self._backlash = robot == "backlash"
         tmpl = self.template
         self._commanded = tmpl.cfg.perception.camera_estimate == "commanded"
@@ -179,11 +175,21 @@ class OCTScanVectorEnv(VectorEnv):
             "contact": contact_state(gap, cfg.oct.range_mm, cfg.oct.contact_tol),
         }
 
+    def _draw_u(self, rng: np.random.Generator, out: np.ndarray) -> None:
+        """``rng.random(out=out)``; unread blocks only advance a PCG64 stream (one 64-bit draw
+        per double, exactly as ``random`` consumes it)."""
+        bg = rng.bit_generator
+        if self._u_used or type(bg) is not np.random.PCG64:
+            rng.random(out=out)
+        else:
+            bg.advance(out.size)
+
     def _noise_rows(
-        self, idx: Any, live: np.ndarray | None = None, gather: bool = True
-    ) -> tuple[np.ndarray, np.ndarray]:
+        self, idx: Any, live: np.ndarray | None = None
+    ) -> tuple[np.ndarray | None, np.ndarray | None]:
         """This step's noise rows (n, 5), (n, 9) of the envs ``idx`` (indices, or ``slice(None)``
-        for all); refills spent blocks, only of the ``live`` envs (due resets must not draw)."""
+        for all), None for a half the perception does not read; refills spent blocks, only of
+        the ``live`` envs (due resets must not draw)."""
         rows = np.arange(self.num_envs)[idx]
         row = self.row[idx]
         spent = row >= NOISE_BLOCK
@@ -193,45 +199,46 @@ class OCTScanVectorEnv(VectorEnv):
         for k in rows[spent].tolist():
             rng = self.rngs[k]
             assert rng is not None
-            rng.random(out=ub[k])
+            self._draw_u(rng, ub[k])
             rng.standard_normal(out=zb[k])
         row = np.where(spent, 0, np.minimum(row, NOISE_BLOCK - 1))
         self.row[idx] = row + 1
-        if not gather:  # noise-free perception: the blocks are drawn (same RNG stream), unused
-            return self.u_block[:0, 0], self.z_block[:0, 0]
         # np.take on the flattened blocks: 3x faster than [rows, row]
         flat = rows * NOISE_BLOCK + row
-        u = self.u_block.reshape(-1, 5).take(flat, axis=0)
-        return u, self.z_block.reshape(-1, 9).take(flat, axis=0)
+        u = ub.reshape(-1, 5).take(flat, axis=0) if self._u_used else None
+        z = zb.reshape(-1, 9).take(flat, axis=0) if self._z_used else None
+        return u, z
 
     def _perceive(
         self, s: dict[str, np.ndarray], m: np.ndarray, idx: Any, live: np.ndarray | None = None
     ) -> None:
         """Model perception (noise, dropout hold, cone, flips) of the envs ``idx``; stores feats."""
         pc = self.cfg.perception
-        u, z = self._noise_rows(idx, live, self._uses_noise)
+        u, z = self._noise_rows(idx, live)
         q, tip = s["q_true"], s["tip"]
         if self._commanded:  # camera from the encoders (CommandedCameraPerception)
             q = np.concatenate([q[:, :3], s["q_cmd"][:, 3:5]], axis=1)
             tip = s["tip_ck"].copy()
             tip[:, :2] += s["q_cmd"][:, 3:5]
-        q = q + self._q_noise * z[:, 4:9] if self._noisy_q else q.copy()
+        q = q + self._q_noise * z[:, 4:9] if z is not None and self._noisy_q else q.copy()
         sn = pc.pixel_noise
         probe_px = self.bkin.project(tip)
         tip_px = self.bkin.project(s["tip_ck"])
-        if sn > 0:  # (x + 0 * z == x: skipping the zero noise is exact)
+        if z is not None and sn > 0:  # (x + 0 * z == x: skipping the zero noise is exact)
             probe_px += sn * z[:, 0:2]
             tip_px += sn * z[:, 2:4]
         detected = np.ones(len(probe_px), dtype=bool)
-        if pc.dropout_prob > 0:  # missed detection: hold the last estimate
+        if u is not None and pc.dropout_prob > 0:  # missed detection: hold the last estimate
             detected = ~((u[:, 0] < pc.dropout_prob) & self.has_last[idx])
             hold = ~detected[:, None]
             probe_px = np.where(hold, self.last_px[idx], probe_px)
             tip_px = np.where(hold, self.last_tip_px[idx], tip_px)
             self.last_px[idx], self.last_tip_px[idx], self.has_last[idx] = probe_px, tip_px, True
-        normal = sample_cone(m, pc.half_angle, u[:, 1], u[:, 2], pc.psi_sampling)
+        normal = m
+        if u is not None and pc.half_angle > 0:
+            normal = sample_cone(m, pc.half_angle, u[:, 1], u[:, 2], pc.psi_sampling)
         contact = s["contact"]
-        if pc.contact_flip_prob > 0:
+        if u is not None and pc.contact_flip_prob > 0:
             flip = u[:, 3] < pc.contact_flip_prob
             contact = np.where(flip, (contact + 1 + (u[:, 4] * 2).astype(np.int64)) % 3, contact)
         cur = {
@@ -299,14 +306,23 @@ class OCTScanVectorEnv(VectorEnv):
         ``standard_normal((B, 9))``; consecutive uniforms are one ``random`` call here
         (``uniform(-1, 1)`` is ``-1 + 2 * random()``, bit for bit): two calls per env."""
         head = 21 if self._backlash else 5  # uniforms before the noise block
-        u = np.empty((len(idx), head + 5 * NOISE_BLOCK))  # (n, head + 5B)
-        ub, zb = self.u_block, self.z_block
-        for i, k in enumerate(idx.tolist()):
-            rng = self.rngs[k]
-            assert rng is not None
-            rng.random(out=u[i])
-            rng.standard_normal(out=zb[k])
-        ub[idx] = u[:, head:].reshape(len(idx), NOISE_BLOCK, 5)
+        zb = self.z_block
+        if self._u_used:
+            u = np.empty((len(idx), head + 5 * NOISE_BLOCK))  # (n, head + 5B)
+            for i, k in enumerate(idx.tolist()):
+                rng = self.rngs[k]
+                assert rng is not None
+                rng.random(out=u[i])
+                rng.standard_normal(out=zb[k])
+            self.u_block[idx] = u[:, head:].reshape(len(idx), NOISE_BLOCK, 5)
+        else:
+            u = np.empty((len(idx), head))  # (n, head)
+            for i, k in enumerate(idx.tolist()):
+                rng = self.rngs[k]
+                assert rng is not None
+                rng.random(out=u[i])
+                self._draw_u(rng, self.u_block[k])
+                rng.standard_normal(out=zb[k])
         self.row[idx] = 0  # the fresh block serves the first observation
         if not self._backlash:
             return 2.0 * u[:, :5] - 1.0, np.zeros((len(idx), 5))

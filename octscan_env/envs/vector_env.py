@@ -28,6 +28,7 @@ from octscan_env.sim.batch_sim import (
     contact_state,
     gap_estimates,
     instrument_contact,
+    plane_contact,
     play_operator,
     sample_cone,
 )
@@ -154,9 +155,15 @@ class OCTScanVectorEnv(VectorEnv):
         q_true = np.concatenate([x[:, :3], camera[:, :2]], axis=1)
         tip_kin = pose.tip + camera
         r, cc = cfg.robot.sheath_radius, cfg.contact
-        xyz = self.bkin.centre_line(x[:, :3], pose, bend)  # (3, M, n) F_ck
-        xyz += camera.T[:, None, :]  # F_c0
-        c = instrument_contact(self.surface, xyz, tip_kin, r, cc.kappa, cc.whole_probe)
+        if self.surface.is_plane:
+            c = plane_contact(
+                self.surface, self.bkin, x[:, :3], pose, camera, tip_kin, bend, r, cc.kappa,
+                cc.whole_probe,
+            )  # fmt: skip
+        else:
+            xyz = self.bkin.centre_line(x[:, :3], pose, bend)  # (3, M, n) F_ck
+            xyz += camera.T[:, None, :]  # F_c0
+            c = instrument_contact(self.surface, xyz, tip_kin, r, cc.kappa, cc.whole_probe)
         delta, shift = c["indentation"], c["shift"]
         tip = tip_kin + shift
         gap = self.surface.oct_gap(tip, pose.direction, r, cfg.oct.n_alines)

@@ -147,23 +147,9 @@ class BatchKinematics:
         :meth:`octscan_env.sim.kinematics.Kinematics.centre_line` (channel exit, start of the
         bending section, ``n_bend`` arc points ending at ``bend_end``, ``n_probe`` probe points
         ending at ``tip``)."""
-        s_len = self.robot.bend_length if bend_length is None else bend_length
         alpha, beta, d = q_ins[:, 0], q_ins[:, 1], q_ins[:, 2]
         N = len(alpha)
-        # the arc's last sample is the pose's bend_end: only the n_bend - 1 before it are computed
-        frac = (np.arange(1, n_bend) / n_bend)[:, None]  # (n_bend - 1, 1)
-        small = np.abs(beta) < 1e-9  # (N,) the single model's straight branch
-        any_small = bool(small.any())
-        b = np.where(small, 1.0, beta) if any_small else beta  # (N,) safe divisor
-        bf = frac * b  # (n_bend - 1, N): sample-major, contiguous rows of N
-        radius = s_len / b  # (N,)
-        lat = radius * (1.0 - np.cos(bf))  # (n_bend - 1, N) in F_ch
-        ax = radius * np.sin(bf)
-        if any_small:
-            k = np.flatnonzero(small)
-            sk = s_len[k] if isinstance(s_len, np.ndarray) else s_len
-            lat[:, k] = 0.5 * beta[k] * sk * frac * frac
-            ax[:, k] = sk * frac
+        lat, ax = self.arc_profile(beta, bend_length, n_bend)  # (n_bend - 1, N) each
         xyz = np.empty((3, n_bend + n_probe + 2, N))  # coordinate, sample, env
         xyz[:, 0] = 0.0  # channel exit
         xyz[:2, 1] = 0.0  # start of the bending section
@@ -187,6 +173,27 @@ class BatchKinematics:
         xyz[:, n_bend + 1] = pb  # exactly the pose's point
         xyz[:, n_bend + 2 :] = pb[:, None] + t * (tip - pb)[:, None]
         return xyz  # (3, M, N)
+
+    def arc_profile(
+        self, beta: np.ndarray, bend_length: FloatOrArray | None = None, n_bend: int = 4
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Lateral and axial offsets (n_bend - 1, N) [mm] in F_ch of the arc samples before the
+        bending end (the centre line's formulas; sample-major, contiguous rows of N)."""
+        s_len = self.robot.bend_length if bend_length is None else bend_length
+        frac = (np.arange(1, n_bend) / n_bend)[:, None]  # (n_bend - 1, 1)
+        small = np.abs(beta) < 1e-9  # (N,) the single model's straight branch
+        any_small = bool(small.any())
+        b = np.where(small, 1.0, beta) if any_small else beta  # (N,) safe divisor
+        bf = frac * b  # (n_bend - 1, N)
+        radius = s_len / b  # (N,)
+        lat = radius * (1.0 - np.cos(bf))
+        ax = radius * np.sin(bf)
+        if any_small:
+            k = np.flatnonzero(small)
+            sk = s_len[k] if isinstance(s_len, np.ndarray) else s_len
+            lat[:, k] = 0.5 * beta[k] * sk * frac * frac
+            ax[:, k] = sk * frac
+        return lat, ax
 
     # ----------------------------------------------------------------- camera
     def q_to_x(self, q: np.ndarray) -> np.ndarray:

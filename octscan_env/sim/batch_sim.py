@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+from octscan_env.sim.batch_kinematics import BatchKinematics, BatchPose
 from octscan_env.sim.tissue import Cylinder, Plane
 
 _HELPER_X = np.array([1.0, 0.0, 0.0])
@@ -157,6 +158,58 @@ def instrument_contact(
     return {"indentation": delta, "shift": shift, "shaft": shaft, "commanded": commanded}
 
 
+def plane_contact(
+    surface: BatchSurface,
+    bkin: BatchKinematics,
+    q_ins: np.ndarray,
+    pose: BatchPose,
+    camera: np.ndarray,
+    tip_kin: np.ndarray,
+    bend_length: np.ndarray | None,
+    r: float,
+    kappa: float,
+    whole_probe: bool,
+) -> dict[str, np.ndarray]:
+    """:func:`instrument_contact` on a plane without building the centre lines: a plane's
+    distance is affine, so it is taken of the arc offsets (:meth:`BatchKinematics.arc_profile`)
+    and interpolated along the rigid probe, and a deflection adds ``m . shift`` to every sample
+    (equal to :func:`instrument_contact` to rounding, ~1e-15 mm)."""
+    s = surface.surface
+    assert isinstance(s, Plane)
+    m = np.asarray(s.normal_xyz)  # (3,)
+    mr = bkin.ch2cam_R.T @ m  # (3,) the normal in F_ch
+    sd_tip = surface.signed_distance(tip_kin)  # (N,) tip
+    pen = r - sd_tip
+    lat, ax = bkin.arc_profile(q_ins[:, 1], bend_length)  # (3, N) arc samples in F_ch
+    n_arc = len(lat)
+    sd = np.empty((n_arc + 5, len(tip_kin)))  # (8, N) samples but the tip, in order
+    base = float(m @ bkin.ch2cam_t) - s.offset + dot(camera, m[None])  # (N,) channel exit
+    sd[0] = base
+    np.add(base, mr[2] * q_ins[:, 2], out=sd[1])  # start of the bending section
+    tilt = mr[0] * pose.cos_alpha + mr[1] * pose.sin_alpha if pose.cos_alpha is not None else None
+    if tilt is None:
+        tilt = mr[0] * np.cos(q_ins[:, 0]) + mr[1] * np.sin(q_ins[:, 0])
+    arc = sd[2 : 2 + n_arc]
+    np.multiply(lat, tilt, out=arc)
+    arc += mr[2] * ax
+    arc += sd[1]
+    sd_pb = surface.signed_distance(pose.bend_end + camera)  # (N,) end of the bending section
+    sd[2 + n_arc] = sd_pb
+    for i, t in enumerate((1.0 / 3.0, 2.0 / 3.0)):  # rigid probe samples (the tip excluded)
+        sd[3 + n_arc + i] = sd_pb + t * (sd_tip - sd_pb)
+    low = sd.min(axis=0)  # (N,) the deepest sample: r - low is the max penetration
+    bj = r - low
+    whole = bj > pen if whole_probe else np.zeros(len(pen), dtype=bool)
+    deep = np.where(whole, bj, pen)
+    commanded = np.maximum(np.maximum(0.0, pen), bj)
+    touch = deep > 0.0
+    delta = np.where(touch, kappa * deep, 0.0)
+    shift = np.where(touch[:, None], (deep - delta)[:, None] * s.normal, 0.0)  # (N, 3)
+    deflected = r - (np.minimum(low, sd_tip) + dot(shift, m[None]))  # all samples moved
+    shaft = np.maximum(0.0, np.where(touch, deflected, bj))
+    return {"indentation": delta, "shift": shift, "shaft": shaft, "commanded": commanded}
+
+
 def gap_estimates(
     gap: np.ndarray, rngs: list[Any], idx: Any, live: np.ndarray | None, sigma: float
 ) -> np.ndarray:
@@ -210,6 +263,7 @@ __all__ = [
     "gap_estimates",
     "instrument_contact",
     "orthonormal_basis",
+    "plane_contact",
     "play_operator",
     "sample_cone",
 ]

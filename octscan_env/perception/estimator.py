@@ -19,7 +19,6 @@ Two estimators, both fed only with sensor-derived quantities and the commanded j
 from __future__ import annotations
 
 import numpy as np
-from filterpy.kalman import ExtendedKalmanFilter
 
 from octscan_env.sim.actuation import play_operator
 from octscan_env.sim.kinematics import Kinematics
@@ -88,6 +87,8 @@ class InstrumentEKF:
         self.q_proc = np.diag(np.asarray(process_std, dtype=float) ** 2 + (0.25 * (hi - lo)) ** 2)
         self.r_px = float(meas_std_px) ** 2
         self.r_contact = float(contact_std_mm) ** 2
+        from filterpy.kalman import ExtendedKalmanFilter  # lazy: filterpy imports scipy.stats
+
         self.ekf = ExtendedKalmanFilter(dim_x=3, dim_z=4)
         self.initialized = False
 

@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
-from filterpy.common import Q_discrete_white_noise
-from filterpy.kalman import KalmanFilter
 
 MARKER_NAMES = ("bend_end", "tip")
 
@@ -53,6 +51,9 @@ class MarkerTracker:
     """
 
     def __init__(self, meas_std: float, accel_var: float) -> None:
+        from filterpy.common import Q_discrete_white_noise  # lazy: filterpy imports scipy.stats
+        from filterpy.kalman import KalmanFilter
+
         kf = KalmanFilter(dim_x=4, dim_z=2)
         kf.F = np.array(
             [[1.0, 1.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 1.0], [0.0, 0.0, 0.0, 1.0]]

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import numpy as np
-import qpsolvers
 
 from octscan_env.sim.kinematics import Kinematics
 
@@ -89,4 +88,6 @@ def _box_qp(
     dq = np.linalg.solve(M, -c)
     if np.all(dq >= lb) and np.all(dq <= ub):
         return dq
+    import qpsolvers  # lazy: it imports jax when installed (~2 s, ~160 MB) for a rare fallback
+
     return qpsolvers.solve_qp(M, c, lb=lb, ub=ub, solver=solver)

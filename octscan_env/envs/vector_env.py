@@ -69,6 +69,11 @@ class OCTScanVectorEnv(VectorEnv):
         # configuration, start pose, task and spaces
         self.template = OCTScanEnv(robot=robot, sensing="model", **env_kwargs)
         self.cfg = cfg = self.template.cfg
+        if cfg.scenario.kind != "fixed":  # one scene shared by all envs (its arrays are shared)
+            raise ConfigError(
+                f"the batched env needs scenario 'fixed', got {cfg.scenario.kind!r}; for a new "
+                "scene per reset use gym.make_vec(..., vectorization_mode='sync' or 'async')"
+            )
         self.robot = robot
         self.num_envs = N = int(num_envs)
         self.max_episode_steps = max_episode_steps

@@ -91,7 +91,10 @@ class OCTScanVectorEnv(VectorEnv):
         self._flat_low, self._flat_high = fo.low, fo.high
         k, T = cfg.task.preview, self.task.n
         ahead = np.minimum(np.arange(T)[:, None] + 1 + np.arange(k), T - 1)  # (T, k)
-        self._preview_table = self.task.target_px[ahead].reshape(T, 2 * k)  # (T, 2k) [px]
+        preview = self.task.target_px[ahead].reshape(T, 2 * k)  # (T, 2k) [px]
+        # the observation's columns that depend on the target index only, cast once
+        self._index_table = np.concatenate([self.task.target_px, preview], 1).astype(np.float32)
+        self._contact_codes = np.arange(3)  # (3,) one-hot columns of the contact state
         rob = cfg.robot
         self._q_min, self._q_max = np.asarray(rob.q_min), np.asarray(rob.q_max)
         self._dq_max = np.asarray(rob.dq_max, dtype=float)
@@ -393,14 +396,14 @@ class OCTScanVectorEnv(VectorEnv):
         flat[:, L["q"]] = f["q"]
         flat[:, L["q_cmd"]] = self.q_cmd
         flat[:, L["probe_px"]] = f["probe_px"]
-        flat[:, L["target_px"]] = t.target_px[t.index]
+        by_index = self._index_table.take(t.index, axis=0)  # (N, 2 + 2k)
+        flat[:, L["target_px"]] = by_index[:, :2]
         flat[:, L["tip_px"]] = f["tip_px"]
         flat[:, L["probe_dir"]] = f["probe_dir"]
         flat[:, L["normal"]] = f["normal"]
-        flat[:, L["contact"]] = 0.0
-        flat[np.arange(N), L["contact"].start + f["contact"]] = 1.0
+        flat[:, L["contact"]] = f["contact"][:, None] == self._contact_codes
         flat[:, L["camera_mm"]] = f["q"][:, 3:5]
-        flat[:, L["path_preview"]] = self._preview_table[t.index]
+        flat[:, L["path_preview"]] = by_index[:, 2:]
         flat[:, L["prev_action"]] = self.prev_action
         flat[:, L["progress"]] = np.where(t.finished, 1.0, t.index / max(1, t.n - 1))[:, None]
         flat[:, L["oct_gap"]] = np.minimum(f["gap"], GAP_CAP)[:, None]

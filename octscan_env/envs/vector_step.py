@@ -41,11 +41,10 @@ def _reward(
     return terms, reward
 
 
-def _gate(env: OCTScanVectorEnv, index: np.ndarray) -> np.ndarray:
-    """Algorithm 1's gate (N,) from the estimated features against target ``index``."""
+def _gate(env: OCTScanVectorEnv, pd: np.ndarray) -> np.ndarray:
+    """Algorithm 1's gate (N,) from the estimated features against target pixels pd (N, 2)."""
     f, tc = env.feats, env.cfg.task
     e_o = np.abs(dot(f["probe_dir"], f["normal"]))
-    pd = env.task.target_px[index]
     e_i = np.hypot(f["probe_px"][:, 0] - pd[:, 0], f["probe_px"][:, 1] - pd[:, 1])
     return (e_o < tc.e_o_threshold) & (e_i < tc.e_i_threshold) & (f["contact"] == 2)
 
@@ -70,9 +69,10 @@ def step_all(
     s = env._simulate(q_cmd + dq, env.x_true, every)
     env._store(s, every)
     # all envs; those due for a reset do not draw noise (their features are overwritten)
-    env._perceive(s, task.normals[index], every, stepping)
+    rows = task.targets_of(index)  # (N, 8) t_d, m, target pixel
+    env._perceive(s, rows[:, 3:6], every, stepping)
     f = env.feats
-    err = task.errors(s["tip"], s["direction"], env.bkin.project(s["tip"]), index)
+    err = task.errors(s["tip"], s["direction"], env.bkin.project(s["tip"]), index, rows)
     err["gap_mm"] = s["gap"]
     err["indentation_mm"] = s["indentation"]
     err["shaft_penetration_mm"] = s["shaft_penetration"]
@@ -80,7 +80,7 @@ def step_all(
     cc = env.cfg.contact
     violation = (s["shaft_penetration"] if cc.whole_probe else s["indentation"]) > cc.delta_max
     task.record(index, err["position_mm"], s["contact"], tracking | task.gated)
-    gate = _gate(env, index)
+    gate = _gate(env, rows[:, 6:8])
     advanced = task.advance(gate)
     terms, reward = _reward(env, err, advanced, violation, dq)
     terminated = task.finished | violation

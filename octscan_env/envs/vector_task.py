@@ -17,6 +17,8 @@ class BatchTask:
         self.normals = task.normals  # (T, 3) m
         self.target_px = task.target_px  # (T, 2)
         self.n = task.n
+        # (T, 8) targets, normals and target pixels side by side: one gather per step
+        self.rows = np.concatenate([self.targets, self.normals, self.target_px], axis=1)
         N = num_envs
         self.index = np.zeros(N, dtype=np.int64)  # target the next step aims at
         self.steps = np.zeros(N, dtype=np.int64)
@@ -41,13 +43,16 @@ class BatchTask:
             return ~self.started
         return self.steps < self.cfg.positioning_steps
 
+    def targets_of(self, index: np.ndarray) -> np.ndarray:
+        """(N, 8) rows of :attr:`rows` (t_d, m, target pixel) of the targets ``index``."""
+        return self.rows.take(index, axis=0)
+
     def errors(
-        self, tip: np.ndarray, n: np.ndarray, px: np.ndarray, index: np.ndarray
+        self, tip: np.ndarray, n: np.ndarray, px: np.ndarray, index: np.ndarray, rows: np.ndarray
     ) -> dict[str, np.ndarray]:
-        """Errors (N,) of the true tip (N, 3), direction n and tip pixel px (N, 2) vs ``index``."""
-        td = self.targets[index]
-        m = self.normals[index]
-        pd = self.target_px[index]
+        """Errors (N,) of the true tip (N, 3), direction n and tip pixel px (N, 2) vs ``index``
+        (``rows`` its :meth:`targets_of`)."""
+        td, m, pd = rows[:, 0:3], rows[:, 3:6], rows[:, 6:8]
         dx, dy, dz = tip[:, 0] - td[:, 0], tip[:, 1] - td[:, 1], tip[:, 2] - td[:, 2]
         depth = dx * m[:, 0] + dy * m[:, 1] + dz * m[:, 2]
         return {
@@ -62,12 +67,13 @@ class BatchTask:
         self, index: np.ndarray, pos: np.ndarray, contact: np.ndarray, tracking: np.ndarray
     ) -> None:
         """Coverage and best errors (as :meth:`PathTask.record`); ``tracking`` (N,) bool."""
-        ar = np.arange(len(index))
-        best = self.best_error[ar, index]
+        flat = np.arange(len(index)) * self.n + index  # (N,) cells of the (N, T) tables
+        best_all, covered_all = self.best_error.reshape(-1), self.covered.reshape(-1)  # views
+        best = best_all.take(flat)
         upd = tracking & (pos < best)
-        self.best_error[ar, index] = np.where(upd, pos, best)
-        new = tracking & ~self.covered[ar, index] & (pos <= self.cfg.coverage_tol) & (contact != 0)
-        self.covered[ar[new], index[new]] = True
+        best_all[flat[upd]] = pos[upd]
+        new = tracking & ~covered_all.take(flat) & (pos <= self.cfg.coverage_tol) & (contact != 0)
+        covered_all[flat[new]] = True
         self.n_covered += new
 
     def advance(self, gate: np.ndarray) -> np.ndarray:

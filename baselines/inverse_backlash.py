@@ -32,12 +32,16 @@ class InverseBacklashServo:
         widths: np.ndarray | None = None,
         env: Any = None,
         deadzone: float = 1e-4,
+        correct_camera: bool = True,
     ) -> None:
         if widths is None and env is None:
             raise ValueError(
                 "InverseBacklashServo needs either the true widths or the env to read them from"
             )
         self.servo = servo
+        # the observed camera is the encoders' (camera_estimate="commanded"): replace it by the
+        # backlash model's; False when the env observes the true camera (board, true)
+        self.correct_camera = bool(correct_camera)
         self.env = env.unwrapped if env is not None and hasattr(env, "unwrapped") else env
         self.widths = None if widths is None else self._check(widths)
         self.deadzone = float(
@@ -60,7 +64,8 @@ class InverseBacklashServo:
 
     @classmethod
     def from_env(cls, env: Any, **servo_overrides: Any) -> InverseBacklashServo:
-        return cls(QPVisualServo.from_env(env, **servo_overrides), env=env)
+        servo = QPVisualServo.from_env(env, **servo_overrides)
+        return cls(servo, env=env, correct_camera=_encoder_camera(env))
 
     def reset(self) -> None:
         self._new_episode()
@@ -119,7 +124,7 @@ class InverseBacklashServo:
         self._y_hat = (
             x_cmd.copy() if self._y_hat is None else play_operator(x_cmd, self._y_hat, self.widths)
         )
-        obs = self._correct_camera(observation, x_cmd)
+        obs = self._correct_camera(observation, x_cmd) if self.correct_camera else observation
         dq_qp, _ = self.servo.predict(obs)
         dq_qp = np.asarray(dq_qp, dtype=float)
         dx = self.servo.kin.q_to_x(dq_qp)  # (5,) desired output increment, joint space
@@ -154,13 +159,16 @@ class AdaptiveInverseBacklashServo(InverseBacklashServo):
         width_high: np.ndarray,
         smoothing: float = 0.3,
         deadzone: float = 1e-4,
+        correct_camera: bool = True,
     ) -> None:
         self.width_low = self._check(width_low)  # (5,) joint space
         self.width_high = self._check(width_high)  # (5,)
         if not 0 < smoothing <= 1:
             raise ValueError(f"smoothing must be in (0, 1], got {smoothing}")
         self.smoothing = float(smoothing)  # EMA weight of the newest gap
-        super().__init__(servo, widths=0.5 * (self.width_low + self.width_high), deadzone=deadzone)
+        mid = 0.5 * (self.width_low + self.width_high)
+        super().__init__(servo, widths=mid, deadzone=deadzone, correct_camera=correct_camera)
+        self._n_seen = 3 if correct_camera else 5  # joints whose true position is observed
         self._new_episode()
 
     @classmethod
@@ -168,13 +176,15 @@ class AdaptiveInverseBacklashServo(InverseBacklashServo):
         """The env's configured width RANGE (prior knowledge), never the episode's draws."""
         bl = env.unwrapped.cfg.backlash
         servo = QPVisualServo.from_env(env, **servo_overrides)
-        return cls(servo, np.asarray(bl.width_low), np.asarray(bl.width_high))
+        lo, hi = np.asarray(bl.width_low), np.asarray(bl.width_high)
+        return cls(servo, lo, hi, correct_camera=_encoder_camera(env))
 
     def _new_episode(self) -> None:
         super()._new_episode()
-        self._ema: np.ndarray | None = None  # (3,) filtered instrument gap
-        self._lo = np.full(3, np.inf)
-        self._hi = np.full(3, -np.inf)
+        k = getattr(self, "_n_seen", 3)
+        self._ema: np.ndarray | None = None  # (k,) filtered gap of the observed joints
+        self._lo = np.full(k, np.inf)
+        self._hi = np.full(k, -np.inf)
         self.widths = 0.5 * (self.width_low + self.width_high)
 
     def predict(
@@ -186,19 +196,28 @@ class AdaptiveInverseBacklashServo(InverseBacklashServo):
     ) -> tuple[np.ndarray, Any]:
         if episode_start is not None and np.any(episode_start):
             self.reset()
-        q = np.asarray(observation["q"], dtype=float)
-        gap = np.asarray(observation["q_cmd"], dtype=float)[:3] - q[:3]  # (3,)
+        k = self._n_seen
+        kin = self.servo.kin
+        x = kin.q_to_x(np.asarray(observation["q"], dtype=float))  # (5,) joint space
+        gap = (kin.q_to_x(np.asarray(observation["q_cmd"], dtype=float)) - x)[:k]  # (k,)
         a = self.smoothing
         self._ema = gap if self._ema is None else (1 - a) * self._ema + a * gap
         self._lo = np.minimum(self._lo, self._ema)
         self._hi = np.maximum(self._hi, self._ema)
-        span = self._hi - self._lo  # (3,)
-        lo, hi = self.width_low[:3], self.width_high[:3]
+        span = self._hi - self._lo  # (k,)
+        lo, hi = self.width_low[:k], self.width_high[:k]
         mid = 0.5 * (lo + hi)
         self.widths = np.concatenate(
-            [np.where(span > 0.5 * lo, np.clip(span, lo, hi), mid), self.widths[3:]]
+            [np.where(span > 0.5 * lo, np.clip(span, lo, hi), mid), self.widths[k:]]
         )
         return super().predict(observation, state, None, deterministic)
 
 
 __all__ = ["AdaptiveInverseBacklashServo", "InverseBacklashServo"]
+
+
+def _encoder_camera(env: Any) -> bool:
+    """Whether the env observes the camera through the encoders (``camera_estimate="commanded"``)."""
+    base = env.unwrapped if hasattr(env, "unwrapped") else env
+    cfg = getattr(base, "cfg", None)
+    return cfg is None or getattr(cfg.perception, "camera_estimate", "commanded") == "commanded"

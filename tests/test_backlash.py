@@ -302,6 +302,7 @@ def test_commanded_camera_estimate_hides_camera_backlash() -> None:
     env = gym.make(
         "OCTScanBacklash-v0",
         backlash={"width_low": (0.0, 0.0, 0.0, 0.1, 0.1), "width_high": (0.0, 0.0, 0.0, 0.1, 0.1)},
+        camera_estimate="commanded",
         **kw,
     )
     obs, _ = env.reset(seed=1)
@@ -320,6 +321,28 @@ def test_commanded_camera_estimate_hides_camera_backlash() -> None:
     for _ in range(3):
         obs_t, *_ = true_env.step(np.array([0, 0, 0, 2.0, 0], dtype=np.float32))
     np.testing.assert_allclose(obs_t["q"][3:5], true_env.unwrapped.state.q_true[3:5], atol=1e-5)
+
+
+def test_board_camera_estimate_is_the_default_and_shifts_probe_px() -> None:
+    """The backlash default: camera translation from the board (true + q_noise[3:5]); probe_px
+    is the OCT point seen through that estimate, so its error is the camera error times fx / z."""
+    env = gym.make("OCTScanBacklash-v0", pixel_noise=0.0)
+    base = env.unwrapped
+    assert base.cfg.perception.camera_estimate == "board"
+    assert base.cfg.perception.q_noise[3:5] == (0.12, 0.12)
+    obs, _ = env.reset(seed=4)
+    cam_err, px_err = [], []
+    for _ in range(40):
+        obs, *_ = env.step(np.zeros(5, dtype=np.float32))
+        s = base.state
+        d = obs["q"][3:5] - s.q_true[3:5]  # (2,) [mm] camera estimate error
+        shifted = s.tip + np.array([d[0], d[1], 0.0])
+        np.testing.assert_allclose(obs["probe_px"], base.kin.project_point(shifted), atol=2e-3)
+        cam_err.append(d)
+        px_err.append(obs["probe_px"] - base.kin.project_point(s.tip))
+    cam_err = np.array(cam_err)
+    assert 0.06 < cam_err.std() < 0.25  # the documented 0.12 mm per axis
+    assert np.abs(np.array(px_err)).max() > 0.1  # probe_px does carry it
 
 
 def test_sensing_latency_returns_previous_features() -> None:
@@ -351,14 +374,12 @@ def test_explicit_schedule_and_noise_respected() -> None:
     assert cfg2.perception.pixel_noise == dataclasses.replace(cfg2.perception).pixel_noise == 1.0
 
 
-def test_qp_servo_runs_and_errors_are_of_experiment_order() -> None:
-    """Two episodes of the calibration: backlash makes the (paper's) QP servo's error several px."""
+def _tracking_error(env: gym.Env, seeds: tuple[int, ...]) -> float:
     from baselines.servo import QPVisualServo
 
-    env = gym.make("OCTScanBacklash-v0")
     pol = QPVisualServo.from_env(env, safety=False)  # the calibration is of the paper's servo
     means = []
-    for seed in (10_000, 10_001):
+    for seed in seeds:
         obs, _ = env.reset(seed=seed)
         pol.reset()
         errs = []
@@ -370,4 +391,15 @@ def test_qp_servo_runs_and_errors_are_of_experiment_order() -> None:
             if te or tr:
                 break
         means.append(np.mean(errs))
-    assert 3.0 < np.mean(means) < 9.0
+    return float(np.mean(means))
+
+
+def test_qp_servo_runs_and_backlash_costs_it_pixels() -> None:
+    """The paper's servo: backlash adds about 1 px to the noise floor; the commanded (encoder)
+    camera estimate, blind to the camera play, adds several more."""
+    seeds = (10_000, 10_001, 10_002)
+    board = _tracking_error(gym.make("OCTScanBacklash-v0"), seeds)
+    floor = _tracking_error(gym.make("OCTScanBacklash-v0", backlash=BacklashConfig.ideal()), seeds)
+    commanded = _tracking_error(gym.make("OCTScanBacklash-v0", camera_estimate="commanded"), seeds)
+    assert floor + 0.4 < board < 5.0
+    assert board + 1.0 < commanded < 9.0

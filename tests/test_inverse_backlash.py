@@ -56,16 +56,39 @@ def test_inverse_backlash_bad_input() -> None:
         InverseBacklashServo(servo, widths=np.array([0.1, -1, 0, 0, 0]))
 
 
-def test_inverse_backlash_reduces_the_qp_error() -> None:
-    from baselines.inverse_backlash import InverseBacklashServo
+def _mean_error(env: gym.Env, policy: object, seeds: tuple[int, ...]) -> tuple[float, float]:
     from baselines.rollout import run_episode
+
+    rows = [run_episode(env, policy, s) for s in seeds]
+    return float(np.mean([r.tracking_errors("image_px").mean() for r in rows])), float(
+        np.mean([r.coverage for r in rows])
+    )
+
+
+SEEDS = (10_002, 10_003, 10_004)
+
+
+def _qp_and_floor() -> tuple[gym.Env, float, float, float]:
+    """The backlash env, the paper's QP error on it and without backlash (the noise floor)."""
     from baselines.servo import QPVisualServo
+    from octscan_env.config import BacklashConfig
 
     env = gym.make("OCTScanBacklash-v0")
-    qp = run_episode(env, QPVisualServo.from_env(env, safety=False), 10_002)
-    ib = run_episode(env, InverseBacklashServo.from_env(env, safety=False), 10_002)
-    assert ib.tracking_errors("image_px").mean() < 0.6 * qp.tracking_errors("image_px").mean()
-    assert ib.coverage >= qp.coverage
+    floor_env = gym.make("OCTScanBacklash-v0", backlash=BacklashConfig.ideal())
+    qp, qp_cov = _mean_error(env, QPVisualServo.from_env(env, safety=False), SEEDS)
+    floor, _ = _mean_error(floor_env, QPVisualServo.from_env(floor_env, safety=False), SEEDS)
+    return env, qp, qp_cov, floor
+
+
+def test_inverse_backlash_reduces_the_qp_error() -> None:
+    """With the true widths, the feed-forward removes most of what backlash adds to the error."""
+    from baselines.inverse_backlash import InverseBacklashServo
+
+    env, qp, qp_cov, floor = _qp_and_floor()
+    ib, ib_cov = _mean_error(env, InverseBacklashServo.from_env(env, safety=False), SEEDS)
+    assert qp > floor + 0.5  # backlash does cost the servo
+    assert ib - floor < 0.5 * (qp - floor)
+    assert ib_cov >= qp_cov
 
 
 def test_adaptive_widths_converge_to_the_true_ones() -> None:
@@ -99,14 +122,11 @@ def test_adaptive_widths_converge_to_the_true_ones() -> None:
 
 def test_adaptive_inverse_beats_the_qp_without_privileged_widths() -> None:
     from baselines.inverse_backlash import AdaptiveInverseBacklashServo
-    from baselines.rollout import run_episode
-    from baselines.servo import QPVisualServo
 
-    env = gym.make("OCTScanBacklash-v0")
-    pol = AdaptiveInverseBacklashServo.from_env(env)
+    env, qp, _, floor = _qp_and_floor()
+    pol = AdaptiveInverseBacklashServo.from_env(env, safety=False)
     assert pol.env is None  # never reads the episode's draws
-    qp = run_episode(env, QPVisualServo.from_env(env), 10_003)
-    ad = run_episode(env, pol, 10_003)
-    assert ad.tracking_errors("image_px").mean() < 0.7 * qp.tracking_errors("image_px").mean()
+    ad, _ = _mean_error(env, pol, SEEDS)
+    assert ad - floor < 0.8 * (qp - floor)
     with pytest.raises(ValueError, match="smoothing"):
         AdaptiveInverseBacklashServo(pol.servo, np.zeros(5), np.ones(5), smoothing=0.0)

@@ -92,7 +92,7 @@ def test_config_schedule_is_honoured(env_id: str) -> None:
 def test_robot_defaults_yield_to_config() -> None:
     env = gym.make("OCTScanBacklash-v0", config={"perception": {"pixel_noise": 0.5}})
     assert env.unwrapped.cfg.perception.pixel_noise == 0.5
-    assert env.unwrapped.cfg.perception.q_noise == (0.005, 0.005, 0.05, 0.0, 0.0)
+    assert env.unwrapped.cfg.perception.q_noise == (0.005, 0.005, 0.05, 0.12, 0.12)
     assert gym.make("OCTScan-v0").unwrapped.cfg.perception.pixel_noise == 0.0
 
 

@@ -41,10 +41,12 @@ class PerceptionConfig:
     pixel_noise: float | None = None
     dropout_prob: float = 0.0  # [-] probability that a marker detection is missed (estimate held)
     # [rad, rad, mm, mm, mm] std on the q estimate; None: the robot default (0 ideal,
-    # (0.005, 0.005, 0.05, 0, 0) backlash: marker-based instrument joints, encoder camera)
+    # (0.005, 0.005, 0.05, 0.12, 0.12) backlash: marker-based instrument joints, board camera)
     q_noise: tuple[float, float, float, float, float] | None = None
-    # camera translation in the estimate: "true", or "commanded" (encoders through the nominal J_c,
-    # what a real STRAS sees); None: the robot default ("true" ideal, "commanded" backlash)
+    # camera translation in the estimate: "true"; "board" (true plus the q_noise of q[3:5], also in
+    # probe_px: the vision pipeline's ChArUco estimate fused with the camera play); "commanded"
+    # (encoders through the nominal J_c, blind to the camera tendons' play); None: the robot
+    # default ("true" ideal, "board" backlash)
     camera_estimate: str | None = None
     psi_deg: float = 0.0  # [deg] cone of the random disturbance on the normal m
     psi_convention: str = "full"  # "full": psi is the full aperture; "half": psi is the half-angle
@@ -67,8 +69,9 @@ class PerceptionConfig:
     def __post_init__(self) -> None:
         check_types(self)
         require(
-            self.camera_estimate in ("true", "commanded", None),
-            f"PerceptionConfig.camera_estimate must be 'true' or 'commanded', got {self.camera_estimate!r}",
+            self.camera_estimate in ("true", "board", "commanded", None),
+            "PerceptionConfig.camera_estimate must be 'true', 'board' or 'commanded', got "
+            f"{self.camera_estimate!r}",
         )
         require(
             self.q_noise is None or all(v >= 0 for v in self.q_noise),

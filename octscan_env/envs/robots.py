@@ -62,12 +62,16 @@ class BacklashRobot:
     """
 
     # std of the estimate [rad, rad, mm, mm, mm]: instrument joints from the markers; the camera
-    # from the tendon encoders (exact, and blind to the camera tendons' play)
+    # translation from the board, as the vision pipeline estimates it (ChArUco fused with the
+    # camera play: 0.149 mm mean / 0.133 median 2D error on OCTScanBacklashVision-v0, `octscan
+    # perception --env OCTScanBacklashVision-v0 --episodes 3 --seed 10000`, i.e. 0.12 mm per axis).
+    # "commanded" (the encoders alone, blind to the camera tendons' play) biases probe_px by the
+    # play: the QP servo's coverage falls from 0.96 to 0.71 (10 seeds from 10000, paper's servo).
     defaults: ClassVar[Mapping[str, Any]] = {
         "schedule": "gated",
         "pixel_noise": 1.0,  # [px] std of the marker-based probe image position
-        "q_noise": (0.005, 0.005, 0.05, 0.0, 0.0),
-        "camera_estimate": "commanded",
+        "q_noise": (0.005, 0.005, 0.05, 0.12, 0.12),
+        "camera_estimate": "board",
     }
 
     def __init__(self, cfg: EnvConfig) -> None:

@@ -105,6 +105,9 @@ class OCTScanVectorEnv(VectorEnv):
         self._backlash = robot == "backlash"
         tmpl = self.template
         self._commanded = tmpl.cfg.perception.camera_estimate == "commanded"
+        self._board = tmpl.cfg.perception.camera_estimate == "board" and bool(
+            np.any(self._q_noise[3:5] > 0)
+        )
         self._latency = tmpl.cfg.backlash.sensing_latency == 1
         self.rngs: list[np.random.Generator | None] = [None] * N
         self._alloc(N)
@@ -214,6 +217,9 @@ class OCTScanVectorEnv(VectorEnv):
             tip = s["tip_ck"].copy()
             tip[:, :2] += s["q_cmd"][:, 3:5]
         q = q + self._q_noise * z[:, 4:9] if self._noisy_q else q.copy()
+        if self._board:  # camera translation from the board estimate (ModelPerception "board")
+            tip = tip.copy()
+            tip[:, :2] += self._q_noise[3:5] * z[:, 7:9]
         sn = pc.pixel_noise
         probe_px = self.bkin.project(tip)
         tip_px = self.bkin.project(s["tip_ck"])

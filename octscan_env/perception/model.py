@@ -55,6 +55,9 @@ class ModelPerception:
         self._half_angle = cfg.half_angle
         self._q_noise = np.asarray(cfg.q_noise or (0.0,) * 5, dtype=float)
         self._noisy_q = bool(np.any(self._q_noise > 0))
+        # "board": the camera translation is the noisy estimate q[3:5] (the vision pipeline's
+        # ChArUco pose fused with the camera play), so probe_px carries its error too
+        self._board = cfg.camera_estimate == "board" and bool(np.any(self._q_noise[3:5] > 0))
         self._last_px: np.ndarray | None = None
         self._last_tip_px: np.ndarray | None = None
         self._u_block = np.empty((NOISE_BLOCK, 5))  # (B, 5) dropout, cone (2), contact flip (2)
@@ -81,7 +84,11 @@ class ModelPerception:
         q = state.q_true + self._q_noise * z[4:9] if self._noisy_q else state.q_true.copy()
         detected = not (c.dropout_prob > 0 and u[0] < c.dropout_prob) or self._last_px is None
         if detected:
-            u0, v0 = self.kin.project_point(state.tip)
+            tip = state.tip
+            if self._board:  # (3,) OCT point in F_c0 through the estimated camera translation
+                noise = self._q_noise[3:5] * z[7:9]  # (2,) [mm] error of q[3:5]
+                tip = tip + np.array([noise[0], noise[1], 0.0])
+            u0, v0 = self.kin.project_point(tip)
             u1, v1 = self.kin.project_point(state.tip_ck)
             s = c.pixel_noise or 0.0
             probe_px = np.array([u0 + s * z[0], v0 + s * z[1]])

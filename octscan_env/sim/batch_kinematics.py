@@ -18,6 +18,11 @@ from octscan_env.sim.kinematics import SERIES_BETA
 FloatOrArray = float | np.ndarray
 
 
+def _column(a: np.ndarray, j: int) -> np.ndarray:
+    """Column j (N,) of a (N, k) array, contiguous (numpy's trig is ~2x faster on those)."""
+    return np.ascontiguousarray(a[:, j])
+
+
 def bend_functions(
     beta: np.ndarray,
     sb: np.ndarray | None = None,
@@ -80,7 +85,7 @@ class BatchKinematics:
     # ----------------------------------------------------------------- instrument
     def direction(self, q_ins: np.ndarray) -> np.ndarray:
         """Unit probe direction n (N, 3) only (no lengths involved)."""
-        alpha, beta = q_ins[:, 0], q_ins[:, 1]
+        alpha, beta = _column(q_ins, 0), _column(q_ins, 1)
         sb = np.sin(beta)
         n = np.stack([np.cos(alpha) * sb, np.sin(alpha) * sb, np.cos(beta)], axis=1)  # (N, 3)
         return n if self._identity_R else n @ self.ch2cam_R.T
@@ -95,7 +100,7 @@ class BatchKinematics:
         """Poses for ``q_ins`` (N, 3); lengths default to the robot's (scalars or (N,) arrays)."""
         s_len = self.robot.bend_length if bend_length is None else bend_length
         lp = self.robot.probe_length if probe_length is None else probe_length
-        alpha, beta, d = q_ins[:, 0], q_ins[:, 1], q_ins[:, 2]
+        alpha, beta, d = _column(q_ins, 0), _column(q_ins, 1), q_ins[:, 2]
         ca, sa = np.cos(alpha), np.sin(alpha)
         cb, sb = np.cos(beta), np.sin(beta)
         if not jacobians:

@@ -131,8 +131,12 @@ class OCTScanVectorEnv(VectorEnv):
         self.prev_action = np.zeros((N, 5))
         self.elapsed = np.zeros(N, dtype=np.int64)
         self.autoreset = np.zeros(N, dtype=bool)
-        self.u_block = np.zeros((N, NOISE_BLOCK, 5))  # (N, B, 5) pre-drawn uniforms
-        self.z_block = np.zeros((N, NOISE_BLOCK, 9))  # (N, B, 9) pre-drawn normals
+        # (N, B + 1, .) pre-drawn uniforms and normals in rows [:B]; the spare row breaks the
+        # cache-set aliasing of a 4.6 kB per-env stride when the envs read the same row
+        self._u_pad = np.zeros((N, NOISE_BLOCK + 1, 5))
+        self._z_pad = np.zeros((N, NOISE_BLOCK + 1, 9))
+        self.u_block = self._u_pad[:, :NOISE_BLOCK]  # (N, B, 5) view
+        self.z_block = self._z_pad[:, :NOISE_BLOCK]  # (N, B, 9) view
         self.row = np.full(N, NOISE_BLOCK, dtype=np.int64)
         self.last_px = np.zeros((N, 2))
         self.last_tip_px = np.zeros((N, 2))
@@ -222,9 +226,9 @@ class OCTScanVectorEnv(VectorEnv):
         row = np.where(spent, 0, np.minimum(row, NOISE_BLOCK - 1))
         self.row[idx] = row + 1
         # np.take on the flattened blocks: 3x faster than [rows, row]
-        flat = rows * NOISE_BLOCK + row
-        u = ub.reshape(-1, 5).take(flat, axis=0) if self._u_used else None
-        z = zb.reshape(-1, 9).take(flat, axis=0) if self._z_used else None
+        flat = rows * (NOISE_BLOCK + 1) + row
+        u = self._u_pad.reshape(-1, 5).take(flat, axis=0) if self._u_used else None
+        z = self._z_pad.reshape(-1, 9).take(flat, axis=0) if self._z_used else None
         return u, z
 
     def _perceive(

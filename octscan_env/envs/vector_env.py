@@ -94,15 +94,22 @@ class OCTScanVectorEnv(VectorEnv):
         preview = self.task.target_px[ahead].reshape(T, 2 * k)  # (T, 2k) [px]
         # the observation's columns that depend on the target index only, cast once
         self._index_table = np.concatenate([self.task.target_px, preview], 1).astype(np.float32)
+        # per-env copies of per-column constants: an (N, k) op on a same-shape (N, k) operand
+        # runs as one flat loop, against (k,) it loops over rows of k (2-3x slower)
+        self._low_rows = np.tile(fo.low, (N, 1))  # (N, F) float32
+        self._high_rows = np.tile(fo.high, (N, 1))
         self._contact_codes = np.arange(3)  # (3,) one-hot columns of the contact state
         rob = cfg.robot
-        self._q_min, self._q_max = np.asarray(rob.q_min), np.asarray(rob.q_max)
-        self._dq_max = np.asarray(rob.dq_max, dtype=float)
+        self._q_min = np.tile(np.asarray(rob.q_min, dtype=float), (N, 1))  # (N, 5)
+        self._q_max = np.tile(np.asarray(rob.q_max, dtype=float), (N, 1))
+        self._dq_max = np.tile(np.asarray(rob.dq_max, dtype=float), (N, 1))
+        self._neg_dq_max = -self._dq_max
         self._weights = cfg.reward.as_dict()  # reward weights by term name
         dmm, drad = cfg.task.start_noise
         self._start_scale = np.array([drad, drad, dmm, 0.0, 0.0])
         pc = cfg.perception
         self._q_noise = np.asarray(pc.q_noise, dtype=float)
+        self._q_noise_rows = np.tile(self._q_noise, (N, 1))  # (N, 5)
         self._noisy_q = bool(np.any(self._q_noise > 0))
         # which halves of the noise blocks the perception reads (the others are only drawn)
         self._z_used = self._noisy_q or pc.pixel_noise > 0
@@ -242,10 +249,11 @@ class OCTScanVectorEnv(VectorEnv):
             q = np.concatenate([q[:, :3], s["q_cmd"][:, 3:5]], axis=1)
             tip = s["tip_ck"].copy()
             tip[:, :2] += s["q_cmd"][:, 3:5]
-        q = q + self._q_noise * z[:, 4:9] if z is not None and self._noisy_q else q.copy()
+        qn = self._q_noise_rows[: len(q)]  # (n, 5)
+        q = q + qn * z[:, 4:9] if z is not None and self._noisy_q else q.copy()
         if z is not None and self._board:  # camera translation from the board estimate
             tip = tip.copy()
-            tip[:, :2] += self._q_noise[3:5] * z[:, 7:9]
+            tip[:, :2] += qn[:, 3:5] * z[:, 7:9]
         sn = pc.pixel_noise
         probe_px = self.bkin.project(tip)
         tip_px = self.bkin.project(s["tip_ck"])
@@ -418,8 +426,8 @@ class OCTScanVectorEnv(VectorEnv):
         flat[:, L["progress"]] = np.where(t.finished, 1.0, t.index / max(1, t.n - 1))[:, None]
         flat[:, L["oct_gap"]] = np.minimum(f["gap"], GAP_CAP)[:, None]
         flat[:, L["detected"]] = f["detected"][:, None]
-        np.maximum(flat, self._flat_low, out=flat)
-        np.minimum(flat, self._flat_high, out=flat)
+        np.maximum(flat, self._low_rows, out=flat)
+        np.minimum(flat, self._high_rows, out=flat)
         return {name: flat[:, sl] for name, sl in L.items()}
 
     # ------------------------------------------------------------------ step

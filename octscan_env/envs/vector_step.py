@@ -58,7 +58,7 @@ def step_all(
     every = slice(None)
     stepping = ~env.autoreset  # (N,) envs that really step (the others reset now)
     q_cmd = env.q_cmd
-    lo = np.maximum(-env._dq_max, env._q_min - q_cmd)
+    lo = np.maximum(env._neg_dq_max, env._q_min - q_cmd)
     hi = np.minimum(env._dq_max, env._q_max - q_cmd)
     dq = np.minimum(np.maximum(a, lo), hi)
     clip = dq - a

@@ -98,7 +98,6 @@ class OCTScanVectorEnv(VectorEnv):
         # runs as one flat loop, against (k,) it loops over rows of k (2-3x slower)
         self._low_rows = np.tile(fo.low, (N, 1))  # (N, F) float32
         self._high_rows = np.tile(fo.high, (N, 1))
-        self._contact_codes = np.arange(3)  # (3,) one-hot columns of the contact state
         rob = cfg.robot
         self._q_min = np.tile(np.asarray(rob.q_min, dtype=float), (N, 1))  # (N, 5)
         self._q_max = np.tile(np.asarray(rob.q_max, dtype=float), (N, 1))
@@ -419,7 +418,9 @@ class OCTScanVectorEnv(VectorEnv):
         flat[:, L["tip_px"]] = f["tip_px"]
         flat[:, L["probe_dir"]] = f["probe_dir"]
         flat[:, L["normal"]] = f["normal"]
-        flat[:, L["contact"]] = f["contact"][:, None] == self._contact_codes
+        c0, contact = L["contact"].start, f["contact"]
+        for j in range(3):  # one-hot, column by column ((N,) compares)
+            flat[:, c0 + j] = contact == j
         flat[:, L["camera_mm"]] = f["q"][:, 3:5]
         flat[:, L["path_preview"]] = by_index[:, 2:]
         flat[:, L["prev_action"]] = self.prev_action

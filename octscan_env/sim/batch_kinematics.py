@@ -108,16 +108,19 @@ class BatchKinematics:
         else:
             f, g, fp, gp = bend_functions(beta, sb, cb)
         rad = s_len * f  # (N,) lateral offset of the bending end
+        if not jacobians and self._identity_R:  # per coordinate: (N,) loops, not rows of 3
+            pbc = (ca * rad, sa * rad, d + s_len * g)
+            nc = (ca * sb, sa * sb, cb)
+            o = self.ch2cam_t
+            tip = np.stack([pbc[i] + lp * nc[i] + o[i] for i in range(3)], axis=1)  # (N, 3)
+            bend_end = np.stack([pbc[i] + o[i] for i in range(3)], axis=1)
+            return BatchPose(tip, bend_end, np.stack(nc, axis=1), cos_alpha=ca, sin_alpha=sa)
         pb = np.stack([ca * rad, sa * rad, d + s_len * g], axis=1)  # (N, 3)
         n = np.stack([ca * sb, sa * sb, cb], axis=1)  # (N, 3)
         lp_col = lp[:, None] if isinstance(lp, np.ndarray) else lp
         t = pb + lp_col * n  # (N, 3)
         R, o = self.ch2cam_R, self.ch2cam_t
         if not jacobians:
-            if self._identity_R:
-                t += o
-                pb += o
-                return BatchPose(t, pb, n, cos_alpha=ca, sin_alpha=sa)
             return BatchPose(t @ R.T + o, pb @ R.T + o, n @ R.T, cos_alpha=ca, sin_alpha=sa)
         lat_t = rad + lp * sb
         dlat_b = s_len * fp

@@ -249,7 +249,7 @@ class OCTScanVectorEnv(VectorEnv):
             tip = s["tip_ck"].copy()
             tip[:, :2] += s["q_cmd"][:, 3:5]
         qn = self._q_noise_rows[: len(q)]  # (n, 5)
-        q = q + qn * z[:, 4:9] if z is not None and self._noisy_q else q.copy()
+        q = q + qn * z[:, 4:9] if z is not None and self._noisy_q else q  # (stored by copy)
         if z is not None and self._board:  # camera translation from the board estimate
             tip = tip.copy()
             tip[:, :2] += qn[:, 3:5] * z[:, 7:9]

@@ -204,7 +204,8 @@ def plane_contact(
     commanded = np.maximum(np.maximum(0.0, pen), bj)
     touch = deep > 0.0
     delta = np.where(touch, kappa * deep, 0.0)
-    shift = np.where(touch[:, None], (deep - delta)[:, None] * s.normal, 0.0)  # (N, 3)
+    amount = np.where(touch, deep - delta, 0.0)  # (N,) [mm] the instrument's deflection
+    shift = np.stack([amount * s.normal[i] for i in range(3)], axis=1)  # (N, 3)
     deflected = r - (np.minimum(low, sd_tip) + dot(shift, m[None]))  # all samples moved
     shaft = np.maximum(0.0, np.where(touch, deflected, bj))
     return {"indentation": delta, "shift": shift, "shaft": shaft, "commanded": commanded}

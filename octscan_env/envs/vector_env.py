@@ -18,6 +18,7 @@ from gymnasium.vector.utils import batch_space
 
 from octscan_env.envs.observation import GAP_CAP
 from octscan_env.envs.octscan import OCTScanEnv
+from octscan_env.envs.vector_perception import _FEATURES, episode_draws, perceive
 from octscan_env.envs.vector_step import step_all
 from octscan_env.envs.vector_task import BatchTask
 from octscan_env.errors import ActionError, ConfigError
@@ -26,15 +27,12 @@ from octscan_env.sim.batch_kinematics import BatchKinematics
 from octscan_env.sim.batch_sim import (
     BatchSurface,
     contact_state,
-    gap_estimates,
     instrument_contact,
     plane_contact,
     play_operator,
-    sample_cone,
 )
 
 ROBOTS = ("ideal", "backlash")
-_FEATURES = ("q", "probe_px", "tip_px", "probe_dir", "normal", "contact", "gap", "detected")
 
 
 class OCTScanVectorEnv(VectorEnv):
@@ -203,94 +201,6 @@ class OCTScanVectorEnv(VectorEnv):
             "contact": contact_state(gap, cfg.oct.range_mm, cfg.oct.contact_tol),
         }
 
-    def _draw_u(self, rng: np.random.Generator, out: np.ndarray) -> None:
-        """``rng.random(out=out)``; unread blocks only advance a PCG64 stream (one 64-bit draw
-        per double, exactly as ``random`` consumes it)."""
-        bg = rng.bit_generator
-        if self._u_used or type(bg) is not np.random.PCG64:
-            rng.random(out=out)
-        else:
-            bg.advance(out.size)
-
-    def _noise_rows(
-        self, idx: Any, live: np.ndarray | None = None
-    ) -> tuple[np.ndarray | None, np.ndarray | None]:
-        """This step's noise rows (n, 5), (n, 9) of the envs ``idx`` (indices, or ``slice(None)``
-        for all), None for a half the perception does not read; refills spent blocks, only of
-        the ``live`` envs (due resets must not draw)."""
-        rows = np.arange(self.num_envs)[idx]
-        row = self.row[idx]
-        spent = row >= NOISE_BLOCK
-        if live is not None:
-            spent &= live
-        ub, zb = self.u_block, self.z_block
-        for k in rows[spent].tolist():
-            rng = self.rngs[k]
-            assert rng is not None
-            self._draw_u(rng, ub[k])
-            rng.standard_normal(out=zb[k])
-        row = np.where(spent, 0, np.minimum(row, NOISE_BLOCK - 1))
-        self.row[idx] = row + 1
-        # np.take on the flattened blocks: 3x faster than [rows, row]
-        flat = rows * (NOISE_BLOCK + 1) + row
-        u = self._u_pad.reshape(-1, 5).take(flat, axis=0) if self._u_used else None
-        z = self._z_pad.reshape(-1, 9).take(flat, axis=0) if self._z_used else None
-        return u, z
-
-    def _perceive(
-        self, s: dict[str, np.ndarray], m: np.ndarray, idx: Any, live: np.ndarray | None = None
-    ) -> None:
-        """Model perception (noise, dropout hold, cone, flips) of the envs ``idx``; stores feats."""
-        pc = self.cfg.perception
-        u, z = self._noise_rows(idx, live)
-        q, tip = s["q_true"], s["tip"]
-        if self._commanded:  # camera from the encoders (CommandedCameraPerception)
-            q = np.concatenate([q[:, :3], s["q_cmd"][:, 3:5]], axis=1)
-            tip = s["tip_ck"].copy()
-            tip[:, :2] += s["q_cmd"][:, 3:5]
-        qn = self._q_noise_rows[: len(q)]  # (n, 5)
-        q = q + qn * z[:, 4:9] if z is not None and self._noisy_q else q  # (stored by copy)
-        if z is not None and self._board:  # camera translation from the board estimate
-            tip = tip.copy()
-            tip[:, :2] += qn[:, 3:5] * z[:, 7:9]
-        sn = pc.pixel_noise
-        probe_px = self.bkin.project(tip)
-        tip_px = self.bkin.project(s["tip_ck"])
-        if z is not None and sn > 0:  # (x + 0 * z == x: skipping the zero noise is exact)
-            probe_px += sn * z[:, 0:2]
-            tip_px += sn * z[:, 2:4]
-        detected = np.ones(len(probe_px), dtype=bool)
-        if u is not None and pc.dropout_prob > 0:  # missed detection: hold the last estimate
-            detected = ~((u[:, 0] < pc.dropout_prob) & self.has_last[idx])
-            hold = ~detected[:, None]
-            probe_px = np.where(hold, self.last_px[idx], probe_px)
-            tip_px = np.where(hold, self.last_tip_px[idx], tip_px)
-            self.last_px[idx], self.last_tip_px[idx], self.has_last[idx] = probe_px, tip_px, True
-        normal = m
-        if u is not None and pc.half_angle > 0:
-            normal = sample_cone(m, pc.half_angle, u[:, 1], u[:, 2], pc.psi_sampling)
-        contact = s["contact"]
-        if u is not None and pc.contact_flip_prob > 0:
-            flip = u[:, 3] < pc.contact_flip_prob
-            contact = np.where(flip, (contact + 1 + (u[:, 4] * 2).astype(np.int64)) % 3, contact)
-        cur = {
-            "q": q,
-            "probe_px": probe_px,
-            "tip_px": tip_px,
-            # n of the estimated joints (no joint noise: the true n, same formula and bits)
-            "probe_dir": self.bkin.direction(q[:, :3]) if self._noisy_q else s["direction"],
-            "normal": normal,
-            "contact": contact,
-            "gap": gap_estimates(s["gap"], self.rngs, idx, live, pc.gap_noise),
-            "detected": detected,
-        }
-        for k, v in cur.items():
-            if self._latency:  # DelayedPerception: last step's features
-                self.feats[k][idx] = self.delayed[k][idx]
-                self.delayed[k][idx] = v
-            else:
-                self.feats[k][idx] = v
-
     # ------------------------------------------------------------------ reset
     def reset(
         self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None
@@ -315,7 +225,7 @@ class OCTScanVectorEnv(VectorEnv):
     def _reset_envs(self, idx: np.ndarray) -> None:
         """New episodes for the envs ``idx``: per-env draws in the single env's order."""
         cfg = self.cfg
-        start_u, off = self._episode_draws(idx)
+        start_u, off = episode_draws(self, idx)
         q0 = self.template.start_q + start_u * self._start_scale  # (n, 5)
         q0 = np.clip(q0, cfg.robot.q_min, cfg.robot.q_max)
         self.offset0[idx] = off
@@ -325,44 +235,10 @@ class OCTScanVectorEnv(VectorEnv):
         self.task.reset(idx)
         s = self._simulate(q0, self.bkin.q_to_x(q0) + off, idx)
         self._store(s, idx)
-        self._perceive(s, self.task.normals[np.zeros(len(idx), dtype=np.int64)], idx)
+        perceive(self, s, self.task.normals[np.zeros(len(idx), dtype=np.int64)], idx)
         if self._latency:  # nothing older than the reset: observe the current features
             for k in _FEATURES:
                 self.feats[k][idx] = self.delayed[k][idx]
-
-    def _episode_draws(self, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Start-noise uniforms (n, 5) and band offsets (n, 5) of the envs ``idx``, and their
-        first noise blocks. The single env draws, one after the other: [backlash: the model's 11
-        uniforms], the start noise ``uniform(-1, 1, 5)``, [backlash: the band offsets
-        ``uniform(-1, 1, 5)``], then at its first observation ``random((B, 5))`` and
-        ``standard_normal((B, 9))``; consecutive uniforms are one ``random`` call here
-        (``uniform(-1, 1)`` is ``-1 + 2 * random()``, bit for bit): two calls per env."""
-        head = 21 if self._backlash else 5  # uniforms before the noise block
-        zb = self.z_block
-        if self._u_used:
-            u = np.empty((len(idx), head + 5 * NOISE_BLOCK))  # (n, head + 5B)
-            for i, k in enumerate(idx.tolist()):
-                rng = self.rngs[k]
-                assert rng is not None
-                rng.random(out=u[i])
-                rng.standard_normal(out=zb[k])
-            self.u_block[idx] = u[:, head:].reshape(len(idx), NOISE_BLOCK, 5)
-        else:
-            u = np.empty((len(idx), head))  # (n, head)
-            for i, k in enumerate(idx.tolist()):
-                rng = self.rngs[k]
-                assert rng is not None
-                rng.random(out=u[i])
-                self._draw_u(rng, self.u_block[k])
-                rng.standard_normal(out=zb[k])
-        self.row[idx] = 0  # the fresh block serves the first observation
-        if not self._backlash:
-            return 2.0 * u[:, :5] - 1.0, np.zeros((len(idx), 5))
-        self._set_models(idx, u[:, :11])
-        start_u = 2.0 * u[:, 11:16] - 1.0  # (n, 5)
-        if self.cfg.backlash.initial != "random":
-            return start_u, np.zeros((len(idx), 5))
-        return start_u, 0.5 * self.widths[idx] * (2.0 * u[:, 16:21] - 1.0)
 
     def _set_models(self, idx: np.ndarray, u: np.ndarray) -> None:
         """True robots of :func:`octscan_env.backlash.sample_episode_model` from its uniforms u (n, 11)."""

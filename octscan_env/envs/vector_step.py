@@ -8,6 +8,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from gymnasium.vector import AutoresetMode
 
+from octscan_env.envs.vector_perception import perceive
 from octscan_env.sim.batch_sim import dot
 
 if TYPE_CHECKING:
@@ -70,7 +71,7 @@ def step_all(
     env._store(s, every)
     # all envs; those due for a reset do not draw noise (their features are overwritten)
     rows = task.targets_of(index)  # (N, 8) t_d, m, target pixel
-    env._perceive(s, rows[:, 3:6], every, stepping)
+    perceive(env, s, rows[:, 3:6], every, stepping)
     f = env.feats
     err = task.errors(s["tip"], s["direction"], env.bkin.project(s["tip"]), index, rows)
     err["gap_mm"] = s["gap"]

@@ -1,0 +1,149 @@
+"""Model perception and per-episode draws of :class:`~octscan_env.envs.vector_env.OCTScanVectorEnv`
+(the batch of :class:`~octscan_env.perception.model.ModelPerception`, from each env's own RNG)."""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from octscan_env.perception.model import NOISE_BLOCK
+from octscan_env.sim.batch_sim import gap_estimates, sample_cone
+
+if TYPE_CHECKING:
+    from octscan_env.envs.vector_env import OCTScanVectorEnv
+
+_FEATURES = ("q", "probe_px", "tip_px", "probe_dir", "normal", "contact", "gap", "detected")
+
+
+def draw_u(env: OCTScanVectorEnv, rng: np.random.Generator, out: np.ndarray) -> None:
+    """``rng.random(out=out)``; unread blocks only advance a PCG64 stream (one 64-bit draw
+    per double, exactly as ``random`` consumes it)."""
+    bg = rng.bit_generator
+    if env._u_used or type(bg) is not np.random.PCG64:
+        rng.random(out=out)
+    else:
+        bg.advance(out.size)
+
+
+def noise_rows(
+    env: OCTScanVectorEnv, idx: Any, live: np.ndarray | None = None
+) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """This step's noise rows (n, 5), (n, 9) of the envs ``idx`` (indices, or ``slice(None)``
+    for all), None for a half the perception does not read; refills spent blocks, only of
+    the ``live`` envs (due resets must not draw)."""
+    rows = np.arange(env.num_envs)[idx]
+    row = env.row[idx]
+    spent = row >= NOISE_BLOCK
+    if live is not None:
+        spent &= live
+    ub, zb = env.u_block, env.z_block
+    for k in rows[spent].tolist():
+        rng = env.rngs[k]
+        assert rng is not None
+        draw_u(env, rng, ub[k])
+        rng.standard_normal(out=zb[k])
+    row = np.where(spent, 0, np.minimum(row, NOISE_BLOCK - 1))
+    env.row[idx] = row + 1
+    # np.take on the flattened blocks: 3x faster than [rows, row]
+    flat = rows * (NOISE_BLOCK + 1) + row
+    u = env._u_pad.reshape(-1, 5).take(flat, axis=0) if env._u_used else None
+    z = env._z_pad.reshape(-1, 9).take(flat, axis=0) if env._z_used else None
+    return u, z
+
+
+def perceive(
+    env: OCTScanVectorEnv,
+    s: dict[str, np.ndarray],
+    m: np.ndarray,
+    idx: Any,
+    live: np.ndarray | None = None,
+) -> None:
+    """Model perception (noise, dropout hold, cone, flips) of the envs ``idx``; stores feats."""
+    pc = env.cfg.perception
+    u, z = noise_rows(env, idx, live)
+    q, tip = s["q_true"], s["tip"]
+    if env._commanded:  # camera from the encoders (CommandedCameraPerception)
+        q = np.concatenate([q[:, :3], s["q_cmd"][:, 3:5]], axis=1)
+        tip = s["tip_ck"].copy()
+        tip[:, :2] += s["q_cmd"][:, 3:5]
+    qn = env._q_noise_rows[: len(q)]  # (n, 5)
+    q = q + qn * z[:, 4:9] if z is not None and env._noisy_q else q  # (stored by copy)
+    if z is not None and env._board:  # camera translation from the board estimate
+        tip = tip.copy()
+        tip[:, :2] += qn[:, 3:5] * z[:, 7:9]
+    sn = pc.pixel_noise
+    probe_px = env.bkin.project(tip)
+    tip_px = env.bkin.project(s["tip_ck"])
+    if z is not None and sn > 0:  # (x + 0 * z == x: skipping the zero noise is exact)
+        probe_px += sn * z[:, 0:2]
+        tip_px += sn * z[:, 2:4]
+    detected = np.ones(len(probe_px), dtype=bool)
+    if u is not None and pc.dropout_prob > 0:  # missed detection: hold the last estimate
+        detected = ~((u[:, 0] < pc.dropout_prob) & env.has_last[idx])
+        hold = ~detected[:, None]
+        probe_px = np.where(hold, env.last_px[idx], probe_px)
+        tip_px = np.where(hold, env.last_tip_px[idx], tip_px)
+        env.last_px[idx], env.last_tip_px[idx], env.has_last[idx] = probe_px, tip_px, True
+    normal = m
+    if u is not None and pc.half_angle > 0:
+        normal = sample_cone(m, pc.half_angle, u[:, 1], u[:, 2], pc.psi_sampling)
+    contact = s["contact"]
+    if u is not None and pc.contact_flip_prob > 0:
+        flip = u[:, 3] < pc.contact_flip_prob
+        contact = np.where(flip, (contact + 1 + (u[:, 4] * 2).astype(np.int64)) % 3, contact)
+    cur = {
+        "q": q,
+        "probe_px": probe_px,
+        "tip_px": tip_px,
+        # n of the estimated joints (no joint noise: the true n, same formula and bits)
+        "probe_dir": env.bkin.direction(q[:, :3]) if env._noisy_q else s["direction"],
+        "normal": normal,
+        "contact": contact,
+        "gap": gap_estimates(s["gap"], env.rngs, idx, live, pc.gap_noise),
+        "detected": detected,
+    }
+    for k, v in cur.items():
+        if env._latency:  # DelayedPerception: last step's features
+            env.feats[k][idx] = env.delayed[k][idx]
+            env.delayed[k][idx] = v
+        else:
+            env.feats[k][idx] = v
+
+
+def episode_draws(env: OCTScanVectorEnv, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Start-noise uniforms (n, 5) and band offsets (n, 5) of the envs ``idx``, and their
+    first noise blocks. The single env draws, one after the other: [backlash: the model's 11
+    uniforms], the start noise ``uniform(-1, 1, 5)``, [backlash: the band offsets
+    ``uniform(-1, 1, 5)``], then at its first observation ``random((B, 5))`` and
+    ``standard_normal((B, 9))``; consecutive uniforms are one ``random`` call here
+    (``uniform(-1, 1)`` is ``-1 + 2 * random()``, bit for bit): two calls per env."""
+    head = 21 if env._backlash else 5  # uniforms before the noise block
+    zb = env.z_block
+    if env._u_used:
+        u = np.empty((len(idx), head + 5 * NOISE_BLOCK))  # (n, head + 5B)
+        for i, k in enumerate(idx.tolist()):
+            rng = env.rngs[k]
+            assert rng is not None
+            rng.random(out=u[i])
+            rng.standard_normal(out=zb[k])
+        env.u_block[idx] = u[:, head:].reshape(len(idx), NOISE_BLOCK, 5)
+    else:
+        u = np.empty((len(idx), head))  # (n, head)
+        for i, k in enumerate(idx.tolist()):
+            rng = env.rngs[k]
+            assert rng is not None
+            rng.random(out=u[i])
+            draw_u(env, rng, env.u_block[k])
+            rng.standard_normal(out=zb[k])
+    env.row[idx] = 0  # the fresh block serves the first observation
+    if not env._backlash:
+        return 2.0 * u[:, :5] - 1.0, np.zeros((len(idx), 5))
+    env._set_models(idx, u[:, :11])
+    start_u = 2.0 * u[:, 11:16] - 1.0  # (n, 5)
+    if env.cfg.backlash.initial != "random":
+        return start_u, np.zeros((len(idx), 5))
+    return start_u, 0.5 * env.widths[idx] * (2.0 * u[:, 16:21] - 1.0)
+
+
+__all__ = ["draw_u", "episode_draws", "noise_rows", "perceive"]

@@ -27,13 +27,14 @@ def _reward(
     """Named terms of :func:`octscan_env.task.reward_terms` and their weighted sum (N,)."""
     tc = env.cfg.task
     a = dq / env._dq_max
+    a *= a  # (N, 5) squared normalised increments, summed by columns below (not rows of 5)
     terms = {
         "image": -np.minimum(err["image_px"] / tc.e_i_threshold, 5.0),
         "orientation": -np.minimum(err["orientation"] / tc.e_o_threshold, 5.0),
         "depth": -np.minimum(err["depth_mm"] / 1.0, 5.0),
         "progress": advanced.astype(float),
         "safety": np.where(violation, -1.0, 0.0),
-        "effort": -(a * a).sum(axis=1),
+        "effort": -(a[:, 0] + a[:, 1] + a[:, 2] + a[:, 3] + a[:, 4]),
     }
     w = env._weights
     reward = np.zeros(len(dq))

@@ -160,8 +160,8 @@ class OCTScanVectorEnv(VectorEnv):
         x_cmd = self.bkin.q_to_x(q_cmd)
         x = play_operator(x_cmd, y, self.widths[idx]) if self._backlash else x_cmd
         if self._backlash:
-            jc, xc = self.jc[idx], x[:, 3:5]
-            camera = jc[:, :, 0] * xc[:, :1] + jc[:, :, 1] * xc[:, 1:2]  # (n, 3)
+            jc, x3, x4 = self.jc[idx], x[:, 3], x[:, 4]
+            camera = np.stack([jc[:, i, 0] * x3 + jc[:, i, 1] * x4 for i in range(3)], 1)  # (n, 3)
             bend = self.bend_length[idx]
             pose = self.bkin.instrument_pose(
                 x[:, :3], bend, self.probe_length[idx], jacobians=False

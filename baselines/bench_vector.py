@@ -27,6 +27,15 @@ SOLVERS = ("proxqp", "active_set")  # BatchedQPServo solvers
 
 
 def _rss_mb() -> float:
+    """Peak RSS [MB] of this process's own memory: Linux's VmHWM (``ru_maxrss`` also keeps the
+    parent's peak across the spawn's fork + exec, so every worker read >= the CLI's 208 MB)."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024.0  # kB
+    except OSError:
+        pass
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux: KiB
 
 

@@ -192,10 +192,17 @@ class BatchKinematics:
         small = np.abs(beta) < 1e-9  # (N,) the single model's straight branch
         any_small = bool(small.any())
         b = np.where(small, 1.0, beta) if any_small else beta  # (N,) safe divisor
-        bf = frac * b  # (n_bend - 1, N)
         radius = s_len / b  # (N,)
-        lat = radius * (1.0 - np.cos(bf))
-        ax = radius * np.sin(bf)
+        # cos, sin of k * b / n_bend by the angle-sum recurrence: one trig pair, not n_bend - 1
+        # (equal to the direct cos(frac * b) to a few ulp)
+        c1, s1 = np.cos(frac[0] * b), np.sin(frac[0] * b)  # (N,)
+        cos_k, sin_k = np.empty((n_bend - 1, len(b))), np.empty((n_bend - 1, len(b)))
+        cos_k[0], sin_k[0] = c1, s1
+        for k in range(1, n_bend - 1):
+            cos_k[k] = cos_k[k - 1] * c1 - sin_k[k - 1] * s1
+            sin_k[k] = sin_k[k - 1] * c1 + cos_k[k - 1] * s1
+        lat = radius * (1.0 - cos_k)  # (n_bend - 1, N)
+        ax = radius * sin_k
         if any_small:
             k = np.flatnonzero(small)
             sk = s_len[k] if isinstance(s_len, np.ndarray) else s_len

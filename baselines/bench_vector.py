@@ -194,6 +194,8 @@ def plot(res: dict[str, Any], path: Path) -> None:
             ax.plot(ns, [r["env_steps_per_s"] for r in rows], style, label=f"{env_id} {kind}")
     ax.axhline(res["pendulum_v1_unwrapped_steps_per_s"], color="k", lw=0.8, ls=":")
     ax.text(1, res["pendulum_v1_unwrapped_steps_per_s"] * 1.1, "Pendulum-v1 (1 env)", fontsize=8)
+    ax.axhline(10 * res["pendulum_v1_unwrapped_steps_per_s"], color="k", lw=0.8, ls="--")
+    ax.text(1, res["pendulum_v1_unwrapped_steps_per_s"] * 11, "10 x Pendulum-v1", fontsize=8)
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel("number of envs N")

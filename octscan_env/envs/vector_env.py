@@ -188,6 +188,7 @@ class OCTScanVectorEnv(VectorEnv):
         gap = self.surface.oct_gap(tip, pose.direction, r, cfg.oct.n_alines)
         return {
             "q_cmd": q_cmd,
+            "x_cmd": x_cmd,
             "x_true": x,
             "q_true": q_true,
             "tip": tip,

@@ -73,11 +73,12 @@ def perceive(
         tip = tip.copy()
         tip[:, :2] += qn[:, 3:5] * z[:, 7:9]
     sn = pc.pixel_noise
-    probe_px = env.bkin.project(tip)
-    tip_px = env.bkin.project(s["tip_ck"])
     if z is not None and sn > 0:  # (x + 0 * z == x: skipping the zero noise is exact)
-        probe_px += sn * z[:, 0:2]
-        tip_px += sn * z[:, 2:4]
+        probe_px = env.bkin.project(tip, sn * z[:, 0], sn * z[:, 1])
+        tip_px = env.bkin.project(s["tip_ck"], sn * z[:, 2], sn * z[:, 3])
+    else:
+        probe_px = env.bkin.project(tip)
+        tip_px = env.bkin.project(s["tip_ck"])
     detected = np.ones(len(probe_px), dtype=bool)
     if u is not None and pc.dropout_prob > 0:  # missed detection: hold the last estimate
         detected = ~((u[:, 0] < pc.dropout_prob) & env.has_last[idx])

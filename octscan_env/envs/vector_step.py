@@ -114,7 +114,7 @@ def step_all(
         "gate": gate,
     }
     if env._backlash:
-        info["joint_gap"] = env.bkin.q_to_x(env.q_cmd) - env.x_true  # (N, 5)
+        info["joint_gap"] = s["x_cmd"] - s["x_true"]  # (N, 5) commanded - true joints
     return _autoreset(env, stepping, reward, terminated, truncated, info)
 
 

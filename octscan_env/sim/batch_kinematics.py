@@ -214,7 +214,10 @@ class BatchKinematics:
     def q_to_x(self, q: np.ndarray) -> np.ndarray:
         """Configurations (N, 5) -> joints (N, 5) [alpha, beta, d, q_c1, q_c2]."""
         x = q.copy()
-        x[:, 3:5] = q[:, 3:5] @ self.J_c_inv.T
+        (a, b), (c, d) = self.J_c_inv.tolist()
+        q3, q4 = q[:, 3], q[:, 4]
+        x[:, 3] = a * q3 + b * q4  # J_c_inv @ [q_x, q_y] per row, no (N, 2) @ (2, 2) matmul
+        x[:, 4] = c * q3 + d * q4
         return x
 
     def x_to_q(self, x: np.ndarray) -> np.ndarray:
@@ -229,11 +232,19 @@ class BatchKinematics:
         return tip
 
     # ----------------------------------------------------------------- projection
-    def project(self, p: np.ndarray) -> np.ndarray:
-        """Pixels (N, 2) of points (N, 3) in the frame they are expressed in."""
+    def project(
+        self, p: np.ndarray, du: np.ndarray | None = None, dv: np.ndarray | None = None
+    ) -> np.ndarray:
+        """Pixels (N, 2) of points (N, 3) in the frame they are expressed in, plus offsets
+        ``du``, ``dv`` (N,) [px] when given (added last, as to the projected pixel)."""
         cam = self.camera
         z = p[:, 2]
-        return np.stack([cam.fx * p[:, 0] / z + cam.cx, cam.fy * p[:, 1] / z + cam.cy], axis=1)
+        u = cam.fx * p[:, 0] / z + cam.cx
+        v = cam.fy * p[:, 1] / z + cam.cy
+        if du is not None and dv is not None:
+            u += du
+            v += dv
+        return np.stack([u, v], axis=1)
 
     def interaction_matrix(self, p: np.ndarray) -> np.ndarray:
         """L = d(pixel)/d(point) (N, 2, 3) [px/mm] at points p (N, 3)."""

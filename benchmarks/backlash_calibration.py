@@ -1,11 +1,11 @@
 """Calibration of OCTScanBacklash-v0: QP-servo image errors on the gated circle (tracking phase).
 
 Usage: python benchmarks/backlash_calibration.py [--episodes 20] [--seed 10000] [--scale 1.0 ...]
-[--no-model-errors] [--pixel-noise PX] [--camera-estimate commanded|true] [--latency 0|1]
+[--no-model-errors] [--pixel-noise PX] [--camera-estimate board|commanded|true] [--latency 0|1]
 
 ``--scale`` multiplies the default width ranges (to see the sensitivity). Prints, per scale, the
 mean over episodes of the per-episode mean image error (tracking phase), the mean and the worst
-of the per-episode maxima, coverage and steps. Results are in the ``OCTScanEnv`` docstring (octscan_env/envs/octscan.py).
+of the per-episode maxima, coverage and steps (the paper's servo). Results are in the ``OCTScanEnv`` docstring (octscan_env/envs/octscan.py).
 """
 
 from __future__ import annotations
@@ -47,7 +47,7 @@ def run(
             jc_rotation=ideal.jc_rotation,
         )
     env = gym.make("OCTScanBacklash-v0", backlash=cfg, **(env_kwargs or {}))
-    pol = QPVisualServo.from_env(env)
+    pol = QPVisualServo.from_env(env, safety=False)  # the paper's servo: the calibration is of the env
     means, maxes, covs, steps, allerr = [], [], [], [], []
     for ep in range(episodes):
         obs, _ = env.reset(seed=seed + ep)
@@ -88,7 +88,7 @@ def main() -> None:
     ap.add_argument("--no-model-errors", action="store_true")
     ap.add_argument("--latency", type=int, default=0)
     ap.add_argument("--pixel-noise", type=float, default=None)
-    ap.add_argument("--camera-estimate", choices=["commanded", "true"], default=None)
+    ap.add_argument("--camera-estimate", choices=["board", "commanded", "true"], default=None)
     args = ap.parse_args()
     kw: dict = {} if args.pixel_noise is None else {"pixel_noise": args.pixel_noise}
     if args.camera_estimate is not None:

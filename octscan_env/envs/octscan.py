@@ -58,11 +58,13 @@ class OCTScanEnv(gym.Env):
     (ChArUco board on the tissue, two probe markers) and a polar OCT B-scan.
 
     Backlash calibration (``python benchmarks/backlash_calibration.py --episodes 20 --scale 0 0.5
-    1 1.5``: QP servo, gated circle, held-out seeds 10000-10019, tracking phase; mean over episodes
-    of the per-episode mean / max image error, measured 2026-12-13): widths x 0: 1.67 / 4.7 px;
-    x 0.5: 3.23 / 10.9; defaults: 5.72 / 16.8 (coverage 0.595); x 1.5: 8.39 / 21.0;
-    ``camera_estimate="true"``: 2.48 / 14.0. The paper's experiment: 4.64 / 10 px with the error
-    threshold, 5.61 / 17.4 without.
+    1 1.5 2``: the paper's QP servo, gated circle, held-out seeds 10000-10019, tracking phase; mean
+    over episodes of the per-episode mean / max image error, coverage; measured 2026-12-14):
+    widths x 0: 1.64 / 4.7 px, 0.999; x 0.5: 2.10 / 8.9, 0.986; defaults: 2.61 / 13.0, 0.957;
+    x 1.5: 3.05 / 15.2, 0.912; x 2: 3.28 / 15.5, 0.859; ``camera_estimate="commanded"`` (the
+    encoders, blind to the camera play): 5.73 / 16.7, 0.588. The paper's experiment: 4.64 / 10 px
+    with the error threshold, 5.61 / 17.4 without; our vision pipeline on the same robot
+    (``OCTScanBacklashVision-v0``): 2.04 / 14.7 gated.
 
     ## Action Space
     ``Box(-dq_max, dq_max, (5,), float32)``: ``dq = [d_alpha, d_beta, d_d, d_q_x, d_q_y]`` in rad,
@@ -81,8 +83,9 @@ class OCTScanEnv(gym.Env):
     indenting, which only model sensing sees) and ``detected`` (1 when the probe was detected this
     step, else its image position is the last one, 1). Vision sensing adds ``camera`` (uint8 H x W x 3, the frame downsampled to
     ``vision.image_size``, default 144 x 180) and ``oct`` (uint8 B-scan, rows x A-lines x 1). With
-    the backlash robot in model mode, the camera part of ``q`` is the encoder estimate
-    (``camera_estimate="commanded"``), as on a real STRAS.
+    the backlash robot in model mode, the camera part of ``q`` is the board estimate the vision
+    pipeline makes (``camera_estimate="board"``: true plus 0.12 mm per axis, also in ``probe_px``);
+    ``"commanded"`` is the encoders' (blind to the camera tendons' play).
 
     ## Rewards
     ``reward = sum(w_k * term_k)`` over the named terms ``image`` (-e_i / e_i,t), ``orientation``
@@ -110,13 +113,15 @@ class OCTScanEnv(gym.Env):
     (kind or dict), ``surface`` (kind or dict), ``schedule`` ("timed" | "gated"; default timed
     for the ideal robot in model mode, gated otherwise), ``psi_deg``, ``psi_convention`` ("full" |
     "half"), ``psi_sampling`` ("cap" | "angle"), ``pixel_noise``, ``dropout_prob``, ``q_noise``,
-    ``camera_estimate`` ("true" | "commanded"), ``backlash`` and ``vision`` (sections as dicts),
+    ``camera_estimate`` ("true" | "board" | "commanded"), ``backlash`` and ``vision`` (sections as dicts),
     ``scenario`` ("fixed" | "random" or a :class:`~octscan_env.config.ScenarioConfig` dict: a new
     feasible scene from the env's RNG at every reset, described in ``info["scene"]``),
     ``image_size`` (height, width), ``render_mode`` ("rgb_array"). Keywords override the config.
 
     ## Version History
-    * v0: initial release.
+    * v0: initial release. 0.2: whole-probe contact, feasibility sweep and start branch, block
+      noise, EKF vision estimator; the backlash robot's model-mode camera estimate is the board's
+      (``"board"``), was the encoders' (``"commanded"``, still available).
     """
 
     metadata: dict[str, Any] = {"render_modes": ["rgb_array"], "render_fps": 10}  # noqa: RUF012

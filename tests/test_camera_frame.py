@@ -9,8 +9,9 @@ import pytest
 
 import octscan_env  # noqa: F401
 from baselines.servo import QPVisualServo
+from octscan_env.config import BScanConfig
 from octscan_env.perception.markers import segment_marker
-from octscan_env.sensors.bscan import EXP16, NORM16
+from octscan_env.sensors.bscan import POOL_COLUMNS, noise_pool
 from octscan_env.sensors.camera import downsample, instrument_axis_ck
 from octscan_env.sensors.camera_frame import CameraFrame, upsample_grid
 
@@ -132,9 +133,26 @@ def test_same_seed_same_images(render: dict) -> None:
     )  # the full frame on demand is deterministic too
 
 
-def test_bscan_noise_tables_have_the_right_moments() -> None:
-    assert abs(float(EXP16.mean()) - 1.0) < 1e-3 and abs(float(EXP16.var()) - 1.0) < 1e-2
-    assert abs(float(NORM16.mean())) < 1e-6 and abs(float(NORM16.std()) - 1.0) < 2e-3
+def test_bscan_noise_pool_follows_the_pixel_model() -> None:
+    """Pool pixels: independent across columns, shifted windows of one depth profile, and the
+    model's mean grey (background, Beer-Lambert decay below the surface)."""
+    cfg = BScanConfig()
+    band, windows = noise_pool(cfg)
+    L = cfg.rows - cfg.band
+    assert band.shape == (POOL_COLUMNS, cfg.band) and windows.shape == (POOL_COLUMNS, L + 1, L)
+    assert np.array_equal(windows[:, 3, 1:], windows[:, 4, :-1])  # window o + 1 = o shifted
+    surface = windows[:, L, :].astype(float)  # tissue from the first row below the bands
+    assert surface[:, 0].mean() > surface[:, 20].mean() + 40  # decay with depth
+    rng = np.random.default_rng(0)
+    k = 255.0 / cfg.dynamic_range_db
+    bg = 10 ** (cfg.noise_floor_db / 10) * rng.standard_exponential(200_000)
+    g = 10 * k * (
+        np.log10(bg) + cfg.dynamic_range_db / 10
+    ) + cfg.additive_std * rng.standard_normal(bg.size)
+    expected = np.clip(g, 0, 255).mean()
+    assert abs(windows[:, 0, :].astype(float).mean() - expected) < 1.0  # background only
+    corr = np.corrcoef(surface[:-1, 5], surface[1:, 5])[0, 1]
+    assert abs(corr) < 0.05
 
 
 @pytest.mark.parametrize("convex", [True, False])

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
@@ -13,12 +13,36 @@ from octscan_env.sim.oct import ContactState
 
 @dataclass
 class ContactDetection:
-    """Result of the §VI-B processing."""
+    """Result of the §VI-B processing (the filtered image is built only when asked for)."""
 
     state: ContactState
     h_i: int | None  # [px] row of the nearest remaining tissue pixel (None: nothing left)
     gap_mm: float | None  # [mm] (h_i - h_s - h_m) * pixel size
-    processed: np.ndarray  # (rows, n_alines) uint8 binary image after filtering (255 = tissue)
+    _groups: _Groups | None = field(default=None, repr=False)
+
+    @property
+    def processed(self) -> np.ndarray:
+        """(rows, n_alines) uint8 binary image after filtering (255 = tissue)."""
+        assert self._groups is not None
+        return self._groups.mask().astype(np.uint8) * 255
+
+
+@dataclass(frozen=True)
+class _Groups:
+    """Connected components of the filtered B-scan: labels of the image rolled by ``roll``
+    columns (or, ``roll`` None, of the image doubled side by side) and the kept labels."""
+
+    labels: np.ndarray  # (rows, n_alines) or (rows, 2 n_alines) int32
+    keep: np.ndarray  # (n_labels,) bool, groups of at least min_area pixels
+    roll: int | None
+
+    def mask(self) -> np.ndarray:
+        """(rows, n_alines) bool pixels of the kept groups."""
+        if self.roll is not None:
+            return np.roll(np.take(self.keep, self.labels), self.roll, axis=1)
+        n = self.labels.shape[1] // 2
+        k = np.take(self.keep, self.labels)
+        return k[:, :n] | k[:, n:]
 
 
 def detect_contact(img: np.ndarray, cfg: BScanConfig, range_mm: float) -> ContactDetection:
@@ -39,15 +63,12 @@ def detect_contact(img: np.ndarray, cfg: BScanConfig, range_mm: float) -> Contac
     binary[: cfg.band] = 0  # rows closer than h_s + h_m are the sheath and marker bands
     # isolated pixels: neighbour count; A-lines wrap around (360 deg) so pad by one column each side
     padded = cv2.copyMakeBorder(binary, 0, 0, 1, 1, cv2.BORDER_WRAP)
-    box = cv2.boxFilter(padded, cv2.CV_16S, (3, 3), normalize=False, borderType=cv2.BORDER_CONSTANT)
-    count = box[:, 1:-1] - binary  # white 8-neighbours (the 3x3 sum without the centre)
-    binary[count < cfg.min_neighbours] = 0
-    mask = _large_groups(binary, cfg.min_area)  # (rows, n_alines) bool
-    processed = mask.astype(np.uint8) * 255
-    rows = np.flatnonzero(mask.any(axis=1))
-    if rows.size == 0:
-        return ContactDetection(ContactState.NONE, None, None, processed)
-    h_i = int(rows[0])  # shortest vertical distance from the top (probe) to the remaining pixels
+    box = cv2.boxFilter(padded, -1, (3, 3), normalize=False, borderType=cv2.BORDER_CONSTANT)
+    # a white pixel keeps when its 3x3 sum (itself + white 8-neighbours) exceeds min_neighbours
+    np.multiply(binary, box[:, 1:-1] > cfg.min_neighbours, out=binary)
+    h_i, groups = _large_groups(binary, cfg.min_area)
+    if h_i is None:
+        return ContactDetection(ContactState.NONE, None, None, groups)
     gap = (h_i - cfg.band) * cfg.pixel_size
     if h_i <= cfg.band + cfg.contact_px:
         state = ContactState.CONTACT
@@ -55,14 +76,12 @@ def detect_contact(img: np.ndarray, cfg: BScanConfig, range_mm: float) -> Contac
         state = ContactState.NEAR
     else:
         state = ContactState.NONE
-    return ContactDetection(state, h_i, gap, processed)
+    return ContactDetection(state, h_i, gap, groups)
 
 
-def _large_groups(binary: np.ndarray, min_area: int) -> np.ndarray:
-    """Pixels (rows, n_alines) bool of the 8-connected groups of at least ``min_area`` pixels,
-    with the A-lines wrapping around (360 deg)."""
-    n = binary.shape[1]
-    # groups of pixels: area of each 8-connected component, with the A-lines wrapping around
+def _large_groups(binary: np.ndarray, min_area: int) -> tuple[int | None, _Groups]:
+    """Top row of the 8-connected groups of at least ``min_area`` pixels (None: no such group)
+    and the groups, with the A-lines wrapping around (360 deg)."""
     empty = np.flatnonzero(~binary.any(axis=0))
     if empty.size:
         # roll an empty A-line to the image border: no group crosses the seam of the rolled image
@@ -70,16 +89,17 @@ def _large_groups(binary: np.ndarray, min_area: int) -> np.ndarray:
         _, labels, stats, _ = cv2.connectedComponentsWithStats(
             np.roll(binary, -j, axis=1), connectivity=8
         )
-        keep = stats[:, cv2.CC_STAT_AREA] >= min_area
-        keep[0] = False  # background
-        mask = np.roll(np.take(keep, labels), j, axis=1)  # (rows, n_alines)
+        roll: int | None = j
     else:
         # tissue in every A-line: the image repeated twice side by side, so a group crossing the
-        # 0/360 deg seam is seen whole in the middle
-        doubled = np.hstack([binary, binary])
-        _, labels, stats, _ = cv2.connectedComponentsWithStats(doubled, connectivity=8)
-        area = stats[:, cv2.CC_STAT_AREA].copy()
-        area[0] = 0  # background
-        big = np.maximum(area[labels[:, :n]], area[labels[:, n:]])  # (rows, n_alines)
-        mask = big >= min_area
-    return mask
+        # 0/360 deg seam is seen whole in the middle (the pieces cut at the borders are subsets
+        # of whole groups, so they cannot lower the top row)
+        _, labels, stats, _ = cv2.connectedComponentsWithStats(
+            np.hstack([binary, binary]), connectivity=8
+        )
+        roll = None
+    keep = stats[:, cv2.CC_STAT_AREA] >= min_area
+    keep[0] = False  # background
+    tops = stats[keep, cv2.CC_STAT_TOP]
+    h_i = int(tops.min()) if tops.size else None
+    return h_i, _Groups(labels, keep, roll)

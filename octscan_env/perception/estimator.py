@@ -22,7 +22,7 @@ import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 
 from octscan_env.sim.actuation import play_operator
-from octscan_env.sim.kinematics import Kinematics
+from octscan_env.sim.kinematics import Kinematics, Pose
 from octscan_env.sim.tissue import Surface
 
 
@@ -70,8 +70,48 @@ class PlayGridFilter:
         return float(self.weights() @ self.y0)
 
 
+class MarkerModel:
+    """The two marker pixels (bend end, tip) and their image Jacobian at ``q_ins``, through the
+    nominal kinematics, memoised on the last few ``q_ins`` (the pipeline asks for the same
+    configuration several times per frame: prediction, EKF, residual, features)."""
+
+    def __init__(self, kin: Kinematics, size: int = 6) -> None:
+        self.kin = kin
+        self.size = size
+        self._cache: dict[tuple[float, float, float], tuple[Pose, np.ndarray, np.ndarray]] = {}
+
+    def __call__(self, q_ins: np.ndarray) -> tuple[Pose, np.ndarray, np.ndarray]:
+        """Pose, marker pixels (2, 2) and d(pixels)/d(q_ins) (4, 3) (do not modify them)."""
+        key = (float(q_ins[0]), float(q_ins[1]), float(q_ins[2]))
+        hit = self._cache.get(key)
+        if hit is not None:
+            return hit
+        pose = self.kin.instrument_pose(key)
+        cam = self.kin.camera
+        fx, fy, cx, cy = cam.fx, cam.fy, cam.cx, cam.cy
+        px = np.empty((2, 2))
+        H = np.empty((4, 3))
+        for i, (p, J) in enumerate(((pose.bend_end, pose.J_bend), (pose.tip, pose.J_ins))):
+            iz = 1.0 / float(p[2])
+            x, y = float(p[0]) * iz, float(p[1]) * iz
+            px[i] = (fx * x + cx, fy * y + cy)
+            # interaction matrix rows: fx/z (J_x - x J_z), fy/z (J_y - y J_z)
+            H[2 * i] = (fx * iz) * (J[0] - x * J[2])
+            H[2 * i + 1] = (fy * iz) * (J[1] - y * J[2])
+        if len(self._cache) >= self.size:
+            del self._cache[next(iter(self._cache))]  # oldest first
+        out = (pose, px, H)
+        self._cache[key] = out
+        return out
+
+
 class InstrumentEKF:
-    """EKF over ``(alpha, beta, d)``: play-operator prediction, marker / play / contact updates."""
+    """EKF over ``(alpha, beta, d)``: play-operator prediction, marker / play / contact updates.
+
+    The state lives in a ``filterpy`` :class:`~filterpy.kalman.ExtendedKalmanFilter` (``x``,
+    ``P``); the updates are its equations (Joseph form) written out for the 3-state filter, with
+    the constant matrices built once (the generic ``update`` cost about 4x more per call).
+    """
 
     def __init__(
         self,
@@ -80,14 +120,18 @@ class InstrumentEKF:
         meas_std_px: float,
         process_std: np.ndarray,
         contact_std_mm: float,
+        model: MarkerModel | None = None,
     ) -> None:
         self.kin = kin
+        self.model = model or MarkerModel(kin)
         lo, hi = (np.asarray(w, dtype=float) for w in width_range)  # (3,) full widths
         self.width = 0.5 * (lo + hi)  # (3,) prediction's play width
         self.half_max = 0.5 * hi  # (3,) bound of |q_true - q_cmd|
         self.q_proc = np.diag(np.asarray(process_std, dtype=float) ** 2 + (0.25 * (hi - lo)) ** 2)
         self.r_px = float(meas_std_px) ** 2
         self.r_contact = float(contact_std_mm) ** 2
+        self._R_markers = np.eye(4) * self.r_px  # (4, 4)
+        self._R_play = np.diag((2 * self.half_max) ** 2 / 12.0 + 1e-6)  # (3, 3)
         self.ekf = ExtendedKalmanFilter(dim_x=3, dim_z=4)
         self.initialized = False
 
@@ -108,48 +152,56 @@ class InstrumentEKF:
         e.P = e.P + self.q_proc
 
     def _markers(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        pose = self.kin.instrument_pose(q)
-        pts = (pose.bend_end, pose.tip)
-        jac = (pose.J_bend, pose.J_ins)
-        H = np.vstack([self.kin.interaction_matrix(p) @ J for p, J in zip(pts, jac, strict=True)])
-        return self.kin.project(np.vstack(pts)).ravel(), H  # (4,), (4, 3)
+        _, px, H = self.model(q)
+        return px.ravel(), H  # (4,), (4, 3)
+
+    def _joseph(self, K: np.ndarray, H: np.ndarray, R: np.ndarray | float, P0: np.ndarray) -> None:
+        """Covariance after the gain ``K`` (3, m) of a measurement ``H`` (m, 3), noise ``R``."""
+        I_KH = np.eye(3) - K @ H
+        KRK = K @ K.T * R if isinstance(R, float) else K @ R @ K.T
+        self.ekf.P = I_KH @ P0 @ I_KH.T + KRK
 
     def update_markers(self, px: np.ndarray, iterations: int = 2) -> None:
-        """Marker pixels (2, 2) [px] (bend end, tip): iterated EKF update (relinearized)."""
+        """Marker pixels (2, 2) [px] (bend end, tip): iterated EKF update (relinearized; stops
+        early when the iterate no longer moves)."""
         e = self.ekf
         x0, P0 = e.x.copy(), e.P.copy()
-        R = np.eye(4) * self.r_px
+        R = self._R_markers
         z = np.asarray(px, dtype=float).ravel()
         x = x0
         for _ in range(iterations):  # IEKF: linearize at the current iterate, update from the prior
             hx, H = self._markers(x)
-            S = H @ P0 @ H.T + R
-            K = P0 @ H.T @ np.linalg.inv(S)  # (3, 4)
-            x = x0 + K @ (z - hx - H @ (x0 - x))
-        I_KH = np.eye(3) - K @ H
+            PHt = P0 @ H.T  # (3, 4)
+            K = np.linalg.solve(H @ PHt + R, PHt.T).T  # (3, 4) = P0 H' S^-1 (S symmetric)
+            x_new = x0 + K @ (z - hx - H @ (x0 - x))
+            done = float(np.max(np.abs(x_new - x))) < 1e-9
+            x = x_new
+            if done:
+                break
         e.x = x
-        e.P = I_KH @ P0 @ I_KH.T + K @ R @ K.T
+        self._joseph(K, H, R, P0)
 
     def update_play(self, q_cmd: np.ndarray) -> None:
         """The true joint lies within the largest half width of the command (a soft bound)."""
         e = self.ekf
-        R = np.diag((2 * self.half_max) ** 2 / 12.0 + 1e-6)
-        e.update(np.asarray(q_cmd[:3], dtype=float), lambda x: np.eye(3), lambda x: x, R=R)
+        P0 = e.P
+        K = np.linalg.solve(P0 + self._R_play, P0).T  # (3, 3) = P (P + R)^-1, H = I
+        e.x = e.x + K @ (np.asarray(q_cmd[:3], dtype=float) - e.x)
+        I_K = np.eye(3) - K
+        e.P = I_K @ P0 @ I_K.T + K @ self._R_play @ K.T
 
     def update_contact(self, axis_surface: Surface, camera: np.ndarray) -> None:
         """In contact: the tip (probe axis end) lies on the axis surface (signed distance 0)."""
-        cam3 = np.array([camera[0], camera[1], 0.0])
-
-        def hx(x: np.ndarray) -> np.ndarray:
-            tip = self.kin.instrument_pose(x).tip + cam3
-            return np.array([axis_surface.signed_distance(tip)])
-
-        def jac(x: np.ndarray) -> np.ndarray:
-            pose = self.kin.instrument_pose(x)
-            m = np.asarray(axis_surface.normal_at(pose.tip + cam3), dtype=float)
-            return (m @ pose.J_ins)[None, :]  # (1, 3)
-
-        self.ekf.update(np.zeros(1), jac, hx, R=np.eye(1) * self.r_contact)
+        e = self.ekf
+        pose = self.model(e.x)[0]
+        tip = pose.tip + np.array([camera[0], camera[1], 0.0])
+        m = np.asarray(axis_surface.normal_at(tip), dtype=float)
+        H = (m @ pose.J_ins)[None, :]  # (1, 3)
+        P0 = e.P
+        PHt = P0 @ H.T  # (3, 1)
+        K = PHt / (float((H @ PHt)[0, 0]) + self.r_contact)  # (3, 1)
+        e.x = e.x - K[:, 0] * float(axis_surface.signed_distance(tip))
+        self._joseph(K, H, self.r_contact, P0)
 
 
 class CameraPlayTracker:

@@ -28,9 +28,9 @@ from octscan_env.config import VisionConfig
 from octscan_env.perception.base import Features
 from octscan_env.perception.board_pose import BoardEstimator, BoardPose
 from octscan_env.perception.contact import ContactDetection, detect_contact
-from octscan_env.perception.estimator import CameraPlayTracker, InstrumentEKF
+from octscan_env.perception.estimator import CameraPlayTracker, InstrumentEKF, MarkerModel
 from octscan_env.perception.markers import MARKER_NAMES, MarkerTracker, segment_marker
-from octscan_env.perception.registration import marker_points, register_markers
+from octscan_env.perception.registration import register_markers
 from octscan_env.sensors.board import BoardModel
 from octscan_env.sensors.camera_frame import CameraFrame
 from octscan_env.sensors.readings import ImageReading
@@ -72,12 +72,14 @@ class VisionPerception:
         self._prior = np.asarray(config.reg_prior, dtype=float)
         self._encoder = np.asarray(config.reg_encoder, dtype=float)
         lo, hi = (np.zeros(5), np.zeros(5)) if play_widths is None else map(np.array, play_widths)
+        self.model = MarkerModel(kin)  # marker pixels / Jacobian / pose, memoised per q_ins
         self.ekf = InstrumentEKF(
             kin,
             (lo[:3], hi[:3]),
             config.ekf_meas_std,
             np.array(config.ekf_process_std),
             config.ekf_contact_std,
+            self.model,
         )
         self.camera_play = CameraPlayTracker(kin, (lo[3:], hi[3:]), config.camera_meas_std)
         self.timings: dict[str, float] = {}
@@ -157,9 +159,7 @@ class VisionPerception:
             q_prior = self.ekf.q
         else:
             q_prior = self.q_ins + (q_cmd[:3] - self._q_cmd_prev[:3])
-        shifts = self.kin.project(marker_points(self.kin, q_prior)[0]) - self.kin.project(
-            marker_points(self.kin, self.q_ins)[0]
-        )
+        shifts = self.model(q_prior)[1] - self.model(self.q_ins)[1]  # (2, 2) [px]
         return q_prior, shifts
 
     def _estimate_q_ins(
@@ -188,9 +188,7 @@ class VisionPerception:
         if contact.state == ContactState.CONTACT and self.axis_surface_est is not None:
             self.ekf.update_contact(self.axis_surface_est, self._cam_now)
         q = self.ekf.q
-        rms = float(
-            np.sqrt(np.mean((self.kin.project(marker_points(self.kin, q)[0]) - filtered) ** 2))
-        )
+        rms = float(np.sqrt(np.mean((self.model(q)[1] - filtered) ** 2)))
         return q, rms
 
     def _track_markers(
@@ -208,11 +206,7 @@ class VisionPerception:
         for k, trk in enumerate(self.trackers):
             z = self._track_one(frame, k, trk, preds[k])
             raw.append(z)
-            filtered[k] = (
-                trk.position
-                if trk.initialized
-                else (self.kin.project(marker_points(self.kin, q_prior)[0])[k])
-            )
+            filtered[k] = trk.position if trk.initialized else self.model(q_prior)[1][k]
         return raw, filtered
 
     @staticmethod
@@ -324,7 +318,7 @@ class VisionPerception:
             idx = min(max(int(target_index), 0), len(self.target_px) - 1)
             t_d = self.target_points_c0(np.array([idx]))[0]
             self.normal_est = np.asarray(self.axis_surface_est.normal_at(t_d), dtype=float)
-        pose_est = self.kin.instrument_pose(q_ins)
+        pose_est = self.model(q_ins)[0]
         tip_ck = pose_est.tip
         if self.cfg.probe_from_marker and self.trackers[1].initialized:
             # the tip marker's pixel (direct) at the model's depth (what two markers cannot give)

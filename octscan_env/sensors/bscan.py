@@ -11,17 +11,49 @@ needed), log-compressed to uint8.
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
-import scipy.special
 
 from octscan_env.config import BScanConfig
 from octscan_env.sim.tissue import Surface
 
-_Q16 = (np.arange(1 << 16) + 0.5) / (1 << 16)  # (65536,) quantile grid of 16-bit uniforms
-EXP16 = (-np.log(_Q16)).astype(np.float32)  # exponential(1) inverse CDF
-NORM16 = scipy.special.ndtri(_Q16).astype(np.float32)  # standard normal inverse CDF
+POOL_COLUMNS = 4096  # noise-pool A-lines per config (about 0.6 MB at 80 rows)
+POOL_SEED = 20240611  # the pool is fixed per config; every frame picks its columns with the env rng
+
+
+@functools.lru_cache(maxsize=4)
+def noise_pool(cfg: BScanConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Noisy A-lines of ``cfg``, every pixel independent: the bands (P, band) uint8, and the
+    depth windows (P, L + 1, L) uint8 (a read-only view, L = rows - band): window ``o`` of
+    column ``p`` is the A-line below the bands when the tissue starts at row ``rows - o``.
+
+    Pixels follow the model of the module docstring: Beer-Lambert decay ``exp(-2 mu_t z)`` times
+    exponential speckle, plus exponential background, log-compressed, plus Gaussian noise.
+    """
+    rng = np.random.default_rng(POOL_SEED)
+    n_depth = cfg.rows - cfg.band
+    k = 255.0 / cfg.dynamic_range_db  # [grey/dB]
+    lo = cfg.signal_db - cfg.dynamic_range_db
+    # depth index m = rows below the tissue surface + n_depth (m < n_depth: above the surface)
+    z = np.arange(2 * n_depth) - n_depth  # (2 L,)
+    decay = np.where(z >= 0, np.exp(-2.0 * cfg.mu_t * cfg.pixel_size * np.maximum(z, 0)), 0.0)
+    shape = (POOL_COLUMNS, 2 * n_depth)
+    intensity = decay * 10 ** (cfg.signal_db / 10) * rng.standard_exponential(shape)
+    intensity += 10 ** (cfg.noise_floor_db / 10) * rng.standard_exponential(shape)
+    grey = 10.0 * k * (np.log10(intensity) - lo / 10.0)
+    grey += cfg.additive_std * rng.standard_normal(shape)
+    depth = np.clip(grey, 0, 255).astype(np.uint8)  # (P, 2 L)
+    band_db = np.full(cfg.band, cfg.signal_db + 2.0)
+    band_db[cfg.h_s :] = cfg.signal_db - 4.0  # (band,) sheath, marker band
+    bshape = (POOL_COLUMNS, cfg.band)
+    bgrey = (band_db - lo) * k + 1.5 * k * rng.standard_exponential(bshape)
+    bgrey += cfg.additive_std * rng.standard_normal(bshape)
+    band = np.clip(bgrey, 0, 255).astype(np.uint8)  # (P, band)
+    band.setflags(write=False)
+    depth.setflags(write=False)
+    return band, np.lib.stride_tricks.sliding_window_view(depth, n_depth, axis=1)
 
 
 class BScanSimulator:
@@ -32,26 +64,7 @@ class BScanSimulator:
         if r_sheath <= 0:
             raise ValueError(f"r_sheath must be > 0 mm, got {r_sheath}")
         self.r_sheath = float(r_sheath)
-        c = self.cfg
-        self._rows_i = np.arange(c.rows, dtype=np.int64)[:, None]  # (rows, 1)
-        decay = np.exp(
-            -2.0 * c.mu_t * c.pixel_size * np.arange(c.rows)
-        )  # (rows,) per row below the surface
-        self._decay = decay.astype(np.float32)
-        # (2 rows,) indexed by k + rows for k rows below the surface, k in [-rows, rows)
-        self._decay_pad = np.concatenate([np.zeros(c.rows, np.float32), self._decay])
-        # sheath and marker bands (bright, slightly textured)
-        self._band_db = np.full((c.band, 1), c.signal_db + 2.0)
-        self._band_db[c.h_s :] = c.signal_db - 4.0
-        self._lo = c.signal_db - c.dynamic_range_db
-        # noise tables with the constants folded in (grey = k 10 log10(I) + std g - k lo)
-        k = 255.0 / c.dynamic_range_db  # [grey/dB]
-        self._k = np.float32(10.0 * k)
-        self._signal_decay = (self._decay_pad * 10 ** (c.signal_db / 10)).astype(np.float32)
-        self._bg_tab = (EXP16 * 10 ** (c.noise_floor_db / 10)).astype(np.float32)
-        self._add_tab = (NORM16 * c.additive_std - k * self._lo).astype(np.float32)
-        self._band_grey = (self._band_db * k).astype(np.float32)  # (band, 1)
-        theta = np.linspace(0.0, 2.0 * math.pi, c.n_alines, endpoint=False)  # A-line angles
+        theta = np.linspace(0.0, 2.0 * math.pi, self.cfg.n_alines, endpoint=False)  # A-lines
         self._cos, self._sin = np.cos(theta), np.sin(theta)
 
     def hit_gaps(self, surface: Surface, tip: np.ndarray, n: np.ndarray) -> np.ndarray:
@@ -69,7 +82,11 @@ class BScanSimulator:
         return surface.intersect_rays(origins, dirs) - self.r_sheath
 
     def synthesize(self, gaps: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-        """uint8 (rows, n_alines) B-scan from per-A-line gaps [mm]; noise drawn from ``rng`` only."""
+        """uint8 (rows, n_alines) B-scan from per-A-line gaps [mm]; noise drawn from ``rng`` only.
+
+        Each A-line is a column of the config's noise pool (:func:`noise_pool`, independent
+        pixels) picked by ``rng``, shifted to its tissue depth; then salt pixels and clusters.
+        """
         c = self.cfg
         gaps = np.asarray(gaps, dtype=float)
         if gaps.shape != (c.n_alines,):
@@ -79,26 +96,12 @@ class BScanSimulator:
         # first tissue row: gap <= 0 -> band, (k-1, k] px -> band + k; no tissue -> past the last row
         with np.errstate(invalid="ignore"):
             start_f = c.band + np.ceil(np.maximum(gaps, 0.0) / c.pixel_size - 1e-9)  # (n_alines,)
-        start = np.where(np.isfinite(start_f), np.minimum(start_f, c.rows), c.rows).astype(np.int64)
-        k = self._rows_i - start[None, :]  # (rows, n_alines) rows below the tissue surface
-        # Beer-Lambert on the round trip, exp(-2 mu_t z), tabulated per row below the surface
-        # (zero above it), times the surface reflectivity
-        decay = np.take(self._signal_decay, k + c.rows)
-        # all noise from one draw of raw bits: 16-bit uniforms mapped through inverse-CDF tables
-        # (exponential speckle and background, Gaussian additive noise); a 16-bit quantile grid
-        # resolves the distributions to 1/65536 (tails to 11.8 / 4.3 sigma) at a third of the
-        # cost of float draws
-        n = c.rows * c.n_alines
-        u = rng.bit_generator.random_raw(-(-3 * n // 4)).view(np.uint16)[: 3 * n]
-        u = u.reshape(3, c.rows, c.n_alines)
-        speckle = np.take(EXP16, u[0])  # multiplicative, exponential intensity
-        intensity = decay * speckle + np.take(self._bg_tab, u[1])  # > 0 (background > 0)
-        grey = np.log10(intensity) * self._k  # (db - lo) * 255 / range, without the offset
-        grey[: c.band] = (
-            self._band_grey + np.float32(1.5 * 255.0 / c.dynamic_range_db) * speckle[: c.band]
-        )  # sheath and marker bands
-        grey += np.take(self._add_tab, u[2])  # additive Gaussian noise and the -lo offset
-        img = np.clip(grey, 0, 255).astype(np.uint8)
+        start = np.where(np.isfinite(start_f), np.minimum(start_f, c.rows), c.rows).astype(np.intp)
+        band, windows = noise_pool(c)
+        col = rng.integers(0, POOL_COLUMNS, c.n_alines)  # (n_alines,) pool columns
+        img = np.empty((c.rows, c.n_alines), dtype=np.uint8)
+        img[: c.band] = band[col].T  # sheath and marker bands
+        img[c.band :] = windows[col, c.rows - start].T  # tissue from row `start` down
         # isolated salt pixels and small clusters (dust, reflections) below the bands
         n_salt = rng.binomial(img.size, c.salt_prob)
         if n_salt:
@@ -108,8 +111,8 @@ class BScanSimulator:
         if n_cl:
             r0 = rng.integers(c.band, c.rows - c.cluster_size + 1, n_cl)
             c0 = rng.integers(0, c.n_alines - c.cluster_size + 1, n_cl)
-            for r, col in zip(r0, c0, strict=True):
-                img[r : r + c.cluster_size, col : col + c.cluster_size] = 255
+            for r, col_ in zip(r0, c0, strict=True):
+                img[r : r + c.cluster_size, col_ : col_ + c.cluster_size] = 255
         return img
 
     def render(

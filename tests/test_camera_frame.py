@@ -39,6 +39,17 @@ def test_full_view_equals_the_renderer(surface: str) -> None:
 
 
 @pytest.mark.parametrize("surface", ["plane", "cylinder"])
+def test_grey_view_is_the_luma_of_the_full_frame(surface: str) -> None:
+    env = _env(surface=surface)
+    ref = cv2.cvtColor(_frame(env).full(), cv2.COLOR_RGB2GRAY).astype(int)
+    f = _frame(env)
+    grey = f.grey()
+    assert f.views_rendered == ["grey"] and grey.shape == ref.shape and grey.dtype == np.uint8
+    diff = np.abs(grey - ref)
+    assert diff.max() <= 2 and (diff > 0).mean() < 0.01  # rounding on anti-aliased edges
+
+
+@pytest.mark.parametrize("surface", ["plane", "cylinder"])
 def test_region_is_the_crop_of_the_full_frame(surface: str) -> None:
     env = _env(surface=surface)
     full = _frame(env).full()
@@ -112,7 +123,8 @@ def test_pipeline_renders_only_marker_windows_between_charuco_frames() -> None:
         if term or trunc:
             break
     for k, v in enumerate(views, start=1):  # frame k (frame 0 was the reset)
-        assert ("full" in v) == (k % p.cfg.charuco_every == 0)
+        assert ("grey" in v) == (k % p.cfg.charuco_every == 0)  # the ChArUco frames
+        assert "full" not in v
         assert "downsampled" in v
     assert not hasattr(p, "sim")  # the pipeline reads the world only through its sensors
 

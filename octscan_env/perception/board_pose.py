@@ -51,9 +51,10 @@ class BoardEstimator:
         self.__dict__.update(state)
         self.detector = self._make_detector()
 
-    def detect(self, img_rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
-        """ChArUco corner ids (N,) and pixels (N, 2), or None below 6 corners."""
-        grey = cv2.cvtColor(img_rgb, cv2.COLOR_RGB2GRAY)
+    def detect(self, img: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """ChArUco corner ids (N,) and pixels (N, 2) in an RGB (H, W, 3) or grey (H, W) image,
+        or None below 6 corners."""
+        grey = cv2.cvtColor(img, cv2.COLOR_RGB2GRAY) if img.ndim == 3 else img
         corners, ids, _, _ = self.detector.detectBoard(grey)
         if ids is None or len(ids) < 6:
             self.last_corners = None

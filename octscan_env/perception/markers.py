@@ -21,35 +21,55 @@ def segment_marker(
 
     ``roi = (u0, v0, u1, v1)`` restricts the search. Returns ``(None, 0)`` when nothing is found.
     """
+    z, area, _ = segment_marker_inside(img, low, high, min_area, roi)
+    return z, area
+
+
+def segment_marker_inside(
+    img: np.ndarray,
+    low: tuple[int, int, int],
+    high: tuple[int, int, int],
+    min_area: int,
+    roi: tuple[int, int, int, int] | None = None,
+) -> tuple[np.ndarray | None, float, bool]:
+    """:func:`segment_marker`, and whether the blob lies inside the searched image (it touches
+    none of its borders, so a larger search window would see the same blob)."""
     H, W = img.shape[:2]
     u0, v0, u1, v1 = roi if roi is not None else (0, 0, W, H)
     u0, v0, u1, v1 = max(0, u0), max(0, v0), min(W, u1), min(H, v1)
     if u1 - u0 < 2 or v1 - v0 < 2:
-        return None, 0.0
+        return None, 0.0, False
     hsv = cv2.cvtColor(img[v0:v1, u0:u1], cv2.COLOR_RGB2HSV)
     mask = cv2.inRange(hsv, low, high)
     nz = cv2.findNonZero(mask)
     if nz is None:
-        return None, 0.0
+        return None, 0.0, False
     bx, by, bw, bh = cv2.boundingRect(nz)  # label only the part holding colour (much cheaper)
     n, _, stats, cents = cv2.connectedComponentsWithStats(
         mask[by : by + bh, bx : bx + bw], connectivity=8
     )
     if n <= 1:
-        return None, 0.0
+        return None, 0.0, False
     k = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
     area = float(stats[k, cv2.CC_STAT_AREA])
+    x0, y0 = bx + int(stats[k, cv2.CC_STAT_LEFT]), by + int(stats[k, cv2.CC_STAT_TOP])
+    x1 = x0 + int(stats[k, cv2.CC_STAT_WIDTH])
+    y1 = y0 + int(stats[k, cv2.CC_STAT_HEIGHT])
+    inside = x0 > 0 and y0 > 0 and x1 < u1 - u0 and y1 < v1 - v0
     if area < min_area:
-        return None, area
+        return None, area, inside
     # centroid = first-order moments of the blob (m10/m00, m01/m00), pixel centres at integers
-    return np.array([cents[k, 0] + u0 + bx, cents[k, 1] + v0 + by]), area
+    return np.array([cents[k, 0] + u0 + bx, cents[k, 1] + v0 + by]), area, inside
 
 
 class MarkerTracker:
-    """Constant-velocity Kalman filter (filterpy) on one marker's pixel position.
+    """Constant-velocity Kalman filter on one marker's pixel position.
 
     State ``[u, du, v, dv]``; the prediction adds the model-predicted displacement of the marker
-    (control input) so a missed detection is bridged by the analytical model (§VI-A).
+    (control input) so a missed detection is bridged by the analytical model (§VI-A). The state
+    lives in a ``filterpy`` :class:`~filterpy.kalman.KalmanFilter` (``x``, ``P``, ``F``, ``Q``,
+    ``R``); predict and update are its equations written out for the constant matrices (the
+    generic ones cost several times more per call).
     """
 
     def __init__(self, meas_std: float, accel_var: float) -> None:
@@ -60,9 +80,6 @@ class MarkerTracker:
         kf.H = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0]])
         kf.R = np.eye(2) * meas_std**2
         kf.Q = Q_discrete_white_noise(dim=2, dt=1.0, var=accel_var, block_size=2)
-        self.B = np.array(
-            [[1.0, 0.0], [0.0, 0.0], [0.0, 1.0], [0.0, 0.0]]
-        )  # (4, 2) model displacement
         self.kf = kf
         self.initialized = False
         self.misses = 0  # consecutive frames without an accepted detection
@@ -77,11 +94,26 @@ class MarkerTracker:
         self.initialized = True
 
     def predict(self, model_shift: np.ndarray) -> np.ndarray:
-        self.kf.predict(u=np.asarray(model_shift, dtype=float), B=self.B)
+        """x = F x + B u (B adds the model displacement to the positions), P = F P F' + Q."""
+        kf = self.kf
+        x = kf.F @ kf.x
+        x[0] += float(model_shift[0])
+        x[2] += float(model_shift[1])
+        kf.x = x
+        kf.P = kf.F @ kf.P @ kf.F.T + kf.Q
         return self.position
 
     def update(self, z: np.ndarray) -> None:
-        self.kf.update(np.asarray(z, dtype=float))
+        """Measured position (2,) [px]: the Kalman update with H selecting (u, v), Joseph form."""
+        kf = self.kf
+        P = kf.P
+        PHt = P[:, (0, 2)]  # (4, 2) = P H'
+        S = PHt[(0, 2), :] + kf.R  # (2, 2) = H P H' + R
+        K = np.linalg.solve(S, PHt.T).T  # (4, 2)
+        kf.x = kf.x + K @ (np.array([z[0] - kf.x[0], z[1] - kf.x[2]]))
+        I_KH = np.eye(4)
+        I_KH[:, (0, 2)] -= K
+        kf.P = I_KH @ P @ I_KH.T + K @ kf.R @ K.T
 
     @property
     def position(self) -> np.ndarray:

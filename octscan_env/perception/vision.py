@@ -29,7 +29,12 @@ from octscan_env.perception.base import Features
 from octscan_env.perception.board_pose import BoardEstimator, BoardPose
 from octscan_env.perception.contact import ContactDetection, detect_contact
 from octscan_env.perception.estimator import CameraPlayTracker, InstrumentEKF, MarkerModel
-from octscan_env.perception.markers import MARKER_NAMES, MarkerTracker, segment_marker
+from octscan_env.perception.markers import (
+    MARKER_NAMES,
+    MarkerTracker,
+    segment_marker,
+    segment_marker_inside,
+)
 from octscan_env.perception.registration import register_markers
 from octscan_env.sensors.board import BoardModel
 from octscan_env.sensors.camera_frame import CameraFrame
@@ -37,6 +42,8 @@ from octscan_env.sensors.readings import ImageReading
 from octscan_env.sim.kinematics import Kinematics
 from octscan_env.sim.oct import ContactState
 from octscan_env.sim.tissue import Surface
+
+INNER_HALF = 12  # [px] half side of the first, inner part of a marker search window
 
 
 class VisionPerception:
@@ -201,8 +208,9 @@ class VisionPerception:
             trk.predict(shifts[k]) if trk.initialized else None
             for k, trk in enumerate(self.trackers)
         ]
-        # one render covers both windows when they are close
-        frame.prepare_regions([self._window(p, self.cfg.roi_half) for p in preds if p is not None])
+        # one render covers both (inner) windows when they are close
+        half = min(self.cfg.roi_half, INNER_HALF)
+        frame.prepare_regions([self._window(p, half) for p in preds if p is not None])
         for k, trk in enumerate(self.trackers):
             z = self._track_one(frame, k, trk, preds[k])
             raw.append(z)
@@ -219,17 +227,22 @@ class VisionPerception:
         self, frame: CameraFrame, k: int, center: np.ndarray | None, half: int
     ) -> np.ndarray | None:
         """Marker ``k``'s centroid [px] in the window around ``center`` (only that region is
-        rendered), or in the whole frame when ``center`` is None."""
+        rendered), or in the whole frame when ``center`` is None. A window larger than
+        ``INNER_HALF`` is searched from its centre part first: a blob found whole there is the
+        one the window would find (unless a larger blob of the colour lies in the rest)."""
         c = self.cfg
         low, high, area = c.hsv_low[k], c.hsv_high[k], c.min_marker_area
         if center is None:
             return segment_marker(frame.full(), low, high, area)[0]
-        u0, v0, u1, v1 = self._window(center, half)
-        u0, v0, u1, v1 = max(0, u0), max(0, v0), min(frame.width, u1), min(frame.height, v1)
-        if u1 - u0 < 2 or v1 - v0 < 2:
-            return None
-        z = segment_marker(frame.region(u0, v0, u1, v1), low, high, area)[0]
-        return None if z is None else z + np.array([u0, v0])
+        for h in (INNER_HALF, half) if half > INNER_HALF else (half,):
+            u0, v0, u1, v1 = self._window(center, h)
+            u0, v0, u1, v1 = max(0, u0), max(0, v0), min(frame.width, u1), min(frame.height, v1)
+            if u1 - u0 < 2 or v1 - v0 < 2:
+                return None
+            z, _, inside = segment_marker_inside(frame.region(u0, v0, u1, v1), low, high, area)
+            if z is not None and (inside or h == half):
+                return z + np.array([u0, v0])
+        return None
 
     def _track_one(
         self, frame: CameraFrame, k: int, trk: MarkerTracker, pred: np.ndarray | None
@@ -262,7 +275,7 @@ class VisionPerception:
             if self.cfg.camera_play and self.camera_play.anchored:
                 self._cam_now = self.camera_play.camera
             return False
-        det = self.board.detect(frame.full())
+        det = self.board.detect(frame.grey())
         if det is not None and self.board_pose is not None and self.cfg.camera_fit == "translation":
             assert self._board_t0 is not None
             guess = np.array([*(self._cam_now - self._cam_ref), 0.0])

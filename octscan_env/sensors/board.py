@@ -134,3 +134,15 @@ class BoardModel:
         X = self.board_points_c0(xy)
         n = np.array([self.surface.normal_at(p) for p in X])
         return n @ self.board2c0_R
+
+
+@functools.lru_cache(maxsize=8)
+def shrunk_texture(cfg: RenderConfig, factor: float) -> np.ndarray:
+    """The board texture resized by ``factor`` (< 1) with area averaging; read-only, cached."""
+    tex = board_texture(cfg)
+    h, w = tex.shape
+    small = cv2.resize(
+        tex, (max(1, round(w * factor)), max(1, round(h * factor))), interpolation=cv2.INTER_AREA
+    )
+    small.setflags(write=False)
+    return small

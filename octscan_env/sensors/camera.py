@@ -19,7 +19,7 @@ import cv2
 import numpy as np
 
 from octscan_env.config import CameraConfig, Occluder, RenderConfig, RobotConfig, SurfaceConfig
-from octscan_env.sensors.board import BoardModel, board_texture, charuco_board
+from octscan_env.sensors.board import BoardModel, board_texture, charuco_board, shrunk_texture
 from octscan_env.sensors.camera_grid import CylinderRayGrid
 from octscan_env.sensors.instrument_draw import ONE as _ONE
 from octscan_env.sensors.instrument_draw import SHIFT as _SHIFT
@@ -72,13 +72,20 @@ class CameraRenderer:
         self._grid_norm = np.linalg.norm(self._grid_rays, axis=1)  # (gh * gw,)
         self.vignette = (1.0 / self._grid_norm) ** c.light_exponent  # cos^k of the off-axis angle
         self.grid_dirs = self._grid_rays / self._grid_norm[:, None]  # (G, 3) unit rays
-        self._white = all(g == 1.0 for g in c.tint)
+        self.white = all(g == 1.0 for g in c.tint)
         if isinstance(self.surface, Plane):
             # (G,) m.r, < 0 where the ray meets the plane
             dm = self.grid_dirs @ self.surface.normal
             self._plane_hit = dm < -1e-9
             # light at camera height h above the plane = _plane_light / h^2
             self._plane_light = self.vignette * np.abs(dm) ** 3 * c.light_ref_mm**2
+            # shade (grey levels) = _shade0 + _shade1 min(_plane_light / h^2, 1), 0 off the plane
+            self._shade0 = np.where(self._plane_hit, 255.0 * c.ambient, 0.0).reshape(c.grid[::-1])
+            self._shade1 = np.where(self._plane_hit, 255.0 * (1 - c.ambient), 0.0).reshape(
+                c.grid[::-1]
+            )
+            self._plane_light_g = self._plane_light.reshape(c.grid[::-1])  # (gh, gw)
+        self._textures: dict[float, np.ndarray] = {}
         self._specular: list[tuple[int, int]] = []
         self._cyl_grid: CylinderRayGrid | None = None  # built on first use (cylinder only)
         self._noise: tuple[np.ndarray, np.ndarray] | None = None
@@ -87,6 +94,7 @@ class CameraRenderer:
         state = self.__dict__.copy()
         state.pop("board")  # cv2.aruco objects do not pickle; rebuilt (cached) on load
         state.pop("texture")
+        state["_textures"] = {}  # derived from the config, rebuilt on use
         return state
 
     def __setstate__(self, state: dict[str, object]) -> None:
@@ -177,12 +185,33 @@ class CameraRenderer:
             self._cyl_grid = CylinderRayGrid(self)
         return self._cyl_grid(camera_t)
 
+    def coarse_shade(
+        self, camera_t: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+        """Light on the coarse grid as grey levels (gh, gw) uint8, and the cylinder's texture
+        maps (:meth:`coarse_grids`)."""
+        if isinstance(self.surface, Plane):
+            h = self.surface.signed_distance(camera_t)  # camera height above the plane
+            if h <= 0:
+                return np.zeros(self.cfg.grid[::-1], dtype=np.uint8), None, None
+            light = np.minimum(self._plane_light_g * (1.0 / max(h, 1e-6) ** 2), 1.0)
+            return (self._shade0 + self._shade1 * light).astype(np.uint8), None, None
+        light, mx, my = self.coarse_grids(camera_t)
+        shade = np.clip(light * 255.0, 0, 255).astype(np.uint8).reshape(self.cfg.grid[::-1])
+        return shade, mx, my
+
+    def texture_at(self, factor: float) -> np.ndarray:
+        """The board texture for a view at scale ``factor``: pre-shrunk below 0.75 (no aliasing)."""
+        if factor > 0.75:
+            return self.texture
+        if factor not in self._textures:
+            self._textures[factor] = shrunk_texture(self.cfg, factor)
+        return self._textures[factor]
+
     def _tissue(self, camera_t: np.ndarray) -> np.ndarray:
         W, H = self.camera.width, self.camera.height
-        gw, gh = self.cfg.grid
-        light, mx, my = self.coarse_grids(camera_t)
+        shade, mx, my = self.coarse_shade(camera_t)
         # light on the coarse grid, upsampled; it multiplies the grey texture
-        shade = np.clip(light * 255.0, 0, 255).astype(np.uint8).reshape(gh, gw)
         shade = cv2.resize(shade, (W, H), interpolation=cv2.INTER_LINEAR)
         if mx is None or my is None:
             grey = cv2.warpPerspective(
@@ -205,7 +234,7 @@ class CameraRenderer:
                 borderValue=self.cfg.tissue_grey,
             )
         lit = cv2.multiply(grey, shade, scale=1.0 / 255.0)
-        if self._white:
+        if self.white:
             return cv2.cvtColor(lit, cv2.COLOR_GRAY2RGB)
         # tinted light: per-channel gain (merging scaled copies beats cv2.multiply by a scalar)
         return cv2.merge([cv2.convertScaleAbs(lit, alpha=g) for g in self.cfg.tint])

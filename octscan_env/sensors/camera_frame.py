@@ -18,14 +18,12 @@ evaluated at the view's pixels, the instrument is drawn from primitives computed
 
 from __future__ import annotations
 
-import functools
 from collections.abc import Sequence
 
 import cv2
 import numpy as np
 
-from octscan_env.config import Occluder, RenderConfig
-from octscan_env.sensors.board import board_texture
+from octscan_env.config import Occluder
 from octscan_env.sensors.camera import CameraRenderer
 from octscan_env.sensors.instrument_draw import (
     ONE,
@@ -36,18 +34,6 @@ from octscan_env.sensors.instrument_draw import (
 )
 
 NOISE_PAD = 64  # [px] margin of the noise tiles (random crop offset per frame)
-
-
-@functools.lru_cache(maxsize=8)
-def shrunk_texture(cfg: RenderConfig, factor: float) -> np.ndarray:
-    """The board texture resized by ``factor`` (< 1) with area averaging; read-only, cached."""
-    tex = board_texture(cfg)
-    h, w = tex.shape
-    small = cv2.resize(
-        tex, (max(1, round(w * factor)), max(1, round(h * factor))), interpolation=cv2.INTER_AREA
-    )
-    small.setflags(write=False)
-    return small
 
 
 def _view_matrix(scale: tuple[float, float], offset: tuple[float, float]) -> np.ndarray:
@@ -155,6 +141,8 @@ class CameraFrame:
         self._small: dict[tuple[int, int], np.ndarray] = {}
         self._prim: InstrumentPrimitives | None = None
         self._grids: tuple[np.ndarray, np.ndarray | None, np.ndarray | None] | None = None
+        self._grey: np.ndarray | None = None
+        self._tex_h: dict[float, tuple[np.ndarray, np.ndarray]] = {}  # texture -> full pixel
         self.views_rendered: list[str] = []  # "full" / "region" / "downsampled" (diagnostics)
 
     # ------------------------------------------------------------------ public views
@@ -164,6 +152,19 @@ class CameraFrame:
             self._full = self._render((1.0, 1.0), (0.0, 0.0), (self.width, self.height))
             self.views_rendered.append("full")
         return self._full
+
+    def grey(self) -> np.ndarray:
+        """uint8 (H, W) grey full frame (``cv2.COLOR_RGB2GRAY`` of :meth:`full`, to rounding on
+        anti-aliased edges): rendered in grey directly when the light is white and noise-free."""
+        if self._grey is None:
+            c = self.renderer.cfg
+            if self._full is not None or c.noise_std > 0 or not self.renderer.white:
+                self._grey = cv2.cvtColor(self.full(), cv2.COLOR_RGB2GRAY)
+            else:
+                size = (self.width, self.height)
+                self._grey = self._render((1.0, 1.0), (0.0, 0.0), size, grey=True)
+                self.views_rendered.append("grey")
+        return self._grey
 
     def region(self, u0: int, v0: int, u1: int, v1: int) -> np.ndarray:
         """RGB uint8 (v1 - v0, u1 - u0, 3) crop of the full frame; the box must lie in the image."""
@@ -214,9 +215,16 @@ class CameraFrame:
 
     # ------------------------------------------------------------------ rendering
     def _render(
-        self, scale: tuple[float, float], offset: tuple[float, float], size: tuple[int, int]
+        self,
+        scale: tuple[float, float],
+        offset: tuple[float, float],
+        size: tuple[int, int],
+        grey: bool = False,
     ) -> np.ndarray:
-        img = self._tissue(scale, offset, size)
+        """RGB (or, ``grey``, luma) uint8 view; ``grey`` needs white light and no noise."""
+        img = self._tissue(scale, offset, size, grey)
+        white, dark = ((255,), (round(0.299 * 25 + 0.587 * 8 + 0.114 * 8),)) if grey else (
+            (255, 255, 255), (25, 8, 8))  # fmt: skip
         sx, sy = scale
         A = _view_matrix(scale, offset)
         r = self.renderer
@@ -224,15 +232,14 @@ class CameraFrame:
             c = A[:2, :2] @ np.array([u, v]) + A[:2, 2]
             rad = round(r.cfg.specular_radius * 0.5 * (sx + sy) * ONE)
             cv2.circle(
-                img, (round(c[0] * ONE), round(c[1] * ONE)), rad, (255, 255, 255), -1,
-                cv2.LINE_AA, SHIFT,
+                img, (round(c[0] * ONE), round(c[1] * ONE)), rad, white, -1, cv2.LINE_AA, SHIFT,
             )  # fmt: skip
-        draw_instrument(img, self.primitives(), scale, offset)
+        draw_instrument(img, self.primitives(), scale, offset, grey)
         for occ in self.occluders:
             c = A[:2, :2] @ np.asarray(occ.center, dtype=float) + A[:2, 2]
             rad = round(occ.radius * 0.5 * (sx + sy) * ONE)
             cv2.circle(
-                img, (round(c[0] * ONE), round(c[1] * ONE)), rad, (25, 8, 8), -1, cv2.LINE_AA, SHIFT
+                img, (round(c[0] * ONE), round(c[1] * ONE)), rad, dark, -1, cv2.LINE_AA, SHIFT
             )
         if self.noise is not None:
             self._add_noise(img, scale, offset)
@@ -253,46 +260,58 @@ class CameraFrame:
     def _coarse(self) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
         """Light (gh, gw) uint8 and, for a cylinder, texture maps (gh, gw) float32 [texture px]."""
         if self._grids is None:
-            r = self.renderer
-            light, mx, my = r.coarse_grids(self.camera_t)
-            shade = np.clip(light * 255.0, 0, 255).astype(np.uint8).reshape(r.cfg.grid[::-1])
-            self._grids = (shade, mx, my)
+            self._grids = self.renderer.coarse_shade(self.camera_t)
         return self._grids
 
+    def _texture(self, factor: float) -> tuple[np.ndarray, np.ndarray]:
+        """The texture used at view scale ``factor`` and, for a plane, its (3, 3) homography to
+        full-resolution pixels (per frame)."""
+        hit = self._tex_h.get(factor)
+        if hit is None:
+            r = self.renderer
+            tex = r.texture_at(factor)
+            f = tex.shape[1] / r.texture.shape[1]  # actual texture scale
+            # board (x, y, 1) -> F_ck point -> pixel, from the used texture's pixels
+            stex = np.array([[1 / f, 0.0, 0.5 / f - 0.5], [0.0, 1 / f, 0.5 / f - 0.5], [0, 0, 1]])
+            hit = self._tex_h[factor] = (tex, r.homography(self.camera_t) @ stex)
+        return hit
+
     def _tissue(
-        self, scale: tuple[float, float], offset: tuple[float, float], size: tuple[int, int]
+        self,
+        scale: tuple[float, float],
+        offset: tuple[float, float],
+        size: tuple[int, int],
+        grey: bool = False,
     ) -> np.ndarray:
         r = self.renderer
         c = r.cfg
         W, H = self.width, self.height
         w, h = size
         shade_g, mx_g, my_g = self._coarse()
-        factor = min(1.0, max(scale))
-        tex = r.texture if factor > 0.75 else shrunk_texture(c, factor)
-        f = tex.shape[1] / r.texture.shape[1]  # actual texture scale
+        tex, tex2full = self._texture(min(1.0, max(scale)))
         shade = upsample_grid(shade_g, (W, H), scale, offset, (w, h))
         if mx_g is None:
-            # board (x, y, 1) -> F_ck point -> pixel, then into the view; from the used texture
-            tex2full = r.homography(self.camera_t)
-            stex = np.array([[1 / f, 0.0, 0.5 / f - 0.5], [0.0, 1 / f, 0.5 / f - 0.5], [0, 0, 1]])
-            Hm = _view_matrix(scale, offset) @ tex2full @ stex
-            grey = cv2.warpPerspective(
+            Hm = _view_matrix(scale, offset) @ tex2full
+            grey_img = cv2.warpPerspective(
                 tex, Hm, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
                 borderValue=c.tissue_grey,
             )  # fmt: skip
         else:
             assert my_g is not None
+            f = tex.shape[1] / r.texture.shape[1]
             map_x = upsample_grid(mx_g, (W, H), scale, offset, (w, h))
             map_y = upsample_grid(my_g, (W, H), scale, offset, (w, h))
             if f != 1.0:  # texture px -> shrunk texture px
                 map_x = (map_x + 0.5) * f - 0.5
                 map_y = (map_y + 0.5) * f - 0.5
-            grey = cv2.remap(
+            grey_img = cv2.remap(
                 tex, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
                 borderValue=c.tissue_grey,
             )  # fmt: skip
-        lit = cv2.multiply(grey, shade, scale=1.0 / 255.0)
-        if all(g == 1.0 for g in c.tint):
+        lit = cv2.multiply(grey_img, shade, scale=1.0 / 255.0)
+        if grey:
+            return lit
+        if r.white:
             return cv2.cvtColor(lit, cv2.COLOR_GRAY2RGB)
         return cv2.merge([cv2.convertScaleAbs(lit, alpha=g) for g in c.tint])
 

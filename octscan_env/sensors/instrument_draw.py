@@ -138,8 +138,10 @@ def draw_instrument(
     prim: InstrumentPrimitives,
     scale: tuple[float, float] = (1.0, 1.0),
     offset: tuple[float, float] = (0.0, 0.0),
+    grey: bool = False,
 ) -> None:
-    """Draw ``prim`` into ``img``: a view with ``x_out = s (u - o) + (s - 1) / 2`` per axis."""
+    """Draw ``prim`` into ``img``: a view with ``x_out = s (u - o) + (s - 1) / 2`` per axis
+    (``grey``: a one-channel image, the colours' luma as ``cv2.COLOR_RGB2GRAY``)."""
     sx, sy = scale
     H, W = img.shape[:2]
     # view rectangle back in full-resolution pixels
@@ -154,15 +156,18 @@ def draw_instrument(
         p0 = (sx * u0 + bx, sy * v0 + by)
         p1 = (sx * u1 + bx, sy * v1 + by)
         w0, w1 = prim.w0[i] * sw, prim.w1[i] * sw
+        col = prim.colour[i]
+        if grey:
+            col = (round(0.299 * col[0] + 0.587 * col[1] + 0.114 * col[2]),)
         if prim.marker[i]:
-            _band(img, p0, p1, w0, w1, prim.colour[i])
+            _band(img, p0, p1, w0, w1, col)
         else:
             # thick line = quad with round caps (the joints); width follows the depth
             cv2.line(
                 img,
                 (round(p0[0] * ONE), round(p0[1] * ONE)),
                 (round(p1[0] * ONE), round(p1[1] * ONE)),
-                prim.colour[i],
+                col,
                 max(1, round(w0 + w1)),
                 cv2.LINE_8,
                 SHIFT,
@@ -175,7 +180,7 @@ def _band(
     p1: tuple[float, float],
     w0: float,
     w1: float,
-    col: tuple[int, int, int],
+    col: tuple[int, ...],
 ) -> None:
     """Marker band: anti-aliased quad with sub-pixel vertices (its centroid is the marker)."""
     dx, dy = p1[0] - p0[0], p1[1] - p0[1]

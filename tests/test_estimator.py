@@ -127,3 +127,44 @@ def test_estimator_switch() -> None:
         truth = env.unwrapped.state.q_true[:3]
         assert np.all(np.abs(qs[est] - truth) < np.array([0.03, 0.1, 1.0]))
     assert not np.allclose(qs["ekf"], qs["registration"])
+
+
+def test_inv3_and_the_written_out_updates_match_filterpy() -> None:
+    """The EKF's closed-form updates equal filterpy's generic EKF update on the same state."""
+    from filterpy.kalman import ExtendedKalmanFilter
+
+    from octscan_env.perception.estimator import inv3
+
+    rng = np.random.default_rng(3)
+    A = rng.normal(size=(3, 3)) + 3 * np.eye(3)
+    assert np.allclose(inv3(A) @ A, np.eye(3), atol=1e-12)
+    kin = _kin()
+    ekf = InstrumentEKF(kin, (W_LO[:3], W_HI[:3]), 1.0, np.array([0.005, 0.005, 0.05]), 0.5)
+    q = _start_q(kin)
+    ekf.reset(q + 0.01)
+    ref = ExtendedKalmanFilter(dim_x=3, dim_z=4)
+    ref.x, ref.P = ekf.ekf.x.copy(), ekf.ekf.P.copy()
+    px = kin.project(marker_points(kin, q)[0])  # (2, 2)
+    ekf.update_markers(px, iterations=1)  # one iteration = the plain EKF update
+    ref.update(px.ravel(), lambda x: ekf._markers(x)[1], lambda x: ekf._markers(x)[0], R=np.eye(4))
+    assert np.allclose(ekf.ekf.x, ref.x, atol=1e-10) and np.allclose(ekf.ekf.P, ref.P, atol=1e-12)
+    ekf.update_play(q)
+    ref.update(q, lambda x: np.eye(3), lambda x: x, R=ekf._R_play)
+    assert np.allclose(ekf.ekf.x, ref.x, atol=1e-10) and np.allclose(ekf.ekf.P, ref.P, atol=1e-12)
+
+
+def test_marker_tracker_equals_filterpy_predict_update() -> None:
+    from octscan_env.perception.markers import MarkerTracker
+
+    a, b = MarkerTracker(0.5, 0.05), MarkerTracker(0.5, 0.05)
+    B = np.array([[1.0, 0.0], [0.0, 0.0], [0.0, 1.0], [0.0, 0.0]])  # model shift on the positions
+    a.init(np.array([10.0, 20.0]))
+    b.init(np.array([10.0, 20.0]))
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        shift, z = rng.normal(size=2), rng.normal(size=2) * 3 + [10.0, 20.0]
+        a.predict(shift)
+        b.kf.predict(u=shift, B=B)
+        a.update(z)
+        b.kf.update(z)
+    assert np.allclose(a.kf.x, b.kf.x, atol=1e-10) and np.allclose(a.kf.P, b.kf.P, atol=1e-12)

@@ -70,6 +70,18 @@ class PlayGridFilter:
         return float(self.weights() @ self.y0)
 
 
+def inv3(A: np.ndarray) -> np.ndarray:
+    """Inverse of a (3, 3) matrix by its adjugate (scalar math: ``np.linalg.inv``'s call overhead
+    dominates at this size)."""
+    (a, b, c), (d, e, f), (g, h, i) = A.tolist()
+    adj = [
+        [e * i - f * h, c * h - b * i, b * f - c * e],
+        [f * g - d * i, a * i - c * g, c * d - a * f],
+        [d * h - e * g, b * g - a * h, a * e - b * d],
+    ]
+    return np.array(adj) / (a * adj[0][0] + b * adj[1][0] + c * adj[2][0])
+
+
 class MarkerModel:
     """The two marker pixels (bend end, tip) and their image Jacobian at ``q_ins``, through the
     nominal kinematics, memoised on the last few ``q_ins`` (the pipeline asks for the same
@@ -167,14 +179,15 @@ class InstrumentEKF:
         e = self.ekf
         x0, P0 = e.x.copy(), e.P.copy()
         R = self._R_markers
+        rP0_inv = self.r_px * inv3(P0)  # (3, 3)
         z = np.asarray(px, dtype=float).ravel()
         x = x0
         for _ in range(iterations):  # IEKF: linearize at the current iterate, update from the prior
             hx, H = self._markers(x)
-            PHt = P0 @ H.T  # (3, 4)
-            K = np.linalg.solve(H @ PHt + R, PHt.T).T  # (3, 4) = P0 H' S^-1 (S symmetric)
+            # K = P0 H' (H P0 H' + r I)^-1 = (H' H + r P0^-1)^-1 H' (R = r I)
+            K = inv3(H.T @ H + rP0_inv) @ H.T  # (3, 4)
             x_new = x0 + K @ (z - hx - H @ (x0 - x))
-            done = float(np.max(np.abs(x_new - x))) < 1e-9
+            done = float(np.max(np.abs(x_new - x))) < 1e-6  # [rad, mm]: < 1e-3 px
             x = x_new
             if done:
                 break
@@ -185,7 +198,7 @@ class InstrumentEKF:
         """The true joint lies within the largest half width of the command (a soft bound)."""
         e = self.ekf
         P0 = e.P
-        K = np.linalg.solve(P0 + self._R_play, P0).T  # (3, 3) = P (P + R)^-1, H = I
+        K = P0 @ inv3(P0 + self._R_play)  # (3, 3) = P (P + R)^-1, H = I
         e.x = e.x + K @ (np.asarray(q_cmd[:3], dtype=float) - e.x)
         I_K = np.eye(3) - K
         e.P = I_K @ P0 @ I_K.T + K @ self._R_play @ K.T

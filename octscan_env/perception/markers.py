@@ -108,8 +108,9 @@ class MarkerTracker:
         kf = self.kf
         P = kf.P
         PHt = P[:, (0, 2)]  # (4, 2) = P H'
-        S = PHt[(0, 2), :] + kf.R  # (2, 2) = H P H' + R
-        K = np.linalg.solve(S, PHt.T).T  # (4, 2)
+        (s00, s01), (s10, s11) = (PHt[(0, 2), :] + kf.R).tolist()  # S = H P H' + R
+        S_inv = np.array([[s11, -s01], [-s10, s00]]) / (s00 * s11 - s01 * s10)
+        K = PHt @ S_inv  # (4, 2)
         kf.x = kf.x + K @ (np.array([z[0] - kf.x[0], z[1] - kf.x[2]]))
         I_KH = np.eye(4)
         I_KH[:, (0, 2)] -= K

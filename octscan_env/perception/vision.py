@@ -44,6 +44,10 @@ from octscan_env.sim.oct import ContactState
 from octscan_env.sim.tissue import Surface
 
 INNER_HALF = 12  # [px] half side of the first, inner part of a marker search window
+# the ChArUco frames are rendered and detected at this scale of the full resolution. Measured
+# (QP servo, OCTScanVision-v0, 3 episodes): 1.0 -> 0.277 px mean image error, camera translation
+# 0.011 mm; 0.5 -> 0.301 px, 0.015 mm, at about half the board-pose cost
+CHARUCO_SCALE = 0.5
 
 
 class VisionPerception:
@@ -109,6 +113,7 @@ class VisionPerception:
         # the surface r_sheath outside the tissue: where the drawn targets t_d = P + r m lie
         self.axis_surface_est: Surface | None = None
         self.normal_est = np.array([0.0, 0.0, -1.0])
+        self._normals: dict[int, np.ndarray] = {}  # normal at target i on axis_surface_est
         self.last_contact: ContactDetection | None = None
         self.detections: dict[str, Any] = {}
 
@@ -275,7 +280,9 @@ class VisionPerception:
             if self.cfg.camera_play and self.camera_play.anchored:
                 self._cam_now = self.camera_play.camera
             return False
-        det = self.board.detect(frame.grey())
+        det = self.board.detect(frame.grey(CHARUCO_SCALE))
+        if det is not None and CHARUCO_SCALE != 1.0:  # corners back to full-resolution pixels
+            det = (det[0], (det[1] + 0.5) / CHARUCO_SCALE - 0.5)
         if det is not None and self.board_pose is not None and self.cfg.camera_fit == "translation":
             assert self._board_t0 is not None
             guess = np.array([*(self._cam_now - self._cam_ref), 0.0])
@@ -314,6 +321,7 @@ class VisionPerception:
         cam3 = np.array([cam[0], cam[1], 0.0])
         self.surface_est = self.board.surface_c0(pose, cam3)
         self.axis_surface_est = self.board.surface_c0(pose, cam3, self._r_sheath)
+        self._normals = {}
 
     def _features(
         self,
@@ -329,8 +337,11 @@ class VisionPerception:
         # normal at the current target (back-projected from the image path onto the estimated surface)
         if self.axis_surface_est is not None:
             idx = min(max(int(target_index), 0), len(self.target_px) - 1)
-            t_d = self.target_points_c0(np.array([idx]))[0]
-            self.normal_est = np.asarray(self.axis_surface_est.normal_at(t_d), dtype=float)
+            if idx not in self._normals:  # per target, until the next surface estimate
+                t_d = self.target_points_c0(np.array([idx]))[0]
+                n = np.asarray(self.axis_surface_est.normal_at(t_d), dtype=float)
+                self._normals[idx] = n
+            self.normal_est = self._normals[idx]
         pose_est = self.model(q_ins)[0]
         tip_ck = pose_est.tip
         if self.cfg.probe_from_marker and self.trackers[1].initialized:

@@ -289,9 +289,8 @@ class CameraRenderer:
 
 def instrument_axis_ck(kin: Kinematics, state: SimState) -> np.ndarray:
     """True instrument centre line in F_ck (M, 3), shifted like ``SimState.tip_ck`` (contact)."""
-    q_ins = state.q_true[:3]
-    shift = state.tip_ck - kin.instrument_pose(q_ins).tip  # (3,) tissue-contact deflection
-    return kin.probe_axis_points(q_ins) + shift
+    pts = kin.probe_axis_points(state.q_true[:3])  # (M, 3), the last point is the model's tip
+    return pts + (state.tip_ck - pts[-1])  # shifted by the tissue-contact deflection
 
 
 def render_camera(

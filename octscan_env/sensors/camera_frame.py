@@ -24,7 +24,7 @@ import cv2
 import numpy as np
 
 from octscan_env.config import Occluder
-from octscan_env.sensors.camera import CameraRenderer
+from octscan_env.sensors.camera import CameraRenderer, downsample
 from octscan_env.sensors.instrument_draw import (
     ONE,
     SHIFT,
@@ -141,7 +141,7 @@ class CameraFrame:
         self._small: dict[tuple[int, int], np.ndarray] = {}
         self._prim: InstrumentPrimitives | None = None
         self._grids: tuple[np.ndarray, np.ndarray | None, np.ndarray | None] | None = None
-        self._grey: np.ndarray | None = None
+        self._grey: dict[float, np.ndarray] = {}  # grey views by scale
         self._tex_h: dict[float, tuple[np.ndarray, np.ndarray]] = {}  # texture -> full pixel
         self.views_rendered: list[str] = []  # "full" / "region" / "downsampled" (diagnostics)
 
@@ -153,18 +153,22 @@ class CameraFrame:
             self.views_rendered.append("full")
         return self._full
 
-    def grey(self) -> np.ndarray:
-        """uint8 (H, W) grey full frame (``cv2.COLOR_RGB2GRAY`` of :meth:`full`, to rounding on
-        anti-aliased edges): rendered in grey directly when the light is white and noise-free."""
-        if self._grey is None:
+    def grey(self, scale: float = 1.0) -> np.ndarray:
+        """uint8 grey frame at ``scale`` of the full resolution (``cv2.COLOR_RGB2GRAY`` of
+        :meth:`full` at 1, to rounding on anti-aliased edges), rendered in grey directly when the
+        light is white and noise-free (cached per scale)."""
+        if scale not in self._grey:
             c = self.renderer.cfg
+            w, h = round(self.width * scale), round(self.height * scale)
             if self._full is not None or c.noise_std > 0 or not self.renderer.white:
-                self._grey = cv2.cvtColor(self.full(), cv2.COLOR_RGB2GRAY)
+                g = cv2.cvtColor(self.full(), cv2.COLOR_RGB2GRAY)
+                if scale != 1.0:
+                    g = downsample(g, (h, w))
             else:
-                size = (self.width, self.height)
-                self._grey = self._render((1.0, 1.0), (0.0, 0.0), size, grey=True)
+                g = self._render((w / self.width, h / self.height), (0.0, 0.0), (w, h), grey=True)
                 self.views_rendered.append("grey")
-        return self._grey
+            self._grey[scale] = g
+        return self._grey[scale]
 
     def region(self, u0: int, v0: int, u1: int, v1: int) -> np.ndarray:
         """RGB uint8 (v1 - v0, u1 - u0, 3) crop of the full frame; the box must lie in the image."""

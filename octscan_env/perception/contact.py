@@ -29,20 +29,23 @@ class ContactDetection:
 
 @dataclass(frozen=True)
 class _Groups:
-    """Connected components of the filtered B-scan: labels of the image rolled by ``roll``
-    columns (or, ``roll`` None, of the image doubled side by side) and the kept labels."""
+    """Connected components of the filtered B-scan below the bands: labels of the image started
+    at column ``roll`` (or, ``roll`` None, of the image doubled side by side) and the kept labels."""
 
-    labels: np.ndarray  # (rows, n_alines) or (rows, 2 n_alines) int32
+    labels: np.ndarray  # (rows - row0, n_alines) or (rows - row0, 2 n_alines) int32
     keep: np.ndarray  # (n_labels,) bool, groups of at least min_area pixels
     roll: int | None
+    row0: int  # B-scan row of the first labelled row (the rows above are the bands)
 
     def mask(self) -> np.ndarray:
         """(rows, n_alines) bool pixels of the kept groups."""
-        if self.roll is not None:
-            return np.roll(np.take(self.keep, self.labels), self.roll, axis=1)
-        n = self.labels.shape[1] // 2
         k = np.take(self.keep, self.labels)
-        return k[:, :n] | k[:, n:]
+        if self.roll is not None:
+            k = np.roll(k, self.roll, axis=1)
+        else:
+            n = self.labels.shape[1] // 2
+            k = k[:, :n] | k[:, n:]
+        return np.vstack([np.zeros((self.row0, k.shape[1]), dtype=bool), k])
 
 
 def detect_contact(img: np.ndarray, cfg: BScanConfig, range_mm: float) -> ContactDetection:
@@ -59,16 +62,18 @@ def detect_contact(img: np.ndarray, cfg: BScanConfig, range_mm: float) -> Contac
         )
     if range_mm <= 0:
         raise ValueError(f"range_mm must be > 0, got {range_mm}")
-    _, binary = cv2.threshold(img, cfg.threshold, 1, cv2.THRESH_BINARY)
-    binary[: cfg.band] = 0  # rows closer than h_s + h_m are the sheath and marker bands
-    # isolated pixels: neighbour count; A-lines wrap around (360 deg) so pad by one column each side
+    # rows closer than h_s + h_m are the sheath and marker bands: only the rows below are kept
+    _, binary = cv2.threshold(img[cfg.band :], cfg.threshold, 1, cv2.THRESH_BINARY)
+    # isolated pixels: neighbour count; A-lines wrap around (360 deg) so pad by one column each
+    # side (the zero rows above and below are the dropped bands and the image end)
     padded = cv2.copyMakeBorder(binary, 0, 0, 1, 1, cv2.BORDER_WRAP)
     box = cv2.boxFilter(padded, -1, (3, 3), normalize=False, borderType=cv2.BORDER_CONSTANT)
     # a white pixel keeps when its 3x3 sum (itself + white 8-neighbours) exceeds min_neighbours
     np.multiply(binary, box[:, 1:-1] > cfg.min_neighbours, out=binary)
-    h_i, groups = _large_groups(binary, cfg.min_area)
-    if h_i is None:
+    top, groups = _large_groups(binary, cfg.min_area, cfg.band)
+    if top is None:
         return ContactDetection(ContactState.NONE, None, None, groups)
+    h_i = top + cfg.band  # shortest vertical distance from the top (probe) to the tissue pixels
     gap = (h_i - cfg.band) * cfg.pixel_size
     if h_i <= cfg.band + cfg.contact_px:
         state = ContactState.CONTACT
@@ -79,16 +84,16 @@ def detect_contact(img: np.ndarray, cfg: BScanConfig, range_mm: float) -> Contac
     return ContactDetection(state, h_i, gap, groups)
 
 
-def _large_groups(binary: np.ndarray, min_area: int) -> tuple[int | None, _Groups]:
+def _large_groups(binary: np.ndarray, min_area: int, row0: int) -> tuple[int | None, _Groups]:
     """Top row of the 8-connected groups of at least ``min_area`` pixels (None: no such group)
-    and the groups, with the A-lines wrapping around (360 deg)."""
+    in ``binary`` (the B-scan rows from ``row0`` down), and the groups, with the A-lines wrapping
+    around (360 deg)."""
     empty = np.flatnonzero(~binary.any(axis=0))
     if empty.size:
-        # roll an empty A-line to the image border: no group crosses the seam of the rolled image
+        # start the image at an empty A-line: no group crosses the seam of the rolled image
         j = int(empty[0])
-        _, labels, stats, _ = cv2.connectedComponentsWithStats(
-            np.roll(binary, -j, axis=1), connectivity=8
-        )
+        rolled = np.concatenate([binary[:, j:], binary[:, :j]], axis=1) if j else binary
+        _, labels, stats, _ = cv2.connectedComponentsWithStats(rolled, connectivity=8)
         roll: int | None = j
     else:
         # tissue in every A-line: the image repeated twice side by side, so a group crossing the
@@ -101,5 +106,5 @@ def _large_groups(binary: np.ndarray, min_area: int) -> tuple[int | None, _Group
     keep = stats[:, cv2.CC_STAT_AREA] >= min_area
     keep[0] = False  # background
     tops = stats[keep, cv2.CC_STAT_TOP]
-    h_i = int(tops.min()) if tops.size else None
-    return h_i, _Groups(labels, keep, roll)
+    top = int(tops.min()) if tops.size else None
+    return top, _Groups(labels, keep, roll, row0)

@@ -101,18 +101,21 @@ class MarkerModel:
         pose = self.kin.instrument_pose(key)
         cam = self.kin.camera
         fx, fy, cx, cy = cam.fx, cam.fy, cam.cx, cam.cy
-        px = np.empty((2, 2))
-        H = np.empty((4, 3))
-        for i, (p, J) in enumerate(((pose.bend_end, pose.J_bend), (pose.tip, pose.J_ins))):
-            iz = 1.0 / float(p[2])
-            x, y = float(p[0]) * iz, float(p[1]) * iz
-            px[i] = (fx * x + cx, fy * y + cy)
+        px, rows = [], []
+        for p, J in (
+            (pose.bend_end.tolist(), pose.J_bend.tolist()),
+            (pose.tip.tolist(), pose.J_ins.tolist()),
+        ):
+            iz = 1.0 / p[2]
+            x, y = p[0] * iz, p[1] * iz
+            px.append((fx * x + cx, fy * y + cy))
             # interaction matrix rows: fx/z (J_x - x J_z), fy/z (J_y - y J_z)
-            H[2 * i] = (fx * iz) * (J[0] - x * J[2])
-            H[2 * i + 1] = (fy * iz) * (J[1] - y * J[2])
+            gx, gy = fx * iz, fy * iz
+            rows.append([gx * (J[0][k] - x * J[2][k]) for k in range(3)])
+            rows.append([gy * (J[1][k] - y * J[2][k]) for k in range(3)])
+        out = (pose, np.array(px), np.array(rows))  # (2, 2), (4, 3)
         if len(self._cache) >= self.size:
             del self._cache[next(iter(self._cache))]  # oldest first
-        out = (pose, px, H)
         self._cache[key] = out
         return out
 

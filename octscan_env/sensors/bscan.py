@@ -19,7 +19,7 @@ import numpy as np
 from octscan_env.config import BScanConfig
 from octscan_env.sim.tissue import Surface
 
-POOL_COLUMNS = 4096  # noise-pool A-lines per config (about 0.6 MB at 80 rows)
+POOL_COLUMNS = 4096  # noise-pool A-lines per config (about 0.6 MB at 80 rows; a power of 2)
 POOL_SEED = 20240611  # the pool is fixed per config; every frame picks its columns with the env rng
 
 
@@ -93,25 +93,29 @@ class BScanSimulator:
             raise ValueError(f"gaps must have shape ({c.n_alines},), got {gaps.shape}")
         if np.isnan(gaps).any():
             raise ValueError("gaps must not contain NaN (use inf for 'no tissue')")
-        # first tissue row: gap <= 0 -> band, (k-1, k] px -> band + k; no tissue -> past the last row
-        with np.errstate(invalid="ignore"):
-            start_f = c.band + np.ceil(np.maximum(gaps, 0.0) / c.pixel_size - 1e-9)  # (n_alines,)
-        start = np.where(np.isfinite(start_f), np.minimum(start_f, c.rows), c.rows).astype(np.intp)
+        # first tissue row: gap <= 0 -> band, (k-1, k] px -> band + k; no tissue (inf) -> past
+        # the last row
+        start_f = c.band + np.ceil(np.maximum(gaps, 0.0) * (1.0 / c.pixel_size) - 1e-9)
+        start = np.minimum(start_f, c.rows).astype(np.intp)  # (n_alines,)
         band, windows = noise_pool(c)
-        col = rng.integers(0, POOL_COLUMNS, c.n_alines)  # (n_alines,) pool columns
+        # one draw of raw bits: 16-bit words for the pool columns, salt and cluster positions
+        n_salt, n_cl = rng.binomial(c.rows * c.n_alines, c.salt_prob), rng.poisson(c.cluster_rate)
+        n_words = c.n_alines + n_salt + 2 * n_cl
+        u = rng.bit_generator.random_raw(-(-n_words // 4)).view(np.uint16)[:n_words]
+        col = u[: c.n_alines] & (POOL_COLUMNS - 1)  # (n_alines,) pool columns
         img = np.empty((c.rows, c.n_alines), dtype=np.uint8)
         img[: c.band] = band[col].T  # sheath and marker bands
         img[c.band :] = windows[col, c.rows - start].T  # tissue from row `start` down
-        # isolated salt pixels and small clusters (dust, reflections) below the bands
-        n_salt = rng.binomial(img.size, c.salt_prob)
+        # isolated salt pixels and small clusters (dust, reflections) below the bands; a 16-bit
+        # word w picks index (w n) >> 16 of n
         if n_salt:
-            idx = rng.integers(0, img.size, n_salt)
+            idx = (u[c.n_alines : c.n_alines + n_salt].astype(np.int64) * img.size) >> 16
             img.reshape(-1)[idx] = 255
-        n_cl = rng.poisson(c.cluster_rate)
         if n_cl:
-            r0 = rng.integers(c.band, c.rows - c.cluster_size + 1, n_cl)
-            c0 = rng.integers(0, c.n_alines - c.cluster_size + 1, n_cl)
-            for r, col_ in zip(r0, c0, strict=True):
+            w = u[c.n_alines + n_salt :].astype(np.int64)
+            r0 = c.band + ((w[:n_cl] * (c.rows - c.cluster_size + 1 - c.band)) >> 16)
+            c0 = (w[n_cl:] * (c.n_alines - c.cluster_size + 1)) >> 16
+            for r, col_ in zip(r0.tolist(), c0.tolist(), strict=True):
                 img[r : r + c.cluster_size, col_ : col_ + c.cluster_size] = 255
         return img
 

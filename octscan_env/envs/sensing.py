@@ -7,7 +7,6 @@ one line in the table.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import time
 from collections.abc import Mapping
@@ -143,8 +142,8 @@ class VisionSensing:
         self.last_reading = self.read(sim, state, rng)
         feats = self.perception.observe(self.last_reading, q_cmd, index, rng)
         contact = self.perception.last_contact  # the B-scan's gap (>= 0: it cannot see indentation)
-        gap = math.inf if contact is None or contact.gap_mm is None else float(contact.gap_mm)
-        return dataclasses.replace(feats, gap=gap)
+        feats.gap = math.inf if contact is None or contact.gap_mm is None else float(contact.gap_mm)
+        return feats  # a fresh Features of this step
 
     def spaces(self) -> dict[str, spaces.Box]:
         h, w = self.image_size

@@ -19,6 +19,7 @@ windows only, and for the full frame on ChArUco frames and whole-frame marker se
 
 from __future__ import annotations
 
+import math
 import time
 from typing import Any
 
@@ -346,7 +347,10 @@ class VisionPerception:
         tip_ck = pose_est.tip
         if self.cfg.probe_from_marker and self.trackers[1].initialized:
             # the tip marker's pixel (direct) at the model's depth (what two markers cannot give)
-            ray = self.kin.back_project(filtered[1])  # (3,) unit ray
+            cam_k = self.kin.camera
+            x = (float(filtered[1, 0]) - cam_k.cx) / cam_k.fx
+            y = (float(filtered[1, 1]) - cam_k.cy) / cam_k.fy
+            ray = np.array([x, y, 1.0]) / math.sqrt(x * x + y * y + 1.0)  # (3,) unit ray
             tip_ck = ray * (pose_est.tip[2] / ray[2])
             if contact.state == ContactState.CONTACT and self.axis_surface_est is not None:
                 # in contact the probe axis touches the axis surface: depth from the board
@@ -359,7 +363,7 @@ class VisionPerception:
             np.concatenate([q_ins, cam_cmd]),
             np.array(self.kin.project_point(tip_c0)),
             filtered[1].copy(),
-            pose_est.direction,
+            pose_est.direction.copy(),  # the pose is memoised: not shared
             self.normal_est.copy(),
             ContactState(contact.state),
             raw[0] is not None and raw[1] is not None,

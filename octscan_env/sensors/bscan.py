@@ -65,7 +65,7 @@ class BScanSimulator:
             raise ValueError(f"r_sheath must be > 0 mm, got {r_sheath}")
         self.r_sheath = float(r_sheath)
         theta = np.linspace(0.0, 2.0 * math.pi, self.cfg.n_alines, endpoint=False)  # A-lines
-        self._cos, self._sin = np.cos(theta), np.sin(theta)
+        self._cos_sin = np.column_stack([np.cos(theta), np.sin(theta)])  # (n_alines, 2)
 
     def hit_gaps(self, surface: Surface, tip: np.ndarray, n: np.ndarray) -> np.ndarray:
         """Gap outside the sheath (n_alines,) [mm] along each A-line (inf: no tissue)."""
@@ -75,9 +75,9 @@ class BScanSimulator:
         h = (1.0, 0.0, 0.0) if abs(n0) < 0.9 else (0.0, 1.0, 0.0)
         a = (n1 * h[2] - n2 * h[1], n2 * h[0] - n0 * h[2], n0 * h[1] - n1 * h[0])
         na = math.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2])
-        e1 = np.array(a) / na
-        e2 = np.array([n1 * e1[2] - n2 * e1[1], n2 * e1[0] - n0 * e1[2], n0 * e1[1] - n1 * e1[0]])
-        dirs = self._cos[:, None] * e1 + self._sin[:, None] * e2  # (n_alines, 3)
+        e1 = (a[0] / na, a[1] / na, a[2] / na)
+        e2 = (n1 * e1[2] - n2 * e1[1], n2 * e1[0] - n0 * e1[2], n0 * e1[1] - n1 * e1[0])
+        dirs = self._cos_sin @ np.array([e1, e2])  # (n_alines, 3)
         origins = np.broadcast_to(np.asarray(tip, dtype=float), dirs.shape)
         return surface.intersect_rays(origins, dirs) - self.r_sheath
 

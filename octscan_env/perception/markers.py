@@ -41,10 +41,9 @@ def segment_marker_inside(
         return None, 0.0, False
     hsv = cv2.cvtColor(img[v0:v1, u0:u1], cv2.COLOR_RGB2HSV)
     mask = cv2.inRange(hsv, low, high)
-    nz = cv2.findNonZero(mask)
-    if nz is None:
+    bx, by, bw, bh = cv2.boundingRect(mask)  # label only the part holding colour (much cheaper)
+    if bw == 0:
         return None, 0.0, False
-    bx, by, bw, bh = cv2.boundingRect(nz)  # label only the part holding colour (much cheaper)
     n, _, stats, cents = cv2.connectedComponentsWithStats(
         mask[by : by + bh, bx : bx + bw], connectivity=8
     )

@@ -60,6 +60,9 @@ class CameraRenderer:
         self.tex2board = np.array(
             [[1 / ppm, 0.0, -pad / ppm], [0.0, 1 / ppm, -pad / ppm], [0.0, 0.0, 1.0]]
         )
+        self._h0 = (
+            self.K @ np.column_stack([self.e1, self.e2, self.board2c0_t]) @ self.tex2board
+        )  # (3, 3) texture pixel -> image pixel for the camera at F_c0
         W, H = camera.width, camera.height
         gw, gh = c.grid
         # coarse grid at pixel positions consistent with cv2.resize's centre alignment
@@ -161,9 +164,11 @@ class CameraRenderer:
 
     def homography(self, camera_t: np.ndarray) -> np.ndarray:
         """(3, 3) texture pixel -> image pixel of the plane seen from F_ck = F_c0 + camera_t."""
-        # board (x, y, 1) -> F_ck point -> pixel: K [e1 e2 (O - cam)]
-        board2img = self.K @ np.column_stack([self.e1, self.e2, self.board2c0_t - camera_t])
-        return board2img @ self.tex2board
+        # board (x, y, 1) -> F_ck point -> pixel: K [e1 e2 (O - cam)] = K [e1 e2 O] - K cam e3'
+        # (the texture -> board map keeps e3' = (0, 0, 1))
+        H = self._h0.copy()
+        H[:, 2] -= self.K @ np.asarray(camera_t, dtype=float)
+        return H
 
     def cylinder_texture_grid(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Texture pixel coordinates (gh, gw) float32 x and y of the coarse grid's points X (G, 3)."""

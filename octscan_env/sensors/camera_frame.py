@@ -34,6 +34,9 @@ from octscan_env.sensors.instrument_draw import (
 )
 
 NOISE_PAD = 64  # [px] margin of the noise tiles (random crop offset per frame)
+# [px] extra pixels a merged region render may cost: one render call (about ten OpenCV / NumPy
+# calls) costs about as much as rendering this many more pixels
+MERGE_PX = 16000
 
 
 def _view_matrix(scale: tuple[float, float], offset: tuple[float, float]) -> np.ndarray:
@@ -198,7 +201,8 @@ class CameraFrame:
             return
         u0, v0 = min(b[0] for b in clipped), min(b[1] for b in clipped)
         u1, v1 = max(b[2] for b in clipped), max(b[3] for b in clipped)
-        if (u1 - u0) * (v1 - v0) <= 4.0 * sum((c - a) * (d - b) for a, b, c, d in clipped):
+        area = sum((c - a) * (d - b) for a, b, c, d in clipped)
+        if (u1 - u0) * (v1 - v0) <= max(4.0 * area, area + MERGE_PX):
             self.views_rendered.append("region")
             img = self._render((1.0, 1.0), (float(u0), float(v0)), (u1 - u0, v1 - v0))
             self._covers.append(((u0, v0, u1, v1), img))

@@ -307,11 +307,11 @@ class CameraFrame:
         else:
             assert my_g is not None
             f = tex.shape[1] / r.texture.shape[1]
+            if f != 1.0:  # texture px -> shrunk texture px, on the coarse grid (affine: commutes
+                # with the bilinear upsampling)
+                mx_g, my_g = ((m + 0.5) * np.float32(f) - 0.5 for m in (mx_g, my_g))
             map_x = upsample_grid(mx_g, (W, H), scale, offset, (w, h))
             map_y = upsample_grid(my_g, (W, H), scale, offset, (w, h))
-            if f != 1.0:  # texture px -> shrunk texture px
-                map_x = (map_x + 0.5) * f - 0.5
-                map_y = (map_y + 0.5) * f - 0.5
             grey_img = cv2.remap(
                 tex, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
                 borderValue=c.tissue_grey,

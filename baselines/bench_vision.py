@@ -8,6 +8,7 @@ Library of ``octscan bench --vision`` and ``python benchmarks/bench_vision.py [-
 The process is pinned to one CPU (``os.sched_setaffinity``) and OpenCV to one thread; every number is the median over
 ``runs`` runs (per-stage latencies: median over all frames of each run, then median over runs).
 Wall-clock steps/s depend on what else runs on that core; steps per CPU-second are reported too.
+``accuracy_episodes`` adds the accuracy the speed must keep (:func:`vision_accuracy`).
 """
 
 from __future__ import annotations
@@ -72,11 +73,37 @@ def _one_run(
     )
 
 
+def vision_accuracy(episodes: int = 3, seed: int = 0, surface: str = "plane") -> dict[str, float]:
+    """What the speed must not cost: the QP servo's image error on OCTScanVision-v0 (circle,
+    gated; ``perception_report.vision_closed_loop``) and the B-scan contact-state accuracy
+    (``perception_report.perception_report``), ``episodes`` seeded episodes each."""
+    from baselines.perception_report import perception_report, vision_closed_loop
+
+    kw = {} if surface == "plane" else {"surface": surface}
+    row = vision_closed_loop(episodes, seed, env_kwargs=kw)
+    rep = perception_report(episodes, seed, env_kwargs=kw)
+    return {
+        "episodes": episodes,
+        "image_px_mean": row["image_px"]["avg"],
+        "image_px_max": row["image_px"]["max"],
+        "coverage_mean": row["coverage"]["mean"],
+        "contact_accuracy": rep["contact_accuracy"],
+        "marker_px_raw_mean": rep["marker_px_raw"]["mean"],
+        "camera_translation_mm_mean": rep["camera_translation_mm"]["mean"],
+    }
+
+
 def bench_vision(
-    runs: int = 5, steps: int = 300, seed: int = 0, pin: bool = True, surface: str = "plane"
+    runs: int = 5,
+    steps: int = 300,
+    seed: int = 0,
+    pin: bool = True,
+    surface: str = "plane",
+    accuracy_episodes: int = 0,
 ) -> dict[str, Any]:
     """Median per-stage latency [ms] and closed-loop steps/s of OCTScanVision-v0 with the QP servo
-    (``surface``: ``"plane"`` or ``"cylinder"``)."""
+    (``surface``: ``"plane"`` or ``"cylinder"``); with ``accuracy_episodes`` > 0 also
+    :func:`vision_accuracy` (not timed)."""
     if runs < 1 or steps < 1:
         raise ValueError(f"runs and steps must be >= 1, got {runs}, {steps}")
     cpu = _pin_one_core() if pin else None
@@ -93,7 +120,7 @@ def bench_vision(
         if any(k in r[1] for r in results)
     }
     charuco_every = gym.make("OCTScanVision-v0").unwrapped.cfg.vision.charuco_every
-    return {
+    out: dict[str, Any] = {
         "surface": surface,
         "cpu": cpu,
         "runs": runs,
@@ -108,3 +135,6 @@ def bench_vision(
         # core spent on other processes
         "closed_loop_steps_per_cpu_s": float(np.median([r[3] for r in results])),
     }
+    if accuracy_episodes > 0:
+        out["accuracy"] = vision_accuracy(accuracy_episodes, seed, surface)
+    return out

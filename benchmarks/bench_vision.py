@@ -1,6 +1,7 @@
 """Script: per-stage latency of the vision pipeline and OCTScanVision-v0 throughput, on one core.
 
-Run: ``python benchmarks/bench_vision.py [--runs 5] [--steps 300] [--surface plane cylinder]``
+Run: ``python benchmarks/bench_vision.py [--runs 5] [--steps 300] [--surface plane cylinder]
+[--accuracy 3]``
 (library: ``baselines.bench_vision``; also ``octscan bench --vision``).
 """
 
@@ -17,7 +18,15 @@ if __name__ == "__main__":
     ap.add_argument("--steps", type=int, default=300, help="steps per run")
     ap.add_argument("--seed", type=int, default=0, help="first env seed")
     ap.add_argument("--surface", nargs="+", default=["plane", "cylinder"], help="scenes")
+    ap.add_argument(
+        "--accuracy", type=int, default=0, help="episodes of the accuracy check (0: off)"
+    )
     ap.add_argument("--json", action="store_true", help="one-line JSON")
     args = ap.parse_args()
-    out = {s: bench_vision(args.runs, args.steps, args.seed, surface=s) for s in args.surface}
+    out = {
+        s: bench_vision(
+            args.runs, args.steps, args.seed, surface=s, accuracy_episodes=args.accuracy
+        )
+        for s in args.surface
+    }
     print(json.dumps(out, indent=None if args.json else 2))

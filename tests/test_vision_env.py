@@ -159,3 +159,13 @@ def test_perception_report_meets_targets() -> None:
     assert occ["max_kalman_error_px"] < 5.0
     confusion = np.array(rep["contact_confusion"])
     assert confusion.sum() == rep["marker_px_filtered"]["n"] // 2
+
+
+@pytest.mark.slow
+def test_bench_vision_reports_speed_and_the_accuracy_it_must_keep() -> None:
+    from baselines.bench_vision import bench_vision
+
+    out = bench_vision(runs=1, steps=20, pin=False, accuracy_episodes=1)
+    assert out["closed_loop_steps_per_cpu_s"] > 0 and "tracking" in out["stage_latency_ms"]
+    acc = out["accuracy"]
+    assert acc["image_px_mean"] < 1.0 and acc["contact_accuracy"] > 0.95  # README: 0.28 px, 99 %

@@ -14,7 +14,8 @@ B-scan (:mod:`~octscan_env.perception.contact`, §VI-B).
 It receives sensor data (:class:`~octscan_env.sensors.readings.ImageReading`), the commanded
 joints and the current target index; never the simulator or the task. The camera frame is lazy
 (:class:`~octscan_env.sensors.camera_frame.CameraFrame`): the pipeline asks for the marker search
-windows only, and for the full frame on ChArUco frames and whole-frame marker searches.
+windows only (a small inner window first), for the grey frame at ``CHARUCO_SCALE`` on ChArUco
+frames and for the full frame on whole-frame marker searches.
 """
 
 from __future__ import annotations

@@ -1,13 +1,15 @@
-"""Lazy camera frames: render only the views the pipeline asks for (full, region, downsampled).
+"""Lazy camera frames: render only the views the pipeline asks for (full, grey, region, small).
 
 A :class:`CameraFrame` captures the true state of one step (camera translation, instrument centre
 line, probe direction, active occluders, the noise draw) and renders a view on demand with the
 scene of its :class:`~octscan_env.sensors.camera.CameraRenderer` (:class:`CameraSensor` captures
 one per step):
 
-- ``full()``: the 720x576 frame (the ChArUco frames, marker re-acquisition, ``render()``);
+- ``full()``: the 720x576 frame (marker re-acquisition, ``render()``);
+- ``grey(scale)``: the luma frame at a scale, rendered in grey directly (the ChArUco frames);
 - ``region(u0, v0, u1, v1)``: a full-resolution crop (the marker search windows), rendered by
-  warping the texture with the homography translated into the window;
+  warping the texture with the homography translated into the window; ``prepare_regions`` merges
+  nearby windows into one render;
 - ``downsampled((h, w))``: the observation, rendered at that size directly (homography scaled into
   the small image, from a texture pre-shrunk to that scale so the board does not alias).
 

@@ -1,13 +1,15 @@
-"""Lazy camera frames: render only the views the pipeline asks for (full, region, downsampled).
+"""Lazy camera frames: render only the views the pipeline asks for (full, grey, region, small).
 
 A :class:`CameraFrame` captures the true state of one step (camera translation, instrument centre
 line, probe direction, active occluders, the noise draw) and renders a view on demand with the
 scene of its :class:`~octscan_env.sensors.camera.CameraRenderer` (:class:`CameraSensor` captures
 one per step):
 
-- ``full()``: the 720x576 frame (the ChArUco frames, marker re-acquisition, ``render()``);
+- ``full()``: the 720x576 frame (marker re-acquisition, ``render()``);
+- ``grey(scale)``: the luma frame at a scale, rendered in grey directly (the ChArUco frames);
 - ``region(u0, v0, u1, v1)``: a full-resolution crop (the marker search windows), rendered by
-  warping the texture with the homography translated into the window;
+  warping the texture with the homography translated into the window; ``prepare_regions`` merges
+  nearby windows into one render;
 - ``downsampled((h, w))``: the observation, rendered at that size directly (homography scaled into
   the small image, from a texture pre-shrunk to that scale so the board does not alias).
 
@@ -18,15 +20,13 @@ evaluated at the view's pixels, the instrument is drawn from primitives computed
 
 from __future__ import annotations
 
-import functools
 from collections.abc import Sequence
 
 import cv2
 import numpy as np
 
-from octscan_env.config import Occluder, RenderConfig
-from octscan_env.sensors.board import board_texture
-from octscan_env.sensors.camera import CameraRenderer
+from octscan_env.config import Occluder
+from octscan_env.sensors.camera import CameraRenderer, downsample
 from octscan_env.sensors.instrument_draw import (
     ONE,
     SHIFT,
@@ -36,18 +36,9 @@ from octscan_env.sensors.instrument_draw import (
 )
 
 NOISE_PAD = 64  # [px] margin of the noise tiles (random crop offset per frame)
-
-
-@functools.lru_cache(maxsize=8)
-def shrunk_texture(cfg: RenderConfig, factor: float) -> np.ndarray:
-    """The board texture resized by ``factor`` (< 1) with area averaging; read-only, cached."""
-    tex = board_texture(cfg)
-    h, w = tex.shape
-    small = cv2.resize(
-        tex, (max(1, round(w * factor)), max(1, round(h * factor))), interpolation=cv2.INTER_AREA
-    )
-    small.setflags(write=False)
-    return small
+# [px] extra pixels a merged region render may cost: one render call (about ten OpenCV / NumPy
+# calls) costs about as much as rendering this many more pixels
+MERGE_PX = 16000
 
 
 def _view_matrix(scale: tuple[float, float], offset: tuple[float, float]) -> np.ndarray:
@@ -155,6 +146,8 @@ class CameraFrame:
         self._small: dict[tuple[int, int], np.ndarray] = {}
         self._prim: InstrumentPrimitives | None = None
         self._grids: tuple[np.ndarray, np.ndarray | None, np.ndarray | None] | None = None
+        self._grey: dict[float, np.ndarray] = {}  # grey views by scale
+        self._tex_h: dict[float, tuple[np.ndarray, np.ndarray]] = {}  # texture -> full pixel
         self.views_rendered: list[str] = []  # "full" / "region" / "downsampled" (diagnostics)
 
     # ------------------------------------------------------------------ public views
@@ -164,6 +157,23 @@ class CameraFrame:
             self._full = self._render((1.0, 1.0), (0.0, 0.0), (self.width, self.height))
             self.views_rendered.append("full")
         return self._full
+
+    def grey(self, scale: float = 1.0) -> np.ndarray:
+        """uint8 grey frame at ``scale`` of the full resolution (``cv2.COLOR_RGB2GRAY`` of
+        :meth:`full` at 1, to rounding on anti-aliased edges), rendered in grey directly when the
+        light is white and noise-free (cached per scale)."""
+        if scale not in self._grey:
+            c = self.renderer.cfg
+            w, h = round(self.width * scale), round(self.height * scale)
+            if self._full is not None or c.noise_std > 0 or not self.renderer.white:
+                g = cv2.cvtColor(self.full(), cv2.COLOR_RGB2GRAY)
+                if scale != 1.0:
+                    g = downsample(g, (h, w))
+            else:
+                g = self._render((w / self.width, h / self.height), (0.0, 0.0), (w, h), grey=True)
+                self.views_rendered.append("grey")
+            self._grey[scale] = g
+        return self._grey[scale]
 
     def region(self, u0: int, v0: int, u1: int, v1: int) -> np.ndarray:
         """RGB uint8 (v1 - v0, u1 - u0, 3) crop of the full frame; the box must lie in the image."""
@@ -193,7 +203,8 @@ class CameraFrame:
             return
         u0, v0 = min(b[0] for b in clipped), min(b[1] for b in clipped)
         u1, v1 = max(b[2] for b in clipped), max(b[3] for b in clipped)
-        if (u1 - u0) * (v1 - v0) <= 4.0 * sum((c - a) * (d - b) for a, b, c, d in clipped):
+        area = sum((c - a) * (d - b) for a, b, c, d in clipped)
+        if (u1 - u0) * (v1 - v0) <= max(4.0 * area, area + MERGE_PX):
             self.views_rendered.append("region")
             img = self._render((1.0, 1.0), (float(u0), float(v0)), (u1 - u0, v1 - v0))
             self._covers.append(((u0, v0, u1, v1), img))
@@ -214,9 +225,16 @@ class CameraFrame:
 
     # ------------------------------------------------------------------ rendering
     def _render(
-        self, scale: tuple[float, float], offset: tuple[float, float], size: tuple[int, int]
+        self,
+        scale: tuple[float, float],
+        offset: tuple[float, float],
+        size: tuple[int, int],
+        grey: bool = False,
     ) -> np.ndarray:
-        img = self._tissue(scale, offset, size)
+        """RGB (or, ``grey``, luma) uint8 view; ``grey`` needs white light and no noise."""
+        img = self._tissue(scale, offset, size, grey)
+        white, dark = ((255,), (round(0.299 * 25 + 0.587 * 8 + 0.114 * 8),)) if grey else (
+            (255, 255, 255), (25, 8, 8))  # fmt: skip
         sx, sy = scale
         A = _view_matrix(scale, offset)
         r = self.renderer
@@ -224,15 +242,14 @@ class CameraFrame:
             c = A[:2, :2] @ np.array([u, v]) + A[:2, 2]
             rad = round(r.cfg.specular_radius * 0.5 * (sx + sy) * ONE)
             cv2.circle(
-                img, (round(c[0] * ONE), round(c[1] * ONE)), rad, (255, 255, 255), -1,
-                cv2.LINE_AA, SHIFT,
+                img, (round(c[0] * ONE), round(c[1] * ONE)), rad, white, -1, cv2.LINE_AA, SHIFT,
             )  # fmt: skip
-        draw_instrument(img, self.primitives(), scale, offset)
+        draw_instrument(img, self.primitives(), scale, offset, grey)
         for occ in self.occluders:
             c = A[:2, :2] @ np.asarray(occ.center, dtype=float) + A[:2, 2]
             rad = round(occ.radius * 0.5 * (sx + sy) * ONE)
             cv2.circle(
-                img, (round(c[0] * ONE), round(c[1] * ONE)), rad, (25, 8, 8), -1, cv2.LINE_AA, SHIFT
+                img, (round(c[0] * ONE), round(c[1] * ONE)), rad, dark, -1, cv2.LINE_AA, SHIFT
             )
         if self.noise is not None:
             self._add_noise(img, scale, offset)
@@ -253,46 +270,58 @@ class CameraFrame:
     def _coarse(self) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
         """Light (gh, gw) uint8 and, for a cylinder, texture maps (gh, gw) float32 [texture px]."""
         if self._grids is None:
-            r = self.renderer
-            light, mx, my = r.coarse_grids(self.camera_t)
-            shade = np.clip(light * 255.0, 0, 255).astype(np.uint8).reshape(r.cfg.grid[::-1])
-            self._grids = (shade, mx, my)
+            self._grids = self.renderer.coarse_shade(self.camera_t)
         return self._grids
 
+    def _texture(self, factor: float) -> tuple[np.ndarray, np.ndarray]:
+        """The texture used at view scale ``factor`` and, for a plane, its (3, 3) homography to
+        full-resolution pixels (per frame)."""
+        hit = self._tex_h.get(factor)
+        if hit is None:
+            r = self.renderer
+            tex = r.texture_at(factor)
+            f = tex.shape[1] / r.texture.shape[1]  # actual texture scale
+            # board (x, y, 1) -> F_ck point -> pixel, from the used texture's pixels
+            stex = np.array([[1 / f, 0.0, 0.5 / f - 0.5], [0.0, 1 / f, 0.5 / f - 0.5], [0, 0, 1]])
+            hit = self._tex_h[factor] = (tex, r.homography(self.camera_t) @ stex)
+        return hit
+
     def _tissue(
-        self, scale: tuple[float, float], offset: tuple[float, float], size: tuple[int, int]
+        self,
+        scale: tuple[float, float],
+        offset: tuple[float, float],
+        size: tuple[int, int],
+        grey: bool = False,
     ) -> np.ndarray:
         r = self.renderer
         c = r.cfg
         W, H = self.width, self.height
         w, h = size
         shade_g, mx_g, my_g = self._coarse()
-        factor = min(1.0, max(scale))
-        tex = r.texture if factor > 0.75 else shrunk_texture(c, factor)
-        f = tex.shape[1] / r.texture.shape[1]  # actual texture scale
+        tex, tex2full = self._texture(min(1.0, max(scale)))
         shade = upsample_grid(shade_g, (W, H), scale, offset, (w, h))
         if mx_g is None:
-            # board (x, y, 1) -> F_ck point -> pixel, then into the view; from the used texture
-            tex2full = r.homography(self.camera_t)
-            stex = np.array([[1 / f, 0.0, 0.5 / f - 0.5], [0.0, 1 / f, 0.5 / f - 0.5], [0, 0, 1]])
-            Hm = _view_matrix(scale, offset) @ tex2full @ stex
-            grey = cv2.warpPerspective(
+            Hm = _view_matrix(scale, offset) @ tex2full
+            grey_img = cv2.warpPerspective(
                 tex, Hm, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
                 borderValue=c.tissue_grey,
             )  # fmt: skip
         else:
             assert my_g is not None
+            f = tex.shape[1] / r.texture.shape[1]
+            if f != 1.0:  # texture px -> shrunk texture px, on the coarse grid (affine: commutes
+                # with the bilinear upsampling)
+                mx_g, my_g = ((m + 0.5) * np.float32(f) - 0.5 for m in (mx_g, my_g))
             map_x = upsample_grid(mx_g, (W, H), scale, offset, (w, h))
             map_y = upsample_grid(my_g, (W, H), scale, offset, (w, h))
-            if f != 1.0:  # texture px -> shrunk texture px
-                map_x = (map_x + 0.5) * f - 0.5
-                map_y = (map_y + 0.5) * f - 0.5
-            grey = cv2.remap(
+            grey_img = cv2.remap(
                 tex, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
                 borderValue=c.tissue_grey,
             )  # fmt: skip
-        lit = cv2.multiply(grey, shade, scale=1.0 / 255.0)
-        if all(g == 1.0 for g in c.tint):
+        lit = cv2.multiply(grey_img, shade, scale=1.0 / 255.0)
+        if grey:
+            return lit
+        if r.white:
             return cv2.cvtColor(lit, cv2.COLOR_GRAY2RGB)
         return cv2.merge([cv2.convertScaleAbs(lit, alpha=g) for g in c.tint])
 

@@ -1,4 +1,5 @@
-"""Throughput and latency of OCTScan-v0 and the QP servo (medians over several runs).
+"""Throughput and latency of the single env and the QP servo (medians over several runs),
+beside gymnasium's Pendulum-v1 measured in the same run (the ratios carry across machines).
 
 Run: ``octscan bench`` or ``python benchmarks/bench_core.py``.
 """
@@ -7,12 +8,14 @@ from __future__ import annotations
 
 import resource
 import time
+from collections.abc import Callable
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
 import octscan_env  # noqa: F401  (registers the ids)
+from baselines.bench_vector import _pendulum
 from baselines.qp import make_solver
 from baselines.servo import QPVisualServo
 
@@ -68,6 +71,18 @@ def _solve_times_us(solver_name: str, problems: list[Any]) -> np.ndarray:
     return times * 1e6
 
 
+def _paired(measure: Callable[[int], float], runs: int, steps: int) -> dict[str, float]:
+    """Median steps/s of ``measure(run)`` and median ratio to Pendulum-v1 (unwrapped, random
+    actions) measured right before each run: the pairs see the same machine load."""
+    rates, ratios = [], []
+    for r in range(runs):
+        ref = _pendulum(max(steps, 5000), r, unwrapped=True)
+        v = measure(r)
+        rates.append(v)
+        ratios.append(v / ref)
+    return {"steps_per_s": float(np.median(rates)), "x_pendulum": float(np.median(ratios))}
+
+
 def bench_core(
     runs: int = 5,
     steps: int = 2000,
@@ -75,23 +90,31 @@ def bench_core(
     progress: bool = True,
 ) -> dict[str, Any]:
     """Medians over ``runs`` runs of: env steps/s (gym.make and unwrapped, random actions),
-    closed-loop steps/s with the QP servo per solver, QP solve time median/p99 per solver [us]."""
+    closed-loop steps/s with the QP servo per solver (each with its ratio to Pendulum-v1 measured
+    in the same run), QP solve time median/p99 per solver [us]."""
     from tqdm.auto import tqdm
 
     out: dict[str, Any] = {"runs": runs, "steps_per_run": steps}
-    bar = tqdm(total=2 + 2 * len(solvers), desc="bench", disable=not progress, leave=False)
+    bar = tqdm(total=4 + 2 * len(solvers), desc="bench", disable=not progress, leave=False)
+    out["pendulum_v1_unwrapped_steps_per_s"] = float(
+        np.median([_pendulum(max(steps, 5000), r, unwrapped=True) for r in range(runs)])
+    )
+    bar.update()
+    out["env"] = {}
     for key, env in (
-        ("env_steps_per_s_gym_make", gym.make("OCTScan-v0")),
-        ("env_steps_per_s_unwrapped", gym.make("OCTScan-v0").unwrapped),
+        ("OCTScan-v0, gym.make", gym.make("OCTScan-v0")),
+        ("OCTScan-v0, unwrapped", gym.make("OCTScan-v0").unwrapped),
+        ("OCTScanBacklash-v0, unwrapped", gym.make("OCTScanBacklash-v0").unwrapped),
     ):
-        out[key] = float(np.median([_env_steps_per_s(env, steps, r) for r in range(runs)]))
+        out["env"][key] = _paired(lambda r, e=env: _env_steps_per_s(e, steps, r), runs, steps)
         bar.update()
-    out["closed_loop_steps_per_s"] = {}
+    out["closed_loop"] = {}
     for name in solvers:
         env = gym.make("OCTScan-v0")
         pol = QPVisualServo.from_env(env, solver=name)
-        rates = [_closed_loop_steps_per_s(env, pol, steps, r) for r in range(runs)]
-        out["closed_loop_steps_per_s"][name] = float(np.median(rates))
+        out["closed_loop"][name] = _paired(
+            lambda r, e=env, p=pol: _closed_loop_steps_per_s(e, p, steps, r), runs, steps
+        )
         bar.update()
     problems = _record_problems(1000, 0)
     out["qp_solve_us"] = {}
@@ -109,15 +132,18 @@ def bench_core(
 
 
 def format_bench(res: dict[str, Any]) -> str:
+    def row(label: str, v: dict[str, float]) -> str:
+        return (
+            f"  {label:<45}: {v['steps_per_s']:8.0f} steps/s  {v['x_pendulum']:5.3f} x Pendulum-v1"
+        )
+
     lines = [f"octscan bench (medians of {res['runs']} runs x {res['steps_per_run']} steps)"]
-    lines.append(
-        f"  OCTScan-v0 random actions, gym.make : {res['env_steps_per_s_gym_make']:8.0f} steps/s"
-    )
-    lines.append(
-        f"  OCTScan-v0 random actions, unwrapped: {res['env_steps_per_s_unwrapped']:8.0f} steps/s"
-    )
-    for k, v in res["closed_loop_steps_per_s"].items():
-        lines.append(f"  closed loop with QP servo ({k:8s}): {v:8.0f} steps/s")
+    ref = res["pendulum_v1_unwrapped_steps_per_s"]
+    lines.append(f"  {'Pendulum-v1 random actions, unwrapped':<45}: {ref:8.0f} steps/s")
+    for k, v in res["env"].items():
+        lines.append(row(f"{k}, random actions", v))
+    for k, v in res["closed_loop"].items():
+        lines.append(row(f"closed loop with QP servo ({k})", v))
     for k, v in res["qp_solve_us"].items():
         lines.append(f"  QP solve {k:8s}: median {v['median']:6.1f} us, p99 {v['p99']:6.1f} us")
     lines.append(f"  fastest solver: {res['fastest_solver']}; peak RSS {res['peak_rss_mb']:.0f} MB")

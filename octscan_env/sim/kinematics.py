@@ -15,6 +15,8 @@ from octscan_env.config import CameraConfig, RobotConfig
 
 SERIES_BETA = 1e-3  # [rad] below this the series expansions are exact to double precision
 
+Vec3 = tuple[float, float, float]  # a 3-vector as plain floats (the per-step scalar fast paths)
+
 
 def bend_functions(beta: float) -> tuple[float, float, float, float]:
     """f = (1 - cos b)/b, g = sin b / b and their derivatives f', g' (smooth through b = 0)."""
@@ -63,6 +65,11 @@ class Kinematics:
         jc = np.asarray(robot.camera_jacobian, dtype=float)  # (3, 2)
         self.J_c = jc
         self.J_c_inv = np.linalg.inv(jc[:2, :])  # (2, 2) camera x-y -> tendons
+        # plain-float copies for the scalar fast paths (pose_points, centre_line_points, ...)
+        self._R = tuple(tuple(row) for row in self.ch2cam_R.tolist())
+        self._o: Vec3 = tuple(self.ch2cam_t.tolist())  # type: ignore[assignment]
+        self._jc = tuple(tuple(row) for row in jc.tolist())
+        self._jc_inv = tuple(tuple(row) for row in self.J_c_inv.tolist())
 
     # ----------------------------------------------------------------- instrument
     def instrument_pose(self, q_ins: np.ndarray | tuple[float, float, float]) -> Pose:
@@ -148,6 +155,90 @@ class Kinematics:
         t = np.arange(1, n_probe + 1) / n_probe  # (n_probe,)
         rigid = pose.bend_end + np.outer(t, pose.tip - pose.bend_end)  # (n_probe, 3)
         return np.vstack([arc, rigid])
+
+    # ----------------------------------------------------------------- scalar fast paths
+    def _to_cam(self, p: Vec3) -> Vec3:
+        """F_ch -> F_ck of one point: ``R p + o``."""
+        o = self._o
+        if self._identity_R:
+            return (p[0] + o[0], p[1] + o[1], p[2] + o[2])
+        (r0, r1, r2) = self._R
+        return (
+            r0[0] * p[0] + r0[1] * p[1] + r0[2] * p[2] + o[0],
+            r1[0] * p[0] + r1[1] * p[1] + r1[2] * p[2] + o[1],
+            r2[0] * p[0] + r2[1] * p[1] + r2[2] * p[2] + o[2],
+        )
+
+    def pose_points(self, alpha: float, beta: float, d: float) -> tuple[Vec3, Vec3, Vec3]:
+        """Tip ``t``, bending end ``p_b`` and unit direction ``n`` in F_ck as plain floats: the
+        arithmetic of :meth:`instrument_pose` without its Jacobians (the simulator's step)."""
+        s_len, lp = self.robot.bend_length, self.robot.probe_length
+        ca, sa = math.cos(alpha), math.sin(alpha)
+        cb, sb = math.cos(beta), math.sin(beta)
+        f, g, _, _ = bend_functions(beta)
+        rad = s_len * f
+        pb = (ca * rad, sa * rad, d + s_len * g)
+        n = (ca * sb, sa * sb, cb)
+        t = (pb[0] + lp * n[0], pb[1] + lp * n[1], pb[2] + lp * n[2])
+        if self._identity_R:
+            return self._to_cam(t), self._to_cam(pb), n
+        (r0, r1, r2) = self._R
+        n_ck = (
+            r0[0] * n[0] + r0[1] * n[1] + r0[2] * n[2],
+            r1[0] * n[0] + r1[1] * n[1] + r1[2] * n[2],
+            r2[0] * n[0] + r2[1] * n[1] + r2[2] * n[2],
+        )
+        return self._to_cam(t), self._to_cam(pb), n_ck
+
+    def direction(self, alpha: float, beta: float) -> np.ndarray:
+        """Unit probe direction ``n`` (3,) in F_ck (:meth:`instrument_pose`'s, nothing else)."""
+        ca, sa = math.cos(alpha), math.sin(alpha)
+        cb, sb = math.cos(beta), math.sin(beta)
+        n = np.array([ca * sb, sa * sb, cb])  # (3,)
+        return n if self._identity_R else self.ch2cam_R @ n
+
+    def centre_line_points(
+        self,
+        alpha: float,
+        beta: float,
+        d: float,
+        bend_end: Vec3,
+        tip: Vec3,
+        n_bend: int = 4,
+        n_probe: int = 3,
+    ) -> list[Vec3]:
+        """:meth:`centre_line` as a list of ``n_bend + n_probe + 2`` float triples (F_ck) from the
+        pose points of :meth:`pose_points`: the per-step collision samples of the simulator."""
+        s_len = self.robot.bend_length
+        ca, sa = math.cos(alpha), math.sin(alpha)
+        pts = [self._to_cam((0.0, 0.0, 0.0)), self._to_cam((0.0, 0.0, d))]
+        straight = abs(beta) < 1e-9
+        k_s = s_len / beta if not straight else 0.0
+        for k in range(1, n_bend):  # the last arc point is exactly bend_end
+            fr = k / n_bend
+            if straight:
+                lat, ax = 0.5 * beta * s_len * fr * fr, s_len * fr
+            else:
+                lat, ax = k_s * (1.0 - math.cos(beta * fr)), k_s * math.sin(beta * fr)
+            pts.append(self._to_cam((ca * lat, sa * lat, d + ax)))
+        pts.append(bend_end)
+        bx, by, bz = bend_end
+        ux, uy, uz = tip[0] - bx, tip[1] - by, tip[2] - bz
+        for k in range(1, n_probe + 1):
+            t = k / n_probe
+            pts.append((bx + t * ux, by + t * uy, bz + t * uz))
+        return pts
+
+    def q_to_x_list(self, q: np.ndarray) -> list[float]:
+        """:meth:`q_to_x` as a list of floats."""
+        q0, q1, q2, q3, q4 = q.tolist()
+        (a, b), (c, e) = self._jc_inv
+        return [q0, q1, q2, a * q3 + b * q4, c * q3 + e * q4]
+
+    def tendons_to_camera_xyz(self, q_c1: float, q_c2: float) -> Vec3:
+        """:meth:`tendons_to_camera` of two floats, as a float triple."""
+        (a, b), (c, e), (f, g) = self._jc
+        return (a * q_c1 + b * q_c2, c * q_c1 + e * q_c2, f * q_c1 + g * q_c2)
 
     # ----------------------------------------------------------------- camera
     def tendons_to_camera(self, q_tendon: np.ndarray) -> np.ndarray:

@@ -8,9 +8,9 @@ import numpy as np
 
 from octscan_env.config import EnvConfig, RobotConfig
 from octscan_env.sim.actuation import Actuation, IdealActuation
-from octscan_env.sim.kinematics import Kinematics
+from octscan_env.sim.kinematics import Kinematics, Vec3
 from octscan_env.sim.oct import ContactState, contact_state, oct_gap
-from octscan_env.sim.tissue import Surface, make_surface, signed_distances
+from octscan_env.sim.tissue import Plane, Surface, make_surface, signed_distances
 
 
 @dataclass
@@ -75,51 +75,75 @@ class STRASSimulator:
         self.state = self._evaluate(self.q_cmd)
         return self.state
 
-    def _evaluate(self, q_cmd: np.ndarray) -> SimState:
-        x_cmd = self.kin.q_to_x(q_cmd)  # mapping module: configuration -> joints (nominal J_c)
-        x_true = self.actuation.apply(x_cmd)
-        camera = self.true_kin.J_c @ x_true[3:5]  # (3,) eq (1) with the true J_c
-        q_true = np.array([x_true[0], x_true[1], x_true[2], camera[0], camera[1]])
-        pose = self.true_kin.instrument_pose(x_true[:3])
-        tip_kin = pose.tip + camera
+    def _depths(self, pts: list[Vec3], shift: Vec3 | None = None) -> list[float]:
+        """Penetrations ``r - sd`` [mm] of the points (shifted by ``shift``): scalar on a plane."""
         r = self.true_kin.robot.sheath_radius
-        sd = self.surface.signed_distance(tip_kin)
-        pen = r - sd
+        surf = self.surface
+        if isinstance(surf, Plane):
+            m0, m1, m2 = surf.normal_xyz
+            off = surf.offset
+            if shift is None:
+                return [r - (m0 * x + m1 * y + m2 * z - off) for x, y, z in pts]
+            sx, sy, sz = shift
+            return [r - (m0 * (x + sx) + m1 * (y + sy) + m2 * (z + sz) - off) for x, y, z in pts]
+        arr = np.array(pts)  # (M, 3)
+        if shift is not None:
+            arr = arr + np.array(shift)
+        return (r - signed_distances(surf, arr)).tolist()
+
+    def _evaluate(self, q_cmd: np.ndarray) -> SimState:
+        # mapping module: configuration -> joints (nominal J_c); the actuation gives the true ones
+        x_cmd = self.kin.q_to_x_list(q_cmd)
+        if type(self.actuation) is IdealActuation:
+            xt = x_cmd
+        else:
+            xt = self.actuation.apply(np.array(x_cmd)).tolist()
+        tk = self.true_kin
+        cx, cy, cz = tk.tendons_to_camera_xyz(xt[3], xt[4])  # eq (1) with the true J_c
+        tip_ck, bend_ck, n = tk.pose_points(xt[0], xt[1], xt[2])
+        tip_kin = (tip_ck[0] + cx, tip_ck[1] + cy, tip_ck[2] + cz)
+        r = tk.robot.sheath_radius
+        pen = r - self.surface.signed_distance(tip_kin)  # type: ignore[arg-type]
         cc = self.cfg.contact
-        pts = self.true_kin.centre_line(x_true[:3], pose) + camera  # (M, 3) F_c0, tip last
-        body = r - signed_distances(self.surface, pts[:-1])  # (M - 1,) bending section, probe
-        j = int(np.argmax(body))
+        line = tk.centre_line_points(xt[0], xt[1], xt[2], bend_ck, tip_ck)  # (M,) F_ck, tip last
+        pts = [(x + cx, y + cy, z + cz) for x, y, z in line]  # F_c0
+        body = self._depths(pts[:-1])  # (M - 1,) bending section, probe
+        b_max = max(body)
+        j = body.index(b_max)  # the first deepest point (numpy's argmax)
         # the deepest point of the whole instrument meets the tissue (the tip, usually)
-        whole = cc.whole_probe and body[j] > pen
-        deep, at = (float(body[j]), pts[j]) if whole else (pen, tip_kin)
-        commanded = max(0.0, pen, float(body[j]))
+        whole = cc.whole_probe and b_max > pen
+        deep, at = (b_max, pts[j]) if whole else (pen, tip_kin)
+        commanded = max(0.0, pen, b_max)
+        bend = (bend_ck[0] + cx, bend_ck[1] + cy, bend_ck[2] + cz)
         if deep > 0.0:
             # tissue and instrument share the penetration as springs in series
             delta = cc.kappa * deep
-            shift = (deep - delta) * self.surface.normal_at(at)
-            tip = tip_kin + shift
-            bend_end = pose.bend_end + camera + shift
-            tip_ck = pose.tip + shift
-            shaft = max(0.0, float(np.max(r - signed_distances(self.surface, pts + shift))))
+            m = self.surface.normal_at(np.array(at))
+            k = deep - delta
+            sh = (k * float(m[0]), k * float(m[1]), k * float(m[2]))
+            tip = (tip_kin[0] + sh[0], tip_kin[1] + sh[1], tip_kin[2] + sh[2])
+            bend = (bend[0] + sh[0], bend[1] + sh[1], bend[2] + sh[2])
+            tip_ck = (tip_ck[0] + sh[0], tip_ck[1] + sh[1], tip_ck[2] + sh[2])
+            shaft = max(0.0, max(self._depths(pts, sh)))
         else:
-            delta, shaft = 0.0, max(0.0, float(body[j]))
-            tip, bend_end, tip_ck = tip_kin, pose.bend_end + camera, pose.tip
-        pen = max(0.0, pen)
-        gap = oct_gap(self.surface, tip, pose.direction, r, self.cfg.oct.n_alines)
-        state = contact_state(gap, self.cfg.oct.range_mm, self.cfg.oct.contact_tol)
+            delta, shaft = 0.0, max(0.0, b_max)
+            tip = tip_kin
+        tip_a, n_a = np.array(tip), np.array(n)
+        oc = self.cfg.oct
+        gap = oct_gap(self.surface, tip_a, n_a, r, oc.n_alines)
         return SimState(
             q_cmd=q_cmd.copy(),
-            q_true=q_true,
-            camera=camera,
-            tip=tip,
-            tip_ck=tip_ck,
-            bend_end=bend_end,
-            direction=pose.direction,
-            penetration=pen,
+            q_true=np.array([xt[0], xt[1], xt[2], cx, cy]),
+            camera=np.array((cx, cy, cz)),
+            tip=tip_a,
+            tip_ck=np.array(tip_ck),
+            bend_end=np.array(bend),
+            direction=n_a,
+            penetration=max(0.0, pen),
             indentation=delta,
             force=cc.k_tissue * delta,
             gap=gap,
-            contact=state,
+            contact=contact_state(gap, oc.range_mm, oc.contact_tol),
             shaft_penetration=shaft,
             commanded_penetration=commanded,
         )

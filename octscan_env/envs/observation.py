@@ -47,6 +47,7 @@ class FeatureObservation:
             i += len(lo)
         self.low = np.concatenate([p[1] for p in parts]).astype(np.float32)  # (F,)
         self.high = np.concatenate([p[2] for p in parts]).astype(np.float32)  # (F,)
+        self._items = list(self.layout.items())
 
     def spaces(self) -> dict[str, spaces.Box]:
         return {
@@ -59,25 +60,25 @@ class FeatureObservation:
     ) -> dict[str, np.ndarray]:
         onehot = [0.0, 0.0, 0.0]
         onehot[int(f.contact)] = 1.0
-        idx = np.minimum(np.arange(task.index + 1, task.index + 1 + self.preview), task.n - 1)
-        progress = 1.0 if task.finished else task.index / max(1, task.n - 1)
-        flat = np.concatenate(
-            [
-                f.q,
-                q_cmd,
-                f.probe_px,
-                task.target_px[task.index],
-                f.tip_px,
-                f.probe_dir,
-                f.normal,
-                onehot,
-                f.q[3:5],
-                task.target_px[idx].ravel(),
-                prev_action,
-                [progress],
-                [min(f.gap, GAP_CAP)],
-                [1.0 if f.detected else 0.0],
-            ]
+        i = task.index
+        progress = 1.0 if task.finished else i / max(1, task.n - 1)
+        q = f.q.tolist()
+        # one list of floats, one array: the float32 cast commutes with the clip to float32 bounds
+        flat = np.array(
+            q
+            + q_cmd.tolist()
+            + f.probe_px.tolist()
+            + task.target_rows[i]
+            + f.tip_px.tolist()
+            + f.probe_dir.tolist()
+            + f.normal.tolist()
+            + onehot
+            + q[3:5]
+            + task.preview_rows(self.preview)[i]
+            + prev_action.tolist()
+            + [progress, min(f.gap, GAP_CAP), 1.0 if f.detected else 0.0],
+            dtype=np.float32,
         )  # (F,)
-        flat = np.clip(flat, self.low, self.high).astype(np.float32)
-        return {k: flat[sl] for k, sl in self.layout.items()}
+        np.maximum(flat, self.low, out=flat)
+        np.minimum(flat, self.high, out=flat)
+        return {k: flat[sl] for k, sl in self._items}

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import math
 from collections.abc import Mapping
 from typing import Any
 
@@ -158,6 +159,8 @@ class OCTScanEnv(gym.Env):
         )  # (5,) limits, cached off the hot path
         self._q_max = np.asarray(cfg.robot.q_max, dtype=float)  # (5,)
         self._dq_max = np.asarray(cfg.robot.dq_max, dtype=float)  # (5,)
+        self._limits = (self._q_min.tolist(), self._q_max.tolist(), self._dq_max.tolist())
+        self._weights = cfg.reward.as_dict()  # reward weights by term name (frozen config)
         self.action_space = spaces.Box(
             -self._dq_max.astype(np.float32), self._dq_max.astype(np.float32), dtype=np.float32
         )
@@ -205,9 +208,7 @@ class OCTScanEnv(gym.Env):
         if self._state is None:
             raise gym.error.ResetNeeded("call reset() before step()")
         a = check_action(action)
-        dq, clip, clipped = clip_increment(
-            a, self.sim.q_cmd, self._q_min, self._q_max, self._dq_max
-        )
+        dq, clip, clipped = clip_increment(a, self.sim.q_cmd, *self._limits)
         index, tracking = self.task.index, not self.task.positioning
         state = self._state = self.sim.step(dq)
         feats = self._features = self.sensing.observe(
@@ -222,7 +223,7 @@ class OCTScanEnv(gym.Env):
         gate = self._gate(feats, index)
         advanced = self.task.advance(gate)
         terms = reward_terms(err, advanced, violation, dq, self._dq_max, self.cfg.task)
-        reward = weighted_sum(terms, self.cfg.reward)
+        reward = weighted_sum(terms, self._weights)
         terminated = bool(self.task.finished or violation)
         self._prev_action = dq
         info = self._step_info(err, terms, clip, clipped, index, tracking, violation, gate)
@@ -275,9 +276,12 @@ class OCTScanEnv(gym.Env):
     def _gate(self, feats: Features, index: int) -> bool:
         """Algorithm 1's gate on the *estimated* errors (what the controller could know)."""
         tc = self.cfg.task
-        e_o_est = abs(float(feats.probe_dir @ feats.normal))
-        pd = self.task.target_px[index]
-        e_i_est = float(np.hypot(feats.probe_px[0] - pd[0], feats.probe_px[1] - pd[1]))
+        n0, n1, n2 = feats.probe_dir.tolist()
+        m0, m1, m2 = feats.normal.tolist()
+        e_o_est = abs(n0 * m0 + n1 * m1 + n2 * m2)
+        pd = self.task.target_rows[index]
+        u, v = feats.probe_px.tolist()
+        e_i_est = math.hypot(u - pd[0], v - pd[1])
         return gate_open(e_o_est, e_i_est, feats.contact, tc.e_o_threshold, tc.e_i_threshold)
 
     def _step_info(
@@ -337,6 +341,10 @@ class OCTScanEnv(gym.Env):
 
 def check_action(action: Any) -> np.ndarray:
     """The action as a float (5,) array; :class:`ActionError` if it is not 5 finite real numbers."""
+    if type(action) is np.ndarray and action.shape == (5,) and action.dtype.kind in "fiub":
+        a = action.astype(float)
+        if all(map(math.isfinite, a.tolist())):  # the usual case, without the checks below
+            return a
     try:
         arr = np.asarray(action)
     except (ValueError, TypeError) as exc:  # ragged nested sequences

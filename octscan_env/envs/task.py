@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -53,7 +54,18 @@ class PathTask:
         self.target_px = kin.project(self.targets)  # (N, 2) p_i,d in the virtual camera
         self.n = len(self.path)
         check_targets_in_image(self.targets, self.target_px, kin.camera)
+        self.target_rows: list[list[float]] = self.target_px.tolist()  # per step, as floats
+        self._preview: dict[int, list[list[float]]] = {}
         self.reset()
+
+    def preview_rows(self, k: int) -> list[list[float]]:
+        """Per target index, the next ``k`` target pixels flattened (the last one repeated at the
+        end of the path), as floats: the observation's ``path_preview`` (cached per ``k``)."""
+        rows = self._preview.get(k)
+        if rows is None:
+            ahead = np.minimum(np.arange(self.n)[:, None] + 1 + np.arange(k), self.n - 1)  # (N, k)
+            rows = self._preview[k] = self.target_px[ahead].reshape(self.n, 2 * k).tolist()
+        return rows
 
     def reset(self) -> None:
         self.index = 0  # target the next step aims at
@@ -144,6 +156,11 @@ def reward_terms(
     }
 
 
-def weighted_sum(terms: dict[str, float], weights: RewardConfig) -> float:
-    w = weights.as_dict()
-    return float(sum(w[k] * v for k, v in terms.items()))
+def weighted_sum(terms: dict[str, float], weights: RewardConfig | Mapping[str, float]) -> float:
+    """``sum(w_k * term_k)`` in the order of ``terms``; ``weights`` may be the config's
+    :meth:`~octscan_env.config.RewardConfig.as_dict` (cached by the env)."""
+    w = weights.as_dict() if isinstance(weights, RewardConfig) else weights
+    total = 0.0
+    for k, v in terms.items():
+        total += w[k] * v
+    return float(total)

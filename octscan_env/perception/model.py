@@ -93,7 +93,7 @@ class ModelPerception:
         contact = state.contact
         if c.contact_flip_prob > 0 and u[3] < c.contact_flip_prob:
             contact = ContactState((int(contact) + 1 + int(u[4] * 2)) % 3)
-        probe_dir = self.kin.instrument_pose(q[:3]).direction  # nominal model of the estimate
+        probe_dir = self.kin.direction(q[0], q[1])  # nominal model of the estimate
         gap = state.gap
         if c.gap_noise > 0 and math.isfinite(gap):  # extra draw only when enabled (same stream)
             gap += c.gap_noise * float(rng.standard_normal())

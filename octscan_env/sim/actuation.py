@@ -8,6 +8,7 @@ is the identity.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Protocol
 
 import numpy as np
@@ -95,12 +96,32 @@ def increment_bounds(
 
 
 def clip_increment(
-    dq: np.ndarray, q_cmd: np.ndarray, q_min: np.ndarray, q_max: np.ndarray, dq_max: np.ndarray
+    dq: np.ndarray,
+    q_cmd: np.ndarray,
+    q_min: np.ndarray | Sequence[float],
+    q_max: np.ndarray | Sequence[float],
+    dq_max: np.ndarray | Sequence[float],
 ) -> tuple[np.ndarray, np.ndarray, bool]:
-    """``dq`` clipped to :func:`increment_bounds`, the clip (5,) and whether it mattered."""
-    lb, ub = increment_bounds(q_cmd, q_min, q_max, dq_max)
-    out = np.minimum(np.maximum(dq, lb), ub)
-    clip = out - dq
-    # relative tolerance: float32 observations/actions round-trip
-    clipped = bool(np.any(np.abs(clip) > 1e-6 * (1.0 + np.abs(dq) + np.abs(q_cmd))))
-    return out, clip, clipped
+    """``dq`` clipped to :func:`increment_bounds`, the clip (5,) and whether it mattered.
+
+    A scalar loop over the joints (the env's step: no tiny arrays); the limits may be lists."""
+    lo_, hi_, v_ = (x.tolist() if isinstance(x, np.ndarray) else x for x in (q_min, q_max, dq_max))
+    A, Q = dq.tolist(), q_cmd.tolist()
+    out, clip, clipped = list(A), [0.0] * len(A), False
+    for i, (a, q) in enumerate(zip(A, Q, strict=True)):
+        lb, ub, v = lo_[i] - q, hi_[i] - q, v_[i]
+        if lb < -v:
+            lb = -v
+        if ub > v:
+            ub = v
+        if ub < lb:  # a joint past a limit may only move back
+            ub = lb
+        o = lb if a < lb else a
+        if o > ub:
+            o = ub
+        if o != a:
+            out[i] = o
+            clip[i] = c = o - a
+            # relative tolerance: float32 observations/actions round-trip
+            clipped = clipped or abs(c) > 1e-6 * (1.0 + abs(a) + abs(q))
+    return np.array(out), np.array(clip), clipped

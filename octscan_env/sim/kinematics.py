@@ -204,29 +204,37 @@ class Kinematics:
         d: float,
         bend_end: Vec3,
         tip: Vec3,
+        offset: Vec3 = (0.0, 0.0, 0.0),
         n_bend: int = 4,
         n_probe: int = 3,
     ) -> list[Vec3]:
-        """:meth:`centre_line` as a list of ``n_bend + n_probe + 2`` float triples (F_ck) from the
-        pose points of :meth:`pose_points`: the per-step collision samples of the simulator."""
+        """:meth:`centre_line` as a list of ``n_bend + n_probe + 2`` float triples (F_ck, plus
+        ``offset``: the camera translation gives F_c0) from the pose points of
+        :meth:`pose_points`: the per-step collision samples of the simulator."""
         s_len = self.robot.bend_length
         ca, sa = math.cos(alpha), math.sin(alpha)
-        pts = [self._to_cam((0.0, 0.0, 0.0)), self._to_cam((0.0, 0.0, d))]
         straight = abs(beta) < 1e-9
-        k_s = s_len / beta if not straight else 0.0
+        k_s = 0.0 if straight else s_len / beta
+        arc: list[Vec3] = [(0.0, 0.0, 0.0), (0.0, 0.0, d)]  # F_ch
         for k in range(1, n_bend):  # the last arc point is exactly bend_end
             fr = k / n_bend
             if straight:
                 lat, ax = 0.5 * beta * s_len * fr * fr, s_len * fr
             else:
                 lat, ax = k_s * (1.0 - math.cos(beta * fr)), k_s * math.sin(beta * fr)
-            pts.append(self._to_cam((ca * lat, sa * lat, d + ax)))
-        pts.append(bend_end)
+            arc.append((ca * lat, sa * lat, d + ax))
+        cx, cy, cz = offset
+        if self._identity_R:
+            ox, oy, oz = self._o
+            pts = [((x + ox) + cx, (y + oy) + cy, (z + oz) + cz) for x, y, z in arc]
+        else:
+            pts = [(p[0] + cx, p[1] + cy, p[2] + cz) for p in map(self._to_cam, arc)]
         bx, by, bz = bend_end
         ux, uy, uz = tip[0] - bx, tip[1] - by, tip[2] - bz
+        pts.append((bx + cx, by + cy, bz + cz))
         for k in range(1, n_probe + 1):
             t = k / n_probe
-            pts.append((bx + t * ux, by + t * uy, bz + t * uz))
+            pts.append(((bx + t * ux) + cx, (by + t * uy) + cy, (bz + t * uz) + cz))
         return pts
 
     def q_to_x_list(self, q: np.ndarray) -> list[float]:

@@ -105,8 +105,8 @@ class STRASSimulator:
         r = tk.robot.sheath_radius
         pen = r - self.surface.signed_distance(tip_kin)  # type: ignore[arg-type]
         cc = self.cfg.contact
-        line = tk.centre_line_points(xt[0], xt[1], xt[2], bend_ck, tip_ck)  # (M,) F_ck, tip last
-        pts = [(x + cx, y + cy, z + cz) for x, y, z in line]  # F_c0
+        # (M,) F_c0, tip last
+        pts = tk.centre_line_points(xt[0], xt[1], xt[2], bend_ck, tip_ck, (cx, cy, cz))
         body = self._depths(pts[:-1])  # (M - 1,) bending section, probe
         b_max = max(body)
         j = body.index(b_max)  # the first deepest point (numpy's argmax)
@@ -128,17 +128,16 @@ class STRASSimulator:
         else:
             delta, shaft = 0.0, max(0.0, b_max)
             tip = tip_kin
-        tip_a, n_a = np.array(tip), np.array(n)
         oc = self.cfg.oct
-        gap = oct_gap(self.surface, tip_a, n_a, r, oc.n_alines)
+        gap = oct_gap(self.surface, tip, n, r, oc.n_alines)  # type: ignore[arg-type]
         return SimState(
             q_cmd=q_cmd.copy(),
             q_true=np.array([xt[0], xt[1], xt[2], cx, cy]),
             camera=np.array((cx, cy, cz)),
-            tip=tip_a,
+            tip=np.array(tip),
             tip_ck=np.array(tip_ck),
             bend_end=np.array(bend),
-            direction=n_a,
+            direction=np.array(n),
             penetration=max(0.0, pen),
             indentation=delta,
             force=cc.k_tissue * delta,

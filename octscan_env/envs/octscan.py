@@ -222,7 +222,7 @@ class OCTScanEnv(gym.Env):
         self.task.record(index, err, state.contact, tracking or self.cfg.task.schedule == "gated")
         gate = self._gate(feats, index)
         advanced = self.task.advance(gate)
-        terms = reward_terms(err, advanced, violation, dq, self._dq_max, self.cfg.task)
+        terms = reward_terms(err, advanced, violation, dq, self._limits[2], self.cfg.task)
         reward = weighted_sum(terms, self._weights)
         terminated = bool(self.task.finished or violation)
         self._prev_action = dq

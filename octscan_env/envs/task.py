@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -55,6 +55,8 @@ class PathTask:
         self.n = len(self.path)
         check_targets_in_image(self.targets, self.target_px, kin.camera)
         self.target_rows: list[list[float]] = self.target_px.tolist()  # per step, as floats
+        self._target_xyz: list[list[float]] = self.targets.tolist()
+        self._normal_xyz: list[list[float]] = self.normals.tolist()
         self._preview: dict[int, list[list[float]]] = {}
         self.reset()
 
@@ -84,16 +86,17 @@ class PathTask:
 
     def errors(self, state: SimState, kin: Kinematics, index: int) -> dict[str, float]:
         """Errors of the true state against target ``index`` (SPEC §8)."""
-        td = self.targets[index]
-        m = self.normals[index]
-        tip = state.tip
-        n = state.direction
-        u, v = kin.project_point(tip)
-        pd = self.target_px[index]
-        dx, dy, dz = tip[0] - td[0], tip[1] - td[1], tip[2] - td[2]
-        depth = dx * m[0] + dy * m[1] + dz * m[2]
+        tdx, tdy, tdz = self._target_xyz[index]
+        m0, m1, m2 = self._normal_xyz[index]
+        x, y, z = state.tip.tolist()
+        n0, n1, n2 = state.direction.tolist()
+        cam = kin.camera
+        u, v = cam.fx * x / z + cam.cx, cam.fy * y / z + cam.cy  # kin.project_point(tip)
+        pd = self.target_rows[index]
+        dx, dy, dz = x - tdx, y - tdy, z - tdz
+        depth = dx * m0 + dy * m1 + dz * m2
         return {
-            "orientation": abs(float(n[0] * m[0] + n[1] * m[1] + n[2] * m[2])),
+            "orientation": abs(n0 * m0 + n1 * m1 + n2 * m2),
             "image_px": math.hypot(u - pd[0], v - pd[1]),
             "depth_mm": abs(depth),
             "depth_signed_mm": depth,
@@ -141,18 +144,21 @@ def reward_terms(
     advanced: int,
     violation: bool,
     dq: np.ndarray,
-    dq_max: np.ndarray,
+    dq_max: np.ndarray | Sequence[float],
     task: TaskConfig,
 ) -> dict[str, float]:
     """Unweighted reward terms; the reward is their sum weighted by :class:`RewardConfig`."""
-    a = dq / dq_max
+    lim = dq_max.tolist() if isinstance(dq_max, np.ndarray) else dq_max
+    effort = 0.0
+    for a, v in zip(dq.tolist(), lim, strict=True):  # ||dq / dq_max||^2, scalar (5 joints)
+        effort += (a / v) * (a / v)
     return {
         "image": -min(err["image_px"] / task.e_i_threshold, 5.0),
         "orientation": -min(err["orientation"] / task.e_o_threshold, 5.0),
         "depth": -min(err["depth_mm"] / 1.0, 5.0),
         "progress": float(advanced),
         "safety": -1.0 if violation else 0.0,
-        "effort": -float(a @ a),
+        "effort": -effort,
     }
 
 

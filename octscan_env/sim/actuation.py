@@ -59,29 +59,34 @@ class BacklashActuation:
             raise ValueError(f"initial must be 'random' or 'center', got {initial!r}")
         self.widths = w  # (5,) full band widths
         self.initial = initial
+        self._h = (0.5 * w).tolist()  # (5,) half widths
         self.offset0 = np.zeros(_N)  # (5,) initial x_true - x_cmd
-        self._y = np.zeros(_N)  # (5,) true joints
-        self._x = np.zeros(_N)  # (5,) last command
+        self._y = [0.0] * _N  # (5,) true joints
+        self._x = [0.0] * _N  # (5,) last command
 
     def reset(self, x0: np.ndarray, rng: np.random.Generator) -> None:
         # always draw, so the RNG stream does not depend on the initial mode
         u = rng.uniform(-1.0, 1.0, _N)
         self.offset0 = 0.5 * self.widths * u if self.initial == "random" else np.zeros(_N)
-        self._x = np.array(x0, dtype=float)
-        self._y = self._x + self.offset0
+        x = np.array(x0, dtype=float)
+        self._x, self._y = x.tolist(), (x + self.offset0).tolist()  # plain floats per step
 
     def apply(self, x_cmd: np.ndarray) -> np.ndarray:
         x = np.asarray(x_cmd, dtype=float)
         if x.shape != (_N,):
             raise ValueError(f"x_cmd must have shape (5,) {JOINT_NAMES}, got {x.shape}")
-        self._x = x.copy()
-        self._y = play_operator(x, self._y, self.widths)
-        return self._y.copy()
+        return np.array(self.apply_floats(x.tolist()))
+
+    def apply_floats(self, x: list[float]) -> list[float]:
+        """:meth:`apply` on 5 plain floats (the simulator's step): :func:`play_operator` per joint."""
+        y = [min(max(yy, xx - h), xx + h) for xx, yy, h in zip(x, self._y, self._h, strict=True)]
+        self._x, self._y = list(x), y
+        return list(y)
 
     @property
     def gap(self) -> np.ndarray:
         """(5,) x_cmd - x_true of the last call (within +- w/2)."""
-        return self._x - self._y
+        return np.array([x - y for x, y in zip(self._x, self._y, strict=True)])
 
 
 def increment_bounds(

@@ -273,7 +273,9 @@ class Kinematics:
 
     def project_point(self, p: np.ndarray) -> tuple[float, float]:
         """Fast scalar projection of one point (3,)."""
-        x, y, z = float(p[0]), float(p[1]), float(p[2])
+        x, y, z = (
+            p.tolist() if isinstance(p, np.ndarray) else (float(p[0]), float(p[1]), float(p[2]))
+        )
         return self.camera.fx * x / z + self.camera.cx, self.camera.fy * y / z + self.camera.cy
 
     def interaction_matrix(self, p: np.ndarray) -> np.ndarray:

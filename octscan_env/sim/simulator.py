@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from octscan_env.config import EnvConfig, RobotConfig
-from octscan_env.sim.actuation import Actuation, IdealActuation
+from octscan_env.sim.actuation import Actuation, BacklashActuation, IdealActuation
 from octscan_env.sim.kinematics import Kinematics, Vec3
 from octscan_env.sim.oct import ContactState, contact_state, oct_gap
 from octscan_env.sim.tissue import Plane, Surface, make_surface, signed_distances
@@ -94,10 +94,13 @@ class STRASSimulator:
     def _evaluate(self, q_cmd: np.ndarray) -> SimState:
         # mapping module: configuration -> joints (nominal J_c); the actuation gives the true ones
         x_cmd = self.kin.q_to_x_list(q_cmd)
-        if type(self.actuation) is IdealActuation:
+        act = self.actuation
+        if type(act) is IdealActuation:
             xt = x_cmd
+        elif isinstance(act, BacklashActuation):
+            xt = act.apply_floats(x_cmd)
         else:
-            xt = self.actuation.apply(np.array(x_cmd)).tolist()
+            xt = act.apply(np.array(x_cmd)).tolist()
         tk = self.true_kin
         cx, cy, cz = tk.tendons_to_camera_xyz(xt[3], xt[4])  # eq (1) with the true J_c
         tip_ck, bend_ck, n = tk.pose_points(xt[0], xt[1], xt[2])

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import math
 
 import numpy as np
@@ -123,7 +122,7 @@ class CommandedCameraPerception:
         state = reading.state
         cam_est = np.array([q_cmd[3], q_cmd[4], 0.0])  # (3,) [mm] encoder estimate of t_ck
         q_est = np.concatenate([state.q_true[:3], q_cmd[3:5]])  # (5,)
-        seen = dataclasses.replace(state, tip=state.tip_ck + cam_est, q_true=q_est)
+        seen = state.with_changes(tip=state.tip_ck + cam_est, q_true=q_est)
         return self.inner.observe(StateReading(seen, reading.normal), q_cmd, target_index, rng)
 
 

@@ -16,6 +16,7 @@ from octscan_env.config import CameraConfig, RobotConfig
 SERIES_BETA = 1e-3  # [rad] below this the series expansions are exact to double precision
 
 Vec3 = tuple[float, float, float]  # a 3-vector as plain floats (the per-step scalar fast paths)
+Rows = list[list[float]]  # a small matrix as rows of plain floats
 
 
 def bend_functions(beta: float) -> tuple[float, float, float, float]:
@@ -72,9 +73,11 @@ class Kinematics:
         self._jc_inv = tuple(tuple(row) for row in self.J_c_inv.tolist())
 
     # ----------------------------------------------------------------- instrument
-    def instrument_pose(self, q_ins: np.ndarray | tuple[float, float, float]) -> Pose:
-        """Pose of the instrument for ``q_ins = [alpha, beta, d]`` in F_ck."""
-        alpha, beta, d = float(q_ins[0]), float(q_ins[1]), float(q_ins[2])
+    def _pose_floats(
+        self, alpha: float, beta: float, d: float
+    ) -> tuple[list[float], list[float], list[float], Rows, Rows, Rows]:
+        """t, p_b, n, J_ins, J_bend and J_d in F_ch as plain floats (before the channel-to-camera
+        map): the arithmetic of the pose and its Jacobians, once."""
         s_len, lp = self.robot.bend_length, self.robot.probe_length
         ca, sa = math.cos(alpha), math.sin(alpha)
         cb, sb = math.cos(beta), math.sin(beta)
@@ -86,24 +89,30 @@ class Kinematics:
         lat_t = rad + lp * sb
         dlat_b = s_len * fp
         dlat_t = dlat_b + lp * cb
-        J_ins = np.array(
-            [
-                [-sa * lat_t, ca * dlat_t, 0.0],
-                [ca * lat_t, sa * dlat_t, 0.0],
-                [0.0, s_len * gp - lp * sb, 1.0],
-            ]
-        )
-        J_bend = np.array(
-            [
-                [-sa * rad, ca * dlat_b, 0.0],
-                [ca * rad, sa * dlat_b, 0.0],
-                [0.0, s_len * gp, 1.0],
-            ]
-        )
-        J_d = np.array([[-sa * sb, ca * cb], [ca * sb, sa * cb], [0.0, -sb]])
+        J_ins = [
+            [-sa * lat_t, ca * dlat_t, 0.0],
+            [ca * lat_t, sa * dlat_t, 0.0],
+            [0.0, s_len * gp - lp * sb, 1.0],
+        ]
+        J_bend = [
+            [-sa * rad, ca * dlat_b, 0.0],
+            [ca * rad, sa * dlat_b, 0.0],
+            [0.0, s_len * gp, 1.0],
+        ]
+        J_d = [[-sa * sb, ca * cb], [ca * sb, sa * cb], [0.0, -sb]]
+        return t, pb, n, J_ins, J_bend, J_d
+
+    def instrument_pose(self, q_ins: np.ndarray | tuple[float, float, float]) -> Pose:
+        """Pose of the instrument for ``q_ins = [alpha, beta, d]`` in F_ck."""
+        alpha, beta, d = float(q_ins[0]), float(q_ins[1]), float(q_ins[2])
+        t, pb, n, J_ins_l, J_bend_l, J_d_l = self._pose_floats(alpha, beta, d)
+        J_ins, J_bend, J_d = np.array(J_ins_l), np.array(J_bend_l), np.array(J_d_l)
         R, o = self.ch2cam_R, self.ch2cam_t
         if self._identity_R:
-            return Pose(np.array(t) + o, np.array(pb) + o, np.array(n), J_ins, J_bend, J_d)
+            ox, oy, oz = self._o
+            tip = np.array([t[0] + ox, t[1] + oy, t[2] + oz])
+            bend_end = np.array([pb[0] + ox, pb[1] + oy, pb[2] + oz])
+            return Pose(tip, bend_end, np.array(n), J_ins, J_bend, J_d)
         return Pose(R @ t + o, R @ pb + o, R @ n, R @ J_ins, R @ J_bend, R @ J_d)
 
     def probe_axis_points(self, q_ins: np.ndarray, n_bend: int = 8) -> np.ndarray:
@@ -298,6 +307,29 @@ class Kinematics:
         """All Jacobians of the paper at configuration q (5,): J_ins, J_d, J_r, J, J_m_ins, with the
         pose they are taken at: ``n`` (3,) probe direction, ``tip`` (3,) OCT point in F_ck and
         ``t_c0`` (3,) in F_c0."""
+        if not self._identity_R:
+            return self._jacobians_general(q)
+        q0, q1, q2, q3, q4 = np.asarray(q).tolist()
+        t, _, n, J_ins_l, _, J_d_l = self._pose_floats(q0, q1, q2)
+        ox, oy, oz = self._o
+        tip = [t[0] + ox, t[1] + oy, t[2] + oz]
+        t_c0 = [tip[0] + q3, tip[1] + q4, tip[2] + 0.0]
+        J_ins = np.array(J_ins_l)  # (3, 3)
+        (a, b, c), (d, e, f), (g, h, i) = J_ins_l
+        J_r = np.array([[a, b, c, 1.0, 0.0], [d, e, f, 0.0, 1.0], [g, h, i, 0.0, 0.0]])  # eq (3)
+        return {
+            "n": np.array(n),
+            "tip": np.array(tip),
+            "t_c0": np.array(t_c0),
+            "J_ins": J_ins,
+            "J_d": np.array(J_d_l),
+            "J_r": J_r,
+            "J": self.interaction_matrix(t_c0) @ J_r,  # (2, 5) eq (4), virtual camera
+            "J_m_ins": self.interaction_matrix(tip) @ J_ins,  # (2, 3) eq (18), real camera
+        }
+
+    def _jacobians_general(self, q: np.ndarray) -> dict[str, np.ndarray]:
+        """:meth:`jacobians` through :meth:`instrument_pose` (a tilted channel)."""
         pose = self.instrument_pose(q[:3])
         t_c0 = pose.tip + np.array([q[3], q[4], 0.0])
         J_r = np.hstack([pose.J_ins, _E32])  # (3, 5) eq (3)

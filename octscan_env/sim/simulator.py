@@ -36,6 +36,17 @@ class SimState:
     # before the contact model absorbs it
     commanded_penetration: float = 0.0
 
+    def with_changes(self, **changes: object) -> SimState:
+        """Shallow copy with some fields replaced: :func:`dataclasses.replace` without its
+        per-call field checks (a per-step operation of the model perceptions)."""
+        new = object.__new__(SimState)
+        new.__dict__.update(self.__dict__)
+        for k in changes:
+            if k not in new.__dict__:
+                raise TypeError(f"SimState has no field {k!r}")
+        new.__dict__.update(changes)
+        return new
+
 
 class STRASSimulator:
     """Composes kinematics (true and nominal), actuation, tissue and OCT geometry."""

@@ -105,6 +105,72 @@ def assemble_qp(
     )
 
 
+# --------------------------------------------------------------------------- fast assembly
+# The servo's per-step problem, bit-identical to assembling the functions above (the QP is
+# ill-conditioned: a reordered float sum moves its solution by far more than 1e-9). Every
+# product of matrices stays the numpy product the functions above use; the rest is plain floats.
+_NEG_ZERO22 = np.full((2, 2), -0.0)  # what -A_c holds in its camera columns
+
+
+def fast_visibility(
+    J_m_ins: np.ndarray, s_m: Sequence[float], rect: Sequence[float], horizon: float
+) -> Inequality:
+    """:func:`visibility_constraint` with fewer temporaries (the same values, bit for bit)."""
+    G = np.zeros((4, 5))
+    G[:2, :3] = J_m_ins
+    G[2:, :3] = -J_m_ins
+    G[2:, 3:] = _NEG_ZERO22
+    s0, s1 = float(s_m[0]), float(s_m[1])
+    lo0, lo1 = (rect[0] - s0) / horizon, (rect[1] - s1) / horizon
+    h = np.array([(rect[2] - s0) / horizon, (rect[3] - s1) / horizon, -lo0, -lo1])
+    return G, h
+
+
+def fast_bounds(
+    q: Sequence[float], q_min: Sequence[float], q_max: Sequence[float], dq_max: Sequence[float]
+) -> tuple[np.ndarray, np.ndarray]:
+    """``octscan_env.sim.actuation.increment_bounds`` on plain floats (the same values)."""
+    lb, ub = [], []
+    for qq, lo, hi, v in zip(q, q_min, q_max, dq_max, strict=True):
+        lo_i = max(-v, lo - qq)
+        ub.append(max(min(v, hi - qq), lo_i))
+        lb.append(lo_i)
+    return np.array(lb), np.array(ub)
+
+
+def sum_objectives(terms: Sequence[tuple[float, np.ndarray, Sequence[float]]]) -> Objective:
+    """``(sum_k w_k H_k, sum_k w_k c_k)`` in the order of :func:`assemble_qp` (Python's ``sum``
+    from 0), with in-place adds and a weight of 1 not multiplied (exact); ``c_k`` as floats."""
+    H: np.ndarray | None = None
+    c = [0] * 5
+    for w, Hk, ck in terms:
+        term = Hk if w == 1.0 else w * Hk
+        if H is None:
+            H = term + 0.0  # sum() starts from 0: 0 + (-0.0) is +0.0
+        else:
+            H += term
+        c = [a + w * b for a, b in zip(c, ck, strict=True)]
+    assert H is not None
+    return H, np.array(c, dtype=float)
+
+
+def fast_problem(
+    H: np.ndarray,
+    c: np.ndarray,
+    inequalities: Sequence[Inequality],
+    bounds: tuple[np.ndarray, np.ndarray],
+) -> qpsolvers.Problem:
+    """:func:`assemble_qp` after :func:`sum_objectives` (no copy of a single inequality)."""
+    if len(inequalities) == 1:
+        G, h = inequalities[0]
+    else:
+        G = np.vstack([g for g, _ in inequalities])
+        h = np.concatenate([hh for _, hh in inequalities])
+    P = H + H.T
+    P *= 0.5
+    return qpsolvers.Problem(P=P, q=c, G=G, h=h, lb=bounds[0], ub=bounds[1])
+
+
 # --------------------------------------------------------------------------- solvers
 @dataclass
 class QPResult:

@@ -8,21 +8,21 @@ on the indentation, a hold on a missed detection and the latency prediction;
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from baselines.qp import (
-    assemble_qp,
     camera_objective,
-    depth_objective,
-    image_objective,
+    fast_bounds,
+    fast_problem,
+    fast_visibility,
     indentation_constraint,
     make_solver,
-    orientation_objective,
     regularization_objective,
-    visibility_constraint,
+    sum_objectives,
 )
 from baselines.safety import (
     IndentationEstimate,
@@ -35,7 +35,6 @@ from baselines.safety import (
 from octscan_env.config import CameraConfig, RobotConfig
 from octscan_env.envs.task import gate_open
 from octscan_env.errors import ConfigError
-from octscan_env.sim.actuation import increment_bounds
 from octscan_env.sim.kinematics import Kinematics
 
 
@@ -188,6 +187,8 @@ class QPVisualServo:
         return np.stack(acts).astype(np.float32), state
 
     # ------------------------------------------------------------------ the QP
+    # ---- speed (issue 10): build_problem is bit-identical to assembling the objective
+    # functions of baselines.qp (tests/test_qp_servo.py::test_fast_problem_is_bit_identical)
     def build_problem(
         self,
         obs: dict[str, np.ndarray],
@@ -200,27 +201,37 @@ class QPVisualServo:
         hold and adds :func:`~baselines.qp.indentation_constraint`.
         """
         c = self.config
-        q = np.asarray(obs["q"], dtype=float)
-        q_cmd = np.asarray(obs["q_cmd"], dtype=float)
-        jac = self.kin.jacobians(q)
+        k = self._constants()
+        q_obs = np.asarray(obs["q"])
+        jac = self.kin.jacobians(q_obs)
         n = jac["n"]
         m = np.asarray(obs["normal"], dtype=float)
-        m = m / np.linalg.norm(m)
-        e = np.asarray(obs["probe_px"], dtype=float) - np.asarray(obs["target_px"], dtype=float)
-        state = int(np.argmax(obs["contact"]))
+        m = m / math.sqrt(m.dot(m))  # np.linalg.norm's arithmetic
+        (p0, p1), (t0, t1) = (
+            np.asarray(obs["probe_px"]).tolist(),
+            np.asarray(obs["target_px"]).tolist(),
+        )
+        e0, e1 = p0 - t0, p1 - t1
+        onehot = np.asarray(obs["contact"]).tolist()
+        state = onehot.index(max(onehot))  # np.argmax: the first largest
         eta = c.eta[state]
-        objectives = [
-            (c.chi_o, orientation_objective(n, m, jac["J_d"])),
-            (c.chi_i, image_objective(jac["J"], e)),  # (2, 5) virtual camera
-            (c.chi_d, depth_objective(jac["J_r"], m, eta)),
-            (c.chi_c, camera_objective(q[3:5])),
-            (c.chi_a, regularization_objective()),
-        ]
-        if guard is not None and guard.hold:
-            # stale image position: neither chase it nor re-centre the camera (moves the probe)
-            objectives = [objectives[0], objectives[2], objectives[4]]
-        s_m = np.asarray(obs["tip_px"], dtype=float)
-        G, h = visibility_constraint(jac["J_m_ins"], s_m, self.rect, c.horizon)  # real camera
+        nm = float(n @ m)
+        row_o = np.concatenate([m @ jac["J_d"], _ZERO3])  # (5,) m' J_da, eq (10)
+        row_d = m @ jac["J_r"]  # (5,) m' J_r, eq (16)
+        hold = guard is not None and guard.hold
+        terms = [(c.chi_o, row_o[:, None] * row_o, (row_o * nm).tolist())]
+        if not hold:  # a hold: stale image position, neither chase it nor re-centre the camera
+            J = jac["J"]  # (2, 5) virtual camera
+            terms.append((c.chi_i, J.T @ J, (J.T @ np.array([e0, e1])).tolist()))
+        terms.append((c.chi_d, row_d[:, None] * row_d, (row_d * eta).tolist()))
+        if not hold:
+            q3, q4 = q_obs[3:5].tolist()
+            terms.append((1.0, k["H_c"], [0.0, 0.0, 0.0, c.chi_c * q3, c.chi_c * q4]))
+        terms.append((1.0, k["H_a"], _ZEROS5))
+        H, cost = sum_objectives(terms)
+        G, h = fast_visibility(
+            jac["J_m_ins"], np.asarray(obs["tip_px"]).tolist(), self.rect, c.horizon
+        )
         if relax_visibility:
             h = np.maximum(h, 0.0)  # allow standing still where the probe is already outside
         inequalities = [(G, h)]
@@ -230,15 +241,27 @@ class QPVisualServo:
                     inequalities.append(
                         indentation_constraint(a_p, guard.pending, float(allow), guard.cuts)
                     )
-        bounds = increment_bounds(q_cmd, self.q_min, self.q_max, self.dq_max)
-        problem = assemble_qp(objectives, inequalities, bounds)
-        est = {
-            "e_o": abs(float(n @ m)),
-            "e_i": float(np.hypot(e[0], e[1])),
-            "contact": state,
-            "eta": eta,
-        }
+        bounds = fast_bounds(np.asarray(obs["q_cmd"]).tolist(), *k["limits"])
+        problem = fast_problem(H, cost, inequalities, bounds)
+        est = {"e_o": abs(nm), "e_i": float(np.hypot(e0, e1)), "contact": state, "eta": eta}
         return problem, est
+
+    def _constants(self) -> dict[str, Any]:
+        """Per-servo constants of :meth:`build_problem` (weighted M_c and M_a, limits as floats)."""
+        k = self.__dict__.get("_fast")
+        if k is None:
+            c = self.config
+            H_c, _ = camera_objective(np.zeros(2))
+            H_a, _ = regularization_objective()
+            lims = (self.q_min.tolist(), self.q_max.tolist(), self.dq_max.tolist())
+            k = self.__dict__["_fast"] = {
+                "H_c": c.chi_c * H_c,
+                "H_a": c.chi_a * H_a,
+                "limits": lims,
+            }
+        return k
+
+    # ---- end of the speed block
 
     def guard(self, obs: dict[str, np.ndarray]) -> tuple[dict[str, np.ndarray], Guard]:
         """Our safety layer's inputs: the (filtered, latency-predicted) observation and the
@@ -334,4 +357,6 @@ class Guard:
     cuts: np.ndarray | None = None  # (k, 5) 0/1 joint subsets of the bound's rows; None: all 31
 
 
+_ZERO3 = np.zeros(3)
+_ZEROS5 = [0.0] * 5  # M_a's c_a
 _MAX_CUTS = 6  # cutting-plane rounds before all 31 rows of the indentation bound are used

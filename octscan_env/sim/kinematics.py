@@ -330,6 +330,7 @@ class Kinematics:
 
     def _jacobians_general(self, q: np.ndarray) -> dict[str, np.ndarray]:
         """:meth:`jacobians` through :meth:`instrument_pose` (a tilted channel)."""
+        q = np.asarray(q, dtype=float)
         pose = self.instrument_pose(q[:3])
         t_c0 = pose.tip + np.array([q[3], q[4], 0.0])
         J_r = np.hstack([pose.J_ins, _E32])  # (3, 5) eq (3)

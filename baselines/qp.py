@@ -194,6 +194,7 @@ class ProxQPSolver:
         self.max_iter = max_iter  # bounded latency; a miss is retried cold (see solve)
         self._qp = None
         self._shape: tuple[int, int] | None = None
+        self._lower: dict[int, np.ndarray] = {}  # m -> (m,) the -inf lower bounds of G x <= h
 
     def _init(
         self, n: int, m: int, box: bool, problem: qpsolvers.Problem, rho: float | None
@@ -206,7 +207,7 @@ class ProxQPSolver:
         qp.settings.max_iter = self.max_iter
         # set before init: switching to warm start after init segfaults on the first solve
         qp.settings.initial_guess = ps.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
-        lo = np.full(m, -1e20) if m else None
+        lo = self._lo(m)
         qp.init(
             problem.P,
             problem.q,
@@ -221,6 +222,14 @@ class ProxQPSolver:
         )
         self._qp, self._shape = qp, (n, m)
 
+    def _lo(self, m: int) -> np.ndarray | None:
+        if not m:
+            return None
+        lo = self._lower.get(m)
+        if lo is None:
+            lo = self._lower[m] = np.full(m, -1e20)
+        return lo
+
     def solve(self, problem: qpsolvers.Problem) -> QPResult:
         ps = self._proxsuite
         n = len(problem.q)
@@ -230,7 +239,7 @@ class ProxQPSolver:
         if self._qp is None or self._shape != (n, m):
             self._init(n, m, box, problem, self.rho)
         else:
-            lo = np.full(m, -1e20) if m else None
+            lo = self._lo(m)
             self._qp.update(
                 H=problem.P,
                 g=problem.q,
@@ -283,13 +292,51 @@ class QpsolversSolver:
         return QPResult(sol.x if ok else None, sol)
 
 
+class DAQPSolver:
+    """DAQP called directly with the arrays qpsolvers' daqp interface builds (the same solution
+    bit for bit, without its per-call checks); cold-started like it (DAQP ignores initvals)."""
+
+    name = "daqp"
+
+    def __init__(self) -> None:
+        import daqp
+
+        self._daqp = daqp
+        self._fallback = QpsolversSolver("daqp")
+
+    def solve(self, problem: qpsolvers.Problem) -> QPResult:
+        P, G, h, lb, ub = problem.P, problem.G, problem.h, problem.lb, problem.ub
+        dense = all(isinstance(a, np.ndarray) for a in (P, G, h, lb, ub))
+        if not dense or problem.A is not None:
+            return self._fallback.solve(problem)
+        ms, mineq = ub.size, G.shape[0]
+        bupper = np.concatenate((ub, h))  # (ms + mineq,) box first, then G x <= h
+        blower = np.empty(ms + mineq)
+        blower[:ms] = lb
+        blower[ms:] = -1e30
+        sense = np.zeros(ms + mineq, dtype=np.intc)  # fresh: DAQP may write its active set
+        x, obj, exitflag, info = self._daqp.solve(
+            P, problem.q, G, bupper, blower, sense, primal_start=None
+        )
+        sol = qpsolvers.Solution(problem)
+        sol.found = exitflag > 0
+        if sol.found:
+            lam = info["lam"]
+            sol.x, sol.obj = x, obj
+            sol.z_box, sol.z, sol.y = lam[:ms], lam[ms : ms + mineq], lam[ms + mineq :]
+        ok = bool(sol.found) and sol.x is not None and bool(np.isfinite(sol.x).all())
+        return QPResult(sol.x if ok else None, sol)
+
+
 SOLVERS = ("proxqp", "daqp", "quadprog")
 
 
-def make_solver(name: str = "proxqp") -> ProxQPSolver | QpsolversSolver:
+def make_solver(name: str = "proxqp") -> ProxQPSolver | DAQPSolver | QpsolversSolver:
     """Solver object by name: ``proxqp`` (default, warm-started proxsuite), ``daqp``, ``quadprog``."""
     if name == "proxqp":
         return ProxQPSolver()
+    if name == "daqp" and "daqp" in qpsolvers.available_solvers:
+        return DAQPSolver()
     if name in ("daqp", "quadprog"):
         return QpsolversSolver(name)
     raise ConfigError(f"unknown QP solver {name!r}; choose one of {SOLVERS}")

@@ -219,11 +219,11 @@ class QPVisualServo:
         row_o = np.concatenate([m @ jac["J_d"], _ZERO3])  # (5,) m' J_da, eq (10)
         row_d = m @ jac["J_r"]  # (5,) m' J_r, eq (16)
         hold = guard is not None and guard.hold
-        terms = [(c.chi_o, row_o[:, None] * row_o, (row_o * nm).tolist())]
+        terms = [(c.chi_o, row_o[:, None] * row_o, [x * nm for x in row_o.tolist()])]
         if not hold:  # a hold: stale image position, neither chase it nor re-centre the camera
             J = jac["J"]  # (2, 5) virtual camera
             terms.append((c.chi_i, J.T @ J, (J.T @ np.array([e0, e1])).tolist()))
-        terms.append((c.chi_d, row_d[:, None] * row_d, (row_d * eta).tolist()))
+        terms.append((c.chi_d, row_d[:, None] * row_d, [x * eta for x in row_d.tolist()]))
         if not hold:
             q3, q4 = q_obs[3:5].tolist()
             terms.append((1.0, k["H_c"], [0.0, 0.0, 0.0, c.chi_c * q3, c.chi_c * q4]))

@@ -1,0 +1,153 @@
+"""The per-step scalar fast paths equal the reference (vectorised / paper-function) code.
+
+The servo's QP is ill-conditioned: a reordered float sum in its matrices moves the solution far
+more than the 1e-9 of ``test_trajectories.py``, so its fast assembly must be bit-identical.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import octscan_env  # noqa: F401
+from baselines.qp import (
+    DAQPSolver,
+    QpsolversSolver,
+    assemble_qp,
+    camera_objective,
+    depth_objective,
+    image_objective,
+    indentation_constraint,
+    orientation_objective,
+    regularization_objective,
+    visibility_constraint,
+)
+from baselines.servo import Guard, QPVisualServo
+from octscan_env.config import EnvConfig
+from octscan_env.sim.actuation import clip_increment, increment_bounds
+from octscan_env.sim.kinematics import Kinematics
+
+
+def _reference_problem(
+    pol: QPVisualServo, obs: dict[str, np.ndarray], relax: bool, guard: Guard | None
+) -> object:
+    """The servo's QP assembled from the paper's objective functions (eqs 6-20)."""
+    c = pol.config
+    q = np.asarray(obs["q"], dtype=float)
+    jac = pol.kin.jacobians(q)
+    m = np.asarray(obs["normal"], dtype=float)
+    m = m / np.linalg.norm(m)
+    e = np.asarray(obs["probe_px"], dtype=float) - np.asarray(obs["target_px"], dtype=float)
+    eta = c.eta[int(np.argmax(obs["contact"]))]
+    objectives = [
+        (c.chi_o, orientation_objective(jac["n"], m, jac["J_d"])),
+        (c.chi_i, image_objective(jac["J"], e)),
+        (c.chi_d, depth_objective(jac["J_r"], m, eta)),
+        (c.chi_c, camera_objective(q[3:5])),
+        (c.chi_a, regularization_objective()),
+    ]
+    if guard is not None and guard.hold:
+        objectives = [objectives[0], objectives[2], objectives[4]]
+    G, h = visibility_constraint(
+        jac["J_m_ins"], np.asarray(obs["tip_px"], dtype=float), pol.rect, c.horizon
+    )
+    if relax:
+        h = np.maximum(h, 0.0)
+    ineq = [(G, h)]
+    if guard is not None and guard.allowance is not None:
+        if guard.cuts is None or len(guard.cuts):
+            for a_p, allow in zip(guard.a, guard.allowance, strict=True):
+                ineq.append(indentation_constraint(a_p, guard.pending, float(allow), guard.cuts))
+    q_cmd = np.asarray(obs["q_cmd"], dtype=float)
+    return assemble_qp(objectives, ineq, increment_bounds(q_cmd, pol.q_min, pol.q_max, pol.dq_max))
+
+
+def _same(x: np.ndarray, y: np.ndarray) -> bool:
+    return (
+        x.shape == y.shape and np.array_equal(x, y) and np.array_equal(np.signbit(x), np.signbit(y))
+    )
+
+
+@pytest.mark.parametrize("env_id", ["OCTScan-v0", "OCTScanBacklash-v0"])
+def test_build_problem_is_bit_identical(env_id: str) -> None:
+    env = gym.make(env_id)
+    pol = QPVisualServo.from_env(env, solver="daqp")
+    obs, _ = env.reset(seed=3)
+    checked = 0
+    for _ in range(60):
+        raw = dict(obs)
+        o2, g = pol.guard(obs)
+        guards = [None, g, dataclasses.replace(g, cuts=None), dataclasses.replace(g, hold=True)]
+        for guard in guards:
+            for relax in (False, True):
+                ref = _reference_problem(pol, o2, relax, guard)
+                fast, _ = pol.build_problem(o2, relax, guard)
+                for f in ("P", "q", "G", "h", "lb", "ub"):
+                    assert _same(getattr(fast, f), getattr(ref, f)), f
+                checked += 1
+        obs, _, term, trunc, _ = env.step(pol.compute(raw).astype(np.float32))
+        if term or trunc:
+            obs, _ = env.reset()
+            pol.reset()
+    assert checked == 60 * 8
+
+
+def test_direct_daqp_matches_qpsolvers() -> None:
+    env = gym.make("OCTScanBacklash-v0")
+    pol = QPVisualServo.from_env(env, solver="daqp")
+    obs, _ = env.reset(seed=5)
+    direct, via = DAQPSolver(), QpsolversSolver("daqp")
+    for _ in range(60):
+        o2, g = pol.guard(obs)
+        for problem in (pol.build_problem(o2, False, g)[0], pol.build_problem(o2, True)[0]):
+            a, b = direct.solve(problem), via.solve(problem)
+            assert (a.x is None) == (b.x is None)
+            if a.x is not None:
+                assert np.array_equal(a.x, b.x)
+                assert np.array_equal(a.solution.z, b.solution.z)
+                assert np.array_equal(a.solution.z_box, b.solution.z_box)
+        obs, *_ = env.step(pol.predict(obs)[0])
+
+
+@pytest.mark.parametrize("tilt", [0.0, 0.3])
+def test_scalar_kinematics_match_the_vectorised(tilt: float) -> None:
+    cfg = EnvConfig()
+    kin = Kinematics(dataclasses.replace(cfg.robot, channel_tilt=tilt), cfg.camera)
+    rng = np.random.default_rng(0)
+    for i in range(300):
+        q = rng.uniform([-4, -2, 0, -30, -30], [6, 2, 100, 30, 30])
+        if i % 5 == 0:
+            q[1] = rng.uniform(-1e-8, 1e-8)  # the straight (series) branch
+        pose = kin.instrument_pose(q[:3])
+        tip, bend, n = kin.pose_points(*q[:3].tolist())
+        np.testing.assert_allclose(tip, pose.tip, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(bend, pose.bend_end, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(n, pose.direction, rtol=0, atol=1e-15)
+        np.testing.assert_allclose(kin.direction(q[0], q[1]), pose.direction, rtol=0, atol=1e-15)
+        cam = (1.5, -2.0, 0.25)
+        pts = kin.centre_line_points(*q[:3].tolist(), bend, tip, cam)
+        ref = kin.centre_line(q[:3], pose) + np.array(cam)
+        np.testing.assert_allclose(np.array(pts), ref, rtol=0, atol=1e-11)
+        fast, general = kin.jacobians(q), kin._jacobians_general(q)
+        for k, v in general.items():
+            np.testing.assert_allclose(fast[k], v, rtol=0, atol=1e-12)
+            if tilt == 0.0:
+                assert np.array_equal(fast[k], v), k  # the servo's QP relies on it
+
+
+def test_clip_increment_matches_increment_bounds() -> None:
+    rob = EnvConfig().robot
+    lo, hi, dq_max = np.array(rob.q_min), np.array(rob.q_max), np.array(rob.dq_max)
+    rng = np.random.default_rng(1)
+    for _ in range(500):
+        q = rng.uniform(lo - 1.0, hi + 1.0)  # also past the limits: only moving back is allowed
+        dq = rng.uniform(-2 * dq_max, 2 * dq_max)
+        out, clip, clipped = clip_increment(dq, q, lo, hi, dq_max)
+        lb, ub = increment_bounds(q, lo, hi, dq_max)
+        ref = np.minimum(np.maximum(dq, lb), ub)
+        assert np.array_equal(out, ref)
+        assert np.array_equal(clip, ref - dq)
+        assert clipped == bool(np.any(np.abs(ref - dq) > 1e-6 * (1 + np.abs(dq) + np.abs(q))))

@@ -58,6 +58,7 @@ class ModelPerception:
         self._last_tip_px: np.ndarray | None = None
         self._u_block = np.empty((NOISE_BLOCK, 5))  # (B, 5) dropout, cone (2), contact flip (2)
         self._z_block = np.empty((NOISE_BLOCK, 9))  # (B, 9) pixel noise (4), q noise (5)
+        self._rows: tuple[list[list[float]], list[list[float]]] = ([], [])
         self._row = NOISE_BLOCK  # next row; a full index means "draw a new block"
 
     def reset(self) -> None:
@@ -73,11 +74,16 @@ class ModelPerception:
         if self._row >= NOISE_BLOCK:
             self._u_block = rng.random((NOISE_BLOCK, 5))
             self._z_block = rng.standard_normal((NOISE_BLOCK, 9))
+            self._rows = (self._u_block.tolist(), self._z_block.tolist())  # as plain floats
             self._row = 0
-        u = self._u_block[self._row]  # (5,) dropout, cone (2), contact flip (2)
-        z = self._z_block[self._row]  # (9,) pixel noise (4), q noise (5)
+        u = self._rows[0][self._row]  # (5,) dropout, cone (2), contact flip (2)
+        z = self._rows[1][self._row]  # (9,) pixel noise (4), q noise (5)
+        q = (
+            state.q_true + self._q_noise * self._z_block[self._row, 4:9]
+            if self._noisy_q
+            else state.q_true.copy()
+        )
         self._row += 1
-        q = state.q_true + self._q_noise * z[4:9] if self._noisy_q else state.q_true.copy()
         detected = not (c.dropout_prob > 0 and u[0] < c.dropout_prob) or self._last_px is None
         if detected:
             u0, v0 = self.kin.project_point(state.tip)

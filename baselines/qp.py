@@ -109,17 +109,21 @@ def assemble_qp(
 # The servo's per-step problem, bit-identical to assembling the functions above (the QP is
 # ill-conditioned: a reordered float sum moves its solution by far more than 1e-9). Every
 # product of matrices stays the numpy product the functions above use; the rest is plain floats.
-_NEG_ZERO22 = np.full((2, 2), -0.0)  # what -A_c holds in its camera columns
 
 
 def fast_visibility(
     J_m_ins: np.ndarray, s_m: Sequence[float], rect: Sequence[float], horizon: float
 ) -> Inequality:
     """:func:`visibility_constraint` with fewer temporaries (the same values, bit for bit)."""
-    G = np.zeros((4, 5))
-    G[:2, :3] = J_m_ins
-    G[2:, :3] = -J_m_ins
-    G[2:, 3:] = _NEG_ZERO22
+    (a, b, c), (d, e, f) = J_m_ins.tolist()
+    G = np.array(
+        [
+            [a, b, c, 0.0, 0.0],
+            [d, e, f, 0.0, 0.0],
+            [-a, -b, -c, -0.0, -0.0],  # -A_c, its camera columns included
+            [-d, -e, -f, -0.0, -0.0],
+        ]
+    )
     s0, s1 = float(s_m[0]), float(s_m[1])
     lo0, lo1 = (rect[0] - s0) / horizon, (rect[1] - s1) / horizon
     h = np.array([(rect[2] - s0) / horizon, (rect[3] - s1) / horizon, -lo0, -lo1])

@@ -48,6 +48,7 @@ class FeatureObservation:
         self.low = np.concatenate([p[1] for p in parts]).astype(np.float32)  # (F,)
         self.high = np.concatenate([p[2] for p in parts]).astype(np.float32)  # (F,)
         self._items = list(self.layout.items())
+        self._low64, self._high64 = self.low.astype(float), self.high.astype(float)  # (F,)
 
     def spaces(self) -> dict[str, spaces.Box]:
         return {
@@ -63,7 +64,7 @@ class FeatureObservation:
         i = task.index
         progress = 1.0 if task.finished else i / max(1, task.n - 1)
         q = f.q.tolist()
-        # one list of floats, one array: the float32 cast commutes with the clip to float32 bounds
+        # one list of floats, one float64 array (a float32 one from floats is slower), clipped
         flat = np.array(
             q
             + q_cmd.tolist()
@@ -77,8 +78,8 @@ class FeatureObservation:
             + task.preview_rows(self.preview)[i]
             + prev_action.tolist()
             + [progress, min(f.gap, GAP_CAP), 1.0 if f.detected else 0.0],
-            dtype=np.float32,
         )  # (F,)
-        np.maximum(flat, self.low, out=flat)
-        np.minimum(flat, self.high, out=flat)
+        np.maximum(flat, self._low64, out=flat)
+        np.minimum(flat, self._high64, out=flat)
+        flat = flat.astype(np.float32)
         return {k: flat[sl] for k, sl in self._items}

@@ -110,10 +110,13 @@ def clip_increment(
     """``dq`` clipped to :func:`increment_bounds`, the clip (5,) and whether it mattered.
 
     A scalar loop over the joints (the env's step: no tiny arrays); the limits may be lists."""
-    lo_, hi_, v_ = (x.tolist() if isinstance(x, np.ndarray) else x for x in (q_min, q_max, dq_max))
+    lo_ = q_min.tolist() if isinstance(q_min, np.ndarray) else q_min
+    hi_ = q_max.tolist() if isinstance(q_max, np.ndarray) else q_max
+    v_ = dq_max.tolist() if isinstance(dq_max, np.ndarray) else dq_max
     A, Q = dq.tolist(), q_cmd.tolist()
     out, clip, clipped = list(A), [0.0] * len(A), False
-    for i, (a, q) in enumerate(zip(A, Q, strict=True)):
+    for i in range(len(A)):
+        a, q = A[i], Q[i]
         lb, ub, v = lo_[i] - q, hi_[i] - q, v_[i]
         if lb < -v:
             lb = -v

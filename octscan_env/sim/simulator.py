@@ -132,9 +132,14 @@ class STRASSimulator:
         if deep > 0.0:
             # tissue and instrument share the penetration as springs in series
             delta = cc.kappa * deep
-            m = self.surface.normal_at(np.array(at))
+            surf = self.surface
+            m0, m1, m2 = (
+                surf.normal_xyz
+                if isinstance(surf, Plane)
+                else surf.normal_at(np.array(at)).tolist()
+            )
             k = deep - delta
-            sh = (k * float(m[0]), k * float(m[1]), k * float(m[2]))
+            sh = (k * m0, k * m1, k * m2)
             tip = (tip_kin[0] + sh[0], tip_kin[1] + sh[1], tip_kin[2] + sh[2])
             bend = (bend[0] + sh[0], bend[1] + sh[1], bend[2] + sh[2])
             tip_ck = (tip_ck[0] + sh[0], tip_ck[1] + sh[1], tip_ck[2] + sh[2])

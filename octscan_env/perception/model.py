@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import math
 
 import numpy as np
@@ -62,6 +61,7 @@ class ModelPerception:
         self._last_tip_px: np.ndarray | None = None
         self._u_block = np.empty((NOISE_BLOCK, 5))  # (B, 5) dropout, cone (2), contact flip (2)
         self._z_block = np.empty((NOISE_BLOCK, 9))  # (B, 9) pixel noise (4), q noise (5)
+        self._rows: tuple[list[list[float]], list[list[float]]] = ([], [])
         self._row = NOISE_BLOCK  # next row; a full index means "draw a new block"
 
     def reset(self) -> None:
@@ -77,11 +77,16 @@ class ModelPerception:
         if self._row >= NOISE_BLOCK:
             self._u_block = rng.random((NOISE_BLOCK, 5))
             self._z_block = rng.standard_normal((NOISE_BLOCK, 9))
+            self._rows = (self._u_block.tolist(), self._z_block.tolist())  # as plain floats
             self._row = 0
-        u = self._u_block[self._row]  # (5,) dropout, cone (2), contact flip (2)
-        z = self._z_block[self._row]  # (9,) pixel noise (4), q noise (5)
+        u = self._rows[0][self._row]  # (5,) dropout, cone (2), contact flip (2)
+        z = self._rows[1][self._row]  # (9,) pixel noise (4), q noise (5)
+        q = (
+            state.q_true + self._q_noise * self._z_block[self._row, 4:9]
+            if self._noisy_q
+            else state.q_true.copy()
+        )
         self._row += 1
-        q = state.q_true + self._q_noise * z[4:9] if self._noisy_q else state.q_true.copy()
         detected = not (c.dropout_prob > 0 and u[0] < c.dropout_prob) or self._last_px is None
         if detected:
             tip = state.tip
@@ -100,7 +105,7 @@ class ModelPerception:
         contact = state.contact
         if c.contact_flip_prob > 0 and u[3] < c.contact_flip_prob:
             contact = ContactState((int(contact) + 1 + int(u[4] * 2)) % 3)
-        probe_dir = self.kin.instrument_pose(q[:3]).direction  # nominal model of the estimate
+        probe_dir = self.kin.direction(q[0], q[1])  # nominal model of the estimate
         gap = state.gap
         if c.gap_noise > 0 and math.isfinite(gap):  # extra draw only when enabled (same stream)
             gap += c.gap_noise * float(rng.standard_normal())
@@ -130,7 +135,7 @@ class CommandedCameraPerception:
         state = reading.state
         cam_est = np.array([q_cmd[3], q_cmd[4], 0.0])  # (3,) [mm] encoder estimate of t_ck
         q_est = np.concatenate([state.q_true[:3], q_cmd[3:5]])  # (5,)
-        seen = dataclasses.replace(state, tip=state.tip_ck + cam_est, q_true=q_est)
+        seen = state.with_changes(tip=state.tip_ck + cam_est, q_true=q_est)
         return self.inner.observe(StateReading(seen, reading.normal), q_cmd, target_index, rng)
 
 

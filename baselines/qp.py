@@ -105,6 +105,76 @@ def assemble_qp(
     )
 
 
+# --------------------------------------------------------------------------- fast assembly
+# The servo's per-step problem, bit-identical to assembling the functions above (the QP is
+# ill-conditioned: a reordered float sum moves its solution by far more than 1e-9). Every
+# product of matrices stays the numpy product the functions above use; the rest is plain floats.
+
+
+def fast_visibility(
+    J_m_ins: np.ndarray, s_m: Sequence[float], rect: Sequence[float], horizon: float
+) -> Inequality:
+    """:func:`visibility_constraint` with fewer temporaries (the same values, bit for bit)."""
+    (a, b, c), (d, e, f) = J_m_ins.tolist()
+    G = np.array(
+        [
+            [a, b, c, 0.0, 0.0],
+            [d, e, f, 0.0, 0.0],
+            [-a, -b, -c, -0.0, -0.0],  # -A_c, its camera columns included
+            [-d, -e, -f, -0.0, -0.0],
+        ]
+    )
+    s0, s1 = float(s_m[0]), float(s_m[1])
+    lo0, lo1 = (rect[0] - s0) / horizon, (rect[1] - s1) / horizon
+    h = np.array([(rect[2] - s0) / horizon, (rect[3] - s1) / horizon, -lo0, -lo1])
+    return G, h
+
+
+def fast_bounds(
+    q: Sequence[float], q_min: Sequence[float], q_max: Sequence[float], dq_max: Sequence[float]
+) -> tuple[np.ndarray, np.ndarray]:
+    """``octscan_env.sim.actuation.increment_bounds`` on plain floats (the same values)."""
+    lb, ub = [], []
+    for qq, lo, hi, v in zip(q, q_min, q_max, dq_max, strict=True):
+        lo_i = max(-v, lo - qq)
+        ub.append(max(min(v, hi - qq), lo_i))
+        lb.append(lo_i)
+    return np.array(lb), np.array(ub)
+
+
+def sum_objectives(terms: Sequence[tuple[float, np.ndarray, Sequence[float]]]) -> Objective:
+    """``(sum_k w_k H_k, sum_k w_k c_k)`` in the order of :func:`assemble_qp` (Python's ``sum``
+    from 0), with in-place adds and a weight of 1 not multiplied (exact); ``c_k`` as floats."""
+    H: np.ndarray | None = None
+    c = [0] * 5
+    for w, Hk, ck in terms:
+        term = Hk if w == 1.0 else w * Hk
+        if H is None:
+            H = term + 0.0  # sum() starts from 0: 0 + (-0.0) is +0.0
+        else:
+            H += term
+        c = [a + w * b for a, b in zip(c, ck, strict=True)]
+    assert H is not None
+    return H, np.array(c, dtype=float)
+
+
+def fast_problem(
+    H: np.ndarray,
+    c: np.ndarray,
+    inequalities: Sequence[Inequality],
+    bounds: tuple[np.ndarray, np.ndarray],
+) -> qpsolvers.Problem:
+    """:func:`assemble_qp` after :func:`sum_objectives` (no copy of a single inequality)."""
+    if len(inequalities) == 1:
+        G, h = inequalities[0]
+    else:
+        G = np.vstack([g for g, _ in inequalities])
+        h = np.concatenate([hh for _, hh in inequalities])
+    P = H + H.T
+    P *= 0.5
+    return qpsolvers.Problem(P=P, q=c, G=G, h=h, lb=bounds[0], ub=bounds[1])
+
+
 # --------------------------------------------------------------------------- solvers
 @dataclass
 class QPResult:
@@ -128,6 +198,7 @@ class ProxQPSolver:
         self.max_iter = max_iter  # bounded latency; a miss is retried cold (see solve)
         self._qp = None
         self._shape: tuple[int, int] | None = None
+        self._lower: dict[int, np.ndarray] = {}  # m -> (m,) the -inf lower bounds of G x <= h
 
     def _init(
         self, n: int, m: int, box: bool, problem: qpsolvers.Problem, rho: float | None
@@ -140,7 +211,7 @@ class ProxQPSolver:
         qp.settings.max_iter = self.max_iter
         # set before init: switching to warm start after init segfaults on the first solve
         qp.settings.initial_guess = ps.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
-        lo = np.full(m, -1e20) if m else None
+        lo = self._lo(m)
         qp.init(
             problem.P,
             problem.q,
@@ -155,6 +226,14 @@ class ProxQPSolver:
         )
         self._qp, self._shape = qp, (n, m)
 
+    def _lo(self, m: int) -> np.ndarray | None:
+        if not m:
+            return None
+        lo = self._lower.get(m)
+        if lo is None:
+            lo = self._lower[m] = np.full(m, -1e20)
+        return lo
+
     def solve(self, problem: qpsolvers.Problem) -> QPResult:
         ps = self._proxsuite
         n = len(problem.q)
@@ -164,7 +243,7 @@ class ProxQPSolver:
         if self._qp is None or self._shape != (n, m):
             self._init(n, m, box, problem, self.rho)
         else:
-            lo = np.full(m, -1e20) if m else None
+            lo = self._lo(m)
             self._qp.update(
                 H=problem.P,
                 g=problem.q,
@@ -217,13 +296,51 @@ class QpsolversSolver:
         return QPResult(sol.x if ok else None, sol)
 
 
+class DAQPSolver:
+    """DAQP called directly with the arrays qpsolvers' daqp interface builds (the same solution
+    bit for bit, without its per-call checks); cold-started like it (DAQP ignores initvals)."""
+
+    name = "daqp"
+
+    def __init__(self) -> None:
+        import daqp
+
+        self._daqp = daqp
+        self._fallback = QpsolversSolver("daqp")
+
+    def solve(self, problem: qpsolvers.Problem) -> QPResult:
+        P, G, h, lb, ub = problem.P, problem.G, problem.h, problem.lb, problem.ub
+        dense = all(isinstance(a, np.ndarray) for a in (P, G, h, lb, ub))
+        if not dense or problem.A is not None:
+            return self._fallback.solve(problem)
+        ms, mineq = ub.size, G.shape[0]
+        bupper = np.concatenate((ub, h))  # (ms + mineq,) box first, then G x <= h
+        blower = np.empty(ms + mineq)
+        blower[:ms] = lb
+        blower[ms:] = -1e30
+        sense = np.zeros(ms + mineq, dtype=np.intc)  # fresh: DAQP may write its active set
+        x, obj, exitflag, info = self._daqp.solve(
+            P, problem.q, G, bupper, blower, sense, primal_start=None
+        )
+        sol = qpsolvers.Solution(problem)
+        sol.found = exitflag > 0
+        if sol.found:
+            lam = info["lam"]
+            sol.x, sol.obj = x, obj
+            sol.z_box, sol.z, sol.y = lam[:ms], lam[ms : ms + mineq], lam[ms + mineq :]
+        ok = bool(sol.found) and sol.x is not None and bool(np.isfinite(sol.x).all())
+        return QPResult(sol.x if ok else None, sol)
+
+
 SOLVERS = ("proxqp", "daqp", "quadprog")
 
 
-def make_solver(name: str = "proxqp") -> ProxQPSolver | QpsolversSolver:
+def make_solver(name: str = "proxqp") -> ProxQPSolver | DAQPSolver | QpsolversSolver:
     """Solver object by name: ``proxqp`` (default, warm-started proxsuite), ``daqp``, ``quadprog``."""
     if name == "proxqp":
         return ProxQPSolver()
+    if name == "daqp" and "daqp" in qpsolvers.available_solvers:
+        return DAQPSolver()
     if name in ("daqp", "quadprog"):
         return QpsolversSolver(name)
     raise ConfigError(f"unknown QP solver {name!r}; choose one of {SOLVERS}")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import math
 from collections.abc import Mapping
 from typing import Any
 
@@ -58,11 +59,13 @@ class OCTScanEnv(gym.Env):
     (ChArUco board on the tissue, two probe markers) and a polar OCT B-scan.
 
     Backlash calibration (``python benchmarks/backlash_calibration.py --episodes 20 --scale 0 0.5
-    1 1.5``: QP servo, gated circle, held-out seeds 10000-10019, tracking phase; mean over episodes
-    of the per-episode mean / max image error, measured 2026-12-13): widths x 0: 1.67 / 4.7 px;
-    x 0.5: 3.23 / 10.9; defaults: 5.72 / 16.8 (coverage 0.595); x 1.5: 8.39 / 21.0;
-    ``camera_estimate="true"``: 2.48 / 14.0. The paper's experiment: 4.64 / 10 px with the error
-    threshold, 5.61 / 17.4 without.
+    1 1.5 2``: the paper's QP servo, gated circle, held-out seeds 10000-10019, tracking phase; mean
+    over episodes of the per-episode mean / max image error, coverage; measured 2026-12-14):
+    widths x 0: 1.64 / 4.7 px, 0.999; x 0.5: 2.10 / 8.9, 0.986; defaults: 2.61 / 13.0, 0.957;
+    x 1.5: 3.05 / 15.2, 0.912; x 2: 3.28 / 15.5, 0.859; ``camera_estimate="commanded"`` (the
+    encoders, blind to the camera play): 5.73 / 16.7, 0.588. The paper's experiment: 4.64 / 10 px
+    with the error threshold, 5.61 / 17.4 without; our vision pipeline on the same robot
+    (``OCTScanBacklashVision-v0``): 2.04 / 14.7 gated.
 
     ## Action Space
     ``Box(-dq_max, dq_max, (5,), float32)``: ``dq = [d_alpha, d_beta, d_d, d_q_x, d_q_y]`` in rad,
@@ -81,8 +84,9 @@ class OCTScanEnv(gym.Env):
     indenting, which only model sensing sees) and ``detected`` (1 when the probe was detected this
     step, else its image position is the last one, 1). Vision sensing adds ``camera`` (uint8 H x W x 3, the frame downsampled to
     ``vision.image_size``, default 144 x 180) and ``oct`` (uint8 B-scan, rows x A-lines x 1). With
-    the backlash robot in model mode, the camera part of ``q`` is the encoder estimate
-    (``camera_estimate="commanded"``), as on a real STRAS.
+    the backlash robot in model mode, the camera part of ``q`` is the board estimate the vision
+    pipeline makes (``camera_estimate="board"``: true plus 0.12 mm per axis, also in ``probe_px``);
+    ``"commanded"`` is the encoders' (blind to the camera tendons' play).
 
     ## Rewards
     ``reward = sum(w_k * term_k)`` over the named terms ``image`` (-e_i / e_i,t), ``orientation``
@@ -110,13 +114,15 @@ class OCTScanEnv(gym.Env):
     (kind or dict), ``surface`` (kind or dict), ``schedule`` ("timed" | "gated"; default timed
     for the ideal robot in model mode, gated otherwise), ``psi_deg``, ``psi_convention`` ("full" |
     "half"), ``psi_sampling`` ("cap" | "angle"), ``pixel_noise``, ``dropout_prob``, ``q_noise``,
-    ``camera_estimate`` ("true" | "commanded"), ``backlash`` and ``vision`` (sections as dicts),
+    ``camera_estimate`` ("true" | "board" | "commanded"), ``backlash`` and ``vision`` (sections as dicts),
     ``scenario`` ("fixed" | "random" or a :class:`~octscan_env.config.ScenarioConfig` dict: a new
     feasible scene from the env's RNG at every reset, described in ``info["scene"]``),
     ``image_size`` (height, width), ``render_mode`` ("rgb_array"). Keywords override the config.
 
     ## Version History
-    * v0: initial release.
+    * v0: initial release. 0.2: whole-probe contact, feasibility sweep and start branch, block
+      noise, EKF vision estimator; the backlash robot's model-mode camera estimate is the board's
+      (``"board"``), was the encoders' (``"commanded"``, still available).
     """
 
     metadata: dict[str, Any] = {"render_modes": ["rgb_array"], "render_fps": 10}  # noqa: RUF012
@@ -158,6 +164,8 @@ class OCTScanEnv(gym.Env):
         )  # (5,) limits, cached off the hot path
         self._q_max = np.asarray(cfg.robot.q_max, dtype=float)  # (5,)
         self._dq_max = np.asarray(cfg.robot.dq_max, dtype=float)  # (5,)
+        self._limits = (self._q_min.tolist(), self._q_max.tolist(), self._dq_max.tolist())
+        self._weights = cfg.reward.as_dict()  # reward weights by term name (frozen config)
         self.action_space = spaces.Box(
             -self._dq_max.astype(np.float32), self._dq_max.astype(np.float32), dtype=np.float32
         )
@@ -205,9 +213,7 @@ class OCTScanEnv(gym.Env):
         if self._state is None:
             raise gym.error.ResetNeeded("call reset() before step()")
         a = check_action(action)
-        dq, clip, clipped = clip_increment(
-            a, self.sim.q_cmd, self._q_min, self._q_max, self._dq_max
-        )
+        dq, clip, clipped = clip_increment(a, self.sim.q_cmd, *self._limits)
         index, tracking = self.task.index, not self.task.positioning
         state = self._state = self.sim.step(dq)
         feats = self._features = self.sensing.observe(
@@ -221,8 +227,8 @@ class OCTScanEnv(gym.Env):
         self.task.record(index, err, state.contact, tracking or self.cfg.task.schedule == "gated")
         gate = self._gate(feats, index)
         advanced = self.task.advance(gate)
-        terms = reward_terms(err, advanced, violation, dq, self._dq_max, self.cfg.task)
-        reward = weighted_sum(terms, self.cfg.reward)
+        terms = reward_terms(err, advanced, violation, dq, self._limits[2], self.cfg.task)
+        reward = weighted_sum(terms, self._weights)
         terminated = bool(self.task.finished or violation)
         self._prev_action = dq
         info = self._step_info(err, terms, clip, clipped, index, tracking, violation, gate)
@@ -275,9 +281,12 @@ class OCTScanEnv(gym.Env):
     def _gate(self, feats: Features, index: int) -> bool:
         """Algorithm 1's gate on the *estimated* errors (what the controller could know)."""
         tc = self.cfg.task
-        e_o_est = abs(float(feats.probe_dir @ feats.normal))
-        pd = self.task.target_px[index]
-        e_i_est = float(np.hypot(feats.probe_px[0] - pd[0], feats.probe_px[1] - pd[1]))
+        n0, n1, n2 = feats.probe_dir.tolist()
+        m0, m1, m2 = feats.normal.tolist()
+        e_o_est = abs(n0 * m0 + n1 * m1 + n2 * m2)
+        pd = self.task.target_rows[index]
+        u, v = feats.probe_px.tolist()
+        e_i_est = math.hypot(u - pd[0], v - pd[1])
         return gate_open(e_o_est, e_i_est, feats.contact, tc.e_o_threshold, tc.e_i_threshold)
 
     def _step_info(
@@ -337,6 +346,10 @@ class OCTScanEnv(gym.Env):
 
 def check_action(action: Any) -> np.ndarray:
     """The action as a float (5,) array; :class:`ActionError` if it is not 5 finite real numbers."""
+    if type(action) is np.ndarray and action.shape == (5,) and action.dtype.kind in "fiub":
+        a = action.astype(float)
+        if all(map(math.isfinite, a.tolist())):  # the usual case, without the checks below
+            return a
     try:
         arr = np.asarray(action)
     except (ValueError, TypeError) as exc:  # ragged nested sequences

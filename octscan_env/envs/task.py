@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -53,7 +54,20 @@ class PathTask:
         self.target_px = kin.project(self.targets)  # (N, 2) p_i,d in the virtual camera
         self.n = len(self.path)
         check_targets_in_image(self.targets, self.target_px, kin.camera)
+        self.target_rows: list[list[float]] = self.target_px.tolist()  # per step, as floats
+        self._target_xyz: list[list[float]] = self.targets.tolist()
+        self._normal_xyz: list[list[float]] = self.normals.tolist()
+        self._preview: dict[int, list[list[float]]] = {}
         self.reset()
+
+    def preview_rows(self, k: int) -> list[list[float]]:
+        """Per target index, the next ``k`` target pixels flattened (the last one repeated at the
+        end of the path), as floats: the observation's ``path_preview`` (cached per ``k``)."""
+        rows = self._preview.get(k)
+        if rows is None:
+            ahead = np.minimum(np.arange(self.n)[:, None] + 1 + np.arange(k), self.n - 1)  # (N, k)
+            rows = self._preview[k] = self.target_px[ahead].reshape(self.n, 2 * k).tolist()
+        return rows
 
     def reset(self) -> None:
         self.index = 0  # target the next step aims at
@@ -72,16 +86,17 @@ class PathTask:
 
     def errors(self, state: SimState, kin: Kinematics, index: int) -> dict[str, float]:
         """Errors of the true state against target ``index`` (SPEC §8)."""
-        td = self.targets[index]
-        m = self.normals[index]
-        tip = state.tip
-        n = state.direction
-        u, v = kin.project_point(tip)
-        pd = self.target_px[index]
-        dx, dy, dz = tip[0] - td[0], tip[1] - td[1], tip[2] - td[2]
-        depth = dx * m[0] + dy * m[1] + dz * m[2]
+        tdx, tdy, tdz = self._target_xyz[index]
+        m0, m1, m2 = self._normal_xyz[index]
+        x, y, z = state.tip.tolist()
+        n0, n1, n2 = state.direction.tolist()
+        cam = kin.camera
+        u, v = cam.fx * x / z + cam.cx, cam.fy * y / z + cam.cy  # kin.project_point(tip)
+        pd = self.target_rows[index]
+        dx, dy, dz = x - tdx, y - tdy, z - tdz
+        depth = dx * m0 + dy * m1 + dz * m2
         return {
-            "orientation": abs(float(n[0] * m[0] + n[1] * m[1] + n[2] * m[2])),
+            "orientation": abs(n0 * m0 + n1 * m1 + n2 * m2),
             "image_px": math.hypot(u - pd[0], v - pd[1]),
             "depth_mm": abs(depth),
             "depth_signed_mm": depth,
@@ -129,21 +144,29 @@ def reward_terms(
     advanced: int,
     violation: bool,
     dq: np.ndarray,
-    dq_max: np.ndarray,
+    dq_max: np.ndarray | Sequence[float],
     task: TaskConfig,
 ) -> dict[str, float]:
     """Unweighted reward terms; the reward is their sum weighted by :class:`RewardConfig`."""
-    a = dq / dq_max
+    lim = dq_max.tolist() if isinstance(dq_max, np.ndarray) else dq_max
+    effort = 0.0
+    for a, v in zip(dq.tolist(), lim, strict=True):  # ||dq / dq_max||^2, scalar (5 joints)
+        effort += (a / v) * (a / v)
     return {
         "image": -min(err["image_px"] / task.e_i_threshold, 5.0),
         "orientation": -min(err["orientation"] / task.e_o_threshold, 5.0),
         "depth": -min(err["depth_mm"] / 1.0, 5.0),
         "progress": float(advanced),
         "safety": -1.0 if violation else 0.0,
-        "effort": -float(a @ a),
+        "effort": -effort,
     }
 
 
-def weighted_sum(terms: dict[str, float], weights: RewardConfig) -> float:
-    w = weights.as_dict()
-    return float(sum(w[k] * v for k, v in terms.items()))
+def weighted_sum(terms: dict[str, float], weights: RewardConfig | Mapping[str, float]) -> float:
+    """``sum(w_k * term_k)`` in the order of ``terms``; ``weights`` may be the config's
+    :meth:`~octscan_env.config.RewardConfig.as_dict` (cached by the env)."""
+    w = weights.as_dict() if isinstance(weights, RewardConfig) else weights
+    total = 0.0
+    for k, v in terms.items():
+        total += w[k] * v
+    return float(total)

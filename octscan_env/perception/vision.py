@@ -14,11 +14,13 @@ B-scan (:mod:`~octscan_env.perception.contact`, §VI-B).
 It receives sensor data (:class:`~octscan_env.sensors.readings.ImageReading`), the commanded
 joints and the current target index; never the simulator or the task. The camera frame is lazy
 (:class:`~octscan_env.sensors.camera_frame.CameraFrame`): the pipeline asks for the marker search
-windows only, and for the full frame on ChArUco frames and whole-frame marker searches.
+windows only (a small inner window first), for the grey frame at ``CHARUCO_SCALE`` on ChArUco
+frames and for the full frame on whole-frame marker searches.
 """
 
 from __future__ import annotations
 
+import math
 import time
 from typing import Any
 
@@ -28,15 +30,26 @@ from octscan_env.config import VisionConfig
 from octscan_env.perception.base import Features
 from octscan_env.perception.board_pose import BoardEstimator, BoardPose
 from octscan_env.perception.contact import ContactDetection, detect_contact
-from octscan_env.perception.estimator import CameraPlayTracker, InstrumentEKF
-from octscan_env.perception.markers import MARKER_NAMES, MarkerTracker, segment_marker
-from octscan_env.perception.registration import marker_points, register_markers
+from octscan_env.perception.estimator import CameraPlayTracker, InstrumentEKF, MarkerModel
+from octscan_env.perception.markers import (
+    MARKER_NAMES,
+    MarkerTracker,
+    segment_marker,
+    segment_marker_inside,
+)
+from octscan_env.perception.registration import register_markers
 from octscan_env.sensors.board import BoardModel
 from octscan_env.sensors.camera_frame import CameraFrame
 from octscan_env.sensors.readings import ImageReading
 from octscan_env.sim.kinematics import Kinematics
 from octscan_env.sim.oct import ContactState
 from octscan_env.sim.tissue import Surface
+
+INNER_HALF = 12  # [px] half side of the first, inner part of a marker search window
+# the ChArUco frames are rendered and detected at this scale of the full resolution. Measured
+# (QP servo, OCTScanVision-v0, 3 episodes): 1.0 -> 0.277 px mean image error, camera translation
+# 0.011 mm; 0.5 -> 0.301 px, 0.015 mm, at about half the board-pose cost
+CHARUCO_SCALE = 0.5
 
 
 class VisionPerception:
@@ -72,12 +85,14 @@ class VisionPerception:
         self._prior = np.asarray(config.reg_prior, dtype=float)
         self._encoder = np.asarray(config.reg_encoder, dtype=float)
         lo, hi = (np.zeros(5), np.zeros(5)) if play_widths is None else map(np.array, play_widths)
+        self.model = MarkerModel(kin)  # marker pixels / Jacobian / pose, memoised per q_ins
         self.ekf = InstrumentEKF(
             kin,
             (lo[:3], hi[:3]),
             config.ekf_meas_std,
             np.array(config.ekf_process_std),
             config.ekf_contact_std,
+            self.model,
         )
         self.camera_play = CameraPlayTracker(kin, (lo[3:], hi[3:]), config.camera_meas_std)
         self.timings: dict[str, float] = {}
@@ -100,6 +115,7 @@ class VisionPerception:
         # the surface r_sheath outside the tissue: where the drawn targets t_d = P + r m lie
         self.axis_surface_est: Surface | None = None
         self.normal_est = np.array([0.0, 0.0, -1.0])
+        self._normals: dict[int, np.ndarray] = {}  # normal at target i on axis_surface_est
         self.last_contact: ContactDetection | None = None
         self.detections: dict[str, Any] = {}
 
@@ -157,9 +173,7 @@ class VisionPerception:
             q_prior = self.ekf.q
         else:
             q_prior = self.q_ins + (q_cmd[:3] - self._q_cmd_prev[:3])
-        shifts = self.kin.project(marker_points(self.kin, q_prior)[0]) - self.kin.project(
-            marker_points(self.kin, self.q_ins)[0]
-        )
+        shifts = self.model(q_prior)[1] - self.model(self.q_ins)[1]  # (2, 2) [px]
         return q_prior, shifts
 
     def _estimate_q_ins(
@@ -188,9 +202,7 @@ class VisionPerception:
         if contact.state == ContactState.CONTACT and self.axis_surface_est is not None:
             self.ekf.update_contact(self.axis_surface_est, self._cam_now)
         q = self.ekf.q
-        rms = float(
-            np.sqrt(np.mean((self.kin.project(marker_points(self.kin, q)[0]) - filtered) ** 2))
-        )
+        rms = float(np.sqrt(np.mean((self.model(q)[1] - filtered) ** 2)))
         return q, rms
 
     def _track_markers(
@@ -203,16 +215,13 @@ class VisionPerception:
             trk.predict(shifts[k]) if trk.initialized else None
             for k, trk in enumerate(self.trackers)
         ]
-        # one render covers both windows when they are close
-        frame.prepare_regions([self._window(p, self.cfg.roi_half) for p in preds if p is not None])
+        # one render covers both (inner) windows when they are close
+        half = min(self.cfg.roi_half, INNER_HALF)
+        frame.prepare_regions([self._window(p, half) for p in preds if p is not None])
         for k, trk in enumerate(self.trackers):
             z = self._track_one(frame, k, trk, preds[k])
             raw.append(z)
-            filtered[k] = (
-                trk.position
-                if trk.initialized
-                else (self.kin.project(marker_points(self.kin, q_prior)[0])[k])
-            )
+            filtered[k] = trk.position if trk.initialized else self.model(q_prior)[1][k]
         return raw, filtered
 
     @staticmethod
@@ -225,17 +234,22 @@ class VisionPerception:
         self, frame: CameraFrame, k: int, center: np.ndarray | None, half: int
     ) -> np.ndarray | None:
         """Marker ``k``'s centroid [px] in the window around ``center`` (only that region is
-        rendered), or in the whole frame when ``center`` is None."""
+        rendered), or in the whole frame when ``center`` is None. A window larger than
+        ``INNER_HALF`` is searched from its centre part first: a blob found whole there is the
+        one the window would find (unless a larger blob of the colour lies in the rest)."""
         c = self.cfg
         low, high, area = c.hsv_low[k], c.hsv_high[k], c.min_marker_area
         if center is None:
             return segment_marker(frame.full(), low, high, area)[0]
-        u0, v0, u1, v1 = self._window(center, half)
-        u0, v0, u1, v1 = max(0, u0), max(0, v0), min(frame.width, u1), min(frame.height, v1)
-        if u1 - u0 < 2 or v1 - v0 < 2:
-            return None
-        z = segment_marker(frame.region(u0, v0, u1, v1), low, high, area)[0]
-        return None if z is None else z + np.array([u0, v0])
+        for h in (INNER_HALF, half) if half > INNER_HALF else (half,):
+            u0, v0, u1, v1 = self._window(center, h)
+            u0, v0, u1, v1 = max(0, u0), max(0, v0), min(frame.width, u1), min(frame.height, v1)
+            if u1 - u0 < 2 or v1 - v0 < 2:
+                return None
+            z, _, inside = segment_marker_inside(frame.region(u0, v0, u1, v1), low, high, area)
+            if z is not None and (inside or h == half):
+                return z + np.array([u0, v0])
+        return None
 
     def _track_one(
         self, frame: CameraFrame, k: int, trk: MarkerTracker, pred: np.ndarray | None
@@ -268,7 +282,9 @@ class VisionPerception:
             if self.cfg.camera_play and self.camera_play.anchored:
                 self._cam_now = self.camera_play.camera
             return False
-        det = self.board.detect(frame.full())
+        det = self.board.detect(frame.grey(CHARUCO_SCALE))
+        if det is not None and CHARUCO_SCALE != 1.0:  # corners back to full-resolution pixels
+            det = (det[0], (det[1] + 0.5) / CHARUCO_SCALE - 0.5)
         if det is not None and self.board_pose is not None and self.cfg.camera_fit == "translation":
             assert self._board_t0 is not None
             guess = np.array([*(self._cam_now - self._cam_ref), 0.0])
@@ -307,6 +323,7 @@ class VisionPerception:
         cam3 = np.array([cam[0], cam[1], 0.0])
         self.surface_est = self.board.surface_c0(pose, cam3)
         self.axis_surface_est = self.board.surface_c0(pose, cam3, self._r_sheath)
+        self._normals = {}
 
     def _features(
         self,
@@ -322,13 +339,19 @@ class VisionPerception:
         # normal at the current target (back-projected from the image path onto the estimated surface)
         if self.axis_surface_est is not None:
             idx = min(max(int(target_index), 0), len(self.target_px) - 1)
-            t_d = self.target_points_c0(np.array([idx]))[0]
-            self.normal_est = np.asarray(self.axis_surface_est.normal_at(t_d), dtype=float)
-        pose_est = self.kin.instrument_pose(q_ins)
+            if idx not in self._normals:  # per target, until the next surface estimate
+                t_d = self.target_points_c0(np.array([idx]))[0]
+                n = np.asarray(self.axis_surface_est.normal_at(t_d), dtype=float)
+                self._normals[idx] = n
+            self.normal_est = self._normals[idx]
+        pose_est = self.model(q_ins)[0]
         tip_ck = pose_est.tip
         if self.cfg.probe_from_marker and self.trackers[1].initialized:
             # the tip marker's pixel (direct) at the model's depth (what two markers cannot give)
-            ray = self.kin.back_project(filtered[1])  # (3,) unit ray
+            cam_k = self.kin.camera
+            x = (float(filtered[1, 0]) - cam_k.cx) / cam_k.fx
+            y = (float(filtered[1, 1]) - cam_k.cy) / cam_k.fy
+            ray = np.array([x, y, 1.0]) / math.sqrt(x * x + y * y + 1.0)  # (3,) unit ray
             tip_ck = ray * (pose_est.tip[2] / ray[2])
             if contact.state == ContactState.CONTACT and self.axis_surface_est is not None:
                 # in contact the probe axis touches the axis surface: depth from the board
@@ -341,7 +364,7 @@ class VisionPerception:
             np.concatenate([q_ins, cam_cmd]),
             np.array(self.kin.project_point(tip_c0)),
             filtered[1].copy(),
-            pose_est.direction,
+            pose_est.direction.copy(),  # the pose is memoised: not shared
             self.normal_est.copy(),
             ContactState(contact.state),
             raw[0] is not None and raw[1] is not None,

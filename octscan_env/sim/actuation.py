@@ -8,6 +8,7 @@ is the identity.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Protocol
 
 import numpy as np
@@ -58,29 +59,34 @@ class BacklashActuation:
             raise ValueError(f"initial must be 'random' or 'center', got {initial!r}")
         self.widths = w  # (5,) full band widths
         self.initial = initial
+        self._h = (0.5 * w).tolist()  # (5,) half widths
         self.offset0 = np.zeros(_N)  # (5,) initial x_true - x_cmd
-        self._y = np.zeros(_N)  # (5,) true joints
-        self._x = np.zeros(_N)  # (5,) last command
+        self._y = [0.0] * _N  # (5,) true joints
+        self._x = [0.0] * _N  # (5,) last command
 
     def reset(self, x0: np.ndarray, rng: np.random.Generator) -> None:
         # always draw, so the RNG stream does not depend on the initial mode
         u = rng.uniform(-1.0, 1.0, _N)
         self.offset0 = 0.5 * self.widths * u if self.initial == "random" else np.zeros(_N)
-        self._x = np.array(x0, dtype=float)
-        self._y = self._x + self.offset0
+        x = np.array(x0, dtype=float)
+        self._x, self._y = x.tolist(), (x + self.offset0).tolist()  # plain floats per step
 
     def apply(self, x_cmd: np.ndarray) -> np.ndarray:
         x = np.asarray(x_cmd, dtype=float)
         if x.shape != (_N,):
             raise ValueError(f"x_cmd must have shape (5,) {JOINT_NAMES}, got {x.shape}")
-        self._x = x.copy()
-        self._y = play_operator(x, self._y, self.widths)
-        return self._y.copy()
+        return np.array(self.apply_floats(x.tolist()))
+
+    def apply_floats(self, x: list[float]) -> list[float]:
+        """:meth:`apply` on 5 plain floats (the simulator's step): :func:`play_operator` per joint."""
+        y = [min(max(yy, xx - h), xx + h) for xx, yy, h in zip(x, self._y, self._h, strict=True)]
+        self._x, self._y = list(x), y
+        return list(y)
 
     @property
     def gap(self) -> np.ndarray:
         """(5,) x_cmd - x_true of the last call (within +- w/2)."""
-        return self._x - self._y
+        return np.array([x - y for x, y in zip(self._x, self._y, strict=True)])
 
 
 def increment_bounds(
@@ -95,12 +101,35 @@ def increment_bounds(
 
 
 def clip_increment(
-    dq: np.ndarray, q_cmd: np.ndarray, q_min: np.ndarray, q_max: np.ndarray, dq_max: np.ndarray
+    dq: np.ndarray,
+    q_cmd: np.ndarray,
+    q_min: np.ndarray | Sequence[float],
+    q_max: np.ndarray | Sequence[float],
+    dq_max: np.ndarray | Sequence[float],
 ) -> tuple[np.ndarray, np.ndarray, bool]:
-    """``dq`` clipped to :func:`increment_bounds`, the clip (5,) and whether it mattered."""
-    lb, ub = increment_bounds(q_cmd, q_min, q_max, dq_max)
-    out = np.minimum(np.maximum(dq, lb), ub)
-    clip = out - dq
-    # relative tolerance: float32 observations/actions round-trip
-    clipped = bool(np.any(np.abs(clip) > 1e-6 * (1.0 + np.abs(dq) + np.abs(q_cmd))))
-    return out, clip, clipped
+    """``dq`` clipped to :func:`increment_bounds`, the clip (5,) and whether it mattered.
+
+    A scalar loop over the joints (the env's step: no tiny arrays); the limits may be lists."""
+    lo_ = q_min.tolist() if isinstance(q_min, np.ndarray) else q_min
+    hi_ = q_max.tolist() if isinstance(q_max, np.ndarray) else q_max
+    v_ = dq_max.tolist() if isinstance(dq_max, np.ndarray) else dq_max
+    A, Q = dq.tolist(), q_cmd.tolist()
+    out, clip, clipped = list(A), [0.0] * len(A), False
+    for i in range(len(A)):
+        a, q = A[i], Q[i]
+        lb, ub, v = lo_[i] - q, hi_[i] - q, v_[i]
+        if lb < -v:
+            lb = -v
+        if ub > v:
+            ub = v
+        if ub < lb:  # a joint past a limit may only move back
+            ub = lb
+        o = lb if a < lb else a
+        if o > ub:
+            o = ub
+        if o != a:
+            out[i] = o
+            clip[i] = c = o - a
+            # relative tolerance: float32 observations/actions round-trip
+            clipped = clipped or abs(c) > 1e-6 * (1.0 + abs(a) + abs(q))
+    return np.array(out), np.array(clip), clipped

@@ -15,6 +15,9 @@ from octscan_env.config import CameraConfig, RobotConfig
 
 SERIES_BETA = 1e-3  # [rad] below this the series expansions are exact to double precision
 
+Vec3 = tuple[float, float, float]  # a 3-vector as plain floats (the per-step scalar fast paths)
+Rows = list[list[float]]  # a small matrix as rows of plain floats
+
 
 def bend_functions(beta: float) -> tuple[float, float, float, float]:
     """f = (1 - cos b)/b, g = sin b / b and their derivatives f', g' (smooth through b = 0)."""
@@ -63,11 +66,18 @@ class Kinematics:
         jc = np.asarray(robot.camera_jacobian, dtype=float)  # (3, 2)
         self.J_c = jc
         self.J_c_inv = np.linalg.inv(jc[:2, :])  # (2, 2) camera x-y -> tendons
+        # plain-float copies for the scalar fast paths (pose_points, centre_line_points, ...)
+        self._R = tuple(tuple(row) for row in self.ch2cam_R.tolist())
+        self._o: Vec3 = tuple(self.ch2cam_t.tolist())  # type: ignore[assignment]
+        self._jc = tuple(tuple(row) for row in jc.tolist())
+        self._jc_inv = tuple(tuple(row) for row in self.J_c_inv.tolist())
 
     # ----------------------------------------------------------------- instrument
-    def instrument_pose(self, q_ins: np.ndarray | tuple[float, float, float]) -> Pose:
-        """Pose of the instrument for ``q_ins = [alpha, beta, d]`` in F_ck."""
-        alpha, beta, d = float(q_ins[0]), float(q_ins[1]), float(q_ins[2])
+    def _pose_floats(
+        self, alpha: float, beta: float, d: float
+    ) -> tuple[list[float], list[float], list[float], Rows, Rows, Rows]:
+        """t, p_b, n, J_ins, J_bend and J_d in F_ch as plain floats (before the channel-to-camera
+        map): the arithmetic of the pose and its Jacobians, once."""
         s_len, lp = self.robot.bend_length, self.robot.probe_length
         ca, sa = math.cos(alpha), math.sin(alpha)
         cb, sb = math.cos(beta), math.sin(beta)
@@ -79,24 +89,30 @@ class Kinematics:
         lat_t = rad + lp * sb
         dlat_b = s_len * fp
         dlat_t = dlat_b + lp * cb
-        J_ins = np.array(
-            [
-                [-sa * lat_t, ca * dlat_t, 0.0],
-                [ca * lat_t, sa * dlat_t, 0.0],
-                [0.0, s_len * gp - lp * sb, 1.0],
-            ]
-        )
-        J_bend = np.array(
-            [
-                [-sa * rad, ca * dlat_b, 0.0],
-                [ca * rad, sa * dlat_b, 0.0],
-                [0.0, s_len * gp, 1.0],
-            ]
-        )
-        J_d = np.array([[-sa * sb, ca * cb], [ca * sb, sa * cb], [0.0, -sb]])
+        J_ins = [
+            [-sa * lat_t, ca * dlat_t, 0.0],
+            [ca * lat_t, sa * dlat_t, 0.0],
+            [0.0, s_len * gp - lp * sb, 1.0],
+        ]
+        J_bend = [
+            [-sa * rad, ca * dlat_b, 0.0],
+            [ca * rad, sa * dlat_b, 0.0],
+            [0.0, s_len * gp, 1.0],
+        ]
+        J_d = [[-sa * sb, ca * cb], [ca * sb, sa * cb], [0.0, -sb]]
+        return t, pb, n, J_ins, J_bend, J_d
+
+    def instrument_pose(self, q_ins: np.ndarray | tuple[float, float, float]) -> Pose:
+        """Pose of the instrument for ``q_ins = [alpha, beta, d]`` in F_ck."""
+        alpha, beta, d = float(q_ins[0]), float(q_ins[1]), float(q_ins[2])
+        t, pb, n, J_ins_l, J_bend_l, J_d_l = self._pose_floats(alpha, beta, d)
+        J_ins, J_bend, J_d = np.array(J_ins_l), np.array(J_bend_l), np.array(J_d_l)
         R, o = self.ch2cam_R, self.ch2cam_t
         if self._identity_R:
-            return Pose(np.array(t) + o, np.array(pb) + o, np.array(n), J_ins, J_bend, J_d)
+            ox, oy, oz = self._o
+            tip = np.array([t[0] + ox, t[1] + oy, t[2] + oz])
+            bend_end = np.array([pb[0] + ox, pb[1] + oy, pb[2] + oz])
+            return Pose(tip, bend_end, np.array(n), J_ins, J_bend, J_d)
         return Pose(R @ t + o, R @ pb + o, R @ n, R @ J_ins, R @ J_bend, R @ J_d)
 
     def probe_axis_points(self, q_ins: np.ndarray, n_bend: int = 8) -> np.ndarray:
@@ -149,6 +165,98 @@ class Kinematics:
         rigid = pose.bend_end + np.outer(t, pose.tip - pose.bend_end)  # (n_probe, 3)
         return np.vstack([arc, rigid])
 
+    # ----------------------------------------------------------------- scalar fast paths
+    def _to_cam(self, p: Vec3) -> Vec3:
+        """F_ch -> F_ck of one point: ``R p + o``."""
+        o = self._o
+        if self._identity_R:
+            return (p[0] + o[0], p[1] + o[1], p[2] + o[2])
+        (r0, r1, r2) = self._R
+        return (
+            r0[0] * p[0] + r0[1] * p[1] + r0[2] * p[2] + o[0],
+            r1[0] * p[0] + r1[1] * p[1] + r1[2] * p[2] + o[1],
+            r2[0] * p[0] + r2[1] * p[1] + r2[2] * p[2] + o[2],
+        )
+
+    def pose_points(self, alpha: float, beta: float, d: float) -> tuple[Vec3, Vec3, Vec3]:
+        """Tip ``t``, bending end ``p_b`` and unit direction ``n`` in F_ck as plain floats: the
+        arithmetic of :meth:`instrument_pose` without its Jacobians (the simulator's step)."""
+        s_len, lp = self.robot.bend_length, self.robot.probe_length
+        ca, sa = math.cos(alpha), math.sin(alpha)
+        cb, sb = math.cos(beta), math.sin(beta)
+        f, g, _, _ = bend_functions(beta)
+        rad = s_len * f
+        pb = (ca * rad, sa * rad, d + s_len * g)
+        n = (ca * sb, sa * sb, cb)
+        t = (pb[0] + lp * n[0], pb[1] + lp * n[1], pb[2] + lp * n[2])
+        if self._identity_R:
+            return self._to_cam(t), self._to_cam(pb), n
+        (r0, r1, r2) = self._R
+        n_ck = (
+            r0[0] * n[0] + r0[1] * n[1] + r0[2] * n[2],
+            r1[0] * n[0] + r1[1] * n[1] + r1[2] * n[2],
+            r2[0] * n[0] + r2[1] * n[1] + r2[2] * n[2],
+        )
+        return self._to_cam(t), self._to_cam(pb), n_ck
+
+    def direction(self, alpha: float, beta: float) -> np.ndarray:
+        """Unit probe direction ``n`` (3,) in F_ck (:meth:`instrument_pose`'s, nothing else)."""
+        ca, sa = math.cos(alpha), math.sin(alpha)
+        cb, sb = math.cos(beta), math.sin(beta)
+        n = np.array([ca * sb, sa * sb, cb])  # (3,)
+        return n if self._identity_R else self.ch2cam_R @ n
+
+    def centre_line_points(
+        self,
+        alpha: float,
+        beta: float,
+        d: float,
+        bend_end: Vec3,
+        tip: Vec3,
+        offset: Vec3 = (0.0, 0.0, 0.0),
+        n_bend: int = 4,
+        n_probe: int = 3,
+    ) -> list[Vec3]:
+        """:meth:`centre_line` as a list of ``n_bend + n_probe + 2`` float triples (F_ck, plus
+        ``offset``: the camera translation gives F_c0) from the pose points of
+        :meth:`pose_points`: the per-step collision samples of the simulator."""
+        s_len = self.robot.bend_length
+        ca, sa = math.cos(alpha), math.sin(alpha)
+        straight = abs(beta) < 1e-9
+        k_s = 0.0 if straight else s_len / beta
+        arc: list[Vec3] = [(0.0, 0.0, 0.0), (0.0, 0.0, d)]  # F_ch
+        for k in range(1, n_bend):  # the last arc point is exactly bend_end
+            fr = k / n_bend
+            if straight:
+                lat, ax = 0.5 * beta * s_len * fr * fr, s_len * fr
+            else:
+                lat, ax = k_s * (1.0 - math.cos(beta * fr)), k_s * math.sin(beta * fr)
+            arc.append((ca * lat, sa * lat, d + ax))
+        cx, cy, cz = offset
+        if self._identity_R:
+            ox, oy, oz = self._o
+            pts = [((x + ox) + cx, (y + oy) + cy, (z + oz) + cz) for x, y, z in arc]
+        else:
+            pts = [(p[0] + cx, p[1] + cy, p[2] + cz) for p in map(self._to_cam, arc)]
+        bx, by, bz = bend_end
+        ux, uy, uz = tip[0] - bx, tip[1] - by, tip[2] - bz
+        pts.append((bx + cx, by + cy, bz + cz))
+        for k in range(1, n_probe + 1):
+            t = k / n_probe
+            pts.append(((bx + t * ux) + cx, (by + t * uy) + cy, (bz + t * uz) + cz))
+        return pts
+
+    def q_to_x_list(self, q: np.ndarray) -> list[float]:
+        """:meth:`q_to_x` as a list of floats."""
+        q0, q1, q2, q3, q4 = q.tolist()
+        (a, b), (c, e) = self._jc_inv
+        return [q0, q1, q2, a * q3 + b * q4, c * q3 + e * q4]
+
+    def tendons_to_camera_xyz(self, q_c1: float, q_c2: float) -> Vec3:
+        """:meth:`tendons_to_camera` of two floats, as a float triple."""
+        (a, b), (c, e), (f, g) = self._jc
+        return (a * q_c1 + b * q_c2, c * q_c1 + e * q_c2, f * q_c1 + g * q_c2)
+
     # ----------------------------------------------------------------- camera
     def tendons_to_camera(self, q_tendon: np.ndarray) -> np.ndarray:
         """Camera translation t_ck in F_c0 from tendon displacements, eq (1); shape (3,)."""
@@ -174,7 +282,9 @@ class Kinematics:
 
     def project_point(self, p: np.ndarray) -> tuple[float, float]:
         """Fast scalar projection of one point (3,)."""
-        x, y, z = float(p[0]), float(p[1]), float(p[2])
+        x, y, z = (
+            p.tolist() if isinstance(p, np.ndarray) else (float(p[0]), float(p[1]), float(p[2]))
+        )
         return self.camera.fx * x / z + self.camera.cx, self.camera.fy * y / z + self.camera.cy
 
     def interaction_matrix(self, p: np.ndarray) -> np.ndarray:
@@ -197,6 +307,30 @@ class Kinematics:
         """All Jacobians of the paper at configuration q (5,): J_ins, J_d, J_r, J, J_m_ins, with the
         pose they are taken at: ``n`` (3,) probe direction, ``tip`` (3,) OCT point in F_ck and
         ``t_c0`` (3,) in F_c0."""
+        if not self._identity_R:
+            return self._jacobians_general(q)
+        q0, q1, q2, q3, q4 = np.asarray(q).tolist()
+        t, _, n, J_ins_l, _, J_d_l = self._pose_floats(q0, q1, q2)
+        ox, oy, oz = self._o
+        tip = [t[0] + ox, t[1] + oy, t[2] + oz]
+        t_c0 = [tip[0] + q3, tip[1] + q4, tip[2] + 0.0]
+        J_ins = np.array(J_ins_l)  # (3, 3)
+        (a, b, c), (d, e, f), (g, h, i) = J_ins_l
+        J_r = np.array([[a, b, c, 1.0, 0.0], [d, e, f, 0.0, 1.0], [g, h, i, 0.0, 0.0]])  # eq (3)
+        return {
+            "n": np.array(n),
+            "tip": np.array(tip),
+            "t_c0": np.array(t_c0),
+            "J_ins": J_ins,
+            "J_d": np.array(J_d_l),
+            "J_r": J_r,
+            "J": self.interaction_matrix(t_c0) @ J_r,  # (2, 5) eq (4), virtual camera
+            "J_m_ins": self.interaction_matrix(tip) @ J_ins,  # (2, 3) eq (18), real camera
+        }
+
+    def _jacobians_general(self, q: np.ndarray) -> dict[str, np.ndarray]:
+        """:meth:`jacobians` through :meth:`instrument_pose` (a tilted channel)."""
+        q = np.asarray(q, dtype=float)
         pose = self.instrument_pose(q[:3])
         t_c0 = pose.tip + np.array([q[3], q[4], 0.0])
         J_r = np.hstack([pose.J_ins, _E32])  # (3, 5) eq (3)

@@ -47,7 +47,9 @@ def run(
             jc_rotation=ideal.jc_rotation,
         )
     env = gym.make("OCTScanBacklash-v0", backlash=cfg, **(env_kwargs or {}))
-    pol = QPVisualServo.from_env(env, safety=False)  # the paper's servo: the calibration is of the env
+    pol = QPVisualServo.from_env(
+        env, safety=False
+    )  # the paper's servo: the calibration is of the env
     means, maxes, covs, steps, allerr = [], [], [], [], []
     for ep in range(episodes):
         obs, _ = env.reset(seed=seed + ep)

@@ -24,6 +24,9 @@ DEFAULT_MODELS: dict[str, str] = {
     "DAgger (BC of the QP servo)": "dagger_backlash.agent.zip",
 }
 
+QP_PAPER = "QP (paper servo, safety=False)"  # the reference of image_error_reduction_vs_qp
+QP_DEFAULT = "QP (default ServoConfig, safety layer)"
+
 # (row key, label, unit)
 COLUMNS: tuple[tuple[str, str], ...] = (
     ("image_px_mean", "image mean [px]"),
@@ -77,7 +80,8 @@ def backlash_results(
     models: dict[str, str | Path] | None = None,
     env_kwargs: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """Table of QP, QP + inverse backlash (true widths) and the trained agents found.
+    """Table of the QP servo (paper's and default), QP + inverse backlash (true widths, adaptive;
+    both on the paper's servo) and the trained agents found.
 
     ``models`` maps a row name to a model zip (default: the files of :data:`DEFAULT_MODELS` that
     exist in ``agents/models``). Seeds must be held out (``>= 10000``).
@@ -91,11 +95,15 @@ def backlash_results(
     from baselines.inverse_backlash import AdaptiveInverseBacklashServo, InverseBacklashServo
     from baselines.servo import QPVisualServo
 
+    paper = {"safety": False}  # the paper's servo (Algorithm 1) exactly
     policies: dict[str, Callable[[gym.Env], Any]] = {
-        "QP": lambda env: QPVisualServo.from_env(env),
-        "QP + inverse backlash (true widths)": lambda env: InverseBacklashServo.from_env(env),
+        QP_PAPER: lambda env: QPVisualServo.from_env(env, **paper),
+        QP_DEFAULT: lambda env: QPVisualServo.from_env(env),
+        "QP + inverse backlash (true widths)": lambda env: InverseBacklashServo.from_env(
+            env, **paper
+        ),
         "QP + adaptive inverse backlash (estimated widths)": lambda env: (
-            AdaptiveInverseBacklashServo.from_env(env)
+            AdaptiveInverseBacklashServo.from_env(env, **paper)
         ),
     }
     if models is None:
@@ -117,11 +125,11 @@ def backlash_results(
         "models": {k: str(v) for k, v in models.items()},
         "rows": rows,
     }
-    qp = rows["QP"]["stats"]["image_px_mean"]["mean"]
-    out["image_error_reduction_vs_qp"] = {
+    qp = rows[QP_PAPER]["stats"]["image_px_mean"]["mean"]
+    out["image_error_reduction_vs_qp"] = {  # relative to the paper's QP servo
         name: 1.0 - r["stats"]["image_px_mean"]["mean"] / qp
         for name, r in rows.items()
-        if name != "QP"
+        if name != QP_PAPER
     }
     out["markdown"] = markdown_table(out)
     return out

@@ -290,10 +290,11 @@ def test_backlash_results_table() -> None:
 
     res = backlash_results(episodes=2, seed=10_000, models={})
     assert set(res["rows"]) == {
-        "QP",
+        "QP (paper servo, safety=False)",
+        "QP (default ServoConfig, safety layer)",
         "QP + inverse backlash (true widths)",
         "QP + adaptive inverse backlash (estimated widths)",
     }
-    assert "| QP |" in res["markdown"]
+    assert "| QP (paper servo, safety=False) |" in res["markdown"]
     with pytest.raises(ValueError, match="held out"):
         backlash_results(episodes=2, seed=5)

@@ -57,7 +57,8 @@ class TrainConfig:
     residual: bool = True  # False: pure RL (no base policy)
     scale: float = 0.5  # [-] residual authority, fraction of dq_max
     residual_penalty: float = 0.1  # [-] reward weight on -||a||^2 / 5
-    base_policy: str = "qp"  # "qp" | "adaptive_inverse" (agents.residual.make_base_policy)
+    # "qp" | "adaptive_inverse" | "adaptive_inverse_filtered" (agents.residual.make_base_policy)
+    base_policy: str = "qp"
     env_kwargs: Mapping[str, Any] = field(default_factory=dict)  # gym.make keywords
     servo_kwargs: Mapping[str, Any] = field(default_factory=dict)  # ServoConfig fields
     policy_kwargs: Mapping[str, Any] = field(default_factory=lambda: {"net_arch": [128, 128]})
@@ -76,8 +77,9 @@ class TrainConfig:
         check_types(self)
         require(0 < self.scale <= 2, f"scale must be in (0, 2], got {self.scale}")
         require(
-            self.base_policy in ("qp", "adaptive_inverse"),
-            f"base_policy must be 'qp' or 'adaptive_inverse', got {self.base_policy!r}",
+            self.base_policy in ("qp", "adaptive_inverse", "adaptive_inverse_filtered"),
+            "base_policy must be 'qp', 'adaptive_inverse' or 'adaptive_inverse_filtered', got "
+            f"{self.base_policy!r}",
         )
         require(0 <= self.residual_penalty <= 100, "residual_penalty must be in [0, 100]")
         for name in ("eval_freq", "checkpoint_freq", "n_eval_episodes"):

@@ -40,7 +40,8 @@ from gymnasium import spaces
 from baselines.servo import QPVisualServo
 from octscan_env.sim.actuation import increment_bounds, play_operator
 
-BASE_POLICIES = ("qp", "adaptive_inverse")  # the base the residual corrects
+# the base the residual corrects; "_filtered": the QP sees the complementary-filtered probe_px
+BASE_POLICIES = ("qp", "adaptive_inverse", "adaptive_inverse_filtered")
 PREVIEW_SCALE = 50.0  # [px] scale of the preview offsets
 CLIP = 10.0  # scaled features are clipped to +- this
 
@@ -49,13 +50,19 @@ def make_base_policy(
     env: gym.Env, base: str = "qp", servo_kwargs: dict[str, Any] | None = None
 ) -> Any:
     """The base policy of a residual agent: the QP servo, or the QP servo with the adaptive
-    (online-estimated widths, non-privileged) inverse-backlash feed-forward."""
+    (online-estimated widths, non-privileged) inverse-backlash feed-forward, optionally with the
+    complementary filter on the measured image position (:mod:`baselines.image_filter`)."""
     if base == "qp":
         return QPVisualServo.from_env(env, **(servo_kwargs or {}))
-    if base == "adaptive_inverse":
+    if base in ("adaptive_inverse", "adaptive_inverse_filtered"):
         from baselines.inverse_backlash import AdaptiveInverseBacklashServo
 
-        return AdaptiveInverseBacklashServo.from_env(env, **(servo_kwargs or {}))
+        policy = AdaptiveInverseBacklashServo.from_env(env, **(servo_kwargs or {}))
+        if base == "adaptive_inverse_filtered":
+            from baselines.image_filter import FilteredServo
+
+            policy.servo = FilteredServo(policy.servo)
+        return policy
     raise ValueError(f"base must be one of {list(BASE_POLICIES)}, got {base!r}")
 
 

@@ -26,6 +26,7 @@ DEFAULT_MODELS: dict[str, str] = {
 
 QP_PAPER = "QP (paper servo, safety=False)"  # the reference of image_error_reduction_vs_qp
 QP_DEFAULT = "QP (default ServoConfig, safety layer)"
+FILTERED = "QP + adaptive inverse + image filter (classical, no privileged info)"
 
 # (row key, label, unit)
 COLUMNS: tuple[tuple[str, str], ...] = (
@@ -92,6 +93,7 @@ def backlash_results(
         raise ValueError(f"evaluation seeds must be held out (>= {HELD_OUT_SEED}), got seed={seed}")
     if episodes < 2:
         raise ValueError(f"episodes must be >= 2 for a confidence interval, got {episodes}")
+    from agents.residual import make_base_policy
     from baselines.inverse_backlash import AdaptiveInverseBacklashServo, InverseBacklashServo
     from baselines.servo import QPVisualServo
 
@@ -105,6 +107,7 @@ def backlash_results(
         "QP + adaptive inverse backlash (estimated widths)": lambda env: (
             AdaptiveInverseBacklashServo.from_env(env, **paper)
         ),
+        FILTERED: lambda env: make_base_policy(env, "adaptive_inverse_filtered", paper),
     }
     if models is None:
         models = {k: MODELS_DIR / v for k, v in DEFAULT_MODELS.items() if (MODELS_DIR / v).exists()}

@@ -1,11 +1,15 @@
 # Residual SAC on OCTScanBacklash-v0 (the shipped agents/models/residual_sac_backlash.agent.zip):
-# the residual corrects the QP servo + adaptive inverse-backlash feed-forward (online width
-# estimates, no privileged information); image error weighted up and progress down so the agent
-# does not trade accuracy for speed along the gated path
+# the residual corrects the paper's QP servo (safety=False; the default safety layer stalls on
+# this env) + the adaptive inverse-backlash feed-forward (online width estimates) + the
+# complementary filter on the measured image position (baselines.image_filter); no privileged
+# information. Image error weighted up and progress down so the agent does not trade accuracy for
+# speed along the gated path.
 residual: true
-base_policy: adaptive_inverse
+base_policy: adaptive_inverse_filtered
 scale: 0.15
 residual_penalty: 0.3
+servo_kwargs:
+  safety: false
 policy_kwargs:
   net_arch: [128, 128]
 algo_kwargs:

@@ -20,8 +20,8 @@ from baselines.rollout import Policy, evaluate
 
 MODELS_DIR = Path(__file__).resolve().parent / "models"
 DEFAULT_MODELS: dict[str, str] = {
-    "QP + adaptive inverse + residual SAC": "residual_sac_backlash.agent.zip",
-    "DAgger (BC of the QP servo)": "dagger_backlash.agent.zip",
+    "QP + adaptive inverse + image filter + residual SAC": "residual_sac_backlash.agent.zip",
+    "DAgger (BC of the QP servo; trained on the encoder-camera env)": "dagger_backlash.agent.zip",
 }
 
 QP_PAPER = "QP (paper servo, safety=False)"  # the reference of image_error_reduction_vs_qp

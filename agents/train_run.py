@@ -233,7 +233,7 @@ class TrainRun:
         if self.cfg.residual:
             qp = base_policy_return(self.env_id, self.cfg, self.cfg.n_eval_episodes)
             meta["qp_validation_return"] = qp
-            ref = ("QP servo alone (validation)", qp)
+            ref = (f"base policy alone ({self.cfg.base_policy}, validation)", qp)
         self._save(meta, ref, resume)
 
     def _save(self, meta: dict[str, Any], ref: tuple[str, float] | None, resume: Any) -> None:

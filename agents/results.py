@@ -20,9 +20,13 @@ from baselines.rollout import Policy, evaluate
 
 MODELS_DIR = Path(__file__).resolve().parent / "models"
 DEFAULT_MODELS: dict[str, str] = {
-    "QP + adaptive inverse + residual SAC": "residual_sac_backlash.agent.zip",
-    "DAgger (BC of the QP servo)": "dagger_backlash.agent.zip",
+    "QP + adaptive inverse + image filter + residual SAC": "residual_sac_backlash.agent.zip",
+    "DAgger (BC of the QP servo; trained on the encoder-camera env)": "dagger_backlash.agent.zip",
 }
+
+QP_PAPER = "QP (paper servo, safety=False)"  # the reference of image_error_reduction_vs_qp
+QP_DEFAULT = "QP (default ServoConfig, safety layer)"
+FILTERED = "QP + adaptive inverse + image filter (classical, no privileged info)"
 
 # (row key, label, unit)
 COLUMNS: tuple[tuple[str, str], ...] = (
@@ -77,7 +81,8 @@ def backlash_results(
     models: dict[str, str | Path] | None = None,
     env_kwargs: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """Table of QP, QP + inverse backlash (true widths) and the trained agents found.
+    """Table of the QP servo (paper's and default), QP + inverse backlash (true widths, adaptive;
+    both on the paper's servo) and the trained agents found.
 
     ``models`` maps a row name to a model zip (default: the files of :data:`DEFAULT_MODELS` that
     exist in ``agents/models``). Seeds must be held out (``>= 10000``).
@@ -88,15 +93,21 @@ def backlash_results(
         raise ValueError(f"evaluation seeds must be held out (>= {HELD_OUT_SEED}), got seed={seed}")
     if episodes < 2:
         raise ValueError(f"episodes must be >= 2 for a confidence interval, got {episodes}")
+    from agents.residual import make_base_policy
     from baselines.inverse_backlash import AdaptiveInverseBacklashServo, InverseBacklashServo
     from baselines.servo import QPVisualServo
 
+    paper = {"safety": False}  # the paper's servo (Algorithm 1) exactly
     policies: dict[str, Callable[[gym.Env], Any]] = {
-        "QP": lambda env: QPVisualServo.from_env(env),
-        "QP + inverse backlash (true widths)": lambda env: InverseBacklashServo.from_env(env),
-        "QP + adaptive inverse backlash (estimated widths)": lambda env: (
-            AdaptiveInverseBacklashServo.from_env(env)
+        QP_PAPER: lambda env: QPVisualServo.from_env(env, **paper),
+        QP_DEFAULT: lambda env: QPVisualServo.from_env(env),
+        "QP + inverse backlash (true widths)": lambda env: InverseBacklashServo.from_env(
+            env, **paper
         ),
+        "QP + adaptive inverse backlash (estimated widths)": lambda env: (
+            AdaptiveInverseBacklashServo.from_env(env, **paper)
+        ),
+        FILTERED: lambda env: make_base_policy(env, "adaptive_inverse_filtered", paper),
     }
     if models is None:
         models = {k: MODELS_DIR / v for k, v in DEFAULT_MODELS.items() if (MODELS_DIR / v).exists()}
@@ -117,11 +128,11 @@ def backlash_results(
         "models": {k: str(v) for k, v in models.items()},
         "rows": rows,
     }
-    qp = rows["QP"]["stats"]["image_px_mean"]["mean"]
-    out["image_error_reduction_vs_qp"] = {
+    qp = rows[QP_PAPER]["stats"]["image_px_mean"]["mean"]
+    out["image_error_reduction_vs_qp"] = {  # relative to the paper's QP servo
         name: 1.0 - r["stats"]["image_px_mean"]["mean"] / qp
         for name, r in rows.items()
-        if name != "QP"
+        if name != QP_PAPER
     }
     out["markdown"] = markdown_table(out)
     return out

@@ -72,27 +72,39 @@ class IndentationEstimate:
     """Current indentation [mm] (negative: clearance) from the OCT gap and the commanded motion.
 
     A B-scan cannot see an indentation (its gap is >= 0 in contact), so in contact state III the
-    estimate is the larger of the measured one and the commanded motion into the tissue integrated
-    since contact began (as if the tissue were rigid: an upper bound). ``integrate=False`` when
-    the gap measurement does see the indentation (model sensing): then it is used as is.
+    estimate is the larger of the measured one and the worst case of the commanded motion since
+    contact began (as if the tissue were rigid: an upper bound). Through a play operator of half
+    width <= ``play`` a joint's realised motion lies within the running range of its cumulative
+    command ``c`` and within ``c -+ 2 play``: a retraction counts only once it must have crossed
+    the play. ``integrate=False`` when the gap measurement does see the indentation (model
+    sensing): then it is used as is.
     """
 
-    def __init__(self, integrate: bool = True) -> None:
+    def __init__(self, integrate: bool = True, play: np.ndarray | None = None) -> None:
         self.integrate = integrate
+        self.play = np.full(5, np.inf) if play is None else np.asarray(play, dtype=float)  # (5,)
         self.value = 0.0  # [mm]
-        self._integrated = 0.0  # [mm]
+        self.reset()
 
     def reset(self) -> None:
-        self.value, self._integrated = 0.0, 0.0
+        self.value = 0.0
+        self._cum = np.zeros(5)  # (5,) commanded motion since contact began
+        self._lo = np.zeros(5)  # (5,) its running minimum
+        self._hi = np.zeros(5)  # (5,) its running maximum
 
-    def update(self, gap: float, state: int, inward_last: float) -> float:
-        """``gap`` [mm] observed, ``state`` the contact state, ``inward_last`` [mm] the last step's
-        nominal motion into the tissue (``-m' J_r dq``)."""
+    def update(self, gap: float, state: int, a: np.ndarray, prev: np.ndarray) -> float:
+        """``gap`` [mm] observed, ``state`` the contact state, ``a`` (5,) the rates ``m' J_r`` of
+        the distance to the tissue, ``prev`` (5,) the last commanded increment."""
         if state == int(ContactState.CONTACT) and self.integrate:
-            self._integrated = max(0.0, self._integrated + inward_last, -gap)
-            self.value = self._integrated
+            self._cum = self._cum + prev
+            self._lo = np.minimum(self._lo, self._cum)
+            self._hi = np.maximum(self._hi, self._cum)
+            r_lo = np.maximum(self._lo, self._cum - 2.0 * self.play)  # (5,) realised motion range
+            r_hi = np.minimum(self._hi, self._cum + 2.0 * self.play)
+            worst = float(np.maximum(-a * r_lo, -a * r_hi).sum())
+            self.value = max(0.0, worst, -gap)
         else:
-            self._integrated = 0.0
+            self.reset()
             self.value = -gap
         return self.value
 

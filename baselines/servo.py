@@ -67,6 +67,8 @@ class ServoConfig:
     # the OCT gap cannot see an indentation (a B-scan): integrate the commanded motion in contact;
     # False when the gap estimate does see it (model sensing; from_env sets it)
     integrate_indentation: bool = True
+    # [rad, rad, mm, mm, mm] upper bound of the joints' play half widths (None: unknown)
+    play: tuple[float, ...] | None = None
     normal_sigmas: float = 1.0  # [-] spreads of the mean normal allowed for in the probe's tilt
 
     @classmethod
@@ -119,7 +121,7 @@ class QPVisualServo:
         self.solver = make_solver(cfg.solver)
         self.mode = "positioning"
         self.last_info: dict[str, Any] = {}
-        self.indentation = IndentationEstimate(cfg.integrate_indentation)
+        self.indentation = IndentationEstimate(cfg.integrate_indentation, cfg.play)
         self.normal = NormalFilter(cfg.normal_filter)
 
     @classmethod
@@ -144,6 +146,7 @@ class QPVisualServo:
             range_mm=ec.oct.range_mm,
             contact_tol=ec.oct.contact_tol,
             integrate_indentation=ec.sensing != "model",
+            play=_play_bound(ec),
         )
         if isinstance(base, gym.vector.VectorEnv):
             from baselines.batched_servo import BatchedQPServo
@@ -252,20 +255,20 @@ class QPVisualServo:
             obs = predict_latency(raw, self.kin, c.range_mm, c.contact_tol)
         hold = c.hold_on_dropout and not is_detected(raw)
         q_raw = np.asarray(raw["q"], dtype=float)
-        pending = np.asarray(raw["q_cmd"], dtype=float) - q_raw  # (5,) not yet realised
+        prev = np.asarray(raw["prev_action"], dtype=float)  # (5,) last commanded increment
         a, tilt = probe_rates(self.kin, q_raw, m)  # (2, 5) tip, back of the probe; [mm]
         allowance = None
         if c.indentation_limit:
-            inward_last = -float(a[0] @ np.asarray(raw["prev_action"], dtype=float))
             state = int(np.argmax(raw["contact"]))
-            ind = self.indentation.update(observed_gap(raw, c.range_mm), state, inward_last)
+            ind = self.indentation.update(observed_gap(raw, c.range_mm), state, a[0], prev)
             lim = c.delta_max - c.delta_margin
             # the back of the probe may sit deeper than the tip by L_p (n'm + k spread)
             back = tilt + c.normal_sigmas * self.kin.robot.probe_length * self.normal.spread
-            allowance = np.maximum(0.0, lim - np.array([ind, ind + back]))  # (2,)
-            if hold:
-                allowance[:] = 0.0  # stale measurement: nothing into the tissue
-        return obs, Guard(hold, allowance, pending, a)
+            allowance = lim - np.array([ind, ind + back])  # (2,)
+            if c.latency_steps == 1:  # the last increment may be realised but not yet seen
+                allowance -= np.maximum(0.0, -a * prev).sum(axis=1)
+            allowance = np.maximum(0.0, allowance)
+        return obs, Guard(hold, allowance, np.zeros(5), a)
 
     def solve(
         self, obs: dict[str, np.ndarray], relax: bool, guard: Guard | None
@@ -335,3 +338,10 @@ class Guard:
 
 
 _MAX_CUTS = 6  # cutting-plane rounds before all 31 rows of the indentation bound are used
+
+
+def _play_bound(ec: Any) -> tuple[float, ...]:
+    """Upper bound of the joints' play half widths of an env's robot model (the robot's spec)."""
+    if ec.robot_model == "backlash":
+        return tuple(0.5 * float(w) for w in ec.backlash.width_high)
+    return (0.0,) * 5

@@ -109,6 +109,40 @@ class IndentationEstimate:
         return self.value
 
 
+class DeadReckoning:
+    """Image positions through a missed detection: the last detected ones moved by the nominal
+    projection of the joint motion since (``q`` is estimated every step, the probe image is not)."""
+
+    def __init__(self, kin: Kinematics) -> None:
+        self.kin = kin
+        self.reset()
+
+    def reset(self) -> None:
+        self._q: np.ndarray | None = None  # (5,) joints at the last detection
+        self._px: np.ndarray | None = None  # (2,) probe_px there
+        self._tip_px: np.ndarray | None = None  # (2,) tip_px there
+
+    def _project(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Nominal virtual-camera (``probe_px``) and real-camera (``tip_px``) image points."""
+        kin = self.kin
+        return kin.project(kin.tip_c0(q)), kin.project(kin.instrument_pose(q[:3]).tip)
+
+    def update(self, obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """The observation with predicted ``probe_px`` and ``tip_px`` when the detection missed."""
+        q = np.asarray(obs["q"], dtype=float)
+        if is_detected(obs) or self._q is None:
+            self._q = q
+            self._px = np.asarray(obs["probe_px"], dtype=float)
+            self._tip_px = np.asarray(obs["tip_px"], dtype=float)
+            return obs
+        px0, tip0 = self._project(self._q)
+        px1, tip1 = self._project(q)
+        out = dict(obs)
+        out["probe_px"] = self._px + (px1 - px0)
+        out["tip_px"] = self._tip_px + (tip1 - tip0)
+        return out
+
+
 _E32 = np.array([[1.0, 0.0], [0.0, 1.0], [0.0, 0.0]])  # (3, 2) camera translation in F_c0
 
 

@@ -25,6 +25,7 @@ from baselines.qp import (
     visibility_constraint,
 )
 from baselines.safety import (
+    DeadReckoning,
     IndentationEstimate,
     NormalFilter,
     is_detected,
@@ -56,7 +57,7 @@ class ServoConfig:
     # ---- our safety layer (not in the paper); safety=False is the paper's servo exactly
     safety: bool = True  # master switch of the three below
     indentation_limit: bool = True  # hard QP bound on the worst-case motion into the tissue
-    hold_on_dropout: bool = True  # missed detection: no image/camera objective, nothing inward
+    hold_on_dropout: bool = True  # missed detection: image dead-reckoned from q (a "hold")
     predict_latency: bool = True  # predict the features over latency_steps (last increments)
     latency_steps: int = 0  # [steps] 0 or 1: sensing latency of the env (from_env sets it)
     delta_max: float = 3.0  # [mm] indentation limit of the env
@@ -123,6 +124,7 @@ class QPVisualServo:
         self.last_info: dict[str, Any] = {}
         self.indentation = IndentationEstimate(cfg.integrate_indentation, cfg.play)
         self.normal = NormalFilter(cfg.normal_filter)
+        self.reckoning = DeadReckoning(self.kin)
 
     @classmethod
     def from_env(cls, env: Any, config: ServoConfig | None = None, **overrides: Any) -> Any:
@@ -169,6 +171,7 @@ class QPVisualServo:
         self.last_info = {}
         self.indentation.reset()
         self.normal.reset()
+        self.reckoning.reset()
 
     # ------------------------------------------------------------------ SB3 protocol
     def predict(
@@ -219,9 +222,6 @@ class QPVisualServo:
             (c.chi_c, camera_objective(q[3:5])),
             (c.chi_a, regularization_objective()),
         ]
-        if guard is not None and guard.hold:
-            # stale image position: neither chase it nor re-centre the camera (moves the probe)
-            objectives = [objectives[0], objectives[2], objectives[4]]
         s_m = np.asarray(obs["tip_px"], dtype=float)
         G, h = visibility_constraint(jac["J_m_ins"], s_m, self.rect, c.horizon)  # real camera
         if relax_visibility:
@@ -250,10 +250,12 @@ class QPVisualServo:
         raw = dict(obs)
         m = self.normal.update(np.asarray(obs["normal"], dtype=float))
         raw["normal"] = m
+        hold = c.hold_on_dropout and not is_detected(raw)
+        if c.hold_on_dropout:
+            raw = self.reckoning.update(raw)
         obs = raw
         if c.predict_latency and c.latency_steps == 1:
             obs = predict_latency(raw, self.kin, c.range_mm, c.contact_tol)
-        hold = c.hold_on_dropout and not is_detected(raw)
         q_raw = np.asarray(raw["q"], dtype=float)
         prev = np.asarray(raw["prev_action"], dtype=float)  # (5,) last commanded increment
         a, tilt = probe_rates(self.kin, q_raw, m)  # (2, 5) tip, back of the probe; [mm]

@@ -17,9 +17,11 @@ from baselines.qp import (
     regularization_objective,
     worst_case_inward,
 )
+from baselines.rollout import run_episode
 from baselines.safety import IndentationEstimate, predict_latency, probe_rates
 from baselines.servo import QPVisualServo, ServoConfig
 from octscan_env.config import EnvConfig
+from octscan_env.sim.actuation import play_operator
 from octscan_env.sim.simulator import STRASSimulator
 from octscan_env.sim.tissue import Cylinder
 
@@ -49,15 +51,40 @@ def test_indentation_constraint_bounds_the_worst_case(solver: str) -> None:
         assert worst_case_inward(a, pending, x_free) > allowance  # the bound was active
 
 
+def test_play_operator_step_within_the_bound() -> None:
+    """The bound is exact for a play operator: whatever the band position, a joint's realised
+    step lies between 0 and its commanded increment (so the pending q_cmd - q is never realised
+    by itself), and at the band's edge the whole increment is realised."""
+    rng = np.random.default_rng(1)
+    for _ in range(200):
+        a = rng.normal(size=5)
+        width = rng.uniform(0.0, 1.0, 5)
+        x = rng.normal(size=5)
+        y = x + 0.5 * width * rng.uniform(-1.0, 1.0, 5)  # inside the band
+        dq = rng.uniform(-1.0, 1.0, 5)
+        realised = play_operator(x + dq, y, width) - y  # (5,)
+        assert np.all(realised * dq >= -1e-12) and np.all(np.abs(realised) <= np.abs(dq) + 1e-12)
+        assert -a @ realised <= worst_case_inward(a, np.zeros(5), dq) + 1e-12
+        edge = x - 0.5 * width * np.sign(dq)  # pushed at the band's edge: all of dq is realised
+        np.testing.assert_allclose(play_operator(x + dq, edge, width) - edge, dq, atol=1e-12)
+
+
 def test_indentation_estimate_integrates_in_contact() -> None:
-    est = IndentationEstimate()
-    assert est.update(1.5, 1, 0.0) == pytest.approx(-1.5)  # state II: clearance
-    assert est.update(0.0, 2, 0.4) == pytest.approx(0.4)  # B-scan blind in contact: integrate
-    assert est.update(0.0, 2, 0.3) == pytest.approx(0.7)
-    assert est.update(-1.0, 2, -0.1) == pytest.approx(1.0)  # measured deeper wins
-    assert est.update(0.5, 1, 0.0) == pytest.approx(-0.5)  # out of contact: reset
+    a = np.array([0.0, 0.0, -1.0, 0.0, 0.0])  # joint 2 (insertion) moves into the tissue
+    est = IndentationEstimate()  # play unknown: a retraction is never credited in contact
+    assert est.update(1.5, 1, a, np.zeros(5)) == pytest.approx(-1.5)  # state II: clearance
+    step = np.array([0.0, 0.0, 0.4, 0.0, 0.0])
+    assert est.update(0.0, 2, a, step) == pytest.approx(0.4)  # B-scan blind: integrate
+    assert est.update(0.0, 2, a, 0.75 * step) == pytest.approx(0.7)
+    assert est.update(0.0, 2, a, -step) == pytest.approx(0.7)  # may sit in the play
+    assert est.update(-1.0, 2, a, np.zeros(5)) == pytest.approx(1.0)  # measured deeper wins
+    assert est.update(0.5, 1, a, np.zeros(5)) == pytest.approx(-0.5)  # out of contact: reset
+    play = IndentationEstimate(play=np.array([0.0, 0.0, 0.1, 0.0, 0.0]))  # half width 0.1 mm
+    play.update(0.0, 2, a, 2.0 * step)  # 0.8 mm in
+    assert play.update(0.0, 2, a, -step) == pytest.approx(0.6)  # 0.4 back, less the 0.2 play
+    assert play.update(0.0, 2, a, -step) == pytest.approx(0.2)  # back at 0: the play remains
     seen = IndentationEstimate(integrate=False)  # model sensing: the gap sees the indentation
-    assert seen.update(-0.2, 2, 0.4) == pytest.approx(0.2)
+    assert seen.update(-0.2, 2, a, step) == pytest.approx(0.2)
 
 
 def _in_contact(env_id: str = "OCTScan-v0", **kw: object) -> tuple[gym.Env, dict, QPVisualServo]:
@@ -69,22 +96,56 @@ def _in_contact(env_id: str = "OCTScan-v0", **kw: object) -> tuple[gym.Env, dict
     return env, obs, pol
 
 
-def test_servo_hold_on_dropout_moves_nothing_into_tissue() -> None:
+def test_hold_tracks_the_predicted_image_and_keeps_the_bound() -> None:
+    """A missed detection: the servo chases the image position dead-reckoned from the joint
+    estimate (not the stale one), and its step stays within the fresh OCT gap's allowance."""
     env, obs, pol = _in_contact()
+    q_then = np.asarray(obs["q"], dtype=float)
+    px_then = np.asarray(obs["probe_px"], dtype=float)
+    pol.compute(obs)  # a detected step: the dead reckoning's reference
     stale = dict(obs)
     stale["detected"] = np.zeros(1, dtype=np.float32)
-    stale["probe_px"] = obs["probe_px"] + np.array([60.0, -40.0], dtype=np.float32)  # far off
+    moved = q_then + np.array([0.0, 0.0, 0.0, 1.5, -1.0])  # camera moved 1.5 / -1 mm since
+    stale["q"] = moved.astype(np.float32)
+    stale["q_cmd"] = moved.astype(np.float32)
     dq = pol.compute(stale)
-    assert pol.last_info["hold"] and pol.last_info["allowance_mm"] == [0.0, 0.0]
-    q = np.asarray(stale["q"], dtype=float)
-    rates, _ = probe_rates(pol.kin, q, pol.normal.value)
-    pending = np.asarray(stale["q_cmd"], dtype=float) - q
-    for a in rates:  # tip and back of the rigid probe
-        assert worst_case_inward(a, pending, dq) <= 1e-6
-    paper = QPVisualServo.from_env(env, safety=False)
-    dq_paper = paper.compute(stale)  # chases the stale image error
-    J = pol.kin.jacobians(q)["J"]
-    assert np.linalg.norm(J @ dq) < 0.2 * np.linalg.norm(J @ dq_paper)
+    assert pol.last_info["hold"]
+    jac = pol.kin.jacobians(moved)
+    predicted = px_then + jac["J"] @ (moved - q_then)  # first order of the dead reckoning
+    e = predicted - np.asarray(stale["target_px"], dtype=float)
+    assert pol.last_info["e_i"] == pytest.approx(float(np.hypot(*e)), rel=0.05)
+    rates, _ = probe_rates(pol.kin, moved, pol.normal.value)
+    for a, allow in zip(rates, pol.last_info["allowance_mm"], strict=True):
+        assert worst_case_inward(a, np.zeros(5), dq) <= allow + 1e-6  # tip, back of the probe
+    env.close()
+
+
+def test_hold_never_moves_inward_beyond_the_limit_under_dropout() -> None:
+    """Closed loop at dropout 0.5 on the backlash robot: no step of a hold is deeper than the
+    bound (the env measures the true indentation), and holds do not stop the path."""
+    env = gym.make("OCTScanBacklash-v0", camera_estimate="true", dropout_prob=0.5)
+    pol = QPVisualServo.from_env(env)
+    obs, _ = env.reset(seed=7)
+    pol.reset()
+    holds, deepest, advanced = 0, 0.0, 0
+    for _ in range(250):
+        obs, _, term, trunc, info = env.step(pol.predict(obs)[0])
+        holds += bool(pol.last_info["hold"])
+        deepest = max(deepest, float(info["errors"]["shaft_penetration_mm"]))
+        advanced = int(info["target_index"])
+        if term or trunc:
+            break
+    assert holds > 50
+    assert deepest <= pol.config.delta_max - 0.5 * pol.config.delta_margin
+    assert advanced > 50
+    env.close()
+
+
+def test_safe_servo_finishes_an_easy_backlash_episode() -> None:
+    env = gym.make("OCTScanBacklash-v0", camera_estimate="true")
+    pol = QPVisualServo.from_env(env)
+    rec = run_episode(env, pol, seed=10002)
+    assert rec.finished and rec.coverage > 0.9 and rec.safety_violations == 0
     env.close()
 
 

@@ -69,42 +69,34 @@ def predict_latency(
 
 
 class IndentationEstimate:
-    """Current indentation [mm] (negative: clearance) from the OCT gap and the commanded motion.
+    """Current indentation [mm] (negative: clearance) from the OCT gap and the joint estimate.
 
     A B-scan cannot see an indentation (its gap is >= 0 in contact), so in contact state III the
-    estimate is the larger of the measured one and the worst case of the commanded motion since
-    contact began (as if the tissue were rigid: an upper bound). Through a play operator of half
-    width <= ``play`` a joint's realised motion lies within the running range of its cumulative
-    command ``c`` and within ``c -+ 2 play``: a retraction counts only once it must have crossed
-    the play. ``integrate=False`` when the gap measurement does see the indentation (model
-    sensing): then it is used as is.
+    estimate is the larger of the measured one and the estimated motion of the tip into the tissue
+    since the last gap seen out of contact (``depth``: the tip's position along ``-m`` from the
+    joint estimate), from that gap on, as if the tissue were rigid (an upper bound up to the joint
+    estimate's error). ``integrate=False`` when the gap measurement does see the indentation
+    (model sensing): then it is used as is.
     """
 
-    def __init__(self, integrate: bool = True, play: np.ndarray | None = None) -> None:
+    def __init__(self, integrate: bool = True) -> None:
         self.integrate = integrate
-        self.play = np.full(5, np.inf) if play is None else np.asarray(play, dtype=float)  # (5,)
         self.value = 0.0  # [mm]
         self.reset()
 
     def reset(self) -> None:
         self.value = 0.0
-        self._cum = np.zeros(5)  # (5,) commanded motion since contact began
-        self._lo = np.zeros(5)  # (5,) its running minimum
-        self._hi = np.zeros(5)  # (5,) its running maximum
+        self._ref: tuple[float, float] | None = None  # (-gap, depth) last seen out of contact
 
-    def update(self, gap: float, state: int, a: np.ndarray, prev: np.ndarray) -> float:
-        """``gap`` [mm] observed, ``state`` the contact state, ``a`` (5,) the rates ``m' J_r`` of
-        the distance to the tissue, ``prev`` (5,) the last commanded increment."""
+    def update(self, gap: float, state: int, depth: float) -> float:
+        """``gap`` [mm] observed, ``state`` the contact state, ``depth`` [mm] the tip's estimated
+        position into the tissue along the normal (any fixed origin)."""
         if state == int(ContactState.CONTACT) and self.integrate:
-            self._cum = self._cum + prev
-            self._lo = np.minimum(self._lo, self._cum)
-            self._hi = np.maximum(self._hi, self._cum)
-            r_lo = np.maximum(self._lo, self._cum - 2.0 * self.play)  # (5,) realised motion range
-            r_hi = np.minimum(self._hi, self._cum + 2.0 * self.play)
-            worst = float(np.maximum(-a * r_lo, -a * r_hi).sum())
-            self.value = max(0.0, worst, -gap)
+            base, depth0 = self._ref if self._ref is not None else (0.0, depth)
+            self._ref = (base, depth0)
+            self.value = max(-gap, base + depth - depth0)
         else:
-            self.reset()
+            self._ref = (-gap, depth)
             self.value = -gap
         return self.value
 

@@ -68,8 +68,6 @@ class ServoConfig:
     # the OCT gap cannot see an indentation (a B-scan): integrate the commanded motion in contact;
     # False when the gap estimate does see it (model sensing; from_env sets it)
     integrate_indentation: bool = True
-    # [rad, rad, mm, mm, mm] upper bound of the joints' play half widths (None: unknown)
-    play: tuple[float, ...] | None = None
     normal_sigmas: float = 1.0  # [-] spreads of the mean normal allowed for in the probe's tilt
 
     @classmethod
@@ -122,7 +120,7 @@ class QPVisualServo:
         self.solver = make_solver(cfg.solver)
         self.mode = "positioning"
         self.last_info: dict[str, Any] = {}
-        self.indentation = IndentationEstimate(cfg.integrate_indentation, cfg.play)
+        self.indentation = IndentationEstimate(cfg.integrate_indentation)
         self.normal = NormalFilter(cfg.normal_filter)
         self.reckoning = DeadReckoning(self.kin)
 
@@ -148,7 +146,6 @@ class QPVisualServo:
             range_mm=ec.oct.range_mm,
             contact_tol=ec.oct.contact_tol,
             integrate_indentation=ec.sensing != "model",
-            play=_play_bound(ec),
         )
         if isinstance(base, gym.vector.VectorEnv):
             from baselines.batched_servo import BatchedQPServo
@@ -215,6 +212,8 @@ class QPVisualServo:
         e = np.asarray(obs["probe_px"], dtype=float) - np.asarray(obs["target_px"], dtype=float)
         state = int(np.argmax(obs["contact"]))
         eta = c.eta[state]
+        if guard is not None and guard.room is not None:
+            eta = min(eta, guard.room)  # never ask for more than the bound; retreat any excess
         objectives = [
             (c.chi_o, orientation_objective(n, m, jac["J_d"])),
             (c.chi_i, image_objective(jac["J"], e)),  # (2, 5) virtual camera
@@ -259,18 +258,20 @@ class QPVisualServo:
         q_raw = np.asarray(raw["q"], dtype=float)
         prev = np.asarray(raw["prev_action"], dtype=float)  # (5,) last commanded increment
         a, tilt = probe_rates(self.kin, q_raw, m)  # (2, 5) tip, back of the probe; [mm]
-        allowance = None
+        allowance, room = None, None
         if c.indentation_limit:
             state = int(np.argmax(raw["contact"]))
-            ind = self.indentation.update(observed_gap(raw, c.range_mm), state, a[0], prev)
+            depth = -float(m @ self.kin.tip_c0(q_raw))  # [mm] tip along -m, from the joints
+            ind = self.indentation.update(observed_gap(raw, c.range_mm), state, depth)
             lim = c.delta_max - c.delta_margin
             # the back of the probe may sit deeper than the tip by L_p (n'm + k spread)
             back = tilt + c.normal_sigmas * self.kin.robot.probe_length * self.normal.spread
             allowance = lim - np.array([ind, ind + back])  # (2,)
             if c.latency_steps == 1:  # the last increment may be realised but not yet seen
                 allowance -= np.maximum(0.0, -a * prev).sum(axis=1)
+            room = float(lim - ind)
             allowance = np.maximum(0.0, allowance)
-        return obs, Guard(hold, allowance, np.zeros(5), a)
+        return obs, Guard(hold, allowance, np.zeros(5), a, room=room)
 
     def solve(
         self, obs: dict[str, np.ndarray], relax: bool, guard: Guard | None
@@ -337,13 +338,8 @@ class Guard:
     pending: np.ndarray  # (5,) q_cmd - q: commanded motion not yet realised (backlash, latency)
     a: np.ndarray  # (P, 5) m' J: rate of the distance to the tissue per joint, P guarded points
     cuts: np.ndarray | None = None  # (k, 5) 0/1 joint subsets of the bound's rows; None: all 31
+    room: float | None = None  # [mm] indentation left below the limit at the tip (< 0: excess)
 
 
 _MAX_CUTS = 6  # cutting-plane rounds before all 31 rows of the indentation bound are used
 
-
-def _play_bound(ec: Any) -> tuple[float, ...]:
-    """Upper bound of the joints' play half widths of an env's robot model (the robot's spec)."""
-    if ec.robot_model == "backlash":
-        return tuple(0.5 * float(w) for w in ec.backlash.width_high)
-    return (0.0,) * 5

@@ -342,4 +342,3 @@ class Guard:
 
 
 _MAX_CUTS = 6  # cutting-plane rounds before all 31 rows of the indentation bound are used
-

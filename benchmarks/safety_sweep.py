@@ -1,9 +1,10 @@
 """Safety sweep: the paper's QP servo against ours (safety layer) under the issue-9 disturbances.
 
 Usage: python benchmarks/safety_sweep.py [--episodes 40] [--seed 10000] [--scenarios ...]
-[--servos paper safe] [--out docs/results/safety_sweep.json] [--table1 N]
+[--servos paper safe] [--out docs/results/safety_sweep.json] [--table1 N] [--jobs 2]
 
-Per scenario (``OCTScanBacklash-v0`` unless noted, gated schedule, held-out seeds) and servo:
+Per scenario (``OCTScanBacklash-v0`` with ``camera_estimate="true"`` unless noted, gated
+schedule, held-out seeds) and servo:
 episodes with a safety violation (indentation or shaft penetration > delta_max) and their seeds,
 the deepest indentation / shaft penetration, the image error of the tracking phase (mean over
 episodes of the per-episode mean), coverage and how many episodes finished the path.
@@ -14,6 +15,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 from typing import Any
 
@@ -24,13 +26,15 @@ import octscan_env  # noqa: F401  (registers the ids)
 from baselines.rollout import run_episode
 from baselines.servo import QPVisualServo
 
+# the backlash robot with the camera observed as the vision pipeline estimates it ("true")
+_CAM = {"camera_estimate": "true"}
 SCENARIOS: dict[str, tuple[str, dict[str, Any]]] = {
-    "backlash": ("OCTScanBacklash-v0", {}),
-    "dropout_0.3": ("OCTScanBacklash-v0", {"dropout_prob": 0.3}),
-    "dropout_0.5": ("OCTScanBacklash-v0", {"dropout_prob": 0.5}),
-    "pixel_noise_2": ("OCTScanBacklash-v0", {"pixel_noise": 2.0}),
-    "psi_84": ("OCTScanBacklash-v0", {"psi_deg": 84.0}),
-    "latency_1": ("OCTScanBacklash-v0", {"backlash": {"sensing_latency": 1}}),
+    "backlash": ("OCTScanBacklash-v0", {**_CAM}),
+    "dropout_0.3": ("OCTScanBacklash-v0", {**_CAM, "dropout_prob": 0.3}),
+    "dropout_0.5": ("OCTScanBacklash-v0", {**_CAM, "dropout_prob": 0.5}),
+    "pixel_noise_2": ("OCTScanBacklash-v0", {**_CAM, "pixel_noise": 2.0}),
+    "psi_84": ("OCTScanBacklash-v0", {**_CAM, "psi_deg": 84.0}),
+    "latency_1": ("OCTScanBacklash-v0", {**_CAM, "backlash": {"sensing_latency": 1}}),
     "ideal": ("OCTScan-v0", {}),
     "ideal_dropout_0.3": ("OCTScan-v0", {"dropout_prob": 0.3}),
     "ideal_latency_1": ("OCTScan-v0", {"backlash": {"sensing_latency": 1}}),
@@ -94,6 +98,7 @@ def main() -> None:
     ap.add_argument("--servos", nargs="+", default=["paper", "safe"], choices=["paper", "safe"])
     ap.add_argument("--out", type=Path, default=None, help="JSON file for the results")
     ap.add_argument("--table1", type=int, default=0, help="also Table I, N episodes per row")
+    ap.add_argument("--jobs", type=int, default=1, help="scenario runs in parallel (processes)")
     args = ap.parse_args()
     results: dict[str, Any] = {}
     if args.table1:
@@ -104,10 +109,16 @@ def main() -> None:
             print(format_table1(res), flush=True)
             results[f"table1_{servo}"] = res
         args.scenarios = []
-    for name in args.scenarios:
-        env_id, kwargs = SCENARIOS[name]
-        for servo in args.servos:
-            r = run(env_id, kwargs, servo, args.episodes, args.seed)
+    tasks = [(name, servo) for name in args.scenarios for servo in args.servos]
+    with ProcessPoolExecutor(max_workers=args.jobs) as pool:
+        futures = {
+            pool.submit(run, *SCENARIOS[name], servo, args.episodes, args.seed): (name, servo)
+            for name, servo in tasks
+        }
+        for fut in as_completed(futures):
+            name, servo = futures[fut]
+            r = fut.result()
+            env_id, kwargs = SCENARIOS[name]
             results.setdefault(name, {"env_id": env_id, "kwargs": kwargs})[servo] = r
             _write(args, results)  # after every run: a partial sweep is kept
             print(

@@ -70,21 +70,18 @@ def test_play_operator_step_within_the_bound() -> None:
 
 
 def test_indentation_estimate_integrates_in_contact() -> None:
-    a = np.array([0.0, 0.0, -1.0, 0.0, 0.0])  # joint 2 (insertion) moves into the tissue
-    est = IndentationEstimate()  # play unknown: a retraction is never credited in contact
-    assert est.update(1.5, 1, a, np.zeros(5)) == pytest.approx(-1.5)  # state II: clearance
-    step = np.array([0.0, 0.0, 0.4, 0.0, 0.0])
-    assert est.update(0.0, 2, a, step) == pytest.approx(0.4)  # B-scan blind: integrate
-    assert est.update(0.0, 2, a, 0.75 * step) == pytest.approx(0.7)
-    assert est.update(0.0, 2, a, -step) == pytest.approx(0.7)  # may sit in the play
-    assert est.update(-1.0, 2, a, np.zeros(5)) == pytest.approx(1.0)  # measured deeper wins
-    assert est.update(0.5, 1, a, np.zeros(5)) == pytest.approx(-0.5)  # out of contact: reset
-    play = IndentationEstimate(play=np.array([0.0, 0.0, 0.1, 0.0, 0.0]))  # half width 0.1 mm
-    play.update(0.0, 2, a, 2.0 * step)  # 0.8 mm in
-    assert play.update(0.0, 2, a, -step) == pytest.approx(0.6)  # 0.4 back, less the 0.2 play
-    assert play.update(0.0, 2, a, -step) == pytest.approx(0.2)  # back at 0: the play remains
+    """B-scan sensing: in contact the estimate is the last gap seen out of contact plus the tip's
+    estimated motion into the tissue since (rigid tissue); model sensing uses the gap as is."""
+    est = IndentationEstimate()
+    assert est.update(0.3, 1, 10.0) == pytest.approx(-0.3)  # state II: clearance 0.3 mm
+    assert est.update(0.0, 2, 10.5) == pytest.approx(0.2)  # 0.5 mm in from 0.3 mm out
+    assert est.update(0.0, 2, 11.0) == pytest.approx(0.7)
+    assert est.update(0.0, 2, 10.6) == pytest.approx(0.3)  # retracting
+    assert est.update(-1.0, 2, 10.6) == pytest.approx(1.0)  # measured deeper wins
+    assert est.update(0.5, 1, 9.0) == pytest.approx(-0.5)  # out of contact: a new reference
+    assert est.update(0.0, 2, 9.2) == pytest.approx(0.0)  # in contact: at least the gap's 0
     seen = IndentationEstimate(integrate=False)  # model sensing: the gap sees the indentation
-    assert seen.update(-0.2, 2, a, step) == pytest.approx(0.2)
+    assert seen.update(-0.2, 2, 12.0) == pytest.approx(0.2)
 
 
 def _in_contact(env_id: str = "OCTScan-v0", **kw: object) -> tuple[gym.Env, dict, QPVisualServo]:

@@ -72,8 +72,9 @@ def indentation_constraint(
     """Robust bound on the motion into the tissue in one step (our addition to the paper's QP).
 
     ``a = m' J_r`` (5,) is the rate of the signed distance to the tissue per joint, ``pending``
-    (5,) the commanded-but-not-yet-realised joint motion ``q_cmd - q``. Under backlash a joint's
-    true increment lies anywhere between 0 and ``pending_j + dq_j``, so the worst-case motion into
+    (5,) commanded joint motion that may still be realised. A joint's true increment lies anywhere
+    between 0 and ``pending_j + dq_j`` (through a play operator ``pending = 0``: the step lies
+    between 0 and ``dq_j``), so the worst-case motion into
     the tissue is ``sum_j max(0, -a_j (pending_j + dq_j))``; keeping it ``<= allowance`` is the
     31 linear rows ``-sum_{j in S} a_j (pending_j + dq_j) <= allowance`` over the joint subsets S
     (or only the rows of ``subsets`` (k, 5), 0/1: cutting planes, see ``QPVisualServo``).

@@ -1,7 +1,8 @@
-"""Our additions to the paper's servo: indentation bound, hold on dropout, latency prediction.
+"""Our additions to the paper's servo: indentation estimate, image dead reckoning through a missed
+detection, latency prediction, probe rates and the normal filter.
 
 All of it reads only the observation (``oct_gap``, ``contact``, ``detected``, ``prev_action``,
-``q``, ``q_cmd``) and the nominal model; nothing of the simulator.
+``q``, ``probe_px``, ``tip_px``) and the nominal model; nothing of the simulator.
 """
 
 from __future__ import annotations

@@ -1,7 +1,10 @@
 """The paper's QP visual servo (Algorithm 1) as a policy with stable-baselines3's ``predict()``.
 
 ``ServoConfig.safety`` (default on) adds our safety layer (:mod:`baselines.safety`): a hard bound
-on the indentation, a hold on a missed detection and the latency prediction;
+on the indentation, exact for the play operator (a joint's realised step lies between 0 and its
+commanded increment, so the commanded-but-unrealised play ``q_cmd - q`` never moves the probe by
+itself), a hold on a missed detection (the image positions dead-reckoned from the joint estimate,
+the bound unchanged: the OCT gap is still fresh) and the latency prediction;
 ``ServoConfig.paper()`` (or ``safety=False``) is the paper's servo exactly.
 """
 
@@ -56,7 +59,7 @@ class ServoConfig:
     solver: str = "proxqp"  # "proxqp" | "daqp" | "quadprog"
     # ---- our safety layer (not in the paper); safety=False is the paper's servo exactly
     safety: bool = True  # master switch of the three below
-    indentation_limit: bool = True  # hard QP bound on the worst-case motion into the tissue
+    indentation_limit: bool = True  # hard QP bound on the worst-case step into the tissue
     hold_on_dropout: bool = True  # missed detection: image dead-reckoned from q (a "hold")
     predict_latency: bool = True  # predict the features over latency_steps (last increments)
     latency_steps: int = 0  # [steps] 0 or 1: sensing latency of the env (from_env sets it)
@@ -199,8 +202,8 @@ class QPVisualServo:
     ) -> tuple[Any, dict[str, float]]:
         """Assemble the QP of eq (6) for one observation; also returns the estimated errors.
 
-        ``guard`` (our safety layer, None for the paper's servo) drops the image objective on a
-        hold and adds :func:`~baselines.qp.indentation_constraint`.
+        ``guard`` (our safety layer, None for the paper's servo) caps the depth objective's eta
+        by the room left below the limit and adds :func:`~baselines.qp.indentation_constraint`.
         """
         c = self.config
         q = np.asarray(obs["q"], dtype=float)
@@ -230,7 +233,7 @@ class QPVisualServo:
             if guard.cuts is None or len(guard.cuts):
                 for a_p, allow in zip(guard.a, guard.allowance, strict=True):
                     inequalities.append(
-                        indentation_constraint(a_p, guard.pending, float(allow), guard.cuts)
+                        indentation_constraint(a_p, _ZERO5, float(allow), guard.cuts)
                     )
         bounds = increment_bounds(q_cmd, self.q_min, self.q_max, self.dq_max)
         problem = assemble_qp(objectives, inequalities, bounds)
@@ -271,7 +274,7 @@ class QPVisualServo:
                 allowance -= np.maximum(0.0, -a * prev).sum(axis=1)
             room = float(lim - ind)
             allowance = np.maximum(0.0, allowance)
-        return obs, Guard(hold, allowance, np.zeros(5), a, room=room)
+        return obs, Guard(hold, allowance, a, room=room)
 
     def solve(
         self, obs: dict[str, np.ndarray], relax: bool, guard: Guard | None
@@ -288,7 +291,7 @@ class QPVisualServo:
             result = self.solver.solve(problem)
             if result.x is None:
                 break
-            inward = -guard.a * (guard.pending + np.clip(result.x, problem.lb, problem.ub))
+            inward = -guard.a * np.clip(result.x, problem.lb, problem.ub)  # (P, 5)
             excess = np.maximum(inward, 0.0).sum(axis=1) - guard.allowance  # (2,)
             if np.all(excess <= 1e-7):
                 return problem, est, result
@@ -333,12 +336,12 @@ class QPVisualServo:
 class Guard:
     """Inputs of our safety layer for one step."""
 
-    hold: bool  # missed detection: no image or camera objective
+    hold: bool  # missed detection: image positions dead-reckoned
     allowance: np.ndarray | None  # (P,) [mm] worst-case inward motion allowed (None: no bound)
-    pending: np.ndarray  # (5,) q_cmd - q: commanded motion not yet realised (backlash, latency)
     a: np.ndarray  # (P, 5) m' J: rate of the distance to the tissue per joint, P guarded points
     cuts: np.ndarray | None = None  # (k, 5) 0/1 joint subsets of the bound's rows; None: all 31
     room: float | None = None  # [mm] indentation left below the limit at the tip (< 0: excess)
 
 
+_ZERO5 = np.zeros(5)
 _MAX_CUTS = 6  # cutting-plane rounds before all 31 rows of the indentation bound are used

@@ -71,6 +71,7 @@ class ServoConfig:
     # the OCT gap cannot see an indentation (a B-scan): integrate the commanded motion in contact;
     # False when the gap estimate does see it (model sensing; from_env sets it)
     integrate_indentation: bool = True
+    retreat_mm: float = 0.5  # [mm] nominal step out of a guarded point beyond its bound
     normal_sigmas: float = 1.0  # [-] spreads of the mean normal allowed for in the probe's tilt
 
     @classmethod
@@ -121,6 +122,7 @@ class QPVisualServo:
         self.q_max = np.asarray(robot.q_max, dtype=float)
         self.dq_max = np.asarray(robot.dq_max, dtype=float)
         self.solver = make_solver(cfg.solver)
+        self.fallback = make_solver(_FALLBACK_SOLVER)  # safety layer only
         self.mode = "positioning"
         self.last_info: dict[str, Any] = {}
         self.indentation = IndentationEstimate(cfg.integrate_indentation)
@@ -167,6 +169,7 @@ class QPVisualServo:
         """New episode: a fresh solver, so no warm start carries over and an episode's actions do
         not depend on the episodes run before it (seeded evaluations are order-independent)."""
         self.solver = make_solver(self.config.solver)
+        self.fallback = make_solver(_FALLBACK_SOLVER)
         self.mode = "positioning"
         self.last_info = {}
         self.indentation.reset()
@@ -216,7 +219,7 @@ class QPVisualServo:
         state = int(np.argmax(obs["contact"]))
         eta = c.eta[state]
         if guard is not None and guard.room is not None:
-            eta = min(eta, guard.room)  # never ask for more than the bound; retreat any excess
+            eta = min(eta, float(guard.room[0]))  # never ask for more than the bound
         objectives = [
             (c.chi_o, orientation_objective(n, m, jac["J_d"])),
             (c.chi_i, image_objective(jac["J"], e)),  # (2, 5) virtual camera
@@ -235,6 +238,10 @@ class QPVisualServo:
                     inequalities.append(
                         indentation_constraint(a_p, _ZERO5, float(allow), guard.cuts)
                     )
+            for a_p, room in zip(guard.a, guard.room, strict=True):
+                if room < 0.0:  # beyond the bound: the step must move this point out (nominally)
+                    out = min(-float(room), c.retreat_mm)
+                    inequalities.append((-a_p[None, :], np.array([-out])))
         bounds = increment_bounds(q_cmd, self.q_min, self.q_max, self.dq_max)
         problem = assemble_qp(objectives, inequalities, bounds)
         est = {
@@ -272,7 +279,7 @@ class QPVisualServo:
             allowance = lim - np.array([ind, ind + back])  # (2,)
             if c.latency_steps == 1:  # the last increment may be realised but not yet seen
                 allowance -= np.maximum(0.0, -a * prev).sum(axis=1)
-            room = float(lim - ind)
+            room = allowance.copy()
             allowance = np.maximum(0.0, allowance)
         return obs, Guard(hold, allowance, a, room=room)
 
@@ -297,7 +304,10 @@ class QPVisualServo:
                 return problem, est, result
             cuts = np.vstack([cuts, (inward[int(np.argmax(excess))] > 0).astype(float)])
         problem, est = self.build_problem(obs, relax, dataclasses.replace(guard, cuts=None))
-        return problem, est, self.solver.solve(problem)
+        result = self.solver.solve(problem)
+        if result.x is None:  # the bound's 31 rows can be degenerate (zero allowance, a joint at
+            result = self.fallback.solve(problem)  # its limit): the active-set solver takes them
+        return problem, est, result
 
     def compute(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         """Solve the QP; fall back to a relaxed visibility constraint, then to no motion."""
@@ -340,8 +350,9 @@ class Guard:
     allowance: np.ndarray | None  # (P,) [mm] worst-case inward motion allowed (None: no bound)
     a: np.ndarray  # (P, 5) m' J: rate of the distance to the tissue per joint, P guarded points
     cuts: np.ndarray | None = None  # (k, 5) 0/1 joint subsets of the bound's rows; None: all 31
-    room: float | None = None  # [mm] indentation left below the limit at the tip (< 0: excess)
+    room: np.ndarray | None = None  # (P,) [mm] allowance before clipping at 0 (< 0: excess)
 
 
 _ZERO5 = np.zeros(5)
+_FALLBACK_SOLVER = "daqp"  # active set: exact on the degenerate rows of the indentation bound
 _MAX_CUTS = 6  # cutting-plane rounds before all 31 rows of the indentation bound are used

@@ -139,43 +139,69 @@ class DeadReckoning:
 _E32 = np.array([[1.0, 0.0], [0.0, 1.0], [0.0, 0.0]])  # (3, 2) camera translation in F_c0
 
 
-def probe_rates(kin: Kinematics, q: np.ndarray, m: np.ndarray) -> tuple[np.ndarray, float]:
-    """Distance-to-tissue rates (2, 5) of the tip and of the back of the rigid probe
-    (``m' [J_ins E]``, ``m' [J_bend E]``), and how much deeper [mm] the back sits than the tip
-    along ``m`` (``L_p n'm``, a locally planar tissue): the OCT sees only the tip."""
+def probe_rates(kin: Kinematics, q: np.ndarray, m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Distance-to-tissue rates ``m' J_p`` (P, 5) of the tip (row 0) and of the other collision
+    samples of the instrument centre line (bending section, rigid probe; the simulator's), and
+    how much deeper [mm] each sits than the tip along ``-m`` (a locally planar tissue: the OCT
+    sees only the tip), shape (P,); also their distances [mm] to the tip (P,).
+
+    The instrument joints' part of ``J_p`` is a central difference of the nominal centre line."""
     pose = kin.instrument_pose(q[:3])
-    J_tip = np.hstack([pose.J_ins, _E32])  # (3, 5)
-    J_back = np.hstack([pose.J_bend, _E32])  # (3, 5)
-    tilt = kin.robot.probe_length * float(pose.direction @ m)
-    return np.vstack([m @ J_tip, m @ J_back]), tilt
+    pts = kin.centre_line(q[:3], pose)[1:]  # (P, 3) F_ck, tip last; the channel exit is fixed
+    pts = np.vstack([pts[-1:], pts[:-1]])  # (P, 3) tip first
+    J = np.empty((len(pts), 3, 5))  # (P, 3, 5)
+    J[:, :, 3:] = _E32
+    for k in range(3):
+        dq = np.zeros(3)
+        dq[k] = _FD_STEP
+        hi = kin.centre_line(q[:3] + dq, kin.instrument_pose(q[:3] + dq))[1:]
+        lo = kin.centre_line(q[:3] - dq, kin.instrument_pose(q[:3] - dq))[1:]
+        d = (hi - lo) / (2.0 * _FD_STEP)  # (P, 3)
+        J[:, :, k] = np.vstack([d[-1:], d[:-1]])
+    rel = pts[0] - pts  # (P, 3) tip minus point
+    return np.einsum("i,pij->pj", m, J), rel @ m, np.linalg.norm(rel, axis=1)
+
+
+_FD_STEP = 1e-6  # [rad, mm] central-difference step of the centre-line Jacobian
 
 
 class NormalFilter:
     """Running mean of the observed surface normal (a per-step disturbance averages out), and
-    the spread of that mean (from the running variance of the observations)."""
+    the spread of that mean (from the running variance of the observations).
+
+    The weight of a new observation is ``max(weight, 1/k)`` at the ``k``-th one: the plain mean
+    (and sample variance) until the exponential window is full, so the first estimates are
+    neither dominated by the first draw nor overconfident."""
 
     def __init__(self, weight: float) -> None:
         self.weight = weight
         self.value: np.ndarray | None = None
         self.var = 0.0  # running mean of |m_obs - mean|^2
+        self._count = 0
+        self._s2 = 1.0  # [-] sum of the squared weights of the observations in the mean
 
     def reset(self) -> None:
         self.value = None
         self.var = 0.0
+        self._count = 0
+        self._s2 = 1.0
 
     @property
     def spread(self) -> float:
         """Standard deviation [-] of the running mean (0 for a noise-free normal)."""
-        w = self.weight
-        return math.sqrt(self.var * w / (2.0 - w)) if w < 1.0 else math.sqrt(self.var)
+        return math.sqrt(self.var * self._s2)
 
     def update(self, m: np.ndarray) -> np.ndarray:
         m = m / np.linalg.norm(m)
+        self._count += 1
         if self.value is None or self.weight >= 1.0:
             self.value = m
+            self._s2 = 1.0
         else:
+            w = max(self.weight, 1.0 / self._count)
             d = m - self.value
-            self.var = (1.0 - self.weight) * self.var + self.weight * float(d @ d)
-            v = (1.0 - self.weight) * self.value + self.weight * m
+            self.var = (1.0 - w) * self.var + w * float(d @ d)
+            self._s2 = (1.0 - w) ** 2 * self._s2 + w * w
+            v = (1.0 - w) * self.value + w * m
             self.value = v / np.linalg.norm(v)
         return self.value.copy()

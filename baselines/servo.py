@@ -72,7 +72,7 @@ class ServoConfig:
     # False when the gap estimate does see it (model sensing; from_env sets it)
     integrate_indentation: bool = True
     retreat_mm: float = 0.5  # [mm] nominal step out of a guarded point beyond its bound
-    normal_sigmas: float = 1.0  # [-] spreads of the mean normal allowed for in the probe's tilt
+    normal_sigmas: float = 2.0  # [-] spreads of the mean normal allowed for in the probe's tilt
 
     @classmethod
     def paper(cls, **kwargs: Any) -> ServoConfig:
@@ -238,10 +238,10 @@ class QPVisualServo:
                     inequalities.append(
                         indentation_constraint(a_p, _ZERO5, float(allow), guard.cuts)
                     )
-            for a_p, room in zip(guard.a, guard.room, strict=True):
-                if room < 0.0:  # beyond the bound: the step must move this point out (nominally)
-                    out = min(-float(room), c.retreat_mm)
-                    inequalities.append((-a_p[None, :], np.array([-out])))
+            k = int(np.argmin(guard.room))
+            if guard.room[k] < 0.0:  # the deepest sample beyond its bound must step out
+                out = min(-float(guard.room[k]), c.retreat_mm)  # [mm] nominally
+                inequalities.append((-guard.a[k][None, :], np.array([-out])))
         bounds = increment_bounds(q_cmd, self.q_min, self.q_max, self.dq_max)
         problem = assemble_qp(objectives, inequalities, bounds)
         est = {
@@ -254,7 +254,7 @@ class QPVisualServo:
 
     def guard(self, obs: dict[str, np.ndarray]) -> tuple[dict[str, np.ndarray], Guard]:
         """Our safety layer's inputs: the (filtered, latency-predicted) observation and the
-        :class:`Guard` (bounds at the tip and at the back of the rigid probe)."""
+        :class:`Guard` (bounds at the tip and along the instrument's centre line)."""
         c = self.config
         raw = dict(obs)
         m = self.normal.update(np.asarray(obs["normal"], dtype=float))
@@ -267,18 +267,22 @@ class QPVisualServo:
             obs = predict_latency(raw, self.kin, c.range_mm, c.contact_tol)
         q_raw = np.asarray(raw["q"], dtype=float)
         prev = np.asarray(raw["prev_action"], dtype=float)  # (5,) last commanded increment
-        a, tilt = probe_rates(self.kin, q_raw, m)  # (2, 5) tip, back of the probe; [mm]
+        a, below, dist = probe_rates(self.kin, q_raw, m)  # (P, 5), (P,), (P,): tip first
         allowance, room = None, None
         if c.indentation_limit:
             state = int(np.argmax(raw["contact"]))
             depth = -float(m @ self.kin.tip_c0(q_raw))  # [mm] tip along -m, from the joints
             ind = self.indentation.update(observed_gap(raw, c.range_mm), state, depth)
             lim = c.delta_max - c.delta_margin
-            # the back of the probe may sit deeper than the tip by L_p (n'm + k spread)
-            back = tilt + c.normal_sigmas * self.kin.robot.probe_length * self.normal.spread
-            allowance = lim - np.array([ind, ind + back])  # (2,)
+            # every sample may sit deeper than the tip (planar tissue), plus k spreads of m
+            allowance = lim - (ind + below + c.normal_sigmas * self.normal.spread * dist)  # (P,)
             if c.latency_steps == 1:  # the last increment may be realised but not yet seen
                 allowance -= np.maximum(0.0, -a * prev).sum(axis=1)
+            # a sample no step can bring to its bound needs no row (the tip is always kept)
+            reach = np.abs(a) @ self.dq_max  # (P,) [mm] deepest one-step motion
+            keep = allowance <= reach
+            keep[0] = True
+            a, allowance = a[keep], allowance[keep]
             room = allowance.copy()
             allowance = np.maximum(0.0, allowance)
         return obs, Guard(hold, allowance, a, room=room)
@@ -299,7 +303,7 @@ class QPVisualServo:
             if result.x is None:
                 break
             inward = -guard.a * np.clip(result.x, problem.lb, problem.ub)  # (P, 5)
-            excess = np.maximum(inward, 0.0).sum(axis=1) - guard.allowance  # (2,)
+            excess = np.maximum(inward, 0.0).sum(axis=1) - guard.allowance  # (P,)
             if np.all(excess <= 1e-7):
                 return problem, est, result
             cuts = np.vstack([cuts, (inward[int(np.argmax(excess))] > 0).astype(float)])

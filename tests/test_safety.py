@@ -111,9 +111,25 @@ def test_hold_tracks_the_predicted_image_and_keeps_the_bound() -> None:
     predicted = px_then + jac["J"] @ (moved - q_then)  # first order of the dead reckoning
     e = predicted - np.asarray(stale["target_px"], dtype=float)
     assert pol.last_info["e_i"] == pytest.approx(float(np.hypot(*e)), rel=0.05)
-    rates, _ = probe_rates(pol.kin, moved, pol.normal.value)
-    for a, allow in zip(rates, pol.last_info["allowance_mm"], strict=True):
-        assert worst_case_inward(a, np.zeros(5), dq) <= allow + 1e-6  # tip, back of the probe
+    rates, _, _ = probe_rates(pol.kin, moved, pol.normal.value)
+    tip_allowance = pol.last_info["allowance_mm"][0]
+    assert worst_case_inward(rates[0], np.zeros(5), dq) <= tip_allowance + 1e-6
+    env.close()
+
+
+def test_point_beyond_its_bound_steps_out() -> None:
+    """Indentation measured beyond the limit (delta_max - margin): the step moves the tip out by
+    retreat_mm (nominally) and nothing into the tissue, rather than freezing."""
+    env, obs, pol = _in_contact()
+    deep = dict(obs)
+    deep["oct_gap"] = np.array([-2.6], dtype=np.float32)  # 2.6 mm in, the limit is 2 mm
+    deep["contact"] = np.array([0.0, 0.0, 1.0], dtype=np.float32)
+    dq = pol.compute(deep)
+    assert not pol.last_info["solver_failed"]
+    assert pol.last_info["allowance_mm"][0] == 0.0
+    rates, _, _ = probe_rates(pol.kin, np.asarray(deep["q"], dtype=float), pol.normal.value)
+    assert rates[0] @ dq >= pol.config.retreat_mm - 1e-6  # out by retreat_mm (0.5 < 0.6 excess)
+    assert worst_case_inward(rates[0], np.zeros(5), dq) <= 1e-6
     env.close()
 
 

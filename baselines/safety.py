@@ -1,7 +1,8 @@
-"""Our additions to the paper's servo: indentation bound, hold on dropout, latency prediction.
+"""Our additions to the paper's servo: indentation estimate, image dead reckoning through a missed
+detection, latency prediction, probe rates and the normal filter.
 
 All of it reads only the observation (``oct_gap``, ``contact``, ``detected``, ``prev_action``,
-``q``, ``q_cmd``) and the nominal model; nothing of the simulator.
+``q``, ``probe_px``, ``tip_px``) and the nominal model; nothing of the simulator.
 """
 
 from __future__ import annotations
@@ -69,74 +70,138 @@ def predict_latency(
 
 
 class IndentationEstimate:
-    """Current indentation [mm] (negative: clearance) from the OCT gap and the commanded motion.
+    """Current indentation [mm] (negative: clearance) from the OCT gap and the joint estimate.
 
     A B-scan cannot see an indentation (its gap is >= 0 in contact), so in contact state III the
-    estimate is the larger of the measured one and the commanded motion into the tissue integrated
-    since contact began (as if the tissue were rigid: an upper bound). ``integrate=False`` when
-    the gap measurement does see the indentation (model sensing): then it is used as is.
+    estimate is the larger of the measured one and the estimated motion of the tip into the tissue
+    since the last gap seen out of contact (``depth``: the tip's position along ``-m`` from the
+    joint estimate), from that gap on, as if the tissue were rigid (an upper bound up to the joint
+    estimate's error). ``integrate=False`` when the gap measurement does see the indentation
+    (model sensing): then it is used as is.
     """
 
     def __init__(self, integrate: bool = True) -> None:
         self.integrate = integrate
         self.value = 0.0  # [mm]
-        self._integrated = 0.0  # [mm]
+        self.reset()
 
     def reset(self) -> None:
-        self.value, self._integrated = 0.0, 0.0
+        self.value = 0.0
+        self._ref: tuple[float, float] | None = None  # (-gap, depth) last seen out of contact
 
-    def update(self, gap: float, state: int, inward_last: float) -> float:
-        """``gap`` [mm] observed, ``state`` the contact state, ``inward_last`` [mm] the last step's
-        nominal motion into the tissue (``-m' J_r dq``)."""
+    def update(self, gap: float, state: int, depth: float) -> float:
+        """``gap`` [mm] observed, ``state`` the contact state, ``depth`` [mm] the tip's estimated
+        position into the tissue along the normal (any fixed origin)."""
         if state == int(ContactState.CONTACT) and self.integrate:
-            self._integrated = max(0.0, self._integrated + inward_last, -gap)
-            self.value = self._integrated
+            base, depth0 = self._ref if self._ref is not None else (0.0, depth)
+            self._ref = (base, depth0)
+            self.value = max(-gap, base + depth - depth0)
         else:
-            self._integrated = 0.0
+            self._ref = (-gap, depth)
             self.value = -gap
         return self.value
+
+
+class DeadReckoning:
+    """Image positions through a missed detection: the last detected ones moved by the nominal
+    projection of the joint motion since (``q`` is estimated every step, the probe image is not)."""
+
+    def __init__(self, kin: Kinematics) -> None:
+        self.kin = kin
+        self.reset()
+
+    def reset(self) -> None:
+        self._q: np.ndarray | None = None  # (5,) joints at the last detection
+        self._px: np.ndarray | None = None  # (2,) probe_px there
+        self._tip_px: np.ndarray | None = None  # (2,) tip_px there
+
+    def _project(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Nominal virtual-camera (``probe_px``) and real-camera (``tip_px``) image points."""
+        kin = self.kin
+        return kin.project(kin.tip_c0(q)), kin.project(kin.instrument_pose(q[:3]).tip)
+
+    def update(self, obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """The observation with predicted ``probe_px`` and ``tip_px`` when the detection missed."""
+        q = np.asarray(obs["q"], dtype=float)
+        if is_detected(obs) or self._q is None:
+            self._q = q
+            self._px = np.asarray(obs["probe_px"], dtype=float)
+            self._tip_px = np.asarray(obs["tip_px"], dtype=float)
+            return obs
+        px0, tip0 = self._project(self._q)
+        px1, tip1 = self._project(q)
+        out = dict(obs)
+        out["probe_px"] = self._px + (px1 - px0)
+        out["tip_px"] = self._tip_px + (tip1 - tip0)
+        return out
 
 
 _E32 = np.array([[1.0, 0.0], [0.0, 1.0], [0.0, 0.0]])  # (3, 2) camera translation in F_c0
 
 
-def probe_rates(kin: Kinematics, q: np.ndarray, m: np.ndarray) -> tuple[np.ndarray, float]:
-    """Distance-to-tissue rates (2, 5) of the tip and of the back of the rigid probe
-    (``m' [J_ins E]``, ``m' [J_bend E]``), and how much deeper [mm] the back sits than the tip
-    along ``m`` (``L_p n'm``, a locally planar tissue): the OCT sees only the tip."""
+def probe_rates(kin: Kinematics, q: np.ndarray, m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Distance-to-tissue rates ``m' J_p`` (P, 5) of the tip (row 0) and of the other collision
+    samples of the instrument centre line (bending section, rigid probe; the simulator's), and
+    how much deeper [mm] each sits than the tip along ``-m`` (a locally planar tissue: the OCT
+    sees only the tip), shape (P,); also their distances [mm] to the tip (P,).
+
+    The instrument joints' part of ``J_p`` is a central difference of the nominal centre line."""
     pose = kin.instrument_pose(q[:3])
-    J_tip = np.hstack([pose.J_ins, _E32])  # (3, 5)
-    J_back = np.hstack([pose.J_bend, _E32])  # (3, 5)
-    tilt = kin.robot.probe_length * float(pose.direction @ m)
-    return np.vstack([m @ J_tip, m @ J_back]), tilt
+    pts = kin.centre_line(q[:3], pose)[1:]  # (P, 3) F_ck, tip last; the channel exit is fixed
+    pts = np.vstack([pts[-1:], pts[:-1]])  # (P, 3) tip first
+    J = np.empty((len(pts), 3, 5))  # (P, 3, 5)
+    J[:, :, 3:] = _E32
+    for k in range(3):
+        dq = np.zeros(3)
+        dq[k] = _FD_STEP
+        hi = kin.centre_line(q[:3] + dq, kin.instrument_pose(q[:3] + dq))[1:]
+        lo = kin.centre_line(q[:3] - dq, kin.instrument_pose(q[:3] - dq))[1:]
+        d = (hi - lo) / (2.0 * _FD_STEP)  # (P, 3)
+        J[:, :, k] = np.vstack([d[-1:], d[:-1]])
+    rel = pts[0] - pts  # (P, 3) tip minus point
+    return np.einsum("i,pij->pj", m, J), rel @ m, np.linalg.norm(rel, axis=1)
+
+
+_FD_STEP = 1e-6  # [rad, mm] central-difference step of the centre-line Jacobian
 
 
 class NormalFilter:
     """Running mean of the observed surface normal (a per-step disturbance averages out), and
-    the spread of that mean (from the running variance of the observations)."""
+    the spread of that mean (from the running variance of the observations).
+
+    The weight of a new observation is ``max(weight, 1/k)`` at the ``k``-th one: the plain mean
+    (and sample variance) until the exponential window is full, so the first estimates are
+    neither dominated by the first draw nor overconfident."""
 
     def __init__(self, weight: float) -> None:
         self.weight = weight
         self.value: np.ndarray | None = None
         self.var = 0.0  # running mean of |m_obs - mean|^2
+        self._count = 0
+        self._s2 = 1.0  # [-] sum of the squared weights of the observations in the mean
 
     def reset(self) -> None:
         self.value = None
         self.var = 0.0
+        self._count = 0
+        self._s2 = 1.0
 
     @property
     def spread(self) -> float:
         """Standard deviation [-] of the running mean (0 for a noise-free normal)."""
-        w = self.weight
-        return math.sqrt(self.var * w / (2.0 - w)) if w < 1.0 else math.sqrt(self.var)
+        return math.sqrt(self.var * self._s2)
 
     def update(self, m: np.ndarray) -> np.ndarray:
         m = m / np.linalg.norm(m)
+        self._count += 1
         if self.value is None or self.weight >= 1.0:
             self.value = m
+            self._s2 = 1.0
         else:
+            w = max(self.weight, 1.0 / self._count)
             d = m - self.value
-            self.var = (1.0 - self.weight) * self.var + self.weight * float(d @ d)
-            v = (1.0 - self.weight) * self.value + self.weight * m
+            self.var = (1.0 - w) * self.var + w * float(d @ d)
+            self._s2 = (1.0 - w) ** 2 * self._s2 + w * w
+            v = (1.0 - w) * self.value + w * m
             self.value = v / np.linalg.norm(v)
         return self.value.copy()

@@ -1,7 +1,10 @@
 """The paper's QP visual servo (Algorithm 1) as a policy with stable-baselines3's ``predict()``.
 
 ``ServoConfig.safety`` (default on) adds our safety layer (:mod:`baselines.safety`): a hard bound
-on the indentation, a hold on a missed detection and the latency prediction;
+on the indentation, exact for the play operator (a joint's realised step lies between 0 and its
+commanded increment, so the commanded-but-unrealised play ``q_cmd - q`` never moves the probe by
+itself), a hold on a missed detection (the image positions dead-reckoned from the joint estimate,
+the bound unchanged: the OCT gap is still fresh) and the latency prediction;
 ``ServoConfig.paper()`` (or ``safety=False``) is the paper's servo exactly.
 """
 
@@ -25,6 +28,7 @@ from baselines.qp import (
     sum_objectives,
 )
 from baselines.safety import (
+    DeadReckoning,
     IndentationEstimate,
     NormalFilter,
     is_detected,
@@ -54,8 +58,8 @@ class ServoConfig:
     solver: str = "proxqp"  # "proxqp" | "daqp" | "quadprog"
     # ---- our safety layer (not in the paper); safety=False is the paper's servo exactly
     safety: bool = True  # master switch of the three below
-    indentation_limit: bool = True  # hard QP bound on the worst-case motion into the tissue
-    hold_on_dropout: bool = True  # missed detection: no image/camera objective, nothing inward
+    indentation_limit: bool = True  # hard QP bound on the worst-case step into the tissue
+    hold_on_dropout: bool = True  # missed detection: image dead-reckoned from q (a "hold")
     predict_latency: bool = True  # predict the features over latency_steps (last increments)
     latency_steps: int = 0  # [steps] 0 or 1: sensing latency of the env (from_env sets it)
     delta_max: float = 3.0  # [mm] indentation limit of the env
@@ -66,7 +70,8 @@ class ServoConfig:
     # the OCT gap cannot see an indentation (a B-scan): integrate the commanded motion in contact;
     # False when the gap estimate does see it (model sensing; from_env sets it)
     integrate_indentation: bool = True
-    normal_sigmas: float = 1.0  # [-] spreads of the mean normal allowed for in the probe's tilt
+    retreat_mm: float = 0.5  # [mm] nominal step out of a guarded point beyond its bound
+    normal_sigmas: float = 2.0  # [-] spreads of the mean normal allowed for in the probe's tilt
 
     @classmethod
     def paper(cls, **kwargs: Any) -> ServoConfig:
@@ -116,10 +121,12 @@ class QPVisualServo:
         self.q_max = np.asarray(robot.q_max, dtype=float)
         self.dq_max = np.asarray(robot.dq_max, dtype=float)
         self.solver = make_solver(cfg.solver)
+        self.fallback = make_solver(_FALLBACK_SOLVER)  # safety layer only
         self.mode = "positioning"
         self.last_info: dict[str, Any] = {}
         self.indentation = IndentationEstimate(cfg.integrate_indentation)
         self.normal = NormalFilter(cfg.normal_filter)
+        self.reckoning = DeadReckoning(self.kin)
 
     @classmethod
     def from_env(cls, env: Any, config: ServoConfig | None = None, **overrides: Any) -> Any:
@@ -161,10 +168,12 @@ class QPVisualServo:
         """New episode: a fresh solver, so no warm start carries over and an episode's actions do
         not depend on the episodes run before it (seeded evaluations are order-independent)."""
         self.solver = make_solver(self.config.solver)
+        self.fallback = make_solver(_FALLBACK_SOLVER)
         self.mode = "positioning"
         self.last_info = {}
         self.indentation.reset()
         self.normal.reset()
+        self.reckoning.reset()
 
     # ------------------------------------------------------------------ SB3 protocol
     def predict(
@@ -197,8 +206,8 @@ class QPVisualServo:
     ) -> tuple[Any, dict[str, float]]:
         """Assemble the QP of eq (6) for one observation; also returns the estimated errors.
 
-        ``guard`` (our safety layer, None for the paper's servo) drops the image objective on a
-        hold and adds :func:`~baselines.qp.indentation_constraint`.
+        ``guard`` (our safety layer, None for the paper's servo) caps the depth objective's eta
+        by the room left below the limit and adds :func:`~baselines.qp.indentation_constraint`.
         """
         c = self.config
         k = self._constants()
@@ -215,19 +224,20 @@ class QPVisualServo:
         onehot = np.asarray(obs["contact"]).tolist()
         state = onehot.index(max(onehot))  # np.argmax: the first largest
         eta = c.eta[state]
+        if guard is not None and guard.room is not None:
+            eta = min(eta, float(guard.room[0]))  # never ask for more than the bound
         nm = float(n @ m)
         row_o = np.concatenate([m @ jac["J_d"], _ZERO3])  # (5,) m' J_da, eq (10)
         row_d = m @ jac["J_r"]  # (5,) m' J_r, eq (16)
-        hold = guard is not None and guard.hold
-        terms = [(c.chi_o, row_o[:, None] * row_o, [x * nm for x in row_o.tolist()])]
-        if not hold:  # a hold: stale image position, neither chase it nor re-centre the camera
-            J = jac["J"]  # (2, 5) virtual camera
-            terms.append((c.chi_i, J.T @ J, (J.T @ np.array([e0, e1])).tolist()))
-        terms.append((c.chi_d, row_d[:, None] * row_d, [x * eta for x in row_d.tolist()]))
-        if not hold:
-            q3, q4 = q_obs[3:5].tolist()
-            terms.append((1.0, k["H_c"], [0.0, 0.0, 0.0, c.chi_c * q3, c.chi_c * q4]))
-        terms.append((1.0, k["H_a"], _ZEROS5))
+        J = jac["J"]  # (2, 5) virtual camera
+        q3, q4 = q_obs[3:5].tolist()
+        terms = [
+            (c.chi_o, row_o[:, None] * row_o, [x * nm for x in row_o.tolist()]),
+            (c.chi_i, J.T @ J, (J.T @ np.array([e0, e1])).tolist()),
+            (c.chi_d, row_d[:, None] * row_d, [x * eta for x in row_d.tolist()]),
+            (1.0, k["H_c"], [0.0, 0.0, 0.0, c.chi_c * q3, c.chi_c * q4]),
+            (1.0, k["H_a"], _ZEROS5),
+        ]
         H, cost = sum_objectives(terms)
         G, h = fast_visibility(
             jac["J_m_ins"], np.asarray(obs["tip_px"]).tolist(), self.rect, c.horizon
@@ -239,8 +249,12 @@ class QPVisualServo:
             if guard.cuts is None or len(guard.cuts):
                 for a_p, allow in zip(guard.a, guard.allowance, strict=True):
                     inequalities.append(
-                        indentation_constraint(a_p, guard.pending, float(allow), guard.cuts)
+                        indentation_constraint(a_p, _ZERO5, float(allow), guard.cuts)
                     )
+            j = int(np.argmin(guard.room))
+            if guard.room[j] < 0.0:  # the deepest sample beyond its bound must step out
+                out = min(-float(guard.room[j]), c.retreat_mm)  # [mm] nominally
+                inequalities.append((-guard.a[j][None, :], np.array([-out])))
         bounds = fast_bounds(np.asarray(obs["q_cmd"]).tolist(), *k["limits"])
         problem = fast_problem(H, cost, inequalities, bounds)
         est = {"e_o": abs(nm), "e_i": float(np.hypot(e0, e1)), "contact": state, "eta": eta}
@@ -265,30 +279,38 @@ class QPVisualServo:
 
     def guard(self, obs: dict[str, np.ndarray]) -> tuple[dict[str, np.ndarray], Guard]:
         """Our safety layer's inputs: the (filtered, latency-predicted) observation and the
-        :class:`Guard` (bounds at the tip and at the back of the rigid probe)."""
+        :class:`Guard` (bounds at the tip and along the instrument's centre line)."""
         c = self.config
         raw = dict(obs)
         m = self.normal.update(np.asarray(obs["normal"], dtype=float))
         raw["normal"] = m
+        hold = c.hold_on_dropout and not is_detected(raw)
+        if c.hold_on_dropout:
+            raw = self.reckoning.update(raw)
         obs = raw
         if c.predict_latency and c.latency_steps == 1:
             obs = predict_latency(raw, self.kin, c.range_mm, c.contact_tol)
-        hold = c.hold_on_dropout and not is_detected(raw)
         q_raw = np.asarray(raw["q"], dtype=float)
-        pending = np.asarray(raw["q_cmd"], dtype=float) - q_raw  # (5,) not yet realised
-        a, tilt = probe_rates(self.kin, q_raw, m)  # (2, 5) tip, back of the probe; [mm]
-        allowance = None
+        prev = np.asarray(raw["prev_action"], dtype=float)  # (5,) last commanded increment
+        a, below, dist = probe_rates(self.kin, q_raw, m)  # (P, 5), (P,), (P,): tip first
+        allowance, room = None, None
         if c.indentation_limit:
-            inward_last = -float(a[0] @ np.asarray(raw["prev_action"], dtype=float))
             state = int(np.argmax(raw["contact"]))
-            ind = self.indentation.update(observed_gap(raw, c.range_mm), state, inward_last)
+            depth = -float(m @ self.kin.tip_c0(q_raw))  # [mm] tip along -m, from the joints
+            ind = self.indentation.update(observed_gap(raw, c.range_mm), state, depth)
             lim = c.delta_max - c.delta_margin
-            # the back of the probe may sit deeper than the tip by L_p (n'm + k spread)
-            back = tilt + c.normal_sigmas * self.kin.robot.probe_length * self.normal.spread
-            allowance = np.maximum(0.0, lim - np.array([ind, ind + back]))  # (2,)
-            if hold:
-                allowance[:] = 0.0  # stale measurement: nothing into the tissue
-        return obs, Guard(hold, allowance, pending, a)
+            # every sample may sit deeper than the tip (planar tissue), plus k spreads of m
+            allowance = lim - (ind + below + c.normal_sigmas * self.normal.spread * dist)  # (P,)
+            if c.latency_steps == 1:  # the last increment may be realised but not yet seen
+                allowance -= np.maximum(0.0, -a * prev).sum(axis=1)
+            # a sample no step can bring to its bound needs no row (the tip is always kept)
+            reach = np.abs(a) @ self.dq_max  # (P,) [mm] deepest one-step motion
+            keep = allowance <= reach
+            keep[0] = True
+            a, allowance = a[keep], allowance[keep]
+            room = allowance.copy()
+            allowance = np.maximum(0.0, allowance)
+        return obs, Guard(hold, allowance, a, room=room)
 
     def solve(
         self, obs: dict[str, np.ndarray], relax: bool, guard: Guard | None
@@ -305,13 +327,16 @@ class QPVisualServo:
             result = self.solver.solve(problem)
             if result.x is None:
                 break
-            inward = -guard.a * (guard.pending + np.clip(result.x, problem.lb, problem.ub))
-            excess = np.maximum(inward, 0.0).sum(axis=1) - guard.allowance  # (2,)
+            inward = -guard.a * np.clip(result.x, problem.lb, problem.ub)  # (P, 5)
+            excess = np.maximum(inward, 0.0).sum(axis=1) - guard.allowance  # (P,)
             if np.all(excess <= 1e-7):
                 return problem, est, result
             cuts = np.vstack([cuts, (inward[int(np.argmax(excess))] > 0).astype(float)])
         problem, est = self.build_problem(obs, relax, dataclasses.replace(guard, cuts=None))
-        return problem, est, self.solver.solve(problem)
+        result = self.solver.solve(problem)
+        if result.x is None:  # the bound's 31 rows can be degenerate (zero allowance, a joint at
+            result = self.fallback.solve(problem)  # its limit): the active-set solver takes them
+        return problem, est, result
 
     def compute(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         """Solve the QP; fall back to a relaxed visibility constraint, then to no motion."""
@@ -350,13 +375,15 @@ class QPVisualServo:
 class Guard:
     """Inputs of our safety layer for one step."""
 
-    hold: bool  # missed detection: no image or camera objective
+    hold: bool  # missed detection: image positions dead-reckoned
     allowance: np.ndarray | None  # (P,) [mm] worst-case inward motion allowed (None: no bound)
-    pending: np.ndarray  # (5,) q_cmd - q: commanded motion not yet realised (backlash, latency)
     a: np.ndarray  # (P, 5) m' J: rate of the distance to the tissue per joint, P guarded points
     cuts: np.ndarray | None = None  # (k, 5) 0/1 joint subsets of the bound's rows; None: all 31
+    room: np.ndarray | None = None  # (P,) [mm] allowance before clipping at 0 (< 0: excess)
 
 
 _ZERO3 = np.zeros(3)
 _ZEROS5 = [0.0] * 5  # M_a's c_a
+_ZERO5 = np.zeros(5)
+_FALLBACK_SOLVER = "daqp"  # active set: exact on the degenerate rows of the indentation bound
 _MAX_CUTS = 6  # cutting-plane rounds before all 31 rows of the indentation bound are used

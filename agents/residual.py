@@ -44,6 +44,7 @@ from octscan_env.sim.actuation import increment_bounds, play_operator
 BASE_POLICIES = ("qp", "adaptive_inverse", "adaptive_inverse_filtered")
 PREVIEW_SCALE = 50.0  # [px] scale of the preview offsets
 CLIP = 10.0  # scaled features are clipped to +- this
+FEATURE_PX = 10.0  # [px] scale of the image-error features (the paper's e_i,t in pixels)
 
 
 def make_base_policy(
@@ -78,7 +79,7 @@ class ResidualFeatures:
         self.dq_max = np.asarray(rob.dq_max, dtype=float)  # (5,)
         self.center = np.array([cam.width / 2.0, cam.height / 2.0])  # (2,) [px]
         self.half = np.array([cam.width / 2.0, cam.height / 2.0])  # (2,) [px]
-        self.e_i_t = float(base.cfg.task.e_i_threshold)
+        self.e_i_t = FEATURE_PX  # a fixed scale (not the gate): shipped agents keep their inputs
         self.e_o_t = float(base.cfg.task.e_o_threshold)
         self.preview = int(base.cfg.task.preview)
         self.J_c_inv = base.kin.J_c_inv  # (2, 2) nominal

@@ -54,7 +54,7 @@ class ServoConfig:
     horizon: float = 5.0  # N of the visibility constraint (eq 20)
     eta: tuple[float, float, float] = (2.0, 0.2, -0.1)  # [mm] eta for contact states I, II, III
     e_o_threshold: float = 0.1  # [-] e_o,t
-    e_i_threshold: float = 10.0  # [px] e_i,t
+    e_i_threshold: float = 7.9  # [px] e_i,t: the paper's 10 px (1.21 mm) at our camera's scale
     solver: str = "proxqp"  # "proxqp" | "daqp" | "quadprog"
     # ---- our safety layer (not in the paper); safety=False is the paper's servo exactly
     safety: bool = True  # master switch of the three below

@@ -3,8 +3,8 @@
 Usage: python benchmarks/safety_sweep.py [--episodes 40] [--seed 10000] [--scenarios ...]
 [--servos paper safe] [--out docs/results/safety_sweep.json] [--table1 N] [--jobs 2]
 
-Per scenario (``OCTScanBacklash-v0`` with ``camera_estimate="true"`` unless noted, gated
-schedule, held-out seeds) and servo:
+Per scenario (``OCTScanBacklash-v0`` with its defaults unless noted, gated schedule, held-out
+seeds) and servo:
 episodes with a safety violation (indentation or shaft penetration > delta_max) and their seeds,
 the deepest indentation / shaft penetration, the image error of the tracking phase (mean over
 episodes of the per-episode mean), coverage and how many episodes finished the path.
@@ -26,8 +26,8 @@ import octscan_env  # noqa: F401  (registers the ids)
 from baselines.rollout import run_episode
 from baselines.servo import QPVisualServo
 
-# the backlash robot with the camera observed as the vision pipeline estimates it ("true")
-_CAM = {"camera_estimate": "true"}
+# the backlash robot as registered (camera observed from the board, as the vision pipeline does)
+_CAM: dict[str, Any] = {}
 SCENARIOS: dict[str, tuple[str, dict[str, Any]]] = {
     "backlash": ("OCTScanBacklash-v0", {**_CAM}),
     "dropout_0.3": ("OCTScanBacklash-v0", {**_CAM, "dropout_prob": 0.3}),

@@ -42,6 +42,8 @@ def _reference_problem(
     m = m / np.linalg.norm(m)
     e = np.asarray(obs["probe_px"], dtype=float) - np.asarray(obs["target_px"], dtype=float)
     eta = c.eta[int(np.argmax(obs["contact"]))]
+    if guard is not None and guard.room is not None:
+        eta = min(eta, float(guard.room[0]))
     objectives = [
         (c.chi_o, orientation_objective(jac["n"], m, jac["J_d"])),
         (c.chi_i, image_objective(jac["J"], e)),
@@ -49,8 +51,6 @@ def _reference_problem(
         (c.chi_c, camera_objective(q[3:5])),
         (c.chi_a, regularization_objective()),
     ]
-    if guard is not None and guard.hold:
-        objectives = [objectives[0], objectives[2], objectives[4]]
     G, h = visibility_constraint(
         jac["J_m_ins"], np.asarray(obs["tip_px"], dtype=float), pol.rect, c.horizon
     )
@@ -60,7 +60,11 @@ def _reference_problem(
     if guard is not None and guard.allowance is not None:
         if guard.cuts is None or len(guard.cuts):
             for a_p, allow in zip(guard.a, guard.allowance, strict=True):
-                ineq.append(indentation_constraint(a_p, guard.pending, float(allow), guard.cuts))
+                ineq.append(indentation_constraint(a_p, np.zeros(5), float(allow), guard.cuts))
+        j = int(np.argmin(guard.room))
+        if guard.room[j] < 0.0:
+            out = min(-float(guard.room[j]), c.retreat_mm)
+            ineq.append((-guard.a[j][None, :], np.array([-out])))
     q_cmd = np.asarray(obs["q_cmd"], dtype=float)
     return assemble_qp(objectives, ineq, increment_bounds(q_cmd, pol.q_min, pol.q_max, pol.dq_max))
 

@@ -18,14 +18,13 @@ class TaskConfig:
     schedule: str | None = None
     positioning_steps: int = 30  # steps on the first target before the timed schedule advances
     e_o_threshold: float = 0.1  # [-] |n.m| gate threshold e_o,t
-    # [px] image-error gate threshold e_i,t: the paper's 10 px (at ~8.25 px/mm, 1.21 mm). Our
+    # [px] image-error gate threshold e_i,t: the paper's 10 px at its ~8.25 px/mm, i.e. 1.21 mm. Our
     # camera sees the probe at 6.49 px/mm (fx / z over the tracking steps of the backlash vision
-    # experiment), so the paper's 1.21 mm is 7.9 px. Measured on OCTScanBacklashVision-v0, gated, 20
-    # seeds from 10000 (python -m baselines.experiment --e-i X): 10 px 2.22 px mean / coverage
-    # 0.970 / 307 steps; 7.9 px 2.30 / 0.980 / 314 steps; 6.5 px 2.51 / 0.985 / 327 steps.
-    # Kept at 10 (the paper's value; the experiment's targets are met with it); 7.9 is the same
-    # gate in mm.
-    e_i_threshold: float = 10.0
+    # experiment), so the same gate is 7.9 px here. Measured on OCTScanBacklashVision-v0 (paper's
+    # servo, gated, 20 seeds from 10000, python -m baselines.experiment --e-i X, 2026-12-14):
+    # 10 px 2.17 px mean / coverage 0.952 (min 0.77); 7.9 px 2.15 / 0.967 (min 0.84). The paper's
+    # gate in millimetres is the default; e_i_threshold=10 is its value in pixels.
+    e_i_threshold: float = 7.9
     preview: int = 5  # number of future targets in the observation
     coverage_tol: float = 1.0  # [mm] 3D error under which a path sample counts as scanned
     start_height: float = 6.0  # [mm] initial probe height above P_start along m

@@ -231,3 +231,21 @@ def test_table1_json_reports_violation_episodes() -> None:
     assert row["safety_violations"] == len(row["safety_violation_seeds"])
     assert res["servo"] == "paper"
     assert "violations" in format_table1(res)
+
+
+def test_normal_filter_only_where_the_normal_is_noisy() -> None:
+    """Only the cone disturbance (psi) is filtered: the exact (model) or board (vision) normal
+    would only be lagged by a running mean, along a curved path or after a board re-fit."""
+    assert QPVisualServo.from_env(gym.make("OCTScan-v0")).config.normal_filter == 1.0
+    noisy = gym.make("OCTScanBacklash-v0", psi_deg=33.0)
+    assert QPVisualServo.from_env(noisy).config.normal_filter < 1.0
+    vision = gym.make("OCTScanVision-v0")
+    assert QPVisualServo.from_env(vision).config.normal_filter == 1.0
+
+
+def test_safe_servo_finishes_a_convex_cylinder_scene() -> None:
+    """A random convex-cylinder scene on which the filtered normal stalled the gate at 0.16."""
+    env = gym.make("OCTScan-v0", scenario="random", schedule="gated")
+    rec = run_episode(env, QPVisualServo.from_env(env), 10050)
+    assert env.unwrapped.scene_info["surface"]["kind"] == "cylinder"
+    assert rec.finished and rec.coverage > 0.98 and rec.safety_violations == 0

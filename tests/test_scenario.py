@@ -141,3 +141,38 @@ def test_random_scenes_for_other_robots_and_sensing(env_id: str) -> None:
             obs, *_ = env.step(np.zeros(5, dtype=np.float32))
             assert space.contains(obs)
     assert env.observation_space == space
+
+
+# a concave lumen wall (a random draw the sweep accepted before the body check): the rigid probe
+# lies along the wall at every sample and the wall rises under its back end
+CONCAVE_LINE = {
+    "surface": {
+        "kind": "cylinder",
+        "point": [0.0, 0.0, 56.52095445900787],
+        "normal": [-0.09382151077645129, 0.050607552853794334, -0.9943019660594937],
+        "radius": 100.82276950375581,
+        "axis": [-0.8425348822798137, -0.5361050487395187, 0.05221445066012677],
+        "convex": False,
+    },
+    "path": {
+        "kind": "line",
+        "start_xy": [-4.807362850014489, -16.754282917706817],
+        "direction_deg": 53.05554892780266,
+        "length": 25.520820620348925,
+    },
+}
+
+
+def test_scene_whose_instrument_body_enters_the_tissue_is_rejected() -> None:
+    """Before the body check both servos drove the probe's back > 3 mm into this wall."""
+    with pytest.raises(UnreachableError, match="instrument body would enter the tissue by"):
+        gym.make("OCTScan-v0", config=CONCAVE_LINE)
+    from octscan_env.sim.feasibility import BODY_TOL
+
+    env = gym.make("OCTScan-v0")  # the paper's plane: the body clears it at every sample
+    u = env.unwrapped
+    r = u.cfg.robot.sheath_radius
+    for q in u.feasibility.path_q:
+        cam = np.array([q[3], q[4], 0.0])  # (3,) [mm]
+        body = u.kin.centre_line(q[:3], u.kin.instrument_pose(q[:3]))[:-1] + cam
+        assert (r - u.sim.surface.signed_distances(body)).max() <= BODY_TOL

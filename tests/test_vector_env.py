@@ -114,7 +114,9 @@ CASES: list[tuple[str, dict[str, Any]]] = [
             "config": {
                 "perception": {"psi_sampling": "angle"},
                 "contact": {"whole_probe": False},  # the paper's tip-only contact
-                "surface": {"kind": "cylinder", "convex": False, "radius": 150.0},
+                # a wider lumen: a 25 mm rigid probe across a concave wall of radius R sits 625 / (2 R) mm
+                # deep at its back, and the feasibility sweep rejects more than 0.5 mm
+                "surface": {"kind": "cylinder", "convex": False, "radius": 1000.0},
                 "path": {"kind": "line"},
             },
         },

@@ -249,7 +249,7 @@ class OCTScanEnv(gym.Env):
         task = PathTask(cfg.task, path, sim.surface, sim.kin, cfg.robot.sheath_radius)
         tc = cfg.task
         feas = check_scene_cached(
-            sim.kin, task.targets, task.normals, tc.start_height, tc.e_o_threshold
+            sim.kin, task.targets, task.normals, tc.start_height, tc.e_o_threshold, cfg.surface
         )
         self.scene_cfg, self.sim, self.kin, self.task = cfg, sim, sim.kin, task
         self.feasibility, self.start_q = feas, feas.start_q

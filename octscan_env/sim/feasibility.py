@@ -20,16 +20,18 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from octscan_env.config import CameraConfig, RobotConfig
+from octscan_env.config import CameraConfig, RobotConfig, SurfaceConfig
 from octscan_env.errors import UnreachableError
 from octscan_env.sim.ik import solve_ik
 from octscan_env.sim.kinematics import Kinematics
+from octscan_env.sim.tissue import Surface, make_surface, signed_distances
 
 POS_TOL = 0.05  # [mm] position residual under which a sample is reached
 XTOL = 1e-4  # [rad, mm] IK stops once a step is this short
 # [mm] the sweep keeps the camera this far inside its range: the QP servo has no joint-limit
 # avoidance and stalls with the camera in a corner of its range (benchmarks/scene_sweep.py)
 CAMERA_MARGIN = 3.0
+BODY_TOL = 0.5  # [mm] how far the instrument body may enter the tissue while the tip scans
 JUMP_STEPS = 3.0  # a branch is continuous when no joint moves more than this many dq_max per sample
 # retries around the previous pose when the warm start alone fails (LM is local)
 RETRIES = (
@@ -282,10 +284,15 @@ def check_scene(
     normals: np.ndarray,
     start_height: float,
     e_o_threshold: float,
+    surface: Surface | None = None,
 ) -> Feasibility:
     """Sweep the whole path (targets, normals (N, 3) in F_c0) from each start candidate; the
     first candidate whose branch scans every sample wins. Raises :class:`UnreachableError`
-    naming the first infeasible sample of the branch that got furthest, and the reason."""
+    naming the first infeasible sample of the branch that got furthest, and the reason.
+
+    With ``surface``, the instrument body (bending section, rigid probe) must also clear the
+    tissue to :data:`BODY_TOL` at every sample's pose (a concave wall rises under a probe that
+    lies along it)."""
     t_start = time.perf_counter()
     t0 = targets[0] + start_height * normals[0]
     furthest = _Failure(-1, "no start pose")
@@ -297,6 +304,8 @@ def check_scene(
             continue
         path_q, fail = _sweep(kin, targets, normals, q_s, e_o_threshold)
         out = fail or _on_branch(kin, q_s, path_q, targets, normals, c)
+        if isinstance(out, Feasibility) and surface is not None:
+            out = _body_clear(kin, surface, out.path_q) or out
         if isinstance(out, Feasibility):
             out.start_q.flags.writeable = False
             out.path_q.flags.writeable = False
@@ -309,6 +318,22 @@ def check_scene(
     raise UnreachableError(f"the scene cannot be scanned: {where}{at}: {furthest.reason}")
 
 
+def _body_clear(kin: Kinematics, surface: Surface, path_q: np.ndarray) -> _Failure | None:
+    """The first sample whose pose puts the instrument body more than BODY_TOL into the tissue."""
+    r = kin.robot.sheath_radius
+    for i, q in enumerate(path_q):
+        body = kin.centre_line(q[:3], kin.instrument_pose(q[:3]))[:-1]  # (M - 1, 3) F_ck
+        body = body + np.array([q[3], q[4], 0.0])  # (M - 1, 3) F_c0
+        depth = float((r - signed_distances(surface, body)).max())  # [mm]
+        if depth > BODY_TOL:
+            return _Failure(
+                i,
+                f"the instrument body would enter the tissue by {depth:.2f} mm (more than "
+                f"{BODY_TOL} mm) while the tip scans it",
+            )
+    return None
+
+
 @functools.lru_cache(maxsize=64)
 def _cached(
     robot: RobotConfig,
@@ -317,12 +342,14 @@ def _cached(
     normals: bytes,
     start_height: float,
     e_o_threshold: float,
+    surface: SurfaceConfig | None,
 ) -> Feasibility | UnreachableError:
     kin = Kinematics(robot, camera)
     tg = np.frombuffer(targets).reshape(-1, 3)
     nm = np.frombuffer(normals).reshape(-1, 3)
+    surf = None if surface is None else make_surface(surface)
     try:
-        return check_scene(kin, tg, nm, start_height, e_o_threshold)
+        return check_scene(kin, tg, nm, start_height, e_o_threshold, surf)
     except UnreachableError as e:
         return e
 
@@ -333,8 +360,9 @@ def check_scene_cached(
     normals: np.ndarray,
     start_height: float,
     e_o_threshold: float,
+    surface: SurfaceConfig | None = None,
 ) -> Feasibility:
-    """:func:`check_scene`, cached per scene (robot, camera, path samples, thresholds)."""
+    """:func:`check_scene`, cached per scene (robot, camera, surface, path samples, thresholds)."""
     out = _cached(
         kin.robot,
         kin.camera,
@@ -342,6 +370,7 @@ def check_scene_cached(
         np.ascontiguousarray(normals, dtype=float).tobytes(),
         float(start_height),
         float(e_o_threshold),
+        surface,
     )
     if isinstance(out, UnreachableError):
         raise UnreachableError(str(out))

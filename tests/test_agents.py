@@ -299,3 +299,30 @@ def test_backlash_results_table() -> None:
     assert "| QP (paper servo, safety=False) |" in res["markdown"]
     with pytest.raises(ValueError, match="held out"):
         backlash_results(episodes=2, seed=5)
+
+
+def test_features_do_not_depend_on_the_gate() -> None:
+    """The image-error feature has a fixed 10 px scale: agents trained with one e_i,t see the
+    same inputs under another (the default gate moved from 10 to 7.9 px)."""
+    from agents.residual import FEATURE_PX
+
+    feats = []
+    for gate in (7.9, 10.0, 25.0):
+        env = gym.make("OCTScanBacklash-v0", config={"task": {"e_i_threshold": gate}})
+        obs, _ = env.reset(seed=7)
+        feats.append(ResidualFeatures(env, with_base_action=False)(obs)["image_error"])
+    for f in feats[1:]:
+        np.testing.assert_array_equal(f, feats[0])
+    raw = obs["probe_px"] - obs["target_px"]
+    np.testing.assert_allclose(feats[0], raw / FEATURE_PX, rtol=1e-6)
+
+
+def test_inverse_backlash_corrects_the_camera_only_for_an_encoder_estimate() -> None:
+    from baselines.inverse_backlash import AdaptiveInverseBacklashServo, InverseBacklashServo
+
+    board = gym.make("OCTScanBacklash-v0")
+    encoders = gym.make("OCTScanBacklash-v0", camera_estimate="commanded")
+    assert not InverseBacklashServo.from_env(board).correct_camera
+    assert InverseBacklashServo.from_env(encoders).correct_camera
+    assert AdaptiveInverseBacklashServo.from_env(board)._n_seen == 5  # camera play observed
+    assert AdaptiveInverseBacklashServo.from_env(encoders)._n_seen == 3

@@ -94,3 +94,16 @@ def test_start_outside_image_is_rejected() -> None:
 def test_bad_render_mode() -> None:
     with pytest.raises(ValueError, match="render_mode"):
         octscan_env.envs.OCTScanEnv(render_mode="human")
+
+
+def test_default_gate_is_the_papers_in_millimetres() -> None:
+    """e_i,t = 7.9 px is the paper's 10 px at its 8.25 px/mm (1.21 mm) at our camera's scale
+    along the default path (fx / z of the targets, ~6.3-6.5 px/mm)."""
+    import gymnasium as gym
+
+    import octscan_env  # noqa: F401
+
+    u = gym.make("OCTScanBacklashVision-v0").unwrapped
+    px_per_mm = (u.cfg.camera.fx / u.task.targets[:, 2]).mean()
+    gate_mm = u.cfg.task.e_i_threshold / px_per_mm
+    assert abs(gate_mm - 10.0 / 8.25) < 0.1

@@ -12,6 +12,7 @@ import platform
 import resource
 import statistics
 import time
+from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from multiprocessing import get_context
 from pathlib import Path
@@ -72,23 +73,16 @@ def _random_run(env_id: str, n: int, runs: int, seed: int) -> dict[str, Any]:
     venv.reset(seed=seed)
     for i in range(3):
         venv.step(actions[i % 4])
-    rates, cpu_rates, ends = [], [], 0
-    for _ in range(runs):
-        t0, c0 = time.perf_counter(), time.process_time()
+    ends = 0
+
+    def run() -> None:
+        nonlocal ends
         for i in range(steps):
             _, _, term, trunc, _ = venv.step(actions[i % 4])
             ends += int(term.sum() + trunc.sum())
-        rates.append(n * steps / (time.perf_counter() - t0))
-        cpu_rates.append(n * steps / (time.process_time() - c0))
-    return {
-        "n": n,
-        "steps": steps,
-        "runs": rates,
-        "env_steps_per_s": statistics.median(rates),
-        "env_steps_per_cpu_s": statistics.median(cpu_rates),
-        "episode_ends_per_env_step": ends / (runs * steps * n),
-        "peak_rss_mb": _rss_mb(),
-    }
+
+    out = _timed(run, n, steps, runs)
+    return {**out, "episode_ends_per_env_step": ends / (runs * steps * n)}
 
 
 def _servo_run(env_id: str, n: int, runs: int, seed: int, solver: str) -> dict[str, Any]:
@@ -100,13 +94,23 @@ def _servo_run(env_id: str, n: int, runs: int, seed: int, solver: str) -> dict[s
     servo = QPVisualServo.from_env(venv, batch_solver=solver)
     steps = int(np.clip(20_000 // n, 10, 600))
     obs, _ = venv.reset(seed=seed)
-    rates, cpu_rates = [], []
-    for _ in range(runs):
-        t0, c0 = time.perf_counter(), time.process_time()
+
+    def run() -> None:
+        nonlocal obs
         for _ in range(steps):
             act, _ = servo.predict(obs)
             obs, _, term, trunc, _ = venv.step(act)
             servo.reset(term | trunc)
+
+    return _timed(run, n, steps, runs)
+
+
+def _timed(run: Callable[[], None], n: int, steps: int, runs: int) -> dict[str, Any]:
+    """Wall and CPU env-steps/s of ``runs`` calls of ``run`` (``steps`` steps of ``n`` envs)."""
+    rates, cpu_rates = [], []
+    for _ in range(runs):
+        t0, c0 = time.perf_counter(), time.process_time()
+        run()
         rates.append(n * steps / (time.perf_counter() - t0))
         cpu_rates.append(n * steps / (time.process_time() - c0))
     return {

@@ -168,7 +168,6 @@ class AdaptiveInverseBacklashServo(InverseBacklashServo):
         self.smoothing = float(smoothing)  # EMA weight of the newest gap
         mid = 0.5 * (self.width_low + self.width_high)
         super().__init__(servo, widths=mid, deadzone=deadzone, correct_camera=correct_camera)
-        self._n_seen = 3 if correct_camera else 5  # joints whose true position is observed
         self._new_episode()
 
     @classmethod
@@ -179,9 +178,14 @@ class AdaptiveInverseBacklashServo(InverseBacklashServo):
         lo, hi = np.asarray(bl.width_low), np.asarray(bl.width_high)
         return cls(servo, lo, hi, correct_camera=_encoder_camera(env))
 
+    @property
+    def _n_seen(self) -> int:
+        """Joints whose true position is observed: the camera too unless it is the encoders'."""
+        return 3 if self.correct_camera else 5
+
     def _new_episode(self) -> None:
         super()._new_episode()
-        k = getattr(self, "_n_seen", 3)
+        k = self._n_seen
         self._ema: np.ndarray | None = None  # (k,) filtered gap of the observed joints
         self._lo = np.full(k, np.inf)
         self._hi = np.full(k, -np.inf)

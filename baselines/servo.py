@@ -153,7 +153,7 @@ class QPVisualServo:
             # the running mean is for the cone disturbance of the normal (psi); without it the
             # normal is exact (model) or within 0.05 deg (the board, vision) and a mean would only
             # lag it: along a curved path, and after board re-fits (stalled gates, measured)
-            normal_filter=0.03 if ec.perception.psi_deg > 0 else 1.0,
+            normal_filter=ServoConfig.normal_filter if ec.perception.psi_deg > 0 else 1.0,
         )
         if isinstance(base, gym.vector.VectorEnv):
             from baselines.batched_servo import BatchedQPServo

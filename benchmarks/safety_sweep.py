@@ -26,15 +26,13 @@ import octscan_env  # noqa: F401  (registers the ids)
 from baselines.rollout import run_episode
 from baselines.servo import QPVisualServo
 
-# the backlash robot as registered (camera observed from the board, as the vision pipeline does)
-_CAM: dict[str, Any] = {}
 SCENARIOS: dict[str, tuple[str, dict[str, Any]]] = {
-    "backlash": ("OCTScanBacklash-v0", {**_CAM}),
-    "dropout_0.3": ("OCTScanBacklash-v0", {**_CAM, "dropout_prob": 0.3}),
-    "dropout_0.5": ("OCTScanBacklash-v0", {**_CAM, "dropout_prob": 0.5}),
-    "pixel_noise_2": ("OCTScanBacklash-v0", {**_CAM, "pixel_noise": 2.0}),
-    "psi_84": ("OCTScanBacklash-v0", {**_CAM, "psi_deg": 84.0}),
-    "latency_1": ("OCTScanBacklash-v0", {**_CAM, "backlash": {"sensing_latency": 1}}),
+    "backlash": ("OCTScanBacklash-v0", {}),
+    "dropout_0.3": ("OCTScanBacklash-v0", {"dropout_prob": 0.3}),
+    "dropout_0.5": ("OCTScanBacklash-v0", {"dropout_prob": 0.5}),
+    "pixel_noise_2": ("OCTScanBacklash-v0", {"pixel_noise": 2.0}),
+    "psi_84": ("OCTScanBacklash-v0", {"psi_deg": 84.0}),
+    "latency_1": ("OCTScanBacklash-v0", {"backlash": {"sensing_latency": 1}}),
     "ideal": ("OCTScan-v0", {}),
     "ideal_dropout_0.3": ("OCTScan-v0", {"dropout_prob": 0.3}),
     "ideal_latency_1": ("OCTScan-v0", {"backlash": {"sensing_latency": 1}}),

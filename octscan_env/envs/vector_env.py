@@ -22,7 +22,7 @@ from octscan_env.envs.vector_perception import _FEATURES, episode_draws, perceiv
 from octscan_env.envs.vector_step import step_all
 from octscan_env.envs.vector_task import BatchTask
 from octscan_env.errors import ActionError, ConfigError
-from octscan_env.perception.model import NOISE_BLOCK
+from octscan_env.perception.model import NOISE_BLOCK, board_camera_noise
 from octscan_env.sim.batch_kinematics import BatchKinematics
 from octscan_env.sim.batch_sim import (
     BatchSurface,
@@ -114,9 +114,7 @@ class OCTScanVectorEnv(VectorEnv):
         self._backlash = robot == "backlash"
         tmpl = self.template
         self._commanded = tmpl.cfg.perception.camera_estimate == "commanded"
-        self._board = tmpl.cfg.perception.camera_estimate == "board" and bool(
-            np.any(self._q_noise[3:5] > 0)
-        )
+        self._board = board_camera_noise(tmpl.cfg.perception)
         self._latency = tmpl.cfg.backlash.sensing_latency == 1
         self.rngs: list[np.random.Generator | None] = [None] * N
         self._alloc(N)

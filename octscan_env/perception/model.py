@@ -40,6 +40,13 @@ def sample_cone(
 NOISE_BLOCK = 64  # [steps] per-step noise is pre-drawn in blocks of this many rows
 
 
+def board_camera_noise(cfg: PerceptionConfig) -> bool:
+    """Whether probe_px is seen through a noisy camera estimate: ``camera_estimate="board"``
+    (the vision pipeline's ChArUco pose fused with the camera play) with camera q_noise."""
+    cam_noise = (cfg.q_noise or (0.0,) * 5)[3:5]
+    return cfg.camera_estimate == "board" and any(v > 0 for v in cam_noise)
+
+
 class ModelPerception:
     """Fast perception for RL and Table I: no rendering, noise drawn from the env's RNG.
 
@@ -54,9 +61,7 @@ class ModelPerception:
         self._half_angle = cfg.half_angle
         self._q_noise = np.asarray(cfg.q_noise or (0.0,) * 5, dtype=float)
         self._noisy_q = bool(np.any(self._q_noise > 0))
-        # "board": the camera translation is the noisy estimate q[3:5] (the vision pipeline's
-        # ChArUco pose fused with the camera play), so probe_px carries its error too
-        self._board = cfg.camera_estimate == "board" and bool(np.any(self._q_noise[3:5] > 0))
+        self._board = board_camera_noise(cfg)
         self._last_px: np.ndarray | None = None
         self._last_tip_px: np.ndarray | None = None
         self._u_block = np.empty((NOISE_BLOCK, 5))  # (B, 5) dropout, cone (2), contact flip (2)

@@ -328,6 +328,10 @@ class VisionConfig:
     # [mm] in contact, the depth is the tip ray's intersection with the estimated axis surface
     # when within this of the model depth (0: always the model depth)
     contact_depth_gate: float = 3.0
+    # with tissue in OCT range but no contact (state II), the measured B-scan gap places the probe
+    # axis gap + r_sheath outside the estimated tissue: the same depth (and EKF pseudo-
+    # measurement) as in contact, offset by the gap (False: the model depth, as before)
+    gap_depth: bool = True
     image_size: tuple[int, int] = (144, 180)  # [px] (height, width) of the camera observation
     occluders: tuple[Occluder, ...] = ()
 

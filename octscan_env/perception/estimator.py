@@ -207,8 +207,9 @@ class InstrumentEKF:
         I_K = np.eye(3) - K
         e.P = I_K @ P0 @ I_K.T + K @ self._R_play @ K.T
 
-    def update_contact(self, axis_surface: Surface, camera: np.ndarray) -> None:
-        """In contact: the tip (probe axis end) lies on the axis surface (signed distance 0)."""
+    def update_contact(self, axis_surface: Surface, camera: np.ndarray, gap: float = 0.0) -> None:
+        """The tip (probe axis end) lies ``gap`` [mm] outside the axis surface (0: in contact; the
+        B-scan's gap in state II)."""
         e = self.ekf
         pose = self.model(e.x)[0]
         tip = pose.tip + np.array([camera[0], camera[1], 0.0])
@@ -217,7 +218,7 @@ class InstrumentEKF:
         P0 = e.P
         PHt = P0 @ H.T  # (3, 1)
         K = PHt / (float((H @ PHt)[0, 0]) + self.r_contact)  # (3, 1)
-        e.x = e.x - K[:, 0] * float(axis_surface.signed_distance(tip))
+        e.x = e.x - K[:, 0] * (float(axis_surface.signed_distance(tip)) - gap)
         self._joseph(K, H, self.r_contact, P0)
 
 

@@ -199,8 +199,9 @@ class VisionPerception:
         self.ekf.update_markers(filtered, self.cfg.reg_iterations)
         if self.cfg.ekf_play_update:
             self.ekf.update_play(q_cmd)
-        if contact.state == ContactState.CONTACT and self.axis_surface_est is not None:
-            self.ekf.update_contact(self.axis_surface_est, self._cam_now)
+        gap = self._axis_gap(contact)
+        if gap is not None and self.axis_surface_est is not None:
+            self.ekf.update_contact(self.axis_surface_est, self._cam_now, gap)
         q = self.ekf.q
         rms = float(np.sqrt(np.mean((self.model(q)[1] - filtered) ** 2)))
         return q, rms
@@ -353,10 +354,10 @@ class VisionPerception:
             y = (float(filtered[1, 1]) - cam_k.cy) / cam_k.fy
             ray = np.array([x, y, 1.0]) / math.sqrt(x * x + y * y + 1.0)  # (3,) unit ray
             tip_ck = ray * (pose_est.tip[2] / ray[2])
-            if contact.state == ContactState.CONTACT and self.axis_surface_est is not None:
-                # in contact the probe axis touches the axis surface: depth from the board
-                cam3 = np.array([[cam[0], cam[1], 0.0]])
-                lam = float(self.axis_surface_est.intersect_rays(cam3, ray[None])[0])
+            gap = self._axis_gap(contact)
+            if gap is not None and self.axis_surface_est is not None:
+                # the probe axis lies `gap` outside the axis surface: depth from the board
+                lam = self._ray_depth(ray, cam, gap)
                 if np.isfinite(lam) and abs(lam * ray[2] - tip_ck[2]) < self.cfg.contact_depth_gate:
                     tip_ck = lam * ray
         tip_c0 = tip_ck + np.array([cam[0], cam[1], 0.0])
@@ -369,6 +370,30 @@ class VisionPerception:
             ContactState(contact.state),
             raw[0] is not None and raw[1] is not None,
         )
+
+    def _axis_gap(self, contact: ContactDetection) -> float | None:
+        """[mm] how far outside the axis surface the probe axis is, as the B-scan measures it: 0
+        in contact, the gap in state II (``gap_depth``), None when unknown."""
+        if contact.state == ContactState.CONTACT:
+            return 0.0
+        if contact.state == ContactState.NEAR and self.cfg.gap_depth and contact.gap_mm is not None:
+            return float(contact.gap_mm)
+        return None
+
+    def _ray_depth(self, ray: np.ndarray, cam: np.ndarray, gap: float) -> float:
+        """Length along the unit ray (3,) from the camera at ``cam`` (2,) [mm] to the surface
+        ``gap`` [mm] outside the estimated axis surface (first order in the gap: the local
+        normal), nan when it misses."""
+        assert self.axis_surface_est is not None
+        cam3 = np.array([cam[0], cam[1], 0.0])
+        lam = float(self.axis_surface_est.intersect_rays(cam3[None], ray[None])[0])
+        if not np.isfinite(lam):  # a miss (intersect_rays gives inf)
+            return math.nan
+        if gap == 0.0:
+            return lam
+        m = np.asarray(self.axis_surface_est.normal_at(cam3 + lam * ray), dtype=float)
+        cos = float(m @ ray)  # < 0: the normal faces the camera
+        return lam + gap / cos if cos < -0.2 else math.nan
 
     def target_points_c0(self, indices: np.ndarray | None = None) -> np.ndarray:
         """Targets t_d (N, 3) [mm] in F_c0: the drawn path pixels back-projected onto the surface

@@ -43,6 +43,19 @@ class TrainingInterrupted(OctscanError, KeyboardInterrupt):
         self.checkpoint = checkpoint
 
 
+class TrainingFailed(OctscanError, RuntimeError):
+    """Training stopped by an error after it had started: the run folder is kept and
+    :attr:`checkpoint` is the state saved on the way out (resume with ``--resume``)."""
+
+    def __init__(self, checkpoint: Path, error: BaseException) -> None:
+        super().__init__(
+            f"training stopped by {type(error).__name__}: {error}; checkpoint saved to "
+            f"{checkpoint} (resume with --resume)"
+        )
+        self.checkpoint = checkpoint
+        self.error = error
+
+
 class SeedRangeWrapper(gym.Wrapper):
     """Reseeds every unseeded ``reset`` with an env seed drawn from ``[low, high)`` (own RNG)."""
 
@@ -234,7 +247,7 @@ def train(
         run.build(resume, replay_buffer)
         wall = run.learn(timesteps)
         run.finish(wall, timesteps, config_path, resume)
-    except TrainingInterrupted:
+    except (TrainingInterrupted, TrainingFailed):  # the run folder holds the saved checkpoint
         raise
     except BaseException:
         _remove_created(paths, written, created_out)
@@ -277,6 +290,7 @@ __all__ = [
     "TRAIN_SEEDS",
     "VALID_SEEDS",
     "SeedRangeWrapper",
+    "TrainingFailed",
     "TrainingInterrupted",
     "algo_class",
     "load_config",

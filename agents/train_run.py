@@ -16,6 +16,7 @@ from agents.train import (
     TRAIN_SEEDS,
     VALID_SEEDS,
     RunPaths,
+    TrainingFailed,
     TrainingInterrupted,
     base_policy_return,
     command_line,
@@ -155,7 +156,8 @@ class TrainRun:
 
     # ------------------------------------------------------------------ learn
     def learn(self, timesteps: int) -> float:
-        """Train up to ``timesteps`` in total; Ctrl-C saves a checkpoint (TrainingInterrupted)."""
+        """Train up to ``timesteps`` in total; Ctrl-C (TrainingInterrupted) or an error once
+        learning has started (TrainingFailed) saves a checkpoint first."""
         remaining = max(0, timesteps - self.start_steps)
         callbacks = self._callbacks()
         t0 = time.perf_counter()
@@ -169,6 +171,12 @@ class TrainRun:
             )
         except KeyboardInterrupt:
             raise TrainingInterrupted(self.save_checkpoint()) from None
+        except Exception as exc:  # keep what was learnt: a crash late in a run loses nothing
+            try:
+                checkpoint = self.save_checkpoint()
+            except Exception:
+                raise exc from None
+            raise TrainingFailed(checkpoint, exc) from exc
         return time.perf_counter() - t0
 
     def save_checkpoint(self) -> Path:

@@ -176,3 +176,21 @@ def test_scene_whose_instrument_body_enters_the_tissue_is_rejected() -> None:
         cam = np.array([q[3], q[4], 0.0])  # (3,) [mm]
         body = u.kin.centre_line(q[:3], u.kin.instrument_pose(q[:3]))[:-1] + cam
         assert (r - u.sim.surface.signed_distances(body)).max() <= BODY_TOL
+
+
+def test_a_draw_the_path_config_rejects_is_redrawn() -> None:
+    """Polylines on a near surface put vertices off the image: such a draw is counted and
+    re-drawn like an infeasible one, never raised from ``reset`` (it stopped a training run)."""
+    env = gym.make(
+        "OCTScan-v0",
+        scenario="random",
+        config={
+            "scenario": {"depth": [55.0, 56.0], "paths": ["polyline"], "path_size": [29.0, 30.0]}
+        },
+    )
+    reasons = []
+    for seed in range(12):
+        _, info = env.reset(seed=seed)
+        assert info["scene"]["draws"] == len(info["scene"]["rejected"]) + 1
+        reasons += info["scene"]["rejected"]
+    assert any("outside the 720x576 px image" in r for r in reasons)

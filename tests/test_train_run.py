@@ -173,3 +173,28 @@ def test_sigint_saves_a_resumable_checkpoint(tmp_path: Path, tiny: Path) -> None
     pol = load_policy(ckpt.with_name(ckpt.stem + ".agent.zip"), env)
     obs, _ = env.reset(seed=10_000)
     assert np.all(np.isfinite(pol.predict(obs)[0]))
+
+
+def test_an_error_mid_run_keeps_a_resumable_checkpoint(
+    tmp_path: Path, tiny: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """An env error after learning started (a training run hit a scene-draw bug 17 min in)
+    keeps the run folder with a checkpoint, and says where it is."""
+    from agents.train import TrainingFailed, train
+    from octscan_env.envs.octscan import OCTScanEnv
+
+    calls = {"n": 0}
+    step = OCTScanEnv.step
+
+    def failing_step(self, action):  # type: ignore[no-untyped-def]
+        calls["n"] += 1
+        if calls["n"] > 150:
+            raise RuntimeError("simulated env failure")
+        return step(self, action)
+
+    monkeypatch.setattr(OCTScanEnv, "step", failing_step)
+    with pytest.raises(TrainingFailed, match="simulated env failure") as info:
+        train("sac", timesteps=10_000, config_path=tiny, out_dir=tmp_path / "o", progress_bar=False)
+    ckpt = info.value.checkpoint
+    assert ckpt.is_file() and ckpt.with_name(ckpt.stem + ".agent.zip").is_file()
+    assert "--resume" in str(info.value) and isinstance(info.value.error, RuntimeError)

@@ -131,6 +131,8 @@ def cmd_train(args: argparse.Namespace) -> int:
             (f"training interrupted; checkpoint saved to {checkpoint}",) if checkpoint else ()
         )
         raise
+    except training.TrainingFailed:  # the run folder and its checkpoint are kept
+        raise
     except BaseException:
         remove_new_entries(out, before)
         raise

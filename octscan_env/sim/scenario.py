@@ -15,7 +15,7 @@ import numpy as np
 
 from octscan_env.config import CameraConfig, PathConfig, SurfaceConfig
 from octscan_env.config.scenario import ScenarioConfig
-from octscan_env.errors import UnreachableError
+from octscan_env.errors import ConfigError, UnreachableError
 from octscan_env.sim.tissue import orthonormal_basis
 
 T = TypeVar("T")
@@ -96,14 +96,15 @@ def first_feasible(
     rng: np.random.Generator,
     build: Callable[[SurfaceConfig, PathConfig], T],
 ) -> tuple[T, SurfaceConfig, PathConfig, int, list[str]]:
-    """Draw scenes until ``build`` accepts one (it raises :class:`UnreachableError` otherwise):
-    the built object, the scene, the number of draws and the rejection reasons."""
+    """Draw scenes until ``build`` accepts one (it raises :class:`UnreachableError` otherwise;
+    a draw that fails the scene configs' own checks counts as rejected too): the built object,
+    the scene, the number of draws and the rejection reasons."""
     reasons: list[str] = []
     for draw in range(1, sc.max_draws + 1):
-        surface, path = draw_scene(sc, camera, rng)
-        try:
+        try:  # ConfigError: a draw the scene configs reject (e.g. a polyline vertex off the image)
+            surface, path = draw_scene(sc, camera, rng)
             return build(surface, path), surface, path, draw, reasons
-        except UnreachableError as e:
+        except ConfigError as e:  # UnreachableError included: the sweep rejects the scene
             reasons.append(str(e))
     raise UnreachableError(
         f"no feasible scene in {sc.max_draws} draws; last rejection: {reasons[-1]}"

@@ -6,6 +6,7 @@ Each objective returns ``(H, c)`` (cost ``1/2 x'Hx + c'x``), each limit returns 
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -106,74 +107,39 @@ def assemble_qp(
     )
 
 
-# --------------------------------------------------------------------------- fast assembly
-# The servo's per-step problem, bit-identical to assembling the functions above (the QP is
-# ill-conditioned: a reordered float sum moves its solution by far more than 1e-9). Every
-# product of matrices stays the numpy product the functions above use; the rest is plain floats.
+# --------------------------------------------------------------------------- fast problem
+class ServoProblem(qpsolvers.Problem):
+    """A ``qpsolvers.Problem`` built without its per-call shape checks (the servo's arrays are
+    dense and flat by construction, see :mod:`baselines.servo_qp`), with the box as floats and,
+    optionally, DAQP's stacked bounds ``(bupper, blower)`` (``lb``, ``ub`` and ``h`` may be
+    views of them: solvers only read them)."""
+
+    def __init__(  # no super().__init__: its checks are what this skips
+        self,
+        P: np.ndarray,
+        q: np.ndarray,
+        G: np.ndarray,
+        h: np.ndarray,
+        lb: np.ndarray,
+        ub: np.ndarray,
+        box: tuple[list[float], list[float]],
+        stacked: tuple[np.ndarray, np.ndarray] | None = None,
+    ) -> None:
+        self.P, self.q, self.G, self.h = P, q, G, h
+        self.A, self.b = None, None
+        self.lb, self.ub = lb, ub
+        self.box = box  # (lb, ub) as lists of floats
+        self.stacked = stacked  # DAQP's (bupper, blower): box first, then G x <= h
 
 
-def fast_visibility(
-    J_m_ins: np.ndarray, s_m: Sequence[float], rect: Sequence[float], horizon: float
-) -> Inequality:
-    """:func:`visibility_constraint` with fewer temporaries (the same values, bit for bit)."""
-    (a, b, c), (d, e, f) = J_m_ins.tolist()
-    G = np.array(
-        [
-            [a, b, c, 0.0, 0.0],
-            [d, e, f, 0.0, 0.0],
-            [-a, -b, -c, -0.0, -0.0],  # -A_c, its camera columns included
-            [-d, -e, -f, -0.0, -0.0],
-        ]
-    )
-    s0, s1 = float(s_m[0]), float(s_m[1])
-    lo0, lo1 = (rect[0] - s0) / horizon, (rect[1] - s1) / horizon
-    h = np.array([(rect[2] - s0) / horizon, (rect[3] - s1) / horizon, -lo0, -lo1])
-    return G, h
-
-
-def fast_bounds(
-    q: Sequence[float], q_min: Sequence[float], q_max: Sequence[float], dq_max: Sequence[float]
-) -> tuple[np.ndarray, np.ndarray]:
-    """``octscan_env.sim.actuation.increment_bounds`` on plain floats (the same values)."""
-    lb, ub = [], []
-    for qq, lo, hi, v in zip(q, q_min, q_max, dq_max, strict=True):
-        lo_i = max(-v, lo - qq)
-        ub.append(max(min(v, hi - qq), lo_i))
-        lb.append(lo_i)
-    return np.array(lb), np.array(ub)
-
-
-def sum_objectives(terms: Sequence[tuple[float, np.ndarray, Sequence[float]]]) -> Objective:
-    """``(sum_k w_k H_k, sum_k w_k c_k)`` in the order of :func:`assemble_qp` (Python's ``sum``
-    from 0), with in-place adds and a weight of 1 not multiplied (exact); ``c_k`` as floats."""
-    H: np.ndarray | None = None
-    c = [0] * 5
-    for w, Hk, ck in terms:
-        term = Hk if w == 1.0 else w * Hk
-        if H is None:
-            H = term + 0.0  # sum() starts from 0: 0 + (-0.0) is +0.0
-        else:
-            H += term
-        c = [a + w * b for a, b in zip(c, ck, strict=True)]
-    assert H is not None
-    return H, np.array(c, dtype=float)
-
-
-def fast_problem(
-    H: np.ndarray,
-    c: np.ndarray,
-    inequalities: Sequence[Inequality],
-    bounds: tuple[np.ndarray, np.ndarray],
-) -> qpsolvers.Problem:
-    """:func:`assemble_qp` after :func:`sum_objectives` (no copy of a single inequality)."""
-    if len(inequalities) == 1:
-        G, h = inequalities[0]
-    else:
-        G = np.vstack([g for g, _ in inequalities])
-        h = np.concatenate([hh for _, hh in inequalities])
-    P = H + H.T
-    P *= 0.5
-    return qpsolvers.Problem(P=P, q=c, G=G, h=h, lb=bounds[0], ub=bounds[1])
+def clip_box(x: np.ndarray, box: tuple[list[float], list[float]]) -> list[float]:
+    """``np.clip(x, lb, ub)`` on floats (numpy's comparisons: the same values, signed zeros
+    included)."""
+    out = []
+    for v, lo, hi in zip(x.tolist(), *box, strict=True):
+        v = v if v > lo else lo
+        out.append(v if v < hi else hi)
+    return out
 
 
 # --------------------------------------------------------------------------- solvers
@@ -311,14 +277,19 @@ class DAQPSolver:
 
     def solve(self, problem: qpsolvers.Problem) -> QPResult:
         P, G, h, lb, ub = problem.P, problem.G, problem.h, problem.lb, problem.ub
-        dense = all(isinstance(a, np.ndarray) for a in (P, G, h, lb, ub))
-        if not dense or problem.A is not None:
-            return self._fallback.solve(problem)
-        ms, mineq = ub.size, G.shape[0]
-        bupper = np.concatenate((ub, h))  # (ms + mineq,) box first, then G x <= h
-        blower = np.empty(ms + mineq)
-        blower[:ms] = lb
-        blower[ms:] = -1e30
+        stacked = getattr(problem, "stacked", None)
+        if stacked is not None:
+            bupper, blower = stacked
+            ms, mineq = ub.size, G.shape[0]
+        else:
+            dense = all(isinstance(a, np.ndarray) for a in (P, G, h, lb, ub))
+            if not dense or problem.A is not None:
+                return self._fallback.solve(problem)
+            ms, mineq = ub.size, G.shape[0]
+            bupper = np.concatenate((ub, h))  # (ms + mineq,) box first, then G x <= h
+            blower = np.empty(ms + mineq)
+            blower[:ms] = lb
+            blower[ms:] = -1e30
         sense = np.zeros(ms + mineq, dtype=np.intc)  # fresh: DAQP may write its active set
         x, obj, exitflag, info = self._daqp.solve(
             P, problem.q, G, bupper, blower, sense, primal_start=None
@@ -329,8 +300,8 @@ class DAQPSolver:
             lam = info["lam"]
             sol.x, sol.obj = x, obj
             sol.z_box, sol.z, sol.y = lam[:ms], lam[ms : ms + mineq], lam[ms + mineq :]
-        ok = bool(sol.found) and sol.x is not None and bool(np.isfinite(sol.x).all())
-        return QPResult(sol.x if ok else None, sol)
+        ok = sol.found and all(map(math.isfinite, x.tolist()))
+        return QPResult(x if ok else None, sol)
 
 
 SOLVERS = ("proxqp", "daqp", "quadprog")

@@ -11,22 +11,12 @@ the bound unchanged: the OCT gap is still fresh) and the latency prediction;
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from baselines.qp import (
-    camera_objective,
-    fast_bounds,
-    fast_problem,
-    fast_visibility,
-    indentation_constraint,
-    make_solver,
-    regularization_objective,
-    sum_objectives,
-)
+from baselines.qp import clip_box, make_solver
 from baselines.safety import (
     DeadReckoning,
     IndentationEstimate,
@@ -36,6 +26,7 @@ from baselines.safety import (
     predict_latency,
     probe_rates,
 )
+from baselines.servo_qp import ServoQP
 from octscan_env.config import CameraConfig, RobotConfig
 from octscan_env.envs.task import gate_open
 from octscan_env.errors import ConfigError
@@ -127,6 +118,7 @@ class QPVisualServo:
         self.indentation = IndentationEstimate(cfg.integrate_indentation)
         self.normal = NormalFilter(cfg.normal_filter)
         self.reckoning = DeadReckoning(self.kin)
+        self.qp = ServoQP(self.kin, cfg, self.rect, (self.q_min, self.q_max, self.dq_max))
 
     @classmethod
     def from_env(cls, env: Any, config: ServoConfig | None = None, **overrides: Any) -> Any:
@@ -200,8 +192,6 @@ class QPVisualServo:
         return np.stack(acts).astype(np.float32), state
 
     # ------------------------------------------------------------------ the QP
-    # ---- speed (issue 10): build_problem is bit-identical to assembling the objective
-    # functions of baselines.qp (tests/test_qp_servo.py::test_fast_problem_is_bit_identical)
     def build_problem(
         self,
         obs: dict[str, np.ndarray],
@@ -212,74 +202,9 @@ class QPVisualServo:
 
         ``guard`` (our safety layer, None for the paper's servo) caps the depth objective's eta
         by the room left below the limit and adds :func:`~baselines.qp.indentation_constraint`.
+        Bit-identical to assembling the functions of :mod:`baselines.qp` (:class:`ServoQP`).
         """
-        c = self.config
-        k = self._constants()
-        q_obs = np.asarray(obs["q"])
-        jac = self.kin.jacobians(q_obs)
-        n = jac["n"]
-        m = np.asarray(obs["normal"], dtype=float)
-        m = m / math.sqrt(m.dot(m))  # np.linalg.norm's arithmetic
-        (p0, p1), (t0, t1) = (
-            np.asarray(obs["probe_px"]).tolist(),
-            np.asarray(obs["target_px"]).tolist(),
-        )
-        e0, e1 = p0 - t0, p1 - t1
-        onehot = np.asarray(obs["contact"]).tolist()
-        state = onehot.index(max(onehot))  # np.argmax: the first largest
-        eta = c.eta[state]
-        if guard is not None and guard.room is not None:
-            eta = min(eta, float(guard.room[0]))  # never ask for more than the bound
-        nm = float(n @ m)
-        row_o = np.concatenate([m @ jac["J_d"], _ZERO3])  # (5,) m' J_da, eq (10)
-        row_d = m @ jac["J_r"]  # (5,) m' J_r, eq (16)
-        J = jac["J"]  # (2, 5) virtual camera
-        q3, q4 = q_obs[3:5].tolist()
-        terms = [
-            (c.chi_o, row_o[:, None] * row_o, [x * nm for x in row_o.tolist()]),
-            (c.chi_i, J.T @ J, (J.T @ np.array([e0, e1])).tolist()),
-            (c.chi_d, row_d[:, None] * row_d, [x * eta for x in row_d.tolist()]),
-            (1.0, k["H_c"], [0.0, 0.0, 0.0, c.chi_c * q3, c.chi_c * q4]),
-            (1.0, k["H_a"], _ZEROS5),
-        ]
-        H, cost = sum_objectives(terms)
-        G, h = fast_visibility(
-            jac["J_m_ins"], np.asarray(obs["tip_px"]).tolist(), self.rect, c.horizon
-        )
-        if relax_visibility:
-            h = np.maximum(h, 0.0)  # allow standing still where the probe is already outside
-        inequalities = [(G, h)]
-        if guard is not None and guard.allowance is not None:
-            if guard.cuts is None or len(guard.cuts):
-                for a_p, allow in zip(guard.a, guard.allowance, strict=True):
-                    inequalities.append(
-                        indentation_constraint(a_p, _ZERO5, float(allow), guard.cuts)
-                    )
-            j = int(np.argmin(guard.room))
-            if guard.room[j] < 0.0:  # the deepest sample beyond its bound must step out
-                out = min(-float(guard.room[j]), c.retreat_mm)  # [mm] nominally
-                inequalities.append((-guard.a[j][None, :], np.array([-out])))
-        bounds = fast_bounds(np.asarray(obs["q_cmd"]).tolist(), *k["limits"])
-        problem = fast_problem(H, cost, inequalities, bounds)
-        est = {"e_o": abs(nm), "e_i": float(np.hypot(e0, e1)), "contact": state, "eta": eta}
-        return problem, est
-
-    def _constants(self) -> dict[str, Any]:
-        """Per-servo constants of :meth:`build_problem` (weighted M_c and M_a, limits as floats)."""
-        k = self.__dict__.get("_fast")
-        if k is None:
-            c = self.config
-            H_c, _ = camera_objective(np.zeros(2))
-            H_a, _ = regularization_objective()
-            lims = (self.q_min.tolist(), self.q_max.tolist(), self.dq_max.tolist())
-            k = self.__dict__["_fast"] = {
-                "H_c": c.chi_c * H_c,
-                "H_a": c.chi_a * H_a,
-                "limits": lims,
-            }
-        return k
-
-    # ---- end of the speed block
+        return self.qp.build(obs, relax_visibility, guard)
 
     def guard(self, obs: dict[str, np.ndarray]) -> tuple[dict[str, np.ndarray], Guard]:
         """Our safety layer's inputs: the (filtered, latency-predicted) observation and the
@@ -353,7 +278,7 @@ class QPVisualServo:
             relaxed = True
             problem, est, result = self.solve(obs, True, guard)
         failed = result.x is None
-        dq = np.zeros(5) if failed else np.clip(result.x, problem.lb, problem.ub)
+        dq = np.zeros(5) if failed else np.array(clip_box(result.x, problem.box))
         c = self.config
         self.mode = (
             "tracking"
@@ -386,8 +311,5 @@ class Guard:
     room: np.ndarray | None = None  # (P,) [mm] allowance before clipping at 0 (< 0: excess)
 
 
-_ZERO3 = np.zeros(3)
-_ZEROS5 = [0.0] * 5  # M_a's c_a
-_ZERO5 = np.zeros(5)
 _FALLBACK_SOLVER = "daqp"  # active set: exact on the degenerate rows of the indentation bound
 _MAX_CUTS = 6  # cutting-plane rounds before all 31 rows of the indentation bound are used

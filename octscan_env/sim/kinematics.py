@@ -102,6 +102,12 @@ class Kinematics:
         J_d = [[-sa * sb, ca * cb], [ca * sb, sa * cb], [0.0, -sb]]
         return t, pb, n, J_ins, J_bend, J_d
 
+    def pose_floats(
+        self, alpha: float, beta: float, d: float
+    ) -> tuple[list[float], list[float], list[float], Rows, Rows, Rows]:
+        """``t, p_b, n, J_ins, J_bend, J_d`` in F_ch as plain floats (the servo's QP assembly)."""
+        return self._pose_floats(alpha, beta, d)
+
     def instrument_pose(self, q_ins: np.ndarray | tuple[float, float, float]) -> Pose:
         """Pose of the instrument for ``q_ins = [alpha, beta, d]`` in F_ck."""
         alpha, beta, d = float(q_ins[0]), float(q_ins[1]), float(q_ins[2])

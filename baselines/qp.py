@@ -7,8 +7,9 @@ Each objective returns ``(H, c)`` (cost ``1/2 x'Hx + c'x``), each limit returns 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
-from dataclasses import dataclass
+from collections.abc import Callable, Sequence
+from functools import partial
+from typing import Any
 
 import numpy as np
 import qpsolvers
@@ -143,10 +144,28 @@ def clip_box(x: np.ndarray, box: tuple[list[float], list[float]]) -> list[float]
 
 
 # --------------------------------------------------------------------------- solvers
-@dataclass
 class QPResult:
-    x: np.ndarray | None  # (n,) solution, None when the solver failed
-    solution: qpsolvers.Solution
+    """A solve: ``x`` (n,), None when the solver failed, and its ``qpsolvers.Solution``
+    (multipliers; built on first access when the solver gave a builder)."""
+
+    __slots__ = ("_make", "_solution", "x")
+
+    def __init__(
+        self,
+        x: np.ndarray | None,
+        solution: qpsolvers.Solution | None = None,
+        make: Callable[[], qpsolvers.Solution] | None = None,
+    ) -> None:
+        self.x = x
+        self._solution = solution
+        self._make = make
+
+    @property
+    def solution(self) -> qpsolvers.Solution:
+        if self._solution is None:
+            assert self._make is not None
+            self._solution = self._make()
+        return self._solution
 
 
 class ProxQPSolver:
@@ -294,14 +313,30 @@ class DAQPSolver:
         x, obj, exitflag, info = self._daqp.solve(
             P, problem.q, G, bupper, blower, sense, primal_start=None
         )
-        sol = qpsolvers.Solution(problem)
-        sol.found = exitflag > 0
-        if sol.found:
-            lam = info["lam"]
-            sol.x, sol.obj = x, obj
-            sol.z_box, sol.z, sol.y = lam[:ms], lam[ms : ms + mineq], lam[ms + mineq :]
-        ok = sol.found and all(map(math.isfinite, x.tolist()))
-        return QPResult(x if ok else None, sol)
+        found = exitflag > 0
+        ok = found and all(map(math.isfinite, x.tolist()))
+        return QPResult(
+            x if ok else None, make=partial(_daqp_solution, problem, found, x, obj, info, ms, mineq)
+        )
+
+
+def _daqp_solution(
+    problem: qpsolvers.Problem,
+    found: bool,
+    x: np.ndarray,
+    obj: float,
+    info: dict[str, Any],
+    ms: int,
+    mineq: int,
+) -> qpsolvers.Solution:
+    """The ``qpsolvers.Solution`` qpsolvers' daqp interface returns for this solve."""
+    sol = qpsolvers.Solution(problem)
+    sol.found = found
+    if found:
+        lam = info["lam"]
+        sol.x, sol.obj = x, obj
+        sol.z_box, sol.z, sol.y = lam[:ms], lam[ms : ms + mineq], lam[ms + mineq :]
+    return sol
 
 
 SOLVERS = ("proxqp", "daqp", "quadprog")

@@ -182,7 +182,7 @@ class QPVisualServo:
         """Action for one observation, or a batch (leading dimension) from a vector env."""
         q = np.asarray(observation["q"])
         if q.ndim == 1:
-            return self.compute(observation).astype(np.float32), state
+            return np.array(self.increment(observation), dtype=np.float32), state
         if episode_start is not None and np.any(episode_start) and q.shape[0] == 1:
             self.reset()
         acts = [
@@ -269,6 +269,10 @@ class QPVisualServo:
 
     def compute(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         """Solve the QP; fall back to a relaxed visibility constraint, then to no motion."""
+        return np.array(self.increment(obs))  # (5,)
+
+    def increment(self, obs: dict[str, np.ndarray]) -> list[float]:
+        """:meth:`compute` as a list of floats."""
         guard = None
         if self.config.safety:
             obs, guard = self.guard(obs)
@@ -278,7 +282,7 @@ class QPVisualServo:
             relaxed = True
             problem, est, result = self.solve(obs, True, guard)
         failed = result.x is None
-        dq = np.zeros(5) if failed else np.array(clip_box(result.x, problem.box))
+        dq = [0.0] * 5 if failed else clip_box(result.x, problem.box)
         c = self.config
         self.mode = (
             "tracking"

@@ -54,9 +54,10 @@ class ServoQP:
         self._in, self._fill, self._out, self._v = _buffers()
 
     # ------------------------------------------------------------------ kinematics
-    def _inputs(self, q: list[float], e: tuple[float, float]) -> None:
-        """Fill the input views (``J_r``, ``L_c0``, ``L_ck``, ``J_ins``, ``n``, ``J_d``, ``e``)
-        with the values :meth:`Kinematics.jacobians` gives at ``q`` (5 floats), in one copy."""
+    def _inputs(self, q: list[float], normal: list[float], e: tuple[float, float]) -> None:
+        """Fill the input views (``J_r``, ``L_c0``, ``L_ck``, ``J_ins``, ``n``, ``J_d``, ``e``,
+        ``m``) with the values :meth:`Kinematics.jacobians` gives at ``q`` (5 floats), the image
+        error and the observed normal, in one copy."""
         q0, q1, q2, q3, q4 = q
         t, _, n, J_ins_l, _, J_d_l = self.kin.pose_floats(q0, q1, q2)
         ox, oy, oz = self._exit
@@ -79,14 +80,16 @@ class ServoQP:
             0.0,  # pad
             *(j0, j1, j2, j3, j4, j5),  # J_d
             *e,
+            *normal,
+            0.0,  # pad
         ]
 
-    def _products(self, q: list[float], m: np.ndarray, e: tuple[float, float]) -> np.ndarray:
+    def _products(self, q: list[float], normal: list[float], e: tuple[float, float]) -> np.ndarray:
         """The numpy products of the objectives and eq (20), into the output views; returns
         ``J_m_ins`` (2, 3) (a view: read it before the next call)."""
         v = self._v
         if self._fast_kin:
-            self._inputs(q, e)
+            self._inputs(q, normal, e)
             n, J_d, J_r, J = v["n"], v["J_d"], v["J_r"], v["J"]
             np.matmul(v["L_c0"], J_r, out=J)  # (2, 5) eq (4), virtual camera
             np.matmul(v["L_ck"], v["J_ins"], out=v["J_m_ins"])  # (2, 3) eq (18), real camera
@@ -95,6 +98,9 @@ class ServoQP:
             jac = self.kin.jacobians(np.array(q))
             n, J_d, J_r, J, J_m_ins = jac["n"], jac["J_d"], jac["J_r"], jac["J"], jac["J_m_ins"]
             v["e"][:] = e
+            v["m"][:] = normal
+        m = v["m"]
+        np.divide(m, math.sqrt(m.dot(m)), out=m)  # np.linalg.norm's arithmetic
         np.matmul(n, m, out=v["nm"])
         np.matmul(m, J_d, out=v["row_o2"])  # m' J_d; row_o = [m' J_d, 0 0 0], eq (10)
         np.matmul(m, J_r, out=v["row_d"])  # (5,) m' J_r, eq (16)
@@ -104,7 +110,7 @@ class ServoQP:
 
     # ------------------------------------------------------------------ the QP
     def objective(
-        self, q: list[float], m: np.ndarray, e: tuple[float, float], eta: float
+        self, q: list[float], normal: list[float], e: tuple[float, float], eta: float
     ) -> tuple[np.ndarray, list[float], float, list[list[float]]]:
         """Weighted sum of the objectives of eq (6) ``(P (5, 5), c (5 floats))``, ``n'm`` and
         ``J_m_ins`` (2 x 3 floats), as ``assemble_qp`` sums them: from 0, in the order o, i, d,
@@ -114,7 +120,7 @@ class ServoQP:
         column of ``[J_d 0]``'s zeros is +-0 and ``0 + (+-0)`` is +0; nothing after the first
         ``0 +`` is -0, so adding the +0 entries of ``M_c``, ``M_a``, ``c_c``, ``c_a`` changes
         nothing; ``H`` is symmetric (``J'J`` is: numpy's syrk), so ``(H + H')/2`` is ``H``."""
-        J_m_ins = self._products(q, m, e).tolist()
+        J_m_ins = self._products(q, normal, e).tolist()
         out = self._out.tolist()  # [n'm, m' J_da (5,), m' J_r (5,), J' e (5,), J'J (25,)]
         nm, o0, o1 = out[0], out[1], out[2]
         r0, r1, r2, r3, r4 = out[6:11]
@@ -194,8 +200,7 @@ class ServoQP:
     ) -> tuple[ServoProblem, dict[str, float]]:
         """:meth:`baselines.servo.QPVisualServo.build_problem` (see there)."""
         q = np.asarray(obs["q"]).tolist()
-        m = np.asarray(obs["normal"], dtype=float)
-        m = m / math.sqrt(m.dot(m))  # np.linalg.norm's arithmetic
+        normal = np.asarray(obs["normal"]).tolist()
         (p0, p1), (t0, t1) = (
             np.asarray(obs["probe_px"]).tolist(),
             np.asarray(obs["target_px"]).tolist(),
@@ -206,7 +211,7 @@ class ServoQP:
         eta = self.eta[state]
         if guard is not None and guard.room is not None:
             eta = min(eta, float(guard.room[0]))  # never ask for more than the bound
-        P, cost, nm, J_m_ins = self.objective(q, m, (e0, e1), eta)
+        P, cost, nm, J_m_ins = self.objective(q, normal, (e0, e1), eta)
         G, h = self.visibility(J_m_ins, np.asarray(obs["tip_px"]).tolist())
         lb, ub = self.bounds(np.asarray(obs["q_cmd"]).tolist())
         G_arr = np.array(G).reshape(4, 5)
@@ -279,4 +284,5 @@ _INPUTS = (
     ("n", (3,)),
     ("J_d", (3, 2)),
     ("e", (2,)),
+    ("m", (3,)),
 )

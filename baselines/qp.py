@@ -111,26 +111,34 @@ def assemble_qp(
 # --------------------------------------------------------------------------- fast problem
 class ServoProblem(qpsolvers.Problem):
     """A ``qpsolvers.Problem`` built without its per-call shape checks (the servo's arrays are
-    dense and flat by construction, see :mod:`baselines.servo_qp`), with the box as floats and,
-    optionally, DAQP's stacked bounds ``(bupper, blower)`` (``lb``, ``ub`` and ``h`` may be
-    views of them: solvers only read them)."""
+    dense and flat by construction, see :mod:`baselines.servo_qp`) from DAQP's stacked bounds
+    ``(bupper, blower)`` (box first, then ``G x <= h``): ``lb``, ``ub`` and ``h`` are views of
+    them (solvers only read them); the box also as floats."""
 
     def __init__(  # no super().__init__: its checks are what this skips
         self,
         P: np.ndarray,
         q: np.ndarray,
         G: np.ndarray,
-        h: np.ndarray,
-        lb: np.ndarray,
-        ub: np.ndarray,
         box: tuple[list[float], list[float]],
-        stacked: tuple[np.ndarray, np.ndarray] | None = None,
+        stacked: tuple[np.ndarray, np.ndarray],
     ) -> None:
-        self.P, self.q, self.G, self.h = P, q, G, h
+        self.P, self.q, self.G = P, q, G
         self.A, self.b = None, None
-        self.lb, self.ub = lb, ub
         self.box = box  # (lb, ub) as lists of floats
-        self.stacked = stacked  # DAQP's (bupper, blower): box first, then G x <= h
+        self.stacked = stacked  # (n + m,) each: DAQP's bupper, blower
+
+    @property
+    def lb(self) -> np.ndarray:  # type: ignore[override]
+        return self.stacked[1][: len(self.box[0])]
+
+    @property
+    def ub(self) -> np.ndarray:  # type: ignore[override]
+        return self.stacked[0][: len(self.box[0])]
+
+    @property
+    def h(self) -> np.ndarray:  # type: ignore[override]
+        return self.stacked[0][len(self.box[0]) :]
 
 
 def clip_box(x: np.ndarray, box: tuple[list[float], list[float]]) -> list[float]:
@@ -295,12 +303,13 @@ class DAQPSolver:
         self._fallback = QpsolversSolver("daqp")
 
     def solve(self, problem: qpsolvers.Problem) -> QPResult:
-        P, G, h, lb, ub = problem.P, problem.G, problem.h, problem.lb, problem.ub
+        P, G = problem.P, problem.G
         stacked = getattr(problem, "stacked", None)
-        if stacked is not None:
+        if stacked is not None:  # a ServoProblem: a full box, then G x <= h
             bupper, blower = stacked
-            ms, mineq = ub.size, G.shape[0]
+            ms, mineq = P.shape[0], G.shape[0]
         else:
+            h, lb, ub = problem.h, problem.lb, problem.ub
             dense = all(isinstance(a, np.ndarray) for a in (P, G, h, lb, ub))
             if not dense or problem.A is not None:
                 return self._fallback.solve(problem)

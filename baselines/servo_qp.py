@@ -199,21 +199,18 @@ class ServoQP:
         self, obs: dict[str, np.ndarray], relax: bool, guard: Any = None
     ) -> tuple[ServoProblem, dict[str, float]]:
         """:meth:`baselines.servo.QPVisualServo.build_problem` (see there)."""
-        q = np.asarray(obs["q"]).tolist()
-        normal = np.asarray(obs["normal"]).tolist()
-        (p0, p1), (t0, t1) = (
-            np.asarray(obs["probe_px"]).tolist(),
-            np.asarray(obs["target_px"]).tolist(),
-        )
+        flat = np.concatenate([obs[k] for k in _READ]).tolist()  # one conversion to floats
+        q, normal, q_cmd = flat[0:5], flat[5:8], flat[8:13]
+        p0, p1, t0, t1, s0, s1 = flat[13:19]  # probe_px, target_px, tip_px
+        onehot = flat[19:22]
         e0, e1 = p0 - t0, p1 - t1
-        onehot = np.asarray(obs["contact"]).tolist()
         state = onehot.index(max(onehot))  # np.argmax: the first largest
         eta = self.eta[state]
         if guard is not None and guard.room is not None:
             eta = min(eta, float(guard.room[0]))  # never ask for more than the bound
         P, cost, nm, J_m_ins = self.objective(q, normal, (e0, e1), eta)
-        G, h = self.visibility(J_m_ins, np.asarray(obs["tip_px"]).tolist())
-        lb, ub = self.bounds(np.asarray(obs["q_cmd"]).tolist())
+        G, h = self.visibility(J_m_ins, (s0, s1))
+        lb, ub = self.bounds(q_cmd)
         G_arr = np.array(G).reshape(4, 5)
         guarded = guard is not None and guard.allowance is not None
         if relax or guarded:
@@ -226,11 +223,13 @@ class ServoQP:
         else:
             bupper = np.array(ub + h)  # (5 + 4,) DAQP's stacked bounds: box, then G x <= h
         blower = np.array(lb + [-1e30] * G_arr.shape[0])
-        problem = ServoProblem(
-            P, np.array(cost), G_arr, bupper[5:], blower[:5], bupper[:5], (lb, ub), (bupper, blower)
-        )
+        problem = ServoProblem(P, np.array(cost), G_arr, (lb, ub), (bupper, blower))
         est = {"e_o": abs(nm), "e_i": float(np.hypot(e0, e1)), "contact": state, "eta": eta}
         return problem, est
+
+
+# the observation entries build() reads, in the order of its flat copy
+_READ = ("q", "normal", "q_cmd", "probe_px", "target_px", "tip_px", "contact")
 
 
 def _with_guard(G: np.ndarray, h: np.ndarray, guard: Any, retreat_mm: float) -> Inequality:

@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 
-from octscan_env.sim.kinematics import Kinematics
+from octscan_env.sim.kinematics import Kinematics, Pose, bend_functions
 from octscan_env.sim.oct import ContactState, contact_state
 
 GAP_CAP = 10.0  # [mm] the observation's bound on oct_gap (octscan_env.envs.observation)
@@ -136,33 +136,91 @@ class DeadReckoning:
         return out
 
 
-_E32 = np.array([[1.0, 0.0], [0.0, 1.0], [0.0, 0.0]])  # (3, 2) camera translation in F_c0
-
-
-def probe_rates(kin: Kinematics, q: np.ndarray, m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def probe_rates(
+    kin: Kinematics, q: np.ndarray, m: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Distance-to-tissue rates ``m' J_p`` (P, 5) of the tip (row 0) and of the other collision
     samples of the instrument centre line (bending section, rigid probe; the simulator's), and
     how much deeper [mm] each sits than the tip along ``-m`` (a locally planar tissue: the OCT
     sees only the tip), shape (P,); also their distances [mm] to the tip (P,).
 
-    The instrument joints' part of ``J_p`` is a central difference of the nominal centre line."""
-    pose = kin.instrument_pose(q[:3])
-    pts = kin.centre_line(q[:3], pose)[1:]  # (P, 3) F_ck, tip last; the channel exit is fixed
-    pts = np.vstack([pts[-1:], pts[:-1]])  # (P, 3) tip first
-    J = np.empty((len(pts), 3, 5))  # (P, 3, 5)
-    J[:, :, 3:] = _E32
-    for k in range(3):
-        dq = np.zeros(3)
-        dq[k] = _FD_STEP
-        hi = kin.centre_line(q[:3] + dq, kin.instrument_pose(q[:3] + dq))[1:]
-        lo = kin.centre_line(q[:3] - dq, kin.instrument_pose(q[:3] - dq))[1:]
-        d = (hi - lo) / (2.0 * _FD_STEP)  # (P, 3)
-        J[:, :, k] = np.vstack([d[-1:], d[:-1]])
-    rel = pts[0] - pts  # (P, 3) tip minus point
-    return np.einsum("i,pij->pj", m, J), rel @ m, np.linalg.norm(rel, axis=1)
+    ``J_p`` is analytic (:func:`centre_line_jacobians`)."""
+    rows, below, dist, _ = guarded_points(kin, q, m)
+    return np.array(rows), np.array(below), np.array(dist)
 
 
-_FD_STEP = 1e-6  # [rad, mm] central-difference step of the centre-line Jacobian
+def guarded_points(
+    kin: Kinematics, q: np.ndarray, m: np.ndarray
+) -> tuple[list[list[float]], list[float], list[float], tuple[float, float, float]]:
+    """:func:`probe_rates` on floats (P x 5, P, P), and the tip in F_c0 (3 floats)."""
+    q_ins = np.asarray(q[:3], dtype=float)
+    pose = kin.instrument_pose(q_ins)
+    tip, bend = pose.tip.tolist(), pose.bend_end.tolist()
+    pts = kin.centre_line_points(*q_ins.tolist(), bend, tip)[1:]  # F_ck, tip last
+    pts = [pts[-1], *pts[:-1]]  # tip first; the channel exit is fixed
+    m0, m1, m2 = np.asarray(m, dtype=float).tolist()
+    rows = [
+        [m0 * a + m1 * d + m2 * g, m0 * b + m1 * e + m2 * h, m0 * c + m1 * f + m2 * i, m0, m1]
+        for (a, b, c), (d, e, f), (g, h, i) in centre_line_jacobians(kin, q_ins, pose)
+    ]
+    tx, ty, tz = tip
+    rel = [(tx - x, ty - y, tz - z) for x, y, z in pts]  # tip minus point
+    below = [m0 * x + m1 * y + m2 * z for x, y, z in rel]
+    dist = [math.sqrt(x * x + y * y + z * z) for x, y, z in rel]
+    q3, q4 = float(q[3]), float(q[4])
+    return rows, below, dist, (tx + q3, ty + q4, tz + 0.0)
+
+
+def indentation_allowance(
+    rows: list[list[float]],
+    room: list[float],
+    prev: list[float] | None,
+    dq_max: list[float],
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Rates ``a`` (K, 5), allowance (K,) and room (K,) [mm] of the samples that need a row of
+    the indentation bound: ``room`` (P,) less the worst case of the last increment ``prev`` when
+    it may be realised but not yet seen (latency); a sample no step can bring to its bound
+    (deeper one-step motion ``|a| dq_max`` below its room) needs no row, the tip always has one.
+    The allowance is the room clipped at 0."""
+    kept_a, kept_room = [], []
+    for p, (a, r) in enumerate(zip(rows, room, strict=True)):
+        if prev is not None:
+            r -= sum(max(0.0, -x * v) for x, v in zip(a, prev, strict=True))
+        if p == 0 or r <= sum(abs(x) * v for x, v in zip(a, dq_max, strict=True)):
+            kept_a.append(a)
+            kept_room.append(r)
+    allow = [r if r > 0.0 else 0.0 for r in kept_room]
+    return np.array(kept_a), np.array(allow), np.array(kept_room)
+
+
+def centre_line_jacobians(
+    kin: Kinematics, q_ins: np.ndarray, pose: Pose, n_bend: int = 4, n_probe: int = 3
+) -> list[list[list[float]]]:
+    """``d p / d[alpha, beta, d]`` (3 x 3 floats, F_ck) of the samples of
+    :meth:`Kinematics.centre_line` after the (fixed) channel exit, tip first: the start of the
+    bending section, the arc (constant curvature: ``lat = s fr f(beta fr)``,
+    ``ax = s fr g(beta fr)`` at arc fraction ``fr``), its end (``pose.J_bend``) and the rigid
+    probe (``J_bend + t (J_ins - J_bend)``, the tip ``pose.J_ins``)."""
+    alpha, beta = float(q_ins[0]), float(q_ins[1])
+    s_len = kin.robot.bend_length
+    ca, sa = math.cos(alpha), math.sin(alpha)
+    arc = [[[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 1.0]]]  # (0, 0, d) in F_ch
+    for k in range(1, n_bend):
+        fr = k / n_bend
+        f, _, fp, gp = bend_functions(beta * fr)
+        lat, dlat, dax = s_len * fr * f, s_len * fr * fr * fp, s_len * fr * fr * gp
+        arc.append([[-sa * lat, ca * dlat, 0.0], [ca * lat, sa * dlat, 0.0], [0.0, dax, 1.0]])
+    if kin.robot.channel_tilt != 0.0:  # F_ch -> F_ck
+        arc = (kin.ch2cam_R @ np.array(arc)).tolist()
+    J_b, J_t = pose.J_bend.tolist(), pose.J_ins.tolist()
+    rigid = [
+        [
+            [b + t * (e - b) for b, e in zip(rb, rt, strict=True)]
+            for rb, rt in zip(J_b, J_t, strict=True)
+        ]
+        for t in (k / n_probe for k in range(1, n_probe))
+    ]
+    return [J_t, *arc, J_b, *rigid]
 
 
 class NormalFilter:
@@ -192,16 +250,22 @@ class NormalFilter:
         return math.sqrt(self.var * self._s2)
 
     def update(self, m: np.ndarray) -> np.ndarray:
-        m = m / np.linalg.norm(m)
+        """The filtered unit normal (3,) after observing ``m`` (3,) (on floats)."""
+        m0, m1, m2 = np.asarray(m, dtype=float).tolist()
+        k = math.sqrt(m0 * m0 + m1 * m1 + m2 * m2)
+        m0, m1, m2 = m0 / k, m1 / k, m2 / k
         self._count += 1
         if self.value is None or self.weight >= 1.0:
-            self.value = m
             self._s2 = 1.0
         else:
             w = max(self.weight, 1.0 / self._count)
-            d = m - self.value
-            self.var = (1.0 - w) * self.var + w * float(d @ d)
+            v0, v1, v2 = self.value.tolist()
+            d0, d1, d2 = m0 - v0, m1 - v1, m2 - v2
+            self.var = (1.0 - w) * self.var + w * (d0 * d0 + d1 * d1 + d2 * d2)
             self._s2 = (1.0 - w) ** 2 * self._s2 + w * w
-            v = (1.0 - w) * self.value + w * m
-            self.value = v / np.linalg.norm(v)
-        return self.value.copy()
+            u = 1.0 - w
+            m0, m1, m2 = u * v0 + w * m0, u * v1 + w * m1, u * v2 + w * m2
+            k = math.sqrt(m0 * m0 + m1 * m1 + m2 * m2)
+            m0, m1, m2 = m0 / k, m1 / k, m2 / k
+        self.value = np.array([m0, m1, m2])
+        return np.array([m0, m1, m2])

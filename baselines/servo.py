@@ -21,10 +21,11 @@ from baselines.safety import (
     DeadReckoning,
     IndentationEstimate,
     NormalFilter,
+    guarded_points,
+    indentation_allowance,
     is_detected,
     observed_gap,
     predict_latency,
-    probe_rates,
 )
 from baselines.servo_qp import ServoQP
 from octscan_env.config import CameraConfig, RobotConfig
@@ -111,6 +112,7 @@ class QPVisualServo:
         self.q_min = np.asarray(robot.q_min, dtype=float)
         self.q_max = np.asarray(robot.q_max, dtype=float)
         self.dq_max = np.asarray(robot.dq_max, dtype=float)
+        self._dq_max = self.dq_max.tolist()
         self.solver = make_solver(cfg.solver)
         self.fallback = make_solver(_FALLBACK_SOLVER)  # safety layer only
         self.mode = "positioning"
@@ -220,25 +222,21 @@ class QPVisualServo:
         if c.predict_latency and c.latency_steps == 1:
             obs = predict_latency(raw, self.kin, c.range_mm, c.contact_tol)
         q_raw = np.asarray(raw["q"], dtype=float)
-        prev = np.asarray(raw["prev_action"], dtype=float)  # (5,) last commanded increment
-        a, below, dist = probe_rates(self.kin, q_raw, m)  # (P, 5), (P,), (P,): tip first
-        allowance, room = None, None
+        rows, below, dist, tip = guarded_points(self.kin, q_raw, m)  # tip first
+        allowance, room, a = None, None, np.array(rows)  # (P, 5) rates of the distance
         if c.indentation_limit:
             state = int(np.argmax(raw["contact"]))
-            depth = -float(m @ self.kin.tip_c0(q_raw))  # [mm] tip along -m, from the joints
+            m0, m1, m2 = m.tolist()
+            depth = -(m0 * tip[0] + m1 * tip[1] + m2 * tip[2])  # [mm] tip along -m, from q
             ind = self.indentation.update(observed_gap(raw, c.range_mm), state, depth)
             lim = c.delta_max - c.delta_margin
+            ks = c.normal_sigmas * self.normal.spread
             # every sample may sit deeper than the tip (planar tissue), plus k spreads of m
-            allowance = lim - (ind + below + c.normal_sigmas * self.normal.spread * dist)  # (P,)
+            left = [lim - ((ind + b) + ks * d) for b, d in zip(below, dist, strict=True)]
+            prev = None
             if c.latency_steps == 1:  # the last increment may be realised but not yet seen
-                allowance -= np.maximum(0.0, -a * prev).sum(axis=1)
-            # a sample no step can bring to its bound needs no row (the tip is always kept)
-            reach = np.abs(a) @ self.dq_max  # (P,) [mm] deepest one-step motion
-            keep = allowance <= reach
-            keep[0] = True
-            a, allowance = a[keep], allowance[keep]
-            room = allowance.copy()
-            allowance = np.maximum(0.0, allowance)
+                prev = np.asarray(raw["prev_action"], dtype=float).tolist()
+            a, allowance, room = indentation_allowance(rows, left, prev, self._dq_max)
         return obs, Guard(hold, allowance, a, room=room)
 
     def solve(
@@ -252,16 +250,16 @@ class QPVisualServo:
             return problem, est, self.solver.solve(problem)
         cuts = np.zeros((0, 5))
         for _ in range(_MAX_CUTS):
-            problem, est = self.build_problem(obs, relax, dataclasses.replace(guard, cuts=cuts))
+            problem, est = self.build_problem(obs, relax, guard.with_cuts(cuts))
             result = self.solver.solve(problem)
             if result.x is None:
                 break
-            inward = -guard.a * np.clip(result.x, problem.lb, problem.ub)  # (P, 5)
+            inward = -guard.a * np.array(clip_box(result.x, problem.box))  # (P, 5)
             excess = np.maximum(inward, 0.0).sum(axis=1) - guard.allowance  # (P,)
             if np.all(excess <= 1e-7):
                 return problem, est, result
             cuts = np.vstack([cuts, (inward[int(np.argmax(excess))] > 0).astype(float)])
-        problem, est = self.build_problem(obs, relax, dataclasses.replace(guard, cuts=None))
+        problem, est = self.build_problem(obs, relax, guard.with_cuts(None))
         result = self.solver.solve(problem)
         if result.x is None:  # the bound's 31 rows can be degenerate (zero allowance, a joint at
             result = self.fallback.solve(problem)  # its limit): the active-set solver takes them
@@ -313,6 +311,10 @@ class Guard:
     a: np.ndarray  # (P, 5) m' J: rate of the distance to the tissue per joint, P guarded points
     cuts: np.ndarray | None = None  # (k, 5) 0/1 joint subsets of the bound's rows; None: all 31
     room: np.ndarray | None = None  # (P,) [mm] allowance before clipping at 0 (< 0: excess)
+
+    def with_cuts(self, cuts: np.ndarray | None) -> Guard:
+        """The same guard with other rows of the bound (``dataclasses.replace``, faster)."""
+        return Guard(self.hold, self.allowance, self.a, cuts, self.room)
 
 
 _FALLBACK_SOLVER = "daqp"  # active set: exact on the degenerate rows of the indentation bound

@@ -199,10 +199,13 @@ class ServoQP:
         self, obs: dict[str, np.ndarray], relax: bool, guard: Any = None
     ) -> tuple[ServoProblem, dict[str, float]]:
         """:meth:`baselines.servo.QPVisualServo.build_problem` (see there)."""
-        flat = np.concatenate([obs[k] for k in _READ]).tolist()  # one conversion to floats
-        q, normal, q_cmd = flat[0:5], flat[5:8], flat[8:13]
-        p0, p1, t0, t1, s0, s1 = flat[13:19]  # probe_px, target_px, tip_px
-        onehot = flat[19:22]
+        q = np.asarray(obs["q"]).tolist()
+        normal = np.asarray(obs["normal"]).tolist()
+        q_cmd = np.asarray(obs["q_cmd"]).tolist()
+        p0, p1 = np.asarray(obs["probe_px"]).tolist()
+        t0, t1 = np.asarray(obs["target_px"]).tolist()
+        s0, s1 = np.asarray(obs["tip_px"]).tolist()
+        onehot = np.asarray(obs["contact"]).tolist()
         e0, e1 = p0 - t0, p1 - t1
         state = onehot.index(max(onehot))  # np.argmax: the first largest
         eta = self.eta[state]
@@ -226,10 +229,6 @@ class ServoQP:
         problem = ServoProblem(P, np.array(cost), G_arr, (lb, ub), (bupper, blower))
         est = {"e_o": abs(nm), "e_i": float(np.hypot(e0, e1)), "contact": state, "eta": eta}
         return problem, est
-
-
-# the observation entries build() reads, in the order of its flat copy
-_READ = ("q", "normal", "q_cmd", "probe_px", "target_px", "tip_px", "contact")
 
 
 def _with_guard(G: np.ndarray, h: np.ndarray, guard: Any, retreat_mm: float) -> Inequality:

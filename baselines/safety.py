@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 
-from octscan_env.sim.kinematics import Kinematics, Pose, bend_functions
+from octscan_env.sim.kinematics import Kinematics, bend_functions
 from octscan_env.sim.oct import ContactState, contact_state
 
 GAP_CAP = 10.0  # [mm] the observation's bound on oct_gap (octscan_env.envs.observation)
@@ -144,31 +144,66 @@ def probe_rates(
     how much deeper [mm] each sits than the tip along ``-m`` (a locally planar tissue: the OCT
     sees only the tip), shape (P,); also their distances [mm] to the tip (P,).
 
-    ``J_p`` is analytic (:func:`centre_line_jacobians`)."""
+    ``J_p`` is analytic (:func:`guarded_points`)."""
     rows, below, dist, _ = guarded_points(kin, q, m)
     return np.array(rows), np.array(below), np.array(dist)
 
 
 def guarded_points(
-    kin: Kinematics, q: np.ndarray, m: np.ndarray
+    kin: Kinematics, q: np.ndarray, m: np.ndarray, n_bend: int = 4, n_probe: int = 3
 ) -> tuple[list[list[float]], list[float], list[float], tuple[float, float, float]]:
-    """:func:`probe_rates` on floats (P x 5, P, P), and the tip in F_c0 (3 floats)."""
-    q_ins = np.asarray(q[:3], dtype=float)
-    pose = kin.instrument_pose(q_ins)
-    tip, bend = pose.tip.tolist(), pose.bend_end.tolist()
-    pts = kin.centre_line_points(*q_ins.tolist(), bend, tip)[1:]  # F_ck, tip last
+    """:func:`probe_rates` on floats (P x 5, P, P), and the tip in F_c0 (3 floats).
+
+    The samples are those of :meth:`Kinematics.centre_line_points` after the (fixed) channel
+    exit, tip first: the start of the bending section, the arc, its end and the rigid probe.
+    Their Jacobians are analytic: on the arc (constant curvature) a point at arc fraction ``fr``
+    sits at ``lat = s fr f(beta fr)`` from the axis and ``ax = s fr g(beta fr)`` along it
+    (``bend_functions``), on the probe at ``p_b + t (t_tip - p_b)``; the rates ``m' R J`` are
+    taken in the channel frame, ``(R'm)' J``."""
+    alpha, beta, d = (float(x) for x in q[:3])
+    t, pb, _, J_t, J_b, _ = kin.pose_floats(alpha, beta, d)  # F_ch
+    (r0, r1, r2), (ox, oy, oz) = kin.ch2cam_R.tolist(), kin.ch2cam_t.tolist()
+    m0, m1, m2 = np.asarray(m, dtype=float).tolist()  # F_ck (= F_c0 directions)
+    c0 = r0[0] * m0 + r1[0] * m1 + r2[0] * m2  # R'm: the normal in F_ch
+    c1 = r0[1] * m0 + r1[1] * m1 + r2[1] * m2
+    c2 = r0[2] * m0 + r1[2] * m1 + r2[2] * m2
+
+    def to_cam(p: list[float]) -> tuple[float, float, float]:
+        if kin.robot.channel_tilt == 0.0:
+            return (p[0] + ox, p[1] + oy, p[2] + oz)
+        return tuple(
+            a * p[0] + b * p[1] + c * p[2] + o
+            for (a, b, c), o in zip((r0, r1, r2), (ox, oy, oz), strict=True)
+        )  # type: ignore[return-value]
+
+    def rate(J: list[list[float]]) -> list[float]:
+        (a, b, c), (e, f, g), (h, i, j) = J
+        return [c0 * a + c1 * e + c2 * h, c0 * b + c1 * f + c2 * i, c0 * c + c1 * g + c2 * j]
+
+    tip, bend = to_cam(t), to_cam(pb)
+    s_len = kin.robot.bend_length
+    ca, sa = math.cos(alpha), math.sin(alpha)
+    u_lat, u_rad = c1 * ca - c0 * sa, c0 * ca + c1 * sa  # m' d(ca, sa, 0)/d alpha, m' (ca, sa, 0)
+    rows = [rate(J_t), [0.0, 0.0, c2]]  # the tip, the start of the bending section
+    for k in range(1, n_bend):
+        fr = k / n_bend
+        f, _, fp, gp = bend_functions(beta * fr)
+        sf = s_len * fr * fr
+        rows.append([s_len * fr * f * u_lat, sf * fp * u_rad + sf * gp * c2, c2])
+    rb, rt = rate(J_b), rows[0]
+    rows.append(rb)
+    for k in range(1, n_probe):
+        w = k / n_probe
+        rows.append([b + w * (e - b) for b, e in zip(rb, rt, strict=True)])
+    for r in rows:
+        r += (m0, m1)  # the camera translation moves every sample
+    pts = kin.centre_line_points(alpha, beta, d, bend, tip, n_bend=n_bend, n_probe=n_probe)[1:]
     pts = [pts[-1], *pts[:-1]]  # tip first; the channel exit is fixed
-    m0, m1, m2 = np.asarray(m, dtype=float).tolist()
-    rows = [
-        [m0 * a + m1 * d + m2 * g, m0 * b + m1 * e + m2 * h, m0 * c + m1 * f + m2 * i, m0, m1]
-        for (a, b, c), (d, e, f), (g, h, i) in centre_line_jacobians(kin, q_ins, pose)
-    ]
     tx, ty, tz = tip
     rel = [(tx - x, ty - y, tz - z) for x, y, z in pts]  # tip minus point
     below = [m0 * x + m1 * y + m2 * z for x, y, z in rel]
     dist = [math.sqrt(x * x + y * y + z * z) for x, y, z in rel]
-    q3, q4 = float(q[3]), float(q[4])
-    return rows, below, dist, (tx + q3, ty + q4, tz + 0.0)
+    return rows, below, dist, (tx + float(q[3]), ty + float(q[4]), tz + 0.0)
 
 
 def indentation_allowance(
@@ -183,44 +218,17 @@ def indentation_allowance(
     (deeper one-step motion ``|a| dq_max`` below its room) needs no row, the tip always has one.
     The allowance is the room clipped at 0."""
     kept_a, kept_room = [], []
+    v0, v1, v2, v3, v4 = dq_max
     for p, (a, r) in enumerate(zip(rows, room, strict=True)):
+        a0, a1, a2, a3, a4 = a
         if prev is not None:
             r -= sum(max(0.0, -x * v) for x, v in zip(a, prev, strict=True))
-        if p == 0 or r <= sum(abs(x) * v for x, v in zip(a, dq_max, strict=True)):
+        reach = abs(a0) * v0 + abs(a1) * v1 + abs(a2) * v2 + abs(a3) * v3 + abs(a4) * v4
+        if p == 0 or r <= reach:
             kept_a.append(a)
             kept_room.append(r)
     allow = [r if r > 0.0 else 0.0 for r in kept_room]
     return np.array(kept_a), np.array(allow), np.array(kept_room)
-
-
-def centre_line_jacobians(
-    kin: Kinematics, q_ins: np.ndarray, pose: Pose, n_bend: int = 4, n_probe: int = 3
-) -> list[list[list[float]]]:
-    """``d p / d[alpha, beta, d]`` (3 x 3 floats, F_ck) of the samples of
-    :meth:`Kinematics.centre_line` after the (fixed) channel exit, tip first: the start of the
-    bending section, the arc (constant curvature: ``lat = s fr f(beta fr)``,
-    ``ax = s fr g(beta fr)`` at arc fraction ``fr``), its end (``pose.J_bend``) and the rigid
-    probe (``J_bend + t (J_ins - J_bend)``, the tip ``pose.J_ins``)."""
-    alpha, beta = float(q_ins[0]), float(q_ins[1])
-    s_len = kin.robot.bend_length
-    ca, sa = math.cos(alpha), math.sin(alpha)
-    arc = [[[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 1.0]]]  # (0, 0, d) in F_ch
-    for k in range(1, n_bend):
-        fr = k / n_bend
-        f, _, fp, gp = bend_functions(beta * fr)
-        lat, dlat, dax = s_len * fr * f, s_len * fr * fr * fp, s_len * fr * fr * gp
-        arc.append([[-sa * lat, ca * dlat, 0.0], [ca * lat, sa * dlat, 0.0], [0.0, dax, 1.0]])
-    if kin.robot.channel_tilt != 0.0:  # F_ch -> F_ck
-        arc = (kin.ch2cam_R @ np.array(arc)).tolist()
-    J_b, J_t = pose.J_bend.tolist(), pose.J_ins.tolist()
-    rigid = [
-        [
-            [b + t * (e - b) for b, e in zip(rb, rt, strict=True)]
-            for rb, rt in zip(J_b, J_t, strict=True)
-        ]
-        for t in (k / n_probe for k in range(1, n_probe))
-    ]
-    return [J_t, *arc, J_b, *rigid]
 
 
 class NormalFilter:

@@ -256,7 +256,7 @@ class QPVisualServo:
                 break
             inward = -guard.a * np.array(clip_box(result.x, problem.box))  # (P, 5)
             excess = np.maximum(inward, 0.0).sum(axis=1) - guard.allowance  # (P,)
-            if np.all(excess <= 1e-7):
+            if excess.max() <= 1e-7:
                 return problem, est, result
             cuts = np.vstack([cuts, (inward[int(np.argmax(excess))] > 0).astype(float)])
         problem, est = self.build_problem(obs, relax, guard.with_cuts(None))

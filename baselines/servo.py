@@ -246,7 +246,7 @@ class QPVisualServo:
         subsets that move inward in the solution are added until the worst case is within the
         allowance (usually none: the bound is rarely active), then all 31 rows."""
         if guard is None or guard.allowance is None:
-            problem, est = self.build_problem(obs, relax, guard)
+            problem, est = self.qp.build(obs, relax, guard)  # build_problem
             return problem, est, self.solver.solve(problem)
         cuts = np.zeros((0, 5))
         for _ in range(_MAX_CUTS):

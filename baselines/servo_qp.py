@@ -51,7 +51,10 @@ class ServoQP:
         # the float path of Kinematics.jacobians: no channel tilt (F_ch is F_ck shifted)
         self._fast_kin = kin.robot.channel_tilt == 0.0
         self._exit: tuple[float, float, float] = tuple(kin.ch2cam_t.tolist())  # type: ignore[assignment]
-        self._in, self._fill, self._out, self._v = _buffers()
+        self._in, self._fill, self._out, v = _buffers()
+        self._v = v
+        self._ops = tuple(v[k] for k in ("m", "e", "nm", "row_o2", "row_d", "c_i", "JtJ"))
+        self._fast_ops = (v["n"], v["J_d"], v["J_r"], v["J"], v["J"].T, v["J_m_ins"])
 
     # ------------------------------------------------------------------ kinematics
     def _inputs(self, q: list[float], normal: list[float], e: tuple[float, float]) -> None:
@@ -88,24 +91,24 @@ class ServoQP:
         """The numpy products of the objectives and eq (20), into the output views; returns
         ``J_m_ins`` (2, 3) (a view: read it before the next call)."""
         v = self._v
+        m, e_v, nm, row_o2, row_d, c_i, JtJ = self._ops
         if self._fast_kin:
             self._inputs(q, normal, e)
-            n, J_d, J_r, J = v["n"], v["J_d"], v["J_r"], v["J"]
+            n, J_d, J_r, J, J_T, J_m_ins = self._fast_ops
             np.matmul(v["L_c0"], J_r, out=J)  # (2, 5) eq (4), virtual camera
-            np.matmul(v["L_ck"], v["J_ins"], out=v["J_m_ins"])  # (2, 3) eq (18), real camera
-            J_m_ins = v["J_m_ins"]
+            np.matmul(v["L_ck"], v["J_ins"], out=J_m_ins)  # (2, 3) eq (18), real camera
         else:  # a tilted channel: Kinematics.jacobians' general path
             jac = self.kin.jacobians(np.array(q))
             n, J_d, J_r, J, J_m_ins = jac["n"], jac["J_d"], jac["J_r"], jac["J"], jac["J_m_ins"]
-            v["e"][:] = e
-            v["m"][:] = normal
-        m = v["m"]
+            J_T = J.T
+            e_v[:] = e
+            m[:] = normal
         np.divide(m, math.sqrt(m.dot(m)), out=m)  # np.linalg.norm's arithmetic
-        np.matmul(n, m, out=v["nm"])
-        np.matmul(m, J_d, out=v["row_o2"])  # m' J_d; row_o = [m' J_d, 0 0 0], eq (10)
-        np.matmul(m, J_r, out=v["row_d"])  # (5,) m' J_r, eq (16)
-        np.matmul(J.T, v["e"], out=v["c_i"])  # (5,) J' e, eq (12)
-        np.matmul(J.T, J, out=v["JtJ"])  # (5, 5) M_i
+        np.matmul(n, m, out=nm)
+        np.matmul(m, J_d, out=row_o2)  # m' J_d; row_o = [m' J_d, 0 0 0], eq (10)
+        np.matmul(m, J_r, out=row_d)  # (5,) m' J_r, eq (16)
+        np.matmul(J_T, e_v, out=c_i)  # (5,) J' e, eq (12)
+        np.matmul(J_T, J, out=JtJ)  # (5, 5) M_i
         return J_m_ins
 
     # ------------------------------------------------------------------ the QP

@@ -218,13 +218,14 @@ class ServoQP:
         G, h = self.visibility(J_m_ins, (s0, s1))
         lb, ub = self.bounds(q_cmd)
         G_arr = np.array(G).reshape(4, 5)
-        guarded = guard is not None and guard.allowance is not None
-        if relax or guarded:
+        rows = _guard_rows(guard, self.retreat_mm) if guard is not None else []
+        if relax or rows:
             h_arr = np.array(h)
             if relax:
                 h_arr = np.maximum(h_arr, 0.0)  # allow standing still where the probe is outside
-            if guarded:
-                G_arr, h_arr = _with_guard(G_arr, h_arr, guard, self.retreat_mm)
+            if rows:
+                G_arr = np.vstack([G_arr, *(g for g, _ in rows)])
+                h_arr = np.concatenate([h_arr, *(hh for _, hh in rows)])
             bupper = np.concatenate((np.array(ub), h_arr))
         else:
             bupper = np.array(ub + h)  # (5 + 4,) DAQP's stacked bounds: box, then G x <= h
@@ -234,24 +235,22 @@ class ServoQP:
         return problem, est
 
 
-def _with_guard(G: np.ndarray, h: np.ndarray, guard: Any, retreat_mm: float) -> Inequality:
-    """The visibility rows plus our safety layer's: the indentation bound (the rows of
+def _guard_rows(guard: Any, retreat_mm: float) -> list[Inequality]:
+    """Our safety layer's rows after the visibility ones: the indentation bound (the rows of
     ``guard.cuts``, or all 31) at every guarded point and the step out of a point beyond it."""
-    Gs, hs = [G], [h]
+    if guard.allowance is None:
+        return []
+    out: list[Inequality] = []
     if guard.cuts is None or len(guard.cuts):
         zero = np.zeros(5)
         for a_p, allow in zip(guard.a, guard.allowance, strict=True):
-            g, hh = indentation_constraint(a_p, zero, float(allow), guard.cuts)
-            Gs.append(g)
-            hs.append(hh)
-    j = int(np.argmin(guard.room))
-    if guard.room[j] < 0.0:  # the deepest sample beyond its bound must step out
-        out = min(-float(guard.room[j]), retreat_mm)  # [mm] nominally
-        Gs.append(-guard.a[j][None, :])
-        hs.append(np.array([-out]))
-    if len(Gs) == 1:
-        return G, h
-    return np.vstack(Gs), np.concatenate(hs)
+            out.append(indentation_constraint(a_p, zero, float(allow), guard.cuts))
+    room = guard.room
+    j = int(room.argmin())
+    if room[j] < 0.0:  # the deepest sample beyond its bound must step out
+        step = min(-float(room[j]), retreat_mm)  # [mm] nominally
+        out.append((-guard.a[j][None, :], np.array([-step])))
+    return out
 
 
 def _buffers() -> tuple[np.ndarray, slice, np.ndarray, dict[str, np.ndarray]]:

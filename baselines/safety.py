@@ -22,19 +22,23 @@ def observed_gap(obs: dict[str, np.ndarray], range_mm: float) -> float:
 
     State I (nothing within the range) or a capped reading: the gap is at least ``range_mm``.
     """
-    state = int(np.argmax(obs["contact"]))
+    onehot = np.asarray(obs["contact"]).tolist()
+    none = onehot.index(max(onehot)) == _NONE  # np.argmax: the first largest
     if "oct_gap" in obs:
-        gap = float(np.asarray(obs["oct_gap"]).ravel()[0])
+        gap = float(np.asarray(obs["oct_gap"]).item(0))
         if math.isfinite(gap) and gap < GAP_CAP - 1e-6:
-            return max(gap, range_mm) if state == int(ContactState.NONE) else gap
-    return range_mm if state == int(ContactState.NONE) else 0.0
+            return max(gap, range_mm) if none else gap
+    return range_mm if none else 0.0
+
+
+_NONE = int(ContactState.NONE)
 
 
 def is_detected(obs: dict[str, np.ndarray]) -> bool:
     """False when the observation says the probe detection was missed (stale image position)."""
     if "detected" not in obs:
         return True
-    return bool(np.asarray(obs["detected"]).ravel()[0] > 0.5)
+    return bool(np.asarray(obs["detected"]).item(0) > 0.5)
 
 
 def predict_latency(

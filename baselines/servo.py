@@ -223,20 +223,21 @@ class QPVisualServo:
             obs = predict_latency(raw, self.kin, c.range_mm, c.contact_tol)
         q_raw = np.asarray(raw["q"], dtype=float)
         rows, below, dist, tip = guarded_points(self.kin, q_raw, m)  # tip first
-        allowance, room, a = None, None, np.array(rows)  # (P, 5) rates of the distance
-        if c.indentation_limit:
-            state = int(np.argmax(raw["contact"]))
-            m0, m1, m2 = m.tolist()
-            depth = -(m0 * tip[0] + m1 * tip[1] + m2 * tip[2])  # [mm] tip along -m, from q
-            ind = self.indentation.update(observed_gap(raw, c.range_mm), state, depth)
-            lim = c.delta_max - c.delta_margin
-            ks = c.normal_sigmas * self.normal.spread
-            # every sample may sit deeper than the tip (planar tissue), plus k spreads of m
-            left = [lim - ((ind + b) + ks * d) for b, d in zip(below, dist, strict=True)]
-            prev = None
-            if c.latency_steps == 1:  # the last increment may be realised but not yet seen
-                prev = np.asarray(raw["prev_action"], dtype=float).tolist()
-            a, allowance, room = indentation_allowance(rows, left, prev, self._dq_max)
+        if not c.indentation_limit:
+            return obs, Guard(hold, None, np.array(rows))  # (P, 5) rates of the distance
+        onehot = np.asarray(raw["contact"]).tolist()
+        state = onehot.index(max(onehot))  # np.argmax: the first largest
+        m0, m1, m2 = m.tolist()
+        depth = -(m0 * tip[0] + m1 * tip[1] + m2 * tip[2])  # [mm] tip along -m, from q
+        ind = self.indentation.update(observed_gap(raw, c.range_mm), state, depth)
+        lim = c.delta_max - c.delta_margin
+        ks = c.normal_sigmas * self.normal.spread
+        # every sample may sit deeper than the tip (planar tissue), plus k spreads of m
+        left = [lim - ((ind + b) + ks * d) for b, d in zip(below, dist, strict=True)]
+        prev = None
+        if c.latency_steps == 1:  # the last increment may be realised but not yet seen
+            prev = np.asarray(raw["prev_action"], dtype=float).tolist()
+        a, allowance, room = indentation_allowance(rows, left, prev, self._dq_max)
         return obs, Guard(hold, allowance, a, room=room)
 
     def solve(

@@ -90,12 +90,13 @@ def bench_core(
     progress: bool = True,
 ) -> dict[str, Any]:
     """Medians over ``runs`` runs of: env steps/s (gym.make and unwrapped, random actions),
-    closed-loop steps/s with the QP servo per solver (each with its ratio to Pendulum-v1 measured
-    in the same run), QP solve time median/p99 per solver [us]."""
+    closed-loop steps/s with the QP servo per solver and with the paper's servo (no safety
+    layer) on DAQP (each with its ratio to Pendulum-v1 measured in the same run), QP solve time
+    median/p99 per solver [us]."""
     from tqdm.auto import tqdm
 
     out: dict[str, Any] = {"runs": runs, "steps_per_run": steps}
-    bar = tqdm(total=4 + 2 * len(solvers), desc="bench", disable=not progress, leave=False)
+    bar = tqdm(total=5 + 2 * len(solvers), desc="bench", disable=not progress, leave=False)
     out["pendulum_v1_unwrapped_steps_per_s"] = float(
         np.median([_pendulum(max(steps, 5000), r, unwrapped=True) for r in range(runs)])
     )
@@ -116,6 +117,15 @@ def bench_core(
             lambda r, e=env, p=pol: _closed_loop_steps_per_s(e, p, steps, r), runs, steps
         )
         bar.update()
+    # the paper's servo (no safety layer) with DAQP, the fastest solver: issue 10's 0.1x target
+    env = gym.make("OCTScan-v0")
+    pol = QPVisualServo.from_env(env, solver="daqp", safety=False)
+    out["closed_loop_paper_servo"] = {
+        "daqp": _paired(
+            lambda r, e=env, p=pol: _closed_loop_steps_per_s(e, p, steps, r), runs, steps
+        )
+    }
+    bar.update()
     problems = _record_problems(1000, 0)
     out["qp_solve_us"] = {}
     for name in solvers:
@@ -144,6 +154,8 @@ def format_bench(res: dict[str, Any]) -> str:
         lines.append(row(f"{k}, random actions", v))
     for k, v in res["closed_loop"].items():
         lines.append(row(f"closed loop with QP servo ({k})", v))
+    for k, v in res.get("closed_loop_paper_servo", {}).items():
+        lines.append(row(f"closed loop with the paper's servo ({k})", v))
     for k, v in res["qp_solve_us"].items():
         lines.append(f"  QP solve {k:8s}: median {v['median']:6.1f} us, p99 {v['p99']:6.1f} us")
     lines.append(f"  fastest solver: {res['fastest_solver']}; peak RSS {res['peak_rss_mb']:.0f} MB")

@@ -156,7 +156,7 @@ def probe_rates(
 def guarded_points(
     kin: Kinematics, q: np.ndarray, m: np.ndarray, n_bend: int = 4, n_probe: int = 3
 ) -> tuple[list[list[float]], list[float], list[float], tuple[float, float, float]]:
-    """:func:`probe_rates` on floats (P x 5, P, P), and the tip in F_c0 (3 floats).
+    """:func:`probe_rates` on floats (P x 5, P, P) at ``q`` (5,), and the tip in F_c0 (3).
 
     The samples are those of :meth:`Kinematics.centre_line_points` after the (fixed) channel
     exit, tip first: the start of the bending section, the arc, its end and the rigid probe.
@@ -164,16 +164,17 @@ def guarded_points(
     sits at ``lat = s fr f(beta fr)`` from the axis and ``ax = s fr g(beta fr)`` along it
     (``bend_functions``), on the probe at ``p_b + t (t_tip - p_b)``; the rates ``m' R J`` are
     taken in the channel frame, ``(R'm)' J``."""
-    alpha, beta, d = (float(x) for x in q[:3])
+    alpha, beta, d, q3, q4 = np.asarray(q, dtype=float).tolist()
     t, pb, _, J_t, J_b, _ = kin.pose_floats(alpha, beta, d)  # F_ch
     (r0, r1, r2), (ox, oy, oz) = kin.ch2cam_R.tolist(), kin.ch2cam_t.tolist()
+    tilt = kin.robot.channel_tilt
     m0, m1, m2 = np.asarray(m, dtype=float).tolist()  # F_ck (= F_c0 directions)
     c0 = r0[0] * m0 + r1[0] * m1 + r2[0] * m2  # R'm: the normal in F_ch
     c1 = r0[1] * m0 + r1[1] * m1 + r2[1] * m2
     c2 = r0[2] * m0 + r1[2] * m1 + r2[2] * m2
 
     def to_cam(p: list[float]) -> tuple[float, float, float]:
-        if kin.robot.channel_tilt == 0.0:
+        if tilt == 0.0:
             return (p[0] + ox, p[1] + oy, p[2] + oz)
         return tuple(
             a * p[0] + b * p[1] + c * p[2] + o
@@ -207,7 +208,7 @@ def guarded_points(
     rel = [(tx - x, ty - y, tz - z) for x, y, z in pts]  # tip minus point
     below = [m0 * x + m1 * y + m2 * z for x, y, z in rel]
     dist = [math.sqrt(x * x + y * y + z * z) for x, y, z in rel]
-    return rows, below, dist, (tx + float(q[3]), ty + float(q[4]), tz + 0.0)
+    return rows, below, dist, (tx + q3, ty + q4, tz + 0.0)
 
 
 def indentation_allowance(

@@ -4,9 +4,10 @@
 :mod:`baselines.qp` with :func:`~baselines.qp.assemble_qp`, bit for bit (the QP is so
 ill-conditioned that a reordered float sum moves its solution by more than 1e-9;
 ``tests/test_fast_paths.py``): every product of matrices stays the numpy product those functions
-use (BLAS: its rounding cannot be reproduced on plain floats), every element-wise sum and scaling
-runs in the same order, on preallocated arrays or plain floats, and the constants of a servo
-(weighted ``M_c``, ``M_a``, the limits) are computed once.
+use (BLAS: its rounding cannot be reproduced on plain floats), on persistent operand arrays
+filled in one copy, and every element-wise sum and scaling runs in the same order on plain floats;
+the constants of a servo (weights, limits, the camera) are read once. The problem is a
+:class:`~baselines.qp.ServoProblem` (DAQP's stacked bounds, no per-call checks).
 """
 
 from __future__ import annotations
@@ -39,14 +40,12 @@ class ServoQP:
         self.chi_c = float(c.chi_c)  # M_c = diag(0, 0, 0, 1, 1), c_c = [0, 0, 0, t_ck], eq (17)
         self.eta = tuple(float(e) for e in c.eta)
         self.chi_a = float(c.chi_a)  # M_a = I, c_a = 0
-        # visibility bounds of eq (20) before the current image point: rect / N
-        N = float(c.horizon)
-        self.rect = tuple(float(r) for r in rect)
-        self.horizon = N
+        self.rect = tuple(float(r) for r in rect)  # [px] visibility rectangle of eq (20)
+        self.horizon = float(c.horizon)
         q_min, q_max, dq_max = (np.asarray(x, dtype=float).tolist() for x in limits)
         self._limits = [(lo, hi, v, -v) for lo, hi, v in zip(q_min, q_max, dq_max, strict=True)]
         cam = kin.camera
-        self.fx, self.fy, self.cx, self.cy = cam.fx, cam.fy, cam.cx, cam.cy
+        self.fx, self.fy = cam.fx, cam.fy
         self.retreat_mm = float(c.retreat_mm)
         # the float path of Kinematics.jacobians: no channel tilt (F_ch is F_ck shifted)
         self._fast_kin = kin.robot.channel_tilt == 0.0
@@ -254,9 +253,10 @@ def _guard_rows(guard: Any, retreat_mm: float) -> list[Inequality]:
 
 
 def _buffers() -> tuple[np.ndarray, slice, np.ndarray, dict[str, np.ndarray]]:
-    """Persistent input and output arrays of :meth:`ServoQP._products`: the inputs are views of
-    one buffer, C-contiguous and 16-byte aligned like fresh arrays (filled in one copy through the
-    returned slice, see ``_PAD``); the outputs ``[n'm, row_o, row_d, c_i]`` one (16,) array."""
+    """Persistent operands of :meth:`ServoQP._products`: the inputs are views of one buffer,
+    C-contiguous and 16-byte aligned like fresh arrays (each padded to an even length, filled in
+    one copy through the returned slice); the outputs ``[n'm, row_o, row_d, c_i, J'J]`` views of
+    one (41,) array (one ``tolist``), ``J`` and ``J_m_ins`` their own."""
     raw = np.zeros(80)
     base = (-raw.ctypes.data % 16) // 8  # first 16-byte aligned element
     views: dict[str, np.ndarray] = {}

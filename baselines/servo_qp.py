@@ -22,6 +22,7 @@ from baselines.qp import ServoProblem, indentation_constraint
 from octscan_env.sim.kinematics import Kinematics
 
 Inequality = tuple[np.ndarray, np.ndarray]  # (G (m, 5), h (m,))
+_matmul, _divide = np.matmul, np.divide  # ufuncs with a positional out (the per-step products)
 
 
 class ServoQP:
@@ -53,7 +54,10 @@ class ServoQP:
         self._in, self._fill, self._out, v = _buffers()
         self._v = v
         self._ops = tuple(v[k] for k in ("m", "e", "nm", "row_o2", "row_d", "c_i", "JtJ"))
-        self._fast_ops = (v["n"], v["J_d"], v["J_r"], v["J"], v["J"].T, v["J_m_ins"])
+        self._fast_ops = (
+            *(v["n"], v["J_d"], v["J_r"], v["J"], v["J"].T, v["J_m_ins"]),
+            *(v["L_c0"], v["L_ck"], v["J_ins"]),
+        )
 
     # ------------------------------------------------------------------ kinematics
     def _inputs(self, q: list[float], normal: list[float], e: tuple[float, float]) -> None:
@@ -89,25 +93,24 @@ class ServoQP:
     def _products(self, q: list[float], normal: list[float], e: tuple[float, float]) -> np.ndarray:
         """The numpy products of the objectives and eq (20), into the output views; returns
         ``J_m_ins`` (2, 3) (a view: read it before the next call)."""
-        v = self._v
         m, e_v, nm, row_o2, row_d, c_i, JtJ = self._ops
         if self._fast_kin:
             self._inputs(q, normal, e)
-            n, J_d, J_r, J, J_T, J_m_ins = self._fast_ops
-            np.matmul(v["L_c0"], J_r, out=J)  # (2, 5) eq (4), virtual camera
-            np.matmul(v["L_ck"], v["J_ins"], out=J_m_ins)  # (2, 3) eq (18), real camera
+            n, J_d, J_r, J, J_T, J_m_ins, L_c0, L_ck, J_ins = self._fast_ops
+            _matmul(L_c0, J_r, J)  # (2, 5) eq (4), virtual camera
+            _matmul(L_ck, J_ins, J_m_ins)  # (2, 3) eq (18), real camera
         else:  # a tilted channel: Kinematics.jacobians' general path
             jac = self.kin.jacobians(np.array(q))
             n, J_d, J_r, J, J_m_ins = jac["n"], jac["J_d"], jac["J_r"], jac["J"], jac["J_m_ins"]
             J_T = J.T
             e_v[:] = e
             m[:] = normal
-        np.divide(m, math.sqrt(m.dot(m)), out=m)  # np.linalg.norm's arithmetic
-        np.matmul(n, m, out=nm)
-        np.matmul(m, J_d, out=row_o2)  # m' J_d; row_o = [m' J_d, 0 0 0], eq (10)
-        np.matmul(m, J_r, out=row_d)  # (5,) m' J_r, eq (16)
-        np.matmul(J_T, e_v, out=c_i)  # (5,) J' e, eq (12)
-        np.matmul(J_T, J, out=JtJ)  # (5, 5) M_i
+        _divide(m, math.sqrt(m.dot(m)), m)  # np.linalg.norm's arithmetic
+        _matmul(n, m, nm)
+        _matmul(m, J_d, row_o2)  # m' J_d; row_o = [m' J_d, 0 0 0], eq (10)
+        _matmul(m, J_r, row_d)  # (5,) m' J_r, eq (16)
+        _matmul(J_T, e_v, c_i)  # (5,) J' e, eq (12)
+        _matmul(J_T, J, JtJ)  # (5, 5) M_i
         return J_m_ins
 
     # ------------------------------------------------------------------ the QP

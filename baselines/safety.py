@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 
-from octscan_env.sim.kinematics import Kinematics
+from octscan_env.sim.kinematics import Kinematics, bend_functions
 from octscan_env.sim.oct import ContactState, contact_state
 
 GAP_CAP = 10.0  # [mm] the observation's bound on oct_gap (octscan_env.envs.observation)
@@ -22,19 +22,23 @@ def observed_gap(obs: dict[str, np.ndarray], range_mm: float) -> float:
 
     State I (nothing within the range) or a capped reading: the gap is at least ``range_mm``.
     """
-    state = int(np.argmax(obs["contact"]))
+    onehot = np.asarray(obs["contact"]).tolist()
+    none = onehot.index(max(onehot)) == _NONE  # np.argmax: the first largest
     if "oct_gap" in obs:
-        gap = float(np.asarray(obs["oct_gap"]).ravel()[0])
+        gap = float(np.asarray(obs["oct_gap"]).item(0))
         if math.isfinite(gap) and gap < GAP_CAP - 1e-6:
-            return max(gap, range_mm) if state == int(ContactState.NONE) else gap
-    return range_mm if state == int(ContactState.NONE) else 0.0
+            return max(gap, range_mm) if none else gap
+    return range_mm if none else 0.0
+
+
+_NONE = int(ContactState.NONE)
 
 
 def is_detected(obs: dict[str, np.ndarray]) -> bool:
     """False when the observation says the probe detection was missed (stale image position)."""
     if "detected" not in obs:
         return True
-    return bool(np.asarray(obs["detected"]).ravel()[0] > 0.5)
+    return bool(np.asarray(obs["detected"]).item(0) > 0.5)
 
 
 def predict_latency(
@@ -136,33 +140,100 @@ class DeadReckoning:
         return out
 
 
-_E32 = np.array([[1.0, 0.0], [0.0, 1.0], [0.0, 0.0]])  # (3, 2) camera translation in F_c0
-
-
-def probe_rates(kin: Kinematics, q: np.ndarray, m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def probe_rates(
+    kin: Kinematics, q: np.ndarray, m: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Distance-to-tissue rates ``m' J_p`` (P, 5) of the tip (row 0) and of the other collision
     samples of the instrument centre line (bending section, rigid probe; the simulator's), and
     how much deeper [mm] each sits than the tip along ``-m`` (a locally planar tissue: the OCT
     sees only the tip), shape (P,); also their distances [mm] to the tip (P,).
 
-    The instrument joints' part of ``J_p`` is a central difference of the nominal centre line."""
-    pose = kin.instrument_pose(q[:3])
-    pts = kin.centre_line(q[:3], pose)[1:]  # (P, 3) F_ck, tip last; the channel exit is fixed
-    pts = np.vstack([pts[-1:], pts[:-1]])  # (P, 3) tip first
-    J = np.empty((len(pts), 3, 5))  # (P, 3, 5)
-    J[:, :, 3:] = _E32
-    for k in range(3):
-        dq = np.zeros(3)
-        dq[k] = _FD_STEP
-        hi = kin.centre_line(q[:3] + dq, kin.instrument_pose(q[:3] + dq))[1:]
-        lo = kin.centre_line(q[:3] - dq, kin.instrument_pose(q[:3] - dq))[1:]
-        d = (hi - lo) / (2.0 * _FD_STEP)  # (P, 3)
-        J[:, :, k] = np.vstack([d[-1:], d[:-1]])
-    rel = pts[0] - pts  # (P, 3) tip minus point
-    return np.einsum("i,pij->pj", m, J), rel @ m, np.linalg.norm(rel, axis=1)
+    ``J_p`` is analytic (:func:`guarded_points`)."""
+    rows, below, dist, _ = guarded_points(kin, q, m)
+    return np.array(rows), np.array(below), np.array(dist)
 
 
-_FD_STEP = 1e-6  # [rad, mm] central-difference step of the centre-line Jacobian
+def guarded_points(
+    kin: Kinematics, q: np.ndarray, m: np.ndarray, n_bend: int = 4, n_probe: int = 3
+) -> tuple[list[list[float]], list[float], list[float], tuple[float, float, float]]:
+    """:func:`probe_rates` on floats (P x 5, P, P) at ``q`` (5,), and the tip in F_c0 (3).
+
+    The samples are those of :meth:`Kinematics.centre_line_points` after the (fixed) channel
+    exit, tip first: the start of the bending section, the arc, its end and the rigid probe.
+    Their Jacobians are analytic: on the arc (constant curvature) a point at arc fraction ``fr``
+    sits at ``lat = s fr f(beta fr)`` from the axis and ``ax = s fr g(beta fr)`` along it
+    (``bend_functions``), on the probe at ``p_b + t (t_tip - p_b)``; the rates ``m' R J`` are
+    taken in the channel frame, ``(R'm)' J``."""
+    alpha, beta, d, q3, q4 = np.asarray(q, dtype=float).tolist()
+    t, pb, _, J_t, J_b, _ = kin.pose_floats(alpha, beta, d)  # F_ch
+    (r0, r1, r2), (ox, oy, oz) = kin.ch2cam_R.tolist(), kin.ch2cam_t.tolist()
+    tilt = kin.robot.channel_tilt
+    m0, m1, m2 = np.asarray(m, dtype=float).tolist()  # F_ck (= F_c0 directions)
+    c0 = r0[0] * m0 + r1[0] * m1 + r2[0] * m2  # R'm: the normal in F_ch
+    c1 = r0[1] * m0 + r1[1] * m1 + r2[1] * m2
+    c2 = r0[2] * m0 + r1[2] * m1 + r2[2] * m2
+
+    def to_cam(p: list[float]) -> tuple[float, float, float]:
+        if tilt == 0.0:
+            return (p[0] + ox, p[1] + oy, p[2] + oz)
+        return tuple(
+            a * p[0] + b * p[1] + c * p[2] + o
+            for (a, b, c), o in zip((r0, r1, r2), (ox, oy, oz), strict=True)
+        )  # type: ignore[return-value]
+
+    def rate(J: list[list[float]]) -> list[float]:
+        (a, b, c), (e, f, g), (h, i, j) = J
+        return [c0 * a + c1 * e + c2 * h, c0 * b + c1 * f + c2 * i, c0 * c + c1 * g + c2 * j]
+
+    tip, bend = to_cam(t), to_cam(pb)
+    s_len = kin.robot.bend_length
+    ca, sa = math.cos(alpha), math.sin(alpha)
+    u_lat, u_rad = c1 * ca - c0 * sa, c0 * ca + c1 * sa  # m' d(ca, sa, 0)/d alpha, m' (ca, sa, 0)
+    rows = [rate(J_t), [0.0, 0.0, c2]]  # the tip, the start of the bending section
+    for k in range(1, n_bend):
+        fr = k / n_bend
+        f, _, fp, gp = bend_functions(beta * fr)
+        sf = s_len * fr * fr
+        rows.append([s_len * fr * f * u_lat, sf * fp * u_rad + sf * gp * c2, c2])
+    rb, rt = rate(J_b), rows[0]
+    rows.append(rb)
+    for k in range(1, n_probe):
+        w = k / n_probe
+        rows.append([b + w * (e - b) for b, e in zip(rb, rt, strict=True)])
+    for r in rows:
+        r += (m0, m1)  # the camera translation moves every sample
+    pts = kin.centre_line_points(alpha, beta, d, bend, tip, n_bend=n_bend, n_probe=n_probe)[1:]
+    pts = [pts[-1], *pts[:-1]]  # tip first; the channel exit is fixed
+    tx, ty, tz = tip
+    rel = [(tx - x, ty - y, tz - z) for x, y, z in pts]  # tip minus point
+    below = [m0 * x + m1 * y + m2 * z for x, y, z in rel]
+    dist = [math.sqrt(x * x + y * y + z * z) for x, y, z in rel]
+    return rows, below, dist, (tx + q3, ty + q4, tz + 0.0)
+
+
+def indentation_allowance(
+    rows: list[list[float]],
+    room: list[float],
+    prev: list[float] | None,
+    dq_max: list[float],
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Rates ``a`` (K, 5), allowance (K,) and room (K,) [mm] of the samples that need a row of
+    the indentation bound: ``room`` (P,) less the worst case of the last increment ``prev`` when
+    it may be realised but not yet seen (latency); a sample no step can bring to its bound
+    (deeper one-step motion ``|a| dq_max`` below its room) needs no row, the tip always has one.
+    The allowance is the room clipped at 0."""
+    kept_a, kept_room = [], []
+    v0, v1, v2, v3, v4 = dq_max
+    for p, (a, r) in enumerate(zip(rows, room, strict=True)):
+        a0, a1, a2, a3, a4 = a
+        if prev is not None:
+            r -= sum(max(0.0, -x * v) for x, v in zip(a, prev, strict=True))
+        reach = abs(a0) * v0 + abs(a1) * v1 + abs(a2) * v2 + abs(a3) * v3 + abs(a4) * v4
+        if p == 0 or r <= reach:
+            kept_a.append(a)
+            kept_room.append(r)
+    allow = [r if r > 0.0 else 0.0 for r in kept_room]
+    return np.array(kept_a), np.array(allow), np.array(kept_room)
 
 
 class NormalFilter:
@@ -192,16 +263,22 @@ class NormalFilter:
         return math.sqrt(self.var * self._s2)
 
     def update(self, m: np.ndarray) -> np.ndarray:
-        m = m / np.linalg.norm(m)
+        """The filtered unit normal (3,) after observing ``m`` (3,) (on floats)."""
+        m0, m1, m2 = np.asarray(m, dtype=float).tolist()
+        k = math.sqrt(m0 * m0 + m1 * m1 + m2 * m2)
+        m0, m1, m2 = m0 / k, m1 / k, m2 / k
         self._count += 1
         if self.value is None or self.weight >= 1.0:
-            self.value = m
             self._s2 = 1.0
         else:
             w = max(self.weight, 1.0 / self._count)
-            d = m - self.value
-            self.var = (1.0 - w) * self.var + w * float(d @ d)
+            v0, v1, v2 = self.value.tolist()
+            d0, d1, d2 = m0 - v0, m1 - v1, m2 - v2
+            self.var = (1.0 - w) * self.var + w * (d0 * d0 + d1 * d1 + d2 * d2)
             self._s2 = (1.0 - w) ** 2 * self._s2 + w * w
-            v = (1.0 - w) * self.value + w * m
-            self.value = v / np.linalg.norm(v)
-        return self.value.copy()
+            u = 1.0 - w
+            m0, m1, m2 = u * v0 + w * m0, u * v1 + w * m1, u * v2 + w * m2
+            k = math.sqrt(m0 * m0 + m1 * m1 + m2 * m2)
+            m0, m1, m2 = m0 / k, m1 / k, m2 / k
+        self.value = np.array([m0, m1, m2])
+        return np.array([m0, m1, m2])

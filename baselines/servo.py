@@ -11,31 +11,23 @@ the bound unchanged: the OCT gap is still fresh) and the latency prediction;
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from baselines.qp import (
-    camera_objective,
-    fast_bounds,
-    fast_problem,
-    fast_visibility,
-    indentation_constraint,
-    make_solver,
-    regularization_objective,
-    sum_objectives,
-)
+from baselines.qp import clip_box, make_solver
 from baselines.safety import (
     DeadReckoning,
     IndentationEstimate,
     NormalFilter,
+    guarded_points,
+    indentation_allowance,
     is_detected,
     observed_gap,
     predict_latency,
-    probe_rates,
 )
+from baselines.servo_qp import ServoQP
 from octscan_env.config import CameraConfig, RobotConfig
 from octscan_env.envs.task import gate_open
 from octscan_env.errors import ConfigError
@@ -120,6 +112,7 @@ class QPVisualServo:
         self.q_min = np.asarray(robot.q_min, dtype=float)
         self.q_max = np.asarray(robot.q_max, dtype=float)
         self.dq_max = np.asarray(robot.dq_max, dtype=float)
+        self._dq_max = self.dq_max.tolist()
         self.solver = make_solver(cfg.solver)
         self.fallback = make_solver(_FALLBACK_SOLVER)  # safety layer only
         self.mode = "positioning"
@@ -127,6 +120,7 @@ class QPVisualServo:
         self.indentation = IndentationEstimate(cfg.integrate_indentation)
         self.normal = NormalFilter(cfg.normal_filter)
         self.reckoning = DeadReckoning(self.kin)
+        self.qp = ServoQP(self.kin, cfg, self.rect, (self.q_min, self.q_max, self.dq_max))
 
     @classmethod
     def from_env(cls, env: Any, config: ServoConfig | None = None, **overrides: Any) -> Any:
@@ -190,7 +184,7 @@ class QPVisualServo:
         """Action for one observation, or a batch (leading dimension) from a vector env."""
         q = np.asarray(observation["q"])
         if q.ndim == 1:
-            return self.compute(observation).astype(np.float32), state
+            return np.array(self.increment(observation), dtype=np.float32), state
         if episode_start is not None and np.any(episode_start) and q.shape[0] == 1:
             self.reset()
         acts = [
@@ -200,8 +194,6 @@ class QPVisualServo:
         return np.stack(acts).astype(np.float32), state
 
     # ------------------------------------------------------------------ the QP
-    # ---- speed (issue 10): build_problem is bit-identical to assembling the objective
-    # functions of baselines.qp (tests/test_qp_servo.py::test_fast_problem_is_bit_identical)
     def build_problem(
         self,
         obs: dict[str, np.ndarray],
@@ -212,74 +204,9 @@ class QPVisualServo:
 
         ``guard`` (our safety layer, None for the paper's servo) caps the depth objective's eta
         by the room left below the limit and adds :func:`~baselines.qp.indentation_constraint`.
+        Bit-identical to assembling the functions of :mod:`baselines.qp` (:class:`ServoQP`).
         """
-        c = self.config
-        k = self._constants()
-        q_obs = np.asarray(obs["q"])
-        jac = self.kin.jacobians(q_obs)
-        n = jac["n"]
-        m = np.asarray(obs["normal"], dtype=float)
-        m = m / math.sqrt(m.dot(m))  # np.linalg.norm's arithmetic
-        (p0, p1), (t0, t1) = (
-            np.asarray(obs["probe_px"]).tolist(),
-            np.asarray(obs["target_px"]).tolist(),
-        )
-        e0, e1 = p0 - t0, p1 - t1
-        onehot = np.asarray(obs["contact"]).tolist()
-        state = onehot.index(max(onehot))  # np.argmax: the first largest
-        eta = c.eta[state]
-        if guard is not None and guard.room is not None:
-            eta = min(eta, float(guard.room[0]))  # never ask for more than the bound
-        nm = float(n @ m)
-        row_o = np.concatenate([m @ jac["J_d"], _ZERO3])  # (5,) m' J_da, eq (10)
-        row_d = m @ jac["J_r"]  # (5,) m' J_r, eq (16)
-        J = jac["J"]  # (2, 5) virtual camera
-        q3, q4 = q_obs[3:5].tolist()
-        terms = [
-            (c.chi_o, row_o[:, None] * row_o, [x * nm for x in row_o.tolist()]),
-            (c.chi_i, J.T @ J, (J.T @ np.array([e0, e1])).tolist()),
-            (c.chi_d, row_d[:, None] * row_d, [x * eta for x in row_d.tolist()]),
-            (1.0, k["H_c"], [0.0, 0.0, 0.0, c.chi_c * q3, c.chi_c * q4]),
-            (1.0, k["H_a"], _ZEROS5),
-        ]
-        H, cost = sum_objectives(terms)
-        G, h = fast_visibility(
-            jac["J_m_ins"], np.asarray(obs["tip_px"]).tolist(), self.rect, c.horizon
-        )
-        if relax_visibility:
-            h = np.maximum(h, 0.0)  # allow standing still where the probe is already outside
-        inequalities = [(G, h)]
-        if guard is not None and guard.allowance is not None:
-            if guard.cuts is None or len(guard.cuts):
-                for a_p, allow in zip(guard.a, guard.allowance, strict=True):
-                    inequalities.append(
-                        indentation_constraint(a_p, _ZERO5, float(allow), guard.cuts)
-                    )
-            j = int(np.argmin(guard.room))
-            if guard.room[j] < 0.0:  # the deepest sample beyond its bound must step out
-                out = min(-float(guard.room[j]), c.retreat_mm)  # [mm] nominally
-                inequalities.append((-guard.a[j][None, :], np.array([-out])))
-        bounds = fast_bounds(np.asarray(obs["q_cmd"]).tolist(), *k["limits"])
-        problem = fast_problem(H, cost, inequalities, bounds)
-        est = {"e_o": abs(nm), "e_i": float(np.hypot(e0, e1)), "contact": state, "eta": eta}
-        return problem, est
-
-    def _constants(self) -> dict[str, Any]:
-        """Per-servo constants of :meth:`build_problem` (weighted M_c and M_a, limits as floats)."""
-        k = self.__dict__.get("_fast")
-        if k is None:
-            c = self.config
-            H_c, _ = camera_objective(np.zeros(2))
-            H_a, _ = regularization_objective()
-            lims = (self.q_min.tolist(), self.q_max.tolist(), self.dq_max.tolist())
-            k = self.__dict__["_fast"] = {
-                "H_c": c.chi_c * H_c,
-                "H_a": c.chi_a * H_a,
-                "limits": lims,
-            }
-        return k
-
-    # ---- end of the speed block
+        return self.qp.build(obs, relax_visibility, guard)
 
     def guard(self, obs: dict[str, np.ndarray]) -> tuple[dict[str, np.ndarray], Guard]:
         """Our safety layer's inputs: the (filtered, latency-predicted) observation and the
@@ -295,25 +222,22 @@ class QPVisualServo:
         if c.predict_latency and c.latency_steps == 1:
             obs = predict_latency(raw, self.kin, c.range_mm, c.contact_tol)
         q_raw = np.asarray(raw["q"], dtype=float)
-        prev = np.asarray(raw["prev_action"], dtype=float)  # (5,) last commanded increment
-        a, below, dist = probe_rates(self.kin, q_raw, m)  # (P, 5), (P,), (P,): tip first
-        allowance, room = None, None
-        if c.indentation_limit:
-            state = int(np.argmax(raw["contact"]))
-            depth = -float(m @ self.kin.tip_c0(q_raw))  # [mm] tip along -m, from the joints
-            ind = self.indentation.update(observed_gap(raw, c.range_mm), state, depth)
-            lim = c.delta_max - c.delta_margin
-            # every sample may sit deeper than the tip (planar tissue), plus k spreads of m
-            allowance = lim - (ind + below + c.normal_sigmas * self.normal.spread * dist)  # (P,)
-            if c.latency_steps == 1:  # the last increment may be realised but not yet seen
-                allowance -= np.maximum(0.0, -a * prev).sum(axis=1)
-            # a sample no step can bring to its bound needs no row (the tip is always kept)
-            reach = np.abs(a) @ self.dq_max  # (P,) [mm] deepest one-step motion
-            keep = allowance <= reach
-            keep[0] = True
-            a, allowance = a[keep], allowance[keep]
-            room = allowance.copy()
-            allowance = np.maximum(0.0, allowance)
+        rows, below, dist, tip = guarded_points(self.kin, q_raw, m)  # tip first
+        if not c.indentation_limit:
+            return obs, Guard(hold, None, np.array(rows))  # (P, 5) rates of the distance
+        onehot = np.asarray(raw["contact"]).tolist()
+        state = onehot.index(max(onehot))  # np.argmax: the first largest
+        m0, m1, m2 = m.tolist()
+        depth = -(m0 * tip[0] + m1 * tip[1] + m2 * tip[2])  # [mm] tip along -m, from q
+        ind = self.indentation.update(observed_gap(raw, c.range_mm), state, depth)
+        lim = c.delta_max - c.delta_margin
+        ks = c.normal_sigmas * self.normal.spread
+        # every sample may sit deeper than the tip (planar tissue), plus k spreads of m
+        left = [lim - ((ind + b) + ks * d) for b, d in zip(below, dist, strict=True)]
+        prev = None
+        if c.latency_steps == 1:  # the last increment may be realised but not yet seen
+            prev = np.asarray(raw["prev_action"], dtype=float).tolist()
+        a, allowance, room = indentation_allowance(rows, left, prev, self._dq_max)
         return obs, Guard(hold, allowance, a, room=room)
 
     def solve(
@@ -323,20 +247,20 @@ class QPVisualServo:
         subsets that move inward in the solution are added until the worst case is within the
         allowance (usually none: the bound is rarely active), then all 31 rows."""
         if guard is None or guard.allowance is None:
-            problem, est = self.build_problem(obs, relax, guard)
+            problem, est = self.qp.build(obs, relax, guard)  # build_problem
             return problem, est, self.solver.solve(problem)
         cuts = np.zeros((0, 5))
         for _ in range(_MAX_CUTS):
-            problem, est = self.build_problem(obs, relax, dataclasses.replace(guard, cuts=cuts))
+            problem, est = self.build_problem(obs, relax, guard.with_cuts(cuts))
             result = self.solver.solve(problem)
             if result.x is None:
                 break
-            inward = -guard.a * np.clip(result.x, problem.lb, problem.ub)  # (P, 5)
+            inward = -guard.a * np.array(clip_box(result.x, problem.box))  # (P, 5)
             excess = np.maximum(inward, 0.0).sum(axis=1) - guard.allowance  # (P,)
-            if np.all(excess <= 1e-7):
+            if excess.max() <= 1e-7:
                 return problem, est, result
             cuts = np.vstack([cuts, (inward[int(np.argmax(excess))] > 0).astype(float)])
-        problem, est = self.build_problem(obs, relax, dataclasses.replace(guard, cuts=None))
+        problem, est = self.build_problem(obs, relax, guard.with_cuts(None))
         result = self.solver.solve(problem)
         if result.x is None:  # the bound's 31 rows can be degenerate (zero allowance, a joint at
             result = self.fallback.solve(problem)  # its limit): the active-set solver takes them
@@ -344,6 +268,10 @@ class QPVisualServo:
 
     def compute(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         """Solve the QP; fall back to a relaxed visibility constraint, then to no motion."""
+        return np.array(self.increment(obs))  # (5,)
+
+    def increment(self, obs: dict[str, np.ndarray]) -> list[float]:
+        """:meth:`compute` as a list of floats."""
         guard = None
         if self.config.safety:
             obs, guard = self.guard(obs)
@@ -353,7 +281,7 @@ class QPVisualServo:
             relaxed = True
             problem, est, result = self.solve(obs, True, guard)
         failed = result.x is None
-        dq = np.zeros(5) if failed else np.clip(result.x, problem.lb, problem.ub)
+        dq = [0.0] * 5 if failed else clip_box(result.x, problem.box)
         c = self.config
         self.mode = (
             "tracking"
@@ -385,9 +313,10 @@ class Guard:
     cuts: np.ndarray | None = None  # (k, 5) 0/1 joint subsets of the bound's rows; None: all 31
     room: np.ndarray | None = None  # (P,) [mm] allowance before clipping at 0 (< 0: excess)
 
+    def with_cuts(self, cuts: np.ndarray | None) -> Guard:
+        """The same guard with other rows of the bound (``dataclasses.replace``, faster)."""
+        return Guard(self.hold, self.allowance, self.a, cuts, self.room)
 
-_ZERO3 = np.zeros(3)
-_ZEROS5 = [0.0] * 5  # M_a's c_a
-_ZERO5 = np.zeros(5)
+
 _FALLBACK_SOLVER = "daqp"  # active set: exact on the degenerate rows of the indentation bound
 _MAX_CUTS = 6  # cutting-plane rounds before all 31 rows of the indentation bound are used

@@ -28,7 +28,7 @@ from baselines.qp import (
 from baselines.servo import Guard, QPVisualServo
 from octscan_env.config import EnvConfig
 from octscan_env.sim.actuation import clip_increment, increment_bounds
-from octscan_env.sim.kinematics import Kinematics
+from octscan_env.sim.kinematics import Kinematics, Pose
 
 
 def _reference_problem(
@@ -133,13 +133,31 @@ def test_scalar_kinematics_match_the_vectorised(tilt: float) -> None:
         np.testing.assert_allclose(kin.direction(q[0], q[1]), pose.direction, rtol=0, atol=1e-15)
         cam = (1.5, -2.0, 0.25)
         pts = kin.centre_line_points(*q[:3].tolist(), bend, tip, cam)
-        ref = kin.centre_line(q[:3], pose) + np.array(cam)
+        ref = _centre_line_reference(kin, q[:3], pose) + np.array(cam)
         np.testing.assert_allclose(np.array(pts), ref, rtol=0, atol=1e-11)
+        np.testing.assert_allclose(kin.centre_line(q[:3], pose), ref - cam, rtol=0, atol=1e-11)
         fast, general = kin.jacobians(q), kin._jacobians_general(q)
         for k, v in general.items():
             np.testing.assert_allclose(fast[k], v, rtol=0, atol=1e-12)
             if tilt == 0.0:
                 assert np.array_equal(fast[k], v), k  # the servo's QP relies on it
+
+
+def _centre_line_reference(kin: Kinematics, q_ins: np.ndarray, pose: Pose) -> np.ndarray:
+    """The centre line (9, 3) in F_ck written with NumPy (independent of the scalar fast path)."""
+    alpha, beta, d = (float(v) for v in q_ins)
+    s_len, frac = kin.robot.bend_length, np.arange(1, 5) / 4
+    if abs(beta) < 1e-9:
+        lat, ax = 0.5 * beta * s_len * frac * frac, s_len * frac
+    else:
+        lat, ax = (s_len / beta) * (1.0 - np.cos(beta * frac)), (s_len / beta) * np.sin(beta * frac)
+    arc = np.zeros((6, 3))  # F_ch
+    arc[1, 2] = d
+    arc[2:] = np.column_stack([np.cos(alpha) * lat, np.sin(alpha) * lat, d + ax])
+    arc = arc @ kin.ch2cam_R.T + kin.ch2cam_t
+    arc[-1] = pose.bend_end
+    rigid = pose.bend_end + np.outer(np.arange(1, 4) / 3, pose.tip - pose.bend_end)
+    return np.vstack([arc, rigid])
 
 
 def test_clip_increment_matches_increment_bounds() -> None:

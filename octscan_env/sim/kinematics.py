@@ -139,31 +139,20 @@ class Kinematics:
     def centre_line(
         self, q_ins: np.ndarray, pose: Pose, n_bend: int = 4, n_probe: int = 3
     ) -> np.ndarray:
-        """Collision samples of the instrument centre line in F_ck, vectorised, from ``pose``.
+        """Collision samples of the instrument centre line in F_ck, from ``pose``.
 
         Points (n_bend + n_probe + 2, 3) [mm]: the channel exit, the start of the bending section,
         ``n_bend`` points along the arc (the last is ``pose.bend_end``) and ``n_probe`` along the
         rigid probe (the last is ``pose.tip``): the collision samples of the simulator.
         """
+        # :meth:`centre_line_points` as an array: ~3x cheaper than NumPy on these few points
+        # (the vectorised form is BatchKinematics.centre_line)
         alpha, beta, d = float(q_ins[0]), float(q_ins[1]), float(q_ins[2])
-        s_len = self.robot.bend_length
-        frac = np.arange(1, n_bend + 1) / n_bend  # (n_bend,)
-        if abs(beta) < 1e-9:
-            lat, ax = 0.5 * beta * s_len * frac * frac, s_len * frac
-        else:
-            b = beta * frac
-            lat, ax = (s_len / beta) * (1.0 - np.cos(b)), (s_len / beta) * np.sin(b)
-        arc = np.empty((n_bend + 2, 3))  # F_ch
-        arc[0] = 0.0
-        arc[1] = (0.0, 0.0, d)
-        arc[2:, 0] = math.cos(alpha) * lat
-        arc[2:, 1] = math.sin(alpha) * lat
-        arc[2:, 2] = d + ax
-        arc = arc @ self.ch2cam_R.T + self.ch2cam_t
-        arc[-1] = pose.bend_end  # exactly the pose's point
-        t = np.arange(1, n_probe + 1) / n_probe  # (n_probe,)
-        rigid = pose.bend_end + np.outer(t, pose.tip - pose.bend_end)  # (n_probe, 3)
-        return np.vstack([arc, rigid])
+        b, t = pose.bend_end.tolist(), pose.tip.tolist()
+        pts = self.centre_line_points(
+            alpha, beta, d, (b[0], b[1], b[2]), (t[0], t[1], t[2]), n_bend=n_bend, n_probe=n_probe
+        )
+        return np.array(pts)  # (n_bend + n_probe + 2, 3)
 
     # ----------------------------------------------------------------- scalar fast paths
     def _to_cam(self, p: Vec3) -> Vec3:

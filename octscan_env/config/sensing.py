@@ -301,6 +301,11 @@ class VisionConfig:
     reg_solver: str = "daqp"
     charuco_every: int = 20  # [frames] ChArUco pose estimation period (1: every frame)
     charuco_window: int = 11  # [px] single adaptive-threshold window of the ArUco detector (speed)
+    # [ChArUco frames] period of the full marker detection (camera_fit="translation"); on the
+    # other ChArUco frames the corners of the last full detection are tracked: predicted from the
+    # board pose and the camera estimate, refined by cornerSubPix, a full detection again when
+    # they disagree with the prediction (1: the full detection on every ChArUco frame)
+    charuco_full_every: int = 5
     camera_source: str = "charuco"  # camera translation for probe_px: "charuco" | "command"
     # "pnp": a full solvePnP at every ChArUco frame (paper §VI-C); "translation": the first pose's
     # rotation is kept (the camera only translates) and only the 3 translation unknowns are fitted
@@ -347,6 +352,7 @@ class VisionConfig:
         "reg_encoder": "[0, 1e6] px^2/unit^2",
         "charuco_every": "[1, 1e6] frames",
         "charuco_window": "[3, 255] px",
+        "charuco_full_every": "[1, 1e6] ChArUco frames",
         "camera_meas_std": "(0, 100] mm",
         "ekf_meas_std": "(0, 1000] px",
         "ekf_process_std": "(0, 10] rad or mm",
@@ -371,6 +377,7 @@ class VisionConfig:
             f"{sorted(s for s in QP_SOLVER_MODULES if solver_available(s))})",
         )
         require(self.charuco_every >= 1, "charuco_every must be >= 1 frame")
+        require(self.charuco_full_every >= 1, "charuco_full_every must be >= 1 ChArUco frame")
         require(
             self.charuco_window >= 3 and self.charuco_window % 2 == 1,
             "charuco_window must be odd and >= 3",

@@ -10,7 +10,16 @@ import numpy as np
 
 from octscan_env.config import SurfaceConfig
 from octscan_env.sensors.board import BoardModel
+from octscan_env.sim.kinematics import Kinematics
 from octscan_env.sim.tissue import Plane, Surface, make_surface
+
+# corner tracking (BoardEstimator.track): cornerSubPix half windows [px of the detection image]
+# (4 converges from ~8 px full-resolution errors, 3 is closer to the detector's corners; a
+# ChArUco marker's own corners lie ~5 px from the chessboard corner at the default scale),
+# largest shifts from the prediction [px] and the clearance from the instrument [px]
+TRACK_WIN_WIDE, TRACK_SHIFT_WIDE = 4, 10.0
+TRACK_WIN, TRACK_SHIFT = 3, 1.0
+TRACK_MARGIN = 16.0
 
 
 @dataclass
@@ -26,9 +35,16 @@ class BoardPose:
 class BoardEstimator:
     """ChArUco detection (``cv2.aruco.CharucoDetector``) + ``solvePnP`` on the known board geometry."""
 
-    def __init__(self, board: BoardModel, K: np.ndarray, window: int = 11) -> None:
+    def __init__(
+        self, board: BoardModel, K: np.ndarray, window: int = 11, full_every: int = 1
+    ) -> None:
+        """``full_every``: the full detection on every ``full_every``-th call of :meth:`corners`
+        (tracking on the others)."""
         self.geometry = board  # the known board (calibration), shared with the renderer
         self.window = window
+        self.full_every = full_every
+        self.reference_ids: np.ndarray | None = None  # corners of the last full detection
+        self.tracked = 0  # calls of corners() since the last full detection
         self.detector = self._make_detector()
         self.obj = board.object_points().astype(np.float64)  # (N, 3) board frame (wrapped)
         self.planar = isinstance(board.surface, Plane)
@@ -62,6 +78,88 @@ class BoardEstimator:
         img_pts = corners.reshape(-1, 2).astype(np.float64)
         self.last_corners = img_pts
         return ids.ravel(), img_pts
+
+    def corners(
+        self,
+        grey: np.ndarray,
+        scale: float,
+        ref: BoardPose | None = None,
+        c: np.ndarray | None = None,
+        outline: tuple[np.ndarray, np.ndarray] | None = None,
+    ) -> tuple[np.ndarray, np.ndarray] | None:
+        """Corner ids (N,) and full-resolution pixels (N, 2) in ``grey`` (the frame at ``scale``):
+        tracked (:meth:`track`) when there is a reference pose ``ref`` and the full detection is
+        not due, else (or when tracking fails) the full detection; None below 6 corners.
+        ``c`` (3,) [mm]: predicted camera translation since ``ref``; ``outline``: the instrument's
+        estimated centre line (M, 2) and half width (M,) [px] (it hides corners)."""
+        due = self.reference_ids is None or self.tracked + 1 >= self.full_every
+        if ref is not None and c is not None and not due:
+            line, half = outline if outline is not None else (np.zeros((0, 2)), np.zeros(0))
+            det = self.track(grey, scale, ref, c, line, half)
+            if det is not None:
+                self.tracked += 1
+                return det
+        self.tracked = 0
+        det = self.detect(grey)
+        self.reference_ids = None if det is None else det[0]
+        if det is None or scale == 1.0:
+            return det
+        self.last_corners = (det[1] + 0.5) / scale - 0.5  # back to full-resolution pixels
+        return det[0], self.last_corners
+
+    def track(
+        self,
+        grey: np.ndarray,
+        scale: float,
+        ref: BoardPose,
+        c: np.ndarray,
+        line_px: np.ndarray,
+        half_px: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray] | None:
+        """The last full detection's corners, refined by ``cv2.cornerSubPix`` from their pixels
+        predicted with ``ref`` and the camera translation ``c`` (3,) [mm]: a wide window first
+        (the camera estimate may be a few pixels off), then, from the corners re-predicted with
+        the translation fitted to those, a narrow one. Corners hidden by the instrument or near
+        the border are skipped; None (the prediction disagrees with the image) when fewer than
+        max(6, half of them) end within ``TRACK_SHIFT`` of the re-prediction."""
+        ids = self.reference_ids
+        assert ids is not None
+        X = self.obj[ids] @ ref.R.T + ref.t  # (N, 3) corners in the reference camera frame
+        pred = self._project(X - c)  # (N, 2) [px]
+        h, w = grey.shape
+        lo = TRACK_WIN_WIDE + 1
+        p = (pred + 0.5) * scale - 0.5  # (N, 2) detection-image pixels
+        ok = (p[:, 0] >= lo) & (p[:, 1] >= lo) & (p[:, 0] < w - lo - 1) & (p[:, 1] < h - lo - 1)
+        ok &= _clear_of(pred, line_px, half_px + TRACK_MARGIN)
+        need = max(6, len(ids) // 2)
+        if ok.sum() < need:
+            return None
+        ids, X, pred = ids[ok], X[ok], pred[ok]
+        pts = self._subpix(grey, scale, pred, TRACK_WIN_WIDE)
+        near = np.hypot(*(pts - pred).T) <= TRACK_SHIFT_WIDE
+        if near.sum() < need:
+            return None
+        c = self.translation(ids[near], pts[near], ref, c)  # re-predicted from these corners
+        pred = self._project(X - c)
+        pts = self._subpix(grey, scale, pred, TRACK_WIN)
+        near = np.hypot(*(pts - pred).T) <= TRACK_SHIFT
+        if near.sum() < need:
+            return None
+        self.last_corners = pts[near]
+        return ids[near], pts[near]
+
+    def _project(self, X: np.ndarray) -> np.ndarray:
+        """Pixels (N, 2) of camera-frame points X (N, 3)."""
+        return X[:, :2] / X[:, 2:3] * np.diag(self.K)[:2] + self.K[:2, 2]
+
+    @staticmethod
+    def _subpix(grey: np.ndarray, scale: float, px: np.ndarray, win: int) -> np.ndarray:
+        """``cv2.cornerSubPix`` in ``grey`` (the frame at ``scale``) from full-resolution pixels
+        ``px`` (N, 2); the refined corners (N, 2) in full-resolution pixels."""
+        p = ((px + 0.5) * scale - 0.5).astype(np.float32).reshape(-1, 1, 2)
+        crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 30, 1e-3)
+        q = cv2.cornerSubPix(grey, p, (win, win), (-1, -1), crit)
+        return (q.reshape(-1, 2).astype(np.float64) + 0.5) / scale - 0.5
 
     def translation(
         self, ids: np.ndarray, img_pts: np.ndarray, ref: BoardPose, guess: np.ndarray
@@ -158,3 +256,32 @@ class BoardEstimator:
             convex=cfg.convex,
         )
         return make_surface(est)
+
+
+def _clear_of(pts: np.ndarray, line: np.ndarray, half: np.ndarray) -> np.ndarray:
+    """(N,) bool: the points (N, 2) lie outside the band of half width ``half`` (M,) [px] around
+    the polyline ``line`` (M, 2), the width linear along each segment (as 1 / depth is)."""
+    if len(line) < 2:
+        return np.ones(len(pts), dtype=bool)
+    ax, ay = line[:-1, 0], line[:-1, 1]  # (S,) segment starts
+    bx, by = line[1:, 0] - ax, line[1:, 1] - ay  # (S,) segment vectors
+    rx, ry = pts[:, 0:1] - ax, pts[:, 1:2] - ay  # (N, S)
+    t = np.clip((rx * bx + ry * by) / np.maximum(bx * bx + by * by, 1e-12), 0.0, 1.0)
+    d2 = (rx - t * bx) ** 2 + (ry - t * by) ** 2  # (N, S) [px^2]
+    w = half[:-1] + t * (half[1:] - half[:-1])  # (N, S) [px] half width at the foot point
+    return np.all(d2 > w * w, axis=1)
+
+
+def instrument_outline(
+    kin: Kinematics, q_ins: np.ndarray, radius: float, tip_cap: float, near: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """The instrument's centre line (M, 2) [px] at ``q_ins`` (in front of the near plane
+    ``near`` [mm], up to the tip cap) and its half width (M,) [px] of ``radius`` [mm] in the image:
+    where it hides board corners."""
+    pts = kin.probe_axis_points(q_ins)  # (M, 3) F_ck
+    pts = np.vstack([pts, pts[-1] + tip_cap * kin.direction(float(q_ins[0]), float(q_ins[1]))])
+    j = int(np.argmax(pts[:, 2] >= near))  # first point in front of the near plane
+    if j > 0:  # clip the segment crossing it
+        a, b = pts[j - 1], pts[j]
+        pts = np.vstack([a + (near - a[2]) / (b[2] - a[2]) * (b - a), pts[j:]])
+    return kin.project(pts), radius * kin.camera.fx / pts[:, 2]

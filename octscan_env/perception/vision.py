@@ -4,7 +4,9 @@ Pipeline per frame, one function per stage: the model prediction from the comman
 marker tracking (:mod:`~octscan_env.perception.markers`: colour segmentation + a Kalman filter per
 marker carrying the estimate through missed detections); the board pose
 (:mod:`~octscan_env.perception.board_pose`, ChArUco every ``charuco_every`` frames: a full
-``solvePnP`` once, then translation-only fits) -> surface normal ``m`` and camera translation,
+``solvePnP`` once, then translation-only fits; the full marker detection every
+``charuco_full_every``-th time, the corners tracked in between) -> surface normal ``m`` and
+camera translation,
 fused with the tendons' play (:class:`~octscan_env.perception.estimator.CameraPlayTracker`);
 ``q_ins`` by the EKF of :mod:`~octscan_env.perception.estimator` (commanded motion through the
 play, markers, contact) or by the registration of eqs 21-22
@@ -28,7 +30,7 @@ import numpy as np
 
 from octscan_env.config import VisionConfig
 from octscan_env.perception.base import Features
-from octscan_env.perception.board_pose import BoardEstimator, BoardPose
+from octscan_env.perception.board_pose import BoardEstimator, BoardPose, instrument_outline
 from octscan_env.perception.contact import ContactDetection, detect_contact
 from octscan_env.perception.estimator import CameraPlayTracker, InstrumentEKF, MarkerModel
 from octscan_env.perception.markers import (
@@ -75,7 +77,7 @@ class VisionPerception:
         self.cfg = config
         self.kin = kin  # nominal model (what the pipeline knows)
         self.target_px = np.asarray(target_px, dtype=float)  # (N, 2) [px] path drawn on frame 0
-        self.board = BoardEstimator(board, kin.K, config.charuco_window)
+        self.board = BoardEstimator(board, kin.K, config.charuco_window, config.charuco_full_every)
         self._range_mm = oct_range_mm  # [mm]
         self._r_sheath = kin.robot.sheath_radius  # [mm]
         self.trackers = [
@@ -100,6 +102,7 @@ class VisionPerception:
 
     def reset(self) -> None:
         self.frame = 0
+        self.board.reference_ids, self.board.tracked = None, 0
         for t in self.trackers:
             t.reset()
         self.ekf.initialized = False
@@ -278,15 +281,18 @@ class VisionPerception:
     def _board_pose(self, frame: CameraFrame, cam_cmd: np.ndarray) -> bool:
         """Every ``charuco_every`` frames: board pose -> surface estimate and camera translation."""
         if not (self.frame % self.cfg.charuco_every == 0 or self.board_pose is None):
-            self._cam_now = self._cam_est + (cam_cmd - self._cam_cmd_at_est)
-            if self.cfg.camera_play and self.camera_play.anchored:
-                self._cam_now = self.camera_play.camera
+            self._cam_now = self._camera_now(cam_cmd)
             return False
-        det = self.board.detect(frame.grey(CHARUCO_SCALE))
-        if det is not None and CHARUCO_SCALE != 1.0:  # corners back to full-resolution pixels
-            det = (det[0], (det[1] + 0.5) / CHARUCO_SCALE - 0.5)
-        if det is not None and self.board_pose is not None and self.cfg.camera_fit == "translation":
-            assert self._board_t0 is not None
+        track = self.board_pose is not None and self.cfg.camera_fit == "translation"
+        c_pred = np.array([*(self._camera_now(cam_cmd) - self._cam_ref), 0.0])  # since the ref
+        outline = None
+        if track and self.q_ins is not None:  # where the instrument may hide corners
+            r = self.cfg.render
+            radius = max(self._r_sheath, r.marker_radius)
+            outline = instrument_outline(self.kin, self.q_ins, radius, r.tip_cap, r.near_mm)
+        ref = self.board_pose if track else None
+        det = self.board.corners(frame.grey(CHARUCO_SCALE), CHARUCO_SCALE, ref, c_pred, outline)
+        if det is not None and track:
             guess = np.array([*(self._cam_now - self._cam_ref), 0.0])
             c = self.board.translation(*det, self.board_pose, guess)  # since the reference pose
             self._cam_est = self._cam_ref + c[:2]
@@ -298,10 +304,15 @@ class VisionPerception:
             pose = self.board.fit_pose(*det, self.board_pose)
             if pose is not None:
                 self._set_pose(pose, cam_cmd)
-        self._cam_now = self._cam_est + (cam_cmd - self._cam_cmd_at_est)  # propagated by command
-        if self.cfg.camera_play and self.camera_play.anchored:
-            self._cam_now = self.camera_play.camera  # propagated through the tendons' play
+        self._cam_now = self._camera_now(cam_cmd)
         return True
+
+    def _camera_now(self, cam_cmd: np.ndarray) -> np.ndarray:
+        """Camera x-y (2,) [mm]: the last board estimate propagated by the command, or through the
+        tendons' play."""
+        if self.cfg.camera_play and self.camera_play.anchored:
+            return self.camera_play.camera
+        return self._cam_est + (cam_cmd - self._cam_cmd_at_est)
 
     def _set_pose(self, pose: BoardPose, cam_cmd: np.ndarray) -> None:
         """A full board pose: camera translation since the first one, and the surface in F_c0."""

@@ -20,6 +20,9 @@ from octscan_env.sim.tissue import Plane, Surface, make_surface
 TRACK_WIN_WIDE, TRACK_SHIFT_WIDE = 4, 10.0
 TRACK_WIN, TRACK_SHIFT = 3, 1.0
 TRACK_MARGIN = 16.0
+# a tracked corner must be a chessboard saddle: grey levels SADDLE_PX [px of the detection image]
+# along the diagonals (inside the white squares' margin around the markers) and their contrast
+SADDLE_PX, SADDLE_CONTRAST = 2, 20.0
 
 
 @dataclass
@@ -121,7 +124,8 @@ class BoardEstimator:
         (the camera estimate may be a few pixels off), then, from the corners re-predicted with
         the translation fitted to those, a narrow one. Corners hidden by the instrument or near
         the border are skipped; None (the prediction disagrees with the image) when fewer than
-        max(6, half of them) end within ``TRACK_SHIFT`` of the re-prediction."""
+        max(6, half of them) end within ``TRACK_SHIFT`` of the re-prediction on a chessboard
+        saddle (cornerSubPix does not move a point in a flat region: :func:`_saddle`)."""
         ids = self.reference_ids
         assert ids is not None
         X = self.obj[ids] @ ref.R.T + ref.t  # (N, 3) corners in the reference camera frame
@@ -142,7 +146,7 @@ class BoardEstimator:
         c = self.translation(ids[near], pts[near], ref, c)  # re-predicted from these corners
         pred = self._project(X - c)
         pts = self._subpix(grey, scale, pred, TRACK_WIN)
-        near = np.hypot(*(pts - pred).T) <= TRACK_SHIFT
+        near = (np.hypot(*(pts - pred).T) <= TRACK_SHIFT) & _saddle(grey, (pts + 0.5) * scale - 0.5)
         if near.sum() < need:
             return None
         self.last_corners = pts[near]
@@ -256,6 +260,23 @@ class BoardEstimator:
             convex=cfg.convex,
         )
         return make_surface(est)
+
+
+def _saddle(grey: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """(N,) bool: the image around each point q (N, 2) [px of ``grey``] is a chessboard corner:
+    the pixels ``SADDLE_PX`` away along one diagonal agree, along the other they agree, and the
+    two diagonals differ by more than ``SADDLE_CONTRAST`` and twice the disagreement (a flat
+    region, an edge or a marker's own L-shaped corner fail)."""
+    h, w = grey.shape
+    u = np.clip(np.rint(q[:, 0]).astype(int), SADDLE_PX, w - 1 - SADDLE_PX)
+    v = np.clip(np.rint(q[:, 1]).astype(int), SADDLE_PX, h - 1 - SADDLE_PX)
+    k = SADDLE_PX
+    g = grey.astype(np.int16)
+    a, b = g[v + k, u + k], g[v - k, u - k]  # one diagonal
+    c, d = g[v + k, u - k], g[v - k, u + k]  # the other
+    contrast = np.abs((a + b) - (c + d)) / 2
+    spread = np.maximum(np.abs(a - b), np.abs(c - d))
+    return (contrast > SADDLE_CONTRAST) & (spread < 0.5 * contrast)
 
 
 def _clear_of(pts: np.ndarray, line: np.ndarray, half: np.ndarray) -> np.ndarray:

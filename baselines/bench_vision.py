@@ -4,7 +4,9 @@ Library of ``octscan bench --vision`` and ``python benchmarks/bench_vision.py [-
 [--surface plane cylinder] [--json]``: the plane (default scene) and the cylinder scene (``surface="cylinder"``). Stages:
 ``capture`` (instrument centre line, B-scan synthesis; the camera frame is lazy), ``contact``
 (B-scan processing), ``tracking`` (marker windows rendered on demand, segmentation, Kalman),
-``registration``, ``charuco`` (full frame rendered + board pose, every ``charuco_every`` frames).
+``registration``, ``charuco`` (grey frame at ``CHARUCO_SCALE`` rendered + board pose, every
+``charuco_every`` frames), split into ``charuco_full`` (the full marker detection, every
+``charuco_full_every``-th ChArUco frame) and ``charuco_track`` (the corners tracked in between).
 The process is pinned to one CPU (``os.sched_setaffinity``) and OpenCV to one thread; every number is the median over
 ``runs`` runs (per-stage latencies: median over all frames of each run, then median over runs).
 Wall-clock steps/s depend on what else runs on that core; steps per CPU-second are reported too.
@@ -25,6 +27,7 @@ import octscan_env  # noqa: F401  (registers the ids)
 from baselines.servo import QPVisualServo
 
 STAGES = ("capture", "contact", "tracking", "registration", "charuco")
+CHARUCO_KINDS = ("charuco_full", "charuco_track")
 
 
 def _pin_one_core() -> int | None:
@@ -44,7 +47,7 @@ def _one_run(
     p = sensing.perception
     obs, _ = env.reset(seed=seed)
     policy.reset()
-    per_stage: dict[str, list[float]] = {k: [] for k in STAGES}
+    per_stage: dict[str, list[float]] = {k: [] for k in STAGES + CHARUCO_KINDS}
     obs_times: list[float] = []
     done_steps = 0
     t0 = time.perf_counter()
@@ -59,6 +62,8 @@ def _one_run(
         for k in STAGES:
             if k in timings and (k != "charuco" or p.detections.get("charuco_ran")):
                 per_stage[k].append(timings[k])
+        if p.detections.get("charuco_ran"):  # a full detection resets the tracked count
+            per_stage[CHARUCO_KINDS[p.board.tracked > 0]].append(timings["charuco"])
         if term or trunc:
             obs, _ = env.reset()
             policy.reset()
@@ -116,10 +121,16 @@ def bench_vision(
     rates = [r[0] for r in results]
     stages = {
         k: float(np.median([r[1][k] for r in results if k in r[1]]))
-        for k in STAGES
+        for k in STAGES + CHARUCO_KINDS
         if any(k in r[1] for r in results)
     }
-    charuco_every = gym.make("OCTScanVision-v0").unwrapped.cfg.vision.charuco_every
+    vc = gym.make("OCTScanVision-v0").unwrapped.cfg.vision
+    charuco_every, full_every = vc.charuco_every, vc.charuco_full_every
+    # per step: one full detection and full_every - 1 tracked ChArUco frames every
+    # charuco_every * full_every frames
+    full_ms = stages.get("charuco_full", stages["charuco"])
+    track_ms = stages.get("charuco_track", full_ms)
+    amortized = (full_ms + (full_every - 1) * track_ms) / (full_every * charuco_every)
     out: dict[str, Any] = {
         "surface": surface,
         "cpu": cpu,
@@ -127,7 +138,8 @@ def bench_vision(
         "steps_per_run": steps,
         "stage_latency_ms": stages,
         "charuco_every": charuco_every,
-        "charuco_amortized_ms": stages["charuco"] / charuco_every,
+        "charuco_full_every": full_every,
+        "charuco_amortized_ms": amortized,
         "env_step_ms": float(np.median([r[2] for r in results])),
         "closed_loop_steps_per_s": float(np.median(rates)),
         "closed_loop_steps_per_s_all_runs": rates,

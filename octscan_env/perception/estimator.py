@@ -101,10 +101,8 @@ class MarkerModel:
         cam = self.kin.camera
         fx, fy, cx, cy = cam.fx, cam.fy, cam.cx, cam.cy
         px, rows = [], []
-        for p, J in (
-            (pose.bend_end.tolist(), pose.J_bend.tolist()),
-            (pose.tip.tolist(), pose.J_ins.tolist()),
-        ):
+        tip, bend_end, _, J_ins, J_bend, _ = pose.lists()
+        for p, J in ((bend_end, J_bend), (tip, J_ins)):
             iz = 1.0 / p[2]
             x, y = p[0] * iz, p[1] * iz
             px.append((fx * x + cx, fy * y + cy))

@@ -7,7 +7,7 @@ analytic; near ``beta = 0`` the curvature functions use their series so nothing 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -36,16 +36,47 @@ def bend_functions(beta: float) -> tuple[float, float, float, float]:
     return f, g, fp, gp
 
 
-@dataclass(frozen=True)
 class Pose:
-    """Instrument pose in the current camera frame F_ck (all float64)."""
+    """Instrument pose in the current camera frame F_ck (all float64, read-only by convention).
 
-    tip: np.ndarray  # (3,) [mm] OCT point t at the probe tip
-    bend_end: np.ndarray  # (3,) [mm] end of the bending section p_b (first marker)
-    direction: np.ndarray  # (3,) unit probe direction n
-    J_ins: np.ndarray  # (3, 3) dt/d[alpha, beta, d]
-    J_bend: np.ndarray  # (3, 3) dp_b/d[alpha, beta, d]
-    J_d: np.ndarray  # (3, 2) dn/d[alpha, beta]
+    Built from the plain floats of the pose arithmetic; each array is made on first access (most
+    callers read two or three of the six: a NumPy array per field cost more than the pose)."""
+
+    __slots__ = ("_arr", "_raw")
+
+    def __init__(
+        self,
+        tip: Sequence[float] | np.ndarray,  # (3,) [mm] OCT point t at the probe tip
+        bend_end: Sequence[float] | np.ndarray,  # (3,) [mm] end of the bending section p_b
+        direction: Sequence[float] | np.ndarray,  # (3,) unit probe direction n
+        J_ins: Rows | np.ndarray,  # (3, 3) dt/d[alpha, beta, d]
+        J_bend: Rows | np.ndarray,  # (3, 3) dp_b/d[alpha, beta, d]
+        J_d: Rows | np.ndarray,  # (3, 2) dn/d[alpha, beta]
+    ) -> None:
+        self._raw = (tip, bend_end, direction, J_ins, J_bend, J_d)
+        self._arr: list[np.ndarray | None] = [None] * 6
+
+    def _get(self, i: int) -> np.ndarray:
+        a = self._arr[i]
+        if a is None:
+            a = self._arr[i] = np.array(self._raw[i], dtype=float)
+        return a
+
+    tip = property(lambda self: self._get(0), doc="(3,) [mm] OCT point t at the probe tip")
+    bend_end = property(lambda self: self._get(1), doc="(3,) [mm] end of the bending section")
+    direction = property(lambda self: self._get(2), doc="(3,) unit probe direction n")
+    J_ins = property(lambda self: self._get(3), doc="(3, 3) dt/d[alpha, beta, d]")
+    J_bend = property(lambda self: self._get(4), doc="(3, 3) dp_b/d[alpha, beta, d]")
+    J_d = property(lambda self: self._get(5), doc="(3, 2) dn/d[alpha, beta]")
+
+    def lists(self) -> tuple[list[float], list[float], list[float], Rows, Rows, Rows]:
+        """The six fields as (nested) lists of floats, in order (the scalar fast paths; shared:
+        do not modify)."""
+        t, pb, n, ji, jb, jd = (r.tolist() if isinstance(r, np.ndarray) else r for r in self._raw)
+        return t, pb, n, ji, jb, jd
+
+    def __repr__(self) -> str:
+        return f"Pose(tip={self.tip!r}, bend_end={self.bend_end!r}, direction={self.direction!r})"
 
 
 class Kinematics:
@@ -106,13 +137,13 @@ class Kinematics:
         """Pose of the instrument for ``q_ins = [alpha, beta, d]`` in F_ck."""
         alpha, beta, d = float(q_ins[0]), float(q_ins[1]), float(q_ins[2])
         t, pb, n, J_ins_l, J_bend_l, J_d_l = self._pose_floats(alpha, beta, d)
+        if self._identity_R:  # the arrays are made when asked for (Pose)
+            ox, oy, oz = self._o
+            tip = [t[0] + ox, t[1] + oy, t[2] + oz]
+            bend_end = [pb[0] + ox, pb[1] + oy, pb[2] + oz]
+            return Pose(tip, bend_end, n, J_ins_l, J_bend_l, J_d_l)
         J_ins, J_bend, J_d = np.array(J_ins_l), np.array(J_bend_l), np.array(J_d_l)
         R, o = self.ch2cam_R, self.ch2cam_t
-        if self._identity_R:
-            ox, oy, oz = self._o
-            tip = np.array([t[0] + ox, t[1] + oy, t[2] + oz])
-            bend_end = np.array([pb[0] + ox, pb[1] + oy, pb[2] + oz])
-            return Pose(tip, bend_end, np.array(n), J_ins, J_bend, J_d)
         return Pose(R @ t + o, R @ pb + o, R @ n, R @ J_ins, R @ J_bend, R @ J_d)
 
     def probe_axis_points(self, q_ins: np.ndarray, n_bend: int = 8) -> np.ndarray:
@@ -148,7 +179,7 @@ class Kinematics:
         # :meth:`centre_line_points` as an array: ~3x cheaper than NumPy on these few points
         # (the vectorised form is BatchKinematics.centre_line)
         alpha, beta, d = float(q_ins[0]), float(q_ins[1]), float(q_ins[2])
-        b, t = pose.bend_end.tolist(), pose.tip.tolist()
+        t, b = pose.lists()[:2]
         pts = self.centre_line_points(
             alpha, beta, d, (b[0], b[1], b[2]), (t[0], t[1], t[2]), n_bend=n_bend, n_probe=n_probe
         )

@@ -136,6 +136,9 @@ def test_scalar_kinematics_match_the_vectorised(tilt: float) -> None:
         ref = _centre_line_reference(kin, q[:3], pose) + np.array(cam)
         np.testing.assert_allclose(np.array(pts), ref, rtol=0, atol=1e-11)
         np.testing.assert_allclose(kin.centre_line(q[:3], pose), ref - cam, rtol=0, atol=1e-11)
+        axis = kin.probe_axis_points(q[:3])  # (11, 3): channel exit ... bending end, tip
+        np.testing.assert_allclose(axis[-2:], [pose.bend_end, pose.tip], rtol=0, atol=1e-11)
+        np.testing.assert_allclose(axis[0], kin.ch2cam_t, rtol=0, atol=1e-12)
         fast, general = kin.jacobians(q), kin._jacobians_general(q)
         for k, v in general.items():
             np.testing.assert_allclose(fast[k], v, rtol=0, atol=1e-12)

@@ -162,10 +162,12 @@ class Kinematics:
             else:
                 lat, ax = sk * f, sk * g
             pts.append([ca * lat, sa * lat, d + ax])
-        pose = self.instrument_pose(q_ins)
-        arr = np.array(pts)  # (n_bend + 2, 3) in F_ch
-        arr = arr @ self.ch2cam_R.T + self.ch2cam_t
-        return np.vstack([arr, pose.tip])
+        if self._identity_R:  # F_ch -> F_ck is a translation: plain floats, one array
+            ox, oy, oz = self._o
+            tip = list(self.pose_points(alpha, beta, d)[0])  # instrument_pose's tip, as floats
+            return np.array([[x + ox, y + oy, z + oz] for x, y, z in pts] + [tip])
+        arr = np.array(pts) @ self.ch2cam_R.T + self.ch2cam_t  # (n_bend + 2, 3)
+        return np.vstack([arr, self.instrument_pose(q_ins).tip])
 
     def centre_line(
         self, q_ins: np.ndarray, pose: Pose, n_bend: int = 4, n_probe: int = 3

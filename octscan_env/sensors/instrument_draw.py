@@ -54,7 +54,8 @@ def _interp_points(
         while j < n - 2 and s[j + 1] < b:
             j += 1
         L = s[j + 1] - s[j]
-        t = 0.0 if L <= 0 else min(max((b - s[j]) / L, 0.0), 1.0)
+        t = 0.0 if L <= 0 else (b - s[j]) / L
+        t = 0.0 if t < 0.0 else (1.0 if t > 1.0 else t)
         a, c = pts[j], pts[j + 1]
         out.append([a[0] + t * (c[0] - a[0]), a[1] + t * (c[1] - a[1]), a[2] + t * (c[2] - a[2])])
     return out
@@ -100,34 +101,41 @@ def instrument_primitives(
     body: list[tuple[float, int]] = []
     bands: list[int] = []
     pieces: list[tuple] = []
+    m0, m1, m2, m3 = marks
+    # plain comparisons instead of min / max calls (this loop runs for ~20 pieces per frame)
     for i in range(len(P) - 1):
         A, B = P[i], P[i + 1]
-        if A[2] < near and B[2] < near:
-            continue
         if A[2] < near or B[2] < near:  # clip at the near plane
+            if A[2] < near and B[2] < near:
+                continue
             t = (near - A[2]) / (B[2] - A[2])
-            cut = [A[k] + t * (B[k] - A[k]) for k in range(3)]
+            cut = [A[0] + t * (B[0] - A[0]), A[1] + t * (B[1] - A[1]), A[2] + t * (B[2] - A[2])]
             A, B = (cut, B) if A[2] < near else (A, cut)
         mid = 0.5 * (breaks[i] + breaks[i + 1])
-        which = 1 if marks[2] <= mid <= marks[3] else (0 if marks[0] <= mid <= marks[1] else -1)
+        which = 1 if m2 <= mid <= m3 else (0 if m0 <= mid <= m1 else -1)
         r = marker_radius if which >= 0 else radius
-        w0, w1 = r * f / A[2], r * f / B[2]  # [px] half widths
-        uv0 = (fx * A[0] / A[2] + cx, fy * A[1] / A[2] + cy)
-        uv1 = (fx * B[0] / B[2] + cx, fy * B[1] / B[2] + cy)
-        if max(abs(uv0[0]), abs(uv0[1]), abs(uv1[0]), abs(uv1[1])) >= 1e5:
+        za, zb = A[2], B[2]
+        w0, w1 = r * f / za, r * f / zb  # [px] half widths
+        u0, v0 = fx * A[0] / za + cx, fy * A[1] / za + cy
+        u1, v1 = fx * B[0] / zb + cx, fy * B[1] / zb + cy
+        if abs(u0) >= 1e5 or abs(v0) >= 1e5 or abs(u1) >= 1e5 or abs(v1) >= 1e5:
             continue
-        zmid = 0.5 * (A[2] + B[2])
-        light = min(max(0.8 * (light_ref / max(zmid, 1.0)) ** 2, 0.35), 1.0)
-        rgb, gain = (sheath_rgb, light) if which < 0 else (marker_rgb[which], max(light, 0.85))
+        zmid = 0.5 * (za + zb)
+        light = 0.8 * (light_ref / (zmid if zmid >= 1.0 else 1.0)) ** 2
+        light = 0.35 if light < 0.35 else (1.0 if light > 1.0 else light)
+        if which < 0:
+            rgb, gain = sheath_rgb, light
+        else:
+            rgb, gain = marker_rgb[which], (light if light >= 0.85 else 0.85)
         col = (int(rgb[0] * gain), int(rgb[1] * gain), int(rgb[2] * gain))
-        w = max(w0, w1) + 1.0
-        box = (min(uv0[0], uv1[0]) - w, min(uv0[1], uv1[1]) - w,
-               max(uv0[0], uv1[0]) + w, max(uv0[1], uv1[1]) + w)  # fmt: skip
+        w = (w0 if w0 >= w1 else w1) + 1.0
+        box = ((u0 if u0 <= u1 else u1) - w, (v0 if v0 <= v1 else v1) - w,
+               (u0 if u0 >= u1 else u1) + w, (v0 if v0 >= v1 else v1) + w)  # fmt: skip
         if which < 0:
             body.append((-zmid, len(pieces)))
         else:
             bands.append(len(pieces))
-        pieces.append((uv0, uv1, w0, w1, col, which >= 0, box))
+        pieces.append(((u0, v0), (u1, v1), w0, w1, col, which >= 0, box))
     order = [i for _, i in sorted(body, key=lambda zi: zi[0])] + bands  # painter: far first
     cols = list(zip(*[pieces[i] for i in order], strict=True)) if order else [[]] * 7
     return InstrumentPrimitives(*(list(c) for c in cols))

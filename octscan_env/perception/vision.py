@@ -45,7 +45,7 @@ from octscan_env.sensors.camera_frame import CameraFrame
 from octscan_env.sensors.readings import ImageReading
 from octscan_env.sim.kinematics import Kinematics
 from octscan_env.sim.oct import ContactState
-from octscan_env.sim.tissue import Surface
+from octscan_env.sim.tissue import Plane, Surface
 
 INNER_HALF = 12  # [px] half side of the first, inner part of a marker search window
 # the ChArUco frames are rendered and detected at this scale of the full resolution. Measured
@@ -351,9 +351,9 @@ class VisionPerception:
         if self.axis_surface_est is not None:
             idx = min(max(int(target_index), 0), len(self.target_px) - 1)
             if idx not in self._normals:  # per target, until the next surface estimate
-                t_d = self.target_points_c0(np.array([idx]))[0]
-                n = np.asarray(self.axis_surface_est.normal_at(t_d), dtype=float)
-                self._normals[idx] = n
+                s = self.axis_surface_est  # a plane's normal needs no target point
+                t_d = s.point if isinstance(s, Plane) else self.target_points_c0(np.array([idx]))[0]
+                self._normals[idx] = np.asarray(s.normal_at(t_d), dtype=float)
             self.normal_est = self._normals[idx]
         pose_est = self.model(q_ins)[0]
         tip_ck = pose_est.tip

@@ -72,7 +72,10 @@ class Pose:
     def lists(self) -> tuple[list[float], list[float], list[float], Rows, Rows, Rows]:
         """The six fields as (nested) lists of floats, in order (the scalar fast paths; shared:
         do not modify)."""
-        t, pb, n, ji, jb, jd = (r.tolist() if isinstance(r, np.ndarray) else r for r in self._raw)
+        raw = self._raw
+        if type(raw[3]) is list:  # built from floats (instrument_pose without a channel tilt)
+            return raw  # type: ignore[return-value]
+        t, pb, n, ji, jb, jd = (r.tolist() if isinstance(r, np.ndarray) else r for r in raw)
         return t, pb, n, ji, jb, jd
 
     def __repr__(self) -> str:

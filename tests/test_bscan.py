@@ -166,3 +166,24 @@ def test_bad_inputs() -> None:
         BScanConfig(min_area=0)
     with pytest.raises(ConfigError, match="pixel_size"):
         BScanConfig(pixel_size=0.0)
+
+
+def test_windowed_top_row_equals_labelling_every_row() -> None:
+    """_large_groups labels TOP_WINDOW rows only; it must give the top of the whole labelling."""
+    from octscan_env.perception.contact import TOP_WINDOW, _large_groups, _top_of_large
+
+    rng = np.random.default_rng(0)
+    for i in range(600):
+        binary = (rng.random((70, 96)) < rng.uniform(0.005, 0.2)).astype(np.uint8)
+        if i % 3 == 1:  # a thin line: small in the window, large below it
+            c, r = rng.integers(0, 96), rng.integers(0, 50)
+            binary[r : r + rng.integers(3, 2 * TOP_WINDOW), c] = 1
+        if i % 3 == 2:  # a group across the 0/360 deg seam
+            r = rng.integers(0, 60)
+            binary[r, :3] = binary[r, -4:] = binary[r + 1, 0] = 1
+        for min_area in (3, 12):
+            assert _large_groups(binary, min_area, 10)[0] == _top_of_large(binary, min_area)
+    line = np.zeros((70, 96), dtype=np.uint8)
+    line[5 : 5 + 2 * TOP_WINDOW, 40] = 1  # 24 px: large, though only 12 in the window
+    line[30:, :] = 1
+    assert _large_groups(line, 20, 10)[0] == 5

@@ -29,21 +29,22 @@ class ContactDetection:
 
 @dataclass(frozen=True)
 class _Groups:
-    """Connected components of the filtered B-scan below the bands: labels of the image started
-    at column ``roll`` (or, ``roll`` None, of the image doubled side by side) and the kept labels."""
+    """The filtered B-scan below the bands (its groups are labelled only when asked for)."""
 
-    labels: np.ndarray  # (rows - row0, n_alines) or (rows - row0, 2 n_alines) int32
-    keep: np.ndarray  # (n_labels,) bool, groups of at least min_area pixels
-    roll: int | None
-    row0: int  # B-scan row of the first labelled row (the rows above are the bands)
+    binary: np.ndarray  # (rows - row0, n_alines) uint8, 1 = tissue after the isolated-pixel filter
+    min_area: int  # [px] groups smaller than this are noise
+    row0: int  # B-scan row of the first row of ``binary`` (the rows above are the bands)
 
     def mask(self) -> np.ndarray:
         """(rows, n_alines) bool pixels of the kept groups."""
-        k = np.take(self.keep, self.labels)
-        if self.roll is not None:
-            k = np.roll(k, self.roll, axis=1)
+        labels, stats, roll = _label(self.binary)
+        keep = stats[:, cv2.CC_STAT_AREA] >= self.min_area
+        keep[0] = False  # background
+        k = np.take(keep, labels)
+        if roll is not None:
+            k = np.roll(k, roll, axis=1)
         else:
-            n = self.labels.shape[1] // 2
+            n = labels.shape[1] // 2
             k = k[:, :n] | k[:, n:]
         return np.vstack([np.zeros((self.row0, k.shape[1]), dtype=bool), k])
 
@@ -84,27 +85,67 @@ def detect_contact(img: np.ndarray, cfg: BScanConfig, range_mm: float) -> Contac
     return ContactDetection(state, h_i, gap, groups)
 
 
+TOP_WINDOW = 12  # [rows] the groups are labelled in this many rows from the first tissue row
+
+
 def _large_groups(binary: np.ndarray, min_area: int, row0: int) -> tuple[int | None, _Groups]:
     """Top row of the 8-connected groups of at least ``min_area`` pixels (None: no such group)
     in ``binary`` (the B-scan rows from ``row0`` down), and the groups, with the A-lines wrapping
-    around (360 deg)."""
+    around (360 deg).
+
+    The groups are labelled in the ``TOP_WINDOW`` rows from the first row holding tissue: a group
+    with ``min_area`` pixels there is large; one smaller there that reaches the window's last row
+    may be larger below, and decides only when it starts above every large one (then the whole
+    image is labelled, as when the window holds no large group)."""
+    rows = np.flatnonzero(binary.any(axis=1))
+    if rows.size == 0:
+        return None, _Groups(binary, min_area, row0)
+    r0 = int(rows[0])
+    top = None
+    if r0 + TOP_WINDOW < binary.shape[0]:
+        top = _window_top(binary[r0 : r0 + TOP_WINDOW], min_area)
+    if top is None:  # undecided in the window: every row
+        top = _top_of_large(binary, min_area)
+    else:
+        top += r0
+    return top, _Groups(binary, min_area, row0)
+
+
+def _window_top(win: np.ndarray, min_area: int) -> int | None:
+    """Top row of the large groups in the window ``win`` when it decides it, else None."""
+    _, stats, _ = _label(win)
+    area, t = stats[1:, cv2.CC_STAT_AREA], stats[1:, cv2.CC_STAT_TOP]
+    large = area >= min_area
+    if not large.any():
+        return None
+    best = int(t[large].min())
+    open_ = ~large & (t + stats[1:, cv2.CC_STAT_HEIGHT] >= len(win))  # may grow below
+    if open_.any() and int(t[open_].min()) < best:
+        return None
+    return best
+
+
+def _top_of_large(binary: np.ndarray, min_area: int) -> int | None:
+    """Top row of the groups of at least ``min_area`` pixels of ``binary`` (None: none)."""
+    _, stats, _ = _label(binary)
+    keep = stats[1:, cv2.CC_STAT_AREA] >= min_area
+    tops = stats[1:, cv2.CC_STAT_TOP][keep]
+    return int(tops.min()) if tops.size else None
+
+
+def _label(binary: np.ndarray) -> tuple[np.ndarray, np.ndarray, int | None]:
+    """8-connected labels and stats of ``binary`` with the A-lines wrapping around: of the image
+    started at an empty A-line (its column returned; no group crosses the seam), or, tissue in
+    every A-line (None), of the image repeated twice side by side, so a group crossing the
+    0/360 deg seam is seen whole in the middle (the pieces cut at the borders are subsets of
+    whole groups, so they can neither lower the top row nor be larger)."""
     empty = np.flatnonzero(~binary.any(axis=0))
     if empty.size:
-        # start the image at an empty A-line: no group crosses the seam of the rolled image
         j = int(empty[0])
         rolled = np.concatenate([binary[:, j:], binary[:, :j]], axis=1) if j else binary
         _, labels, stats, _ = cv2.connectedComponentsWithStats(rolled, connectivity=8)
-        roll: int | None = j
-    else:
-        # tissue in every A-line: the image repeated twice side by side, so a group crossing the
-        # 0/360 deg seam is seen whole in the middle (the pieces cut at the borders are subsets
-        # of whole groups, so they cannot lower the top row)
-        _, labels, stats, _ = cv2.connectedComponentsWithStats(
-            np.hstack([binary, binary]), connectivity=8
-        )
-        roll = None
-    keep = stats[:, cv2.CC_STAT_AREA] >= min_area
-    keep[0] = False  # background
-    tops = stats[keep, cv2.CC_STAT_TOP]
-    top = int(tops.min()) if tops.size else None
-    return top, _Groups(labels, keep, roll, row0)
+        return labels, stats, j
+    _, labels, stats, _ = cv2.connectedComponentsWithStats(
+        np.hstack([binary, binary]), connectivity=8
+    )
+    return labels, stats, None

@@ -113,3 +113,12 @@ def test_polyline_missing_the_surface_is_rejected(kin: Kinematics) -> None:
     surf = make_surface(SurfaceConfig(kind="cylinder", convex=True, radius=5.0))
     with pytest.raises(UnreachableError, match="do not hit"):
         make_path(PathConfig(kind="polyline", polyline_px=((0.0, 0.0), (10.0, 10.0))), surf, kin)
+
+
+def test_cross3_is_np_cross() -> None:
+    from octscan_env.sim.tissue import cross3
+
+    rng = np.random.default_rng(0)
+    for _ in range(1000):
+        a, b = rng.standard_normal(3) * 10 ** rng.uniform(-3, 3), rng.standard_normal(3)
+        assert np.array_equal(cross3(a, b), np.cross(a, b))

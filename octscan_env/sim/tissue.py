@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Protocol
 
@@ -159,19 +160,37 @@ def project_along_optical_axis(surface: Surface, xy: np.ndarray) -> np.ndarray:
     return origins + lam[:, None] * dirs
 
 
+def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``np.cross`` of two 3-vectors (the same products and differences, without its ~20 us of
+    argument handling)."""
+    a0, a1, a2 = (float(v) for v in a)
+    b0, b1, b2 = (float(v) for v in b)
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+
+
 def orthonormal_basis(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Two unit vectors spanning the plane orthogonal to unit ``n`` (the OCT imaging plane)."""
     n = np.asarray(n, dtype=float)
-    helper = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    e1 = np.cross(n, helper)
+    helper = (1.0, 0.0, 0.0) if abs(n[0]) < 0.9 else (0.0, 1.0, 0.0)
+    e1 = cross3(n, helper)
     e1 /= np.linalg.norm(e1)
-    e2 = np.cross(n, e1)
+    e2 = cross3(n, e1)
     return e1, e2
 
 
 def aline_directions(n: np.ndarray, n_alines: int) -> tuple[np.ndarray, np.ndarray]:
     """Angles (n_alines,) and unit A-line directions (n_alines, 3) around the probe axis ``n``."""
     e1, e2 = orthonormal_basis(n)
-    theta = np.linspace(0.0, 2.0 * math.pi, n_alines, endpoint=False)
-    dirs = np.outer(np.cos(theta), e1) + np.outer(np.sin(theta), e2)
+    theta, cos, sin = _aline_angles(n_alines)
+    dirs = np.outer(cos, e1) + np.outer(sin, e2)
     return theta, dirs
+
+
+@functools.lru_cache(maxsize=8)
+def _aline_angles(n_alines: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A-line angles (n_alines,) [rad] over 360 deg, their cosines and sines (read-only)."""
+    theta = np.linspace(0.0, 2.0 * math.pi, n_alines, endpoint=False)
+    out = (theta, np.cos(theta), np.sin(theta))
+    for a in out:
+        a.setflags(write=False)
+    return out

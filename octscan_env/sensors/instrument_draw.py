@@ -101,8 +101,7 @@ def instrument_primitives(
     body: list[tuple[float, int]] = []
     bands: list[int] = []
     pieces: list[tuple] = []
-    m0, m1, m2, m3 = marks
-    # plain comparisons instead of min / max calls (this loop runs for ~20 pieces per frame)
+    m0, m1, m2, m3 = marks  # plain comparisons below, not min / max calls (~20 pieces a frame)
     for i in range(len(P) - 1):
         A, B = P[i], P[i + 1]
         if A[2] < near or B[2] < near:  # clip at the near plane

@@ -44,6 +44,7 @@ class PlayGridFilter:
         self.y0 = u0 + 0.5 * self.width * self._frac  # (H,) initial true joint
         self.y = self.y0.copy()  # (H,) current true joint per hypothesis
         self.sse = np.zeros_like(self.y)  # (H,) accumulated normalized squared residuals
+        self._w: np.ndarray | None = None  # posterior weights, until the next update
 
     def predict(self, u: float) -> None:
         """One command ``u`` through every hypothesis' play operator."""
@@ -53,10 +54,14 @@ class PlayGridFilter:
         """Measured ``y - y(0)`` (vision sees the motion since the first frame)."""
         s = self.meas_std if std is None else std
         self.sse += ((self.y - self.y0 - displacement) / s) ** 2
+        self._w = None
 
     def weights(self) -> np.ndarray:
-        w = np.exp(-0.5 * (self.sse - self.sse.min()))  # (H,)
-        return w / w.sum()
+        """Posterior weights (H,) of the hypotheses (they change only with :meth:`update`)."""
+        if self._w is None:
+            w = np.exp(-0.5 * (self.sse - self.sse.min()))  # (H,)
+            self._w = w / w.sum()
+        return self._w
 
     @property
     def estimate(self) -> float:

@@ -7,7 +7,7 @@ analytic; near ``beta = 0`` the curvature functions use their series so nothing 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -36,16 +36,50 @@ def bend_functions(beta: float) -> tuple[float, float, float, float]:
     return f, g, fp, gp
 
 
-@dataclass(frozen=True)
 class Pose:
-    """Instrument pose in the current camera frame F_ck (all float64)."""
+    """Instrument pose in the current camera frame F_ck (all float64, read-only by convention).
 
-    tip: np.ndarray  # (3,) [mm] OCT point t at the probe tip
-    bend_end: np.ndarray  # (3,) [mm] end of the bending section p_b (first marker)
-    direction: np.ndarray  # (3,) unit probe direction n
-    J_ins: np.ndarray  # (3, 3) dt/d[alpha, beta, d]
-    J_bend: np.ndarray  # (3, 3) dp_b/d[alpha, beta, d]
-    J_d: np.ndarray  # (3, 2) dn/d[alpha, beta]
+    Built from the plain floats of the pose arithmetic; each array is made on first access (most
+    callers read two or three of the six: a NumPy array per field cost more than the pose)."""
+
+    __slots__ = ("_arr", "_raw")
+
+    def __init__(
+        self,
+        tip: Sequence[float] | np.ndarray,  # (3,) [mm] OCT point t at the probe tip
+        bend_end: Sequence[float] | np.ndarray,  # (3,) [mm] end of the bending section p_b
+        direction: Sequence[float] | np.ndarray,  # (3,) unit probe direction n
+        J_ins: Rows | np.ndarray,  # (3, 3) dt/d[alpha, beta, d]
+        J_bend: Rows | np.ndarray,  # (3, 3) dp_b/d[alpha, beta, d]
+        J_d: Rows | np.ndarray,  # (3, 2) dn/d[alpha, beta]
+    ) -> None:
+        self._raw = (tip, bend_end, direction, J_ins, J_bend, J_d)
+        self._arr: list[np.ndarray | None] = [None] * 6
+
+    def _get(self, i: int) -> np.ndarray:
+        a = self._arr[i]
+        if a is None:
+            a = self._arr[i] = np.array(self._raw[i], dtype=float)
+        return a
+
+    tip = property(lambda self: self._get(0), doc="(3,) [mm] OCT point t at the probe tip")
+    bend_end = property(lambda self: self._get(1), doc="(3,) [mm] end of the bending section")
+    direction = property(lambda self: self._get(2), doc="(3,) unit probe direction n")
+    J_ins = property(lambda self: self._get(3), doc="(3, 3) dt/d[alpha, beta, d]")
+    J_bend = property(lambda self: self._get(4), doc="(3, 3) dp_b/d[alpha, beta, d]")
+    J_d = property(lambda self: self._get(5), doc="(3, 2) dn/d[alpha, beta]")
+
+    def lists(self) -> tuple[list[float], list[float], list[float], Rows, Rows, Rows]:
+        """The six fields as (nested) lists of floats, in order (the scalar fast paths; shared:
+        do not modify)."""
+        raw = self._raw
+        if type(raw[3]) is list:  # built from floats (instrument_pose without a channel tilt)
+            return raw  # type: ignore[return-value]
+        t, pb, n, ji, jb, jd = (r.tolist() if isinstance(r, np.ndarray) else r for r in raw)
+        return t, pb, n, ji, jb, jd
+
+    def __repr__(self) -> str:
+        return f"Pose(tip={self.tip!r}, bend_end={self.bend_end!r}, direction={self.direction!r})"
 
 
 class Kinematics:
@@ -112,13 +146,13 @@ class Kinematics:
         """Pose of the instrument for ``q_ins = [alpha, beta, d]`` in F_ck."""
         alpha, beta, d = float(q_ins[0]), float(q_ins[1]), float(q_ins[2])
         t, pb, n, J_ins_l, J_bend_l, J_d_l = self._pose_floats(alpha, beta, d)
+        if self._identity_R:  # the arrays are made when asked for (Pose)
+            ox, oy, oz = self._o
+            tip = [t[0] + ox, t[1] + oy, t[2] + oz]
+            bend_end = [pb[0] + ox, pb[1] + oy, pb[2] + oz]
+            return Pose(tip, bend_end, n, J_ins_l, J_bend_l, J_d_l)
         J_ins, J_bend, J_d = np.array(J_ins_l), np.array(J_bend_l), np.array(J_d_l)
         R, o = self.ch2cam_R, self.ch2cam_t
-        if self._identity_R:
-            ox, oy, oz = self._o
-            tip = np.array([t[0] + ox, t[1] + oy, t[2] + oz])
-            bend_end = np.array([pb[0] + ox, pb[1] + oy, pb[2] + oz])
-            return Pose(tip, bend_end, np.array(n), J_ins, J_bend, J_d)
         return Pose(R @ t + o, R @ pb + o, R @ n, R @ J_ins, R @ J_bend, R @ J_d)
 
     def probe_axis_points(self, q_ins: np.ndarray, n_bend: int = 8) -> np.ndarray:
@@ -137,39 +171,30 @@ class Kinematics:
             else:
                 lat, ax = sk * f, sk * g
             pts.append([ca * lat, sa * lat, d + ax])
-        pose = self.instrument_pose(q_ins)
-        arr = np.array(pts)  # (n_bend + 2, 3) in F_ch
-        arr = arr @ self.ch2cam_R.T + self.ch2cam_t
-        return np.vstack([arr, pose.tip])
+        if self._identity_R:  # F_ch -> F_ck is a translation: plain floats, one array
+            ox, oy, oz = self._o
+            tip = list(self.pose_points(alpha, beta, d)[0])  # instrument_pose's tip, as floats
+            return np.array([[x + ox, y + oy, z + oz] for x, y, z in pts] + [tip])
+        arr = np.array(pts) @ self.ch2cam_R.T + self.ch2cam_t  # (n_bend + 2, 3)
+        return np.vstack([arr, self.instrument_pose(q_ins).tip])
 
     def centre_line(
         self, q_ins: np.ndarray, pose: Pose, n_bend: int = 4, n_probe: int = 3
     ) -> np.ndarray:
-        """Collision samples of the instrument centre line in F_ck, vectorised, from ``pose``.
+        """Collision samples of the instrument centre line in F_ck, from ``pose``.
 
         Points (n_bend + n_probe + 2, 3) [mm]: the channel exit, the start of the bending section,
         ``n_bend`` points along the arc (the last is ``pose.bend_end``) and ``n_probe`` along the
         rigid probe (the last is ``pose.tip``): the collision samples of the simulator.
         """
+        # :meth:`centre_line_points` as an array: ~3x cheaper than NumPy on these few points
+        # (the vectorised form is BatchKinematics.centre_line)
         alpha, beta, d = float(q_ins[0]), float(q_ins[1]), float(q_ins[2])
-        s_len = self.robot.bend_length
-        frac = np.arange(1, n_bend + 1) / n_bend  # (n_bend,)
-        if abs(beta) < 1e-9:
-            lat, ax = 0.5 * beta * s_len * frac * frac, s_len * frac
-        else:
-            b = beta * frac
-            lat, ax = (s_len / beta) * (1.0 - np.cos(b)), (s_len / beta) * np.sin(b)
-        arc = np.empty((n_bend + 2, 3))  # F_ch
-        arc[0] = 0.0
-        arc[1] = (0.0, 0.0, d)
-        arc[2:, 0] = math.cos(alpha) * lat
-        arc[2:, 1] = math.sin(alpha) * lat
-        arc[2:, 2] = d + ax
-        arc = arc @ self.ch2cam_R.T + self.ch2cam_t
-        arc[-1] = pose.bend_end  # exactly the pose's point
-        t = np.arange(1, n_probe + 1) / n_probe  # (n_probe,)
-        rigid = pose.bend_end + np.outer(t, pose.tip - pose.bend_end)  # (n_probe, 3)
-        return np.vstack([arc, rigid])
+        t, b = pose.lists()[:2]
+        pts = self.centre_line_points(
+            alpha, beta, d, (b[0], b[1], b[2]), (t[0], t[1], t[2]), n_bend=n_bend, n_probe=n_probe
+        )
+        return np.array(pts)  # (n_bend + n_probe + 2, 3)
 
     # ----------------------------------------------------------------- scalar fast paths
     def _to_cam(self, p: Vec3) -> Vec3:

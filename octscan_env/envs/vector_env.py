@@ -223,6 +223,16 @@ class OCTScanVectorEnv(VectorEnv):
 
     def _reset_envs(self, idx: np.ndarray) -> None:
         """New episodes for the envs ``idx``: per-env draws in the single env's order."""
+        q0, y0 = self.begin_reset(idx)
+        s = self._simulate(q0, y0, idx)
+        self._store(s, idx)
+        perceive(self, s, self.task.normals[np.zeros(len(idx), dtype=np.int64)], idx)
+        self.end_reset(idx)
+
+    def begin_reset(self, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The per-episode draws and counters of the envs ``idx``; their start commands
+        q0 (n, 5) and previous joints y0 (n, 5) for :meth:`_simulate` (the step simulates and
+        perceives the envs it resets with the others, from these)."""
         cfg = self.cfg
         start_u, off = episode_draws(self, idx)
         q0 = self.template.start_q + start_u * self._start_scale  # (n, 5)
@@ -232,9 +242,10 @@ class OCTScanVectorEnv(VectorEnv):
         self.prev_action[idx] = 0.0
         self.elapsed[idx] = 0
         self.task.reset(idx)
-        s = self._simulate(q0, self.bkin.q_to_x(q0) + off, idx)
-        self._store(s, idx)
-        perceive(self, s, self.task.normals[np.zeros(len(idx), dtype=np.int64)], idx)
+        return q0, self.bkin.q_to_x(q0) + off
+
+    def end_reset(self, idx: np.ndarray) -> None:
+        """After the reset envs' first perception: with latency they observe it at once."""
         if self._latency:  # nothing older than the reset: observe the current features
             for k in _FEATURES:
                 self.feats[k][idx] = self.delayed[k][idx]

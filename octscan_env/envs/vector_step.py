@@ -51,28 +51,55 @@ def _gate(env: OCTScanVectorEnv, pd: np.ndarray) -> np.ndarray:
     return (e_o < tc.e_o_threshold) & (e_i < tc.e_i_threshold) & (f["contact"] == 2)
 
 
+def _clip_actions(
+    env: OCTScanVectorEnv, a: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Increments dq (N, 5) within the rate and joint limits, ``dq - a`` and the clipped mask."""
+    q_cmd = env.q_cmd
+    lo = np.subtract(env._q_min, q_cmd)  # (N, 5)
+    np.maximum(env._neg_dq_max, lo, out=lo)
+    hi = np.subtract(env._q_max, q_cmd)
+    np.minimum(env._dq_max, hi, out=hi)
+    dq = np.maximum(a, lo, out=lo)
+    np.minimum(dq, hi, out=dq)
+    clip = dq - a
+    tol = np.abs(a, out=hi)  # 1e-6 * (1 + |a| + |q_cmd|), summed in that order
+    tol += 1.0
+    tol += np.abs(q_cmd)
+    tol *= 1e-6
+    over = np.abs(clip) > tol  # (N, 5)
+    clipped = over[:, 0] | over[:, 1]  # (N,) columns ORed: np.any(axis=1) on rows of 5 is slow
+    for j in range(2, 5):
+        clipped |= over[:, j]
+    return dq, clip, clipped
+
+
 # over 60 lines: the fixed step sequence of the batch (one pass, no per-env calls)
 def step_all(
     env: OCTScanVectorEnv, a: np.ndarray
 ) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
-    """Step every env with checked actions ``a`` (N, 5) float64; autoreset as configured."""
-    N = env.num_envs
+    """Step every env with checked actions ``a`` (N, 5) float64; autoreset as configured.
+
+    NEXT_STEP: the envs done last step start their new episode in this same pass (their
+    episode draws first, then they are simulated and perceived with the others, as a reset
+    would); the task, rewards and flags of those envs are masked out."""
     every = slice(None)
     stepping = ~env.autoreset  # (N,) envs that really step (the others reset now)
-    q_cmd = env.q_cmd
-    lo = np.maximum(env._neg_dq_max, env._q_min - q_cmd)
-    hi = np.minimum(env._dq_max, env._q_max - q_cmd)
-    dq = np.minimum(np.maximum(a, lo), hi)
-    clip = dq - a
-    clipped = np.any(np.abs(clip) > 1e-6 * (1.0 + np.abs(a) + np.abs(q_cmd)), axis=1)
+    due = np.flatnonzero(env.autoreset)  # only NEXT_STEP sets autoreset
+    dq, clip, clipped = _clip_actions(env, a)
+    q_new = env.q_cmd + dq  # (N, 5)
+    y = env.x_true  # (N, 5) overwritten by this step's _store
     task = env.task
+    if len(due):
+        q_new[due], y[due] = env.begin_reset(due)
     index = task.index.copy()
     tracking = ~task.positioning()
-    s = env._simulate(q_cmd + dq, env.x_true, every)
+    s = env._simulate(q_new, y, every)
     env._store(s, every)
-    # all envs; those due for a reset do not draw noise (their features are overwritten)
     rows = task.targets_of(index)  # (N, 8) t_d, m, target pixel
-    perceive(env, s, rows[:, 3:6], every, stepping)
+    perceive(env, s, rows[:, 3:6], every)
+    if len(due):
+        env.end_reset(due)
     f = env.feats
     err = task.errors(s["tip"], s["direction"], env.bkin.project(s["tip"]), index, rows)
     err["gap_mm"] = s["gap"]
@@ -81,17 +108,19 @@ def step_all(
     err["commanded_penetration_mm"] = s["commanded_penetration"]
     cc = env.cfg.contact
     violation = (s["shaft_penetration"] if cc.whole_probe else s["indentation"]) > cc.delta_max
-    task.record(index, err["position_mm"], s["contact"], tracking | task.gated)
+    task.record(index, err["position_mm"], s["contact"], (tracking | task.gated) & stepping)
     gate = _gate(env, rows[:, 6:8])
-    advanced = task.advance(gate)
+    advanced = task.advance(gate, stepping)
     terms, reward = _reward(env, err, advanced, violation, dq)
     terminated = task.finished | violation
     env.prev_action = dq
-    env.elapsed += 1
+    env.elapsed += stepping
+    if len(due):
+        dq[due] = 0.0  # (the reset envs' previous action)
     truncated = (
         env.elapsed >= env.max_episode_steps
         if env.max_episode_steps is not None
-        else np.zeros(N, dtype=bool)
+        else np.zeros(env.num_envs, dtype=bool)
     )
     info: dict[str, Any] = {
         "errors": err,
@@ -115,18 +144,20 @@ def step_all(
     }
     if env._backlash:
         info["joint_gap"] = s["x_cmd"] - s["x_true"]  # (N, 5) commanded - true joints
-    return _autoreset(env, stepping, reward, terminated, truncated, info)
+    return _autoreset(env, stepping, due, reward, terminated, truncated, info)
 
 
 def _autoreset(
     env: OCTScanVectorEnv,
     stepping: np.ndarray,
+    due: np.ndarray,
     reward: np.ndarray,
     terminated: np.ndarray,
     truncated: np.ndarray,
     info: dict[str, Any],
 ) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
-    """NEXT_STEP: reset the envs done last step; SAME_STEP: reset those done now.
+    """NEXT_STEP: finish the reset of the envs ``due`` (done last step, reset in this pass);
+    SAME_STEP: reset those done now.
 
     As gymnasium's vector envs: the reset envs' reset info (``backlash_*``) is merged in, and in
     SAME_STEP mode ``final_obs`` / ``final_info`` hold the done envs' last step.
@@ -134,9 +165,7 @@ def _autoreset(
     for k in list(info):
         info["_" + k] = stepping
     if env.metadata["autoreset_mode"] == AutoresetMode.NEXT_STEP:
-        due = np.flatnonzero(~stepping)
-        if len(due):
-            env._reset_envs(due)
+        if len(due):  # (reset in the step's pass)
             reward[due] = 0.0
             terminated[due] = False
             truncated[due] = False

@@ -76,10 +76,15 @@ class BatchTask:
         covered_all[flat[new]] = True
         self.n_covered += new
 
-    def advance(self, gate: np.ndarray) -> np.ndarray:
-        """Move the targets after a step; (N,) bool of the envs that advanced."""
-        self.steps += 1
-        go = gate if self.gated else self.steps > self.cfg.positioning_steps
+    def advance(self, gate: np.ndarray, live: np.ndarray | None = None) -> np.ndarray:
+        """Move the targets after a step of the ``live`` envs (N,) bool (default all); (N,)
+        bool of the envs that advanced."""
+        if live is None:
+            self.steps += 1
+            go = gate if self.gated else self.steps > self.cfg.positioning_steps
+        else:
+            self.steps += live
+            go = (gate if self.gated else self.steps > self.cfg.positioning_steps) & live
         self.started |= go
         at_end = self.index >= self.n - 1
         self.finished |= go & at_end

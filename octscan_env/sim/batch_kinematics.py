@@ -109,12 +109,7 @@ class BatchKinematics:
             f, g, fp, gp = bend_functions(beta, sb, cb)
         rad = s_len * f  # (N,) lateral offset of the bending end
         if not jacobians and self._identity_R:  # per coordinate: (N,) loops, not rows of 3
-            pbc = (ca * rad, sa * rad, d + s_len * g)
-            nc = (ca * sb, sa * sb, cb)
-            o = self.ch2cam_t
-            tip = np.stack([pbc[i] + lp * nc[i] + o[i] for i in range(3)], axis=1)  # (N, 3)
-            bend_end = np.stack([pbc[i] + o[i] for i in range(3)], axis=1)
-            return BatchPose(tip, bend_end, np.stack(nc, axis=1), cos_alpha=ca, sin_alpha=sa)
+            return self._pose_columns(ca, sa, cb, sb, d, s_len * g, rad, lp)
         pb = np.stack([ca * rad, sa * rad, d + s_len * g], axis=1)  # (N, 3)
         n = np.stack([ca * sb, sa * sb, cb], axis=1)  # (N, 3)
         lp_col = lp[:, None] if isinstance(lp, np.ndarray) else lp
@@ -141,6 +136,32 @@ class BatchKinematics:
         if self._identity_R:
             return BatchPose(t + o, pb + o, n, J_ins, J_bend, J_d)
         return BatchPose(t @ R.T + o, pb @ R.T + o, n @ R.T, R @ J_ins, R @ J_bend, R @ J_d)
+
+    def _pose_columns(
+        self,
+        ca: np.ndarray,
+        sa: np.ndarray,
+        cb: np.ndarray,
+        sb: np.ndarray,
+        d: np.ndarray,
+        ax: np.ndarray,
+        rad: np.ndarray,
+        lp: FloatOrArray,
+    ) -> BatchPose:
+        """The pose of an untilted channel, written column by column into (N, 3) arrays (no
+        temporaries of rows of 3): bend end (ca rad, sa rad, d + s g) + o, tip = it + L_p n."""
+        N, o = len(ca), self.ch2cam_t
+        bend_end, tip, n = np.empty((N, 3)), np.empty((N, 3)), np.empty((N, 3))
+        np.multiply(ca, sb, out=n[:, 0])
+        np.multiply(sa, sb, out=n[:, 1])
+        n[:, 2] = cb
+        pb = (ca * rad, sa * rad, d + ax)  # F_ch
+        for i in range(3):
+            lpn = np.multiply(lp, n[:, i])
+            np.add(pb[i], lpn, out=lpn)
+            np.add(lpn, o[i], out=tip[:, i])
+            np.add(pb[i], o[i], out=bend_end[:, i])
+        return BatchPose(tip, bend_end, n, cos_alpha=ca, sin_alpha=sa)
 
     def centre_line(
         self,

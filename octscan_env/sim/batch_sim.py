@@ -171,43 +171,51 @@ def plane_contact(
     whole_probe: bool,
 ) -> dict[str, np.ndarray]:
     """:func:`instrument_contact` on a plane without building the centre lines: a plane's
-    distance is affine, so it is taken of the arc offsets (:meth:`BatchKinematics.arc_profile`)
-    and interpolated along the rigid probe, and a deflection adds ``m . shift`` to every sample
-    (equal to :func:`instrument_contact` to rounding, ~1e-15 mm)."""
+    distance is affine, so it is taken of the arc offsets (:meth:`BatchKinematics.arc_profile`),
+    and a deflection adds ``m . shift`` to every sample (equal to :func:`instrument_contact` to
+    rounding, ~1e-15 mm). The rigid probe's inner samples lie between the bending end's and
+    the tip's distances, so they never decide a minimum here and are not formed."""
     s = surface.surface
     assert isinstance(s, Plane)
-    m = np.asarray(s.normal_xyz)  # (3,)
+    m = s.normal  # (3,)
+    mx, my, mz = s.normal_xyz
     mr = bkin.ch2cam_R.T @ m  # (3,) the normal in F_ch
     sd_tip = surface.signed_distance(tip_kin)  # (N,) tip
-    pen = r - sd_tip
-    lat, ax = bkin.arc_profile(q_ins[:, 1], bend_length)  # (3, N) arc samples in F_ch
-    n_arc = len(lat)
-    sd = np.empty((n_arc + 5, len(tip_kin)))  # (8, N) samples but the tip, in order
-    base = float(m @ bkin.ch2cam_t) - s.offset + dot(camera, m[None])  # (N,) channel exit
-    sd[0] = base
-    np.add(base, mr[2] * q_ins[:, 2], out=sd[1])  # start of the bending section
-    tilt = mr[0] * pose.cos_alpha + mr[1] * pose.sin_alpha if pose.cos_alpha is not None else None
-    if tilt is None:
+    m_cam = mx * camera[:, 0] + my * camera[:, 1]  # (N,) m . camera shift
+    m_cam += mz * camera[:, 2]
+    base = m_cam + (float(m @ bkin.ch2cam_t) - s.offset)  # (N,) the channel exit
+    start = mr[2] * q_ins[:, 2]  # (N,) start of the bending section
+    start += base
+    if pose.cos_alpha is not None and pose.sin_alpha is not None:
+        tilt = mr[0] * pose.cos_alpha + mr[1] * pose.sin_alpha  # (N,)
+    else:
         tilt = mr[0] * np.cos(q_ins[:, 0]) + mr[1] * np.sin(q_ins[:, 0])
-    arc = sd[2 : 2 + n_arc]
-    np.multiply(lat, tilt, out=arc)
-    arc += mr[2] * ax
-    arc += sd[1]
-    sd_pb = surface.signed_distance(pose.bend_end + camera)  # (N,) end of the bending section
-    sd[2 + n_arc] = sd_pb
-    for i, t in enumerate((1.0 / 3.0, 2.0 / 3.0)):  # rigid probe samples (the tip excluded)
-        sd[3 + n_arc + i] = sd_pb + t * (sd_tip - sd_pb)
-    low = sd.min(axis=0)  # (N,) the deepest sample: r - low is the max penetration
+    lat, ax = bkin.arc_profile(q_ins[:, 1], bend_length)  # (n_arc, N) arc samples in F_ch
+    arc = np.multiply(lat, tilt, out=lat)
+    ax *= mr[2]
+    arc += ax
+    arc += start
+    low = arc.min(axis=0)  # (N,) the deepest sample: r - low is the max penetration
+    np.minimum(low, base, out=low)
+    np.minimum(low, start, out=low)
+    sd_pb = surface.signed_distance(pose.bend_end)  # (N,) end of the bending section
+    sd_pb += m_cam
+    np.minimum(low, sd_pb, out=low)
     bj = r - low
-    whole = bj > pen if whole_probe else np.zeros(len(pen), dtype=bool)
-    deep = np.where(whole, bj, pen)
-    commanded = np.maximum(np.maximum(0.0, pen), bj)
-    touch = deep > 0.0
-    delta = np.where(touch, kappa * deep, 0.0)
-    amount = np.where(touch, deep - delta, 0.0)  # (N,) [mm] the instrument's deflection
-    shift = np.stack([amount * s.normal[i] for i in range(3)], axis=1)  # (N, 3)
-    deflected = r - (np.minimum(low, sd_tip) + dot(shift, m[None]))  # all samples moved
-    shaft = np.maximum(0.0, np.where(touch, deflected, bj))
+    pen = r - sd_tip
+    # commanded penetration max(0, pen, bj); the tip-only contact takes the tip's
+    commanded = np.maximum(bj, pen)
+    np.maximum(commanded, 0.0, out=commanded)
+    deep = commanded if whole_probe else np.maximum(pen, 0.0)  # (N,) >= 0, 0: no contact
+    delta = kappa * deep  # (N,) [mm] indentation
+    amount = deep - delta  # (N,) [mm] the instrument's deflection along the normal
+    shift = np.empty((len(amount), 3))  # (N, 3) column by column (a (3,) broadcast is slow)
+    for i in range(3):
+        np.multiply(amount, m[i], out=shift[:, i])
+    np.minimum(low, sd_tip, out=low)  # all samples, the tip too
+    low += amount * float(m @ m)  # all samples moved
+    shaft = np.subtract(r, low, out=low)
+    np.maximum(shaft, 0.0, out=shaft)
     return {"indentation": delta, "shift": shift, "shaft": shaft, "commanded": commanded}
 
 

@@ -125,6 +125,7 @@ class OCTScanVectorEnv(VectorEnv):
         self.q_cmd = np.zeros((N, 5))  # (N, 5) commanded configuration
         self.x_true = np.zeros((N, 5))  # (N, 5) true joints (backlash output)
         self.widths = np.zeros((N, 5))  # (N, 5) backlash band widths
+        self.half_widths = np.zeros((N, 5))  # (N, 5) half of them
         self.offset0 = np.zeros((N, 5))  # (N, 5) initial x_true - x_cmd
         self.bend_length = np.full(N, rob.bend_length)  # (N,) [mm] true s
         self.probe_length = np.full(N, rob.probe_length)  # (N,) [mm] true L_p
@@ -156,20 +157,28 @@ class OCTScanVectorEnv(VectorEnv):
         """True state of the envs ``idx`` (slice or indices) at commanded q (n, 5), previous y."""
         cfg = self.cfg
         x_cmd = self.bkin.q_to_x(q_cmd)
-        x = play_operator(x_cmd, y, self.widths[idx]) if self._backlash else x_cmd
+        x = play_operator(x_cmd, y, self.half_widths[idx]) if self._backlash else x_cmd
+        x3, x4 = x[:, 3], x[:, 4]
+        camera = np.empty((len(x), 3))  # (n, 3) [mm] J_c x_c, column by column
         if self._backlash:
-            jc, x3, x4 = self.jc[idx], x[:, 3], x[:, 4]
-            camera = np.stack([jc[:, i, 0] * x3 + jc[:, i, 1] * x4 for i in range(3)], 1)  # (n, 3)
+            jc = self.jc[idx]  # (n, 3, 2) per-env true J_c
+            for i in range(3):
+                np.multiply(jc[:, i, 0], x3, out=camera[:, i])
+                camera[:, i] += jc[:, i, 1] * x4
             bend = self.bend_length[idx]
             pose = self.bkin.instrument_pose(
                 x[:, :3], bend, self.probe_length[idx], jacobians=False
             )
         else:
-            J, x3, x4 = self.bkin.J_c, x[:, 3], x[:, 4]
-            camera = np.stack([J[i, 0] * x3 + J[i, 1] * x4 for i in range(3)], axis=1)  # (n, 3)
+            J = self.bkin.J_c
+            for i in range(3):
+                np.multiply(J[i, 0], x3, out=camera[:, i])
+                camera[:, i] += J[i, 1] * x4
             bend = None
             pose = self.bkin.instrument_pose(x[:, :3], jacobians=False)
-        q_true = np.concatenate([x[:, :3], camera[:, :2]], axis=1)
+        q_true = np.empty_like(x)  # (n, 5) joints, camera translation
+        q_true[:, :3] = x[:, :3]
+        q_true[:, 3:5] = camera[:, :2]
         tip_kin = pose.tip + camera
         r, cc = cfg.robot.sheath_radius, cfg.contact
         if self.surface.is_plane:
@@ -255,6 +264,7 @@ class OCTScanVectorEnv(VectorEnv):
         bc = self.cfg.backlash
         lo, hi = np.asarray(bc.width_low), np.asarray(bc.width_high)
         self.widths[idx] = lo + (hi - lo) * u[:, :5]
+        self.half_widths[idx] = 0.5 * self.widths[idx]  # the play operator's half bands
 
         def lerp(r: tuple[float, float], t: np.ndarray) -> np.ndarray:
             return r[0] + (r[1] - r[0]) * t

@@ -84,8 +84,12 @@ class BatchSurface:
             m = s.normal_xyz
             nm = n[:, 0] * m[0] + n[:, 1] * m[1] + n[:, 2] * m[2]
             sin2 = 1.0 - nm * nm
-            gap = sd / np.sqrt(np.maximum(sin2, 1e-12)) - r
-            return np.where(sin2 < 1e-12, np.where(sd > 0, np.inf, sd - r), gap)
+            gap = sd / np.sqrt(np.maximum(sin2, 1e-12))
+            gap -= r
+            parallel = sin2 < 1e-12  # (N,) probe along the normal: no A-line meets the plane
+            if not parallel.any():
+                return gap
+            return np.where(parallel, np.where(sd > 0, np.inf, sd - r), gap)
         return np.where(sd <= 0, sd - r, self._aline_min(tip, n, n_alines) - r)
 
     def _aline_min(self, tip: np.ndarray, n: np.ndarray, n_alines: int) -> np.ndarray:
@@ -237,13 +241,18 @@ def gap_estimates(
 
 def contact_state(gap: np.ndarray, range_mm: float, contact_tol: float) -> np.ndarray:
     """Contact states (N,) int64: 2 (III) if gap <= tol, 1 (II) within range, else 0 (I)."""
-    return np.where(gap <= contact_tol, 2, np.where(gap <= range_mm, 1, 0))
+    if contact_tol > range_mm:
+        return np.where(gap <= contact_tol, 2, np.where(gap <= range_mm, 1, 0))
+    state = (gap <= range_mm).astype(np.int64)  # a gap within tol is within range: 1 + 1
+    state += gap <= contact_tol
+    return state
 
 
-def play_operator(x: np.ndarray, y: np.ndarray, width: np.ndarray) -> np.ndarray:
-    """Backlash play operator on rows: y clipped to [x - w/2, x + w/2]."""
-    h = 0.5 * width
-    return np.minimum(np.maximum(y, x - h), x + h)
+def play_operator(x: np.ndarray, y: np.ndarray, half_width: np.ndarray) -> np.ndarray:
+    """Backlash play operator on rows: y clipped to [x - h, x + h], h = w / 2 ``half_width``."""
+    out = np.subtract(x, half_width)
+    np.maximum(y, out, out=out)
+    return np.minimum(out, x + half_width, out=out)
 
 
 def sample_cone(

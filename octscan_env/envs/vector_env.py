@@ -111,6 +111,7 @@ class OCTScanVectorEnv(VectorEnv):
         # which halves of the noise blocks the perception reads (the others are only drawn)
         self._z_used = self._noisy_q or pc.pixel_noise > 0
         self._u_used = pc.dropout_prob > 0 or pc.half_angle > 0 or pc.contact_flip_prob > 0
+        self._u_advance = not self._u_used  # unread uniforms: advance PCG64 streams past them
         self._backlash = robot == "backlash"
         tmpl = self.template
         self._commanded = tmpl.cfg.perception.camera_estimate == "commanded"
@@ -140,6 +141,7 @@ class OCTScanVectorEnv(VectorEnv):
         self._z_pad = np.zeros((N, NOISE_BLOCK + 1, 9))
         self.u_block = self._u_pad[:, :NOISE_BLOCK]  # (N, B, 5) view
         self.z_block = self._z_pad[:, :NOISE_BLOCK]  # (N, B, 9) view
+        self.z_rows = list(self.z_block)  # (B, 9) view per env (no view built per draw)
         self.row = np.full(N, NOISE_BLOCK, dtype=np.int64)
         self.last_px = np.zeros((N, 2))
         self.last_tip_px = np.zeros((N, 2))

@@ -13,6 +13,7 @@ from octscan_env.sim.batch_sim import gap_estimates, sample_cone
 if TYPE_CHECKING:
     from octscan_env.envs.vector_env import OCTScanVectorEnv
 
+_PCG64 = np.random.PCG64
 _FEATURES = ("q", "probe_px", "tip_px", "probe_dir", "normal", "contact", "gap", "detected")
 
 
@@ -26,6 +27,31 @@ def draw_u(env: OCTScanVectorEnv, rng: np.random.Generator, out: np.ndarray) -> 
         bg.advance(out.size)
 
 
+def refill_blocks(env: OCTScanVectorEnv, envs: list[int]) -> None:
+    """Fresh noise blocks of the ``envs``: ``random((B, 5))`` then ``standard_normal((B, 9))``
+    from each env's own Generator (the uniforms only advance it when unread, see
+    :func:`draw_u`)."""
+    rngs, zb = env.rngs, env.z_rows
+    if env._u_advance:
+        n_u, ub = env.u_block[0].size, env.u_block
+        for k in envs:
+            rng = rngs[k]
+            assert rng is not None
+            bg = rng.bit_generator
+            if type(bg) is _PCG64:  # (inline draw_u)
+                bg.advance(n_u)
+            else:
+                rng.random(out=ub[k])
+            rng.standard_normal(out=zb[k])
+        return
+    ub = env.u_block
+    for k in envs:
+        rng = rngs[k]
+        assert rng is not None
+        draw_u(env, rng, ub[k])
+        rng.standard_normal(out=zb[k])
+
+
 def noise_rows(
     env: OCTScanVectorEnv, idx: Any, live: np.ndarray | None = None
 ) -> tuple[np.ndarray | None, np.ndarray | None]:
@@ -37,12 +63,7 @@ def noise_rows(
     spent = row >= NOISE_BLOCK
     if live is not None:
         spent &= live
-    ub, zb = env.u_block, env.z_block
-    for k in rows[spent].tolist():
-        rng = env.rngs[k]
-        assert rng is not None
-        draw_u(env, rng, ub[k])
-        rng.standard_normal(out=zb[k])
+    refill_blocks(env, rows[spent].tolist())
     row = np.where(spent, 0, np.minimum(row, NOISE_BLOCK - 1))
     env.row[idx] = row + 1
     # np.take on the flattened blocks: 3x faster than [rows, row]
@@ -120,19 +141,32 @@ def episode_draws(env: OCTScanVectorEnv, idx: np.ndarray) -> tuple[np.ndarray, n
     ``standard_normal((B, 9))``; consecutive uniforms are one ``random`` call here
     (``uniform(-1, 1)`` is ``-1 + 2 * random()``, bit for bit): two calls per env."""
     head = 21 if env._backlash else 5  # uniforms before the noise block
-    zb = env.z_block
+    zb, rngs = env.z_rows, env.rngs
     if env._u_used:
         u = np.empty((len(idx), head + 5 * NOISE_BLOCK))  # (n, head + 5B)
         for i, k in enumerate(idx.tolist()):
-            rng = env.rngs[k]
+            rng = rngs[k]
             assert rng is not None
             rng.random(out=u[i])
             rng.standard_normal(out=zb[k])
         env.u_block[idx] = u[:, head:].reshape(len(idx), NOISE_BLOCK, 5)
+    elif env._u_advance:
+        u = np.empty((len(idx), head))  # (n, head)
+        n_u, ub = env.u_block[0].size, env.u_block
+        for i, k in enumerate(idx.tolist()):
+            rng = rngs[k]
+            assert rng is not None
+            rng.random(out=u[i])
+            bg = rng.bit_generator
+            if type(bg) is _PCG64:  # (inline draw_u)
+                bg.advance(n_u)
+            else:
+                rng.random(out=ub[k])
+            rng.standard_normal(out=zb[k])
     else:
         u = np.empty((len(idx), head))  # (n, head)
         for i, k in enumerate(idx.tolist()):
-            rng = env.rngs[k]
+            rng = rngs[k]
             assert rng is not None
             rng.random(out=u[i])
             draw_u(env, rng, env.u_block[k])
@@ -147,4 +181,4 @@ def episode_draws(env: OCTScanVectorEnv, idx: np.ndarray) -> tuple[np.ndarray, n
     return start_u, 0.5 * env.widths[idx] * (2.0 * u[:, 16:21] - 1.0)
 
 
-__all__ = ["draw_u", "episode_draws", "noise_rows", "perceive"]
+__all__ = ["draw_u", "episode_draws", "noise_rows", "perceive", "refill_blocks"]

@@ -91,7 +91,11 @@ class OCTScanVectorEnv(VectorEnv):
         ahead = np.minimum(np.arange(T)[:, None] + 1 + np.arange(k), T - 1)  # (T, k)
         preview = self.task.target_px[ahead].reshape(T, 2 * k)  # (T, 2k) [px]
         # the observation's columns that depend on the target index only, cast once
-        self._index_table = np.concatenate([self.task.target_px, preview], 1).astype(np.float32)
+        # progress i / (T - 1) too: a finished path sits at its last target, where that is 1
+        progress = (np.arange(T) / max(1, T - 1))[:, None]  # (T, 1)
+        self._index_table = np.concatenate([self.task.target_px, preview, progress], 1).astype(
+            np.float32
+        )  # (T, 2 + 2k + 1)
         # per-env copies of per-column constants: an (N, k) op on a same-shape (N, k) operand
         # runs as one flat loop, against (k,) it loops over rows of k (2-3x slower)
         self._low_rows = np.tile(fo.low, (N, 1))  # (N, F) float32
@@ -311,7 +315,7 @@ class OCTScanVectorEnv(VectorEnv):
         flat[:, L["q"]] = f["q"]
         flat[:, L["q_cmd"]] = self.q_cmd
         flat[:, L["probe_px"]] = f["probe_px"]
-        by_index = self._index_table.take(t.index, axis=0)  # (N, 2 + 2k)
+        by_index = self._index_table.take(t.index, axis=0)  # (N, 2 + 2k + 1)
         flat[:, L["target_px"]] = by_index[:, :2]
         flat[:, L["tip_px"]] = f["tip_px"]
         flat[:, L["probe_dir"]] = f["probe_dir"]
@@ -320,9 +324,12 @@ class OCTScanVectorEnv(VectorEnv):
         for j in range(3):  # one-hot, column by column ((N,) compares)
             flat[:, c0 + j] = contact == j
         flat[:, L["camera_mm"]] = f["q"][:, 3:5]
-        flat[:, L["path_preview"]] = by_index[:, 2:]
+        flat[:, L["path_preview"]] = by_index[:, 2:-1]
         flat[:, L["prev_action"]] = self.prev_action
-        flat[:, L["progress"]] = np.where(t.finished, 1.0, t.index / max(1, t.n - 1))[:, None]
+        if t.n > 1:
+            flat[:, L["progress"]] = by_index[:, -1:]
+        else:  # (a one-target path is finished at index 0)
+            flat[:, L["progress"]] = np.where(t.finished, 1.0, 0.0)[:, None]
         flat[:, L["oct_gap"]] = np.minimum(f["gap"], GAP_CAP)[:, None]
         flat[:, L["detected"]] = f["detected"][:, None]
         np.maximum(flat, self._low_rows, out=flat)

@@ -28,19 +28,29 @@ def _reward(
     tc = env.cfg.task
     a = dq / env._dq_max
     a *= a  # (N, 5) squared normalised increments, summed by columns below (not rows of 5)
+    effort = a[:, 0] + a[:, 1]
+    for j in range(2, 5):
+        effort += a[:, j]
     terms = {
-        "image": -np.minimum(err["image_px"] / tc.e_i_threshold, 5.0),
-        "orientation": -np.minimum(err["orientation"] / tc.e_o_threshold, 5.0),
-        "depth": -np.minimum(err["depth_mm"] / 1.0, 5.0),
+        "image": _capped(err["image_px"], tc.e_i_threshold),
+        "orientation": _capped(err["orientation"], tc.e_o_threshold),
+        "depth": _capped(err["depth_mm"], 1.0),
         "progress": advanced.astype(float),
         "safety": np.where(violation, -1.0, 0.0),
-        "effort": -(a[:, 0] + a[:, 1] + a[:, 2] + a[:, 3] + a[:, 4]),
+        "effort": np.negative(effort, out=effort),
     }
     w = env._weights
     reward = np.zeros(len(dq))
-    for k, v in terms.items():
-        reward = reward + w[k] * v
+    for k, v in terms.items():  # (a unit weight's product is the term itself)
+        reward += v if w[k] == 1.0 else w[k] * v
     return terms, reward
+
+
+def _capped(e: np.ndarray, scale: float) -> np.ndarray:
+    """-min(e / scale, 5) (N,), in one buffer."""
+    t = e / scale
+    np.minimum(t, 5.0, out=t)
+    return np.negative(t, out=t)
 
 
 def _gate(env: OCTScanVectorEnv, pd: np.ndarray) -> np.ndarray:

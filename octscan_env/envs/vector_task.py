@@ -27,6 +27,7 @@ class BatchTask:
         self.covered = np.zeros((N, self.n), dtype=bool)
         self.n_covered = np.zeros(N, dtype=np.int64)
         self.best_error = np.full((N, self.n), np.inf)
+        self._row_start = np.arange(N) * self.n  # (N,) first cell of each env's table row
 
     def reset(self, idx: np.ndarray) -> None:
         self.index[idx] = 0
@@ -67,13 +68,14 @@ class BatchTask:
         self, index: np.ndarray, pos: np.ndarray, contact: np.ndarray, tracking: np.ndarray
     ) -> None:
         """Coverage and best errors (as :meth:`PathTask.record`); ``tracking`` (N,) bool."""
-        flat = np.arange(len(index)) * self.n + index  # (N,) cells of the (N, T) tables
+        flat = self._row_start + index  # (N,) cells of the (N, T) tables, one per env
         best_all, covered_all = self.best_error.reshape(-1), self.covered.reshape(-1)  # views
         best = best_all.take(flat)
         upd = tracking & (pos < best)
-        best_all[flat[upd]] = pos[upd]
-        new = tracking & ~covered_all.take(flat) & (pos <= self.cfg.coverage_tol) & (contact != 0)
-        covered_all[flat[new]] = True
+        best_all.put(flat, np.where(upd, pos, best))  # every env's cell (distinct cells)
+        covered = covered_all.take(flat)
+        new = tracking & ~covered & (pos <= self.cfg.coverage_tol) & (contact != 0)
+        covered_all.put(flat, covered | new)
         self.n_covered += new
 
     def advance(self, gate: np.ndarray, live: np.ndarray | None = None) -> np.ndarray:

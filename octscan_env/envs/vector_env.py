@@ -18,7 +18,7 @@ from gymnasium.vector.utils import batch_space
 
 from octscan_env.envs.observation import GAP_CAP
 from octscan_env.envs.octscan import OCTScanEnv
-from octscan_env.envs.vector_perception import _FEATURES, episode_draws, perceive
+from octscan_env.envs.vector_perception import _FEATURES, BlockDrawer, episode_draws, perceive
 from octscan_env.envs.vector_step import step_all
 from octscan_env.envs.vector_task import BatchTask
 from octscan_env.errors import ActionError, ConfigError
@@ -40,7 +40,9 @@ class OCTScanVectorEnv(VectorEnv):
 
     Takes the single env's keyword arguments (``config``, ``path``, ``schedule``, ``backlash``...),
     plus ``max_episode_steps`` (truncation, as gymnasium's ``TimeLimit``) and ``autoreset_mode``
-    (``NEXT_STEP``, gymnasium's default, or ``SAME_STEP`` with ``infos["final_obs"]``).
+    (``NEXT_STEP``, gymnasium's default, or ``SAME_STEP`` with ``infos["final_obs"]``), and
+    ``noise_thread`` (draw the per-env noise blocks on a worker thread during the step; the
+    draws are the same either way).
     ``infos`` holds (N,) arrays (``errors`` and ``reward_terms`` are dicts of them), each with a
     ``_name`` mask of the envs it is valid for (envs autoreset in this step are excluded).
     """
@@ -52,6 +54,7 @@ class OCTScanVectorEnv(VectorEnv):
         robot: str = "ideal",
         max_episode_steps: int | None = None,
         autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
+        noise_thread: bool = True,
         **env_kwargs: Any,
     ) -> None:
         if robot not in ROBOTS:
@@ -122,6 +125,7 @@ class OCTScanVectorEnv(VectorEnv):
         self._board = board_camera_noise(tmpl.cfg.perception)
         self._latency = tmpl.cfg.backlash.sensing_latency == 1
         self.rngs: list[np.random.Generator | None] = [None] * N
+        self.noise = BlockDrawer(bool(noise_thread))
         self._alloc(N)
 
     # ------------------------------------------------------------------ state
@@ -221,6 +225,7 @@ class OCTScanVectorEnv(VectorEnv):
     ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         """Reset all envs (or ``options["reset_mask"]``); ``seed=s`` seeds env k with ``s + k``."""
         N = self.num_envs
+        self.noise.wait()  # (the generators and blocks are replaced below)
         mask = np.ones(N, dtype=bool)
         if options is not None and "reset_mask" in options:
             mask = np.asarray(options["reset_mask"], dtype=bool)
@@ -244,12 +249,15 @@ class OCTScanVectorEnv(VectorEnv):
         perceive(self, s, self.task.normals[np.zeros(len(idx), dtype=np.int64)], idx)
         self.end_reset(idx)
 
-    def begin_reset(self, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def begin_reset(
+        self, idx: np.ndarray, blocks: bool = True
+    ) -> tuple[np.ndarray, np.ndarray]:
         """The per-episode draws and counters of the envs ``idx``; their start commands
         q0 (n, 5) and previous joints y0 (n, 5) for :meth:`_simulate` (the step simulates and
-        perceives the envs it resets with the others, from these)."""
+        perceives the envs it resets with the others, from these, and submits their first
+        noise blocks itself: ``blocks=False``)."""
         cfg = self.cfg
-        start_u, off = episode_draws(self, idx)
+        start_u, off = episode_draws(self, idx, blocks)
         q0 = self.template.start_q + start_u * self._start_scale  # (n, 5)
         q0 = np.clip(q0, cfg.robot.q_min, cfg.robot.q_max)
         self.offset0[idx] = off
@@ -350,6 +358,7 @@ class OCTScanVectorEnv(VectorEnv):
         return step_all(self, a)
 
     def close_extras(self, **kwargs: Any) -> None:
+        self.noise.close()
         self.template.close()
 
 

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, Any
 
+from concurrent.futures import Future, ThreadPoolExecutor
+
 import numpy as np
 
 from octscan_env.perception.model import NOISE_BLOCK
@@ -52,18 +54,58 @@ def refill_blocks(env: OCTScanVectorEnv, envs: list[int]) -> None:
         rng.standard_normal(out=zb[k])
 
 
+class BlockDrawer:
+    """Where the noise blocks are drawn: at once, or (``threaded``) on one worker thread while
+    the step's array code runs (numpy's Generator fills release the GIL). Each env's
+    Generator is used by one thread at a time: :meth:`wait` before any other draw from it
+    or any read of its blocks, so the streams and values are those drawn in order."""
+
+    def __init__(self, threaded: bool) -> None:
+        self.threaded = threaded
+        self._pool: ThreadPoolExecutor | None = None
+        self._job: Future[None] | None = None
+
+    def submit(self, env: OCTScanVectorEnv, envs: list[int]) -> None:
+        """Draw the blocks of the ``envs`` (:func:`refill_blocks`), now or on the worker."""
+        self.wait()
+        if not envs:
+            return
+        if not self.threaded:
+            refill_blocks(env, envs)
+            return
+        if self._pool is None:
+            self._pool = ThreadPoolExecutor(1, thread_name_prefix="octscan-noise")
+        self._job = self._pool.submit(refill_blocks, env, envs)
+
+    def wait(self) -> None:
+        """Block until the submitted draws are done (re-raising their error)."""
+        if self._job is not None:
+            job, self._job = self._job, None
+            job.result()
+
+    def close(self) -> None:
+        self.wait()
+        if self._pool is not None:
+            self._pool.shutdown()
+            self._pool = None
+
+
 def noise_rows(
-    env: OCTScanVectorEnv, idx: Any, live: np.ndarray | None = None
+    env: OCTScanVectorEnv, idx: Any, live: np.ndarray | None = None, submitted: bool = False
 ) -> tuple[np.ndarray | None, np.ndarray | None]:
     """This step's noise rows (n, 5), (n, 9) of the envs ``idx`` (indices, or ``slice(None)``
     for all), None for a half the perception does not read; refills spent blocks, only of
-    the ``live`` envs (due resets must not draw)."""
+    the ``live`` envs (due resets must not draw), unless the step has ``submitted`` them to
+    ``env.noise`` already (:func:`spent_blocks`)."""
     rows = np.arange(env.num_envs)[idx]
     row = env.row[idx]
     spent = row >= NOISE_BLOCK
     if live is not None:
         spent &= live
-    refill_blocks(env, rows[spent].tolist())
+    if not submitted:
+        env.noise.submit(env, rows[spent].tolist())
+    if env._u_used or env._z_used:
+        env.noise.wait()
     row = np.where(spent, 0, np.minimum(row, NOISE_BLOCK - 1))
     env.row[idx] = row + 1
     # np.take on the flattened blocks: 3x faster than [rows, row]
@@ -73,16 +115,23 @@ def noise_rows(
     return u, z
 
 
+def spent_blocks(env: OCTScanVectorEnv) -> list[int]:
+    """Envs whose noise block is used up (refilled at their next observation)."""
+    return np.flatnonzero(env.row >= NOISE_BLOCK).tolist()
+
+
 def perceive(
     env: OCTScanVectorEnv,
     s: dict[str, np.ndarray],
     m: np.ndarray,
     idx: Any,
     live: np.ndarray | None = None,
+    submitted: bool = False,
 ) -> None:
-    """Model perception (noise, dropout hold, cone, flips) of the envs ``idx``; stores feats."""
+    """Model perception (noise, dropout hold, cone, flips) of the envs ``idx``; stores feats
+    (``submitted``: see :func:`noise_rows`)."""
     pc = env.cfg.perception
-    u, z = noise_rows(env, idx, live)
+    u, z = noise_rows(env, idx, live, submitted)
     q, tip = s["q_true"], s["tip"]
     if env._commanded:  # camera from the encoders (CommandedCameraPerception)
         q = np.concatenate([q[:, :3], s["q_cmd"][:, 3:5]], axis=1)
@@ -122,7 +171,7 @@ def perceive(
         "probe_dir": env.bkin.direction(q[:, :3]) if env._noisy_q else s["direction"],
         "normal": normal,
         "contact": contact,
-        "gap": gap_estimates(s["gap"], env.rngs, idx, live, pc.gap_noise),
+        "gap": gap_estimates(s["gap"], env, idx, live, pc.gap_noise),
         "detected": detected,
     }
     for k, v in cur.items():
@@ -133,16 +182,26 @@ def perceive(
             env.feats[k][idx] = v
 
 
-def episode_draws(env: OCTScanVectorEnv, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def episode_draws(
+    env: OCTScanVectorEnv, idx: np.ndarray, blocks: bool = True
+) -> tuple[np.ndarray, np.ndarray]:
     """Start-noise uniforms (n, 5) and band offsets (n, 5) of the envs ``idx``, and their
-    first noise blocks. The single env draws, one after the other: [backlash: the model's 11
-    uniforms], the start noise ``uniform(-1, 1, 5)``, [backlash: the band offsets
-    ``uniform(-1, 1, 5)``], then at its first observation ``random((B, 5))`` and
-    ``standard_normal((B, 9))``; consecutive uniforms are one ``random`` call here
-    (``uniform(-1, 1)`` is ``-1 + 2 * random()``, bit for bit): two calls per env."""
+    first noise blocks (without ``blocks``, the caller submits those to ``env.noise`` next).
+    The single env draws, one after the other: [backlash: the model's 11 uniforms], the start
+    noise ``uniform(-1, 1, 5)``, [backlash: the band offsets ``uniform(-1, 1, 5)``], then at
+    its first observation ``random((B, 5))`` and ``standard_normal((B, 9))``; consecutive
+    uniforms are one ``random`` call here (``uniform(-1, 1)`` is ``-1 + 2 * random()``, bit
+    for bit): two calls per env."""
+    env.noise.wait()
     head = 21 if env._backlash else 5  # uniforms before the noise block
     zb, rngs = env.z_rows, env.rngs
-    if env._u_used:
+    if not blocks:
+        u = np.empty((len(idx), head))  # (n, head)
+        for i, k in enumerate(idx.tolist()):
+            rng = rngs[k]
+            assert rng is not None
+            rng.random(out=u[i])
+    elif env._u_used:
         u = np.empty((len(idx), head + 5 * NOISE_BLOCK))  # (n, head + 5B)
         for i, k in enumerate(idx.tolist()):
             rng = rngs[k]
@@ -181,4 +240,12 @@ def episode_draws(env: OCTScanVectorEnv, idx: np.ndarray) -> tuple[np.ndarray, n
     return start_u, 0.5 * env.widths[idx] * (2.0 * u[:, 16:21] - 1.0)
 
 
-__all__ = ["draw_u", "episode_draws", "noise_rows", "perceive", "refill_blocks"]
+__all__ = [
+    "BlockDrawer",
+    "draw_u",
+    "episode_draws",
+    "noise_rows",
+    "perceive",
+    "refill_blocks",
+    "spent_blocks",
+]

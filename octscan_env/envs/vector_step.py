@@ -8,7 +8,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from gymnasium.vector import AutoresetMode
 
-from octscan_env.envs.vector_perception import perceive
+from octscan_env.envs.vector_perception import perceive, spent_blocks
 from octscan_env.sim.batch_sim import dot
 
 if TYPE_CHECKING:
@@ -101,16 +101,14 @@ def step_all(
     y = env.x_true  # (N, 5) overwritten by this step's _store
     task = env.task
     if len(due):
-        q_new[due], y[due] = env.begin_reset(due)
+        q_new[due], y[due] = env.begin_reset(due, blocks=False)
+    # the reset envs' first blocks and the spent ones, drawn while the physics runs
+    env.noise.submit(env, due.tolist() + spent_blocks(env))
     index = task.index.copy()
     tracking = ~task.positioning()
     s = env._simulate(q_new, y, every)
     env._store(s, every)
     rows = task.targets_of(index)  # (N, 8) t_d, m, target pixel
-    perceive(env, s, rows[:, 3:6], every)
-    if len(due):
-        env.end_reset(due)
-    f = env.feats
     err = task.errors(s["tip"], s["direction"], env.bkin.project(s["tip"]), index, rows)
     err["gap_mm"] = s["gap"]
     err["indentation_mm"] = s["indentation"]
@@ -119,6 +117,10 @@ def step_all(
     cc = env.cfg.contact
     violation = (s["shaft_penetration"] if cc.whole_probe else s["indentation"]) > cc.delta_max
     task.record(index, err["position_mm"], s["contact"], (tracking | task.gated) & stepping)
+    perceive(env, s, rows[:, 3:6], every, submitted=True)
+    if len(due):
+        env.end_reset(due)
+    f = env.feats
     gate = _gate(env, rows[:, 6:8])
     advanced = task.advance(gate, stepping)
     terms, reward = _reward(env, err, advanced, violation, dq)

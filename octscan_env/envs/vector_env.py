@@ -33,6 +33,8 @@ from octscan_env.sim.batch_sim import (
 )
 
 ROBOTS = ("ideal", "backlash")
+# the observation's leading keys, in its layout's order (target_px from the per-target table)
+_HEAD_KEYS = ("q", "q_cmd", "probe_px", "target_px", "tip_px", "probe_dir", "normal")
 
 
 class OCTScanVectorEnv(VectorEnv):
@@ -131,7 +133,14 @@ class OCTScanVectorEnv(VectorEnv):
     # ------------------------------------------------------------------ state
     def _alloc(self, N: int) -> None:
         rob = self.cfg.robot
-        self.q_cmd = np.zeros((N, 5))  # (N, 5) commanded configuration
+        # the observation's leading float64 features side by side in one (N, H) table, so
+        # that they are cast into it in one copy (the target pixels there are not kept)
+        L = self._layout
+        head = _HEAD_KEYS
+        if [L[k].start for k in head[1:]] != [L[k].stop for k in head[:-1]] or L[head[0]].start:
+            raise ConfigError(f"observation layout must start with {head}")
+        self._head = np.zeros((N, L[head[-1]].stop))  # (N, H)
+        self.q_cmd = self._head[:, L["q_cmd"]]  # (N, 5) commanded configuration (view)
         self.x_true = np.zeros((N, 5))  # (N, 5) true joints (backlash output)
         self.widths = np.zeros((N, 5))  # (N, 5) backlash band widths
         self.half_widths = np.zeros((N, 5))  # (N, 5) half of them
@@ -155,8 +164,9 @@ class OCTScanVectorEnv(VectorEnv):
         self.last_tip_px = np.zeros((N, 2))
         self.has_last = np.zeros(N, dtype=bool)
         self._ready = False  # reset() was called
-        dims = {"q": 5, "probe_px": 2, "tip_px": 2, "probe_dir": 3, "normal": 3}
-        self.feats = {k: np.zeros((N, d)) for k, d in dims.items()}
+        self.feats = {
+            k: self._head[:, L[k]] for k in ("q", "probe_px", "tip_px", "probe_dir", "normal")
+        }  # views
         self.feats["contact"] = np.zeros(N, dtype=np.int64)
         self.feats["gap"] = np.zeros(N)  # [mm] estimated d_OCT
         self.feats["detected"] = np.ones(N, dtype=bool)
@@ -249,9 +259,7 @@ class OCTScanVectorEnv(VectorEnv):
         perceive(self, s, self.task.normals[np.zeros(len(idx), dtype=np.int64)], idx)
         self.end_reset(idx)
 
-    def begin_reset(
-        self, idx: np.ndarray, blocks: bool = True
-    ) -> tuple[np.ndarray, np.ndarray]:
+    def begin_reset(self, idx: np.ndarray, blocks: bool = True) -> tuple[np.ndarray, np.ndarray]:
         """The per-episode draws and counters of the envs ``idx``; their start commands
         q0 (n, 5) and previous joints y0 (n, 5) for :meth:`_simulate` (the step simulates and
         perceives the envs it resets with the others, from these, and submits their first
@@ -320,14 +328,9 @@ class OCTScanVectorEnv(VectorEnv):
         f, t, L = self.feats, self.task, self._layout
         N = self.num_envs
         flat = np.empty((N, len(self._flat_low)), dtype=np.float32)
-        flat[:, L["q"]] = f["q"]
-        flat[:, L["q_cmd"]] = self.q_cmd
-        flat[:, L["probe_px"]] = f["probe_px"]
+        flat[:, : self._head.shape[1]] = self._head  # q, q_cmd, pixels, directions
         by_index = self._index_table.take(t.index, axis=0)  # (N, 2 + 2k + 1)
         flat[:, L["target_px"]] = by_index[:, :2]
-        flat[:, L["tip_px"]] = f["tip_px"]
-        flat[:, L["probe_dir"]] = f["probe_dir"]
-        flat[:, L["normal"]] = f["normal"]
         c0, contact = L["contact"].start, f["contact"]
         for j in range(3):  # one-hot, column by column ((N,) compares)
             flat[:, c0 + j] = contact == j

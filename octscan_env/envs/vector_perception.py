@@ -147,7 +147,8 @@ def perceive(
         probe_px = env.bkin.project(tip, sn * z[:, 0], sn * z[:, 1])
         tip_px = env.bkin.project(s["tip_ck"], sn * z[:, 2], sn * z[:, 3])
     else:
-        probe_px = env.bkin.project(tip)
+        same = tip is s["tip"] and "probe_px_true" in s  # the step's projection of the tip
+        probe_px = s["probe_px_true"] if same else env.bkin.project(tip)
         tip_px = env.bkin.project(s["tip_ck"])
     detected = np.ones(len(probe_px), dtype=bool)
     if u is not None and pc.dropout_prob > 0:  # missed detection: hold the last estimate

@@ -109,7 +109,8 @@ def step_all(
     s = env._simulate(q_new, y, every)
     env._store(s, every)
     rows = task.targets_of(index)  # (N, 8) t_d, m, target pixel
-    err = task.errors(s["tip"], s["direction"], env.bkin.project(s["tip"]), index, rows)
+    s["probe_px_true"] = env.bkin.project(s["tip"])  # (N, 2) (the ideal perception's probe_px)
+    err = task.errors(s["tip"], s["direction"], s["probe_px_true"], index, rows)
     err["gap_mm"] = s["gap"]
     err["indentation_mm"] = s["indentation"]
     err["shaft_penetration_mm"] = s["shaft_penetration"]

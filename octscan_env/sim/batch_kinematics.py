@@ -87,7 +87,10 @@ class BatchKinematics:
         """Unit probe direction n (N, 3) only (no lengths involved)."""
         alpha, beta = _column(q_ins, 0), _column(q_ins, 1)
         sb = np.sin(beta)
-        n = np.stack([np.cos(alpha) * sb, np.sin(alpha) * sb, np.cos(beta)], axis=1)  # (N, 3)
+        n = np.empty((len(alpha), 3))  # (N, 3) written column by column
+        np.multiply(np.cos(alpha), sb, out=n[:, 0])
+        np.multiply(np.sin(alpha), sb, out=n[:, 1])
+        np.cos(beta, out=n[:, 2])
         return n if self._identity_R else n @ self.ch2cam_R.T
 
     def instrument_pose(
@@ -260,12 +263,15 @@ class BatchKinematics:
         ``du``, ``dv`` (N,) [px] when given (added last, as to the projected pixel)."""
         cam = self.camera
         z = p[:, 2]
-        u = cam.fx * p[:, 0] / z + cam.cx
-        v = cam.fy * p[:, 1] / z + cam.cy
-        if du is not None and dv is not None:
-            u += du
-            v += dv
-        return np.stack([u, v], axis=1)
+        px = np.empty((len(p), 2))  # (N, 2) written column by column
+        for i, (f, c, d) in enumerate(((cam.fx, cam.cx, du), (cam.fy, cam.cy, dv))):
+            col = px[:, i]
+            np.multiply(f, p[:, i], out=col)  # f x / z + c (+ d), in that order
+            col /= z
+            col += c
+            if du is not None and dv is not None:
+                col += d
+        return px
 
     def interaction_matrix(self, p: np.ndarray) -> np.ndarray:
         """L = d(pixel)/d(point) (N, 2, 3) [px/mm] at points p (N, 3)."""

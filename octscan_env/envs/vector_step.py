@@ -9,7 +9,7 @@ import numpy as np
 from gymnasium.vector import AutoresetMode
 
 from octscan_env.envs.vector_perception import perceive, spent_blocks
-from octscan_env.sim.batch_sim import dot
+from octscan_env.sim.batch_sim import dot, norm2
 
 if TYPE_CHECKING:
     from octscan_env.envs.vector_env import OCTScanVectorEnv
@@ -57,7 +57,7 @@ def _gate(env: OCTScanVectorEnv, pd: np.ndarray) -> np.ndarray:
     """Algorithm 1's gate (N,) from the estimated features against target pixels pd (N, 2)."""
     f, tc = env.feats, env.cfg.task
     e_o = np.abs(dot(f["probe_dir"], f["normal"]))
-    e_i = np.hypot(f["probe_px"][:, 0] - pd[:, 0], f["probe_px"][:, 1] - pd[:, 1])
+    e_i = norm2(f["probe_px"][:, 0] - pd[:, 0], f["probe_px"][:, 1] - pd[:, 1])
     return (e_o < tc.e_o_threshold) & (e_i < tc.e_i_threshold) & (f["contact"] == 2)
 
 

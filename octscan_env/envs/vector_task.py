@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from octscan_env.envs.task import PathTask
+from octscan_env.sim.batch_sim import norm2
 
 
 class BatchTask:
@@ -58,7 +59,7 @@ class BatchTask:
         depth = dx * m[:, 0] + dy * m[:, 1] + dz * m[:, 2]
         return {
             "orientation": np.abs(n[:, 0] * m[:, 0] + n[:, 1] * m[:, 1] + n[:, 2] * m[:, 2]),
-            "image_px": np.hypot(px[:, 0] - pd[:, 0], px[:, 1] - pd[:, 1]),
+            "image_px": norm2(px[:, 0] - pd[:, 0], px[:, 1] - pd[:, 1]),
             "depth_mm": np.abs(depth),
             "depth_signed_mm": depth,
             "position_mm": np.sqrt(dx * dx + dy * dy + dz * dz),

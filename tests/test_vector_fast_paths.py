@@ -1,0 +1,91 @@
+"""Batched env fast paths: the noise-block worker thread and the array shortcuts change nothing."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import octscan_env  # noqa: F401  (registers the ids)
+from octscan_env.sim.batch_sim import contact_state, norm2, play_operator
+
+CASES: list[tuple[str, dict[str, Any]]] = [
+    ("OCTScan-v0", {}),
+    ("OCTScanBacklash-v0", {}),
+    (  # uniforms read (dropout, cone, flips) and gap noise drawn after the blocks
+        "OCTScan-v0",
+        {
+            "psi_deg": 10.0,
+            "dropout_prob": 0.3,
+            "pixel_noise": 1.0,
+            "config": {"perception": {"contact_flip_prob": 0.1, "gap_noise": 0.05}},
+        },
+    ),
+]
+
+
+def _rollout(env_id: str, kwargs: dict[str, Any], threaded: bool) -> list[Any]:
+    n, steps = 6, 150
+    venv = gym.make_vec(
+        env_id,
+        num_envs=n,
+        vectorization_mode="vector_entry_point",
+        max_episode_steps=40,
+        noise_thread=threaded,
+        **kwargs,
+    )
+    rng = np.random.default_rng(5)
+    high = venv.single_action_space.high
+    obs, _ = venv.reset(seed=3)
+    out: list[Any] = [obs]
+    for _ in range(steps):
+        a = (rng.uniform(-1, 1, (n, 5)) * high).astype(np.float32)
+        a[::2, 2] += 1.0  # push in: safety terminations and resets
+        obs, r, term, trunc, info = venv.step(a)
+        out.append((obs, r, term, trunc, info["errors"], info["_errors"]))
+    obs, _ = venv.reset()  # draws after the pending blocks
+    out.append(obs)
+    venv.close()
+    return out
+
+
+@pytest.mark.parametrize(("env_id", "kwargs"), CASES)
+def test_noise_thread_draws_the_same(env_id: str, kwargs: dict[str, Any]) -> None:
+    """Blocks drawn on the worker thread == drawn in the step, bit for bit, over resets."""
+    a, b = _rollout(env_id, kwargs, True), _rollout(env_id, kwargs, False)
+    ends = 0
+    for x, y in zip(a, b, strict=True):
+        if isinstance(x, dict):
+            for k in x:
+                np.testing.assert_array_equal(x[k], y[k])
+            continue
+        (ox, rx, tx, trx, ex, mx), (oy, ry, ty, try_, ey, my) = x, y
+        for k in ox:
+            np.testing.assert_array_equal(ox[k], oy[k])
+        np.testing.assert_array_equal(rx, ry)
+        np.testing.assert_array_equal(tx, ty)
+        np.testing.assert_array_equal(trx, try_)
+        np.testing.assert_array_equal(mx, my)
+        for k in ex:
+            np.testing.assert_array_equal(ex[k], ey[k])
+        ends += int(tx.sum() + trx.sum())
+    assert ends > 6  # the run went through resets
+
+
+def test_array_shortcuts_match_their_definitions() -> None:
+    rng = np.random.default_rng(0)
+    a, b = rng.normal(0, 300, 1000), rng.normal(0, 300, 1000)
+    np.testing.assert_allclose(norm2(a, b), np.hypot(a, b), rtol=4e-16)
+    gap = np.concatenate([rng.uniform(-1, 4, 1000), [np.inf, np.nan, 0.2, 2.0]])
+    ref = np.where(gap <= 0.2, 2, np.where(gap <= 2.0, 1, 0))
+    np.testing.assert_array_equal(contact_state(gap, 2.0, 0.2), ref)
+    np.testing.assert_array_equal(
+        contact_state(gap, 0.1, 0.2), np.where(gap <= 0.2, 2, np.where(gap <= 0.1, 1, 0))
+    )
+    x, y, w = rng.normal(size=(3, 50, 5))
+    w = np.abs(w)
+    np.testing.assert_array_equal(
+        play_operator(x, y, 0.5 * w), np.minimum(np.maximum(y, x - 0.5 * w), x + 0.5 * w)
+    )

@@ -155,10 +155,12 @@ class OCTScanVectorEnv(VectorEnv):
         # (N, B + 1, .) pre-drawn uniforms and normals in rows [:B]; the spare row breaks the
         # cache-set aliasing of a 4.6 kB per-env stride when the envs read the same row
         self._u_pad = np.zeros((N, NOISE_BLOCK + 1, 5))
-        self._z_pad = np.zeros((N, NOISE_BLOCK + 1, 9))
+        # unread normals are still drawn (the streams advance as the single env's), into one
+        # shared scratch block that stays in cache (drawn one env at a time)
+        self._z_pad = np.zeros((N if self._z_used else 1, NOISE_BLOCK + 1, 9))
         self.u_block = self._u_pad[:, :NOISE_BLOCK]  # (N, B, 5) view
-        self.z_block = self._z_pad[:, :NOISE_BLOCK]  # (N, B, 9) view
-        self.z_rows = list(self.z_block)  # (B, 9) view per env (no view built per draw)
+        self.z_block = self._z_pad[:, :NOISE_BLOCK]  # (N or 1, B, 9) view
+        self.z_rows = [self.z_block[k if self._z_used else 0] for k in range(N)]  # (B, 9) views
         self.row = np.full(N, NOISE_BLOCK, dtype=np.int64)
         self.last_px = np.zeros((N, 2))
         self.last_tip_px = np.zeros((N, 2))

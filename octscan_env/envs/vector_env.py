@@ -134,13 +134,14 @@ class OCTScanVectorEnv(VectorEnv):
     def _alloc(self, N: int) -> None:
         rob = self.cfg.robot
         # the observation's leading float64 features side by side in one (N, H) table, so
-        # that they are cast into it in one copy (the target pixels there are not kept)
+        # that they are cast into it in one copy (q_cmd and the target pixels are not kept there)
         L = self._layout
         head = _HEAD_KEYS
         if [L[k].start for k in head[1:]] != [L[k].stop for k in head[:-1]] or L[head[0]].start:
             raise ConfigError(f"observation layout must start with {head}")
         self._head = np.zeros((N, L[head[-1]].stop))  # (N, H)
-        self.q_cmd = self._head[:, L["q_cmd"]]  # (N, 5) commanded configuration (view)
+        # (N, 5) commanded configuration, contiguous: (N, 5) ops on strided rows run 3x slower
+        self.q_cmd = np.zeros((N, 5))
         self.x_true = np.zeros((N, 5))  # (N, 5) true joints (backlash output)
         self.widths = np.zeros((N, 5))  # (N, 5) backlash band widths
         self.half_widths = np.zeros((N, 5))  # (N, 5) half of them
@@ -330,7 +331,8 @@ class OCTScanVectorEnv(VectorEnv):
         f, t, L = self.feats, self.task, self._layout
         N = self.num_envs
         flat = np.empty((N, len(self._flat_low)), dtype=np.float32)
-        flat[:, : self._head.shape[1]] = self._head  # q, q_cmd, pixels, directions
+        flat[:, : self._head.shape[1]] = self._head  # q, pixels, directions
+        flat[:, L["q_cmd"]] = self.q_cmd
         by_index = self._index_table.take(t.index, axis=0)  # (N, 2 + 2k + 1)
         flat[:, L["target_px"]] = by_index[:, :2]
         c0, contact = L["contact"].start, f["contact"]

@@ -89,3 +89,20 @@ def test_array_shortcuts_match_their_definitions() -> None:
     np.testing.assert_array_equal(
         play_operator(x, y, 0.5 * w), np.minimum(np.maximum(y, x - 0.5 * w), x + 0.5 * w)
     )
+
+
+def test_clipped_mask_matches_the_row_test() -> None:
+    """The clipped mask from the nonzero clips equals the single env's test on every entry."""
+    from octscan_env.envs.vector_step import _clip_actions
+
+    venv = gym.make_vec("OCTScan-v0", num_envs=64, vectorization_mode="vector_entry_point")
+    venv.reset(seed=0)
+    rng = np.random.default_rng(1)
+    high = venv.single_action_space.high
+    for scale in (0.5, 1.0, 3.0):  # none, some and many entries clipped
+        a = rng.uniform(-scale, scale, (64, 5)) * high
+        dq, clip, clipped = _clip_actions(venv, a)
+        tol = 1e-6 * (1.0 + np.abs(a) + np.abs(venv.q_cmd))
+        np.testing.assert_array_equal(clipped, np.any(np.abs(clip) > tol, axis=1))
+        np.testing.assert_array_equal(clip, dq - a)
+        venv.step(a)

@@ -73,14 +73,16 @@ def _clip_actions(
     dq = np.maximum(a, lo, out=lo)
     np.minimum(dq, hi, out=dq)
     clip = dq - a
-    tol = np.abs(a, out=hi)  # 1e-6 * (1 + |a| + |q_cmd|), summed in that order
-    tol += 1.0
-    tol += np.abs(q_cmd)
-    tol *= 1e-6
-    over = np.abs(clip) > tol  # (N, 5)
-    clipped = over[:, 0] | over[:, 1]  # (N,) columns ORed: np.any(axis=1) on rows of 5 is slow
-    for j in range(2, 5):
-        clipped |= over[:, j]
+    # |clip| > 1e-6 (1 + |a| + |q_cmd|) anywhere in a row; only nonzero entries can pass
+    cells = np.flatnonzero(clip)  # (m,) flat indices of the clipped entries
+    clipped = np.zeros(len(a), dtype=bool)
+    if len(cells):
+        tol = np.abs(a.reshape(-1)[cells])
+        tol += 1.0
+        tol += np.abs(q_cmd.reshape(-1)[cells])
+        tol *= 1e-6
+        over = np.abs(clip.reshape(-1)[cells]) > tol
+        clipped[cells[over] // a.shape[1]] = True
     return dq, clip, clipped
 
 

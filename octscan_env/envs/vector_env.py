@@ -43,8 +43,8 @@ class OCTScanVectorEnv(VectorEnv):
     Takes the single env's keyword arguments (``config``, ``path``, ``schedule``, ``backlash``...),
     plus ``max_episode_steps`` (truncation, as gymnasium's ``TimeLimit``) and ``autoreset_mode``
     (``NEXT_STEP``, gymnasium's default, or ``SAME_STEP`` with ``infos["final_obs"]``), and
-    ``noise_thread`` (draw the per-env noise blocks on a worker thread during the step; the
-    draws are the same either way).
+    ``noise_thread`` (draw the per-env noise blocks on a worker thread during the step, for a
+    machine with a spare core; the draws are the same either way).
     ``infos`` holds (N,) arrays (``errors`` and ``reward_terms`` are dicts of them), each with a
     ``_name`` mask of the envs it is valid for (envs autoreset in this step are excluded).
     """
@@ -56,7 +56,7 @@ class OCTScanVectorEnv(VectorEnv):
         robot: str = "ideal",
         max_episode_steps: int | None = None,
         autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
-        noise_thread: bool = True,
+        noise_thread: bool = False,
         **env_kwargs: Any,
     ) -> None:
         if robot not in ROBOTS:

@@ -27,7 +27,6 @@ class BatchTask:
         self.started = np.zeros(N, dtype=bool)
         self.covered = np.zeros((N, self.n), dtype=bool)
         self.n_covered = np.zeros(N, dtype=np.int64)
-        self.best_error = np.full((N, self.n), np.inf)
         self._row_start = np.arange(N) * self.n  # (N,) first cell of each env's table row
 
     def reset(self, idx: np.ndarray) -> None:
@@ -37,7 +36,6 @@ class BatchTask:
         self.started[idx] = False
         self.covered[idx] = False
         self.n_covered[idx] = 0
-        self.best_error[idx] = np.inf
 
     def positioning(self) -> np.ndarray:
         """(N,) positioning phase (timed: first steps; gated: before the first gate)."""
@@ -68,15 +66,13 @@ class BatchTask:
     def record(
         self, index: np.ndarray, pos: np.ndarray, contact: np.ndarray, tracking: np.ndarray
     ) -> None:
-        """Coverage and best errors (as :meth:`PathTask.record`); ``tracking`` (N,) bool."""
-        flat = self._row_start + index  # (N,) cells of the (N, T) tables, one per env
-        best_all, covered_all = self.best_error.reshape(-1), self.covered.reshape(-1)  # views
-        best = best_all.take(flat)
-        upd = tracking & (pos < best)
-        best_all.put(flat, np.where(upd, pos, best))  # every env's cell (distinct cells)
+        """Coverage (as :meth:`PathTask.record`); ``tracking`` (N,) bool."""
+        flat = self._row_start + index  # (N,) cells of the (N, T) table, one per env
+        covered_all = self.covered.reshape(-1)  # view
         covered = covered_all.take(flat)
         new = tracking & ~covered & (pos <= self.cfg.coverage_tol) & (contact != 0)
-        covered_all.put(flat, covered | new)
+        if new.any():
+            covered_all.put(flat[new], True)
         self.n_covered += new
 
     def advance(self, gate: np.ndarray, live: np.ndarray | None = None) -> np.ndarray:

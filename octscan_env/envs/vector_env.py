@@ -16,6 +16,7 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
+from octscan_env.envs import heap
 from octscan_env.envs.observation import GAP_CAP
 from octscan_env.envs.octscan import OCTScanEnv
 from octscan_env.envs.vector_perception import _FEATURES, BlockDrawer, episode_draws, perceive
@@ -44,7 +45,9 @@ class OCTScanVectorEnv(VectorEnv):
     plus ``max_episode_steps`` (truncation, as gymnasium's ``TimeLimit``) and ``autoreset_mode``
     (``NEXT_STEP``, gymnasium's default, or ``SAME_STEP`` with ``infos["final_obs"]``), and
     ``noise_thread`` (draw the per-env noise blocks on a worker thread during the step, for a
-    machine with a spare core; the draws are the same either way).
+    machine with a spare core; the draws are the same either way) and ``keep_heap`` (raise
+    glibc's mmap/trim thresholds process-wide, :mod:`octscan_env.envs.heap`: the step's arrays
+    reuse heap memory instead of page-faulting on fresh pages, ~20 % of a step).
     ``infos`` holds (N,) arrays (``errors`` and ``reward_terms`` are dicts of them), each with a
     ``_name`` mask of the envs it is valid for (envs autoreset in this step are excluded).
     """
@@ -57,6 +60,7 @@ class OCTScanVectorEnv(VectorEnv):
         max_episode_steps: int | None = None,
         autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
         noise_thread: bool = False,
+        keep_heap: bool = True,
         **env_kwargs: Any,
     ) -> None:
         if robot not in ROBOTS:
@@ -126,6 +130,8 @@ class OCTScanVectorEnv(VectorEnv):
         self._commanded = tmpl.cfg.perception.camera_estimate == "commanded"
         self._board = board_camera_noise(tmpl.cfg.perception)
         self._latency = tmpl.cfg.backlash.sensing_latency == 1
+        if keep_heap:
+            heap.keep_heap()
         self.rngs: list[np.random.Generator | None] = [None] * N
         self.noise = BlockDrawer(bool(noise_thread))
         self._alloc(N)

@@ -127,8 +127,7 @@ def perceive(
     live: np.ndarray | None = None,
     submitted: bool = False,
 ) -> None:
-    """Model perception (noise, dropout hold, cone, flips) of the envs ``idx``; stores feats
-    (``submitted``: see :func:`noise_rows`)."""
+    """Model perception (noise, dropout, cone, flips) of the envs ``idx`` into feats."""
     pc = env.cfg.perception
     u, z = noise_rows(env, idx, live, submitted)
     q, tip = s["q_true"], s["tip"]

@@ -14,6 +14,7 @@ from octscan_env.sim.batch_sim import contact_state, norm2, play_operator
 CASES: list[tuple[str, dict[str, Any]]] = [
     ("OCTScan-v0", {}),
     ("OCTScanBacklash-v0", {}),
+    ("OCTScanBacklash-v0", {"autoreset_mode": "SameStep", "backlash": {"sensing_latency": 1}}),
     (  # uniforms read (dropout, cone, flips) and gap noise drawn after the blocks
         "OCTScan-v0",
         {

@@ -119,7 +119,8 @@ class OCTScanVectorEnv(VectorEnv):
         self._start_scale = np.array([drad, drad, dmm, 0.0, 0.0])
         pc = cfg.perception
         self._q_noise = np.asarray(pc.q_noise, dtype=float)
-        self._q_noise_rows = np.tile(self._q_noise, (N, 1))  # (N, 5)
+        # (N, 9) the noise blocks' scales: pixel noise (4 columns), joint noise (5)
+        self._z_scale_rows = np.tile(np.concatenate([[pc.pixel_noise] * 4, self._q_noise]), (N, 1))
         self._noisy_q = bool(np.any(self._q_noise > 0))
         # which halves of the noise blocks the perception reads (the others are only drawn)
         self._z_used = self._noisy_q or pc.pixel_noise > 0

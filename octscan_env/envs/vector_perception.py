@@ -135,15 +135,15 @@ def perceive(
         q = np.concatenate([q[:, :3], s["q_cmd"][:, 3:5]], axis=1)
         tip = s["tip_ck"].copy()
         tip[:, :2] += s["q_cmd"][:, 3:5]
-    qn = env._q_noise_rows[: len(q)]  # (n, 5)
-    q = q + qn * z[:, 4:9] if z is not None and env._noisy_q else q  # (stored by copy)
-    if z is not None and env._board:  # camera translation from the board estimate
+    # (n, 9) scaled normals: pixel noise (4) and joint noise (5), one contiguous product
+    zs = None if z is None else np.multiply(z, env._z_scale_rows[: len(z)], out=z)
+    q = q + zs[:, 4:9] if zs is not None and env._noisy_q else q  # (stored by copy)
+    if zs is not None and env._board:  # camera translation from the board estimate
         tip = tip.copy()
-        tip[:, :2] += qn[:, 3:5] * z[:, 7:9]
-    sn = pc.pixel_noise
-    if z is not None and sn > 0:  # (x + 0 * z == x: skipping the zero noise is exact)
-        probe_px = env.bkin.project(tip, sn * z[:, 0], sn * z[:, 1])
-        tip_px = env.bkin.project(s["tip_ck"], sn * z[:, 2], sn * z[:, 3])
+        tip[:, :2] += zs[:, 7:9]
+    if zs is not None and pc.pixel_noise > 0:  # (x + 0 * z == x: skipping zero noise is exact)
+        probe_px = env.bkin.project(tip, zs[:, 0], zs[:, 1])
+        tip_px = env.bkin.project(s["tip_ck"], zs[:, 2], zs[:, 3])
     else:
         same = tip is s["tip"] and "probe_px_true" in s  # the step's projection of the tip
         probe_px = s["probe_px_true"] if same else env.bkin.project(tip)

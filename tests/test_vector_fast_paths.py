@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
 from typing import Any
 
 import gymnasium as gym
@@ -107,3 +109,35 @@ def test_clipped_mask_matches_the_row_test() -> None:
         np.testing.assert_array_equal(clipped, np.any(np.abs(clip) > tol, axis=1))
         np.testing.assert_array_equal(clip, dq - a)
         venv.step(a)
+
+
+_FAULTS = """
+import resource, sys
+import gymnasium as gym, numpy as np
+import octscan_env
+n = 4096
+v = gym.make_vec("OCTScan-v0", num_envs=n, vectorization_mode="vector_entry_point",
+                 keep_heap=sys.argv[1] == "1")
+high = v.single_action_space.high
+a = (np.random.default_rng(0).uniform(-1, 1, (4, n, 5)) * high).astype(np.float32)
+v.reset(seed=0)
+for i in range(10):
+    v.step(a[i % 4])
+before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+for i in range(20):
+    v.step(a[i % 4])
+print((resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before) / 20)
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc mallopt")
+def test_keep_heap_stops_the_page_faults() -> None:
+    """keep_heap: a step reuses the heap memory the last one freed (fresh processes, as it is
+    process-wide): ~470 page faults per step at N=4096 without, ~1 with."""
+    faults = {}
+    for flag in ("0", "1"):
+        out = subprocess.run(
+            [sys.executable, "-c", _FAULTS, flag], capture_output=True, text=True, check=True
+        )
+        faults[flag] = float(out.stdout.split()[-1])
+    assert faults["1"] < 0.1 * faults["0"], faults

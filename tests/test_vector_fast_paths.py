@@ -141,3 +141,25 @@ def test_keep_heap_stops_the_page_faults() -> None:
         )
         faults[flag] = float(out.stdout.split()[-1])
     assert faults["1"] < 0.1 * faults["0"], faults
+
+
+def test_observation_clipping_blocks_and_remainder() -> None:
+    """Clipping in 64-row blocks plus a remainder: sub-envs on both sides equal the single env."""
+    n, seed, picks = 70, 4, (0, 63, 64, 69)
+    venv = gym.make_vec("OCTScanBacklash-v0", num_envs=n, vectorization_mode="vector_entry_point")
+    singles = {k: gym.make("OCTScanBacklash-v0") for k in picks}
+    obs, _ = venv.reset(seed=seed)
+    for k, env in singles.items():
+        env.reset(seed=seed + k)
+    rng = np.random.default_rng(2)
+    live = set(picks)
+    for _ in range(30):
+        a = (rng.uniform(-1, 1, (n, 5)) * venv.single_action_space.high).astype(np.float32)
+        obs = venv.step(a)[0]
+        for k in sorted(live):
+            o, _, tk, trk, _ = singles[k].step(a[k])
+            for key in o:
+                np.testing.assert_allclose(obs[key][k], o[key], rtol=1e-6, atol=1e-5)
+            if tk or trk:
+                live.discard(k)
+    assert live  # some compared over all steps

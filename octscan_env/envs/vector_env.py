@@ -34,6 +34,7 @@ from octscan_env.sim.batch_sim import (
 )
 
 ROBOTS = ("ideal", "backlash")
+_CLIP_ROWS = 64  # rows of observation bounds per clipping block
 # the observation's leading keys, in its layout's order (target_px from the per-target table)
 _HEAD_KEYS = ("q", "q_cmd", "probe_px", "target_px", "tip_px", "probe_dir", "normal")
 
@@ -107,8 +108,10 @@ class OCTScanVectorEnv(VectorEnv):
         )  # (T, 2 + 2k + 1)
         # per-env copies of per-column constants: an (N, k) op on a same-shape (N, k) operand
         # runs as one flat loop, against (k,) it loops over rows of k (2-3x slower)
-        self._low_rows = np.tile(fo.low, (N, 1))  # (N, F) float32
-        self._high_rows = np.tile(fo.high, (N, 1))
+        # the bounds of _CLIP_ROWS rows, flat: clipping (N / R, R F) views of the observation
+        # against them runs long loops and reads 23 kB, not (N, F) tiles (1.5 MB at N=4096)
+        self._low_rows = np.tile(fo.low, _CLIP_ROWS)  # (R F,) float32
+        self._high_rows = np.tile(fo.high, _CLIP_ROWS)
         rob = cfg.robot
         self._q_min = np.tile(np.asarray(rob.q_min, dtype=float), (N, 1))  # (N, 5)
         self._q_max = np.tile(np.asarray(rob.q_max, dtype=float), (N, 1))
@@ -354,8 +357,11 @@ class OCTScanVectorEnv(VectorEnv):
             flat[:, L["progress"]] = np.where(t.finished, 1.0, 0.0)[:, None]
         flat[:, L["oct_gap"]] = np.minimum(f["gap"], GAP_CAP)[:, None]
         flat[:, L["detected"]] = f["detected"][:, None]
-        np.maximum(flat, self._low_rows, out=flat)
-        np.minimum(flat, self._high_rows, out=flat)
+        F, R = flat.shape[1], _CLIP_ROWS
+        m = N // R * R
+        for part, k in ((flat[:m].reshape(-1, R * F), R * F), (flat[m:], F)):
+            np.maximum(part, self._low_rows[:k], out=part)
+            np.minimum(part, self._high_rows[:k], out=part)
         return {name: flat[:, sl] for name, sl in L.items()}
 
     # ------------------------------------------------------------------ step

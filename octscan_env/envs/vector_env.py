@@ -277,10 +277,9 @@ class OCTScanVectorEnv(VectorEnv):
         q0 (n, 5) and previous joints y0 (n, 5) for :meth:`_simulate` (the step simulates and
         perceives the envs it resets with the others, from these, and submits their first
         noise blocks itself: ``blocks=False``)."""
-        cfg = self.cfg
         start_u, off = episode_draws(self, idx, blocks)
         q0 = self.template.start_q + start_u * self._start_scale  # (n, 5)
-        q0 = np.clip(q0, cfg.robot.q_min, cfg.robot.q_max)
+        q0 = np.clip(q0, self._q_min[0], self._q_max[0])
         self.offset0[idx] = off
         self.has_last[idx] = False
         self.prev_action[idx] = 0.0
@@ -296,24 +295,27 @@ class OCTScanVectorEnv(VectorEnv):
 
     def _set_models(self, idx: np.ndarray, u: np.ndarray) -> None:
         """True robots of :func:`octscan_env.backlash.sample_episode_model` from its uniforms u (n, 11)."""
-        bc = self.cfg.backlash
+        bc, rob = self.cfg.backlash, self.cfg.robot
         lo, hi = np.asarray(bc.width_low), np.asarray(bc.width_high)
-        self.widths[idx] = lo + (hi - lo) * u[:, :5]
-        self.half_widths[idx] = 0.5 * self.widths[idx]  # the play operator's half bands
+        w = lo + (hi - lo) * u[:, :5]  # (n, 5)
+        self.widths[idx] = w
+        self.half_widths[idx] = 0.5 * w  # the play operator's half bands
 
         def lerp(r: tuple[float, float], t: np.ndarray) -> np.ndarray:
             return r[0] + (r[1] - r[0]) * t
 
-        rob = self.cfg.robot
         self.bend_length[idx] = rob.bend_length * lerp(bc.bend_length_scale, u[:, 5])
         self.probe_length[idx] = rob.probe_length * lerp(bc.probe_length_scale, u[:, 6])
-        gains = np.stack([lerp(bc.jc_gain_scale, u[:, 7]), lerp(bc.jc_gain_scale, u[:, 8])], 1)
+        gains = (lerp(bc.jc_gain_scale, u[:, 7]), lerp(bc.jc_gain_scale, u[:, 8]))
         rot = lerp(bc.jc_rotation, u[:, 9])
         c, s = np.cos(rot), np.sin(rot)
-        R = np.stack([np.stack([c, -s], 1), np.stack([s, c], 1)], 1)  # (n, 2, 2)
-        jc = self.bkin.J_c  # (3, 2) nominal
-        xy = (R @ jc[:2]) * gains[:, None, :]  # R J_c diag(gains)
-        self.jc[idx] = np.concatenate([xy, jc[None, 2:] * gains[:, None, :]], axis=1)
+        J = self.bkin.J_c  # (3, 2) nominal; true J_c = [R(rot) J_c[:2]; J_c[2]] diag(gains)
+        jc = np.empty((len(u), 3, 2))
+        for j in range(2):
+            jc[:, 0, j] = (c * J[0, j] - s * J[1, j]) * gains[j]
+            jc[:, 1, j] = (s * J[0, j] + c * J[1, j]) * gains[j]
+            jc[:, 2, j] = J[2, j] * gains[j]
+        self.jc[idx] = jc
         self.model_u[idx] = u
 
     def _store(self, s: dict[str, np.ndarray], idx: Any) -> None:

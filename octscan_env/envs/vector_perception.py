@@ -149,15 +149,13 @@ def perceive(
         probe_px = s["probe_px_true"] if same else env.bkin.project(tip)
         tip_px = env.bkin.project(s["tip_ck"])
     detected = np.ones(len(probe_px), dtype=bool)
-    if u is not None and pc.dropout_prob > 0:  # missed detection: hold the last estimate
-        detected = ~((u[:, 0] < pc.dropout_prob) & env.has_last[idx])
-        hold = ~detected[:, None]
-        probe_px = np.where(hold, env.last_px[idx], probe_px)
-        tip_px = np.where(hold, env.last_tip_px[idx], tip_px)
-        env.last_px[idx], env.last_tip_px[idx], env.has_last[idx] = probe_px, tip_px, True
+    if u is not None and pc.dropout_prob > 0:
+        probe_px, tip_px, detected = _hold_missed(env, u[:, 0], idx, probe_px, tip_px)
     normal = m
     if u is not None and pc.half_angle > 0:
         normal = sample_cone(m, pc.half_angle, u[:, 1], u[:, 2], pc.psi_sampling)
+    if pc.gap_noise > 0:  # its draws follow the blocks
+        env.noise.wait()
     contact = s["contact"]
     if u is not None and pc.contact_flip_prob > 0:
         flip = u[:, 3] < pc.contact_flip_prob
@@ -170,7 +168,7 @@ def perceive(
         "probe_dir": env.bkin.direction(q[:, :3]) if env._noisy_q else s["direction"],
         "normal": normal,
         "contact": contact,
-        "gap": gap_estimates(s["gap"], env, idx, live, pc.gap_noise),
+        "gap": gap_estimates(s["gap"], env.rngs, idx, live, pc.gap_noise),
         "detected": detected,
     }
     for k, v in cur.items():
@@ -179,6 +177,18 @@ def perceive(
             env.delayed[k][idx] = v
         else:
             env.feats[k][idx] = v
+
+
+def _hold_missed(
+    env: OCTScanVectorEnv, u: np.ndarray, idx: Any, probe_px: np.ndarray, tip_px: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Missed detections (uniform u (n,) below the dropout rate) hold the last pixels."""
+    detected = ~((u < env.cfg.perception.dropout_prob) & env.has_last[idx])
+    hold = ~detected[:, None]
+    probe_px = np.where(hold, env.last_px[idx], probe_px)
+    tip_px = np.where(hold, env.last_tip_px[idx], tip_px)
+    env.last_px[idx], env.last_tip_px[idx], env.has_last[idx] = probe_px, tip_px, True
+    return probe_px, tip_px, detected
 
 
 def episode_draws(

@@ -231,15 +231,13 @@ def plane_contact(
 
 
 def gap_estimates(
-    gap: np.ndarray, env: Any, idx: Any, live: np.ndarray | None, sigma: float
+    gap: np.ndarray, rngs: list[Any], idx: Any, live: np.ndarray | None, sigma: float
 ) -> np.ndarray:
     """Estimated gaps (n,) of the envs ``idx``: true plus ``sigma`` normals, as the model
-    perception: one draw per finite gap of a ``live`` env (mask over all envs) from its own RNG
-    (``env.rngs``), after its noise block (``env.noise`` done)."""
+    perception: one draw per finite gap of a ``live`` env (mask over all envs) from its own RNG,
+    after its noise block."""
     if sigma <= 0:
         return gap
-    env.noise.wait()
-    rngs = env.rngs
     out = gap.copy()
     rows = np.arange(len(rngs))[idx]
     draw = np.isfinite(gap) if live is None else np.isfinite(gap) & live[idx]

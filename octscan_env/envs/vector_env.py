@@ -209,8 +209,7 @@ class OCTScanVectorEnv(VectorEnv):
                 camera[:, i] += J[i, 1] * x4
             bend = None
             pose = self.bkin.instrument_pose(x[:, :3], jacobians=False)
-        q_true = np.empty_like(x)  # (n, 5) joints, camera translation
-        q_true[:, :3] = x[:, :3]
+        q_true = x.copy()  # (n, 5) joints, camera translation
         q_true[:, 3:5] = camera[:, :2]
         tip_kin = pose.tip + camera
         r, cc = cfg.robot.sheath_radius, cfg.contact

@@ -19,7 +19,14 @@ from gymnasium.vector.utils import batch_space
 from octscan_env.envs import heap
 from octscan_env.envs.observation import GAP_CAP
 from octscan_env.envs.octscan import OCTScanEnv
-from octscan_env.envs.vector_perception import _FEATURES, BlockDrawer, episode_draws, perceive
+from octscan_env.envs.vector_perception import (
+    _FEATURES,
+    BlockDrawer,
+    RngCalls,
+    episode_draws,
+    perceive,
+    rng_calls,
+)
 from octscan_env.envs.vector_step import step_all
 from octscan_env.envs.vector_task import BatchTask
 from octscan_env.errors import ActionError, ConfigError
@@ -136,7 +143,8 @@ class OCTScanVectorEnv(VectorEnv):
         self._latency = tmpl.cfg.backlash.sensing_latency == 1
         if keep_heap:
             heap.keep_heap()
-        self.rngs: list[np.random.Generator | None] = [None] * N
+        self.rngs: list[np.random.Generator | None] = [None] * N  # set by reset() only
+        self.draws: list[RngCalls] = [None] * N  # type: ignore[list-item]  # their rng_calls
         self.noise = BlockDrawer(bool(noise_thread))
         self._alloc(N)
 
@@ -172,6 +180,7 @@ class OCTScanVectorEnv(VectorEnv):
         self.u_block = self._u_pad[:, :NOISE_BLOCK]  # (N, B, 5) view
         self.z_block = self._z_pad[:, :NOISE_BLOCK]  # (N or 1, B, 9) view
         self.z_rows = [self.z_block[k if self._z_used else 0] for k in range(N)]  # (B, 9) views
+        self.u_rows = list(self.u_block)  # (B, 5) views
         self.row = np.full(N, NOISE_BLOCK, dtype=np.int64)
         self.last_px = np.zeros((N, 2))
         self.last_tip_px = np.zeros((N, 2))
@@ -257,7 +266,8 @@ class OCTScanVectorEnv(VectorEnv):
             seeds = [None if seed is None else seed + k for k in range(N)]
         for k in np.flatnonzero(mask):
             if seeds[k] is not None or self.rngs[k] is None:
-                self.rngs[k] = seeding.np_random(seeds[k])[0]
+                rng = self.rngs[k] = seeding.np_random(seeds[k])[0]
+                self.draws[k] = rng_calls(rng)
         idx = np.flatnonzero(mask)
         self._reset_envs(idx)
         self.autoreset[idx] = False

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from typing import TYPE_CHECKING, Any
 
@@ -14,43 +15,33 @@ from octscan_env.sim.batch_sim import gap_estimates, sample_cone
 if TYPE_CHECKING:
     from octscan_env.envs.vector_env import OCTScanVectorEnv
 
-_PCG64 = np.random.PCG64
 _FEATURES = ("q", "probe_px", "tip_px", "probe_dir", "normal", "contact", "gap", "detected")
 
 
-def draw_u(env: OCTScanVectorEnv, rng: np.random.Generator, out: np.ndarray) -> None:
-    """``rng.random(out=out)``; unread blocks only advance a PCG64 stream (one 64-bit draw
-    per double, exactly as ``random`` consumes it)."""
+RngCalls = tuple[Callable[[int], Any] | None, Callable[..., Any], Callable[..., Any]]
+
+
+def rng_calls(rng: np.random.Generator) -> RngCalls:
+    """An env's Generator's bound calls: PCG64 ``advance`` (None for other bit generators),
+    ``random`` and ``standard_normal`` (bound once: looking them up per draw costs half as
+    much as drawing a block)."""
     bg = rng.bit_generator
-    if env._u_used or type(bg) is not np.random.PCG64:
-        rng.random(out=out)
-    else:
-        bg.advance(out.size)
+    return (bg.advance if type(bg) is np.random.PCG64 else None, rng.random, rng.standard_normal)
 
 
 def refill_blocks(env: OCTScanVectorEnv, envs: list[int]) -> None:
     """Fresh noise blocks of the ``envs``: ``random((B, 5))`` then ``standard_normal((B, 9))``
-    from each env's own Generator (the uniforms only advance it when unread, see
-    :func:`draw_u`)."""
-    rngs, zb = env.rngs, env.z_rows
-    if env._u_advance:
-        n_u, ub = env.u_block[0].size, env.u_block
-        for k in envs:
-            rng = rngs[k]
-            assert rng is not None
-            bg = rng.bit_generator
-            if type(bg) is _PCG64:  # (inline draw_u)
-                bg.advance(n_u)
-            else:
-                rng.random(out=ub[k])
-            rng.standard_normal(out=zb[k])
-        return
-    ub = env.u_block
+    from each env's own Generator; unread uniforms only advance a PCG64 stream (one 64-bit
+    draw per double, exactly as ``random`` consumes them)."""
+    calls, zb, ub = env.draws, env.z_rows, env.u_rows
+    n_u, skip = env.u_block[0].size, env._u_advance
     for k in envs:
-        rng = rngs[k]
-        assert rng is not None
-        draw_u(env, rng, ub[k])
-        rng.standard_normal(out=zb[k])
+        advance, uniform, normal = calls[k]
+        if skip and advance is not None:
+            advance(n_u)
+        else:
+            uniform(out=ub[k])
+        normal(out=zb[k])
 
 
 class BlockDrawer:
@@ -203,42 +194,20 @@ def episode_draws(
     for bit): two calls per env."""
     env.noise.wait()
     head = 21 if env._backlash else 5  # uniforms before the noise block
-    zb, rngs = env.z_rows, env.rngs
-    if not blocks:
-        u = np.empty((len(idx), head))  # (n, head)
-        for i, k in enumerate(idx.tolist()):
-            rng = rngs[k]
-            assert rng is not None
-            rng.random(out=u[i])
-    elif env._u_used:
+    calls, zb = env.draws, env.z_rows
+    if blocks and env._u_used:  # the head and the uniform block: one call
         u = np.empty((len(idx), head + 5 * NOISE_BLOCK))  # (n, head + 5B)
         for i, k in enumerate(idx.tolist()):
-            rng = rngs[k]
-            assert rng is not None
-            rng.random(out=u[i])
-            rng.standard_normal(out=zb[k])
+            _, uniform, normal = calls[k]
+            uniform(out=u[i])
+            normal(out=zb[k])
         env.u_block[idx] = u[:, head:].reshape(len(idx), NOISE_BLOCK, 5)
-    elif env._u_advance:
-        u = np.empty((len(idx), head))  # (n, head)
-        n_u, ub = env.u_block[0].size, env.u_block
-        for i, k in enumerate(idx.tolist()):
-            rng = rngs[k]
-            assert rng is not None
-            rng.random(out=u[i])
-            bg = rng.bit_generator
-            if type(bg) is _PCG64:  # (inline draw_u)
-                bg.advance(n_u)
-            else:
-                rng.random(out=ub[k])
-            rng.standard_normal(out=zb[k])
     else:
         u = np.empty((len(idx), head))  # (n, head)
         for i, k in enumerate(idx.tolist()):
-            rng = rngs[k]
-            assert rng is not None
-            rng.random(out=u[i])
-            draw_u(env, rng, env.u_block[k])
-            rng.standard_normal(out=zb[k])
+            calls[k][1](out=u[i])
+        if blocks:
+            refill_blocks(env, idx.tolist())
     env.row[idx] = 0  # the fresh block serves the first observation
     if not env._backlash:
         return 2.0 * u[:, :5] - 1.0, np.zeros((len(idx), 5))
@@ -251,10 +220,10 @@ def episode_draws(
 
 __all__ = [
     "BlockDrawer",
-    "draw_u",
     "episode_draws",
     "noise_rows",
     "perceive",
     "refill_blocks",
+    "rng_calls",
     "spent_blocks",
 ]

@@ -74,7 +74,7 @@ def _clip_actions(
     np.minimum(dq, hi, out=dq)
     clip = dq - a
     # |clip| > 1e-6 (1 + |a| + |q_cmd|) anywhere in a row; only nonzero entries can pass
-    cells = np.flatnonzero(clip)  # (m,) flat indices of the clipped entries
+    cells = np.flatnonzero(clip != 0.0)  # (m,) clipped entries (nonzero on bools: 8x faster)
     clipped = np.zeros(len(a), dtype=bool)
     if len(cells):
         tol = np.abs(a.reshape(-1)[cells])

@@ -120,18 +120,18 @@ def perceive(
 ) -> None:
     """Model perception (noise, dropout, cone, flips) of the envs ``idx`` into feats."""
     pc = env.cfg.perception
+    direct = not env._latency and isinstance(idx, slice) and idx == slice(None)  # in place
     u, z = noise_rows(env, idx, live, submitted)
     q, tip = s["q_true"], s["tip"]
-    if env._commanded:  # camera from the encoders (CommandedCameraPerception)
-        q = np.concatenate([q[:, :3], s["q_cmd"][:, 3:5]], axis=1)
-        tip = s["tip_ck"].copy()
-        tip[:, :2] += s["q_cmd"][:, 3:5]
+    if env._commanded:
+        q, tip = _commanded_camera(s)
     # (n, 9) scaled normals: pixel noise (4) and joint noise (5), one contiguous product
     zs = None if z is None else np.multiply(z, env._z_scale_rows[: len(z)], out=z)
     q = q + zs[:, 4:9] if zs is not None and env._noisy_q else q  # (stored by copy)
     if zs is not None and env._board:  # camera translation from the board estimate
         tip = tip.copy()
-        tip[:, :2] += zs[:, 7:9]
+        tip[:, 0] += zs[:, 7]  # (column by column: a (N, 2) strided op loops over rows of 2)
+        tip[:, 1] += zs[:, 8]
     if zs is not None and pc.pixel_noise > 0:  # (x + 0 * z == x: skipping zero noise is exact)
         probe_px = env.bkin.project(tip, zs[:, 0], zs[:, 1])
         tip_px = env.bkin.project(s["tip_ck"], zs[:, 2], zs[:, 3])
@@ -156,7 +156,9 @@ def perceive(
         "probe_px": probe_px,
         "tip_px": tip_px,
         # n of the estimated joints (no joint noise: the true n, same formula and bits)
-        "probe_dir": env.bkin.direction(q[:, :3]) if env._noisy_q else s["direction"],
+        "probe_dir": env.bkin.direction(q[:, :3], env.feats["probe_dir"] if direct else None)
+        if env._noisy_q
+        else s["direction"],
         "normal": normal,
         "contact": contact,
         "gap": gap_estimates(s["gap"], env.rngs, idx, live, pc.gap_noise),
@@ -166,8 +168,17 @@ def perceive(
         if env._latency:  # DelayedPerception: last step's features
             env.feats[k][idx] = env.delayed[k][idx]
             env.delayed[k][idx] = v
-        else:
+        elif v is not env.feats[k]:  # (not written in place)
             env.feats[k][idx] = v
+
+
+def _commanded_camera(s: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """Joints (n, 5) and OCT points (n, 3) with the camera from the encoders
+    (CommandedCameraPerception)."""
+    q = np.concatenate([s["q_true"][:, :3], s["q_cmd"][:, 3:5]], axis=1)
+    tip = s["tip_ck"].copy()
+    tip[:, :2] += s["q_cmd"][:, 3:5]
+    return q, tip
 
 
 def _hold_missed(

@@ -83,11 +83,12 @@ class BatchKinematics:
         self.J_c_inv = np.linalg.inv(self.J_c[:2, :])  # (2, 2)
 
     # ----------------------------------------------------------------- instrument
-    def direction(self, q_ins: np.ndarray) -> np.ndarray:
-        """Unit probe direction n (N, 3) only (no lengths involved)."""
+    def direction(self, q_ins: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """Unit probe direction n (N, 3) only (no lengths involved), into ``out`` if given
+        (and the channel untilted)."""
         alpha, beta = _column(q_ins, 0), _column(q_ins, 1)
         sb = np.sin(beta)
-        n = np.empty((len(alpha), 3))  # (N, 3) written column by column
+        n = np.empty((len(alpha), 3)) if out is None or not self._identity_R else out
         np.multiply(np.cos(alpha), sb, out=n[:, 0])
         np.multiply(np.sin(alpha), sb, out=n[:, 1])
         np.cos(beta, out=n[:, 2])

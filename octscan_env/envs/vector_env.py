@@ -42,6 +42,7 @@ from octscan_env.sim.batch_sim import (
 
 ROBOTS = ("ideal", "backlash")
 _CLIP_ROWS = 64  # rows of observation bounds per clipping block
+_ONE_HOT = np.eye(3, dtype=np.float32)  # contact state -> its one-hot row
 # the observation's leading keys, in its layout's order (target_px from the per-target table)
 _HEAD_KEYS = ("q", "q_cmd", "probe_px", "target_px", "tip_px", "probe_dir", "normal")
 
@@ -356,9 +357,7 @@ class OCTScanVectorEnv(VectorEnv):
         flat[:, L["q_cmd"]] = self.q_cmd
         by_index = self._index_table.take(t.index, axis=0)  # (N, 2 + 2k + 1)
         flat[:, L["target_px"]] = by_index[:, :2]
-        c0, contact = L["contact"].start, f["contact"]
-        for j in range(3):  # one-hot, column by column ((N,) compares)
-            flat[:, c0 + j] = contact == j
+        flat[:, L["contact"]] = _ONE_HOT.take(f["contact"], axis=0)  # (N, 3)
         flat[:, L["camera_mm"]] = f["q"][:, 3:5]
         flat[:, L["path_preview"]] = by_index[:, 2:-1]
         flat[:, L["prev_action"]] = self.prev_action

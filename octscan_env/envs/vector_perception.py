@@ -133,8 +133,9 @@ def perceive(
         tip[:, 0] += zs[:, 7]  # (column by column: a (N, 2) strided op loops over rows of 2)
         tip[:, 1] += zs[:, 8]
     if zs is not None and pc.pixel_noise > 0:  # (x + 0 * z == x: skipping zero noise is exact)
-        probe_px = env.bkin.project(tip, zs[:, 0], zs[:, 1])
-        tip_px = env.bkin.project(s["tip_ck"], zs[:, 2], zs[:, 3])
+        f = env.feats if direct else None  # (in place, unless held or delayed below)
+        probe_px = env.bkin.project(tip, zs[:, 0], zs[:, 1], f and f["probe_px"])
+        tip_px = env.bkin.project(s["tip_ck"], zs[:, 2], zs[:, 3], f and f["tip_px"])
     else:
         same = tip is s["tip"] and "probe_px_true" in s  # the step's projection of the tip
         probe_px = s["probe_px_true"] if same else env.bkin.project(tip)

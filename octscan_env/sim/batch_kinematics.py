@@ -258,13 +258,18 @@ class BatchKinematics:
 
     # ----------------------------------------------------------------- projection
     def project(
-        self, p: np.ndarray, du: np.ndarray | None = None, dv: np.ndarray | None = None
+        self,
+        p: np.ndarray,
+        du: np.ndarray | None = None,
+        dv: np.ndarray | None = None,
+        out: np.ndarray | None = None,
     ) -> np.ndarray:
         """Pixels (N, 2) of points (N, 3) in the frame they are expressed in, plus offsets
-        ``du``, ``dv`` (N,) [px] when given (added last, as to the projected pixel)."""
+        ``du``, ``dv`` (N,) [px] when given (added last, as to the projected pixel); into
+        ``out`` if given."""
         cam = self.camera
         z = p[:, 2]
-        px = np.empty((len(p), 2))  # (N, 2) written column by column
+        px = np.empty((len(p), 2)) if out is None else out  # (N, 2) column by column
         for i, (f, c, d) in enumerate(((cam.fx, cam.cx, du), (cam.fy, cam.cy, dv))):
             col = px[:, i]
             np.multiply(f, p[:, i], out=col)  # f x / z + c (+ d), in that order

@@ -1,4 +1,4 @@
-"""Batched env fast paths: the noise-block worker thread and the array shortcuts change nothing."""
+"""Batched env fast paths: SAME_STEP resets, array shortcuts, block clipping, heap reuse."""
 
 from __future__ import annotations
 
@@ -13,68 +13,45 @@ import pytest
 import octscan_env  # noqa: F401  (registers the ids)
 from octscan_env.sim.batch_sim import contact_state, norm2, play_operator
 
-CASES: list[tuple[str, dict[str, Any]]] = [
-    ("OCTScan-v0", {}),
-    ("OCTScanBacklash-v0", {}),
-    ("OCTScanBacklash-v0", {"autoreset_mode": "SameStep", "backlash": {"sensing_latency": 1}}),
-    (  # uniforms read (dropout, cone, flips) and gap noise drawn after the blocks
-        "OCTScan-v0",
-        {
-            "psi_deg": 10.0,
-            "dropout_prob": 0.3,
-            "pixel_noise": 1.0,
-            "config": {"perception": {"contact_flip_prob": 0.1, "gap_noise": 0.05}},
-        },
-    ),
-]
 
-
-def _rollout(env_id: str, kwargs: dict[str, Any], threaded: bool) -> list[Any]:
-    n, steps = 6, 150
+@pytest.mark.parametrize(
+    ("env_id", "kwargs"),
+    [("OCTScan-v0", {}), ("OCTScanBacklash-v0", {"backlash": {"sensing_latency": 1}})],
+)
+def test_same_step_sub_env_equals_single_env(env_id: str, kwargs: dict[str, Any]) -> None:
+    """SAME_STEP: sub-env k == single env seeded s + k, its final obs and its reset obs."""
+    n, limit, seed = 4, 40, 11
     venv = gym.make_vec(
         env_id,
         num_envs=n,
         vectorization_mode="vector_entry_point",
-        max_episode_steps=40,
-        noise_thread=threaded,
+        max_episode_steps=limit,
+        autoreset_mode="SameStep",
         **kwargs,
     )
-    rng = np.random.default_rng(5)
-    high = venv.single_action_space.high
-    obs, _ = venv.reset(seed=3)
-    out: list[Any] = [obs]
-    for _ in range(steps):
-        a = (rng.uniform(-1, 1, (n, 5)) * high).astype(np.float32)
-        a[::2, 2] += 1.0  # push in: safety terminations and resets
-        obs, r, term, trunc, info = venv.step(a)
-        out.append((obs, r, term, trunc, info["errors"], info["_errors"]))
-    obs, _ = venv.reset()  # draws after the pending blocks
-    out.append(obs)
-    venv.close()
-    return out
-
-
-@pytest.mark.parametrize(("env_id", "kwargs"), CASES)
-def test_noise_thread_draws_the_same(env_id: str, kwargs: dict[str, Any]) -> None:
-    """Blocks drawn on the worker thread == drawn in the step, bit for bit, over resets."""
-    a, b = _rollout(env_id, kwargs, True), _rollout(env_id, kwargs, False)
+    singles = [gym.make(env_id, max_episode_steps=limit, **kwargs) for _ in range(n)]
+    venv.reset(seed=seed)
+    for k, env in enumerate(singles):
+        env.reset(seed=seed + k)
+    rng = np.random.default_rng(0)
     ends = 0
-    for x, y in zip(a, b, strict=True):
-        if isinstance(x, dict):
-            for k in x:
-                np.testing.assert_array_equal(x[k], y[k])
-            continue
-        (ox, rx, tx, trx, ex, mx), (oy, ry, ty, try_, ey, my) = x, y
-        for k in ox:
-            np.testing.assert_array_equal(ox[k], oy[k])
-        np.testing.assert_array_equal(rx, ry)
-        np.testing.assert_array_equal(tx, ty)
-        np.testing.assert_array_equal(trx, try_)
-        np.testing.assert_array_equal(mx, my)
-        for k in ex:
-            np.testing.assert_array_equal(ex[k], ey[k])
-        ends += int(tx.sum() + trx.sum())
-    assert ends > 6  # the run went through resets
+    for _ in range(120):
+        a = (rng.uniform(-1, 1, (n, 5)) * venv.single_action_space.high).astype(np.float32)
+        a[1::2, 2] += 1.0  # odd envs push in: safety terminations
+        obs, r, term, trunc, info = venv.step(a)
+        for k, env in enumerate(singles):
+            o, rk, tk, trk, _ = env.step(a[k])
+            assert (tk, trk) == (term[k], trunc[k]) and abs(rk - r[k]) < 1e-9
+            if tk or trk:
+                ends += 1
+                for key in o:
+                    np.testing.assert_allclose(
+                        info["final_obs"][key][k], o[key], rtol=1e-6, atol=1e-5
+                    )
+                o, _ = env.reset()
+            for key in o:
+                np.testing.assert_allclose(obs[key][k], o[key], rtol=1e-6, atol=1e-5)
+    assert ends > n
 
 
 def test_array_shortcuts_match_their_definitions() -> None:

@@ -21,7 +21,6 @@ from octscan_env.envs.observation import GAP_CAP
 from octscan_env.envs.octscan import OCTScanEnv
 from octscan_env.envs.vector_perception import (
     _FEATURES,
-    BlockDrawer,
     RngCalls,
     episode_draws,
     perceive,
@@ -53,10 +52,8 @@ class OCTScanVectorEnv(VectorEnv):
     Takes the single env's keyword arguments (``config``, ``path``, ``schedule``, ``backlash``...),
     plus ``max_episode_steps`` (truncation, as gymnasium's ``TimeLimit``) and ``autoreset_mode``
     (``NEXT_STEP``, gymnasium's default, or ``SAME_STEP`` with ``infos["final_obs"]``), and
-    ``noise_thread`` (draw the per-env noise blocks on a worker thread during the step, for a
-    machine with a spare core; the draws are the same either way) and ``keep_heap`` (raise
-    glibc's mmap/trim thresholds process-wide, :mod:`octscan_env.envs.heap`: the step's arrays
-    reuse heap memory instead of page-faulting on fresh pages, ~20 % of a step).
+    ``keep_heap`` (raise glibc's mmap/trim thresholds process-wide, :mod:`octscan_env.envs.heap`:
+    the step's arrays reuse heap memory instead of page-faulting on fresh pages, ~20 % of a step).
     ``infos`` holds (N,) arrays (``errors`` and ``reward_terms`` are dicts of them), each with a
     ``_name`` mask of the envs it is valid for (envs autoreset in this step are excluded).
     """
@@ -68,7 +65,6 @@ class OCTScanVectorEnv(VectorEnv):
         robot: str = "ideal",
         max_episode_steps: int | None = None,
         autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
-        noise_thread: bool = False,
         keep_heap: bool = True,
         **env_kwargs: Any,
     ) -> None:
@@ -146,7 +142,6 @@ class OCTScanVectorEnv(VectorEnv):
             heap.keep_heap()
         self.rngs: list[np.random.Generator | None] = [None] * N  # set by reset() only
         self.draws: list[RngCalls] = [None] * N  # type: ignore[list-item]  # their rng_calls
-        self.noise = BlockDrawer(bool(noise_thread))
         self._alloc(N)
 
     # ------------------------------------------------------------------ state
@@ -257,7 +252,6 @@ class OCTScanVectorEnv(VectorEnv):
     ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         """Reset all envs (or ``options["reset_mask"]``); ``seed=s`` seeds env k with ``s + k``."""
         N = self.num_envs
-        self.noise.wait()  # (the generators and blocks are replaced below)
         mask = np.ones(N, dtype=bool)
         if options is not None and "reset_mask" in options:
             mask = np.asarray(options["reset_mask"], dtype=bool)
@@ -388,7 +382,6 @@ class OCTScanVectorEnv(VectorEnv):
         return step_all(self, a)
 
     def close_extras(self, **kwargs: Any) -> None:
-        self.noise.close()
         self.template.close()
 
 

@@ -4,7 +4,6 @@
 from __future__ import annotations
 
 from collections.abc import Callable
-from concurrent.futures import Future, ThreadPoolExecutor
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -44,58 +43,20 @@ def refill_blocks(env: OCTScanVectorEnv, envs: list[int]) -> None:
         normal(out=zb[k])
 
 
-class BlockDrawer:
-    """Where the noise blocks are drawn: at once, or (``threaded``) on one worker thread while
-    the step's array code runs (numpy's Generator fills release the GIL). Each env's
-    Generator is used by one thread at a time: :meth:`wait` before any other draw from it
-    or any read of its blocks, so the streams and values are those drawn in order."""
-
-    def __init__(self, threaded: bool) -> None:
-        self.threaded = threaded
-        self._pool: ThreadPoolExecutor | None = None
-        self._job: Future[None] | None = None
-
-    def submit(self, env: OCTScanVectorEnv, envs: list[int]) -> None:
-        """Draw the blocks of the ``envs`` (:func:`refill_blocks`), now or on the worker."""
-        self.wait()
-        if not envs:
-            return
-        if not self.threaded:
-            refill_blocks(env, envs)
-            return
-        if self._pool is None:
-            self._pool = ThreadPoolExecutor(1, thread_name_prefix="octscan-noise")
-        self._job = self._pool.submit(refill_blocks, env, envs)
-
-    def wait(self) -> None:
-        """Block until the submitted draws are done (re-raising their error)."""
-        if self._job is not None:
-            job, self._job = self._job, None
-            job.result()
-
-    def close(self) -> None:
-        self.wait()
-        if self._pool is not None:
-            self._pool.shutdown()
-            self._pool = None
-
-
 def noise_rows(
     env: OCTScanVectorEnv, idx: Any, live: np.ndarray | None = None, submitted: bool = False
 ) -> tuple[np.ndarray | None, np.ndarray | None]:
     """This step's noise rows (n, 5), (n, 9) of the envs ``idx`` (indices, or ``slice(None)``
     for all), None for a half the perception does not read; refills spent blocks, only of
-    the ``live`` envs (due resets must not draw), unless the step has ``submitted`` them to
-    ``env.noise`` already (:func:`spent_blocks`)."""
+    the ``live`` envs (due resets must not draw), unless the step has drawn them already
+    (``submitted``, :func:`spent_blocks`)."""
     rows = np.arange(env.num_envs)[idx]
     row = env.row[idx]
     spent = row >= NOISE_BLOCK
     if live is not None:
         spent &= live
     if not submitted:
-        env.noise.submit(env, rows[spent].tolist())
-    if env._u_used or env._z_used:
-        env.noise.wait()
+        refill_blocks(env, rows[spent].tolist())
     row = np.where(spent, 0, np.minimum(row, NOISE_BLOCK - 1))
     env.row[idx] = row + 1
     # np.take on the flattened blocks: 3x faster than [rows, row]
@@ -146,8 +107,6 @@ def perceive(
     normal = m
     if u is not None and pc.half_angle > 0:
         normal = sample_cone(m, pc.half_angle, u[:, 1], u[:, 2], pc.psi_sampling)
-    if pc.gap_noise > 0:  # its draws follow the blocks
-        env.noise.wait()
     contact = s["contact"]
     if u is not None and pc.contact_flip_prob > 0:
         flip = u[:, 3] < pc.contact_flip_prob
@@ -198,13 +157,12 @@ def episode_draws(
     env: OCTScanVectorEnv, idx: np.ndarray, blocks: bool = True
 ) -> tuple[np.ndarray, np.ndarray]:
     """Start-noise uniforms (n, 5) and band offsets (n, 5) of the envs ``idx``, and their
-    first noise blocks (without ``blocks``, the caller submits those to ``env.noise`` next).
+    first noise blocks (without ``blocks``, the caller draws those next, :func:`refill_blocks`).
     The single env draws, one after the other: [backlash: the model's 11 uniforms], the start
     noise ``uniform(-1, 1, 5)``, [backlash: the band offsets ``uniform(-1, 1, 5)``], then at
     its first observation ``random((B, 5))`` and ``standard_normal((B, 9))``; consecutive
     uniforms are one ``random`` call here (``uniform(-1, 1)`` is ``-1 + 2 * random()``, bit
     for bit): two calls per env."""
-    env.noise.wait()
     head = 21 if env._backlash else 5  # uniforms before the noise block
     calls, zb = env.draws, env.z_rows
     if blocks and env._u_used:  # the head and the uniform block: one call
@@ -231,7 +189,6 @@ def episode_draws(
 
 
 __all__ = [
-    "BlockDrawer",
     "episode_draws",
     "noise_rows",
     "perceive",

@@ -8,7 +8,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from gymnasium.vector import AutoresetMode
 
-from octscan_env.envs.vector_perception import perceive, spent_blocks
+from octscan_env.envs.vector_perception import perceive, refill_blocks, spent_blocks
 from octscan_env.sim.batch_sim import dot, norm2
 
 if TYPE_CHECKING:
@@ -104,8 +104,7 @@ def step_all(
     task = env.task
     if len(due):
         q_new[due], y[due] = env.begin_reset(due, blocks=False)
-    # the reset envs' first blocks and the spent ones, drawn while the physics runs
-    env.noise.submit(env, due.tolist() + spent_blocks(env))
+    refill_blocks(env, due.tolist() + spent_blocks(env))  # reset envs' first blocks, spent ones
     index = task.index.copy()
     tracking = ~task.positioning()
     s = env._simulate(q_new, y, every)

@@ -21,9 +21,8 @@ RngCalls = tuple[Callable[[int], Any] | None, Callable[..., Any], Callable[..., 
 
 
 def rng_calls(rng: np.random.Generator) -> RngCalls:
-    """An env's Generator's bound calls: PCG64 ``advance`` (None for other bit generators),
-    ``random`` and ``standard_normal`` (bound once: looking them up per draw costs half as
-    much as drawing a block)."""
+    """An env's Generator's bound calls, bound once at seeding (not looked up per block):
+    PCG64 ``advance`` (None for other bit generators), ``random``, ``standard_normal``."""
     bg = rng.bit_generator
     return (bg.advance if type(bg) is np.random.PCG64 else None, rng.random, rng.standard_normal)
 
@@ -44,18 +43,18 @@ def refill_blocks(env: OCTScanVectorEnv, envs: list[int]) -> None:
 
 
 def noise_rows(
-    env: OCTScanVectorEnv, idx: Any, live: np.ndarray | None = None, submitted: bool = False
+    env: OCTScanVectorEnv, idx: Any, live: np.ndarray | None = None, refilled: bool = False
 ) -> tuple[np.ndarray | None, np.ndarray | None]:
     """This step's noise rows (n, 5), (n, 9) of the envs ``idx`` (indices, or ``slice(None)``
     for all), None for a half the perception does not read; refills spent blocks, only of
-    the ``live`` envs (due resets must not draw), unless the step has drawn them already
-    (``submitted``, :func:`spent_blocks`)."""
+    the ``live`` envs (due resets must not draw), unless the step has ``refilled`` them
+    already (:func:`spent_blocks`)."""
     rows = np.arange(env.num_envs)[idx]
     row = env.row[idx]
     spent = row >= NOISE_BLOCK
     if live is not None:
         spent &= live
-    if not submitted:
+    if not refilled:
         refill_blocks(env, rows[spent].tolist())
     row = np.where(spent, 0, np.minimum(row, NOISE_BLOCK - 1))
     env.row[idx] = row + 1
@@ -77,12 +76,12 @@ def perceive(
     m: np.ndarray,
     idx: Any,
     live: np.ndarray | None = None,
-    submitted: bool = False,
+    refilled: bool = False,
 ) -> None:
     """Model perception (noise, dropout, cone, flips) of the envs ``idx`` into feats."""
     pc = env.cfg.perception
     direct = not env._latency and isinstance(idx, slice) and idx == slice(None)  # in place
-    u, z = noise_rows(env, idx, live, submitted)
+    u, z = noise_rows(env, idx, live, refilled)
     q, tip = s["q_true"], s["tip"]
     if env._commanded:
         q, tip = _commanded_camera(s)

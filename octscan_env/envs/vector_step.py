@@ -119,7 +119,7 @@ def step_all(
     cc = env.cfg.contact
     violation = (s["shaft_penetration"] if cc.whole_probe else s["indentation"]) > cc.delta_max
     task.record(index, err["position_mm"], s["contact"], (tracking | task.gated) & stepping)
-    perceive(env, s, rows[:, 3:6], every, submitted=True)
+    perceive(env, s, rows[:, 3:6], every, refilled=True)
     if len(due):
         env.end_reset(due)
     f = env.feats

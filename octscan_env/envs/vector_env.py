@@ -140,6 +140,7 @@ class OCTScanVectorEnv(VectorEnv):
         self._latency = tmpl.cfg.backlash.sensing_latency == 1
         if keep_heap:
             heap.keep_heap()
+        self.env_index = np.arange(N)  # (N,)
         self.rngs: list[np.random.Generator | None] = [None] * N  # set by reset() only
         self.draws: list[RngCalls] = [None] * N  # type: ignore[list-item]  # their rng_calls
         self._alloc(N)

@@ -49,7 +49,7 @@ def noise_rows(
     for all), None for a half the perception does not read; refills spent blocks, only of
     the ``live`` envs (due resets must not draw), unless the step has ``refilled`` them
     already (:func:`spent_blocks`)."""
-    rows = np.arange(env.num_envs)[idx]
+    rows = env.env_index[idx]  # (n,)
     row = env.row[idx]
     spent = row >= NOISE_BLOCK
     if live is not None:
@@ -58,8 +58,11 @@ def noise_rows(
         refill_blocks(env, rows[spent].tolist())
     row = np.where(spent, 0, np.minimum(row, NOISE_BLOCK - 1))
     env.row[idx] = row + 1
+    if not (env._u_used or env._z_used):
+        return None, None
     # np.take on the flattened blocks: 3x faster than [rows, row]
-    flat = rows * (NOISE_BLOCK + 1) + row
+    flat = rows * (NOISE_BLOCK + 1)
+    flat += row
     u = env._u_pad.reshape(-1, 5).take(flat, axis=0) if env._u_used else None
     z = env._z_pad.reshape(-1, 9).take(flat, axis=0) if env._z_used else None
     return u, z
@@ -87,7 +90,8 @@ def perceive(
         q, tip = _commanded_camera(s)
     # (n, 9) scaled normals: pixel noise (4) and joint noise (5), one contiguous product
     zs = None if z is None else np.multiply(z, env._z_scale_rows[: len(z)], out=z)
-    q = q + zs[:, 4:9] if zs is not None and env._noisy_q else q  # (stored by copy)
+    if zs is not None and env._noisy_q:
+        q = np.add(q, zs[:, 4:9], out=env.feats["q"] if direct else None)  # (n, 5)
     if zs is not None and env._board:  # camera translation from the board estimate
         tip = tip.copy()
         tip[:, 0] += zs[:, 7]  # (column by column: a (N, 2) strided op loops over rows of 2)

@@ -140,3 +140,24 @@ def test_observation_clipping_blocks_and_remainder() -> None:
             if tk or trk:
                 live.discard(k)
     assert live  # some compared over all steps
+
+
+def test_noise_free_gate_reuses_the_true_errors() -> None:
+    """Without feature noise the gate reads the errors' terms: equal to the features' own."""
+    venv = gym.make_vec("OCTScan-v0", num_envs=32, vectorization_mode="vector_entry_point")
+    assert venv._exact_gate
+    venv.reset(seed=1)
+    rng, high, tc = np.random.default_rng(3), venv.single_action_space.high, venv.cfg.task
+    for _ in range(60):
+        a = (rng.uniform(-1, 1, (32, 5)) * high).astype(np.float32)
+        _, _, _, _, info = venv.step(a)
+        f, live = venv.feats, info["_gate"]
+        pd = venv.task.target_px[info["target_index"]]
+        e_o = np.abs(np.sum(f["probe_dir"] * f["normal"], axis=1))
+        e_i = np.hypot(*(f["probe_px"] - pd).T)
+        ref = (e_o < tc.e_o_threshold) & (e_i < tc.e_i_threshold) & (f["contact"] == 2)
+        np.testing.assert_array_equal(info["gate"][live], ref[live])
+        np.testing.assert_allclose(info["errors"]["orientation"][live], e_o[live], rtol=1e-12)
+    assert not gym.make_vec(
+        "OCTScanBacklash-v0", num_envs=2, vectorization_mode="vector_entry_point"
+    )._exact_gate

@@ -138,6 +138,16 @@ class OCTScanVectorEnv(VectorEnv):
         self._commanded = tmpl.cfg.perception.camera_estimate == "commanded"
         self._board = board_camera_noise(tmpl.cfg.perception)
         self._latency = tmpl.cfg.backlash.sensing_latency == 1
+        # the gate's direction, normal and probe pixel are the true ones (the errors' terms)
+        self._exact_gate = not (
+            self._noisy_q
+            or self._commanded
+            or self._board
+            or self._latency
+            or pc.pixel_noise > 0
+            or pc.dropout_prob > 0
+            or pc.half_angle > 0
+        )
         if keep_heap:
             heap.keep_heap()
         self.env_index = np.arange(N)  # (N,)

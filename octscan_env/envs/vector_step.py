@@ -53,11 +53,15 @@ def _capped(e: np.ndarray, scale: float) -> np.ndarray:
     return np.negative(t, out=t)
 
 
-def _gate(env: OCTScanVectorEnv, pd: np.ndarray) -> np.ndarray:
-    """Algorithm 1's gate (N,) from the estimated features against target pixels pd (N, 2)."""
+def _gate(env: OCTScanVectorEnv, pd: np.ndarray, err: dict[str, np.ndarray]) -> np.ndarray:
+    """Algorithm 1's gate (N,) from the estimated features against target pixels pd (N, 2)
+    (noise-free features: the true errors ``err``, the same sums of the same values)."""
     f, tc = env.feats, env.cfg.task
-    e_o = np.abs(dot(f["probe_dir"], f["normal"]))
-    e_i = norm2(f["probe_px"][:, 0] - pd[:, 0], f["probe_px"][:, 1] - pd[:, 1])
+    if env._exact_gate:
+        e_o, e_i = err["orientation"], err["image_px"]
+    else:
+        e_o = np.abs(dot(f["probe_dir"], f["normal"]))
+        e_i = norm2(f["probe_px"][:, 0] - pd[:, 0], f["probe_px"][:, 1] - pd[:, 1])
     return (e_o < tc.e_o_threshold) & (e_i < tc.e_i_threshold) & (f["contact"] == 2)
 
 
@@ -123,7 +127,7 @@ def step_all(
     if len(due):
         env.end_reset(due)
     f = env.feats
-    gate = _gate(env, rows[:, 6:8])
+    gate = _gate(env, rows[:, 6:8], err)
     advanced = task.advance(gate, stepping)
     terms, reward = _reward(env, err, advanced, violation, dq)
     terminated = task.finished | violation

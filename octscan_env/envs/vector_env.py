@@ -9,6 +9,7 @@ draws, in the same order (per-episode draws at its reset, per-step noise in bloc
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -117,9 +118,12 @@ class OCTScanVectorEnv(VectorEnv):
         self._low_rows = np.tile(fo.low, _CLIP_ROWS)  # (R F,) float32
         self._high_rows = np.tile(fo.high, _CLIP_ROWS)
         rob = cfg.robot
-        self._q_min = np.tile(np.asarray(rob.q_min, dtype=float), (N, 1))  # (N, 5)
-        self._q_max = np.tile(np.asarray(rob.q_max, dtype=float), (N, 1))
-        self._dq_max = np.tile(np.asarray(rob.dq_max, dtype=float), (N, 1))
+        # the joint and rate limits tiled over R rows: (N, 5) arrays are viewed as (N / R, 5 R)
+        # against (5 R,) rows (long loops, 2.5 kB of constants instead of (N, 5) tiles)
+        self._lim_rows = R = math.gcd(N, _CLIP_ROWS)
+        self._q_min = np.tile(np.asarray(rob.q_min, dtype=float), R)  # (5 R,)
+        self._q_max = np.tile(np.asarray(rob.q_max, dtype=float), R)
+        self._dq_max = np.tile(np.asarray(rob.dq_max, dtype=float), R)
         self._neg_dq_max = -self._dq_max
         self._weights = cfg.reward.as_dict()  # reward weights by term name
         dmm, drad = cfg.task.start_noise
@@ -294,7 +298,7 @@ class OCTScanVectorEnv(VectorEnv):
         noise blocks itself: ``blocks=False``)."""
         start_u, off = episode_draws(self, idx, blocks)
         q0 = self.template.start_q + start_u * self._start_scale  # (n, 5)
-        q0 = np.clip(q0, self._q_min[0], self._q_max[0])
+        q0 = np.clip(q0, self._q_min[:5], self._q_max[:5])
         self.offset0[idx] = off
         self.has_last[idx] = False
         self.prev_action[idx] = 0.0

@@ -26,7 +26,7 @@ def _reward(
 ) -> tuple[RewardTerms, np.ndarray]:
     """Named terms of :func:`octscan_env.task.reward_terms` and their weighted sum (N,)."""
     tc = env.cfg.task
-    a = dq / env._dq_max
+    a = np.divide(_by_rows(env, dq), env._dq_max).reshape(dq.shape)
     a *= a  # (N, 5) squared normalised increments, summed by columns below (not rows of 5)
     effort = a[:, 0] + a[:, 1]
     for j in range(2, 5):
@@ -65,17 +65,24 @@ def _gate(env: OCTScanVectorEnv, pd: np.ndarray, err: dict[str, np.ndarray]) -> 
     return (e_o < tc.e_o_threshold) & (e_i < tc.e_i_threshold) & (f["contact"] == 2)
 
 
+def _by_rows(env: OCTScanVectorEnv, x: np.ndarray) -> np.ndarray:
+    """(N, 5) -> (N / R, 5 R), the shape of the tiled limits (a view when contiguous)."""
+    return x.reshape(-1, 5 * env._lim_rows)
+
+
 def _clip_actions(
     env: OCTScanVectorEnv, a: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Increments dq (N, 5) within the rate and joint limits, ``dq - a`` and the clipped mask."""
-    q_cmd = env.q_cmd
-    lo = np.subtract(env._q_min, q_cmd)  # (N, 5)
+    q_cmd, a_rows = env.q_cmd, _by_rows(env, a)
+    q_rows = _by_rows(env, q_cmd)  # (N / R, 5 R) views
+    lo = np.subtract(env._q_min, q_rows)
     np.maximum(env._neg_dq_max, lo, out=lo)
-    hi = np.subtract(env._q_max, q_cmd)
+    hi = np.subtract(env._q_max, q_rows)
     np.minimum(env._dq_max, hi, out=hi)
-    dq = np.maximum(a, lo, out=lo)
-    np.minimum(dq, hi, out=dq)
+    np.maximum(a_rows, lo, out=lo)
+    np.minimum(lo, hi, out=lo)
+    dq = lo.reshape(a.shape)  # (N, 5)
     clip = dq - a
     # |clip| > 1e-6 (1 + |a| + |q_cmd|) anywhere in a row; only nonzero entries can pass
     cells = np.flatnonzero(clip != 0.0)  # (m,) clipped entries (nonzero on bools: 8x faster)

@@ -105,14 +105,11 @@ class OCTScanVectorEnv(VectorEnv):
         k, T = cfg.task.preview, self.task.n
         ahead = np.minimum(np.arange(T)[:, None] + 1 + np.arange(k), T - 1)  # (T, k)
         preview = self.task.target_px[ahead].reshape(T, 2 * k)  # (T, 2k) [px]
-        # the observation's columns that depend on the target index only, cast once
-        # progress i / (T - 1) too: a finished path sits at its last target, where that is 1
+        # the observation's columns that depend on the target index only, cast once; progress
+        # i / (T - 1) too: a finished path sits at its last target, where that is 1
         progress = (np.arange(T) / max(1, T - 1))[:, None]  # (T, 1)
-        self._index_table = np.concatenate([self.task.target_px, preview, progress], 1).astype(
-            np.float32
-        )  # (T, 2 + 2k + 1)
-        # per-env copies of per-column constants: an (N, k) op on a same-shape (N, k) operand
-        # runs as one flat loop, against (k,) it loops over rows of k (2-3x slower)
+        table = np.concatenate([self.task.target_px, preview, progress], 1)  # (T, 2 + 2k + 1)
+        self._index_table = table.astype(np.float32)
         # the bounds of _CLIP_ROWS rows, flat: clipping (N / R, R F) views of the observation
         # against them runs long loops and reads 23 kB, not (N, F) tiles (1.5 MB at N=4096)
         self._low_rows = np.tile(fo.low, _CLIP_ROWS)  # (R F,) float32
@@ -143,15 +140,8 @@ class OCTScanVectorEnv(VectorEnv):
         self._board = board_camera_noise(tmpl.cfg.perception)
         self._latency = tmpl.cfg.backlash.sensing_latency == 1
         # the gate's direction, normal and probe pixel are the true ones (the errors' terms)
-        self._exact_gate = not (
-            self._noisy_q
-            or self._commanded
-            or self._board
-            or self._latency
-            or pc.pixel_noise > 0
-            or pc.dropout_prob > 0
-            or pc.half_angle > 0
-        )
+        noisy = self._noisy_q or self._commanded or self._board or self._latency
+        self._exact_gate = not (noisy or pc.pixel_noise or pc.dropout_prob or pc.half_angle)
         if keep_heap:
             heap.keep_heap()
         self.env_index = np.arange(N)  # (N,)
@@ -169,8 +159,7 @@ class OCTScanVectorEnv(VectorEnv):
         if [L[k].start for k in head[1:]] != [L[k].stop for k in head[:-1]] or L[head[0]].start:
             raise ConfigError(f"observation layout must start with {head}")
         self._head = np.zeros((N, L[head[-1]].stop))  # (N, H)
-        # (N, 5) commanded configuration, contiguous: (N, 5) ops on strided rows run 3x slower
-        self.q_cmd = np.zeros((N, 5))
+        self.q_cmd = np.zeros((N, 5))  # (N, 5) commanded configuration (contiguous: fast ops)
         self.x_true = np.zeros((N, 5))  # (N, 5) true joints (backlash output)
         self.widths = np.zeros((N, 5))  # (N, 5) backlash band widths
         self.half_widths = np.zeros((N, 5))  # (N, 5) half of them
@@ -197,9 +186,7 @@ class OCTScanVectorEnv(VectorEnv):
         self.last_tip_px = np.zeros((N, 2))
         self.has_last = np.zeros(N, dtype=bool)
         self._ready = False  # reset() was called
-        self.feats = {
-            k: self._head[:, L[k]] for k in ("q", "probe_px", "tip_px", "probe_dir", "normal")
-        }  # views
+        self.feats = {k: self._head[:, L[k]] for k in _HEAD_KEYS if k in _FEATURES}  # views
         self.feats["contact"] = np.zeros(N, dtype=np.int64)
         self.feats["gap"] = np.zeros(N)  # [mm] estimated d_OCT
         self.feats["detected"] = np.ones(N, dtype=bool)

@@ -9,6 +9,7 @@ draws, in the same order (per-episode draws at its reset, per-step noise in bloc
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -16,9 +17,16 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
+from octscan_env.envs import heap
 from octscan_env.envs.observation import GAP_CAP
 from octscan_env.envs.octscan import OCTScanEnv
-from octscan_env.envs.vector_perception import _FEATURES, episode_draws, perceive
+from octscan_env.envs.vector_perception import (
+    _FEATURES,
+    RngCalls,
+    episode_draws,
+    perceive,
+    rng_calls,
+)
 from octscan_env.envs.vector_step import step_all
 from octscan_env.envs.vector_task import BatchTask
 from octscan_env.errors import ActionError, ConfigError
@@ -33,6 +41,10 @@ from octscan_env.sim.batch_sim import (
 )
 
 ROBOTS = ("ideal", "backlash")
+_CLIP_ROWS = 64  # rows of observation bounds per clipping block
+_ONE_HOT = np.eye(3, dtype=np.float32)  # contact state -> its one-hot row
+# the observation's leading keys, in its layout's order (target_px from the per-target table)
+_HEAD_KEYS = ("q", "q_cmd", "probe_px", "target_px", "tip_px", "probe_dir", "normal")
 
 
 class OCTScanVectorEnv(VectorEnv):
@@ -40,7 +52,9 @@ class OCTScanVectorEnv(VectorEnv):
 
     Takes the single env's keyword arguments (``config``, ``path``, ``schedule``, ``backlash``...),
     plus ``max_episode_steps`` (truncation, as gymnasium's ``TimeLimit``) and ``autoreset_mode``
-    (``NEXT_STEP``, gymnasium's default, or ``SAME_STEP`` with ``infos["final_obs"]``).
+    (``NEXT_STEP``, gymnasium's default, or ``SAME_STEP`` with ``infos["final_obs"]``), and
+    ``keep_heap`` (raise glibc's mmap/trim thresholds process-wide, :mod:`octscan_env.envs.heap`:
+    the step's arrays reuse heap memory instead of page-faulting on fresh pages, ~20 % of a step).
     ``infos`` holds (N,) arrays (``errors`` and ``reward_terms`` are dicts of them), each with a
     ``_name`` mask of the envs it is valid for (envs autoreset in this step are excluded).
     """
@@ -52,6 +66,7 @@ class OCTScanVectorEnv(VectorEnv):
         robot: str = "ideal",
         max_episode_steps: int | None = None,
         autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
+        keep_heap: bool = True,
         **env_kwargs: Any,
     ) -> None:
         if robot not in ROBOTS:
@@ -90,41 +105,64 @@ class OCTScanVectorEnv(VectorEnv):
         k, T = cfg.task.preview, self.task.n
         ahead = np.minimum(np.arange(T)[:, None] + 1 + np.arange(k), T - 1)  # (T, k)
         preview = self.task.target_px[ahead].reshape(T, 2 * k)  # (T, 2k) [px]
-        # the observation's columns that depend on the target index only, cast once
-        self._index_table = np.concatenate([self.task.target_px, preview], 1).astype(np.float32)
-        # per-env copies of per-column constants: an (N, k) op on a same-shape (N, k) operand
-        # runs as one flat loop, against (k,) it loops over rows of k (2-3x slower)
-        self._low_rows = np.tile(fo.low, (N, 1))  # (N, F) float32
-        self._high_rows = np.tile(fo.high, (N, 1))
+        # the observation's columns that depend on the target index only, cast once; progress
+        # i / (T - 1) too: a finished path sits at its last target, where that is 1
+        progress = (np.arange(T) / max(1, T - 1))[:, None]  # (T, 1)
+        table = np.concatenate([self.task.target_px, preview, progress], 1)  # (T, 2 + 2k + 1)
+        self._index_table = table.astype(np.float32)
+        # the bounds of _CLIP_ROWS rows, flat: clipping (N / R, R F) views of the observation
+        # against them runs long loops and reads 23 kB, not (N, F) tiles (1.5 MB at N=4096)
+        self._low_rows = np.tile(fo.low, _CLIP_ROWS)  # (R F,) float32
+        self._high_rows = np.tile(fo.high, _CLIP_ROWS)
         rob = cfg.robot
-        self._q_min = np.tile(np.asarray(rob.q_min, dtype=float), (N, 1))  # (N, 5)
-        self._q_max = np.tile(np.asarray(rob.q_max, dtype=float), (N, 1))
-        self._dq_max = np.tile(np.asarray(rob.dq_max, dtype=float), (N, 1))
+        # the joint and rate limits tiled over R rows: (N, 5) arrays are viewed as (N / R, 5 R)
+        # against (5 R,) rows (long loops, 2.5 kB of constants instead of (N, 5) tiles)
+        self._lim_rows = R = math.gcd(N, _CLIP_ROWS)
+        self._q_min = np.tile(np.asarray(rob.q_min, dtype=float), R)  # (5 R,)
+        self._q_max = np.tile(np.asarray(rob.q_max, dtype=float), R)
+        self._dq_max = np.tile(np.asarray(rob.dq_max, dtype=float), R)
         self._neg_dq_max = -self._dq_max
         self._weights = cfg.reward.as_dict()  # reward weights by term name
         dmm, drad = cfg.task.start_noise
         self._start_scale = np.array([drad, drad, dmm, 0.0, 0.0])
         pc = cfg.perception
         self._q_noise = np.asarray(pc.q_noise, dtype=float)
-        self._q_noise_rows = np.tile(self._q_noise, (N, 1))  # (N, 5)
+        # (N, 9) the noise blocks' scales: pixel noise (4 columns), joint noise (5)
+        self._z_scale_rows = np.tile(np.concatenate([[pc.pixel_noise] * 4, self._q_noise]), (N, 1))
         self._noisy_q = bool(np.any(self._q_noise > 0))
         # which halves of the noise blocks the perception reads (the others are only drawn)
         self._z_used = self._noisy_q or pc.pixel_noise > 0
         self._u_used = pc.dropout_prob > 0 or pc.half_angle > 0 or pc.contact_flip_prob > 0
+        self._u_advance = not self._u_used  # unread uniforms: advance PCG64 streams past them
         self._backlash = robot == "backlash"
         tmpl = self.template
         self._commanded = tmpl.cfg.perception.camera_estimate == "commanded"
         self._board = board_camera_noise(tmpl.cfg.perception)
         self._latency = tmpl.cfg.backlash.sensing_latency == 1
-        self.rngs: list[np.random.Generator | None] = [None] * N
+        # the gate's direction, normal and probe pixel are the true ones (the errors' terms)
+        noisy = self._noisy_q or self._commanded or self._board or self._latency
+        self._exact_gate = not (noisy or pc.pixel_noise or pc.dropout_prob or pc.half_angle)
+        if keep_heap:
+            heap.keep_heap()
+        self.env_index = np.arange(N)  # (N,)
+        self.rngs: list[np.random.Generator | None] = [None] * N  # set by reset() only
+        self.draws: list[RngCalls] = [None] * N  # type: ignore[list-item]  # their rng_calls
         self._alloc(N)
 
     # ------------------------------------------------------------------ state
     def _alloc(self, N: int) -> None:
         rob = self.cfg.robot
-        self.q_cmd = np.zeros((N, 5))  # (N, 5) commanded configuration
+        # the observation's leading float64 features side by side in one (N, H) table, so
+        # that they are cast into it in one copy (q_cmd and the target pixels are not kept there)
+        L = self._layout
+        head = _HEAD_KEYS
+        if [L[k].start for k in head[1:]] != [L[k].stop for k in head[:-1]] or L[head[0]].start:
+            raise ConfigError(f"observation layout must start with {head}")
+        self._head = np.zeros((N, L[head[-1]].stop))  # (N, H)
+        self.q_cmd = np.zeros((N, 5))  # (N, 5) commanded configuration (contiguous: fast ops)
         self.x_true = np.zeros((N, 5))  # (N, 5) true joints (backlash output)
         self.widths = np.zeros((N, 5))  # (N, 5) backlash band widths
+        self.half_widths = np.zeros((N, 5))  # (N, 5) half of them
         self.offset0 = np.zeros((N, 5))  # (N, 5) initial x_true - x_cmd
         self.bend_length = np.full(N, rob.bend_length)  # (N,) [mm] true s
         self.probe_length = np.full(N, rob.probe_length)  # (N,) [mm] true L_p
@@ -136,16 +174,19 @@ class OCTScanVectorEnv(VectorEnv):
         # (N, B + 1, .) pre-drawn uniforms and normals in rows [:B]; the spare row breaks the
         # cache-set aliasing of a 4.6 kB per-env stride when the envs read the same row
         self._u_pad = np.zeros((N, NOISE_BLOCK + 1, 5))
-        self._z_pad = np.zeros((N, NOISE_BLOCK + 1, 9))
+        # unread normals are still drawn (the streams advance as the single env's), into one
+        # shared scratch block that stays in cache (drawn one env at a time)
+        self._z_pad = np.zeros((N if self._z_used else 1, NOISE_BLOCK + 1, 9))
         self.u_block = self._u_pad[:, :NOISE_BLOCK]  # (N, B, 5) view
-        self.z_block = self._z_pad[:, :NOISE_BLOCK]  # (N, B, 9) view
+        self.z_block = self._z_pad[:, :NOISE_BLOCK]  # (N or 1, B, 9) view
+        self.z_rows = [self.z_block[k if self._z_used else 0] for k in range(N)]  # (B, 9) views
+        self.u_rows = list(self.u_block)  # (B, 5) views
         self.row = np.full(N, NOISE_BLOCK, dtype=np.int64)
         self.last_px = np.zeros((N, 2))
         self.last_tip_px = np.zeros((N, 2))
         self.has_last = np.zeros(N, dtype=bool)
         self._ready = False  # reset() was called
-        dims = {"q": 5, "probe_px": 2, "tip_px": 2, "probe_dir": 3, "normal": 3}
-        self.feats = {k: np.zeros((N, d)) for k, d in dims.items()}
+        self.feats = {k: self._head[:, L[k]] for k in _HEAD_KEYS if k in _FEATURES}  # views
         self.feats["contact"] = np.zeros(N, dtype=np.int64)
         self.feats["gap"] = np.zeros(N)  # [mm] estimated d_OCT
         self.feats["detected"] = np.ones(N, dtype=bool)
@@ -156,20 +197,27 @@ class OCTScanVectorEnv(VectorEnv):
         """True state of the envs ``idx`` (slice or indices) at commanded q (n, 5), previous y."""
         cfg = self.cfg
         x_cmd = self.bkin.q_to_x(q_cmd)
-        x = play_operator(x_cmd, y, self.widths[idx]) if self._backlash else x_cmd
+        x = play_operator(x_cmd, y, self.half_widths[idx]) if self._backlash else x_cmd
+        x3, x4 = x[:, 3], x[:, 4]
+        camera = np.empty((len(x), 3))  # (n, 3) [mm] J_c x_c, column by column
         if self._backlash:
-            jc, x3, x4 = self.jc[idx], x[:, 3], x[:, 4]
-            camera = np.stack([jc[:, i, 0] * x3 + jc[:, i, 1] * x4 for i in range(3)], 1)  # (n, 3)
+            jc = self.jc[idx]  # (n, 3, 2) per-env true J_c
+            for i in range(3):
+                np.multiply(jc[:, i, 0], x3, out=camera[:, i])
+                camera[:, i] += jc[:, i, 1] * x4
             bend = self.bend_length[idx]
             pose = self.bkin.instrument_pose(
                 x[:, :3], bend, self.probe_length[idx], jacobians=False
             )
         else:
-            J, x3, x4 = self.bkin.J_c, x[:, 3], x[:, 4]
-            camera = np.stack([J[i, 0] * x3 + J[i, 1] * x4 for i in range(3)], axis=1)  # (n, 3)
+            J = self.bkin.J_c
+            for i in range(3):
+                np.multiply(J[i, 0], x3, out=camera[:, i])
+                camera[:, i] += J[i, 1] * x4
             bend = None
             pose = self.bkin.instrument_pose(x[:, :3], jacobians=False)
-        q_true = np.concatenate([x[:, :3], camera[:, :2]], axis=1)
+        q_true = x.copy()  # (n, 5) joints, camera translation
+        q_true[:, 3:5] = camera[:, :2]
         tip_kin = pose.tip + camera
         r, cc = cfg.robot.sheath_radius, cfg.contact
         if self.surface.is_plane:
@@ -215,7 +263,8 @@ class OCTScanVectorEnv(VectorEnv):
             seeds = [None if seed is None else seed + k for k in range(N)]
         for k in np.flatnonzero(mask):
             if seeds[k] is not None or self.rngs[k] is None:
-                self.rngs[k] = seeding.np_random(seeds[k])[0]
+                rng = self.rngs[k] = seeding.np_random(seeds[k])[0]
+                self.draws[k] = rng_calls(rng)
         idx = np.flatnonzero(mask)
         self._reset_envs(idx)
         self.autoreset[idx] = False
@@ -223,41 +272,56 @@ class OCTScanVectorEnv(VectorEnv):
 
     def _reset_envs(self, idx: np.ndarray) -> None:
         """New episodes for the envs ``idx``: per-env draws in the single env's order."""
-        cfg = self.cfg
-        start_u, off = episode_draws(self, idx)
+        q0, y0 = self.begin_reset(idx)
+        s = self._simulate(q0, y0, idx)
+        self._store(s, idx)
+        perceive(self, s, self.task.normals[np.zeros(len(idx), dtype=np.int64)], idx)
+        self.end_reset(idx)
+
+    def begin_reset(self, idx: np.ndarray, blocks: bool = True) -> tuple[np.ndarray, np.ndarray]:
+        """The per-episode draws and counters of the envs ``idx``; their start commands
+        q0 (n, 5) and previous joints y0 (n, 5) for :meth:`_simulate` (the step simulates and
+        perceives the envs it resets with the others, from these, and submits their first
+        noise blocks itself: ``blocks=False``)."""
+        start_u, off = episode_draws(self, idx, blocks)
         q0 = self.template.start_q + start_u * self._start_scale  # (n, 5)
-        q0 = np.clip(q0, cfg.robot.q_min, cfg.robot.q_max)
+        q0 = np.clip(q0, self._q_min[:5], self._q_max[:5])
         self.offset0[idx] = off
         self.has_last[idx] = False
         self.prev_action[idx] = 0.0
         self.elapsed[idx] = 0
         self.task.reset(idx)
-        s = self._simulate(q0, self.bkin.q_to_x(q0) + off, idx)
-        self._store(s, idx)
-        perceive(self, s, self.task.normals[np.zeros(len(idx), dtype=np.int64)], idx)
+        return q0, self.bkin.q_to_x(q0) + off
+
+    def end_reset(self, idx: np.ndarray) -> None:
+        """After the reset envs' first perception: with latency they observe it at once."""
         if self._latency:  # nothing older than the reset: observe the current features
             for k in _FEATURES:
                 self.feats[k][idx] = self.delayed[k][idx]
 
     def _set_models(self, idx: np.ndarray, u: np.ndarray) -> None:
         """True robots of :func:`octscan_env.backlash.sample_episode_model` from its uniforms u (n, 11)."""
-        bc = self.cfg.backlash
+        bc, rob = self.cfg.backlash, self.cfg.robot
         lo, hi = np.asarray(bc.width_low), np.asarray(bc.width_high)
-        self.widths[idx] = lo + (hi - lo) * u[:, :5]
+        w = lo + (hi - lo) * u[:, :5]  # (n, 5)
+        self.widths[idx] = w
+        self.half_widths[idx] = 0.5 * w  # the play operator's half bands
 
         def lerp(r: tuple[float, float], t: np.ndarray) -> np.ndarray:
             return r[0] + (r[1] - r[0]) * t
 
-        rob = self.cfg.robot
         self.bend_length[idx] = rob.bend_length * lerp(bc.bend_length_scale, u[:, 5])
         self.probe_length[idx] = rob.probe_length * lerp(bc.probe_length_scale, u[:, 6])
-        gains = np.stack([lerp(bc.jc_gain_scale, u[:, 7]), lerp(bc.jc_gain_scale, u[:, 8])], 1)
+        gains = (lerp(bc.jc_gain_scale, u[:, 7]), lerp(bc.jc_gain_scale, u[:, 8]))
         rot = lerp(bc.jc_rotation, u[:, 9])
         c, s = np.cos(rot), np.sin(rot)
-        R = np.stack([np.stack([c, -s], 1), np.stack([s, c], 1)], 1)  # (n, 2, 2)
-        jc = self.bkin.J_c  # (3, 2) nominal
-        xy = (R @ jc[:2]) * gains[:, None, :]  # R J_c diag(gains)
-        self.jc[idx] = np.concatenate([xy, jc[None, 2:] * gains[:, None, :]], axis=1)
+        J = self.bkin.J_c  # (3, 2) nominal; true J_c = [R(rot) J_c[:2]; J_c[2]] diag(gains)
+        jc = np.empty((len(u), 3, 2))
+        for j in range(2):
+            jc[:, 0, j] = (c * J[0, j] - s * J[1, j]) * gains[j]
+            jc[:, 1, j] = (s * J[0, j] + c * J[1, j]) * gains[j]
+            jc[:, 2, j] = J[2, j] * gains[j]
+        self.jc[idx] = jc
         self.model_u[idx] = u
 
     def _store(self, s: dict[str, np.ndarray], idx: Any) -> None:
@@ -285,25 +349,25 @@ class OCTScanVectorEnv(VectorEnv):
         f, t, L = self.feats, self.task, self._layout
         N = self.num_envs
         flat = np.empty((N, len(self._flat_low)), dtype=np.float32)
-        flat[:, L["q"]] = f["q"]
+        flat[:, : self._head.shape[1]] = self._head  # q, pixels, directions
         flat[:, L["q_cmd"]] = self.q_cmd
-        flat[:, L["probe_px"]] = f["probe_px"]
-        by_index = self._index_table.take(t.index, axis=0)  # (N, 2 + 2k)
+        by_index = self._index_table.take(t.index, axis=0)  # (N, 2 + 2k + 1)
         flat[:, L["target_px"]] = by_index[:, :2]
-        flat[:, L["tip_px"]] = f["tip_px"]
-        flat[:, L["probe_dir"]] = f["probe_dir"]
-        flat[:, L["normal"]] = f["normal"]
-        c0, contact = L["contact"].start, f["contact"]
-        for j in range(3):  # one-hot, column by column ((N,) compares)
-            flat[:, c0 + j] = contact == j
+        flat[:, L["contact"]] = _ONE_HOT.take(f["contact"], axis=0)  # (N, 3)
         flat[:, L["camera_mm"]] = f["q"][:, 3:5]
-        flat[:, L["path_preview"]] = by_index[:, 2:]
+        flat[:, L["path_preview"]] = by_index[:, 2:-1]
         flat[:, L["prev_action"]] = self.prev_action
-        flat[:, L["progress"]] = np.where(t.finished, 1.0, t.index / max(1, t.n - 1))[:, None]
+        if t.n > 1:
+            flat[:, L["progress"]] = by_index[:, -1:]
+        else:  # (a one-target path is finished at index 0)
+            flat[:, L["progress"]] = np.where(t.finished, 1.0, 0.0)[:, None]
         flat[:, L["oct_gap"]] = np.minimum(f["gap"], GAP_CAP)[:, None]
         flat[:, L["detected"]] = f["detected"][:, None]
-        np.maximum(flat, self._low_rows, out=flat)
-        np.minimum(flat, self._high_rows, out=flat)
+        F, R = flat.shape[1], _CLIP_ROWS
+        m = N // R * R
+        for part, k in ((flat[:m].reshape(-1, R * F), R * F), (flat[m:], F)):
+            np.maximum(part, self._low_rows[:k], out=part)
+            np.minimum(part, self._high_rows[:k], out=part)
         return {name: flat[:, sl] for name, sl in L.items()}
 
     # ------------------------------------------------------------------ step

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from octscan_env.envs.task import PathTask
+from octscan_env.sim.batch_sim import norm2
 
 
 class BatchTask:
@@ -26,7 +27,7 @@ class BatchTask:
         self.started = np.zeros(N, dtype=bool)
         self.covered = np.zeros((N, self.n), dtype=bool)
         self.n_covered = np.zeros(N, dtype=np.int64)
-        self.best_error = np.full((N, self.n), np.inf)
+        self._row_start = np.arange(N) * self.n  # (N,) first cell of each env's table row
 
     def reset(self, idx: np.ndarray) -> None:
         self.index[idx] = 0
@@ -35,7 +36,6 @@ class BatchTask:
         self.started[idx] = False
         self.covered[idx] = False
         self.n_covered[idx] = 0
-        self.best_error[idx] = np.inf
 
     def positioning(self) -> np.ndarray:
         """(N,) positioning phase (timed: first steps; gated: before the first gate)."""
@@ -57,7 +57,7 @@ class BatchTask:
         depth = dx * m[:, 0] + dy * m[:, 1] + dz * m[:, 2]
         return {
             "orientation": np.abs(n[:, 0] * m[:, 0] + n[:, 1] * m[:, 1] + n[:, 2] * m[:, 2]),
-            "image_px": np.hypot(px[:, 0] - pd[:, 0], px[:, 1] - pd[:, 1]),
+            "image_px": norm2(px[:, 0] - pd[:, 0], px[:, 1] - pd[:, 1]),
             "depth_mm": np.abs(depth),
             "depth_signed_mm": depth,
             "position_mm": np.sqrt(dx * dx + dy * dy + dz * dz),
@@ -66,20 +66,24 @@ class BatchTask:
     def record(
         self, index: np.ndarray, pos: np.ndarray, contact: np.ndarray, tracking: np.ndarray
     ) -> None:
-        """Coverage and best errors (as :meth:`PathTask.record`); ``tracking`` (N,) bool."""
-        flat = np.arange(len(index)) * self.n + index  # (N,) cells of the (N, T) tables
-        best_all, covered_all = self.best_error.reshape(-1), self.covered.reshape(-1)  # views
-        best = best_all.take(flat)
-        upd = tracking & (pos < best)
-        best_all[flat[upd]] = pos[upd]
-        new = tracking & ~covered_all.take(flat) & (pos <= self.cfg.coverage_tol) & (contact != 0)
-        covered_all[flat[new]] = True
+        """Coverage (as :meth:`PathTask.record`); ``tracking`` (N,) bool."""
+        flat = self._row_start + index  # (N,) cells of the (N, T) table, one per env
+        covered_all = self.covered.reshape(-1)  # view
+        covered = covered_all.take(flat)
+        new = tracking & ~covered & (pos <= self.cfg.coverage_tol) & (contact != 0)
+        if new.any():
+            covered_all.put(flat[new], True)
         self.n_covered += new
 
-    def advance(self, gate: np.ndarray) -> np.ndarray:
-        """Move the targets after a step; (N,) bool of the envs that advanced."""
-        self.steps += 1
-        go = gate if self.gated else self.steps > self.cfg.positioning_steps
+    def advance(self, gate: np.ndarray, live: np.ndarray | None = None) -> np.ndarray:
+        """Move the targets after a step of the ``live`` envs (N,) bool (default all); (N,)
+        bool of the envs that advanced."""
+        if live is None:
+            self.steps += 1
+            go = gate if self.gated else self.steps > self.cfg.positioning_steps
+        else:
+            self.steps += live
+            go = (gate if self.gated else self.steps > self.cfg.positioning_steps) & live
         self.started |= go
         at_end = self.index >= self.n - 1
         self.finished |= go & at_end

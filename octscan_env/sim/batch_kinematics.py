@@ -83,11 +83,15 @@ class BatchKinematics:
         self.J_c_inv = np.linalg.inv(self.J_c[:2, :])  # (2, 2)
 
     # ----------------------------------------------------------------- instrument
-    def direction(self, q_ins: np.ndarray) -> np.ndarray:
-        """Unit probe direction n (N, 3) only (no lengths involved)."""
+    def direction(self, q_ins: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """Unit probe direction n (N, 3) only (no lengths involved), into ``out`` if given
+        (and the channel untilted)."""
         alpha, beta = _column(q_ins, 0), _column(q_ins, 1)
         sb = np.sin(beta)
-        n = np.stack([np.cos(alpha) * sb, np.sin(alpha) * sb, np.cos(beta)], axis=1)  # (N, 3)
+        n = np.empty((len(alpha), 3)) if out is None or not self._identity_R else out
+        np.multiply(np.cos(alpha), sb, out=n[:, 0])
+        np.multiply(np.sin(alpha), sb, out=n[:, 1])
+        np.cos(beta, out=n[:, 2])
         return n if self._identity_R else n @ self.ch2cam_R.T
 
     def instrument_pose(
@@ -109,12 +113,7 @@ class BatchKinematics:
             f, g, fp, gp = bend_functions(beta, sb, cb)
         rad = s_len * f  # (N,) lateral offset of the bending end
         if not jacobians and self._identity_R:  # per coordinate: (N,) loops, not rows of 3
-            pbc = (ca * rad, sa * rad, d + s_len * g)
-            nc = (ca * sb, sa * sb, cb)
-            o = self.ch2cam_t
-            tip = np.stack([pbc[i] + lp * nc[i] + o[i] for i in range(3)], axis=1)  # (N, 3)
-            bend_end = np.stack([pbc[i] + o[i] for i in range(3)], axis=1)
-            return BatchPose(tip, bend_end, np.stack(nc, axis=1), cos_alpha=ca, sin_alpha=sa)
+            return self._pose_columns(ca, sa, cb, sb, d, s_len * g, rad, lp)
         pb = np.stack([ca * rad, sa * rad, d + s_len * g], axis=1)  # (N, 3)
         n = np.stack([ca * sb, sa * sb, cb], axis=1)  # (N, 3)
         lp_col = lp[:, None] if isinstance(lp, np.ndarray) else lp
@@ -141,6 +140,32 @@ class BatchKinematics:
         if self._identity_R:
             return BatchPose(t + o, pb + o, n, J_ins, J_bend, J_d)
         return BatchPose(t @ R.T + o, pb @ R.T + o, n @ R.T, R @ J_ins, R @ J_bend, R @ J_d)
+
+    def _pose_columns(
+        self,
+        ca: np.ndarray,
+        sa: np.ndarray,
+        cb: np.ndarray,
+        sb: np.ndarray,
+        d: np.ndarray,
+        ax: np.ndarray,
+        rad: np.ndarray,
+        lp: FloatOrArray,
+    ) -> BatchPose:
+        """The pose of an untilted channel, written column by column into (N, 3) arrays (no
+        temporaries of rows of 3): bend end (ca rad, sa rad, d + s g) + o, tip = it + L_p n."""
+        N, o = len(ca), self.ch2cam_t
+        bend_end, tip, n = np.empty((N, 3)), np.empty((N, 3)), np.empty((N, 3))
+        np.multiply(ca, sb, out=n[:, 0])
+        np.multiply(sa, sb, out=n[:, 1])
+        n[:, 2] = cb
+        pb = (ca * rad, sa * rad, d + ax)  # F_ch
+        for i in range(3):
+            lpn = np.multiply(lp, n[:, i])
+            np.add(pb[i], lpn, out=lpn)
+            np.add(lpn, o[i], out=tip[:, i])
+            np.add(pb[i], o[i], out=bend_end[:, i])
+        return BatchPose(tip, bend_end, n, cos_alpha=ca, sin_alpha=sa)
 
     def centre_line(
         self,
@@ -233,18 +258,26 @@ class BatchKinematics:
 
     # ----------------------------------------------------------------- projection
     def project(
-        self, p: np.ndarray, du: np.ndarray | None = None, dv: np.ndarray | None = None
+        self,
+        p: np.ndarray,
+        du: np.ndarray | None = None,
+        dv: np.ndarray | None = None,
+        out: np.ndarray | None = None,
     ) -> np.ndarray:
         """Pixels (N, 2) of points (N, 3) in the frame they are expressed in, plus offsets
-        ``du``, ``dv`` (N,) [px] when given (added last, as to the projected pixel)."""
+        ``du``, ``dv`` (N,) [px] when given (added last, as to the projected pixel); into
+        ``out`` if given."""
         cam = self.camera
         z = p[:, 2]
-        u = cam.fx * p[:, 0] / z + cam.cx
-        v = cam.fy * p[:, 1] / z + cam.cy
-        if du is not None and dv is not None:
-            u += du
-            v += dv
-        return np.stack([u, v], axis=1)
+        px = np.empty((len(p), 2)) if out is None else out  # (N, 2) column by column
+        for i, (f, c, d) in enumerate(((cam.fx, cam.cx, du), (cam.fy, cam.cy, dv))):
+            col = px[:, i]
+            np.multiply(f, p[:, i], out=col)  # f x / z + c (+ d), in that order
+            col /= z
+            col += c
+            if du is not None and dv is not None:
+                col += d
+        return px
 
     def interaction_matrix(self, p: np.ndarray) -> np.ndarray:
         """L = d(pixel)/d(point) (N, 2, 3) [px/mm] at points p (N, 3)."""

@@ -45,28 +45,46 @@ def test_ray_depth_of_a_grazing_ray_is_nan() -> None:
     assert np.isnan(per._ray_depth(-ray, np.zeros(2), 1.0))  # a miss
 
 
-def _probe_px_errors(gap_depth: bool, steps: int = 200) -> np.ndarray:
-    """|probe_px estimate - truth| [px] on the frames in state II, QP servo, backlash vision."""
+def _recorded_actions(seed: int, steps: int) -> list[np.ndarray]:
+    """The QP servo's actions on the backlash vision env (gap depth on)."""
+    env = gym.make("OCTScanBacklashVision-v0")
+    policy = QPVisualServo.from_env(env)
+    obs, _ = env.reset(seed=seed)
+    policy.reset()
+    actions = []
+    for _ in range(steps):
+        actions.append(policy.predict(obs)[0])
+        obs, _, term, trunc, _ = env.step(actions[-1])
+        if term or trunc:
+            break
+    return actions
+
+
+def _probe_px_errors(gap_depth: bool, seed: int, actions: list[np.ndarray]) -> np.ndarray:
+    """|probe_px estimate - truth| [px] on the frames in state II, replaying ``actions`` (the
+    true trajectory does not depend on the estimate: both settings see the same states)."""
     env = gym.make("OCTScanBacklashVision-v0", config={"vision": {"gap_depth": gap_depth}})
     base = env.unwrapped
-    policy = QPVisualServo.from_env(env)
-    obs, _ = env.reset(seed=10001)
-    policy.reset()
+    env.reset(seed=seed)
     errs = []
-    for _ in range(steps):
-        obs, _, term, trunc, _ = env.step(policy.predict(obs)[0])
+    for a in actions:
+        obs, *_ = env.step(a)
         if base.sensing.perception.last_contact.state == ContactState.NEAR:
             truth = base.kin.project_point(base.state.tip)
             errs.append(float(np.linalg.norm(obs["probe_px"] - truth)))
-        if term or trunc:
-            break
     return np.asarray(errs)
 
 
 def test_gap_depth_removes_the_model_depth_error_out_of_contact() -> None:
-    """Out of contact the model's depth is off by the kinematic errors (a few mm, tens of
-    pixels in the virtual camera once the camera has moved); the B-scan gap removes it."""
-    with_gap, without = _probe_px_errors(True), _probe_px_errors(False)
-    assert len(with_gap) > 20 and len(without) > 20
-    assert with_gap.mean() < 2.0
-    assert with_gap.mean() < 0.3 * without.mean()
+    """Out of contact the model's depth is off by the kinematic errors (a few mm, several
+    pixels in the virtual camera once the camera has moved); the B-scan gap removes most of it.
+    (In closed loop the wrong depth also lets the camera drift: up to 40 px on seed 10001.)"""
+    with_gap, without = [], []
+    for seed in (10001, 10002):
+        actions = _recorded_actions(seed, 400)
+        with_gap.append(_probe_px_errors(True, seed, actions))
+        without.append(_probe_px_errors(False, seed, actions))
+    w, wo = np.concatenate(with_gap), np.concatenate(without)
+    assert len(w) > 20 and len(w) == len(wo)
+    assert w.mean() < 1.5
+    assert w.mean() < 0.75 * wo.mean()

@@ -30,9 +30,13 @@ import gymnasium as gym
 if TYPE_CHECKING:
     from baselines.rollout import Policy
 
+# the paper's servo + adaptive inverse backlash (estimated widths) + the image filter: the
+# classical, non-privileged compensator under the shipped residual agent (its base policy)
+ADAPTIVE_INVERSE = ("adaptive_inverse_filtered", {"safety": False})
+BACKLASH_ONLY = ("inverse_backlash", "qp-inverse-backlash", "qp-adaptive-inverse")
 SEED_SPAN = 1_000  # env seeds reserved per task (an upper bound on --episodes)
 BENCHMARK_SEEDS = (20_000, 25_000)  # [low, high) of all benchmark seeds
-BUILTIN = ("qp", "inverse_backlash", "qp-inverse-backlash", "random")
+BUILTIN = ("qp", "inverse_backlash", "qp-inverse-backlash", "qp-adaptive-inverse", "random")
 
 
 @dataclass(frozen=True)
@@ -118,7 +122,8 @@ def policy_env(policy: str) -> str | None:
 
 
 def policy_factory(policy: str, seed: int = 0) -> Callable[[gym.Env], Policy]:
-    """``qp`` | ``inverse_backlash`` | ``random`` | an agent name or path -> ``make_policy(env)``."""
+    """``qp`` | ``inverse_backlash`` | ``qp-adaptive-inverse`` | ``random`` | an agent name or
+    path -> ``make_policy(env)``."""
     if policy == "qp":
         from baselines.servo import QPVisualServo
 
@@ -127,6 +132,10 @@ def policy_factory(policy: str, seed: int = 0) -> Callable[[gym.Env], Policy]:
         from baselines.inverse_backlash import InverseBacklashServo
 
         return lambda env: InverseBacklashServo.from_env(env)
+    if policy == "qp-adaptive-inverse":
+        from agents.residual import make_base_policy
+
+        return lambda env: make_base_policy(env, *ADAPTIVE_INVERSE)
     if policy == "random":
         from baselines.rollout import RandomPolicy
 
@@ -140,7 +149,7 @@ def policy_factory(policy: str, seed: int = 0) -> Callable[[gym.Env], Policy]:
 
 def not_applicable(policy: str, task: Task, force: bool = False) -> str | None:
     """Why ``policy`` is not evaluated on ``task`` ("n/a"), else None."""
-    if policy in ("inverse_backlash", "qp-inverse-backlash") and task.robot != "backlash":
+    if policy in BACKLASH_ONLY and task.robot != "backlash":
         return "n/a: inverse backlash needs the backlash robot"
     own = policy_env(policy)
     if own is not None and own != task.env_id and not force:

@@ -27,7 +27,11 @@ def leaderboard_rows() -> list[tuple[str, str]]:
     from agents.agent_file import read_metadata
     from agents.registry import list_models
 
-    rows = [("QP", "qp"), ("QP + inverse backlash (true widths)", "inverse_backlash")]
+    rows = [
+        ("QP", "qp"),
+        ("QP + inverse backlash (true widths)", "inverse_backlash"),
+        ("QP + adaptive inverse + image filter (no privileged info)", "qp-adaptive-inverse"),
+    ]
     for m in list_models():
         kind = ("residual " if m["residual"] else "pure ") + m["algo"]
         if m["algo"] == "bc":

@@ -124,6 +124,8 @@ def test_suite_names_and_applicability() -> None:
     assert not_applicable("qp", ideal) is None
     assert not_applicable("inverse_backlash", ideal).startswith("n/a")
     assert not_applicable("inverse_backlash", backlash) is None
+    assert not_applicable("qp-adaptive-inverse", ideal).startswith("n/a")
+    assert not_applicable("qp-adaptive-inverse", backlash) is None
     assert not_applicable("residual_sac", ideal).startswith("n/a")
     assert not_applicable("residual_sac", ideal, force=True) is None
     assert not_applicable("residual_sac", backlash) is None
@@ -176,3 +178,16 @@ def test_dagger_adds_expert_labelled_states(qp_dataset: str, tmp_path: Path) -> 
     demo_steps = minari.load_dataset(qp_dataset).total_steps
     assert meta["samples"] > demo_steps  # the clone's own rollout was added, labelled
     assert meta["dagger_seeds"] == [DAGGER_SEED, DAGGER_SEED]
+
+
+def test_adaptive_inverse_row_runs_on_the_backlash_task(tmp_path: Path) -> None:
+    """The classical, non-privileged compensator under the residual agent is a leaderboard row."""
+    from agents.leaderboard import leaderboard_rows
+
+    assert "qp-adaptive-inverse" in [p for _, p in leaderboard_rows()]
+    out = tmp_path / "bench.json"
+    argv = ["benchmark", "--policy", "qp-adaptive-inverse", "--tasks", "ideal,backlash"]
+    assert main([*argv, "--episodes", "1", "--json", str(out)]) == 0
+    ideal, backlash = json.loads(out.read_text())["tasks"]
+    assert ideal["status"] == "n/a" and backlash["status"] == "ok"
+    assert backlash["metrics"]["coverage"]["mean"] > 0.9

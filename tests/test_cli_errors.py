@@ -40,6 +40,9 @@ BAD: list[tuple[list[str], int]] = [
     (["table1", "--figure", "/proc/fig.png"], RUNTIME),
     # evaluate
     (["evaluate", "--policy", "nonsense"], RUNTIME),
+    # the inverse-backlash servos on a robot without backlash
+    (["evaluate", "--policy", "qp-inverse-backlash", "--env", "OCTScan-v0"], RUNTIME),
+    (["evaluate", "--policy", "qp-adaptive-inverse", "--env", "OCTScanVision-v0"], RUNTIME),
     (["evaluate", "--env", "NoSuchEnv-v0"], USAGE),
     (["evaluate", "--policy", "missing.agent.zip"], RUNTIME),
     (["evaluate", "--policy", "corrupt.zip"], RUNTIME),

@@ -21,9 +21,10 @@ from agents.cli.common import (
     write_json,
 )
 
-BUILTIN_POLICIES = ("qp", "random", "qp-inverse-backlash")
+BUILTIN_POLICIES = ("qp", "random", "qp-inverse-backlash", "qp-adaptive-inverse")
 POLICY_HELP = (
-    "qp | random | qp-inverse-backlash | a shipped model name (octscan models) | PATH.agent.zip"
+    "qp | random | qp-inverse-backlash (true widths) | qp-adaptive-inverse (estimated widths + "
+    "image filter) | a shipped model name (octscan models) | PATH.agent.zip"
 )
 
 
@@ -68,6 +69,8 @@ def policy_factory(args: argparse.Namespace) -> Callable[[Any], Any]:
     from baselines.servo import QPVisualServo
 
     policy, solver = args.policy, args.solver
+    if policy in ("qp-inverse-backlash", "qp-adaptive-inverse"):
+        _require_backlash_robot(policy, args)
     if policy == "qp":
         return lambda env: QPVisualServo.from_env(env, solver=solver)
     if policy == "random":
@@ -76,11 +79,32 @@ def policy_factory(args: argparse.Namespace) -> Callable[[Any], Any]:
         from baselines.inverse_backlash import InverseBacklashServo
 
         return lambda env: InverseBacklashServo.from_env(env, solver=solver)
+    if policy == "qp-adaptive-inverse":
+        from agents.benchmark import ADAPTIVE_INVERSE
+        from agents.residual import make_base_policy
+
+        base, servo = ADAPTIVE_INVERSE
+        return lambda env: make_base_policy(env, base, {**servo, "solver": solver})
     from agents.residual import load_policy
 
     check_agent(policy, args.env, args.trust_pickle, args.force)
     path = agent_path(policy)
     return lambda env: load_policy(path, env, trust_pickle=args.trust_pickle)
+
+
+def _require_backlash_robot(policy: str, args: argparse.Namespace) -> None:
+    """The inverse-backlash servos compensate the play of the backlash robot only."""
+    from octscan_env.envs.registration import PRESETS
+
+    robot = env_kwargs(getattr(args, "env_kwarg", None)).get(
+        "robot", PRESETS.get(args.env, {}).get("robot")
+    )
+    if robot != "backlash":
+        ids = [k for k, v in PRESETS.items() if v["robot"] == "backlash"]
+        raise CLIError(
+            f"--policy {policy} compensates tendon backlash: use it on {' or '.join(ids)}, "
+            f"not {args.env} (robot {robot!r})"
+        )
 
 
 def add_policy_options(p: argparse.ArgumentParser, env_default: str) -> None:

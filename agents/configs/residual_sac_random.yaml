@@ -1,5 +1,8 @@
 # Residual SAC on OCTScanBacklash-v0 with scene randomization (scenario="random": a new feasible
-# scene at every reset; the shipped agents/models/residual_sac_random.agent.zip). Otherwise as
+# scene at every reset). NOT shipped: trained 100k steps (1366 s), it did worse than its own base
+# policy on held-out random scenes (seeds 24000-24019: 2.57 px, coverage 0.924, 1 violation;
+# the base alone 1.87 px, 0.989; the QP 2.65, 0.969) and broke the fixed scene (20/20 episodes
+# with a safety violation). Kept to reproduce that result. Otherwise as
 # residual_sac.yaml (agents/models/residual_sac_backlash.agent.zip):
 # the residual corrects the paper's QP servo (safety=False; the default safety layer stalls on
 # this env) + the adaptive inverse-backlash feed-forward (online width estimates) + the

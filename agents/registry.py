@@ -18,6 +18,7 @@ from agents.errors import UnknownModelError
 ALIASES: dict[str, str] = {
     "residual_sac": "residual_sac_backlash",
     "dagger": "dagger_backlash",
+    "residual_sac_vision": "residual_sac_backlash_vision",
 }
 
 

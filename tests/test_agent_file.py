@@ -35,7 +35,7 @@ pytest.importorskip("safetensors")
 
 ENV_ID = "OCTScanBacklash-v0"
 META = {"env_id": ENV_ID, "residual": True, "scale": 0.4, "command": "pytest"}
-SHIPPED = {"dagger_backlash", "residual_sac_backlash"}
+SHIPPED = {"dagger_backlash", "residual_sac_backlash", "residual_sac_backlash_vision"}
 
 
 def tiny_model(algo: str, residual: bool = True) -> Any:
@@ -281,6 +281,9 @@ def test_list_models() -> None:
     assert sac["aliases"] == ["residual_sac"] and sac["wall_time_s"] > 0
     assert "octscan train --algo sac" in sac["training_command"]
     assert sac["held_out"]["seeds"][0] >= 10_000 and "image_px_mean" in sac["held_out"]["metrics"]
+    vis = models["residual_sac_backlash_vision"]
+    assert vis["env_id"] == "OCTScanBacklashVision-v0" and vis["aliases"] == ["residual_sac_vision"]
+    assert "--env OCTScanBacklashVision-v0" in vis["training_command"] and vis["wall_time_s"] > 0
     bc = models["dagger_backlash"]
     assert bc["algo"] == "bc" and bc["residual"] is False and bc["aliases"] == ["dagger"]
     assert "octscan bc --dataset" in bc["training_command"]

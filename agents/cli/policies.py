@@ -224,8 +224,11 @@ def cmd_models(args: argparse.Namespace) -> int:
 
 
 def models_table(models: list[dict[str, Any]]) -> str:
-    """Plain-text table of :func:`agents.registry.list_models` rows."""
-    head = f"{'name':24s} {'aliases':14s} {'algo':5s} {'kind':9s} {'env id':20s} {'wall [s]':>9s}"
+    """Plain-text table of :func:`agents.registry.list_models` rows (columns sized to fit)."""
+    wn = max([24, *(len(m["name"]) for m in models)])
+    wa = max([14, *(len(",".join(m["aliases"])) for m in models)])
+    we = max([20, *(len(m["env_id"]) for m in models)])
+    head = f"{'name':{wn}s} {'aliases':{wa}s} {'algo':5s} {'kind':9s} {'env id':{we}s} {'wall [s]':>9s}"
     lines = [head + "  held-out image error [px] (mean +- 95% CI)"]
     for m in models:
         held = (m.get("held_out") or {}).get("metrics", {}).get("image_px_mean", {})
@@ -235,7 +238,7 @@ def models_table(models: list[dict[str, Any]]) -> str:
         kind = "residual" if m["residual"] else "pure RL"
         wall = "-" if m["wall_time_s"] is None else f"{m['wall_time_s']:.0f}"
         lines.append(
-            f"{m['name']:24s} {','.join(m['aliases']):14s} {m['algo']:5s} {kind:9s} "
-            f"{m['env_id']:20s} {wall:>9s}  {score}"
+            f"{m['name']:{wn}s} {','.join(m['aliases']):{wa}s} {m['algo']:5s} {kind:9s} "
+            f"{m['env_id']:{we}s} {wall:>9s}  {score}"
         )
     return "\n".join(lines)

@@ -19,6 +19,7 @@ ALIASES: dict[str, str] = {
     "residual_sac": "residual_sac_backlash",
     "dagger": "dagger_backlash",
     "residual_sac_vision": "residual_sac_backlash_vision",
+    "pure_sac": "pure_sac_backlash",
 }
 
 

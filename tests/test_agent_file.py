@@ -35,7 +35,12 @@ pytest.importorskip("safetensors")
 
 ENV_ID = "OCTScanBacklash-v0"
 META = {"env_id": ENV_ID, "residual": True, "scale": 0.4, "command": "pytest"}
-SHIPPED = {"dagger_backlash", "residual_sac_backlash", "residual_sac_backlash_vision"}
+SHIPPED = {
+    "dagger_backlash",
+    "pure_sac_backlash",
+    "residual_sac_backlash",
+    "residual_sac_backlash_vision",
+}
 
 
 def tiny_model(algo: str, residual: bool = True) -> Any:
@@ -284,6 +289,8 @@ def test_list_models() -> None:
     vis = models["residual_sac_backlash_vision"]
     assert vis["env_id"] == "OCTScanBacklashVision-v0" and vis["aliases"] == ["residual_sac_vision"]
     assert "--env OCTScanBacklashVision-v0" in vis["training_command"] and vis["wall_time_s"] > 0
+    pure = models["pure_sac_backlash"]
+    assert pure["residual"] is False and pure["aliases"] == ["pure_sac"]
     bc = models["dagger_backlash"]
     assert bc["algo"] == "bc" and bc["residual"] is False and bc["aliases"] == ["dagger"]
     assert "octscan bc --dataset" in bc["training_command"]

@@ -121,21 +121,25 @@ def policy_env(policy: str) -> str | None:
     return str(read_metadata(path)["env_id"])
 
 
-def policy_factory(policy: str, seed: int = 0) -> Callable[[gym.Env], Policy]:
+def policy_factory(
+    policy: str, seed: int = 0, solver: str | None = None
+) -> Callable[[gym.Env], Policy]:
     """``qp`` | ``inverse_backlash`` | ``qp-adaptive-inverse`` | ``random`` | an agent name or
-    path -> ``make_policy(env)``."""
+    path -> ``make_policy(env)``; ``solver``: the servos' QP solver (None: their default)."""
+    kw: dict[str, Any] = {} if solver is None else {"solver": solver}
     if policy == "qp":
         from baselines.servo import QPVisualServo
 
-        return lambda env: QPVisualServo.from_env(env)
+        return lambda env: QPVisualServo.from_env(env, **kw)
     if policy in ("inverse_backlash", "qp-inverse-backlash"):
         from baselines.inverse_backlash import InverseBacklashServo
 
-        return lambda env: InverseBacklashServo.from_env(env)
+        return lambda env: InverseBacklashServo.from_env(env, **kw)
     if policy == "qp-adaptive-inverse":
         from agents.residual import make_base_policy
 
-        return lambda env: make_base_policy(env, *ADAPTIVE_INVERSE)
+        base, servo = ADAPTIVE_INVERSE
+        return lambda env: make_base_policy(env, base, {**servo, **kw})
     if policy == "random":
         from baselines.rollout import RandomPolicy
 

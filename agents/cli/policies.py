@@ -65,26 +65,14 @@ def check_agent(policy: str, env: str, trust_pickle: bool, force: bool) -> None:
 
 def policy_factory(args: argparse.Namespace) -> Callable[[Any], Any]:
     """``--policy`` -> a function env -> policy (agents checked first, before any work)."""
-    from baselines.rollout import RandomPolicy
-    from baselines.servo import QPVisualServo
+    from agents.benchmark import BACKLASH_ONLY
+    from agents.benchmark import policy_factory as builtin_factory
 
-    policy, solver = args.policy, args.solver
-    if policy in ("qp-inverse-backlash", "qp-adaptive-inverse"):
-        _require_backlash_robot(policy, args)
-    if policy == "qp":
-        return lambda env: QPVisualServo.from_env(env, solver=solver)
-    if policy == "random":
-        return lambda env: RandomPolicy(env.action_space, seed=args.seed)
-    if policy == "qp-inverse-backlash":
-        from baselines.inverse_backlash import InverseBacklashServo
-
-        return lambda env: InverseBacklashServo.from_env(env, solver=solver)
-    if policy == "qp-adaptive-inverse":
-        from agents.benchmark import ADAPTIVE_INVERSE
-        from agents.residual import make_base_policy
-
-        base, servo = ADAPTIVE_INVERSE
-        return lambda env: make_base_policy(env, base, {**servo, "solver": solver})
+    policy = args.policy
+    if policy in BUILTIN_POLICIES:
+        if policy in BACKLASH_ONLY:
+            _require_backlash_robot(policy, args)
+        return builtin_factory(policy, seed=args.seed, solver=args.solver)
     from agents.residual import load_policy
 
     check_agent(policy, args.env, args.trust_pickle, args.force)

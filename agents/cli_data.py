@@ -21,11 +21,9 @@ from agents.cli.common import (
     seed_int,
     write_json,
 )
+from agents.cli.policies import POLICY_HELP
 
 PROG = "octscan"
-POLICY_HELP = (
-    "qp | inverse_backlash | random | a shipped model name (octscan models) | PATH.agent.zip"
-)
 
 
 def _command() -> str:

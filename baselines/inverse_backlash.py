@@ -33,6 +33,7 @@ class InverseBacklashServo:
         env: Any = None,
         deadzone: float = 1e-4,
         correct_camera: bool = True,
+        deadzone_frac: float = 0.0,
     ) -> None:
         if widths is None and env is None:
             raise ValueError(
@@ -47,6 +48,10 @@ class InverseBacklashServo:
         self.deadzone = float(
             deadzone
         )  # [joint units] increments below this do not count as a direction
+        if not 0.0 <= deadzone_frac < 1.0:
+            raise ValueError(f"deadzone_frac must be in [0, 1), got {deadzone_frac}")
+        # [-] and below this fraction of the joint's width either (see VISION_DEADZONE_FRAC)
+        self.deadzone_frac = float(deadzone_frac)
         kin = servo.kin
         self.J_c_xy = kin.J_c[:2]  # (2, 2) nominal tendons -> camera
         self._y_hat: np.ndarray | None = None  # (5,) model of the true joints
@@ -65,7 +70,12 @@ class InverseBacklashServo:
     @classmethod
     def from_env(cls, env: Any, **servo_overrides: Any) -> InverseBacklashServo:
         servo = QPVisualServo.from_env(env, **servo_overrides)
-        return cls(servo, env=env, correct_camera=_encoder_camera(env))
+        return cls(
+            servo,
+            env=env,
+            correct_camera=_encoder_camera(env),
+            deadzone_frac=default_deadzone_frac(env),
+        )
 
     def reset(self) -> None:
         self._new_episode()
@@ -130,9 +140,8 @@ class InverseBacklashServo:
         dx = self.servo.kin.q_to_x(dq_qp)  # (5,) desired output increment, joint space
         h = 0.5 * self.widths
         y_d = self._y_hat + dx
-        x_new = np.where(
-            dx > self.deadzone, y_d + h, np.where(dx < -self.deadzone, y_d - h, x_cmd + dx)
-        )
+        dz = np.maximum(self.deadzone, self.deadzone_frac * self.widths)  # (5,)
+        x_new = np.where(dx > dz, y_d + h, np.where(dx < -dz, y_d - h, x_cmd + dx))
         dx_cmd = x_new - x_cmd  # (5,) joint increment including the compensation
         dq = self.servo.kin.x_to_q(dx_cmd)
         dq = np.clip(dq, -self.servo.dq_max, self.servo.dq_max)
@@ -160,6 +169,7 @@ class AdaptiveInverseBacklashServo(InverseBacklashServo):
         smoothing: float = 0.3,
         deadzone: float = 1e-4,
         correct_camera: bool = True,
+        deadzone_frac: float = 0.0,
     ) -> None:
         self.width_low = self._check(width_low)  # (5,) joint space
         self.width_high = self._check(width_high)  # (5,)
@@ -167,7 +177,13 @@ class AdaptiveInverseBacklashServo(InverseBacklashServo):
             raise ValueError(f"smoothing must be in (0, 1], got {smoothing}")
         self.smoothing = float(smoothing)  # EMA weight of the newest gap
         mid = 0.5 * (self.width_low + self.width_high)
-        super().__init__(servo, widths=mid, deadzone=deadzone, correct_camera=correct_camera)
+        super().__init__(
+            servo,
+            widths=mid,
+            deadzone=deadzone,
+            correct_camera=correct_camera,
+            deadzone_frac=deadzone_frac,
+        )
         self._new_episode()
 
     @classmethod
@@ -176,7 +192,13 @@ class AdaptiveInverseBacklashServo(InverseBacklashServo):
         bl = env.unwrapped.cfg.backlash
         servo = QPVisualServo.from_env(env, **servo_overrides)
         lo, hi = np.asarray(bl.width_low), np.asarray(bl.width_high)
-        return cls(servo, lo, hi, correct_camera=_encoder_camera(env))
+        return cls(
+            servo,
+            lo,
+            hi,
+            correct_camera=_encoder_camera(env),
+            deadzone_frac=default_deadzone_frac(env),
+        )
 
     @property
     def _n_seen(self) -> int:
@@ -217,7 +239,30 @@ class AdaptiveInverseBacklashServo(InverseBacklashServo):
         return super().predict(observation, state, None, deterministic)
 
 
-__all__ = ["AdaptiveInverseBacklashServo", "InverseBacklashServo"]
+__all__ = [
+    "VISION_DEADZONE_FRAC",
+    "AdaptiveInverseBacklashServo",
+    "InverseBacklashServo",
+    "default_deadzone_frac",
+]
+
+# [-] Through the vision pipeline, a compensation on every sign change of the servo's increment
+# falls into a two-step limit cycle with the pipeline's play-aware joint estimate (coverage
+# 0.24-0.29 on the selection seeds 9000-9005): increments below this fraction of the joint's
+# width then move without a compensation jump. Measured on 6 selection seeds (adaptive + filter /
+# true widths, px): 0.1 5.70 / 3.20 (cycle), 0.15 1.64 / 2.22 (coverage 0.96 / 0.75), 0.2
+# 1.55 / 1.30, 0.3 1.48 / 1.33, 0.5 1.64 / 1.48; on 20 (9000-9019): 0.25 2.05 / 1.49 with
+# episodes still cycling (min coverage 0.27 / 0.41), 0.3 1.58 / 1.35, 0.35 1.64 / 1.37 (min
+# coverage 0.95 / 0.97): 0.35 keeps a margin above the cycle. Model sensing keeps none (0.1
+# 1.68 / 1.83, 0.2 1.95 / 1.94 px against 1.79 / 1.80 with none).
+VISION_DEADZONE_FRAC = 0.35
+
+
+def default_deadzone_frac(env: Any) -> float:
+    """:data:`VISION_DEADZONE_FRAC` on a vision-sensing env, else 0 (no relative dead zone)."""
+    base = env.unwrapped if hasattr(env, "unwrapped") else env
+    cfg = getattr(base, "cfg", None)
+    return VISION_DEADZONE_FRAC if getattr(cfg, "sensing", "model") == "vision" else 0.0
 
 
 def _encoder_camera(env: Any) -> bool:

@@ -44,6 +44,36 @@ def test_inverse_backlash_adds_the_width_on_reversal() -> None:
     assert dq3[0] == pytest.approx(-0.02 - 0.1)
 
 
+def test_increments_below_the_relative_dead_zone_get_no_compensation_jump() -> None:
+    from baselines.inverse_backlash import InverseBacklashServo
+
+    kin = gym.make("OCTScanBacklash-v0").unwrapped.kin
+    w = np.array([0.1, 0.0, 0.0, 0.0, 0.0])
+    small, big = np.array([0.02, 0, 0, 0, 0]), np.array([-0.03, 0, 0, 0, 0])
+    pol = InverseBacklashServo(_ScriptedServo(kin, [small, big]), widths=w, deadzone_frac=0.25)
+    obs = {"q": np.zeros(5), "q_cmd": np.zeros(5), "probe_px": np.zeros(2)}
+    dq1, _ = pol.predict(obs)  # 0.02 < 0.25 * 0.1: the plain increment, no jump
+    assert dq1[0] == pytest.approx(0.02)
+    obs["q_cmd"] = obs["q_cmd"] + dq1
+    dq2, _ = pol.predict(obs)  # 0.03 > 0.025: a reversal that crosses the band
+    assert dq2[0] < -0.03 - 1e-6
+    with pytest.raises(ValueError, match="deadzone_frac"):
+        InverseBacklashServo(_ScriptedServo(kin, []), widths=w, deadzone_frac=1.0)
+
+
+def test_from_env_takes_the_relative_dead_zone_only_through_the_vision_pipeline() -> None:
+    from baselines.inverse_backlash import (
+        VISION_DEADZONE_FRAC,
+        AdaptiveInverseBacklashServo,
+        InverseBacklashServo,
+    )
+
+    for cls in (InverseBacklashServo, AdaptiveInverseBacklashServo):
+        assert cls.from_env(gym.make("OCTScanBacklash-v0")).deadzone_frac == 0.0
+        vision = cls.from_env(gym.make("OCTScanBacklashVision-v0"))
+        assert vision.deadzone_frac == VISION_DEADZONE_FRAC > 0.0
+
+
 def test_inverse_backlash_bad_input() -> None:
     from baselines.inverse_backlash import InverseBacklashServo
     from baselines.servo import QPVisualServo

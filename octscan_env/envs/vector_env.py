@@ -27,8 +27,9 @@ from octscan_env.envs.vector_perception import (
     perceive,
     rng_calls,
 )
+from octscan_env.envs.vector_scenes import SceneBatch
 from octscan_env.envs.vector_step import step_all
-from octscan_env.envs.vector_task import BatchTask
+from octscan_env.envs.vector_task import BatchTask, SceneBatchTask
 from octscan_env.errors import ActionError, ConfigError
 from octscan_env.perception.model import NOISE_BLOCK, board_camera_noise
 from octscan_env.sim.batch_kinematics import BatchKinematics
@@ -82,11 +83,6 @@ class OCTScanVectorEnv(VectorEnv):
         # configuration, start pose, task and spaces
         self.template = OCTScanEnv(robot=robot, sensing="model", **env_kwargs)
         self.cfg = cfg = self.template.cfg
-        if cfg.scenario.kind != "fixed":  # one scene shared by all envs (its arrays are shared)
-            raise ConfigError(
-                f"the batched env needs scenario 'fixed', got {cfg.scenario.kind!r}; for a new "
-                "scene per reset use gym.make_vec(..., vectorization_mode='sync' or 'async')"
-            )
         self.robot = robot
         self.num_envs = N = int(num_envs)
         self.max_episode_steps = max_episode_steps
@@ -98,18 +94,13 @@ class OCTScanVectorEnv(VectorEnv):
         self.action_space = batch_space(self.single_action_space, N)
         self.bkin = BatchKinematics(cfg.robot, cfg.camera)
         self.surface = BatchSurface(self.template.sim.surface)
-        self.task = BatchTask(self.template.task, N)
+        # random scenes: per-env surfaces, paths and start poses (None: one shared scene)
+        self.scenes = SceneBatch(self.template, N) if cfg.scenario.kind != "fixed" else None
+        task_cls = BatchTask if self.scenes is None else SceneBatchTask
+        self.task = task_cls(self.template.task, N)
         fo = self.template.features_obs
         self._layout = fo.layout
         self._flat_low, self._flat_high = fo.low, fo.high
-        k, T = cfg.task.preview, self.task.n
-        ahead = np.minimum(np.arange(T)[:, None] + 1 + np.arange(k), T - 1)  # (T, k)
-        preview = self.task.target_px[ahead].reshape(T, 2 * k)  # (T, 2k) [px]
-        # the observation's columns that depend on the target index only, cast once; progress
-        # i / (T - 1) too: a finished path sits at its last target, where that is 1
-        progress = (np.arange(T) / max(1, T - 1))[:, None]  # (T, 1)
-        table = np.concatenate([self.task.target_px, preview, progress], 1)  # (T, 2 + 2k + 1)
-        self._index_table = table.astype(np.float32)
         # the bounds of _CLIP_ROWS rows, flat: clipping (N / R, R F) views of the observation
         # against them runs long loops and reads 23 kB, not (N, F) tiles (1.5 MB at N=4096)
         self._low_rows = np.tile(fo.low, _CLIP_ROWS)  # (R F,) float32
@@ -133,7 +124,9 @@ class OCTScanVectorEnv(VectorEnv):
         # which halves of the noise blocks the perception reads (the others are only drawn)
         self._z_used = self._noisy_q or pc.pixel_noise > 0
         self._u_used = pc.dropout_prob > 0 or pc.half_angle > 0 or pc.contact_flip_prob > 0
-        self._u_advance = not self._u_used  # unread uniforms: advance PCG64 streams past them
+        # unread uniforms: advance PCG64 streams past them (not with scene draws: advance drops
+        # the half of a 64-bit draw that Generator.integers buffers for its next 32-bit draw)
+        self._u_advance = not self._u_used and cfg.scenario.kind == "fixed"
         self._backlash = robot == "backlash"
         tmpl = self.template
         self._commanded = tmpl.cfg.perception.camera_estimate == "commanded"
@@ -220,7 +213,8 @@ class OCTScanVectorEnv(VectorEnv):
         q_true[:, 3:5] = camera[:, :2]
         tip_kin = pose.tip + camera
         r, cc = cfg.robot.sheath_radius, cfg.contact
-        if self.surface.is_plane:
+        surface = self.surface if self.scenes is None else self.scenes.surfaces.rows(idx)
+        if surface.is_plane:
             c = plane_contact(
                 self.surface, self.bkin, x[:, :3], pose, camera, tip_kin, bend, r, cc.kappa,
                 cc.whole_probe,
@@ -228,10 +222,10 @@ class OCTScanVectorEnv(VectorEnv):
         else:
             xyz = self.bkin.centre_line(x[:, :3], pose, bend)  # (3, M, n) F_ck
             xyz += camera.T[:, None, :]  # F_c0
-            c = instrument_contact(self.surface, xyz, tip_kin, r, cc.kappa, cc.whole_probe)
+            c = instrument_contact(surface, xyz, tip_kin, r, cc.kappa, cc.whole_probe)
         delta, shift = c["indentation"], c["shift"]
         tip = tip_kin + shift
-        gap = self.surface.oct_gap(tip, pose.direction, r, cfg.oct.n_alines)
+        gap = surface.oct_gap(tip, pose.direction, r, cfg.oct.n_alines)
         return {
             "q_cmd": q_cmd,
             "x_cmd": x_cmd,
@@ -275,7 +269,7 @@ class OCTScanVectorEnv(VectorEnv):
         q0, y0 = self.begin_reset(idx)
         s = self._simulate(q0, y0, idx)
         self._store(s, idx)
-        perceive(self, s, self.task.normals[np.zeros(len(idx), dtype=np.int64)], idx)
+        perceive(self, s, self.task.first_normals(idx), idx)
         self.end_reset(idx)
 
     def begin_reset(self, idx: np.ndarray, blocks: bool = True) -> tuple[np.ndarray, np.ndarray]:
@@ -283,8 +277,11 @@ class OCTScanVectorEnv(VectorEnv):
         q0 (n, 5) and previous joints y0 (n, 5) for :meth:`_simulate` (the step simulates and
         perceives the envs it resets with the others, from these, and submits their first
         noise blocks itself: ``blocks=False``)."""
+        start_q = self.template.start_q
+        if self.scenes is not None:  # each env's scene draw comes first from its RNG
+            start_q = self.scenes.draw(self, idx)  # (n, 5)
         start_u, off = episode_draws(self, idx, blocks)
-        q0 = self.template.start_q + start_u * self._start_scale  # (n, 5)
+        q0 = start_q + start_u * self._start_scale  # (n, 5)
         q0 = np.clip(q0, self._q_min[:5], self._q_max[:5])
         self.offset0[idx] = off
         self.has_last[idx] = False
@@ -337,6 +334,8 @@ class OCTScanVectorEnv(VectorEnv):
             info["backlash_widths"] = self.widths.copy()
         mask = np.zeros(self.num_envs, dtype=bool)
         mask[idx] = True
+        if self.scenes is not None:
+            info.update(self.scenes.reset_info(idx))
         for k in list(info):
             info["_" + k] = mask
         return info
@@ -351,16 +350,13 @@ class OCTScanVectorEnv(VectorEnv):
         flat = np.empty((N, len(self._flat_low)), dtype=np.float32)
         flat[:, : self._head.shape[1]] = self._head  # q, pixels, directions
         flat[:, L["q_cmd"]] = self.q_cmd
-        by_index = self._index_table.take(t.index, axis=0)  # (N, 2 + 2k + 1)
+        by_index = t.by_index()  # (N, 2 + 2k + 1)
         flat[:, L["target_px"]] = by_index[:, :2]
         flat[:, L["contact"]] = _ONE_HOT.take(f["contact"], axis=0)  # (N, 3)
         flat[:, L["camera_mm"]] = f["q"][:, 3:5]
         flat[:, L["path_preview"]] = by_index[:, 2:-1]
         flat[:, L["prev_action"]] = self.prev_action
-        if t.n > 1:
-            flat[:, L["progress"]] = by_index[:, -1:]
-        else:  # (a one-target path is finished at index 0)
-            flat[:, L["progress"]] = np.where(t.finished, 1.0, 0.0)[:, None]
+        flat[:, L["progress"]] = by_index[:, -1:]
         flat[:, L["oct_gap"]] = np.minimum(f["gap"], GAP_CAP)[:, None]
         flat[:, L["detected"]] = f["detected"][:, None]
         F, R = flat.shape[1], _CLIP_ROWS

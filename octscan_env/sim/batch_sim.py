@@ -8,12 +8,15 @@ operations follow the scalar code one for one so the results agree to rounding.
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from octscan_env.sim.batch_kinematics import BatchKinematics, BatchPose
 from octscan_env.sim.tissue import Cylinder, Plane
+
+if TYPE_CHECKING:
+    from octscan_env.sim.batch_scenes import RowSurfaces
 
 _HELPER_X = np.array([1.0, 0.0, 0.0])
 _HELPER_Y = np.array([0.0, 1.0, 0.0])
@@ -52,6 +55,10 @@ class BatchSurface:
     def __init__(self, surface: Plane | Cylinder) -> None:
         self.surface = surface
         self.is_plane = isinstance(surface, Plane)
+
+    def rows(self, k: Any) -> BatchSurface:
+        """The surface of rows ``k`` (one surface for all rows: itself)."""
+        return self
 
     def signed_distance(self, p: np.ndarray) -> np.ndarray:
         s = self.surface
@@ -128,7 +135,7 @@ class BatchSurface:
 
 
 def instrument_contact(
-    surface: BatchSurface,
+    surface: BatchSurface | RowSurfaces,
     xyz: np.ndarray,
     tip_kin: np.ndarray,
     r: float,
@@ -164,7 +171,7 @@ def instrument_contact(
         shaft = np.maximum(0.0, deflected)
     elif len(k):
         moved = xyz[:, :, k] + shift[k].T[:, None, :]  # (3, M, n_touch)
-        deflected = (r - surface.signed_distance_cols(moved)).max(axis=0)
+        deflected = (r - surface.rows(k).signed_distance_cols(moved)).max(axis=0)
         shaft[k] = np.maximum(0.0, deflected)
     return {"indentation": delta, "shift": shift, "shaft": shaft, "commanded": commanded}
 

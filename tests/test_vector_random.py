@@ -42,7 +42,8 @@ def _check_step(info: dict[str, Any], k: int, ik: dict[str, Any]) -> None:
     ("env_id", "kwargs"),
     [
         ("OCTScan-v0", {"pixel_noise": 1.0, "dropout_prob": 0.2}),
-        ("OCTScanBacklash-v0", {}),
+        # a short fixed path: the per-env tables grow when the longer random paths come
+        ("OCTScanBacklash-v0", {"path": {"kind": "line", "length": 10.0}}),
     ],
 )
 def test_random_scenes_sub_env_equals_single_env(env_id: str, kwargs: dict[str, Any]) -> None:
@@ -82,6 +83,8 @@ def test_random_scenes_sub_env_equals_single_env(env_id: str, kwargs: dict[str, 
                 ends += int(tk or trk)
             _check_obs(obs, k, o)
     paths = {int(s.unwrapped.task.n) for s in singles}
+    assert isinstance(venv, OCTScanVectorEnv)
+    assert venv.task.t_max >= venv.task.n.max() and venv.task.t_max > 11  # (grown)
     assert resets >= n and ends > n, (resets, ends)
     assert "plane" in kinds and kinds & {"convex", "concave"}, kinds  # a mixed batch
     assert len(paths) > 1, paths  # paths of different lengths side by side

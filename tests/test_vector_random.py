@@ -11,6 +11,7 @@ from gymnasium.vector import AutoresetMode
 
 import octscan_env  # noqa: F401  (registers the ids)
 from octscan_env.envs.vector_env import OCTScanVectorEnv
+from octscan_env.envs.vector_task import SceneBatchTask
 from octscan_env.sim.batch_scenes import SceneSurfaces
 from octscan_env.sim.batch_sim import BatchSurface, instrument_contact
 from octscan_env.sim.oct import oct_gap
@@ -44,6 +45,15 @@ def _check_step(info: dict[str, Any], k: int, ik: dict[str, Any]) -> None:
         ("OCTScan-v0", {"pixel_noise": 1.0, "dropout_prob": 0.2}),
         # a short fixed path: the per-env tables grow when the longer random paths come
         ("OCTScanBacklash-v0", {"path": {"kind": "line", "length": 10.0}}),
+        # wide cylinders: concave walls the sweep accepts (it rejects most of radius < 200 mm)
+        (
+            "OCTScan-v0",
+            {
+                "scenario": {"kind": "random", "cylinder_radius": (800.0, 1500.0)},
+                "schedule": "gated",
+                "psi_deg": 5.0,
+            },
+        ),
     ],
 )
 def test_random_scenes_sub_env_equals_single_env(env_id: str, kwargs: dict[str, Any]) -> None:
@@ -82,6 +92,8 @@ def test_random_scenes_sub_env_equals_single_env(env_id: str, kwargs: dict[str, 
                 done[k] = tk or trk
                 ends += int(tk or trk)
             _check_obs(obs, k, o)
+    if "cylinder_radius" in str(kwargs):
+        assert kinds == {"plane", "convex", "concave"}, kinds
     paths = {int(s.unwrapped.task.n) for s in singles}
     assert isinstance(venv, OCTScanVectorEnv)
     assert venv.task.t_max >= venv.task.n.max() and venv.task.t_max > 11  # (grown)
@@ -154,3 +166,49 @@ def test_row_surfaces_match_the_shared_surface() -> None:
         assert gaps[k] == pytest.approx(oct_gap(s, tip[k], d[k], 1.0, 64), rel=1e-12, abs=1e-12)
         np.testing.assert_allclose(mixed.normal_at(tip)[k], s.normal_at(tip[k]), atol=1e-15)
         assert mixed.signed_distance(tip)[k] == pytest.approx(s.signed_distance(tip[k]), abs=1e-12)
+
+
+def test_scene_tables_grow_mid_episode() -> None:
+    """A longer path for env 0 re-pads the tables; env 1's rows and coverage stay as they were."""
+    short = gym.make("OCTScan-v0", path={"kind": "line", "length": 10.0}).unwrapped.task
+    long = gym.make("OCTScan-v0").unwrapped.task
+    task = SceneBatchTask(short, 2)
+    task.reset(np.arange(2))
+    task.index[:] = [3, 5]
+    task.record(task.index, np.zeros(2), np.full(2, 2), np.ones(2, dtype=bool))
+    before = task.targets_of(task.index)[1].copy(), task.by_index()[1].copy()
+    task.set_path(0, long)
+    assert task.t_max == long.n > short.n and task.n.tolist() == [long.n, short.n]
+    rows = task.targets_of(task.index)  # (2, 8)
+    np.testing.assert_array_equal(rows[1], before[0])
+    np.testing.assert_array_equal(task.by_index()[1], before[1])
+    np.testing.assert_array_equal(rows[0, :3], long.targets[3])
+    np.testing.assert_array_equal(task.covered[1, : short.n], np.arange(short.n) == 5)
+    assert task.n_covered.tolist() == [1, 1]
+    task.index[:] = [long.n - 1, short.n - 1]  # last targets: the padding never shows
+    np.testing.assert_array_equal(task.targets_of(task.index)[1, 6:], short.target_px[-1])
+    assert task.by_index()[:, -1].tolist() == [1.0, 1.0]  # progress at the ends
+
+
+def test_batched_servo_tracks_random_scenes() -> None:
+    """The batched QP servo reads its targets from the observation: on a random-scene batch
+    (planes and a cylinder, different paths) it tracks every env's own path."""
+    from baselines.servo import QPVisualServo
+
+    venv = gym.make_vec(
+        "OCTScan-v0", num_envs=3, vectorization_mode="vector_entry_point", scenario="random"
+    )
+    servo = QPVisualServo.from_env(venv)
+    obs, info = venv.reset(seed=2)
+    assert set(info["surface_kind"]) >= {"plane", "convex"}
+    best, errors, finished = np.zeros(3), [], np.zeros(3, dtype=bool)
+    for _ in range(100):
+        act, _ = servo.predict(obs)
+        obs, _, term, trunc, info = venv.step(act)
+        servo.reset(term | trunc)
+        best = np.maximum(best, np.where(info["_coverage"], info["coverage"], 0.0))
+        finished |= info["path_finished"] & info["_path_finished"]
+        errors.append(np.where(info["tracking"], info["errors"]["image_px"], np.nan))
+    assert (best > 0.15).all(), best  # every env covers its own path
+    assert finished.any()  # a path finished (and its env autoreset to a new scene)
+    assert np.nanmedian(np.array(errors)) < 1.0  # [px] on its own targets

@@ -58,6 +58,13 @@ class OCTScanVectorEnv(VectorEnv):
     the step's arrays reuse heap memory instead of page-faulting on fresh pages, ~20 % of a step).
     ``infos`` holds (N,) arrays (``errors`` and ``reward_terms`` are dicts of them), each with a
     ``_name`` mask of the envs it is valid for (envs autoreset in this step are excluded).
+
+    ``scenario="random"`` (any :class:`~octscan_env.config.ScenarioConfig`): each reset of
+    sub-env k draws its scene from its own Generator as the single env (on the template env,
+    copied into per-env surfaces, path tables, start poses: :mod:`.vector_scenes`; reset infos
+    add ``scene``, the single env's ``info["scene"]``, and ``surface_kind``), at the single
+    env's cost: its feasibility sweep, ~0.4-0.8 s per reset in Python, one env at a time
+    (``benchmarks/vector_random.py``: on random scenes the autoresets dominate the rate).
     """
 
     # over 60 lines: the batch state mirrors every part of the single env's set-up
@@ -96,8 +103,7 @@ class OCTScanVectorEnv(VectorEnv):
         self.surface = BatchSurface(self.template.sim.surface)
         # random scenes: per-env surfaces, paths and start poses (None: one shared scene)
         self.scenes = SceneBatch(self.template, N) if cfg.scenario.kind != "fixed" else None
-        task_cls = BatchTask if self.scenes is None else SceneBatchTask
-        self.task = task_cls(self.template.task, N)
+        self.task = (BatchTask if self.scenes is None else SceneBatchTask)(self.template.task, N)
         fo = self.template.features_obs
         self._layout = fo.layout
         self._flat_low, self._flat_high = fo.low, fo.high

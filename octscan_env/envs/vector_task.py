@@ -133,6 +133,7 @@ class SceneBatchTask(BatchTask):
         self.rows = np.tile(self.rows, (N, 1))  # (N T, 8)
         self.index_table = np.tile(self.index_table, (N, 1))  # (N T, F)
         self.normals0 = np.tile(task.normals[0], (N, 1))  # (N, 3)
+        del self.targets, self.normals, self.target_px  # one path's: read rows, targets_of
 
     def _grow(self, T: int) -> None:
         """Room for paths of T targets (T > t_max): re-pad every env's tables."""

@@ -7,6 +7,13 @@ with random actions (odd envs pushing in, so episodes end and autoreset) and, af
 reset, ``--steps`` steps of the batched QP servo (``QPVisualServo.from_env``). Prints wall
 env-steps/s of the stepping (autoresets, i.e. scene draws, included), the same without the
 time spent in scene draws, and the autoresets per env-step.
+
+Measured 2026-12-15 (``--n 256 --steps 30``, shared 2-core machine), env-steps/s, fixed scene vs
+random scenes: OCTScan-v0 random actions 543,788 vs 153 (109,048 without the scene draws; 0.018
+resets per env-step at ~0.48 s each), servo 36,666 vs 24,931 (no reset within 30 steps);
+OCTScanBacklash-v0 random actions 405,452 vs 94 (48,002), servo 27,872 vs 25,041. With resets in
+the window (``--n 16 --steps 100``) the servo ran 271 (ideal) and 383 (backlash) env-steps/s on
+random scenes: the single env's feasibility sweep per reset bounds every random-scene rate.
 """
 
 from __future__ import annotations

@@ -81,6 +81,8 @@ class MarkerTracker:
         kf.R = np.eye(2) * meas_std**2
         kf.Q = Q_discrete_white_noise(dim=2, dt=1.0, var=accel_var, block_size=2)
         self.kf = kf
+        self._Q = kf.Q.tolist()  # constant matrices as Python floats (scalar updates)
+        self._R = kf.R.tolist()
         self.initialized = False
         self.misses = 0  # consecutive frames without an accepted detection
 
@@ -94,27 +96,49 @@ class MarkerTracker:
         self.initialized = True
 
     def predict(self, model_shift: np.ndarray) -> np.ndarray:
-        """x = F x + B u (B adds the model displacement to the positions), P = F P F' + Q."""
+        """x = F x + B u (B adds the model displacement to the positions), P = F P F' + Q.
+
+        Scalar math on the 4-state filter (``F`` = a unit step per (position, velocity) pair): at
+        this size NumPy's per-call overhead costs several times the arithmetic."""
         kf = self.kf
-        x = kf.F @ kf.x
-        x[0] += float(model_shift[0])
-        x[2] += float(model_shift[1])
-        kf.x = x
-        kf.P = kf.F @ kf.P @ kf.F.T + kf.Q
-        return self.position
+        x0, x1, x2, x3 = kf.x.tolist()
+        u, v = x0 + x1 + float(model_shift[0]), x2 + x3 + float(model_shift[1])
+        kf.x = np.array([u, x1, v, x3])
+        # rows of F P: (P0 + P1, P1, P2 + P3, P3); then the same on the columns
+        P0, P1, P2, P3 = kf.P.tolist()
+        FP = [
+            [a + b for a, b in zip(P0, P1, strict=True)],
+            P1,
+            [a + b for a, b in zip(P2, P3, strict=True)],
+            P3,
+        ]
+        Q = self._Q
+        kf.P = np.array(
+            [[r[0] + r[1] + q[0], r[1] + q[1], r[2] + r[3] + q[2], r[3] + q[3]]
+             for r, q in zip(FP, Q, strict=True)]
+        )  # fmt: skip
+        return np.array([u, v])
 
     def update(self, z: np.ndarray) -> None:
-        """Measured position (2,) [px]: the Kalman update with H selecting (u, v), Joseph form."""
+        """Measured position (2,) [px]: the Kalman update with H selecting (u, v).
+
+        ``P - K S K'`` (symmetric; the Joseph form's value for the optimal gain), scalar math."""
         kf = self.kf
-        P = kf.P
-        PHt = P[:, (0, 2)]  # (4, 2) = P H'
-        (s00, s01), (s10, s11) = (PHt[(0, 2), :] + kf.R).tolist()  # S = H P H' + R
-        S_inv = np.array([[s11, -s01], [-s10, s00]]) / (s00 * s11 - s01 * s10)
-        K = PHt @ S_inv  # (4, 2)
-        kf.x = kf.x + K @ (np.array([z[0] - kf.x[0], z[1] - kf.x[2]]))
-        I_KH = np.eye(4)
-        I_KH[:, (0, 2)] -= K
-        kf.P = I_KH @ P @ I_KH.T + K @ kf.R @ K.T
+        x = kf.x.tolist()
+        P = kf.P.tolist()
+        (r00, r01), (r10, r11) = self._R
+        PHt = [(row[0], row[2]) for row in P]  # (4, 2) = P H'
+        s00, s01 = PHt[0][0] + r00, PHt[0][1] + r01  # S = H P H' + R
+        s10, s11 = PHt[2][0] + r10, PHt[2][1] + r11
+        det = s00 * s11 - s01 * s10
+        i00, i01, i10, i11 = s11 / det, -s01 / det, -s10 / det, s00 / det  # S^-1
+        K = [(a * i00 + b * i10, a * i01 + b * i11) for a, b in PHt]  # (4, 2)
+        e0, e1 = float(z[0]) - x[0], float(z[1]) - x[2]
+        kf.x = np.array([xi + k0 * e0 + k1 * e1 for xi, (k0, k1) in zip(x, K, strict=True)])
+        kf.P = np.array(
+            [[P[i][j] - (K[i][0] * PHt[j][0] + K[i][1] * PHt[j][1]) for j in range(4)]
+             for i in range(4)]
+        )  # fmt: skip
 
     @property
     def position(self) -> np.ndarray:

@@ -17,7 +17,7 @@ import math
 import numpy as np
 
 from octscan_env.config import BScanConfig
-from octscan_env.sim.tissue import Surface
+from octscan_env.sim.tissue import Plane, Surface
 
 POOL_COLUMNS = 4096  # noise-pool A-lines per config (about 0.6 MB at 80 rows; a power of 2)
 POOL_SEED = 20240611  # the pool is fixed per config; every frame picks its columns with the env rng
@@ -66,6 +66,7 @@ class BScanSimulator:
         self.r_sheath = float(r_sheath)
         theta = np.linspace(0.0, 2.0 * math.pi, self.cfg.n_alines, endpoint=False)  # A-lines
         self._cos_sin = np.column_stack([np.cos(theta), np.sin(theta)])  # (n_alines, 2)
+        self._pool: tuple[np.ndarray, np.ndarray] | None = None  # noise_pool(cfg), looked up once
 
     def hit_gaps(self, surface: Surface, tip: np.ndarray, n: np.ndarray) -> np.ndarray:
         """Gap outside the sheath (n_alines,) [mm] along each A-line (inf: no tissue)."""
@@ -78,6 +79,14 @@ class BScanSimulator:
         e1 = (a[0] / na, a[1] / na, a[2] / na)
         e2 = (n1 * e1[2] - n2 * e1[1], n2 * e1[0] - n0 * e1[2], n0 * e1[1] - n1 * e1[0])
         dirs = self._cos_sin @ np.array([e1, e2])  # (n_alines, 3)
+        if type(surface) is Plane:  # one origin: Plane.intersect_rays with its distance once
+            sd = surface.signed_distance(tip)
+            if sd < 0:
+                return np.full(len(dirs), -self.r_sheath)
+            dn = dirs @ surface.normal  # (n_alines,)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                lam = np.where(dn < -1e-12, -sd / dn, np.inf)
+            return lam - self.r_sheath
         origins = np.broadcast_to(np.asarray(tip, dtype=float), dirs.shape)
         return surface.intersect_rays(origins, dirs) - self.r_sheath
 
@@ -93,19 +102,22 @@ class BScanSimulator:
             raise ValueError(f"gaps must have shape ({c.n_alines},), got {gaps.shape}")
         if np.isnan(gaps).any():
             raise ValueError("gaps must not contain NaN (use inf for 'no tissue')")
+        n_band = c.band
         # first tissue row: gap <= 0 -> band, (k-1, k] px -> band + k; no tissue (inf) -> past
         # the last row
-        start_f = c.band + np.ceil(np.maximum(gaps, 0.0) * (1.0 / c.pixel_size) - 1e-9)
+        start_f = n_band + np.ceil(np.maximum(gaps, 0.0) * (1.0 / c.pixel_size) - 1e-9)
         start = np.minimum(start_f, c.rows).astype(np.intp)  # (n_alines,)
-        band, windows = noise_pool(c)
+        if self._pool is None:
+            self._pool = noise_pool(c)
+        band, windows = self._pool
         # one draw of raw bits: 16-bit words for the pool columns, salt and cluster positions
         n_salt, n_cl = rng.binomial(c.rows * c.n_alines, c.salt_prob), rng.poisson(c.cluster_rate)
         n_words = c.n_alines + n_salt + 2 * n_cl
         u = rng.bit_generator.random_raw(-(-n_words // 4)).view(np.uint16)[:n_words]
         col = u[: c.n_alines] & (POOL_COLUMNS - 1)  # (n_alines,) pool columns
         img = np.empty((c.rows, c.n_alines), dtype=np.uint8)
-        img[: c.band] = band[col].T  # sheath and marker bands
-        img[c.band :] = windows[col, c.rows - start].T  # tissue from row `start` down
+        img[:n_band] = band[col].T  # sheath and marker bands
+        img[n_band:] = windows[col, c.rows - start].T  # tissue from row `start` down
         # isolated salt pixels and small clusters (dust, reflections) below the bands; a 16-bit
         # word w picks index (w n) >> 16 of n
         if n_salt:
@@ -113,7 +125,7 @@ class BScanSimulator:
             img.reshape(-1)[idx] = 255
         if n_cl:
             w = u[c.n_alines + n_salt :].astype(np.int64)
-            r0 = c.band + ((w[:n_cl] * (c.rows - c.cluster_size + 1 - c.band)) >> 16)
+            r0 = n_band + ((w[:n_cl] * (c.rows - c.cluster_size + 1 - n_band)) >> 16)
             c0 = (w[n_cl:] * (c.n_alines - c.cluster_size + 1)) >> 16
             for r, col_ in zip(r0.tolist(), c0.tolist(), strict=True):
                 img[r : r + c.cluster_size, col_ : col_ + c.cluster_size] = 255

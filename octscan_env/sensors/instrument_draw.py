@@ -11,7 +11,8 @@ from __future__ import annotations
 
 import itertools
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import Any
 
 import cv2
 import numpy as np
@@ -35,6 +36,19 @@ class InstrumentPrimitives:
     colour: list[tuple[int, int, int]]  # RGB
     marker: list[bool]  # a marker band (else a sheath segment)
     box: list[tuple[float, float, float, float]]  # [px] bounding box (incl. the width)
+    # per piece, flat: box (4), uv0, uv1, w0, w1, colour, its luma, marker (what draw_instrument
+    # reads, in one tuple: fewer lookups in its loop)
+    pieces: list[tuple[Any, ...]] = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        pieces = [
+            (*b, *a, *c, w0, w1, col, (round(0.299 * col[0] + 0.587 * col[1] + 0.114 * col[2]),), m)
+            for b, a, c, w0, w1, col, m in zip(
+                self.box, self.uv0, self.uv1, self.w0, self.w1, self.colour, self.marker,
+                strict=True,
+            )
+        ]  # fmt: skip
+        object.__setattr__(self, "pieces", pieces)
 
 
 def _arc_breaks(s: list[float], marks: list[float]) -> list[float]:
@@ -155,30 +169,24 @@ def draw_instrument(
     lo_u, lo_v = offset[0] - 0.5 + 0.5 / sx, offset[1] - 0.5 + 0.5 / sy
     hi_u, hi_v = lo_u + W / sx, lo_v + H / sy
     bx, by = sx * (0.5 - offset[0]) - 0.5, sy * (0.5 - offset[1]) - 0.5
+    # the same in fixed point (x ONE = 2^SHIFT is exact: the same vertices as rounding p * ONE)
+    sxo, syo, bxo, byo = sx * ONE, sy * ONE, bx * ONE, by * ONE
     sw = 0.5 * (sx + sy)
-    for i, box in enumerate(prim.box):
-        if box[2] < lo_u or box[0] > hi_u or box[3] < lo_v or box[1] > hi_v:
+    for b0, b1, b2, b3, u0, v0, u1, v1, w0, w1, col, luma, marker in prim.pieces:
+        if b2 < lo_u or b0 > hi_u or b3 < lo_v or b1 > hi_v:
             continue
-        (u0, v0), (u1, v1) = prim.uv0[i], prim.uv1[i]
-        p0 = (sx * u0 + bx, sy * v0 + by)
-        p1 = (sx * u1 + bx, sy * v1 + by)
-        w0, w1 = prim.w0[i] * sw, prim.w1[i] * sw
-        col = prim.colour[i]
-        if grey:
-            col = (round(0.299 * col[0] + 0.587 * col[1] + 0.114 * col[2]),)
-        if prim.marker[i]:
-            _band(img, p0, p1, w0, w1, col)
+        if marker:
+            _band(
+                img, (sx * u0 + bx, sy * v0 + by), (sx * u1 + bx, sy * v1 + by), w0 * sw, w1 * sw,
+                luma if grey else col,
+            )  # fmt: skip
         else:
             # thick line = quad with round caps (the joints); width follows the depth
             cv2.line(
-                img,
-                (round(p0[0] * ONE), round(p0[1] * ONE)),
-                (round(p1[0] * ONE), round(p1[1] * ONE)),
-                col,
-                max(1, round(w0 + w1)),
-                cv2.LINE_8,
-                SHIFT,
-            )
+                img, (round(sxo * u0 + bxo), round(syo * v0 + byo)),
+                (round(sxo * u1 + bxo), round(syo * v1 + byo)), luma if grey else col,
+                max(1, round(w0 * sw + w1 * sw)), cv2.LINE_8, SHIFT,
+            )  # fmt: skip
 
 
 def _band(
@@ -194,12 +202,15 @@ def _band(
     L = math.hypot(dx, dy)
     if L < 1e-6:
         return
-    nx, ny = -dy / L, dx / L
-    quad = [
-        (p0[0] + w0 * nx, p0[1] + w0 * ny),
-        (p1[0] + w1 * nx, p1[1] + w1 * ny),
-        (p1[0] - w1 * nx, p1[1] - w1 * ny),
-        (p0[0] - w0 * nx, p0[1] - w0 * ny),
-    ]
-    q = np.array([(round(x * ONE), round(y * ONE)) for x, y in quad], dtype=np.int32)
+    nx, ny = -dy / L * ONE, dx / L * ONE
+    x0, y0, x1, y1 = p0[0] * ONE, p0[1] * ONE, p1[0] * ONE, p1[1] * ONE
+    q = np.array(
+        [
+            (round(x0 + w0 * nx), round(y0 + w0 * ny)),
+            (round(x1 + w1 * nx), round(y1 + w1 * ny)),
+            (round(x1 - w1 * nx), round(y1 - w1 * ny)),
+            (round(x0 - w0 * nx), round(y0 - w0 * ny)),
+        ],
+        dtype=np.int32,
+    )
     cv2.fillConvexPoly(img, q, col, cv2.LINE_AA, SHIFT)

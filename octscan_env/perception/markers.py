@@ -47,16 +47,17 @@ def segment_marker_inside(
     )
     if n <= 1:
         return None, 0.0, False
-    k = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
-    area = float(stats[k, cv2.CC_STAT_AREA])
-    x0, y0 = bx + int(stats[k, cv2.CC_STAT_LEFT]), by + int(stats[k, cv2.CC_STAT_TOP])
-    x1 = x0 + int(stats[k, cv2.CC_STAT_WIDTH])
-    y1 = y0 + int(stats[k, cv2.CC_STAT_HEIGHT])
-    inside = x0 > 0 and y0 > 0 and x1 < u1 - u0 and y1 < v1 - v0
+    k = 1 if n == 2 else 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    # one row as Python ints (columns LEFT, TOP, WIDTH, HEIGHT, AREA)
+    left, top, width, height, n_px = stats[k].tolist()
+    area = float(n_px)
+    x0, y0 = bx + left, by + top
+    inside = x0 > 0 and y0 > 0 and x0 + width < u1 - u0 and y0 + height < v1 - v0
     if area < min_area:
         return None, area, inside
     # centroid = first-order moments of the blob (m10/m00, m01/m00), pixel centres at integers
-    return np.array([cents[k, 0] + u0 + bx, cents[k, 1] + v0 + by]), area, inside
+    cx, cy = cents[k].tolist()
+    return np.array([cx + u0 + bx, cy + v0 + by]), area, inside
 
 
 class MarkerTracker:

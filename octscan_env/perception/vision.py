@@ -395,14 +395,23 @@ class VisionPerception:
         """Length along the unit ray (3,) from the camera at ``cam`` (2,) [mm] to the surface
         ``gap`` [mm] outside the estimated axis surface (first order in the gap: the local
         normal), nan when it misses."""
-        assert self.axis_surface_est is not None
+        s = self.axis_surface_est
+        assert s is not None
+        if type(s) is Plane:  # Plane.intersect_rays and normal_at of one ray, in scalar math
+            m0, m1, m2 = s.normal_xyz
+            sd = m0 * float(cam[0]) + m1 * float(cam[1]) - s.offset  # camera at z = 0
+            cos = m0 * float(ray[0]) + m1 * float(ray[1]) + m2 * float(ray[2])
+            lam = 0.0 if sd < 0 else (-sd / cos if cos < -1e-12 else math.nan)
+            if gap == 0.0 or math.isnan(lam):
+                return lam
+            return lam + gap / cos if cos < -0.2 else math.nan
         cam3 = np.array([cam[0], cam[1], 0.0])
-        lam = float(self.axis_surface_est.intersect_rays(cam3[None], ray[None])[0])
+        lam = float(s.intersect_rays(cam3[None], ray[None])[0])
         if not np.isfinite(lam):  # a miss (intersect_rays gives inf)
             return math.nan
         if gap == 0.0:
             return lam
-        m = np.asarray(self.axis_surface_est.normal_at(cam3 + lam * ray), dtype=float)
+        m = np.asarray(s.normal_at(cam3 + lam * ray), dtype=float)
         cos = float(m @ ray)  # < 0: the normal faces the camera
         return lam + gap / cos if cos < -0.2 else math.nan
 

@@ -236,9 +236,10 @@ class CameraFrame:
         white, dark = ((255,), (round(0.299 * 25 + 0.587 * 8 + 0.114 * 8),)) if grey else (
             (255, 255, 255), (25, 8, 8))  # fmt: skip
         sx, sy = scale
-        A = _view_matrix(scale, offset)
+        A = _view_matrix(scale, offset) if self.specular or self.occluders else None
         r = self.renderer
         for u, v in self.specular:
+            assert A is not None
             c = A[:2, :2] @ np.array([u, v]) + A[:2, 2]
             rad = round(r.cfg.specular_radius * 0.5 * (sx + sy) * ONE)
             cv2.circle(
@@ -246,6 +247,7 @@ class CameraFrame:
             )  # fmt: skip
         draw_instrument(img, self.primitives(), scale, offset, grey)
         for occ in self.occluders:
+            assert A is not None
             c = A[:2, :2] @ np.asarray(occ.center, dtype=float) + A[:2, 2]
             rad = round(occ.radius * 0.5 * (sx + sy) * ONE)
             cv2.circle(

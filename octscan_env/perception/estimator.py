@@ -37,6 +37,7 @@ class PlayGridFilter:
         self.width = np.repeat(w, len(f))  # (H,) hypotheses' full band widths
         self._frac = np.tile(f, len(w))  # (H,) initial position / half width
         self.meas_std = float(meas_std)
+        self._no_play = hi <= 0.0  # every width 0: the output follows the command exactly
         self.reset(0.0)
 
     def reset(self, u0: float) -> None:
@@ -48,7 +49,10 @@ class PlayGridFilter:
 
     def predict(self, u: float) -> None:
         """One command ``u`` through every hypothesis' play operator."""
-        self.y = play_operator(np.full_like(self.y, u), self.y, self.width)
+        if self._no_play:  # play_operator with zero widths: y = u
+            self.y = np.full_like(self.y, u)
+        else:
+            self.y = play_operator(np.full_like(self.y, u), self.y, self.width)
 
     def update(self, displacement: float, std: float | None = None) -> None:
         """Measured ``y - y(0)`` (vision sees the motion since the first frame)."""

@@ -119,6 +119,7 @@ class VisionPerception:
         self.axis_surface_est: Surface | None = None
         self.normal_est = np.array([0.0, 0.0, -1.0])
         self._normals: dict[int, np.ndarray] = {}  # normal at target i on axis_surface_est
+        self._targets: np.ndarray | None = None  # (N, 3) target_points_c0() on that surface
         self.last_contact: ContactDetection | None = None
         self.detections: dict[str, Any] = {}
 
@@ -335,7 +336,7 @@ class VisionPerception:
         cam3 = np.array([cam[0], cam[1], 0.0])
         self.surface_est = self.board.surface_c0(pose, cam3)
         self.axis_surface_est = self.board.surface_c0(pose, cam3, self._r_sheath)
-        self._normals = {}
+        self._normals, self._targets = {}, None
 
     def _features(
         self,
@@ -353,7 +354,12 @@ class VisionPerception:
             idx = min(max(int(target_index), 0), len(self.target_px) - 1)
             if idx not in self._normals:  # per target, until the next surface estimate
                 s = self.axis_surface_est  # a plane's normal needs no target point
-                t_d = s.point if isinstance(s, Plane) else self.target_points_c0(np.array([idx]))[0]
+                if isinstance(s, Plane):
+                    t_d = s.point
+                else:  # every target at once, once per surface estimate
+                    if self._targets is None:
+                        self._targets = self.target_points_c0()
+                    t_d = self._targets[idx]
                 self._normals[idx] = np.asarray(s.normal_at(t_d), dtype=float)
             self.normal_est = self._normals[idx]
         pose_est = self.model(q_ins)[0]

@@ -130,8 +130,9 @@ class InstrumentEKF:
     """EKF over ``(alpha, beta, d)``: play-operator prediction, marker / play / contact updates.
 
     The state lives in a ``filterpy`` :class:`~filterpy.kalman.ExtendedKalmanFilter` (``x``,
-    ``P``); the updates are its equations (Joseph form) written out for the 3-state filter, with
-    the constant matrices built once (the generic ``update`` cost about 4x more per call).
+    ``P``); the updates are its equations written out for the 3-state filter, with the constant
+    matrices built once and the covariance in the closed form the Joseph form takes for the
+    optimal gain (the generic ``update`` cost about 4x more per call).
     """
 
     def __init__(
@@ -151,7 +152,6 @@ class InstrumentEKF:
         self.q_proc = np.diag(np.asarray(process_std, dtype=float) ** 2 + (0.25 * (hi - lo)) ** 2)
         self.r_px = float(meas_std_px) ** 2
         self.r_contact = float(contact_std_mm) ** 2
-        self._R_markers = np.eye(4) * self.r_px  # (4, 4)
         self._R_play = np.diag((2 * self.half_max) ** 2 / 12.0 + 1e-6)  # (3, 3)
         from filterpy.kalman import ExtendedKalmanFilter  # lazy: filterpy imports scipy.stats
 
@@ -178,32 +178,29 @@ class InstrumentEKF:
         _, px, H = self.model(q)
         return px.ravel(), H  # (4,), (4, 3)
 
-    def _joseph(self, K: np.ndarray, H: np.ndarray, R: np.ndarray | float, P0: np.ndarray) -> None:
-        """Covariance after the gain ``K`` (3, m) of a measurement ``H`` (m, 3), noise ``R``."""
-        I_KH = np.eye(3) - K @ H
-        KRK = K @ K.T * R if isinstance(R, float) else K @ R @ K.T
-        self.ekf.P = I_KH @ P0 @ I_KH.T + KRK
-
     def update_markers(self, px: np.ndarray, iterations: int = 2) -> None:
         """Marker pixels (2, 2) [px] (bend end, tip): iterated EKF update (relinearized; stops
         early when the iterate no longer moves)."""
         e = self.ekf
-        x0, P0 = e.x.copy(), e.P.copy()
-        R = self._R_markers
-        rP0_inv = self.r_px * inv3(P0)  # (3, 3)
+        x0 = e.x.copy()
+        rP0_inv = self.r_px * inv3(e.P)  # (3, 3)
         z = np.asarray(px, dtype=float).ravel()
         x = x0
         for _ in range(iterations):  # IEKF: linearize at the current iterate, update from the prior
             hx, H = self._markers(x)
             # K = P0 H' (H P0 H' + r I)^-1 = (H' H + r P0^-1)^-1 H' (R = r I)
-            K = inv3(H.T @ H + rP0_inv) @ H.T  # (3, 4)
+            M_inv = inv3(H.T @ H + rP0_inv)  # (3, 3)
+            K = M_inv @ H.T  # (3, 4)
             x_new = x0 + K @ (z - hx - H @ (x0 - x))
             done = float(np.max(np.abs(x_new - x))) < 1e-6  # [rad, mm]: < 1e-3 px
             x = x_new
             if done:
                 break
         e.x = x
-        self._joseph(K, H, R, P0)
+        # the covariance for this gain: (P0^-1 + H' H / r)^-1 = r M^-1 (the Joseph form's value
+        # for the optimal gain, without its six products), symmetrised
+        P = self.r_px * M_inv
+        e.P = 0.5 * (P + P.T)
 
     def update_play(self, q_cmd: np.ndarray) -> None:
         """The true joint lies within the largest half width of the command (a soft bound)."""
@@ -211,8 +208,9 @@ class InstrumentEKF:
         P0 = e.P
         K = P0 @ inv3(P0 + self._R_play)  # (3, 3) = P (P + R)^-1, H = I
         e.x = e.x + K @ (np.asarray(q_cmd[:3], dtype=float) - e.x)
-        I_K = np.eye(3) - K
-        e.P = I_K @ P0 @ I_K.T + K @ self._R_play @ K.T
+        # the Joseph form's value for this optimal gain: (I - K) P = K R, symmetrised
+        KR = K @ self._R_play
+        e.P = 0.5 * (KR + KR.T)
 
     def update_contact(self, axis_surface: Surface, camera: np.ndarray, gap: float = 0.0) -> None:
         """The tip (probe axis end) lies ``gap`` [mm] outside the axis surface (0: in contact; the
@@ -222,11 +220,11 @@ class InstrumentEKF:
         tip = pose.tip + np.array([camera[0], camera[1], 0.0])
         m = np.asarray(axis_surface.normal_at(tip), dtype=float)
         H = (m @ pose.J_ins)[None, :]  # (1, 3)
-        P0 = e.P
-        PHt = P0 @ H.T  # (3, 1)
-        K = PHt / (float((H @ PHt)[0, 0]) + self.r_contact)  # (3, 1)
-        e.x = e.x - K[:, 0] * (float(axis_surface.signed_distance(tip)) - gap)
-        self._joseph(K, H, self.r_contact, P0)
+        PHt = e.P @ H[0]  # (3,)
+        S = float(H[0] @ PHt) + self.r_contact
+        e.x = e.x - PHt * ((float(axis_surface.signed_distance(tip)) - gap) / S)
+        # the Joseph form's value for the optimal gain K = P H' / S: P - P H' H P / S
+        e.P = e.P - np.outer(PHt, PHt) / S
 
 
 class CameraPlayTracker:

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import itertools
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import cv2
@@ -26,29 +26,15 @@ ONE = 1 << SHIFT
 @dataclass(frozen=True)
 class InstrumentPrimitives:
     """Projected pieces of the instrument in full-resolution pixels, in drawing order (sheath far
-    to near, then the markers). Plain Python lists: a frame has ~20 pieces, where per-call NumPy
-    overhead would dominate."""
+    to near, then the markers). Each piece is one flat tuple of plain Python numbers (a frame has
+    ~20 pieces, where per-call NumPy overhead and attribute lookups would dominate):
 
-    uv0: list[tuple[float, float]]  # [px] piece start
-    uv1: list[tuple[float, float]]  # [px] piece end
-    w0: list[float]  # [px] half width at the start
-    w1: list[float]  # [px] half width at the end
-    colour: list[tuple[int, int, int]]  # RGB
-    marker: list[bool]  # a marker band (else a sheath segment)
-    box: list[tuple[float, float, float, float]]  # [px] bounding box (incl. the width)
-    # per piece, flat: box (4), uv0, uv1, w0, w1, colour, its luma, marker (what draw_instrument
-    # reads, in one tuple: fewer lookups in its loop)
-    pieces: list[tuple[Any, ...]] = field(init=False, repr=False, compare=False)
+    ``(box_u0, box_v0, box_u1, box_v1, u0, v0, u1, v1, w0, w1, colour, luma, marker)``: the
+    bounding box incl. the width [px], the piece's start and end [px], its half widths there
+    [px], its RGB colour, that colour's luma as a 1-tuple (``cv2.COLOR_RGB2GRAY``) and whether it
+    is a marker band (else a sheath segment)."""
 
-    def __post_init__(self) -> None:
-        pieces = [
-            (*b, *a, *c, w0, w1, col, (round(0.299 * col[0] + 0.587 * col[1] + 0.114 * col[2]),), m)
-            for b, a, c, w0, w1, col, m in zip(
-                self.box, self.uv0, self.uv1, self.w0, self.w1, self.colour, self.marker,
-                strict=True,
-            )
-        ]  # fmt: skip
-        object.__setattr__(self, "pieces", pieces)
+    pieces: list[tuple[Any, ...]]
 
 
 def _arc_breaks(s: list[float], marks: list[float]) -> list[float]:
@@ -114,7 +100,7 @@ def instrument_primitives(
     f = 0.5 * (fx + fy)
     body: list[tuple[float, int]] = []
     bands: list[int] = []
-    pieces: list[tuple] = []
+    pieces: list[tuple[Any, ...]] = []
     m0, m1, m2, m3 = marks  # plain comparisons below, not min / max calls (~20 pieces a frame)
     for i in range(len(P) - 1):
         A, B = P[i], P[i + 1]
@@ -140,18 +126,20 @@ def instrument_primitives(
             rgb, gain = sheath_rgb, light
         else:
             rgb, gain = marker_rgb[which], (light if light >= 0.85 else 0.85)
-        col = (int(rgb[0] * gain), int(rgb[1] * gain), int(rgb[2] * gain))
+        r0, g0, b0 = int(rgb[0] * gain), int(rgb[1] * gain), int(rgb[2] * gain)
+        luma = (round(0.299 * r0 + 0.587 * g0 + 0.114 * b0),)
         w = (w0 if w0 >= w1 else w1) + 1.0
-        box = ((u0 if u0 <= u1 else u1) - w, (v0 if v0 <= v1 else v1) - w,
-               (u0 if u0 >= u1 else u1) + w, (v0 if v0 >= v1 else v1) + w)  # fmt: skip
         if which < 0:
             body.append((-zmid, len(pieces)))
         else:
             bands.append(len(pieces))
-        pieces.append(((u0, v0), (u1, v1), w0, w1, col, which >= 0, box))
+        pieces.append((
+            (u0 if u0 <= u1 else u1) - w, (v0 if v0 <= v1 else v1) - w,
+            (u0 if u0 >= u1 else u1) + w, (v0 if v0 >= v1 else v1) + w,
+            u0, v0, u1, v1, w0, w1, (r0, g0, b0), luma, which >= 0,
+        ))  # fmt: skip
     order = [i for _, i in sorted(body, key=lambda zi: zi[0])] + bands  # painter: far first
-    cols = list(zip(*[pieces[i] for i in order], strict=True)) if order else [[]] * 7
-    return InstrumentPrimitives(*(list(c) for c in cols))
+    return InstrumentPrimitives([pieces[i] for i in order])
 
 
 def draw_instrument(

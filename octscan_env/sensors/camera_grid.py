@@ -36,12 +36,19 @@ class CylinderRayGrid:
         self.D = D
         self.da, self.db, self.dm = D @ a, D @ b, D @ m  # (G,) projections
         self.A = 1.0 - self.da**2  # (G,) |perp(d)|^2
+        self.A_ok = self.A > 1e-15  # (G,) rays not parallel to the axis
         e1, e2 = renderer.e1, renderer.e2
         self.tangent = np.array([[a @ e1, b @ e1], [a @ e2, b @ e2]])  # (2, 2) (sa, sb) -> (tx, ty)
+        c, g = renderer.cfg, renderer.geometry
+        ppm, pad = c.texture_px_per_mm, c.margin_mm * c.texture_px_per_mm
+        # (sa, sb) [mm] -> texture pixels: tx = sa kx0 + sb kx1 + kx2 (and ty), constants folded
+        T = self.tangent
+        self._kx = (T[0, 0] * ppm, T[0, 1] * ppm, pad - g.origin_xy[0] * ppm)
+        self._ky = (T[1, 0] * ppm, T[1, 1] * ppm, pad - g.origin_xy[1] * ppm)
 
     def __call__(self, camera_t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Light (G,) in [0, 1] and texture pixel coordinates x, y (gh, gw) float32."""
-        r, s, g = self.r, self.r.surface, self.r.geometry
+        r, s = self.r, self.r.surface
         assert isinstance(s, Cylinder)
         c = r.cfg
         w_full = np.asarray(camera_t, dtype=float) - s.center
@@ -52,20 +59,20 @@ class CylinderRayGrid:
         A = self.A
         disc = half_B * half_B - A * C  # (G,) discriminant / 4
         sq = np.sqrt(np.maximum(disc, 0.0))
-        with np.errstate(divide="ignore", invalid="ignore"):
-            if s.convex:  # camera outside the cylinder: first entry
-                lam = (-half_B - sq) / A
-                ok = (disc >= 0) & (A > 1e-15) & (lam >= 0)
-                inside = C < 0
-            else:  # camera inside the cylinder (lumen): exit through the wall
-                lam = (-half_B + sq) / A
-                ok = (A > 1e-15) & (lam >= 0)
-                inside = C > 0
-        lam = np.where(ok, lam, np.inf) if not inside else np.zeros_like(lam)
-        hit = np.isfinite(lam) & (lam > 0)
-        lam_s = np.where(hit, lam, 1.0)  # [mm]
+        inside = C < 0 if s.convex else C > 0
+        if inside:  # the camera in the tissue: nothing lit
+            hit = np.zeros(A.shape, dtype=bool)
+            lam_s = np.ones_like(A)
+        else:
+            with np.errstate(divide="ignore", invalid="ignore"):
+                # convex: camera outside the cylinder, first entry; else (lumen) the exit
+                lam = (-half_B - sq) / A if s.convex else (-half_B + sq) / A
+            hit = self.A_ok & (lam > 0)  # a finite lam > 0 (A > 0 keeps it finite)
+            if s.convex:
+                hit &= disc >= 0
+            lam_s = np.where(hit, lam, 1.0)  # [mm]
         # incidence: |n . d| with n = +-perp(X - centre) / R and perp(X - c) . d = B/2 + lam A
-        cos_inc = np.abs(half_B + lam_s * A) / s.radius
+        cos_inc = np.abs(half_B + lam_s * A) * (1.0 / s.radius)
         light = r.vignette * cos_inc * (c.light_ref_mm / lam_s) ** 2
         light = np.where(hit, c.ambient + (1 - c.ambient) * np.minimum(light, 1.0), 0.0)
         # board coordinates: along the axis (sa) and around it (sb, arc length)
@@ -73,9 +80,8 @@ class CylinderRayGrid:
         sb = s.radius * np.arctan2(
             w0 @ self.b + lam_s * self.db, s.sign * (w0 @ self.m + lam_s * self.dm)
         )
-        T = self.tangent
-        ppm, pad = c.texture_px_per_mm, c.margin_mm * c.texture_px_per_mm
         gw, gh = c.grid
-        tx = (sa * T[0, 0] + sb * T[0, 1] - g.origin_xy[0]) * ppm + pad
-        ty = (sa * T[1, 0] + sb * T[1, 1] - g.origin_xy[1]) * ppm + pad
-        return light, tx.astype(np.float32).reshape(gh, gw), ty.astype(np.float32).reshape(gh, gw)
+        (a0, a1, a2), (b0, b1, b2) = self._kx, self._ky
+        tx = (sa * a0 + sb * a1 + a2).astype(np.float32).reshape(gh, gw)
+        ty = (sa * b0 + sb * b1 + b2).astype(np.float32).reshape(gh, gw)
+        return light, tx, ty

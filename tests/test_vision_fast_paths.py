@@ -9,9 +9,10 @@ import pytest
 import octscan_env  # noqa: F401
 from baselines.servo import QPVisualServo
 from octscan_env.perception.estimator import PlayGridFilter
+from octscan_env.perception.rays import ray_depth
 from octscan_env.sensors.bscan import BScanSimulator
 from octscan_env.sim.actuation import play_operator
-from octscan_env.sim.tissue import Plane
+from octscan_env.sim.tissue import Cylinder, Plane, Surface
 
 
 class _GenericPlane(Plane):
@@ -63,22 +64,41 @@ def _vision_env(surface: str):  # type: ignore[no-untyped-def]
     return env
 
 
-def test_ray_depth_on_a_plane_equals_the_generic_path() -> None:
+class _GenericCylinder(Cylinder):
+    """A cylinder that takes the generic code paths."""
+
+
+def _surfaces() -> list[tuple[Surface, Surface]]:
+    out: list[tuple[Surface, Surface]] = list(_planes())
+    for convex in (True, False):
+        args = (np.array([0.5, 0.0, 38.0]), np.array([0.1, 0.0, -1.0]), np.array([0.0, 1.0, 0.0]))
+        out.append((Cylinder(*args, 25.0, convex), _GenericCylinder(*args, 25.0, convex)))
+    return out
+
+
+def test_ray_depth_fast_paths_equal_the_generic_surface_methods() -> None:
+    rng = np.random.default_rng(1)
+    n_finite = 0
+    for fast, generic in _surfaces():
+        for _ in range(30):
+            ray = np.array([*rng.normal(scale=0.4, size=2), 1.0])
+            ray /= np.linalg.norm(ray)
+            cam = rng.normal(scale=2.0, size=2)
+            for gap in (0.0, 0.3):
+                a, b = ray_depth(fast, ray, cam, gap), ray_depth(generic, ray, cam, gap)
+                assert (np.isnan(a) and np.isnan(b)) or a == pytest.approx(b, rel=1e-9, abs=1e-12)
+                n_finite += bool(np.isfinite(a))
+    assert n_finite > 100  # mostly hits: the comparison is not all nan
+
+
+def test_vision_ray_depth_uses_the_estimated_axis_surface() -> None:
     env = _vision_env("plane")
     p = env.unwrapped.sensing.perception
-    s = p.axis_surface_est
-    assert type(s) is Plane
-    rng = np.random.default_rng(1)
-    for _ in range(20):
-        ray = np.array([*rng.normal(scale=0.2, size=2), 1.0])
-        ray /= np.linalg.norm(ray)
-        cam = rng.normal(scale=0.5, size=2)
-        for gap in (0.0, 0.3):
-            p.axis_surface_est = s
-            fast = p._ray_depth(ray, cam, gap)
-            p.axis_surface_est = _GenericPlane(s.point, s.normal)
-            ref = p._ray_depth(ray, cam, gap)
-            assert (np.isnan(fast) and np.isnan(ref)) or fast == pytest.approx(ref, rel=1e-12)
+    assert p.axis_surface_est is not None
+    ray = np.array([0.0, 0.0, 1.0])
+    assert p._ray_depth(ray, np.zeros(2), 0.0) == ray_depth(
+        p.axis_surface_est, ray, np.zeros(2), 0.0
+    )
     env.close()
 
 

@@ -39,6 +39,7 @@ from octscan_env.perception.markers import (
     segment_marker,
     segment_marker_inside,
 )
+from octscan_env.perception.rays import ray_depth
 from octscan_env.perception.registration import register_markers
 from octscan_env.sensors.board import BoardModel
 from octscan_env.sensors.camera_frame import CameraFrame
@@ -399,27 +400,9 @@ class VisionPerception:
 
     def _ray_depth(self, ray: np.ndarray, cam: np.ndarray, gap: float) -> float:
         """Length along the unit ray (3,) from the camera at ``cam`` (2,) [mm] to the surface
-        ``gap`` [mm] outside the estimated axis surface (first order in the gap: the local
-        normal), nan when it misses."""
-        s = self.axis_surface_est
-        assert s is not None
-        if type(s) is Plane:  # Plane.intersect_rays and normal_at of one ray, in scalar math
-            m0, m1, m2 = s.normal_xyz
-            sd = m0 * float(cam[0]) + m1 * float(cam[1]) - s.offset  # camera at z = 0
-            cos = m0 * float(ray[0]) + m1 * float(ray[1]) + m2 * float(ray[2])
-            lam = 0.0 if sd < 0 else (-sd / cos if cos < -1e-12 else math.nan)
-            if gap == 0.0 or math.isnan(lam):
-                return lam
-            return lam + gap / cos if cos < -0.2 else math.nan
-        cam3 = np.array([cam[0], cam[1], 0.0])
-        lam = float(s.intersect_rays(cam3[None], ray[None])[0])
-        if not np.isfinite(lam):  # a miss (intersect_rays gives inf)
-            return math.nan
-        if gap == 0.0:
-            return lam
-        m = np.asarray(s.normal_at(cam3 + lam * ray), dtype=float)
-        cos = float(m @ ray)  # < 0: the normal faces the camera
-        return lam + gap / cos if cos < -0.2 else math.nan
+        ``gap`` [mm] outside the estimated axis surface (:func:`~octscan_env.perception.rays.ray_depth`)."""
+        assert self.axis_surface_est is not None
+        return ray_depth(self.axis_surface_est, ray, cam, gap)
 
     def target_points_c0(self, indices: np.ndarray | None = None) -> np.ndarray:
         """Targets t_d (N, 3) [mm] in F_c0: the drawn path pixels back-projected onto the surface

@@ -39,6 +39,7 @@ from octscan_env.perception.markers import (
     segment_marker,
     segment_marker_inside,
 )
+from octscan_env.perception.rays import ray_depth
 from octscan_env.perception.registration import register_markers
 from octscan_env.sensors.board import BoardModel
 from octscan_env.sensors.camera_frame import CameraFrame
@@ -119,6 +120,7 @@ class VisionPerception:
         self.axis_surface_est: Surface | None = None
         self.normal_est = np.array([0.0, 0.0, -1.0])
         self._normals: dict[int, np.ndarray] = {}  # normal at target i on axis_surface_est
+        self._targets: np.ndarray | None = None  # (N, 3) target_points_c0() on that surface
         self.last_contact: ContactDetection | None = None
         self.detections: dict[str, Any] = {}
 
@@ -335,7 +337,7 @@ class VisionPerception:
         cam3 = np.array([cam[0], cam[1], 0.0])
         self.surface_est = self.board.surface_c0(pose, cam3)
         self.axis_surface_est = self.board.surface_c0(pose, cam3, self._r_sheath)
-        self._normals = {}
+        self._normals, self._targets = {}, None
 
     def _features(
         self,
@@ -353,7 +355,12 @@ class VisionPerception:
             idx = min(max(int(target_index), 0), len(self.target_px) - 1)
             if idx not in self._normals:  # per target, until the next surface estimate
                 s = self.axis_surface_est  # a plane's normal needs no target point
-                t_d = s.point if isinstance(s, Plane) else self.target_points_c0(np.array([idx]))[0]
+                if isinstance(s, Plane):
+                    t_d = s.point
+                else:  # every target at once, once per surface estimate
+                    if self._targets is None:
+                        self._targets = self.target_points_c0()
+                    t_d = self._targets[idx]
                 self._normals[idx] = np.asarray(s.normal_at(t_d), dtype=float)
             self.normal_est = self._normals[idx]
         pose_est = self.model(q_ins)[0]
@@ -393,18 +400,9 @@ class VisionPerception:
 
     def _ray_depth(self, ray: np.ndarray, cam: np.ndarray, gap: float) -> float:
         """Length along the unit ray (3,) from the camera at ``cam`` (2,) [mm] to the surface
-        ``gap`` [mm] outside the estimated axis surface (first order in the gap: the local
-        normal), nan when it misses."""
+        ``gap`` [mm] outside the estimated axis surface (:func:`~octscan_env.perception.rays.ray_depth`)."""
         assert self.axis_surface_est is not None
-        cam3 = np.array([cam[0], cam[1], 0.0])
-        lam = float(self.axis_surface_est.intersect_rays(cam3[None], ray[None])[0])
-        if not np.isfinite(lam):  # a miss (intersect_rays gives inf)
-            return math.nan
-        if gap == 0.0:
-            return lam
-        m = np.asarray(self.axis_surface_est.normal_at(cam3 + lam * ray), dtype=float)
-        cos = float(m @ ray)  # < 0: the normal faces the camera
-        return lam + gap / cos if cos < -0.2 else math.nan
+        return ray_depth(self.axis_surface_est, ray, cam, gap)
 
     def target_points_c0(self, indices: np.ndarray | None = None) -> np.ndarray:
         """Targets t_d (N, 3) [mm] in F_c0: the drawn path pixels back-projected onto the surface

@@ -12,6 +12,7 @@ from __future__ import annotations
 import itertools
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import cv2
 import numpy as np
@@ -25,16 +26,15 @@ ONE = 1 << SHIFT
 @dataclass(frozen=True)
 class InstrumentPrimitives:
     """Projected pieces of the instrument in full-resolution pixels, in drawing order (sheath far
-    to near, then the markers). Plain Python lists: a frame has ~20 pieces, where per-call NumPy
-    overhead would dominate."""
+    to near, then the markers). Each piece is one flat tuple of plain Python numbers (a frame has
+    ~20 pieces, where per-call NumPy overhead and attribute lookups would dominate):
 
-    uv0: list[tuple[float, float]]  # [px] piece start
-    uv1: list[tuple[float, float]]  # [px] piece end
-    w0: list[float]  # [px] half width at the start
-    w1: list[float]  # [px] half width at the end
-    colour: list[tuple[int, int, int]]  # RGB
-    marker: list[bool]  # a marker band (else a sheath segment)
-    box: list[tuple[float, float, float, float]]  # [px] bounding box (incl. the width)
+    ``(box_u0, box_v0, box_u1, box_v1, u0, v0, u1, v1, w0, w1, colour, luma, marker)``: the
+    bounding box incl. the width [px], the piece's start and end [px], its half widths there
+    [px], its RGB colour, that colour's luma as a 1-tuple (``cv2.COLOR_RGB2GRAY``) and whether it
+    is a marker band (else a sheath segment)."""
+
+    pieces: list[tuple[Any, ...]]
 
 
 def _arc_breaks(s: list[float], marks: list[float]) -> list[float]:
@@ -100,7 +100,7 @@ def instrument_primitives(
     f = 0.5 * (fx + fy)
     body: list[tuple[float, int]] = []
     bands: list[int] = []
-    pieces: list[tuple] = []
+    pieces: list[tuple[Any, ...]] = []
     m0, m1, m2, m3 = marks  # plain comparisons below, not min / max calls (~20 pieces a frame)
     for i in range(len(P) - 1):
         A, B = P[i], P[i + 1]
@@ -126,18 +126,20 @@ def instrument_primitives(
             rgb, gain = sheath_rgb, light
         else:
             rgb, gain = marker_rgb[which], (light if light >= 0.85 else 0.85)
-        col = (int(rgb[0] * gain), int(rgb[1] * gain), int(rgb[2] * gain))
+        r0, g0, b0 = int(rgb[0] * gain), int(rgb[1] * gain), int(rgb[2] * gain)
+        luma = (round(0.299 * r0 + 0.587 * g0 + 0.114 * b0),)
         w = (w0 if w0 >= w1 else w1) + 1.0
-        box = ((u0 if u0 <= u1 else u1) - w, (v0 if v0 <= v1 else v1) - w,
-               (u0 if u0 >= u1 else u1) + w, (v0 if v0 >= v1 else v1) + w)  # fmt: skip
         if which < 0:
             body.append((-zmid, len(pieces)))
         else:
             bands.append(len(pieces))
-        pieces.append(((u0, v0), (u1, v1), w0, w1, col, which >= 0, box))
+        pieces.append((
+            (u0 if u0 <= u1 else u1) - w, (v0 if v0 <= v1 else v1) - w,
+            (u0 if u0 >= u1 else u1) + w, (v0 if v0 >= v1 else v1) + w,
+            u0, v0, u1, v1, w0, w1, (r0, g0, b0), luma, which >= 0,
+        ))  # fmt: skip
     order = [i for _, i in sorted(body, key=lambda zi: zi[0])] + bands  # painter: far first
-    cols = list(zip(*[pieces[i] for i in order], strict=True)) if order else [[]] * 7
-    return InstrumentPrimitives(*(list(c) for c in cols))
+    return InstrumentPrimitives([pieces[i] for i in order])
 
 
 def draw_instrument(
@@ -155,30 +157,24 @@ def draw_instrument(
     lo_u, lo_v = offset[0] - 0.5 + 0.5 / sx, offset[1] - 0.5 + 0.5 / sy
     hi_u, hi_v = lo_u + W / sx, lo_v + H / sy
     bx, by = sx * (0.5 - offset[0]) - 0.5, sy * (0.5 - offset[1]) - 0.5
+    # the same in fixed point (x ONE = 2^SHIFT is exact: the same vertices as rounding p * ONE)
+    sxo, syo, bxo, byo = sx * ONE, sy * ONE, bx * ONE, by * ONE
     sw = 0.5 * (sx + sy)
-    for i, box in enumerate(prim.box):
-        if box[2] < lo_u or box[0] > hi_u or box[3] < lo_v or box[1] > hi_v:
+    for b0, b1, b2, b3, u0, v0, u1, v1, w0, w1, col, luma, marker in prim.pieces:
+        if b2 < lo_u or b0 > hi_u or b3 < lo_v or b1 > hi_v:
             continue
-        (u0, v0), (u1, v1) = prim.uv0[i], prim.uv1[i]
-        p0 = (sx * u0 + bx, sy * v0 + by)
-        p1 = (sx * u1 + bx, sy * v1 + by)
-        w0, w1 = prim.w0[i] * sw, prim.w1[i] * sw
-        col = prim.colour[i]
-        if grey:
-            col = (round(0.299 * col[0] + 0.587 * col[1] + 0.114 * col[2]),)
-        if prim.marker[i]:
-            _band(img, p0, p1, w0, w1, col)
+        if marker:
+            _band(
+                img, (sx * u0 + bx, sy * v0 + by), (sx * u1 + bx, sy * v1 + by), w0 * sw, w1 * sw,
+                luma if grey else col,
+            )  # fmt: skip
         else:
             # thick line = quad with round caps (the joints); width follows the depth
             cv2.line(
-                img,
-                (round(p0[0] * ONE), round(p0[1] * ONE)),
-                (round(p1[0] * ONE), round(p1[1] * ONE)),
-                col,
-                max(1, round(w0 + w1)),
-                cv2.LINE_8,
-                SHIFT,
-            )
+                img, (round(sxo * u0 + bxo), round(syo * v0 + byo)),
+                (round(sxo * u1 + bxo), round(syo * v1 + byo)), luma if grey else col,
+                max(1, round(w0 * sw + w1 * sw)), cv2.LINE_8, SHIFT,
+            )  # fmt: skip
 
 
 def _band(
@@ -194,12 +190,15 @@ def _band(
     L = math.hypot(dx, dy)
     if L < 1e-6:
         return
-    nx, ny = -dy / L, dx / L
-    quad = [
-        (p0[0] + w0 * nx, p0[1] + w0 * ny),
-        (p1[0] + w1 * nx, p1[1] + w1 * ny),
-        (p1[0] - w1 * nx, p1[1] - w1 * ny),
-        (p0[0] - w0 * nx, p0[1] - w0 * ny),
-    ]
-    q = np.array([(round(x * ONE), round(y * ONE)) for x, y in quad], dtype=np.int32)
+    nx, ny = -dy / L * ONE, dx / L * ONE
+    x0, y0, x1, y1 = p0[0] * ONE, p0[1] * ONE, p1[0] * ONE, p1[1] * ONE
+    q = np.array(
+        [
+            (round(x0 + w0 * nx), round(y0 + w0 * ny)),
+            (round(x1 + w1 * nx), round(y1 + w1 * ny)),
+            (round(x1 - w1 * nx), round(y1 - w1 * ny)),
+            (round(x0 - w0 * nx), round(y0 - w0 * ny)),
+        ],
+        dtype=np.int32,
+    )
     cv2.fillConvexPoly(img, q, col, cv2.LINE_AA, SHIFT)

@@ -2,8 +2,13 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Any
+
 import cv2
 import numpy as np
+
+if TYPE_CHECKING:
+    from octscan_env.sensors.camera_frame import CameraFrame
 
 MARKER_NAMES = ("bend_end", "tip")
 
@@ -144,3 +149,37 @@ class MarkerTracker:
     @property
     def position(self) -> np.ndarray:
         return np.array([self.kf.x[0], self.kf.x[2]])
+
+
+INNER_HALF = 12  # [px] half side of the first, inner part of a marker search window
+
+
+def search_window(center: np.ndarray, half: int) -> tuple[int, int, int, int]:
+    """Search window (u0, v0, u1, v1) [px] of half size ``half`` around ``center`` (2,)."""
+    u, v = int(center[0]), int(center[1])
+    return (u - half, v - half, u + half + 1, v + half + 1)
+
+
+def search_marker(
+    frame: CameraFrame,
+    center: np.ndarray | None,
+    half: int,
+    low: Any,
+    high: Any,
+    area: int,
+) -> np.ndarray | None:
+    """A marker's centroid [px] in the window around ``center`` (only that region is rendered),
+    or in the whole frame when ``center`` is None. A window larger than ``INNER_HALF`` is searched
+    from its centre part first: a blob found whole there is the one the window would find (unless
+    a larger blob of the colour lies in the rest)."""
+    if center is None:
+        return segment_marker(frame.full(), low, high, area)[0]
+    for h in (INNER_HALF, half) if half > INNER_HALF else (half,):
+        u0, v0, u1, v1 = search_window(center, h)
+        u0, v0, u1, v1 = max(0, u0), max(0, v0), min(frame.width, u1), min(frame.height, v1)
+        if u1 - u0 < 2 or v1 - v0 < 2:
+            return None
+        z, _, inside = segment_marker_inside(frame.region(u0, v0, u1, v1), low, high, area)
+        if z is not None and (inside or h == half):
+            return z + np.array([u0, v0])
+    return None

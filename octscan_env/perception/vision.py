@@ -34,10 +34,11 @@ from octscan_env.perception.board_pose import BoardEstimator, BoardPose, instrum
 from octscan_env.perception.contact import ContactDetection, detect_contact
 from octscan_env.perception.estimator import CameraPlayTracker, InstrumentEKF, MarkerModel
 from octscan_env.perception.markers import (
+    INNER_HALF,
     MARKER_NAMES,
     MarkerTracker,
-    segment_marker,
-    segment_marker_inside,
+    search_marker,
+    search_window,
 )
 from octscan_env.perception.rays import ray_depth
 from octscan_env.perception.registration import register_markers
@@ -48,7 +49,6 @@ from octscan_env.sim.kinematics import Kinematics
 from octscan_env.sim.oct import ContactState
 from octscan_env.sim.tissue import Plane, Surface
 
-INNER_HALF = 12  # [px] half side of the first, inner part of a marker search window
 # the ChArUco frames are rendered and detected at this scale of the full resolution. Measured
 # (QP servo, OCTScanVision-v0, 3 episodes): 1.0 -> 0.277 px mean image error, camera translation
 # 0.011 mm; 0.5 -> 0.301 px, 0.015 mm, at about half the board-pose cost
@@ -223,51 +223,25 @@ class VisionPerception:
         ]
         # one render covers both (inner) windows when they are close
         half = min(self.cfg.roi_half, INNER_HALF)
-        frame.prepare_regions([self._window(p, half) for p in preds if p is not None])
+        frame.prepare_regions([search_window(p, half) for p in preds if p is not None])
         for k, trk in enumerate(self.trackers):
             z = self._track_one(frame, k, trk, preds[k])
             raw.append(z)
             filtered[k] = trk.position if trk.initialized else self.model(q_prior)[1][k]
         return raw, filtered
 
-    @staticmethod
-    def _window(center: np.ndarray, half: int) -> tuple[int, int, int, int]:
-        """Search window (u0, v0, u1, v1) [px] of half size ``half`` around ``center`` (2,)."""
-        u, v = int(center[0]), int(center[1])
-        return (u - half, v - half, u + half + 1, v + half + 1)
-
-    def _search(
-        self, frame: CameraFrame, k: int, center: np.ndarray | None, half: int
-    ) -> np.ndarray | None:
-        """Marker ``k``'s centroid [px] in the window around ``center`` (only that region is
-        rendered), or in the whole frame when ``center`` is None. A window larger than
-        ``INNER_HALF`` is searched from its centre part first: a blob found whole there is the
-        one the window would find (unless a larger blob of the colour lies in the rest)."""
-        c = self.cfg
-        low, high, area = c.hsv_low[k], c.hsv_high[k], c.min_marker_area
-        if center is None:
-            return segment_marker(frame.full(), low, high, area)[0]
-        for h in (INNER_HALF, half) if half > INNER_HALF else (half,):
-            u0, v0, u1, v1 = self._window(center, h)
-            u0, v0, u1, v1 = max(0, u0), max(0, v0), min(frame.width, u1), min(frame.height, v1)
-            if u1 - u0 < 2 or v1 - v0 < 2:
-                return None
-            z, _, inside = segment_marker_inside(frame.region(u0, v0, u1, v1), low, high, area)
-            if z is not None and (inside or h == half):
-                return z + np.array([u0, v0])
-        return None
-
     def _track_one(
         self, frame: CameraFrame, k: int, trk: MarkerTracker, pred: np.ndarray | None
     ) -> np.ndarray | None:
         """Window search around the prediction, then a wider one, then the whole frame."""
         c = self.cfg
-        z = self._search(frame, k, pred, c.roi_half) if pred is not None else None
+        hsv = (c.hsv_low[k], c.hsv_high[k], c.min_marker_area)
+        z = search_marker(frame, pred, c.roi_half, *hsv) if pred is not None else None
         long_lost = trk.misses >= c.reinit_after
         if z is None and pred is not None and not long_lost:
-            z = self._search(frame, k, pred, 3 * c.roi_half)  # missed in the window: a wider one
+            z = search_marker(frame, pred, 3 * c.roi_half, *hsv)  # missed: a wider window
         elif z is None:  # no track yet, or lost for long: the whole frame
-            z = self._search(frame, k, None, 0)
+            z = search_marker(frame, None, 0, *hsv)
         far = z is not None and pred is not None and float(np.hypot(*(z - pred))) > c.gate_px
         if far and not long_lost:
             z = None  # an outlier (another blob): trust the prediction

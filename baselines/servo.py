@@ -32,6 +32,7 @@ from octscan_env.config import CameraConfig, RobotConfig
 from octscan_env.envs.task import gate_open
 from octscan_env.errors import ConfigError
 from octscan_env.sim.kinematics import Kinematics
+from octscan_env.sim.oct import ContactState
 
 
 @dataclass(frozen=True)
@@ -64,6 +65,10 @@ class ServoConfig:
     integrate_indentation: bool = True
     retreat_mm: float = 0.5  # [mm] nominal step out of a guarded point beyond its bound
     normal_sigmas: float = 2.0  # [-] spreads of the mean normal allowed for in the probe's tilt
+    # [mm] per step: an integrated indentation estimate (vision) that reaches its bound in contact
+    # backs the probe out by this until the OCT sees a gap, which resets the estimate's drift
+    # (else the estimate, an upper bound, can hold the probe at the bound for good); 0: off
+    recover_mm: float = 0.2
 
     @classmethod
     def paper(cls, **kwargs: Any) -> ServoConfig:
@@ -83,6 +88,10 @@ class ServoConfig:
             raise ConfigError(f"latency_steps must be 0 or 1, got {self.latency_steps}")
         if not (0 < self.normal_filter <= 1):
             raise ConfigError(f"normal_filter must be in (0, 1], got {self.normal_filter}")
+        if not (0 <= self.recover_mm <= self.retreat_mm):
+            raise ConfigError(
+                f"need 0 <= recover_mm <= retreat_mm, got {self.recover_mm}, {self.retreat_mm}"
+            )
         if not (0 <= self.delta_margin < self.delta_max):
             raise ConfigError(
                 f"need 0 <= delta_margin < delta_max, got {self.delta_margin}, {self.delta_max}"
@@ -120,6 +129,7 @@ class QPVisualServo:
         self.indentation = IndentationEstimate(cfg.integrate_indentation)
         self.normal = NormalFilter(cfg.normal_filter)
         self.reckoning = DeadReckoning(self.kin)
+        self._recovering = False  # backing out of a drifted indentation estimate (recover_mm)
         self.qp = ServoQP(self.kin, cfg, self.rect, (self.q_min, self.q_max, self.dq_max))
 
     @classmethod
@@ -172,6 +182,7 @@ class QPVisualServo:
         self.indentation.reset()
         self.normal.reset()
         self.reckoning.reset()
+        self._recovering = False
 
     # ------------------------------------------------------------------ SB3 protocol
     def predict(
@@ -238,7 +249,12 @@ class QPVisualServo:
         if c.latency_steps == 1:  # the last increment may be realised but not yet seen
             prev = np.asarray(raw["prev_action"], dtype=float).tolist()
         a, allowance, room = indentation_allowance(rows, left, prev, self._dq_max)
-        return obs, Guard(hold, allowance, a, room=room)
+        if not (c.integrate_indentation and c.recover_mm > 0) or state != _CONTACT:
+            self._recovering = False  # (a gap seen out of contact resets the estimate)
+        elif float(room.min()) < AT_BOUND_MM:
+            self._recovering = True
+        retreat = c.recover_mm if self._recovering else 0.0
+        return obs, Guard(hold, allowance, a, room=room, retreat=retreat)
 
     def solve(
         self, obs: dict[str, np.ndarray], relax: bool, guard: Guard | None
@@ -312,11 +328,14 @@ class Guard:
     a: np.ndarray  # (P, 5) m' J: rate of the distance to the tissue per joint, P guarded points
     cuts: np.ndarray | None = None  # (k, 5) 0/1 joint subsets of the bound's rows; None: all 31
     room: np.ndarray | None = None  # (P,) [mm] allowance before clipping at 0 (< 0: excess)
+    retreat: float = 0.0  # [mm] forced step out of the deepest point (recover_mm), 0: none
 
     def with_cuts(self, cuts: np.ndarray | None) -> Guard:
         """The same guard with other rows of the bound (``dataclasses.replace``, faster)."""
-        return Guard(self.hold, self.allowance, self.a, cuts, self.room)
+        return Guard(self.hold, self.allowance, self.a, cuts, self.room, self.retreat)
 
 
+AT_BOUND_MM = 0.02  # [mm] a guarded point this close to its bound is at it (recover_mm)
+_CONTACT = int(ContactState.CONTACT)  # state III
 _FALLBACK_SOLVER = "daqp"  # active set: exact on the degenerate rows of the indentation bound
 _MAX_CUTS = 6  # cutting-plane rounds before all 31 rows of the indentation bound are used

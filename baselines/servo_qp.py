@@ -249,8 +249,8 @@ def _guard_rows(guard: Any, retreat_mm: float) -> list[Inequality]:
             out.append(indentation_constraint(a_p, zero, float(allow), guard.cuts))
     room = guard.room
     j = int(room.argmin())
-    if room[j] < 0.0:  # the deepest sample beyond its bound must step out
-        step = min(-float(room[j]), retreat_mm)  # [mm] nominally
+    if room[j] < 0.0 or guard.retreat > 0.0:  # the deepest sample beyond its bound steps out
+        step = min(max(-float(room[j]), guard.retreat), retreat_mm)  # [mm] nominally
         out.append((-guard.a[j][None, :], np.array([-step])))
     return out
 

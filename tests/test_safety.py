@@ -21,6 +21,7 @@ from baselines.rollout import run_episode
 from baselines.safety import IndentationEstimate, predict_latency, probe_rates
 from baselines.servo import QPVisualServo, ServoConfig
 from octscan_env.config import EnvConfig
+from octscan_env.errors import ConfigError
 from octscan_env.sim.actuation import play_operator
 from octscan_env.sim.simulator import STRASSimulator
 from octscan_env.sim.tissue import Cylinder
@@ -130,6 +131,38 @@ def test_point_beyond_its_bound_steps_out() -> None:
     rates, _, _ = probe_rates(pol.kin, np.asarray(deep["q"], dtype=float), pol.normal.value)
     assert rates[0] @ dq >= pol.config.retreat_mm - 1e-6  # out by retreat_mm (0.5 < 0.6 excess)
     assert worst_case_inward(rates[0], np.zeros(5), dq) <= 1e-6
+    env.close()
+
+
+def test_a_drifted_indentation_estimate_at_its_bound_backs_out_until_a_gap_is_seen() -> None:
+    """Vision integrates the indentation in contact from the joint estimate, an upper bound that
+    drifts: at its bound the probe backs out by recover_mm a step, in contact, instead of holding
+    there for good, and stops doing so once the OCT sees a gap (the estimate's reset)."""
+    env, obs, _ = _in_contact()
+    pol = QPVisualServo.from_env(env, integrate_indentation=True)
+    pol.reset()
+    touch = dict(obs)
+    touch["contact"] = np.array([0.0, 0.0, 1.0], dtype=np.float32)
+    touch["oct_gap"] = np.array([0.0], dtype=np.float32)
+    pol.compute(touch)  # first contact: the reference of the integration
+    lim = pol.config.delta_max - pol.config.delta_margin
+    _, depth0 = pol.indentation._ref
+    pol.indentation._ref = (lim - 0.005, depth0)  # drifted to 5 um below the bound
+    dq = pol.compute(touch)
+    assert pol.last_info["indentation_est"] == pytest.approx(lim - 0.005, abs=1e-6)
+    rates, _, _ = probe_rates(pol.kin, np.asarray(touch["q"], dtype=float), pol.normal.value)
+    assert rates[0] @ dq >= pol.config.recover_mm - 1e-6  # out, though within the bound
+    dq2 = pol.compute(touch)  # still in contact: still backing out
+    assert rates[0] @ dq2 >= pol.config.recover_mm - 1e-3
+    seen = dict(touch)
+    seen["contact"] = np.array([0.0, 1.0, 0.0], dtype=np.float32)
+    seen["oct_gap"] = np.array([0.4], dtype=np.float32)
+    pol.compute(seen)
+    assert not pol._recovering and pol.indentation.value == pytest.approx(-0.4)
+    off = QPVisualServo.from_env(env, integrate_indentation=True, recover_mm=0.0)
+    with pytest.raises(ConfigError, match="recover_mm"):
+        QPVisualServo.from_env(env, recover_mm=1.0)  # above retreat_mm
+    assert off.config.recover_mm == 0.0
     env.close()
 
 

@@ -282,3 +282,14 @@ def test_safe_servo_finishes_a_convex_cylinder_scene() -> None:
     rec = run_episode(env, QPVisualServo.from_env(env), 10050)
     assert env.unwrapped.scene_info["surface"]["kind"] == "cylinder"
     assert rec.finished and rec.coverage > 0.98 and rec.safety_violations == 0
+
+
+def test_the_recovery_lets_a_drifted_vision_episode_finish() -> None:
+    """Seed 10021 of the backlash-vision random scenes: without the recovery the drifted estimate
+    holds the probe at its bound from sample 11 to the time limit; with it the path is scanned."""
+    env = gym.make("OCTScanBacklashVision-v0", scenario="random")
+    held = run_episode(env, QPVisualServo.from_env(env, recover_mm=0.0), 10021)
+    done = run_episode(env, QPVisualServo.from_env(env), 10021)
+    assert not held.finished and held.coverage < 0.5
+    assert done.finished and done.coverage > 0.9 and done.safety_violations == 0
+    env.close()

@@ -260,13 +260,16 @@ VISION_DEADZONE_FRAC = 0.35
 
 def default_deadzone_frac(env: Any) -> float:
     """:data:`VISION_DEADZONE_FRAC` on a vision-sensing env, else 0 (no relative dead zone)."""
-    base = env.unwrapped if hasattr(env, "unwrapped") else env
-    cfg = getattr(base, "cfg", None)
+    cfg = _env_cfg(env)
     return VISION_DEADZONE_FRAC if getattr(cfg, "sensing", "model") == "vision" else 0.0
 
 
 def _encoder_camera(env: Any) -> bool:
     """Whether the env observes the camera through the encoders (``camera_estimate="commanded"``)."""
-    base = env.unwrapped if hasattr(env, "unwrapped") else env
-    cfg = getattr(base, "cfg", None)
+    cfg = _env_cfg(env)
     return cfg is None or getattr(cfg.perception, "camera_estimate", "commanded") == "commanded"
+
+
+def _env_cfg(env: Any) -> Any:
+    """The ``EnvConfig`` of an octscan env, wrapped or not (None for anything else)."""
+    return getattr(env.unwrapped if hasattr(env, "unwrapped") else env, "cfg", None)

@@ -222,7 +222,7 @@ class OCTScanVectorEnv(VectorEnv):
         surface = self.surface if self.scenes is None else self.scenes.surfaces.rows(idx)
         if surface.is_plane:
             c = plane_contact(
-                self.surface, self.bkin, x[:, :3], pose, camera, tip_kin, bend, r, cc.kappa,
+                surface, self.bkin, x[:, :3], pose, camera, tip_kin, bend, r, cc.kappa,
                 cc.whole_probe,
             )  # fmt: skip
         else:

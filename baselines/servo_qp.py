@@ -233,7 +233,7 @@ class ServoQP:
             bupper = np.array(ub + h)  # (5 + 4,) DAQP's stacked bounds: box, then G x <= h
         blower = np.array(lb + [-1e30] * G_arr.shape[0])
         problem = ServoProblem(P, np.array(cost), G_arr, (lb, ub), (bupper, blower))
-        est = {"e_o": abs(nm), "e_i": float(np.hypot(e0, e1)), "contact": state, "eta": eta}
+        est = {"e_o": abs(nm), "e_i": math.hypot(e0, e1), "contact": state, "eta": eta}
         return problem, est
 
 

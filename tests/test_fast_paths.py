@@ -136,6 +136,10 @@ def test_scalar_kinematics_match_the_vectorised(tilt: float) -> None:
         ref = _centre_line_reference(kin, q[:3], pose) + np.array(cam)
         np.testing.assert_allclose(np.array(pts), ref, rtol=0, atol=1e-11)
         np.testing.assert_allclose(kin.centre_line(q[:3], pose), ref - cam, rtol=0, atol=1e-11)
+        m = rng.standard_normal(3)
+        m /= np.linalg.norm(m)
+        heights = kin.centre_line_heights(*q[:3].tolist(), bend, tip, cam, tuple(m.tolist()))
+        np.testing.assert_allclose(heights, ref @ m, rtol=0, atol=1e-10)  # the plane's collision
         axis = kin.probe_axis_points(q[:3])  # (11, 3): channel exit ... bending end, tip
         np.testing.assert_allclose(axis[-2:], [pose.bend_end, pose.tip], rtol=0, atol=1e-11)
         np.testing.assert_allclose(axis[0], kin.ch2cam_t, rtol=0, atol=1e-12)

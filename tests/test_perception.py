@@ -32,6 +32,21 @@ def test_cone_samples_stay_in_cone_and_fill_it(sampling: str) -> None:
     assert np.mean(ang < half / 2) == pytest.approx(expected, abs=0.03)
 
 
+def test_scalar_cone_sample_matches_the_vector_formula() -> None:
+    """The scalar sample_cone is the cross-product construction written with NumPy."""
+    rng = np.random.default_rng(1)
+    for _ in range(200):
+        a = rng.standard_normal(3)
+        a /= np.linalg.norm(a)
+        half, u1, u2 = 0.7, *rng.random(2)
+        cos_t = 1.0 - u1 * (1.0 - math.cos(half))
+        sin_t, phi = math.sqrt(1.0 - cos_t**2), 2.0 * math.pi * u2
+        e1 = np.cross(a, [1.0, 0.0, 0.0] if abs(a[0]) < 0.9 else [0.0, 1.0, 0.0])
+        e1 /= np.linalg.norm(e1)
+        ref = cos_t * a + sin_t * (math.cos(phi) * e1 + math.sin(phi) * np.cross(a, e1))
+        np.testing.assert_allclose(sample_cone(a, half, u1, u2), ref, rtol=0, atol=1e-14)
+
+
 def test_psi_conventions() -> None:
     assert PerceptionConfig(psi_deg=84.0, psi_convention="full").half_angle == pytest.approx(
         math.radians(42.0)

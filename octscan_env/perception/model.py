@@ -29,12 +29,20 @@ def sample_cone(
         cos_t = math.cos(u1 * half_angle)
     sin_t = math.sqrt(max(0.0, 1.0 - cos_t * cos_t))
     phi = 2.0 * math.pi * u2
-    a = axis
-    helper = (1.0, 0.0, 0.0) if abs(a[0]) < 0.9 else (0.0, 1.0, 0.0)
-    e1 = np.cross(a, helper)
-    e1 /= np.linalg.norm(e1)
-    e2 = np.cross(a, e1)
-    return cos_t * a + sin_t * (math.cos(phi) * e1 + math.sin(phi) * e2)
+    a0, a1, a2 = np.asarray(axis, dtype=float).tolist()  # floats: np.cross costs ~10 us a call
+    h0, h1, h2 = (1.0, 0.0, 0.0) if abs(a0) < 0.9 else (0.0, 1.0, 0.0)
+    b0, b1, b2 = a1 * h2 - a2 * h1, a2 * h0 - a0 * h2, a0 * h1 - a1 * h0  # e1 = a x helper
+    nb = math.sqrt(b0 * b0 + b1 * b1 + b2 * b2)
+    b0, b1, b2 = b0 / nb, b1 / nb, b2 / nb
+    c0, c1, c2 = a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0  # e2 = a x e1
+    cp, sp = math.cos(phi), math.sin(phi)
+    return np.array(
+        [
+            cos_t * a0 + sin_t * (cp * b0 + sp * c0),
+            cos_t * a1 + sin_t * (cp * b1 + sp * c1),
+            cos_t * a2 + sin_t * (cp * b2 + sp * c2),
+        ]
+    )  # (3,)
 
 
 NOISE_BLOCK = 64  # [steps] per-step noise is pre-drawn in blocks of this many rows

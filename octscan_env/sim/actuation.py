@@ -114,7 +114,7 @@ def clip_increment(
     hi_ = q_max.tolist() if isinstance(q_max, np.ndarray) else q_max
     v_ = dq_max.tolist() if isinstance(dq_max, np.ndarray) else dq_max
     A, Q = dq.tolist(), q_cmd.tolist()
-    out, clip, clipped = list(A), [0.0] * len(A), False
+    out, clip, clipped, changed = list(A), [0.0] * len(A), False, False
     for i in range(len(A)):
         a, q = A[i], Q[i]
         lb, ub, v = lo_[i] - q, hi_[i] - q, v_[i]
@@ -128,8 +128,11 @@ def clip_increment(
         if o > ub:
             o = ub
         if o != a:
+            changed = True
             out[i] = o
             clip[i] = c = o - a
             # relative tolerance: float32 observations/actions round-trip
             clipped = clipped or abs(c) > 1e-6 * (1.0 + abs(a) + abs(q))
+    if not changed and dq.dtype == np.float64:  # the usual case: two cheap arrays
+        return dq.copy(), np.zeros(len(A)), False
     return np.array(out), np.array(clip), clipped

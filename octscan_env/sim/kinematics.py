@@ -277,6 +277,49 @@ class Kinematics:
             pts.append(((bx + t * ux) + cx, (by + t * uy) + cy, (bz + t * uz) + cz))
         return pts
 
+    def centre_line_heights(
+        self,
+        alpha: float,
+        beta: float,
+        d: float,
+        bend_end: Vec3,
+        tip: Vec3,
+        offset: Vec3,
+        m: Vec3,
+        n_bend: int = 4,
+        n_probe: int = 3,
+    ) -> list[float]:
+        """``m . p`` of every point ``p`` of :meth:`centre_line_points` (same order, tip last)
+        without building the points: the plane's collision test of the simulator's step."""
+        s_len = self.robot.bend_length
+        m0, m1, m2 = m
+        if self._identity_R:
+            h0, h1, h2 = m0, m1, m2  # m in F_ch
+        else:
+            (r0, r1, r2) = self._R  # R^T m: the arc is in F_ch
+            h0 = r0[0] * m0 + r1[0] * m1 + r2[0] * m2
+            h1 = r0[1] * m0 + r1[1] * m1 + r2[1] * m2
+            h2 = r0[2] * m0 + r1[2] * m1 + r2[2] * m2
+        o = self._o
+        base = m0 * (o[0] + offset[0]) + m1 * (o[1] + offset[1]) + m2 * (o[2] + offset[2])
+        lat_gain = h0 * math.cos(alpha) + h1 * math.sin(alpha)
+        straight = abs(beta) < 1e-9
+        k_s = 0.0 if straight else s_len / beta
+        out = [base, base + h2 * d]
+        for k in range(1, n_bend):  # the last arc point is exactly bend_end
+            fr = k / n_bend
+            if straight:
+                lat, ax = 0.5 * beta * s_len * fr * fr, s_len * fr
+            else:
+                lat, ax = k_s * (1.0 - math.cos(beta * fr)), k_s * math.sin(beta * fr)
+            out.append(base + lat_gain * lat + h2 * (d + ax))
+        c = m0 * offset[0] + m1 * offset[1] + m2 * offset[2]
+        hb = m0 * bend_end[0] + m1 * bend_end[1] + m2 * bend_end[2]
+        ht = m0 * tip[0] + m1 * tip[1] + m2 * tip[2]
+        for k in range(n_probe + 1):  # linear along the rigid probe
+            out.append(hb + (k / n_probe) * (ht - hb) + c)
+        return out
+
     def q_to_x_list(self, q: np.ndarray) -> list[float]:
         """:meth:`q_to_x` as a list of floats."""
         q0, q1, q2, q3, q4 = q.tolist()

@@ -119,49 +119,59 @@ class STRASSimulator:
         r = tk.robot.sheath_radius
         pen = r - self.surface.signed_distance(tip_kin)  # type: ignore[arg-type]
         cc = self.cfg.contact
-        # (M,) F_c0, tip last
-        pts = tk.centre_line_points(xt[0], xt[1], xt[2], bend_ck, tip_ck, (cx, cy, cz))
-        body = self._depths(pts[:-1])  # (M - 1,) bending section, probe
-        b_max = max(body)
-        j = body.index(b_max)  # the first deepest point (numpy's argmax)
+        surf = self.surface
+        plane = isinstance(surf, Plane)
+        if plane:  # heights m . p of the centre line (M,) F_c0, tip last: no points needed
+            hs = tk.centre_line_heights(
+                xt[0], xt[1], xt[2], bend_ck, tip_ck, (cx, cy, cz), surf.normal_xyz
+            )
+            b_max = r - (min(hs[:-1]) - surf.offset)  # bending section, probe
+            at: Vec3 = tip_kin  # the normal is the same everywhere
+        else:
+            # (M,) F_c0, tip last
+            pts = tk.centre_line_points(xt[0], xt[1], xt[2], bend_ck, tip_ck, (cx, cy, cz))
+            body = self._depths(pts[:-1])  # (M - 1,) bending section, probe
+            b_max = max(body)
+            at = pts[body.index(b_max)]  # the first deepest point (numpy's argmax)
         # the deepest point of the whole instrument meets the tissue (the tip, usually)
         whole = cc.whole_probe and b_max > pen
-        deep, at = (b_max, pts[j]) if whole else (pen, tip_kin)
+        deep = b_max if whole else pen
+        if not whole:
+            at = tip_kin
         commanded = max(0.0, pen, b_max)
         bend = (bend_ck[0] + cx, bend_ck[1] + cy, bend_ck[2] + cz)
         if deep > 0.0:
             # tissue and instrument share the penetration as springs in series
             delta = cc.kappa * deep
-            surf = self.surface
-            m0, m1, m2 = (
-                surf.normal_xyz
-                if isinstance(surf, Plane)
-                else surf.normal_at(np.array(at)).tolist()
-            )
+            m0, m1, m2 = surf.normal_xyz if plane else surf.normal_at(np.array(at)).tolist()
             k = deep - delta
             sh = (k * m0, k * m1, k * m2)
             tip = (tip_kin[0] + sh[0], tip_kin[1] + sh[1], tip_kin[2] + sh[2])
             bend = (bend[0] + sh[0], bend[1] + sh[1], bend[2] + sh[2])
             tip_ck = (tip_ck[0] + sh[0], tip_ck[1] + sh[1], tip_ck[2] + sh[2])
-            shaft = max(0.0, max(self._depths(pts, sh)))
+            if plane:  # the shift moves every height by m . sh
+                m_sh = m0 * sh[0] + m1 * sh[1] + m2 * sh[2]
+                shaft = max(0.0, r - (min(hs) + m_sh - surf.offset))
+            else:
+                shaft = max(0.0, max(self._depths(pts, sh)))
         else:
             delta, shaft = 0.0, max(0.0, b_max)
             tip = tip_kin
         oc = self.cfg.oct
-        gap = oct_gap(self.surface, tip, n, r, oc.n_alines)  # type: ignore[arg-type]
-        return SimState(
-            q_cmd=q_cmd.copy(),
-            q_true=np.array([xt[0], xt[1], xt[2], cx, cy]),
-            camera=np.array((cx, cy, cz)),
-            tip=np.array(tip),
-            tip_ck=np.array(tip_ck),
-            bend_end=np.array(bend),
-            direction=np.array(n),
-            penetration=max(0.0, pen),
-            indentation=delta,
-            force=cc.k_tissue * delta,
-            gap=gap,
-            contact=contact_state(gap, oc.range_mm, oc.contact_tol),
-            shaft_penetration=shaft,
-            commanded_penetration=commanded,
+        gap = oct_gap(surf, tip, n, r, oc.n_alines)  # type: ignore[arg-type]
+        return SimState(  # positional, in field order: a third of the keyword call's cost
+            q_cmd.copy(),  # q_cmd
+            np.array([xt[0], xt[1], xt[2], cx, cy]),  # q_true
+            np.array((cx, cy, cz)),  # camera
+            np.array(tip),  # tip
+            np.array(tip_ck),  # tip_ck
+            np.array(bend),  # bend_end
+            np.array(n),  # direction
+            max(0.0, pen),  # penetration
+            delta,  # indentation
+            cc.k_tissue * delta,  # force
+            gap,  # gap
+            contact_state(gap, oc.range_mm, oc.contact_tol),  # contact
+            shaft,  # shaft_penetration
+            commanded,  # commanded_penetration
         )

@@ -59,6 +59,9 @@ class TrainConfig:
     residual_penalty: float = 0.1  # [-] reward weight on -||a||^2 / 5
     # "qp" | "adaptive_inverse" | "adaptive_inverse_filtered" (agents.residual.make_base_policy)
     base_policy: str = "qp"
+    # "full" | "relative" (agents.residual.FEATURE_SETS: errors, lags and the base action only,
+    # no absolute joints, pixels or directions, so the inputs do not name the scene)
+    features: str = "full"
     env_kwargs: Mapping[str, Any] = field(default_factory=dict)  # gym.make keywords
     servo_kwargs: Mapping[str, Any] = field(default_factory=dict)  # ServoConfig fields
     policy_kwargs: Mapping[str, Any] = field(default_factory=lambda: {"net_arch": [128, 128]})
@@ -80,6 +83,10 @@ class TrainConfig:
             self.base_policy in ("qp", "adaptive_inverse", "adaptive_inverse_filtered"),
             "base_policy must be 'qp', 'adaptive_inverse' or 'adaptive_inverse_filtered', got "
             f"{self.base_policy!r}",
+        )
+        require(
+            self.features in ("full", "relative"),
+            f"features must be 'full' or 'relative', got {self.features!r}",
         )
         require(0 <= self.residual_penalty <= 100, "residual_penalty must be in [0, 100]")
         for name in ("eval_freq", "checkpoint_freq", "n_eval_episodes"):

@@ -67,10 +67,30 @@ def make_base_policy(
     raise ValueError(f"base must be one of {list(BASE_POLICIES)}, got {base!r}")
 
 
-class ResidualFeatures:
-    """Raw ``OCTScan`` observation -> scaled Dict for the agent (stateful: ``play_state``)."""
+# the scene-independent keys: errors, joint lags, the play state and actions (no absolute joints,
+# pixels or directions, whose distribution is the training scene's)
+RELATIVE_KEYS = (
+    "gap",
+    "image_error",
+    "orientation_error",
+    "contact",
+    "preview",
+    "prev_action",
+    "play_state",
+    "base_action",
+)
+FEATURE_SETS = ("full", "relative")
 
-    def __init__(self, env: gym.Env, with_base_action: bool = True) -> None:
+
+class ResidualFeatures:
+    """Raw ``OCTScan`` observation -> scaled Dict for the agent (stateful: ``play_state``).
+
+    ``features="relative"`` keeps only :data:`RELATIVE_KEYS`."""
+
+    def __init__(self, env: gym.Env, with_base_action: bool = True, features: str = "full") -> None:
+        if features not in FEATURE_SETS:
+            raise ValueError(f"features must be one of {FEATURE_SETS}, got {features!r}")
+        self.feature_set = features
         base = env.unwrapped
         rob = base.cfg.robot
         cam = base.cfg.camera
@@ -109,6 +129,9 @@ class ResidualFeatures:
         }
         if with_base_action:
             sizes["base_action"] = 5
+        if features == "relative":
+            sizes = {k: v for k, v in sizes.items() if k in RELATIVE_KEYS}
+        self._keys = tuple(sizes)
         self.space = spaces.Dict(
             {k: spaces.Box(-CLIP, CLIP, (s,), dtype=np.float32) for k, s in sizes.items()}
         )
@@ -149,7 +172,7 @@ class ResidualFeatures:
             if base_action is None:
                 raise ValueError("the residual features need the base action")
             out["base_action"] = np.asarray(base_action, dtype=float) / self.dq_max
-        return {k: np.clip(v, -CLIP, CLIP).astype(np.float32) for k, v in out.items()}
+        return {k: np.clip(out[k], -CLIP, CLIP).astype(np.float32) for k in self._keys}
 
 
 def compose_action(
@@ -183,6 +206,7 @@ class ResidualWrapper(gym.Wrapper):
         residual_penalty: reward weight on ``-||a||^2 / 5`` (keeps the agent near the QP servo).
         servo_kwargs: overrides for :meth:`QPVisualServo.from_env` (e.g. ``solver``).
         base_policy: the base policy the residual corrects (:func:`make_base_policy`).
+        features: the agent's inputs, ``"full"`` or ``"relative"`` (:class:`ResidualFeatures`).
     """
 
     def __init__(
@@ -193,6 +217,7 @@ class ResidualWrapper(gym.Wrapper):
         residual_penalty: float = 0.0,
         servo_kwargs: dict[str, Any] | None = None,
         base_policy: str = "qp",
+        features: str = "full",
     ) -> None:
         super().__init__(env)
         if not (np.isfinite(scale) and scale > 0):
@@ -208,7 +233,7 @@ class ResidualWrapper(gym.Wrapper):
         self.q_min = np.asarray(rob.q_min, dtype=float)
         self.q_max = np.asarray(rob.q_max, dtype=float)
         self.servo = make_base_policy(env, base_policy, servo_kwargs) if self.residual else None
-        self.features = ResidualFeatures(env, with_base_action=self.residual)
+        self.features = ResidualFeatures(env, with_base_action=self.residual, features=features)
         self.observation_space = self.features.space
         self.action_space = spaces.Box(-1.0, 1.0, (5,), dtype=np.float32)
         self._raw: dict[str, np.ndarray] | None = None
@@ -274,6 +299,7 @@ class ResidualPolicy:
         residual: bool,
         servo_kwargs: dict[str, Any] | None = None,
         base_policy: str = "qp",
+        features: str = "full",
     ) -> None:
         base = env.unwrapped
         rob = base.cfg.robot
@@ -282,7 +308,7 @@ class ResidualPolicy:
         self.scale = float(scale)
         self.residual = bool(residual)
         self.servo = make_base_policy(env, base_policy, servo_kwargs) if residual else None
-        self.features = ResidualFeatures(env, with_base_action=residual)
+        self.features = ResidualFeatures(env, with_base_action=residual, features=features)
         self.dq_max = np.asarray(rob.dq_max, dtype=float)
         self.q_min = np.asarray(rob.q_min, dtype=float)
         self.q_max = np.asarray(rob.q_max, dtype=float)
@@ -369,6 +395,7 @@ def load_policy(path: str | Path, env: gym.Env, trust_pickle: bool = False) -> R
         meta["residual"],
         meta.get("servo_kwargs"),
         meta.get("base_policy", "qp"),
+        meta.get("features", "full"),
     )
     if not same_layout(pol.features.space, model.observation_space):
         raise AgentMismatchError(

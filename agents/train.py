@@ -124,6 +124,7 @@ def make_wrapped_env(env_id: str, cfg: TrainConfig) -> ResidualWrapper:
         residual_penalty=cfg.residual_penalty,
         servo_kwargs=dict(cfg.servo_kwargs),
         base_policy=cfg.base_policy,
+        features=cfg.features,
     )
 
 

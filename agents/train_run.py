@@ -197,6 +197,7 @@ class TrainRun:
             "scale": cfg.scale,
             "residual_penalty": cfg.residual_penalty,
             "base_policy": cfg.base_policy,
+            "features": cfg.features,
             "env_kwargs": cfg.to_dict()["env_kwargs"],
             "servo_kwargs": cfg.to_dict()["servo_kwargs"],
             "train_config": cfg.to_dict(),

@@ -326,3 +326,44 @@ def test_inverse_backlash_corrects_the_camera_only_for_an_encoder_estimate() -> 
     assert InverseBacklashServo.from_env(encoders).correct_camera
     assert AdaptiveInverseBacklashServo.from_env(board)._n_seen == 5  # camera play observed
     assert AdaptiveInverseBacklashServo.from_env(encoders)._n_seen == 3
+
+
+def test_relative_features_do_not_see_the_scene() -> None:
+    """features="relative": only errors, lags and actions; the same probe error on two scenes
+    (default plane, a tilted one) gives the same inputs although q, pixels and normals differ."""
+    from agents.residual import RELATIVE_KEYS
+
+    full = ResidualWrapper(gym.make("OCTScanBacklash-v0"))
+    rel = ResidualWrapper(gym.make("OCTScanBacklash-v0"), features="relative")
+    assert set(rel.observation_space.spaces) == set(RELATIVE_KEYS)
+    assert set(rel.observation_space.spaces) < set(full.observation_space.spaces)
+    obs, _ = rel.reset(seed=3)
+    assert rel.observation_space.contains(obs)
+    env = gym.make("OCTScanBacklash-v0")
+    raw, _ = env.reset(seed=3)
+    feats = ResidualFeatures(env, with_base_action=False, features="relative")
+    moved = {**raw, "q": raw["q"] + 0.1, "q_cmd": raw["q_cmd"] + 0.1, "normal": -raw["normal"]}
+    moved["tip_px"] = raw["tip_px"] + 50.0
+    a, b = feats(raw), ResidualFeatures(env, with_base_action=False, features="relative")(moved)
+    for k in ("gap", "image_error", "preview", "contact"):
+        np.testing.assert_allclose(a[k], b[k], atol=1e-5)
+    with pytest.raises(ValueError, match="features must be one of"):
+        ResidualFeatures(env, features="absolute")
+
+
+def test_an_agent_remembers_its_feature_set(tmp_path: Path) -> None:
+    """load_policy builds the features the agent was trained with (metadata "features")."""
+    from stable_baselines3 import SAC
+
+    from agents.agent_file import save_agent
+
+    env = gym.make("OCTScanBacklash-v0")
+    wrapped = ResidualWrapper(gym.make("OCTScanBacklash-v0"), features="relative")
+    model = SAC("MultiInputPolicy", wrapped, policy_kwargs={"net_arch": [8]}, seed=0)
+    meta = {"env_id": "OCTScanBacklash-v0", "residual": True, "scale": 0.1, "features": "relative"}
+    path = save_agent(model, tmp_path / "rel.agent.zip", meta)
+    pol = load_policy(path, env)
+    assert pol.features.feature_set == "relative"
+    obs, _ = env.reset(seed=0)
+    a, _ = pol.predict(obs)
+    assert a.shape == (5,) and np.all(np.isfinite(a))

@@ -225,14 +225,21 @@ def train(
     name: str | None = None,
     progress_bar: bool = True,
     replay_buffer: str | Path | None = None,
+    threads: int = 1,
 ) -> Path:
     """Train and save the run's files (module docstring); returns the SB3 zip's path.
+
+    ``threads``: torch's intra-op threads. The agents' MLPs are small: one thread trains fastest
+    (8k SAC steps of ``residual_sac.yaml`` took 23 s on 1 thread and 130 s on 2 on the shared
+    2-core machine, the threads contending with the envs).
 
     ``resume``: a checkpoint zip (SB3, pickled: name only your own files) to continue from, with
     its replay buffer (``replay_buffer``, or the one saved with that checkpoint's step count);
     ``timesteps`` is then the total to reach.
     """
     check_train_args(algo, timesteps, n_envs, seed)
+    if not (isinstance(threads, int) and threads >= 1):
+        raise ValueError(f"threads must be an int >= 1, got {threads!r}")
     cfg = load_config(config_path, algo)
     validate(cfg, algo, env_id)
     if resume is not None and not Path(resume).is_file():
@@ -243,7 +250,11 @@ def train(
     written: list[Path] = []
     from agents.train_run import TrainRun
 
+    import torch
+
+    torch.set_num_threads(threads)
     run = TrainRun(algo, env_id, cfg, seed, n_envs, paths, progress_bar, written)
+    run.threads = threads
     try:
         run.build(resume, replay_buffer)
         wall = run.learn(timesteps)

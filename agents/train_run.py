@@ -50,6 +50,7 @@ class TrainRun:
             progress_bar,
             written,
         )
+        self.threads = 1  # torch intra-op threads (set by train)
         self.model: Any = None
         self.venv: Any = None
         self.eval_env: Any = None
@@ -232,6 +233,7 @@ class TrainRun:
                 "seed": self.seed,
                 "config_path": None if config_path is None else str(config_path),
                 "n_envs": self.n_envs,
+                "torch_threads": self.threads,
             },
             "run_dir": str(p.run_dir),
             "best_model": str(p.run_dir / "best" / "best_model.zip"),

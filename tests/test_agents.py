@@ -214,6 +214,9 @@ def test_train_rejects_bad_arguments(tmp_path: Path) -> None:
         train("a2c", timesteps=10, out_dir=tmp_path)
     with pytest.raises(ValueError, match="held-out"):
         train("sac", timesteps=10, seed=10_000, out_dir=tmp_path)
+    with pytest.raises(ValueError, match="threads must be an int >= 1"):
+        train("sac", timesteps=10, out_dir=tmp_path, threads=0)
+    assert not any(tmp_path.iterdir())  # nothing written by a refused call
     bad = tmp_path / "bad.yaml"
     bad.write_text("learning_rate: 0.1\n")
     with pytest.raises(ValueError, match="unknown TrainConfig keys"):

@@ -61,6 +61,12 @@ def add_train(sub: Any) -> None:
         help="with --resume: the replay buffer to load (default: the checkpoint's own step count)",
     )
     tr.add_argument(
+        "--threads",
+        type=positive_int,
+        default=1,
+        help="torch threads (small MLPs train fastest on one; more only contend with the envs)",
+    )
+    tr.add_argument(
         "--engine",
         choices=["sb3", "rllib"],
         default="sb3",
@@ -124,6 +130,7 @@ def cmd_train(args: argparse.Namespace) -> int:
             resume=args.resume,
             progress_bar=args.progress_bar,
             replay_buffer=args.replay_buffer,
+            threads=args.threads,
         )
     except KeyboardInterrupt as exc:  # the checkpoint (if train saved one) is kept
         checkpoint = getattr(exc, "checkpoint", None)

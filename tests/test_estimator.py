@@ -10,7 +10,8 @@ import octscan_env  # noqa: F401
 from baselines.perception_report import q_drift
 from octscan_env.config import EnvConfig, VisionConfig
 from octscan_env.errors import ConfigError
-from octscan_env.perception.estimator import CameraPlayTracker, InstrumentEKF, PlayGridFilter
+from octscan_env.perception.camera_play import CameraPlayTracker
+from octscan_env.perception.estimator import InstrumentEKF, PlayGridFilter
 from octscan_env.perception.registration import marker_points
 from octscan_env.sim.actuation import play_operator
 from octscan_env.sim.kinematics import Kinematics

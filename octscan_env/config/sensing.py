@@ -300,6 +300,9 @@ class VisionConfig:
     reg_encoder: tuple[float, float, float] = (300.0, 300.0, 5.0)
     reg_solver: str = "daqp"
     charuco_every: int = 20  # [frames] ChArUco pose estimation period (1: every frame)
+    # [mm] a ChArUco frame also when the commanded camera moved this far (either axis) since the
+    # last one (0: the period only)
+    charuco_motion: float = 0.0
     charuco_window: int = 11  # [px] single adaptive-threshold window of the ArUco detector (speed)
     # [ChArUco frames] period of the full marker detection (camera_fit="translation"); on the
     # other ChArUco frames the corners of the last full detection are tracked: predicted from the
@@ -355,6 +358,7 @@ class VisionConfig:
         "reg_prior": "[0, 1e6] px^2/unit^2",
         "reg_encoder": "[0, 1e6] px^2/unit^2",
         "charuco_every": "[1, 1e6] frames",
+        "charuco_motion": "[0, 1e3] mm",
         "charuco_window": "[3, 255] px",
         "charuco_full_every": "[1, 1e6] ChArUco frames",
         "camera_meas_std": "(0, 100] mm",

@@ -6,8 +6,9 @@ Two estimators, both fed only with sensor-derived quantities and the commanded j
   unknown inside the nominal range (``BacklashConfig`` widths: prior knowledge, not the draw) and
   whose initial position inside the band is unknown. The hypotheses (width, initial position) form
   a grid; each is pushed through the play operator with the commands and weighted by the relative
-  displacements that vision measures. Used on the camera tendons, whose absolute position the
-  ChArUco board cannot give (it sees the motion since the first frame only).
+  displacements that vision measures. The camera tendons, whose absolute position the ChArUco
+  board cannot give (it sees the motion since the first frame only), use its subclass
+  :class:`~octscan_env.perception.camera_play.RegressedPlayFilter` (uncertain ``J_c`` too).
 - :class:`InstrumentEKF`: ``filterpy`` extended Kalman filter over the instrument joints
   ``(alpha, beta, d)``. Prediction: the commanded increments through the play operator (at the
   middle of the width range; the rest of the range is process noise). Updates: the two marker
@@ -225,63 +226,3 @@ class InstrumentEKF:
         e.x = e.x - PHt * ((float(axis_surface.signed_distance(tip)) - gap) / S)
         # the Joseph form's value for the optimal gain K = P H' / S: P - P H' H P / S
         e.P = e.P - np.outer(PHt, PHt) / S
-
-
-class CameraPlayTracker:
-    """Camera translation x-y in F_c0 from the relative ChArUco fits + the tendons' play.
-
-    ChArUco gives the motion since the first detection (accurate, every ``charuco_every``
-    frames); the tendon filters (:class:`PlayGridFilter`, tendon space through the nominal
-    ``J_c``) give the initial offset the board cannot see and the motion between board frames.
-    """
-
-    def __init__(
-        self, kin: Kinematics, width_range: tuple[np.ndarray, np.ndarray], meas_std_mm: float
-    ) -> None:
-        self.J = np.asarray(kin.J_c[:2], dtype=float)  # (2, 2) tendons -> camera x-y
-        self.J_inv = np.asarray(kin.J_c_inv, dtype=float)  # (2, 2)
-        lo, hi = (np.asarray(w, dtype=float) for w in width_range)  # (2,) tendon widths
-        gain = np.linalg.norm(self.J, axis=0)  # (2,) [mm camera / mm tendon]
-        self.filters = [PlayGridFilter((lo[i], hi[i]), meas_std_mm / gain[i]) for i in range(2)]
-        self.rel_gain_std = 0.03  # [-] relative error of the nominal J_c (BacklashConfig range)
-        self.reset(np.zeros(2))
-
-    def reset(self, cam_cmd: np.ndarray) -> None:
-        u = self.J_inv @ np.asarray(cam_cmd, dtype=float)
-        for f, ui in zip(self.filters, u, strict=True):
-            f.reset(float(ui))
-        self.anchored = False
-        self._rel = np.zeros(2)  # [mm] last measured motion since the anchor
-        self._y_at_rel = self._tendons()  # (2,) tendon estimate at that measurement
-
-    def _tendons(self) -> np.ndarray:
-        return np.array([f.estimate for f in self.filters])
-
-    def predict(self, cam_cmd: np.ndarray) -> None:
-        u = self.J_inv @ np.asarray(cam_cmd, dtype=float)
-        for f, ui in zip(self.filters, u, strict=True):
-            f.predict(float(ui))
-
-    def update(self, rel_mm: np.ndarray) -> None:
-        """Measured camera motion (2,) [mm] since the first board detection (the anchor)."""
-        if not self.anchored:
-            for f in self.filters:
-                f.y0 = f.y.copy()  # hypotheses' tendon position at the anchor
-            self.anchored = True
-        d = self.J_inv @ np.asarray(rel_mm, dtype=float)  # (2,) tendon displacement
-        for f, di in zip(self.filters, d, strict=True):
-            f.update(float(di), f.meas_std + self.rel_gain_std * abs(float(di)))
-        self._rel = np.array(rel_mm, dtype=float)
-        self._y_at_rel = self._tendons()
-
-    @property
-    def anchor(self) -> np.ndarray:
-        """Estimated camera x-y (2,) [mm] in F_c0 at the first board detection."""
-        return self.J @ np.array([f.initial for f in self.filters])
-
-    @property
-    def camera(self) -> np.ndarray:
-        """Estimated camera x-y (2,) [mm] in F_c0 (commanded zero)."""
-        y0 = np.array([f.initial for f in self.filters])  # (2,) tendons at the anchor
-        between = self.J @ (self._tendons() - self._y_at_rel)  # motion since the last board fit
-        return self.J @ y0 + self._rel + between

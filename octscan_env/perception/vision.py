@@ -31,8 +31,9 @@ import numpy as np
 from octscan_env.config import VisionConfig
 from octscan_env.perception.base import Features
 from octscan_env.perception.board_pose import BoardEstimator, BoardPose, instrument_outline
+from octscan_env.perception.camera_play import CameraPlayTracker
 from octscan_env.perception.contact import ContactDetection, detect_contact
-from octscan_env.perception.estimator import CameraPlayTracker, InstrumentEKF, MarkerModel
+from octscan_env.perception.estimator import InstrumentEKF, MarkerModel
 from octscan_env.perception.markers import (
     INNER_HALF,
     MARKER_NAMES,
@@ -72,9 +73,12 @@ class VisionPerception:
         config: VisionConfig,
         oct_range_mm: float,
         play_widths: tuple[tuple[float, ...], tuple[float, ...]] | None = None,
+        jc_ranges: tuple[tuple[float, float], tuple[float, float]] | None = None,
     ) -> None:
         """``play_widths``: the nominal (low, high) backlash widths (5,) of the joints (prior
-        knowledge of the robot, not the episode's draw); None: no play (ideal robot)."""
+        knowledge of the robot, not the episode's draw); None: no play (ideal robot).
+        ``jc_ranges``: the ranges of the tendon-to-camera gains [-] and rotation [rad] of the true
+        ``J_c`` around the nominal one (``BacklashConfig``); None: ``J_c`` is exact."""
         self.cfg = config
         self.kin = kin  # nominal model (what the pipeline knows)
         self.target_px = np.asarray(target_px, dtype=float)  # (N, 2) [px] path drawn on frame 0
@@ -97,7 +101,10 @@ class VisionPerception:
             config.ekf_contact_std,
             self.model,
         )
-        self.camera_play = CameraPlayTracker(kin, (lo[3:], hi[3:]), config.camera_meas_std)
+        gains, rot = ((1.0, 1.0), (0.0, 0.0)) if jc_ranges is None else jc_ranges
+        self.camera_play = CameraPlayTracker(
+            kin, (lo[3:], hi[3:]), config.camera_meas_std, gains, rot
+        )
         self.timings: dict[str, float] = {}
         self.reset()
 
@@ -115,6 +122,7 @@ class VisionPerception:
         self._cam_est = np.zeros(2)  # [mm] estimated camera translation x-y
         self._cam_cmd_at_est = np.zeros(2)
         self._cam_now = np.zeros(2)
+        self._cam_cmd_at_fit: np.ndarray | None = None  # commanded camera at the last board fit
         self.surface_est: Surface | None = None
         # the surface r_sheath outside the tissue: where the drawn targets t_d = P + r m lie
         self.axis_surface_est: Surface | None = None
@@ -255,11 +263,24 @@ class VisionPerception:
             trk.misses = 0
         return z
 
+    def _board_due(self, cam_cmd: np.ndarray) -> bool:
+        """A board fit on this frame: every ``charuco_every`` frames, until the first pose, and
+        when the commanded camera moved ``charuco_motion`` [mm] since the last fit."""
+        if self.frame % self.cfg.charuco_every == 0 or self.board_pose is None:
+            return True
+        step = self.cfg.charuco_motion
+        if step <= 0 or self._cam_cmd_at_fit is None:
+            return False
+        d = cam_cmd - self._cam_cmd_at_fit
+        return abs(float(d[0])) >= step or abs(float(d[1])) >= step
+
     def _board_pose(self, frame: CameraFrame, cam_cmd: np.ndarray) -> bool:
-        """Every ``charuco_every`` frames: board pose -> surface estimate and camera translation."""
-        if not (self.frame % self.cfg.charuco_every == 0 or self.board_pose is None):
+        """On board frames (:meth:`_board_due`): board pose -> surface estimate and camera
+        translation."""
+        if not self._board_due(cam_cmd):
             self._cam_now = self._camera_now(cam_cmd)
             return False
+        self._cam_cmd_at_fit = np.array(cam_cmd, dtype=float)
         track = self.board_pose is not None and self.cfg.camera_fit == "translation"
         c_pred = np.array([*(self._camera_now(cam_cmd) - self._cam_ref), 0.0])  # since the ref
         outline = None

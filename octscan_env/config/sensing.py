@@ -301,8 +301,9 @@ class VisionConfig:
     reg_solver: str = "daqp"
     charuco_every: int = 20  # [frames] ChArUco pose estimation period (1: every frame)
     # [mm] a ChArUco frame also when the commanded camera moved this far (either axis) since the
-    # last one (0: the period only)
-    charuco_motion: float = 0.0
+    # last one (0: the period only; None: the robot default, 4 mm with backlash, 0 ideal): the
+    # camera's play and J_c error are refreshed while it moves (estimator.CameraPlayTracker)
+    charuco_motion: float | None = None
     charuco_window: int = 11  # [px] single adaptive-threshold window of the ArUco detector (speed)
     # [ChArUco frames] period of the full marker detection (camera_fit="translation"); on the
     # other ChArUco frames the corners of the last full detection are tracked: predicted from the

@@ -38,6 +38,7 @@ DEFAULTED: dict[str, tuple[str, str]] = {
     "pixel_noise": ("perception", "pixel_noise"),
     "q_noise": ("perception", "q_noise"),
     "camera_estimate": ("perception", "camera_estimate"),
+    "charuco_motion": ("vision", "charuco_motion"),
 }
 
 

@@ -20,7 +20,8 @@ from octscan_env.sim.model_errors import sample_episode_model
 class RobotModel(Protocol):
     """Per-episode true robot and actuation; ``defaults`` fill the config's ``None`` fields."""
 
-    defaults: ClassVar[Mapping[str, Any]]  # keys: schedule, pixel_noise, q_noise, camera_estimate
+    defaults: ClassVar[Mapping[str, Any]]  # keys: schedule, pixel_noise, q_noise, camera_estimate,
+    # charuco_motion
 
     def __init__(self, cfg: EnvConfig) -> None: ...
 
@@ -41,6 +42,7 @@ class IdealRobot:
         "pixel_noise": 0.0,
         "q_noise": (0.0, 0.0, 0.0, 0.0, 0.0),
         "camera_estimate": "true",
+        "charuco_motion": 0.0,  # [mm] the command is the camera: ChArUco on its period only
     }
 
     def __init__(self, cfg: EnvConfig) -> None:
@@ -72,6 +74,11 @@ class BacklashRobot:
         "pixel_noise": 1.0,  # [px] std of the marker-based probe image position
         "q_noise": (0.005, 0.005, 0.05, 0.12, 0.12),
         "camera_estimate": "board",
+        # [mm] vision: a ChArUco frame also after 4 mm of commanded camera motion (the play and
+        # J_c error grow with it). Selected on random scenes (QP servo, gated, seeds 9000-9099 /
+        # 30000-30099, median coverage): 0 (period only) 0.971 / 0.969, 1 0.981 / -, 2 0.982 /
+        # 0.976, 4 0.986 / 0.983, 8 0.982 / 0.982 (former tracker, 0: 0.965 / 0.965)
+        "charuco_motion": 4.0,
     }
 
     def __init__(self, cfg: EnvConfig) -> None:

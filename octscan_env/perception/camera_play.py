@@ -53,12 +53,14 @@ class RegressedPlayFilter(PlayGridFilter):
         width_range: tuple[float, float],
         meas_std: float,
         a_mean: np.ndarray,
-        a_cov: np.ndarray,
+        a_cov: np.ndarray | None,
         n_width: int = N_WIDTH,
         n_pos: int = N_POS,
     ) -> None:
+        """``a_cov`` None: ``a = a_mean`` exactly (a known ``J_c``: the plain grid filter)."""
         self.a_mean = np.asarray(a_mean, dtype=float)  # (2,) [mm tendon / mm camera]
-        self.prior_prec = _inv2(np.asarray(a_cov, dtype=float))  # (2, 2)
+        # (2, 2) prior precision of a; None: a known
+        self.prior_prec = None if a_cov is None else _inv2(np.asarray(a_cov, dtype=float))
         super().__init__(width_range, meas_std, n_width, n_pos)
 
     def reset(self, u0: float) -> None:
@@ -76,13 +78,16 @@ class RegressedPlayFilter(PlayGridFilter):
         self.s2 += r * np.outer(rel, rel)
         self._w = None
 
-    def _posterior_gain(self) -> np.ndarray:
-        return _inv2(self.s2 + self.prior_prec)  # (2, 2) posterior covariance of a
+    def _posterior_cov(self) -> np.ndarray:
+        assert self.prior_prec is not None
+        return _inv2(self.s2 + self.prior_prec)  # (2, 2) posterior covariance of a (times s^2)
 
     def weights(self) -> np.ndarray:
         if self._w is None:
-            M_inv = self._posterior_gain()
-            cost = self.sse - np.einsum("hi,ij,hj->h", self.s1, M_inv, self.s1)  # (H,)
+            cost = self.sse  # (H,)
+            if self.prior_prec is not None:  # minus what the best a explains
+                M_inv = self._posterior_cov()
+                cost = cost - np.einsum("hi,ij,hj->h", self.s1, M_inv, self.s1)
             w = np.exp(-0.5 * (cost - cost.min()))
             self._w = w / w.sum()
         return self._w
@@ -90,25 +95,29 @@ class RegressedPlayFilter(PlayGridFilter):
     @property
     def row(self) -> np.ndarray:
         """Posterior mean (2,) of the tendon's row of ``J_c^-1``."""
-        return self.a_mean + self._posterior_gain() @ (self.weights() @ self.s1)
+        if self.prior_prec is None:
+            return self.a_mean
+        return self.a_mean + self._posterior_cov() @ (self.weights() @ self.s1)
 
 
 def inverse_rows_prior(
-    J: np.ndarray, gain_range: tuple[float, float], rotation_range: tuple[float, float]
-) -> tuple[np.ndarray, list[np.ndarray]]:
-    """Prior of the rows of ``J_c^-1`` when the true ``J_c = R(theta) J diag(g)`` with ``g``,
-    ``theta`` uniform in the ranges (``BacklashConfig.jc_gain_scale``, ``jc_rotation``): the
-    nominal rows (2, 2) and each row's covariance (2, 2), linearised at ``g = 1``, ``theta = 0``."""
-    A = _inv2(np.asarray(J, dtype=float))  # (2, 2)
+    A: np.ndarray, gain_range: tuple[float, float], rotation_range: tuple[float, float]
+) -> list[np.ndarray | None]:
+    """Covariances (2, 2) of the rows of ``J_c^-1`` (nominal ``A`` (2, 2)) when the true
+    ``J_c = R(theta) J diag(g)`` with ``g``, ``theta`` uniform in the ranges
+    (``BacklashConfig.jc_gain_scale``, ``jc_rotation``), linearised at ``g = 1``, ``theta = 0``;
+    None for both when the ranges are empty (``J_c`` known)."""
     sg = (gain_range[1] - gain_range[0]) / np.sqrt(12.0)  # uniform std
     sr = (rotation_range[1] - rotation_range[0]) / np.sqrt(12.0)  # [rad]
+    if sg == 0.0 and sr == 0.0:
+        return [None, None]
     dR_T = np.array([[0.0, 1.0], [-1.0, 0.0]])  # d R(theta)' / d theta at 0
-    covs = []
+    covs: list[np.ndarray | None] = []
     for i in range(2):
         dg, dr = -A[i], A[i] @ dR_T  # d a_i / d g_i, d a_i / d theta
-        floor = (1e-4 * np.linalg.norm(A[i])) ** 2 * np.eye(2)  # a known J_c: nearly exact
+        floor = (1e-6 * np.linalg.norm(A[i])) ** 2 * np.eye(2)  # one range empty: invertible
         covs.append(sg**2 * np.outer(dg, dg) + sr**2 * np.outer(dr, dr) + floor)
-    return A, covs
+    return covs
 
 
 class CameraPlayTracker:
@@ -129,7 +138,10 @@ class CameraPlayTracker:
     ) -> None:
         """``width_range``: (low, high) tendon widths (2,) [mm]; ``gain_range`` [-] and
         ``rotation_range`` [rad]: the uncertainty of the nominal ``J_c`` (prior knowledge)."""
-        A, covs = inverse_rows_prior(kin.J_c[:2], gain_range, rotation_range)
+        A = np.asarray(kin.J_c_inv, dtype=float)  # (2, 2) camera x-y -> tendons (nominal)
+        covs = inverse_rows_prior(A, gain_range, rotation_range)
+        self.J_nom = np.asarray(kin.J_c[:2], dtype=float)  # (2, 2)
+        self._fixed = covs[0] is None  # J_c known: the nominal one throughout
         lo, hi = (np.asarray(w, dtype=float) for w in width_range)  # (2,) tendon widths
         self.filters = [
             RegressedPlayFilter(
@@ -137,7 +149,7 @@ class CameraPlayTracker:
             )
             for i in range(2)
         ]
-        self.J_inv_nom = A  # (2, 2) camera x-y -> tendons (nominal)
+        self.J_inv_nom = A
         self.reset(np.zeros(2))
 
     def reset(self, cam_cmd: np.ndarray) -> None:
@@ -147,7 +159,7 @@ class CameraPlayTracker:
         self.anchored = False
         self._rel = np.zeros(2)  # [mm] last measured motion since the anchor
         self._y_at_rel = self._tendons()  # (2,) tendon estimate at that measurement
-        self._J = _inv2(self.J_inv_nom)  # (2, 2) estimated tendons -> camera x-y
+        self._J = self.J_nom.copy()  # (2, 2) estimated tendons -> camera x-y
 
     def _tendons(self) -> np.ndarray:
         return np.array([f.estimate for f in self.filters])
@@ -167,7 +179,8 @@ class CameraPlayTracker:
             f.update_rel(rel_mm)
         self._rel = np.array(rel_mm, dtype=float)
         self._y_at_rel = self._tendons()
-        self._J = _inv2(np.array([f.row for f in self.filters]))
+        if not self._fixed:
+            self._J = _inv2(np.array([f.row for f in self.filters]))
 
     @property
     def jacobian(self) -> np.ndarray:

@@ -268,7 +268,7 @@ class VisionPerception:
         when the commanded camera moved ``charuco_motion`` [mm] since the last fit."""
         if self.frame % self.cfg.charuco_every == 0 or self.board_pose is None:
             return True
-        step = self.cfg.charuco_motion
+        step = self.cfg.charuco_motion or 0.0  # None (no robot default applied): period only
         if step <= 0 or self._cam_cmd_at_fit is None:
             return False
         d = cam_cmd - self._cam_cmd_at_fit

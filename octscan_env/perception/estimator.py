@@ -39,6 +39,7 @@ class PlayGridFilter:
         self._frac = np.tile(f, len(w))  # (H,) initial position / half width
         self.meas_std = float(meas_std)
         self._no_play = hi <= 0.0  # every width 0: the output follows the command exactly
+        self._half = 0.5 * self.width  # (H,) half widths
         self.reset(0.0)
 
     def reset(self, u0: float) -> None:
@@ -53,7 +54,8 @@ class PlayGridFilter:
         if self._no_play:  # play_operator with zero widths: y = u
             self.y = np.full_like(self.y, u)
         else:
-            self.y = play_operator(np.full_like(self.y, u), self.y, self.width)
+            # play_operator(u, y, width) with the half widths computed once
+            self.y = np.minimum(np.maximum(self.y, u - self._half), u + self._half)
 
     def update(self, displacement: float, std: float | None = None) -> None:
         """Measured ``y - y(0)`` (vision sees the motion since the first frame)."""

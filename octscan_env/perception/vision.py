@@ -123,6 +123,7 @@ class VisionPerception:
         self._cam_cmd_at_est = np.zeros(2)
         self._cam_now = np.zeros(2)
         self._cam_cmd_at_fit: np.ndarray | None = None  # commanded camera at the last board fit
+        self._fit_frame = 0  # frame of the last board fit
         self.surface_est: Surface | None = None
         # the surface r_sheath outside the tissue: where the drawn targets t_d = P + r m lie
         self.axis_surface_est: Surface | None = None
@@ -264,9 +265,10 @@ class VisionPerception:
         return z
 
     def _board_due(self, cam_cmd: np.ndarray) -> bool:
-        """A board fit on this frame: every ``charuco_every`` frames, until the first pose, and
-        when the commanded camera moved ``charuco_motion`` [mm] since the last fit."""
-        if self.frame % self.cfg.charuco_every == 0 or self.board_pose is None:
+        """A board fit on this frame: ``charuco_every`` frames after the last one, until the
+        first pose, and when the commanded camera moved ``charuco_motion`` [mm] since the last
+        fit (a moving camera is fitted on its motion, a still one on the period)."""
+        if self.frame - self._fit_frame >= self.cfg.charuco_every or self.board_pose is None:
             return True
         step = self.cfg.charuco_motion or 0.0  # None (no robot default applied): period only
         if step <= 0 or self._cam_cmd_at_fit is None:
@@ -281,6 +283,7 @@ class VisionPerception:
             self._cam_now = self._camera_now(cam_cmd)
             return False
         self._cam_cmd_at_fit = np.array(cam_cmd, dtype=float)
+        self._fit_frame = self.frame
         track = self.board_pose is not None and self.cfg.camera_fit == "translation"
         c_pred = np.array([*(self._camera_now(cam_cmd) - self._cam_ref), 0.0])  # since the ref
         outline = None

@@ -302,7 +302,12 @@ class VisionConfig:
     charuco_every: int = 20  # [frames] ChArUco pose estimation period (1: every frame)
     # [mm] a ChArUco frame also when the commanded camera moved this far (either axis) since the
     # last one (0: the period only; None: the robot default, 4 mm with backlash, 0 ideal): the
-    # camera's play and J_c error are refreshed while it moves (estimator.CameraPlayTracker)
+    # camera's play and J_c error are measured while it moves (camera_play.CameraPlayTracker).
+    # Measured on OCTScanBacklashVision-v0 random scenes (QP servo, gated, benchmarks/
+    # scene_sweep.py, 2026-12-15): held-out 10000-10099 median coverage 0.967 -> 0.986 with the
+    # regressed-J_c tracker (selection on 9000-9099 / 30000-30099 in robots.BacklashRobot); on
+    # the default scene about 25 board fits per 300 steps instead of 15, closed loop 671 -> 657
+    # steps/s (median of 3 alternated runs, one core)
     charuco_motion: float | None = None
     charuco_window: int = 11  # [px] single adaptive-threshold window of the ArUco detector (speed)
     # [ChArUco frames] period of the full marker detection (camera_fit="translation"); on the
@@ -314,7 +319,7 @@ class VisionConfig:
     # "pnp": a full solvePnP at every ChArUco frame (paper §VI-C); "translation": the first pose's
     # rotation is kept (the camera only translates) and only the 3 translation unknowns are fitted
     camera_fit: str = "translation"
-    # camera translation through the tendons' play (perception.estimator.CameraPlayTracker): the
+    # camera translation through the tendons' play (perception.camera_play.CameraPlayTracker): the
     # board sees the motion since the first frame; the play filter gives the initial offset
     camera_play: bool = True
     camera_meas_std: float = 0.05  # [mm] accuracy of the board's camera translation

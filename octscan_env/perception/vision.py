@@ -7,7 +7,7 @@ marker carrying the estimate through missed detections); the board pose
 ``solvePnP`` once, then translation-only fits; the full marker detection every
 ``charuco_full_every``-th time, the corners tracked in between) -> surface normal ``m`` and
 camera translation,
-fused with the tendons' play (:class:`~octscan_env.perception.estimator.CameraPlayTracker`);
+fused with the tendons' play (:class:`~octscan_env.perception.camera_play.CameraPlayTracker`);
 ``q_ins`` by the EKF of :mod:`~octscan_env.perception.estimator` (commanded motion through the
 play, markers, contact) or by the registration of eqs 21-22
 (:mod:`~octscan_env.perception.registration`; ``VisionConfig.estimator``); contact from the

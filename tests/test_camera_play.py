@@ -60,7 +60,7 @@ def test_tracker_learns_jc_and_the_start_offset(seed: int) -> None:
     rng = np.random.default_rng(seed)
     gains = (1.0 + rng.choice([-1, 1]) * 0.025, 1.0 + rng.choice([-1, 1]) * 0.025)
     J = _true_jc(kin, gains, rng.choice([-1, 1]) * 0.015)
-    tr = CameraPlayTracker(kin, (W_LO, W_HI), 0.05, GAINS, ROT)
+    tr = CameraPlayTracker(kin, (W_LO, W_HI), 0.05, (GAINS, ROT))
     anchor_err, cam_err = _run(tr, kin, J, np.random.default_rng(seed + 100))
     assert np.abs(tr.jacobian - J).max() < 0.1  # [mm/mm] of 15.4: the prior std is 0.27
     # the former tracker (nominal J_c, a 9 x 17 grid): anchor 0.07-0.25 mm off at these seeds

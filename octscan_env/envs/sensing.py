@@ -106,12 +106,9 @@ class VisionSensing:
         self.renderer = CameraRenderer(cfg.camera, cfg.surface, cfg.robot, v.render, board)
         self.camera = CameraSensor(self.renderer)
         self.bscan = BScanSimulator(v.bscan, cfg.robot.sheath_radius)
-        b = cfg.backlash
-        backlash = cfg.robot_model == "backlash"
-        play = (b.width_low, b.width_high) if backlash else None
-        jc = (b.jc_gain_scale, b.jc_rotation) if backlash else None
+        backlash = cfg.backlash if cfg.robot_model == "backlash" else None
         self.perception = VisionPerception(
-            sim.kin, board, task.target_px, v, cfg.oct.range_mm, play_widths=play, jc_ranges=jc
+            sim.kin, board, task.target_px, v, cfg.oct.range_mm, backlash=backlash
         )
         self.occluders = list(v.occluders)  # may be extended at run time (tests, reports)
         self.image_size = v.image_size

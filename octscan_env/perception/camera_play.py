@@ -133,13 +133,14 @@ class CameraPlayTracker:
         kin: Kinematics,
         width_range: tuple[np.ndarray, np.ndarray],
         meas_std_mm: float,
-        gain_range: tuple[float, float] = (1.0, 1.0),
-        rotation_range: tuple[float, float] = (0.0, 0.0),
+        jc_ranges: tuple[tuple[float, float], tuple[float, float]] | None = None,
     ) -> None:
-        """``width_range``: (low, high) tendon widths (2,) [mm]; ``gain_range`` [-] and
-        ``rotation_range`` [rad]: the uncertainty of the nominal ``J_c`` (prior knowledge)."""
+        """``width_range``: (low, high) tendon widths (2,) [mm]; ``jc_ranges``: the ranges of the
+        true ``J_c``'s gains [-] and rotation [rad] around the nominal one (prior knowledge,
+        ``BacklashConfig``); None: ``J_c`` is exact."""
         A = np.asarray(kin.J_c_inv, dtype=float)  # (2, 2) camera x-y -> tendons (nominal)
-        covs = inverse_rows_prior(A, gain_range, rotation_range)
+        gains, rotation = ((1.0, 1.0), (0.0, 0.0)) if jc_ranges is None else jc_ranges
+        covs = inverse_rows_prior(A, gains, rotation)
         self.J_nom = np.asarray(kin.J_c[:2], dtype=float)  # (2, 2)
         self._fixed = covs[0] is None  # J_c known: the nominal one throughout
         lo, hi = (np.asarray(w, dtype=float) for w in width_range)  # (2,) tendon widths
@@ -197,3 +198,26 @@ class CameraPlayTracker:
         """Estimated camera x-y (2,) [mm] in F_c0 (commanded zero)."""
         between = self._J @ (self._tendons() - self._y_at_rel)  # motion since the last board fit
         return self.anchor + self._rel + between
+
+
+class BoardSchedule:
+    """Which frames get a board fit: ``every`` frames after the last one, every frame until the
+    first pose, and when the commanded camera moved ``motion`` [mm] (either axis; 0 or None:
+    never) since the last fit: a moving camera is fitted on its motion, a still one on the
+    period."""
+
+    def __init__(self, every: int, motion: float | None) -> None:
+        self.every = every
+        self.motion = motion or 0.0  # None (no robot default applied): the period only
+        self.last_frame = 0
+        self.last_cmd: np.ndarray | None = None  # commanded camera (2,) [mm] at the last fit
+
+    def due(self, frame: int, cam_cmd: np.ndarray, has_pose: bool) -> bool:
+        """A fit on ``frame`` (recorded as the last one when due)."""
+        go = frame - self.last_frame >= self.every or not has_pose
+        if not go and self.motion > 0 and self.last_cmd is not None:
+            d = cam_cmd - self.last_cmd
+            go = abs(float(d[0])) >= self.motion or abs(float(d[1])) >= self.motion
+        if go:
+            self.last_frame, self.last_cmd = frame, np.array(cam_cmd, dtype=float)
+        return go

@@ -28,10 +28,10 @@ from typing import Any
 
 import numpy as np
 
-from octscan_env.config import VisionConfig
+from octscan_env.config import BacklashConfig, VisionConfig
 from octscan_env.perception.base import Features
 from octscan_env.perception.board_pose import BoardEstimator, BoardPose, instrument_outline
-from octscan_env.perception.camera_play import CameraPlayTracker
+from octscan_env.perception.camera_play import BoardSchedule, CameraPlayTracker
 from octscan_env.perception.contact import ContactDetection, detect_contact
 from octscan_env.perception.estimator import InstrumentEKF, MarkerModel
 from octscan_env.perception.markers import (
@@ -72,13 +72,10 @@ class VisionPerception:
         target_px: np.ndarray,
         config: VisionConfig,
         oct_range_mm: float,
-        play_widths: tuple[tuple[float, ...], tuple[float, ...]] | None = None,
-        jc_ranges: tuple[tuple[float, float], tuple[float, float]] | None = None,
+        backlash: BacklashConfig | None = None,
     ) -> None:
-        """``play_widths``: the nominal (low, high) backlash widths (5,) of the joints (prior
-        knowledge of the robot, not the episode's draw); None: no play (ideal robot).
-        ``jc_ranges``: the ranges of the tendon-to-camera gains [-] and rotation [rad] of the true
-        ``J_c`` around the nominal one (``BacklashConfig``); None: ``J_c`` is exact."""
+        """``backlash``: the ranges of the joints' play widths and of ``J_c``'s errors (prior
+        knowledge of the robot, not the episode's draw); None: the ideal robot."""
         self.cfg = config
         self.kin = kin  # nominal model (what the pipeline knows)
         self.target_px = np.asarray(target_px, dtype=float)  # (N, 2) [px] path drawn on frame 0
@@ -91,7 +88,9 @@ class VisionPerception:
         self._box = np.asarray(config.reg_box, dtype=float)
         self._prior = np.asarray(config.reg_prior, dtype=float)
         self._encoder = np.asarray(config.reg_encoder, dtype=float)
-        lo, hi = (np.zeros(5), np.zeros(5)) if play_widths is None else map(np.array, play_widths)
+        b = backlash or BacklashConfig.ideal()  # no play, J_c exact
+        lo, hi = np.array(b.width_low), np.array(b.width_high)  # (5,) play width ranges
+        jc = (b.jc_gain_scale, b.jc_rotation)
         self.model = MarkerModel(kin)  # marker pixels / Jacobian / pose, memoised per q_ins
         self.ekf = InstrumentEKF(
             kin,
@@ -101,10 +100,7 @@ class VisionPerception:
             config.ekf_contact_std,
             self.model,
         )
-        gains, rot = ((1.0, 1.0), (0.0, 0.0)) if jc_ranges is None else jc_ranges
-        self.camera_play = CameraPlayTracker(
-            kin, (lo[3:], hi[3:]), config.camera_meas_std, gains, rot
-        )
+        self.camera_play = CameraPlayTracker(kin, (lo[3:], hi[3:]), config.camera_meas_std, jc)
         self.timings: dict[str, float] = {}
         self.reset()
 
@@ -122,8 +118,7 @@ class VisionPerception:
         self._cam_est = np.zeros(2)  # [mm] estimated camera translation x-y
         self._cam_cmd_at_est = np.zeros(2)
         self._cam_now = np.zeros(2)
-        self._cam_cmd_at_fit: np.ndarray | None = None  # commanded camera at the last board fit
-        self._fit_frame = 0  # frame of the last board fit
+        self.board_schedule = BoardSchedule(self.cfg.charuco_every, self.cfg.charuco_motion)
         self.surface_est: Surface | None = None
         # the surface r_sheath outside the tissue: where the drawn targets t_d = P + r m lie
         self.axis_surface_est: Surface | None = None
@@ -264,26 +259,11 @@ class VisionPerception:
             trk.misses = 0
         return z
 
-    def _board_due(self, cam_cmd: np.ndarray) -> bool:
-        """A board fit on this frame: ``charuco_every`` frames after the last one, until the
-        first pose, and when the commanded camera moved ``charuco_motion`` [mm] since the last
-        fit (a moving camera is fitted on its motion, a still one on the period)."""
-        if self.frame - self._fit_frame >= self.cfg.charuco_every or self.board_pose is None:
-            return True
-        step = self.cfg.charuco_motion or 0.0  # None (no robot default applied): period only
-        if step <= 0 or self._cam_cmd_at_fit is None:
-            return False
-        d = cam_cmd - self._cam_cmd_at_fit
-        return abs(float(d[0])) >= step or abs(float(d[1])) >= step
-
     def _board_pose(self, frame: CameraFrame, cam_cmd: np.ndarray) -> bool:
-        """On board frames (:meth:`_board_due`): board pose -> surface estimate and camera
-        translation."""
-        if not self._board_due(cam_cmd):
+        """On board frames (``BoardSchedule``): board pose -> surface and camera translation."""
+        if not self.board_schedule.due(self.frame, cam_cmd, self.board_pose is not None):
             self._cam_now = self._camera_now(cam_cmd)
             return False
-        self._cam_cmd_at_fit = np.array(cam_cmd, dtype=float)
-        self._fit_frame = self.frame
         track = self.board_pose is not None and self.cfg.camera_fit == "translation"
         c_pred = np.array([*(self._camera_now(cam_cmd) - self._cam_ref), 0.0])  # since the ref
         outline = None

@@ -66,7 +66,9 @@ class BacklashRobot:
     # std of the estimate [rad, rad, mm, mm, mm]: instrument joints from the markers; the camera
     # translation from the board, as the vision pipeline estimates it (ChArUco fused with the
     # camera play: 0.149 mm mean / 0.133 median 2D error on OCTScanBacklashVision-v0, `octscan
-    # perception --env OCTScanBacklashVision-v0 --episodes 3 --seed 10000`, i.e. 0.12 mm per axis).
+    # perception --env OCTScanBacklashVision-v0 --episodes 3 --seed 10000`, i.e. 0.12 mm per axis;
+    # 0.047 mm mean since the tracker regresses J_c and the board is fitted on camera motion,
+    # 2026-12-15: this default is kept, the model-mode results were measured with it).
     # "commanded" (the encoders alone, blind to the camera tendons' play) biases probe_px by the
     # play: the QP servo's coverage falls from 0.96 to 0.71 (10 seeds from 10000, paper's servo).
     defaults: ClassVar[Mapping[str, Any]] = {

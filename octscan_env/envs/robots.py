@@ -79,7 +79,8 @@ class BacklashRobot:
         # [mm] vision: a ChArUco frame also after 4 mm of commanded camera motion (the play and
         # J_c error grow with it). Selected on random scenes (QP servo, gated, seeds 9000-9099 /
         # 30000-30099, median coverage): 0 (period only) 0.971 / 0.969, 1 0.981 / -, 2 0.982 /
-        # 0.976, 4 0.986 / 0.983, 8 0.982 / 0.982 (former tracker, 0: 0.965 / 0.965)
+        # 0.976, 4 0.986 / 0.983, 8 0.982 / 0.982 (former tracker, 0: 0.965 / 0.965); with the
+        # period counted from the last fit (the default) 4 mm: 0.987 / 0.984
         "charuco_motion": 4.0,
     }
 

@@ -7,7 +7,7 @@ marker carrying the estimate through missed detections); the board pose
 ``solvePnP`` once, then translation-only fits; the full marker detection every
 ``charuco_full_every``-th time, the corners tracked in between) -> surface normal ``m`` and
 camera translation,
-fused with the tendons' play (:class:`~octscan_env.perception.estimator.CameraPlayTracker`);
+fused with the tendons' play (:class:`~octscan_env.perception.camera_play.CameraPlayTracker`);
 ``q_ins`` by the EKF of :mod:`~octscan_env.perception.estimator` (commanded motion through the
 play, markers, contact) or by the registration of eqs 21-22
 (:mod:`~octscan_env.perception.registration`; ``VisionConfig.estimator``); contact from the
@@ -28,11 +28,12 @@ from typing import Any
 
 import numpy as np
 
-from octscan_env.config import VisionConfig
+from octscan_env.config import BacklashConfig, VisionConfig
 from octscan_env.perception.base import Features
 from octscan_env.perception.board_pose import BoardEstimator, BoardPose, instrument_outline
+from octscan_env.perception.camera_play import BoardSchedule, CameraPlayTracker
 from octscan_env.perception.contact import ContactDetection, detect_contact
-from octscan_env.perception.estimator import CameraPlayTracker, InstrumentEKF, MarkerModel
+from octscan_env.perception.estimator import InstrumentEKF, MarkerModel
 from octscan_env.perception.markers import (
     INNER_HALF,
     MARKER_NAMES,
@@ -71,10 +72,10 @@ class VisionPerception:
         target_px: np.ndarray,
         config: VisionConfig,
         oct_range_mm: float,
-        play_widths: tuple[tuple[float, ...], tuple[float, ...]] | None = None,
+        backlash: BacklashConfig | None = None,
     ) -> None:
-        """``play_widths``: the nominal (low, high) backlash widths (5,) of the joints (prior
-        knowledge of the robot, not the episode's draw); None: no play (ideal robot)."""
+        """``backlash``: the ranges of the joints' play widths and of ``J_c``'s errors (prior
+        knowledge of the robot, not the episode's draw); None: the ideal robot."""
         self.cfg = config
         self.kin = kin  # nominal model (what the pipeline knows)
         self.target_px = np.asarray(target_px, dtype=float)  # (N, 2) [px] path drawn on frame 0
@@ -87,7 +88,9 @@ class VisionPerception:
         self._box = np.asarray(config.reg_box, dtype=float)
         self._prior = np.asarray(config.reg_prior, dtype=float)
         self._encoder = np.asarray(config.reg_encoder, dtype=float)
-        lo, hi = (np.zeros(5), np.zeros(5)) if play_widths is None else map(np.array, play_widths)
+        b = backlash or BacklashConfig.ideal()  # no play, J_c exact
+        lo, hi = np.array(b.width_low), np.array(b.width_high)  # (5,) play width ranges
+        jc = (b.jc_gain_scale, b.jc_rotation)
         self.model = MarkerModel(kin)  # marker pixels / Jacobian / pose, memoised per q_ins
         self.ekf = InstrumentEKF(
             kin,
@@ -97,7 +100,7 @@ class VisionPerception:
             config.ekf_contact_std,
             self.model,
         )
-        self.camera_play = CameraPlayTracker(kin, (lo[3:], hi[3:]), config.camera_meas_std)
+        self.camera_play = CameraPlayTracker(kin, (lo[3:], hi[3:]), config.camera_meas_std, jc)
         self.timings: dict[str, float] = {}
         self.reset()
 
@@ -115,6 +118,7 @@ class VisionPerception:
         self._cam_est = np.zeros(2)  # [mm] estimated camera translation x-y
         self._cam_cmd_at_est = np.zeros(2)
         self._cam_now = np.zeros(2)
+        self.board_schedule = BoardSchedule(self.cfg.charuco_every, self.cfg.charuco_motion)
         self.surface_est: Surface | None = None
         # the surface r_sheath outside the tissue: where the drawn targets t_d = P + r m lie
         self.axis_surface_est: Surface | None = None
@@ -256,8 +260,8 @@ class VisionPerception:
         return z
 
     def _board_pose(self, frame: CameraFrame, cam_cmd: np.ndarray) -> bool:
-        """Every ``charuco_every`` frames: board pose -> surface estimate and camera translation."""
-        if not (self.frame % self.cfg.charuco_every == 0 or self.board_pose is None):
+        """On board frames (``BoardSchedule``): board pose -> surface and camera translation."""
+        if not self.board_schedule.due(self.frame, cam_cmd, self.board_pose is not None):
             self._cam_now = self._camera_now(cam_cmd)
             return False
         track = self.board_pose is not None and self.cfg.camera_fit == "translation"

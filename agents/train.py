@@ -248,9 +248,9 @@ def train(
     paths = new_run_paths(out_dir, name or f"{kind}_{algo}_{env_id.split('-')[0].lower()}")
     created_out = not paths.out.exists()
     written: list[Path] = []
-    from agents.train_run import TrainRun
-
     import torch
+
+    from agents.train_run import TrainRun
 
     torch.set_num_threads(threads)
     run = TrainRun(algo, env_id, cfg, seed, n_envs, paths, progress_bar, written)

@@ -181,7 +181,9 @@ class ProxQPSolver:
 
     name = "proxqp"
 
-    def __init__(self, eps_abs: float = 1e-9, rho: float = 1e-8, max_iter: int = 500) -> None:
+    def __init__(
+        self, eps_abs: float = 1e-9, rho: float = 1e-8, max_iter: int = 50, max_iter_in: int = 50
+    ) -> None:
         import proxsuite
 
         self._proxsuite = proxsuite
@@ -189,8 +191,14 @@ class ProxQPSolver:
         # proximal step: the default (1e-6) equals chi_a and stalls on the servo's ill-conditioned M
         # (eigenvalues 1e-6 .. 1e4): 1e-8 cuts the median solve from ~220 to ~20 us, same solution
         self.rho = rho
-        self.max_iter = max_iter  # bounded latency; a miss is retried cold (see solve)
+        # bounded latency (outer and inner iterations; a miss goes to DAQP, see solve): the
+        # servo's solves take <= 26 outer and <= 40 inner iterations in all (OCTScan-v0 and
+        # OCTScanBacklash-v0, both servos); with the safety layer's rows and a noisy normal
+        # (psi = 84) stalls ran 500 x ~40 inner iterations, up to 0.7 s for one solve
+        self.max_iter = max_iter
+        self.max_iter_in = max_iter_in
         self._qp = None
+        self._fallback: DAQPSolver | QpsolversSolver | None = None  # on a stall (see solve)
         self._shape: tuple[int, int] | None = None
         self._lower: dict[int, np.ndarray] = {}  # m -> (m,) the -inf lower bounds of G x <= h
 
@@ -203,6 +211,7 @@ class ProxQPSolver:
         qp.settings.eps_rel = 0.0
         qp.settings.verbose = False
         qp.settings.max_iter = self.max_iter
+        qp.settings.max_iter_in = self.max_iter_in
         # set before init: switching to warm start after init segfaults on the first solve
         qp.settings.initial_guess = ps.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
         lo = self._lo(m)
@@ -250,11 +259,14 @@ class ProxQPSolver:
             )
         self._qp.solve()
         if self._qp.results.info.status != solved:
-            # rare stall of the small proximal step from a warm start: retry cold with proxsuite's
-            # default rho; the next problem re-initialises with the fast setting
-            self._init(n, m, box, problem, None)
-            self._qp.solve()
+            # a stall of the proximal method (the safety layer's many rows, noisy normals): the
+            # active-set DAQP solves the same strictly convex QP exactly in ~0.1 ms, where a cold
+            # ProxQP retry took up to seconds; the next problem re-initialises ProxQP (its warm
+            # start would be the stalled iterate)
             self._shape = None
+            if self._fallback is None:
+                self._fallback = make_solver("daqp")
+            return self._fallback.solve(problem)
         res = self._qp.results
         sol = qpsolvers.Solution(problem)
         ok = res.info.status == solved

@@ -65,6 +65,26 @@ def test_solvers_agree() -> None:
         np.testing.assert_allclose(np.array(xs[name]), np.array(xs["proxqp"]), atol=1e-5)
 
 
+def test_a_stalled_proxqp_solve_is_finished_by_daqp() -> None:
+    """ProxQP capped at one iteration cannot finish: the solve returns DAQP's solution of the
+    same QP (an optimum, not a failure) and ProxQP starts afresh on the next problem."""
+    from baselines.qp import ProxQPSolver
+
+    probs = _servo_problems(5)
+    stalled = ProxQPSolver(max_iter=1, max_iter_in=1)
+    daqp = make_solver("daqp")
+    for p in probs:
+        r = stalled.solve(p)
+        assert r.x is not None
+        np.testing.assert_allclose(r.x, daqp.solve(p).x, rtol=0, atol=1e-12)
+        assert stalled._shape is None  # re-initialised: the stalled iterate is no warm start
+    fine = ProxQPSolver()
+    for p in probs:  # the default caps leave the servo's usual solves to ProxQP
+        r = fine.solve(p)
+        assert fine._shape is not None
+        np.testing.assert_allclose(r.x, daqp.solve(p).x, atol=1e-6)
+
+
 def test_unknown_solver() -> None:
     with pytest.raises(ConfigError, match="unknown QP solver"):
         make_solver("cvxopt-magic")

@@ -59,8 +59,9 @@ class TrainConfig:
     residual_penalty: float = 0.1  # [-] reward weight on -||a||^2 / 5
     # "qp" | "adaptive_inverse" | "adaptive_inverse_filtered" (agents.residual.make_base_policy)
     base_policy: str = "qp"
-    # "full" | "relative" (agents.residual.FEATURE_SETS: errors, lags and the base action only,
-    # no absolute joints, pixels or directions, so the inputs do not name the scene)
+    # "full" | "relative" | "history" (agents.residual.FEATURE_SETS; relative: errors, lags and
+    # the base action only, no absolute joints, pixels or directions; history: full + the last 4
+    # image errors and applied increments)
     features: str = "full"
     env_kwargs: Mapping[str, Any] = field(default_factory=dict)  # gym.make keywords
     servo_kwargs: Mapping[str, Any] = field(default_factory=dict)  # ServoConfig fields
@@ -85,8 +86,8 @@ class TrainConfig:
             f"{self.base_policy!r}",
         )
         require(
-            self.features in ("full", "relative"),
-            f"features must be 'full' or 'relative', got {self.features!r}",
+            self.features in ("full", "relative", "history"),
+            f"features must be 'full', 'relative' or 'history', got {self.features!r}",
         )
         require(0 <= self.residual_penalty <= 100, "residual_penalty must be in [0, 100]")
         for name in ("eval_freq", "checkpoint_freq", "n_eval_episodes"):

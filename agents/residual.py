@@ -79,13 +79,16 @@ RELATIVE_KEYS = (
     "play_state",
     "base_action",
 )
-FEATURE_SETS = ("full", "relative")
+FEATURE_SETS = ("full", "relative", "history")
+HISTORY = 4  # [steps] past image errors and applied increments of features="history"
 
 
 class ResidualFeatures:
     """Raw ``OCTScan`` observation -> scaled Dict for the agent (stateful: ``play_state``).
 
-    ``features="relative"`` keeps only :data:`RELATIVE_KEYS`."""
+    ``features="relative"`` keeps only :data:`RELATIVE_KEYS`; ``"history"`` adds the last
+    :data:`HISTORY` image errors and applied increments (oldest first), so that a memoryless
+    policy can average the measurement noise over the motion it commanded."""
 
     def __init__(self, env: gym.Env, with_base_action: bool = True, features: str = "full") -> None:
         if features not in FEATURE_SETS:
@@ -131,6 +134,10 @@ class ResidualFeatures:
             sizes["base_action"] = 5
         if features == "relative":
             sizes = {k: v for k, v in sizes.items() if k in RELATIVE_KEYS}
+        if features == "history":
+            sizes["image_error_history"] = 2 * HISTORY
+            sizes["action_history"] = 5 * HISTORY
+        self._hist: list[np.ndarray] = []  # (HISTORY, 7) past [image error (2), increment (5)]
         self._keys = tuple(sizes)
         self.space = spaces.Dict(
             {k: spaces.Box(-CLIP, CLIP, (s,), dtype=np.float32) for k, s in sizes.items()}
@@ -138,6 +145,7 @@ class ResidualFeatures:
 
     def reset(self) -> None:
         self._y_ref = None
+        self._hist = []
 
     def __call__(
         self, obs: dict[str, np.ndarray], base_action: np.ndarray | None = None
@@ -172,6 +180,14 @@ class ResidualFeatures:
             if base_action is None:
                 raise ValueError("the residual features need the base action")
             out["base_action"] = np.asarray(base_action, dtype=float) / self.dq_max
+        if self.feature_set == "history":
+            now = np.concatenate([out["image_error"], out["prev_action"]])  # (7,)
+            if not self._hist:  # episode start: the history is the present
+                self._hist = [now] * HISTORY
+            past = np.array(self._hist)  # (HISTORY, 7) oldest first
+            out["image_error_history"] = past[:, :2].ravel()
+            out["action_history"] = past[:, 2:].ravel()
+            self._hist = [*self._hist[1:], now]
         return {k: np.clip(out[k], -CLIP, CLIP).astype(np.float32) for k in self._keys}
 
 

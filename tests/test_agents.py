@@ -370,3 +370,31 @@ def test_an_agent_remembers_its_feature_set(tmp_path: Path) -> None:
     obs, _ = env.reset(seed=0)
     a, _ = pol.predict(obs)
     assert a.shape == (5,) and np.all(np.isfinite(a))
+
+
+def test_history_features_hold_the_last_image_errors_and_increments() -> None:
+    """features="history": the last HISTORY (image error, applied increment) pairs, oldest first,
+    the present repeated at an episode's start, cleared by reset."""
+    from agents.residual import HISTORY
+
+    env = gym.make("OCTScanBacklash-v0")
+    feats = ResidualFeatures(env, with_base_action=False, features="history")
+    assert feats.space["image_error_history"].shape == (2 * HISTORY,)
+    assert feats.space["action_history"].shape == (5 * HISTORY,)
+    obs, _ = env.reset(seed=2)
+    seen = []
+    first = feats(obs)
+    np.testing.assert_allclose(first["image_error_history"], np.tile(first["image_error"], HISTORY))
+    seen.append(first)
+    rng = np.random.default_rng(0)
+    for _ in range(HISTORY + 1):
+        obs, *_ = env.step(rng.uniform(-1, 1, 5).astype(np.float32) * DQ_MAX.astype(np.float32))
+        seen.append(feats(obs))
+    last = seen[-1]
+    past = np.concatenate([f["image_error"] for f in seen[-1 - HISTORY : -1]])
+    np.testing.assert_allclose(last["image_error_history"], past, atol=1e-6)
+    acts = np.concatenate([f["prev_action"] for f in seen[-1 - HISTORY : -1]])
+    np.testing.assert_allclose(last["action_history"], acts, atol=1e-6)
+    feats.reset()
+    again = feats(obs)
+    np.testing.assert_allclose(again["image_error_history"], np.tile(again["image_error"], HISTORY))

@@ -58,7 +58,10 @@ class BatchedQPServo:
         self.dq_max = np.asarray(robot.dq_max, dtype=float)
         # one thread by default: on the shared 2-core machine 2 OpenMP threads measured 2x slower
         self.num_threads = num_threads or 1
-        self.eps_abs, self.rho, self.max_iter = 1e-9, 1e-8, 500  # as ProxQPSolver
+        # ProxQPSolver's tolerance and proximal step; the paper's servo (the only one batched)
+        # needs <= 11 outer iterations (ProxQPSolver's 50 x 50 caps and DAQP finish are for the
+        # safety layer's stalls), so the looser bound and the cold retry below never bind
+        self.eps_abs, self.rho, self.max_iter = 1e-9, 1e-8, 500
         self._eta = np.asarray(cfg.eta, dtype=float)
         self._batch = _PQ.dense.BatchQP(num_envs)
         self._qps = [self._new_qp() for _ in range(num_envs)]

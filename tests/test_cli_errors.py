@@ -227,6 +227,24 @@ def test_failed_training_leaves_nothing(tmp_path: Path) -> None:
     assert _listing(work) == before
 
 
+def test_a_closed_pipe_is_quiet_and_141(tmp_path: Path) -> None:
+    """`octscan models | head -0`: the reader is gone before the first line; no error line."""
+    read_end, write_end = os.pipe()
+    os.close(read_end)  # writes now fail with EPIPE (Python ignores SIGPIPE: BrokenPipeError)
+    proc = subprocess.run(
+        [sys.executable, "-m", "agents.cli", "models"],
+        cwd=_workdir(tmp_path),
+        env=_env(),
+        stdout=write_end,
+        stderr=subprocess.PIPE,
+        text=True,
+        timeout=120,
+    )
+    os.close(write_end)
+    assert proc.returncode == 141, proc.stderr
+    assert proc.stderr == ""
+
+
 def test_sigint_is_one_line_and_130(tmp_path: Path) -> None:
     work = _workdir(tmp_path)
     proc = subprocess.Popen(

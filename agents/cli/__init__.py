@@ -109,6 +109,10 @@ def handle_error() -> int:
     except KeyboardInterrupt as exc:
         print(f"\n{PROG}: {one_line(exc) if exc.args else 'interrupted'}", file=sys.stderr)
         raise SystemExit(130) from None
+    except BrokenPipeError:  # `octscan models | head`: the reader left; no error to report
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())  # the exit's flush must not fail again
+        raise SystemExit(141) from None  # 128 + SIGPIPE, as a shell reports it
     except USER_ERRORS as exc:
         if os.environ.get("OCTSCAN_DEBUG"):
             raise

@@ -217,7 +217,7 @@ def models_table(models: list[dict[str, Any]]) -> str:
     wa = max([14, *(len(",".join(m["aliases"])) for m in models)])
     we = max([20, *(len(m["env_id"]) for m in models)])
     head = f"{'name':{wn}s} {'aliases':{wa}s} {'algo':5s} {'kind':9s} {'env id':{we}s} {'wall [s]':>9s}"
-    lines = [head + "  held-out image error [px] (mean +- 95% CI)"]
+    lines = [head + "  held-out image error [px] when shipped (mean +- 95% CI)"]
     for m in models:
         held = (m.get("held_out") or {}).get("metrics", {}).get("image_px_mean", {})
         score = "-"

@@ -237,6 +237,23 @@ class Kinematics:
         n = np.array([ca * sb, sa * sb, cb])  # (3,)
         return n if self._identity_R else self.ch2cam_R @ n
 
+    def _arc_samples(self, beta: float, n_bend: int) -> list[tuple[float, float]]:
+        """Lateral offset and axial advance in F_ch of the bending section's interior samples
+        ``k / n_bend`` (k = 1 .. n_bend - 1; the last arc point is exactly the bending end), the
+        straight section's series below |beta| = 1e-9: the samples of the centre line."""
+        s_len = self.robot.bend_length
+        out = []
+        if abs(beta) < 1e-9:
+            for k in range(1, n_bend):
+                fr = k / n_bend
+                out.append((0.5 * beta * s_len * fr * fr, s_len * fr))
+            return out
+        k_s = s_len / beta
+        for k in range(1, n_bend):
+            fr = k / n_bend
+            out.append((k_s * (1.0 - math.cos(beta * fr)), k_s * math.sin(beta * fr)))
+        return out
+
     def centre_line_points(
         self,
         alpha: float,
@@ -251,17 +268,9 @@ class Kinematics:
         """:meth:`centre_line` as a list of ``n_bend + n_probe + 2`` float triples (F_ck, plus
         ``offset``: the camera translation gives F_c0) from the pose points of
         :meth:`pose_points`: the per-step collision samples of the simulator."""
-        s_len = self.robot.bend_length
         ca, sa = math.cos(alpha), math.sin(alpha)
-        straight = abs(beta) < 1e-9
-        k_s = 0.0 if straight else s_len / beta
         arc: list[Vec3] = [(0.0, 0.0, 0.0), (0.0, 0.0, d)]  # F_ch
-        for k in range(1, n_bend):  # the last arc point is exactly bend_end
-            fr = k / n_bend
-            if straight:
-                lat, ax = 0.5 * beta * s_len * fr * fr, s_len * fr
-            else:
-                lat, ax = k_s * (1.0 - math.cos(beta * fr)), k_s * math.sin(beta * fr)
+        for lat, ax in self._arc_samples(beta, n_bend):
             arc.append((ca * lat, sa * lat, d + ax))
         cx, cy, cz = offset
         if self._identity_R:
@@ -291,7 +300,6 @@ class Kinematics:
     ) -> list[float]:
         """``m . p`` of every point ``p`` of :meth:`centre_line_points` (same order, tip last)
         without building the points: the plane's collision test of the simulator's step."""
-        s_len = self.robot.bend_length
         m0, m1, m2 = m
         if self._identity_R:
             h0, h1, h2 = m0, m1, m2  # m in F_ch
@@ -303,15 +311,8 @@ class Kinematics:
         o = self._o
         base = m0 * (o[0] + offset[0]) + m1 * (o[1] + offset[1]) + m2 * (o[2] + offset[2])
         lat_gain = h0 * math.cos(alpha) + h1 * math.sin(alpha)
-        straight = abs(beta) < 1e-9
-        k_s = 0.0 if straight else s_len / beta
         out = [base, base + h2 * d]
-        for k in range(1, n_bend):  # the last arc point is exactly bend_end
-            fr = k / n_bend
-            if straight:
-                lat, ax = 0.5 * beta * s_len * fr * fr, s_len * fr
-            else:
-                lat, ax = k_s * (1.0 - math.cos(beta * fr)), k_s * math.sin(beta * fr)
+        for lat, ax in self._arc_samples(beta, n_bend):
             out.append(base + lat_gain * lat + h2 * (d + ax))
         c = m0 * offset[0] + m1 * offset[1] + m2 * offset[2]
         hb = m0 * bend_end[0] + m1 * bend_end[1] + m2 * bend_end[2]

@@ -50,6 +50,9 @@ ALGO_DEFAULTS: dict[str, dict[str, Any]] = {
 RESERVED_ALGO_KEYS = ("policy", "env", "seed", "device", "tensorboard_log", "policy_kwargs")
 
 
+FEATURE_SETS = ("full", "relative", "history")  # agents.residual.ResidualFeatures
+
+
 @dataclass(frozen=True)
 class TrainConfig:
     """Settings of one training run (YAML keys = field names)."""
@@ -59,7 +62,7 @@ class TrainConfig:
     residual_penalty: float = 0.1  # [-] reward weight on -||a||^2 / 5
     # "qp" | "adaptive_inverse" | "adaptive_inverse_filtered" (agents.residual.make_base_policy)
     base_policy: str = "qp"
-    # "full" | "relative" | "history" (agents.residual.FEATURE_SETS; relative: errors, lags and
+    # "full" | "relative" | "history" (FEATURE_SETS; relative: errors, lags and
     # the base action only, no absolute joints, pixels or directions; history: full + the last 4
     # image errors and applied increments)
     features: str = "full"
@@ -86,8 +89,8 @@ class TrainConfig:
             f"{self.base_policy!r}",
         )
         require(
-            self.features in ("full", "relative", "history"),
-            f"features must be 'full', 'relative' or 'history', got {self.features!r}",
+            self.features in FEATURE_SETS,
+            f"features must be one of {FEATURE_SETS}, got {self.features!r}",
         )
         require(0 <= self.residual_penalty <= 100, "residual_penalty must be in [0, 100]")
         for name in ("eval_freq", "checkpoint_freq", "n_eval_episodes"):

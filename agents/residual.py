@@ -37,6 +37,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from agents.config import FEATURE_SETS
 from baselines.servo import QPVisualServo
 from octscan_env.sim.actuation import increment_bounds, play_operator
 
@@ -79,7 +80,6 @@ RELATIVE_KEYS = (
     "play_state",
     "base_action",
 )
-FEATURE_SETS = ("full", "relative", "history")
 HISTORY = 4  # [steps] past image errors and applied increments of features="history"
 
 
@@ -222,7 +222,8 @@ class ResidualWrapper(gym.Wrapper):
         residual_penalty: reward weight on ``-||a||^2 / 5`` (keeps the agent near the QP servo).
         servo_kwargs: overrides for :meth:`QPVisualServo.from_env` (e.g. ``solver``).
         base_policy: the base policy the residual corrects (:func:`make_base_policy`).
-        features: the agent's inputs, ``"full"`` or ``"relative"`` (:class:`ResidualFeatures`).
+        features: the agent's inputs, one of :data:`~agents.config.FEATURE_SETS`
+            (:class:`ResidualFeatures`).
     """
 
     def __init__(

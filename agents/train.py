@@ -253,8 +253,7 @@ def train(
     from agents.train_run import TrainRun
 
     torch.set_num_threads(threads)
-    run = TrainRun(algo, env_id, cfg, seed, n_envs, paths, progress_bar, written)
-    run.threads = threads
+    run = TrainRun(algo, env_id, cfg, seed, n_envs, paths, progress_bar, written, threads)
     try:
         run.build(resume, replay_buffer)
         wall = run.learn(timesteps)

@@ -42,6 +42,7 @@ class TrainRun:
         paths: RunPaths,
         progress_bar: bool,
         written: list[Path],
+        threads: int = 1,  # torch intra-op threads (train sets them; recorded in the metadata)
     ) -> None:
         self.algo, self.env_id, self.cfg, self.seed = algo, env_id, cfg, seed
         self.n_envs, self.paths, self.progress_bar, self.written = (
@@ -50,7 +51,7 @@ class TrainRun:
             progress_bar,
             written,
         )
-        self.threads = 1  # torch intra-op threads (set by train)
+        self.threads = threads
         self.model: Any = None
         self.venv: Any = None
         self.eval_env: Any = None

@@ -117,27 +117,25 @@ class STRASSimulator:
         tip_ck, bend_ck, n = tk.pose_points(xt[0], xt[1], xt[2])
         tip_kin = (tip_ck[0] + cx, tip_ck[1] + cy, tip_ck[2] + cz)
         r = tk.robot.sheath_radius
-        pen = r - self.surface.signed_distance(tip_kin)  # type: ignore[arg-type]
-        cc = self.cfg.contact
         surf = self.surface
+        pen = r - surf.signed_distance(tip_kin)  # type: ignore[arg-type]
+        cc = self.cfg.contact
         plane = isinstance(surf, Plane)
         if plane:  # heights m . p of the centre line (M,) F_c0, tip last: no points needed
             hs = tk.centre_line_heights(
                 xt[0], xt[1], xt[2], bend_ck, tip_ck, (cx, cy, cz), surf.normal_xyz
             )
             b_max = r - (min(hs[:-1]) - surf.offset)  # bending section, probe
-            at: Vec3 = tip_kin  # the normal is the same everywhere
+            deepest: Vec3 = tip_kin  # not needed: the normal is the same everywhere
         else:
             # (M,) F_c0, tip last
             pts = tk.centre_line_points(xt[0], xt[1], xt[2], bend_ck, tip_ck, (cx, cy, cz))
             body = self._depths(pts[:-1])  # (M - 1,) bending section, probe
             b_max = max(body)
-            at = pts[body.index(b_max)]  # the first deepest point (numpy's argmax)
+            deepest = pts[body.index(b_max)]  # the first deepest point (numpy's argmax)
         # the deepest point of the whole instrument meets the tissue (the tip, usually)
         whole = cc.whole_probe and b_max > pen
-        deep = b_max if whole else pen
-        if not whole:
-            at = tip_kin
+        deep, at = (b_max, deepest) if whole else (pen, tip_kin)
         commanded = max(0.0, pen, b_max)
         bend = (bend_ck[0] + cx, bend_ck[1] + cy, bend_ck[2] + cz)
         if deep > 0.0:

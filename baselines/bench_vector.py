@@ -2,8 +2,9 @@
 
 Library of ``octscan bench --vector`` and ``python benchmarks/bench_vector.py --json out.json
 --plot out.png``. Each (id, N) is
-measured in a fresh process (so its peak RSS is its own), medians over ``--runs`` runs;
-Pendulum-v1 (gymnasium, random actions) is measured in the same run for the ratio.
+measured in a fresh process (so its peak RSS is its own), medians over ``--runs`` runs; each run
+is paired with Pendulum-v1 (gymnasium, unwrapped, random actions) timed right before it in the
+same process, and the ratio is the median of the per-run ratios.
 """
 
 from __future__ import annotations
@@ -69,7 +70,7 @@ def _random_run(env_id: str, n: int, runs: int, seed: int) -> dict[str, Any]:
     high = venv.single_action_space.high
     rng = np.random.default_rng(seed)
     actions = (rng.uniform(-1, 1, (4, n, 5)) * high).astype(np.float32)  # pre-drawn
-    steps = int(np.clip(400_000 // n, 20, 3000))
+    steps = int(np.clip(1_000_000 // n, 20, 3000))  # >= ~1 s per run at large N
     venv.reset(seed=seed)
     for i in range(3):
         venv.step(actions[i % 4])
@@ -106,19 +107,27 @@ def _servo_run(env_id: str, n: int, runs: int, seed: int, solver: str) -> dict[s
 
 
 def _timed(run: Callable[[], None], n: int, steps: int, runs: int) -> dict[str, Any]:
-    """Wall and CPU env-steps/s of ``runs`` calls of ``run`` (``steps`` steps of ``n`` envs)."""
-    rates, cpu_rates = [], []
-    for _ in range(runs):
+    """Wall and CPU env-steps/s of ``runs`` calls of ``run`` (``steps`` steps of ``n`` envs),
+    each paired with Pendulum-v1 (unwrapped) timed right before it in the same process: the
+    median of the per-run ratios is the figure that holds on a shared, drifting machine."""
+    rates, cpu_rates, ratios, refs = [], [], [], []
+    for r in range(runs):
+        ref = _pendulum(5000, r, unwrapped=True)
+        refs.append(ref)
         t0, c0 = time.perf_counter(), time.process_time()
         run()
         rates.append(n * steps / (time.perf_counter() - t0))
         cpu_rates.append(n * steps / (time.process_time() - c0))
+        ratios.append(rates[-1] / ref)
     return {
         "n": n,
         "steps": steps,
         "runs": rates,
         "env_steps_per_s": statistics.median(rates),
         "env_steps_per_cpu_s": statistics.median(cpu_rates),
+        "x_pendulum_paired": statistics.median(ratios),
+        "x_pendulum_runs": ratios,
+        "pendulum_runs": refs,
         "peak_rss_mb": _rss_mb(),
     }
 
@@ -158,10 +167,19 @@ def bench_vector(
             ]
     res["machine"]["load_after"] = _load()
     ref = res["pendulum_v1_unwrapped_steps_per_s"]
+    paired = [
+        p
+        for kind in ("random", "closed_loop")
+        for rows in res[kind].values()
+        for r in rows
+        for p in r["pendulum_runs"]
+    ]
+    res["pendulum_v1_paired_median_steps_per_s"] = statistics.median(paired)  # the plot's line
     for kind in ("random", "closed_loop"):
         for rows in res[kind].values():
             for r in rows:
-                r["x_pendulum_unwrapped"] = r["env_steps_per_s"] / ref
+                r["x_pendulum_start"] = r["env_steps_per_s"] / ref  # against the first one
+                r["x_pendulum_unwrapped"] = r["x_pendulum_paired"]  # the figure to quote
     return res
 
 
@@ -169,7 +187,8 @@ def format_table(res: dict[str, Any]) -> str:
     ref = res["pendulum_v1_unwrapped_steps_per_s"]
     lines = [
         f"Pendulum-v1: {ref:,.0f} steps/s unwrapped, "
-        f"{res['pendulum_v1_make_steps_per_s']:,.0f} through gym.make",
+        f"{res['pendulum_v1_make_steps_per_s']:,.0f} through gym.make at the start; "
+        "x Pendulum: median of each run's ratio to Pendulum-v1 timed right before it",
         f"load average {res['machine']['load_before'][0]:.1f} -> {res['machine']['load_after'][0]:.1f}",
         f"{'mode':<12} {'id (solver)':<31} {'N':>6} {'env-steps/s':>13} {'x Pendulum':>10} "
         f"{'per CPU-s':>11} {'RSS MB':>8}",
@@ -179,7 +198,7 @@ def format_table(res: dict[str, Any]) -> str:
             for r in rows:
                 lines.append(
                     f"{kind:<12} {env_id:<31} {r['n']:>6} {r['env_steps_per_s']:>13,.0f} "
-                    f"{r['env_steps_per_s'] / ref:>10.2f} {r['env_steps_per_cpu_s']:>11,.0f} "
+                    f"{r.get('x_pendulum_paired', r['env_steps_per_s'] / ref):>10.2f} {r['env_steps_per_cpu_s']:>11,.0f} "
                     f"{r['peak_rss_mb']:>8.0f}"
                 )
     return "\n".join(lines)
@@ -196,10 +215,13 @@ def plot(res: dict[str, Any], path: Path) -> None:
         for env_id, rows in res[kind].items():
             ns = [r["n"] for r in rows]
             ax.plot(ns, [r["env_steps_per_s"] for r in rows], style, label=f"{env_id} {kind}")
-    ax.axhline(res["pendulum_v1_unwrapped_steps_per_s"], color="k", lw=0.8, ls=":")
-    ax.text(1, res["pendulum_v1_unwrapped_steps_per_s"] * 1.1, "Pendulum-v1 (1 env)", fontsize=8)
-    ax.axhline(10 * res["pendulum_v1_unwrapped_steps_per_s"], color="k", lw=0.8, ls="--")
-    ax.text(1, res["pendulum_v1_unwrapped_steps_per_s"] * 11, "10 x Pendulum-v1", fontsize=8)
+    pend = res.get(
+        "pendulum_v1_paired_median_steps_per_s", res["pendulum_v1_unwrapped_steps_per_s"]
+    )
+    ax.axhline(pend, color="k", lw=0.8, ls=":")
+    ax.text(1, pend * 1.1, "Pendulum-v1 (1 env, median of the paired runs)", fontsize=8)
+    ax.axhline(10 * pend, color="k", lw=0.8, ls="--")
+    ax.text(1, pend * 11, "10 x Pendulum-v1", fontsize=8)
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel("number of envs N")

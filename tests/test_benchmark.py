@@ -191,3 +191,31 @@ def test_adaptive_inverse_row_runs_on_the_backlash_task(tmp_path: Path) -> None:
     ideal, backlash = json.loads(out.read_text())["tasks"]
     assert ideal["status"] == "n/a" and backlash["status"] == "ok"
     assert backlash["metrics"]["coverage"]["mean"] > 0.9
+
+
+def test_vector_bench_pairs_every_run_with_pendulum() -> None:
+    """Each timed run of the batched-env benchmark carries its own Pendulum-v1 ratio, and the
+    reported ratio is the median of those (not a Pendulum measured once, minutes earlier)."""
+    import statistics
+    import time
+
+    from baselines.bench_vector import _timed, format_table
+
+    calls: list[float] = []
+
+    def run() -> None:
+        calls.append(time.perf_counter())
+        time.sleep(0.01)  # ~10 ms for 100 env-steps: ~10,000 env-steps/s
+
+    out = _timed(run, n=10, steps=10, runs=3)
+    assert len(calls) == 3 and len(out["x_pendulum_runs"]) == 3
+    assert out["x_pendulum_paired"] == statistics.median(out["x_pendulum_runs"])
+    assert all(0 < x < 1 for x in out["x_pendulum_runs"])  # 10k/s is below Pendulum-v1's pace
+    res = {
+        "pendulum_v1_unwrapped_steps_per_s": 1.0,  # a stale reference the table must not use
+        "pendulum_v1_make_steps_per_s": 1.0,
+        "machine": {"load_before": [0.0], "load_after": [0.0]},
+        "random": {"OCTScan-v0": [out]},
+        "closed_loop": {},
+    }
+    assert f"{out['x_pendulum_paired']:.2f}" in format_table(res)

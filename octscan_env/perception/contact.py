@@ -70,7 +70,9 @@ def detect_contact(img: np.ndarray, cfg: BScanConfig, range_mm: float) -> Contac
     padded = cv2.copyMakeBorder(binary, 0, 0, 1, 1, cv2.BORDER_WRAP)
     box = cv2.boxFilter(padded, -1, (3, 3), normalize=False, borderType=cv2.BORDER_CONSTANT)
     # a white pixel keeps when its 3x3 sum (itself + white 8-neighbours) exceeds min_neighbours
-    np.multiply(binary, box[:, 1:-1] > cfg.min_neighbours, out=binary)
+    # (OpenCV calls: at 70 x 96 pixels NumPy's comparison + multiply cost several times more)
+    _, many = cv2.threshold(box[:, 1:-1], cfg.min_neighbours, 1, cv2.THRESH_BINARY)
+    cv2.bitwise_and(binary, many, dst=binary)
     top, groups = _large_groups(binary, cfg.min_area, cfg.band)
     if top is None:
         return ContactDetection(ContactState.NONE, None, None, groups)
@@ -97,10 +99,9 @@ def _large_groups(binary: np.ndarray, min_area: int, row0: int) -> tuple[int | N
     with ``min_area`` pixels there is large; one smaller there that reaches the window's last row
     may be larger below, and decides only when it starts above every large one (then the whole
     image is labelled, as when the window holds no large group)."""
-    rows = np.flatnonzero(binary.any(axis=1))
-    if rows.size == 0:
+    _, r0, _, n_rows = cv2.boundingRect(binary)  # the first row holding tissue
+    if n_rows == 0:
         return None, _Groups(binary, min_area, row0)
-    r0 = int(rows[0])
     top = None
     if r0 + TOP_WINDOW < binary.shape[0]:
         top = _window_top(binary[r0 : r0 + TOP_WINDOW], min_area)
@@ -114,13 +115,14 @@ def _large_groups(binary: np.ndarray, min_area: int, row0: int) -> tuple[int | N
 def _window_top(win: np.ndarray, min_area: int) -> int | None:
     """Top row of the large groups in the window ``win`` when it decides it, else None."""
     _, stats, _ = _label(win)
-    area, t = stats[1:, cv2.CC_STAT_AREA], stats[1:, cv2.CC_STAT_TOP]
-    large = area >= min_area
-    if not large.any():
-        return None
-    best = int(t[large].min())
-    open_ = ~large & (t + stats[1:, cv2.CC_STAT_HEIGHT] >= len(win))  # may grow below
-    if open_.any() and int(t[open_].min()) < best:
+    n = len(win)
+    best, open_top = n, n  # top rows of the large groups, of the small ones that may grow below
+    for _, top, _, height, area in stats[1:].tolist():  # a few groups: plain Python
+        if area >= min_area:
+            best = min(best, top)
+        elif top + height >= n:
+            open_top = min(open_top, top)
+    if best == n or open_top < best:
         return None
     return best
 
@@ -139,9 +141,9 @@ def _label(binary: np.ndarray) -> tuple[np.ndarray, np.ndarray, int | None]:
     every A-line (None), of the image repeated twice side by side, so a group crossing the
     0/360 deg seam is seen whole in the middle (the pieces cut at the borders are subsets of
     whole groups, so they can neither lower the top row nor be larger)."""
-    empty = np.flatnonzero(~binary.any(axis=0))
-    if empty.size:
-        j = int(empty[0])
+    col_max = cv2.reduce(binary, 0, cv2.REDUCE_MAX)[0]  # (n_alines,) 0: an empty A-line
+    j = int(col_max.argmin())  # the first empty one, if any
+    if col_max[j] == 0:
         rolled = np.concatenate([binary[:, j:], binary[:, :j]], axis=1) if j else binary
         _, labels, stats, _ = cv2.connectedComponentsWithStats(rolled, connectivity=8)
         return labels, stats, j

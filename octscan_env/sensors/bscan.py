@@ -14,6 +14,7 @@ from __future__ import annotations
 import functools
 import math
 
+import cv2
 import numpy as np
 
 from octscan_env.config import BScanConfig
@@ -116,19 +117,19 @@ class BScanSimulator:
         u = rng.bit_generator.random_raw(-(-n_words // 4)).view(np.uint16)[:n_words]
         col = u[: c.n_alines] & (POOL_COLUMNS - 1)  # (n_alines,) pool columns
         img = np.empty((c.rows, c.n_alines), dtype=np.uint8)
-        img[:n_band] = band[col].T  # sheath and marker bands
-        img[n_band:] = windows[col, c.rows - start].T  # tissue from row `start` down
+        cv2.transpose(band[col], dst=img[:n_band])  # sheath and marker bands
+        cv2.transpose(windows[col, c.rows - start], dst=img[n_band:])  # tissue from `start` down
         # isolated salt pixels and small clusters (dust, reflections) below the bands; a 16-bit
-        # word w picks index (w n) >> 16 of n
-        if n_salt:
-            idx = (u[c.n_alines : c.n_alines + n_salt].astype(np.int64) * img.size) >> 16
-            img.reshape(-1)[idx] = 255
-        if n_cl:
-            w = u[c.n_alines + n_salt :].astype(np.int64)
-            r0 = n_band + ((w[:n_cl] * (c.rows - c.cluster_size + 1 - n_band)) >> 16)
-            c0 = (w[n_cl:] * (c.n_alines - c.cluster_size + 1)) >> 16
-            for r, col_ in zip(r0.tolist(), c0.tolist(), strict=True):
-                img[r : r + c.cluster_size, col_ : col_ + c.cluster_size] = 255
+        # word w picks index (w n) >> 16 of n (a few words: plain Python integers)
+        extra = u[c.n_alines :].tolist()
+        flat = img.reshape(-1)
+        for w in extra[:n_salt]:
+            flat[(w * img.size) >> 16] = 255
+        k = c.cluster_size
+        for wr, wc in zip(extra[n_salt : n_salt + n_cl], extra[n_salt + n_cl :], strict=True):
+            r = n_band + ((wr * (c.rows - k + 1 - n_band)) >> 16)
+            col_ = (wc * (c.n_alines - k + 1)) >> 16
+            img[r : r + k, col_ : col_ + k] = 255
         return img
 
     def render(

@@ -25,7 +25,7 @@ def segment_marker(
     ``roi = (u0, v0, u1, v1)`` restricts the search. Returns ``(None, 0)`` when nothing is found.
     """
     z, area, _ = segment_marker_inside(img, low, high, min_area, roi)
-    return z, area
+    return (None if z is None else np.array(z)), area
 
 
 def segment_marker_inside(
@@ -34,9 +34,10 @@ def segment_marker_inside(
     high: tuple[int, int, int],
     min_area: int,
     roi: tuple[int, int, int, int] | None = None,
-) -> tuple[np.ndarray | None, float, bool]:
-    """:func:`segment_marker`, and whether the blob lies inside the searched image (it touches
-    none of its borders, so a larger search window would see the same blob)."""
+) -> tuple[tuple[float, float] | None, float, bool]:
+    """:func:`segment_marker` (the centroid as two floats), and whether the blob lies inside the
+    searched image (it touches none of its borders, so a larger search window would see the same
+    blob)."""
     H, W = img.shape[:2]
     u0, v0, u1, v1 = roi if roi is not None else (0, 0, W, H)
     u0, v0, u1, v1 = max(0, u0), max(0, v0), min(W, u1), min(H, v1)
@@ -52,7 +53,7 @@ def segment_marker_inside(
     )
     if n <= 1:
         return None, 0.0, False
-    k = 1 if n == 2 else 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    k = 1 if n == 2 else 1 + int(stats[1:, cv2.CC_STAT_AREA].argmax())
     # one row as Python ints (columns LEFT, TOP, WIDTH, HEIGHT, AREA)
     left, top, width, height, n_px = stats[k].tolist()
     area = float(n_px)
@@ -62,7 +63,7 @@ def segment_marker_inside(
         return None, area, inside
     # centroid = first-order moments of the blob (m10/m00, m01/m00), pixel centres at integers
     cx, cy = cents[k].tolist()
-    return np.array([cx + u0 + bx, cy + v0 + by]), area, inside
+    return (cx + u0 + bx, cy + v0 + by), area, inside
 
 
 class MarkerTracker:
@@ -181,5 +182,5 @@ def search_marker(
             return None
         z, _, inside = segment_marker_inside(frame.region(u0, v0, u1, v1), low, high, area)
         if z is not None and (inside or h == half):
-            return z + np.array([u0, v0])
+            return np.array([z[0] + u0, z[1] + v0])
     return None

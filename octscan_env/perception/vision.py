@@ -246,7 +246,11 @@ class VisionPerception:
             z = search_marker(frame, pred, 3 * c.roi_half, *hsv)  # missed: a wider window
         elif z is None:  # no track yet, or lost for long: the whole frame
             z = search_marker(frame, None, 0, *hsv)
-        far = z is not None and pred is not None and float(np.hypot(*(z - pred))) > c.gate_px
+        far = (
+            z is not None
+            and pred is not None
+            and math.hypot(float(z[0]) - float(pred[0]), float(z[1]) - float(pred[1])) > c.gate_px
+        )
         if far and not long_lost:
             z = None  # an outlier (another blob): trust the prediction
         if z is None:

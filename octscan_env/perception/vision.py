@@ -212,8 +212,10 @@ class VisionPerception:
         if gap is not None and self.axis_surface_est is not None:
             self.ekf.update_contact(self.axis_surface_est, self._cam_now, gap)
         q = self.ekf.q
-        rms = float(np.sqrt(np.mean((self.model(q)[1] - filtered) ** 2)))
-        return q, rms
+        (a, b), (c, d) = self.model(q)[1].tolist()  # (2, 2) [px] model marker pixels
+        (fa, fb), (fc, fd) = filtered.tolist()
+        sq = (a - fa) ** 2 + (b - fb) ** 2 + (c - fc) ** 2 + (d - fd) ** 2
+        return q, math.sqrt(sq / 4.0)  # RMS over the four coordinates
 
     def _track_markers(
         self, frame: CameraFrame, q_prior: np.ndarray, shifts: np.ndarray

@@ -147,7 +147,8 @@ class CameraFrame:
         self._prim: InstrumentPrimitives | None = None
         self._grids: tuple[np.ndarray, np.ndarray | None, np.ndarray | None] | None = None
         self._grey: dict[float, np.ndarray] = {}  # grey views by scale
-        self._tex_h: dict[float, tuple[np.ndarray, np.ndarray]] = {}  # texture -> full pixel
+        self._tex_h: dict[float, tuple[np.ndarray, np.ndarray | None]] = {}  # texture -> full px
+        self._h: np.ndarray | None = None  # (3, 3) full texture -> full-resolution pixel (plane)
         self.views_rendered: list[str] = []  # "full" / "region" / "downsampled" (diagnostics)
 
     # ------------------------------------------------------------------ public views
@@ -275,17 +276,25 @@ class CameraFrame:
             self._grids = self.renderer.coarse_shade(self.camera_t)
         return self._grids
 
-    def _texture(self, factor: float) -> tuple[np.ndarray, np.ndarray]:
+    def _texture(self, factor: float) -> tuple[np.ndarray, np.ndarray | None]:
         """The texture used at view scale ``factor`` and, for a plane, its (3, 3) homography to
-        full-resolution pixels (per frame)."""
+        full-resolution pixels (per frame; None for a cylinder, drawn from its texture maps)."""
         hit = self._tex_h.get(factor)
         if hit is None:
             r = self.renderer
             tex = r.texture_at(factor)
-            f = tex.shape[1] / r.texture.shape[1]  # actual texture scale
-            # board (x, y, 1) -> F_ck point -> pixel, from the used texture's pixels
-            stex = np.array([[1 / f, 0.0, 0.5 / f - 0.5], [0.0, 1 / f, 0.5 / f - 0.5], [0, 0, 1]])
-            hit = self._tex_h[factor] = (tex, r.homography(self.camera_t) @ stex)
+            tex2full = None
+            if self._grids is not None and self._grids[1] is None:  # a plane (grids cached first)
+                if self._h is None:
+                    self._h = r.homography(self.camera_t)  # once per frame
+                f = tex.shape[1] / r.texture.shape[1]  # actual texture scale
+                # board (x, y, 1) -> F_ck point -> pixel, from the used texture's pixels (the
+                # full texture: the identity, skipped)
+                tex2full = self._h
+                if f != 1.0:
+                    o = 0.5 / f - 0.5
+                    tex2full = self._h @ np.array([[1 / f, 0.0, o], [0.0, 1 / f, o], [0, 0, 1]])
+            hit = self._tex_h[factor] = (tex, tex2full)
         return hit
 
     def _tissue(
@@ -303,6 +312,7 @@ class CameraFrame:
         tex, tex2full = self._texture(min(1.0, max(scale)))
         shade = upsample_grid(shade_g, (W, H), scale, offset, (w, h))
         if mx_g is None:
+            assert tex2full is not None
             Hm = _view_matrix(scale, offset) @ tex2full
             grey_img = cv2.warpPerspective(
                 tex, Hm, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,

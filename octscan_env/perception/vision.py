@@ -212,8 +212,10 @@ class VisionPerception:
         if gap is not None and self.axis_surface_est is not None:
             self.ekf.update_contact(self.axis_surface_est, self._cam_now, gap)
         q = self.ekf.q
-        rms = float(np.sqrt(np.mean((self.model(q)[1] - filtered) ** 2)))
-        return q, rms
+        (a, b), (c, d) = self.model(q)[1].tolist()  # (2, 2) [px] model marker pixels
+        (fa, fb), (fc, fd) = filtered.tolist()
+        sq = (a - fa) ** 2 + (b - fb) ** 2 + (c - fc) ** 2 + (d - fd) ** 2
+        return q, math.sqrt(sq / 4.0)  # RMS over the four coordinates
 
     def _track_markers(
         self, frame: CameraFrame, q_prior: np.ndarray, shifts: np.ndarray
@@ -246,7 +248,11 @@ class VisionPerception:
             z = search_marker(frame, pred, 3 * c.roi_half, *hsv)  # missed: a wider window
         elif z is None:  # no track yet, or lost for long: the whole frame
             z = search_marker(frame, None, 0, *hsv)
-        far = z is not None and pred is not None and float(np.hypot(*(z - pred))) > c.gate_px
+        far = (
+            z is not None
+            and pred is not None
+            and math.hypot(float(z[0]) - float(pred[0]), float(z[1]) - float(pred[1])) > c.gate_px
+        )
         if far and not long_lost:
             z = None  # an outlier (another blob): trust the prediction
         if z is None:

@@ -9,7 +9,9 @@ Library of ``octscan bench --vision`` and ``python benchmarks/bench_vision.py [-
 ``charuco_full_every``-th ChArUco frame) and ``charuco_track`` (the corners tracked in between).
 The process is pinned to one CPU (``os.sched_setaffinity``) and OpenCV to one thread; every number is the median over
 ``runs`` runs (per-stage latencies: median over all frames of each run, then median over runs).
-Wall-clock steps/s depend on what else runs on that core; steps per CPU-second are reported too.
+Wall-clock steps/s depend on what else runs on that core; steps per CPU-second are reported too,
+and so is the ratio to Pendulum-v1 timed before each run. Each run is followed by the same loop
+with ``vision.image_observation=False`` (the observation without the camera image).
 ``accuracy_episodes`` adds the accuracy the speed must keep (:func:`vision_accuracy`).
 """
 
@@ -24,6 +26,7 @@ import gymnasium as gym
 import numpy as np
 
 import octscan_env  # noqa: F401  (registers the ids)
+from baselines.bench_vector import _pendulum
 from baselines.servo import QPVisualServo
 
 STAGES = ("capture", "contact", "tracking", "registration", "charuco")
@@ -39,9 +42,13 @@ def _pin_one_core() -> int | None:
 
 
 def _one_run(
-    steps: int, seed: int, surface: str = "plane"
+    steps: int, seed: int, surface: str = "plane", image_observation: bool = True
 ) -> tuple[float, dict[str, float], float, float]:
-    env = gym.make("OCTScanVision-v0", surface=surface)
+    env = gym.make(
+        "OCTScanVision-v0",
+        surface=surface,
+        config={"vision": {"image_observation": image_observation}},
+    )
     policy = QPVisualServo.from_env(env)
     sensing = env.unwrapped.sensing
     p = sensing.perception
@@ -114,8 +121,12 @@ def bench_vision(
     cpu = _pin_one_core() if pin else None
     threads = cv2.getNumThreads()
     cv2.setNumThreads(1)
+    results, lean, pend = [], [], []
     try:
-        results = [_one_run(steps, seed + r, surface) for r in range(runs)]
+        for r in range(runs):  # alternated: Pendulum-v1, the default env, without the image
+            pend.append(_pendulum(5000, r, unwrapped=True))
+            results.append(_one_run(steps, seed + r, surface))
+            lean.append(_one_run(steps, seed + r, surface, image_observation=False)[0])
     finally:
         cv2.setNumThreads(threads)
     rates = [r[0] for r in results]
@@ -146,6 +157,18 @@ def bench_vision(
         # steps per second of this process's CPU time: the same loop without the time the shared
         # core spent on other processes
         "closed_loop_steps_per_cpu_s": float(np.median([r[3] for r in results])),
+        # Pendulum-v1 (unwrapped, random actions) timed before each run on the same core: the
+        # ratio holds across machines and machine states, the steps/s do not
+        "pendulum_v1_steps_per_s": float(np.median(pend)),
+        "closed_loop_x_pendulum": float(
+            np.median([a / b for a, b in zip(rates, pend, strict=True)])
+        ),
+        # the same loop with vision.image_observation=False (no camera image in the observation;
+        # the QP servo reads the features only): the same episode, without the image's render
+        "closed_loop_steps_per_s_no_image": float(np.median(lean)),
+        "closed_loop_no_image_x_pendulum": float(
+            np.median([a / b for a, b in zip(lean, pend, strict=True)])
+        ),
     }
     if accuracy_episodes > 0:
         out["accuracy"] = vision_accuracy(accuracy_episodes, seed, surface)

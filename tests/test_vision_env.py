@@ -167,5 +167,47 @@ def test_bench_vision_reports_speed_and_the_accuracy_it_must_keep() -> None:
 
     out = bench_vision(runs=1, steps=20, pin=False, accuracy_episodes=1)
     assert out["closed_loop_steps_per_cpu_s"] > 0 and "tracking" in out["stage_latency_ms"]
+    assert out["closed_loop_steps_per_s_no_image"] > 0 and out["closed_loop_x_pendulum"] > 0
     acc = out["accuracy"]
     assert acc["image_px_mean"] < 1.0 and acc["contact_accuracy"] > 0.95  # README: 0.28 px, 99 %
+
+
+@pytest.mark.parametrize("env_id", ["OCTScanVision-v0", "OCTScanBacklashVision-v0"])
+def test_an_observation_without_the_image_has_the_same_episode(env_id: str) -> None:
+    """``vision.image_observation=False`` drops the ``camera`` key and nothing else: the same
+    features, B-scans, rewards and renders as the default env, step for step."""
+    kw = {"config": {"vision": {"image_observation": False}}}
+    full, lean = (
+        gym.make(env_id, render_mode="rgb_array"),
+        gym.make(env_id, render_mode="rgb_array", **kw),
+    )
+    assert "camera" in full.observation_space.spaces
+    assert set(lean.observation_space.spaces) == set(full.observation_space.spaces) - {"camera"}
+    pol = QPVisualServo.from_env(full)
+    o_full, _ = full.reset(seed=3)
+    o_lean, _ = lean.reset(seed=3)
+    for step in range(25):
+        assert lean.observation_space.contains(o_lean)
+        assert all(np.array_equal(o_lean[k], o_full[k]) for k in o_lean), step
+        a, _ = pol.predict(o_full)
+        o_full, r_full, *_ = full.step(a)
+        o_lean, r_lean, *_ = lean.step(a)
+        assert r_lean == r_full
+    assert np.array_equal(full.render(), lean.render())
+
+
+def test_the_env_checkers_pass_without_the_image() -> None:
+    from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+    kw = {"config": {"vision": {"image_observation": False}}}
+    env = gym.make(ENV_ID, render_mode="rgb_array", **kw)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        gym_check_env(env.unwrapped, skip_render_check=False)
+    assert all("symmetric and normalized" in str(w.message) for w in caught), [
+        str(w.message) for w in caught
+    ]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        one = np.ones(5, dtype=np.float32)
+        sb3_check_env(RescaleAction(gym.make(ENV_ID, **kw), -one, one), warn=True)

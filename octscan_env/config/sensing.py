@@ -347,6 +347,11 @@ class VisionConfig:
     # measurement) as in contact, offset by the gap (False: the model depth, as before)
     gap_depth: bool = True
     image_size: tuple[int, int] = (144, 180)  # [px] (height, width) of the camera observation
+    # the camera image in the observation (key "camera"); False: the features and the B-scan only,
+    # for policies that read the pipeline's features (the QP servo): the frame's observation-size
+    # render is skipped (the pipeline renders its own windows and ChArUco frames either way, so
+    # features, trajectories and render() are unchanged); measured ~1.3x closed-loop steps/s
+    image_observation: bool = True
     occluders: tuple[Occluder, ...] = ()
 
     # documented interval of every number (element-wise for tuples), checked by check_types

@@ -112,6 +112,7 @@ class VisionSensing:
         )
         self.occluders = list(v.occluders)  # may be extended at run time (tests, reports)
         self.image_size = v.image_size
+        self.image_observation = v.image_observation
         self.timings: dict[str, float] = {}
         self.last_reading: ImageReading | None = None
         self.frame = 0
@@ -147,19 +148,18 @@ class VisionSensing:
     def spaces(self) -> dict[str, spaces.Box]:
         h, w = self.image_size
         b = self.bscan.cfg
-        return {
-            "camera": spaces.Box(0, 255, (h, w, 3), dtype=np.uint8),
-            "oct": spaces.Box(0, 255, (b.rows, b.n_alines, 1), dtype=np.uint8),
-        }
+        out = {"oct": spaces.Box(0, 255, (b.rows, b.n_alines, 1), dtype=np.uint8)}
+        if self.image_observation:
+            out = {"camera": spaces.Box(0, 255, (h, w, 3), dtype=np.uint8), **out}
+        return out
 
     def observation(self) -> dict[str, np.ndarray]:
         r = self.last_reading
         assert r is not None
-        # rendered at the observation size directly (no full-resolution frame needed)
-        return {
-            "camera": r.frame.downsampled(self.image_size),
-            "oct": r.bscan[:, :, None].copy(),
-        }
+        out = {"oct": r.bscan[:, :, None].copy()}
+        if self.image_observation:  # rendered at the observation size directly
+            out = {"camera": r.frame.downsampled(self.image_size), **out}
+        return out
 
     def render(self, env: Any) -> np.ndarray:
         return draw_vision_overlay(env)

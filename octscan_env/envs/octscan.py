@@ -83,7 +83,8 @@ class OCTScanEnv(gym.Env):
     the path done, 1), ``oct_gap`` (estimated OCT gap d_OCT, mm, 1, at most 10; negative when
     indenting, which only model sensing sees) and ``detected`` (1 when the probe was detected this
     step, else its image position is the last one, 1). Vision sensing adds ``camera`` (uint8 H x W x 3, the frame downsampled to
-    ``vision.image_size``, default 144 x 180) and ``oct`` (uint8 B-scan, rows x A-lines x 1). With
+    ``vision.image_size``, default 144 x 180; left out with ``vision.image_observation=False``)
+    and ``oct`` (uint8 B-scan, rows x A-lines x 1). With
     the backlash robot in model mode, the camera part of ``q`` is the board estimate the vision
     pipeline makes (``camera_estimate="board"``: true plus 0.12 mm per axis, also in ``probe_px``);
     ``"commanded"`` is the encoders' (blind to the camera tendons' play).
@@ -122,7 +123,8 @@ class OCTScanEnv(gym.Env):
     ## Version History
     * v0: initial release. 0.2: whole-probe contact, feasibility sweep and start branch, block
       noise, EKF vision estimator; the backlash robot's model-mode camera estimate is the board's
-      (``"board"``), was the encoders' (``"commanded"``, still available).
+      (``"board"``), was the encoders' (``"commanded"``, still available);
+      ``vision.image_observation`` (default True: the observation is unchanged).
     """
 
     metadata: dict[str, Any] = {"render_modes": ["rgb_array"], "render_fps": 10}  # noqa: RUF012

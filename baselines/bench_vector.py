@@ -111,6 +111,7 @@ def _timed(run: Callable[[], None], n: int, steps: int, runs: int) -> dict[str, 
     each paired with Pendulum-v1 (unwrapped) timed right before it in the same process: the
     median of the per-run ratios is the figure that holds on a shared, drifting machine."""
     rates, cpu_rates, ratios, refs = [], [], [], []
+    _pendulum(2000, 0, unwrapped=True)  # warm-up: a cold first Pendulum reads up to ~30 % slow
     for r in range(runs):
         ref = _pendulum(5000, r, unwrapped=True)
         refs.append(ref)

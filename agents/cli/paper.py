@@ -218,7 +218,12 @@ def cmd_results(args: argparse.Namespace) -> int:
 
 # ----------------------------------------------------------------------------- bench
 def add_bench(sub: Any) -> None:
-    b = _parser(sub, "bench", "throughput / latency benchmarks (medians of several runs)")
+    b = _parser(
+        sub,
+        "bench",
+        "throughput / latency benchmarks: medians of several runs, each beside Pendulum-v1 timed "
+        "right before it (the ratio is what carries across machines)",
+    )
     b.add_argument("--runs", type=positive_int, default=5, help="runs (medians are reported)")
     b.add_argument("--steps", type=positive_int, default=2000, help="env steps per run")
     b.add_argument("--vision", action="store_true", help="also run the vision-pipeline benchmark")

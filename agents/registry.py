@@ -20,6 +20,7 @@ ALIASES: dict[str, str] = {
     "dagger": "dagger_backlash",
     "residual_sac_vision": "residual_sac_backlash_vision",
     "pure_sac": "pure_sac_backlash",
+    "residual_sac_random": "residual_sac_backlash_random",
 }
 
 

@@ -39,6 +39,7 @@ SHIPPED = {
     "dagger_backlash",
     "pure_sac_backlash",
     "residual_sac_backlash",
+    "residual_sac_backlash_random",
     "residual_sac_backlash_vision",
 }
 
@@ -289,6 +290,10 @@ def test_list_models() -> None:
     vis = models["residual_sac_backlash_vision"]
     assert vis["env_id"] == "OCTScanBacklashVision-v0" and vis["aliases"] == ["residual_sac_vision"]
     assert "--env OCTScanBacklashVision-v0" in vis["training_command"] and vis["wall_time_s"] > 0
+    rnd = models["residual_sac_backlash_random"]
+    assert rnd["aliases"] == ["residual_sac_random"] and rnd["residual"] is True
+    assert "residual_sac_small_random.yaml" in rnd["training_command"]
+    assert read_metadata(rnd["path"])["env_kwargs"]["scenario"] == "random"
     pure = models["pure_sac_backlash"]
     assert pure["residual"] is False and pure["aliases"] == ["pure_sac"]
     bc = models["dagger_backlash"]

@@ -68,6 +68,21 @@ def test_evaluate_defaults_to_held_out_seeds_and_warns_on_overlap(
     assert "overlap the training range" in capsys.readouterr().err
 
 
+def test_evaluate_runs_an_agent_on_its_own_env_without_env(tmp_path: Path) -> None:
+    """No --env: a shipped agent runs on the env id it was trained on, a builtin policy on
+    OCTScan-v0; an explicit other --env is still refused without --force."""
+    import json
+
+    out = tmp_path / "e.json"
+    argv = ["evaluate", "--policy", "residual_sac", "--episodes", "1", "--json", str(out)]
+    assert main(argv) == 0
+    assert json.loads(out.read_text())["env_id"] == "OCTScanBacklash-v0"
+    assert main(["evaluate", "--policy", "qp", "--episodes", "1", "--json", str(out)]) == 0
+    assert json.loads(out.read_text())["env_id"] == "OCTScan-v0"
+    with pytest.raises(SystemExit, match="was trained on OCTScanBacklash-v0, not OCTScan-v0"):
+        main(["evaluate", "--policy", "residual_sac", "--env", "OCTScan-v0", "--episodes", "1"])
+
+
 def test_outputs_are_checked_before_the_work(tmp_path: Path) -> None:
     """A bad --json fails at once (1000 episodes would take minutes)."""
     bad = tmp_path / "file"

@@ -43,8 +43,9 @@ def agent_path(policy: str) -> Path:
         ) from exc
 
 
-def check_agent(policy: str, env: str, trust_pickle: bool, force: bool) -> None:
-    """Refuse untrusted pickled zips, and agents run on another env id than their own."""
+def check_agent(policy: str, env: str | None, trust_pickle: bool, force: bool) -> str | None:
+    """Refuse untrusted pickled zips, and agents run on another env id than their own; returns
+    the env id to run (``env``, or the agent's own when ``env`` is None)."""
     from agents.agent_file import is_agent_file, read_metadata
     from agents.sb3_zip import refusal, sb3_metadata
 
@@ -55,12 +56,15 @@ def check_agent(policy: str, env: str, trust_pickle: bool, force: bool) -> None:
         raise CLIError(refusal(path))
     else:
         own = (sb3_metadata(path) or {}).get("env_id")
+    if env is None:  # no --env: the agent's own env id
+        return own
     if own is None:
         warn(f"{path} records no env id; cannot check it against {env}")
     elif own != env and not force:
         raise CLIError(
             f"{path.name} was trained on {own}, not {env}; pass --force to run it there anyway"
         )
+    return env
 
 
 def policy_factory(args: argparse.Namespace) -> Callable[[Any], Any]:
@@ -70,12 +74,14 @@ def policy_factory(args: argparse.Namespace) -> Callable[[Any], Any]:
 
     policy = args.policy
     if policy in BUILTIN_POLICIES:
+        if args.env is None:
+            args.env = args.env_default
         if policy in BACKLASH_ONLY:
             _require_backlash_robot(policy, args)
         return builtin_factory(policy, seed=args.seed, solver=args.solver)
     from agents.residual import load_policy
 
-    check_agent(policy, args.env, args.trust_pickle, args.force)
+    args.env = check_agent(policy, args.env, args.trust_pickle, args.force) or args.env_default
     path = agent_path(policy)
     return lambda env: load_policy(path, env, trust_pickle=args.trust_pickle)
 
@@ -97,7 +103,13 @@ def _require_backlash_robot(policy: str, args: argparse.Namespace) -> None:
 
 def add_policy_options(p: argparse.ArgumentParser, env_default: str) -> None:
     """``--env``, ``--policy``, ``--solver``, ``--trust-pickle``, ``--force``, ``--env-kwarg``."""
-    p.add_argument("--env", type=env_id, default=env_default, help="environment id")
+    p.add_argument(
+        "--env",
+        type=env_id,
+        default=None,
+        help=f"environment id (default: an agent's own, else {env_default})",
+    )
+    p.set_defaults(env_default=env_default)
     p.add_argument("--policy", default="qp", help=POLICY_HELP)
     p.add_argument("--solver", choices=SOLVERS, default="proxqp", help="QP solver of the servo")
     p.add_argument(

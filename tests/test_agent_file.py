@@ -39,6 +39,7 @@ SHIPPED = {
     "dagger_backlash",
     "pure_sac_backlash",
     "residual_sac_backlash",
+    "residual_sac_backlash_100k",
     "residual_sac_backlash_random",
     "residual_sac_backlash_vision",
 }

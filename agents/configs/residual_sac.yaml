@@ -1,4 +1,5 @@
-# Residual SAC on OCTScanBacklash-v0 (the shipped agents/models/residual_sac_backlash.agent.zip):
+# Residual SAC on OCTScanBacklash-v0 (the shipped agents/models/residual_sac_backlash.agent.zip, 250k steps;
+# the 100k-step one is residual_sac_backlash_100k.agent.zip):
 # the residual corrects the paper's QP servo (safety=False; the default safety layer stalls on
 # this env) + the adaptive inverse-backlash feed-forward (online width estimates) + the
 # complementary filter on the measured image position (baselines.image_filter); no privileged

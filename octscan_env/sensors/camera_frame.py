@@ -276,15 +276,15 @@ class CameraFrame:
             self._grids = self.renderer.coarse_shade(self.camera_t)
         return self._grids
 
-    def _texture(self, factor: float) -> tuple[np.ndarray, np.ndarray | None]:
-        """The texture used at view scale ``factor`` and, for a plane, its (3, 3) homography to
-        full-resolution pixels (per frame; None for a cylinder, drawn from its texture maps)."""
+    def _texture(self, factor: float, plane: bool) -> tuple[np.ndarray, np.ndarray | None]:
+        """The texture used at view scale ``factor`` and, for a ``plane``, its (3, 3) homography
+        to full-resolution pixels (per frame; None for a cylinder, drawn from its texture maps)."""
         hit = self._tex_h.get(factor)
         if hit is None:
             r = self.renderer
             tex = r.texture_at(factor)
             tex2full = None
-            if self._grids is not None and self._grids[1] is None:  # a plane (grids cached first)
+            if plane:
                 if self._h is None:
                     self._h = r.homography(self.camera_t)  # once per frame
                 f = tex.shape[1] / r.texture.shape[1]  # actual texture scale
@@ -309,7 +309,7 @@ class CameraFrame:
         W, H = self.width, self.height
         w, h = size
         shade_g, mx_g, my_g = self._coarse()
-        tex, tex2full = self._texture(min(1.0, max(scale)))
+        tex, tex2full = self._texture(min(1.0, max(scale)), plane=mx_g is None)
         shade = upsample_grid(shade_g, (W, H), scale, offset, (w, h))
         if mx_g is None:
             assert tex2full is not None

@@ -11,7 +11,6 @@ the bound unchanged: the OCT gap is still fresh) and the latency prediction;
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -267,16 +266,16 @@ class QPVisualServo:
             problem, est = self.qp.build(obs, relax, guard)  # build_problem
             return problem, est, self.solver.solve(problem)
         cuts = np.zeros((0, 5))
-        rates, allow = guard.a.tolist(), guard.allowance.tolist()
         for _ in range(_MAX_CUTS):
             problem, est = self.build_problem(obs, relax, guard.with_cuts(cuts))
             result = self.solver.solve(problem)
             if result.x is None:
                 break
-            cut = _worst_excess(rates, allow, clip_box(result.x, problem.box))
-            if cut is None:
+            inward = -guard.a * np.array(clip_box(result.x, problem.box))  # (P, 5)
+            excess = np.maximum(inward, 0.0).sum(axis=1) - guard.allowance  # (P,)
+            if excess.max() <= 1e-7:
                 return problem, est, result
-            cuts = np.vstack([cuts, cut])
+            cuts = np.vstack([cuts, (inward[int(np.argmax(excess))] > 0).astype(float)])
         problem, est = self.build_problem(obs, relax, guard.with_cuts(None))
         result = self.solver.solve(problem)
         if result.x is None:  # the bound's 31 rows can be degenerate (zero allowance, a joint at
@@ -334,26 +333,6 @@ class Guard:
     def with_cuts(self, cuts: np.ndarray | None) -> Guard:
         """The same guard with other rows of the bound (``dataclasses.replace``, faster)."""
         return Guard(self.hold, self.allowance, self.a, cuts, self.room, self.retreat)
-
-
-def _worst_excess(
-    rates: list[list[float]], allow: list[float], x: list[float]
-) -> list[float] | None:
-    """The joint subset (5 floats, 0/1) moving inward at the sample whose worst-case inward
-    motion ``sum_j max(0, -a_j x_j)`` exceeds its allowance most (the first such), or None when
-    every sample is within its allowance (to 1e-7 mm): the cutting-plane test, on floats."""
-    worst, at = -math.inf, -1
-    for p, (a, room) in enumerate(zip(rates, allow, strict=True)):
-        total = 0.0
-        for aj, xj in zip(a, x, strict=True):
-            v = -aj * xj
-            if v > 0.0:
-                total += v
-        if total - room > worst:
-            worst, at = total - room, p
-    if worst <= 1e-7:
-        return None
-    return [1.0 if -aj * xj > 0.0 else 0.0 for aj, xj in zip(rates[at], x, strict=True)]
 
 
 AT_BOUND_MM = 0.02  # [mm] a guarded point this close to its bound is at it (recover_mm)

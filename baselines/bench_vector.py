@@ -180,7 +180,6 @@ def bench_vector(
         for rows in res[kind].values():
             for r in rows:
                 r["x_pendulum_start"] = r["env_steps_per_s"] / ref  # against the first one
-                r["x_pendulum_unwrapped"] = r["x_pendulum_paired"]  # the figure to quote
     return res
 
 
@@ -199,7 +198,7 @@ def format_table(res: dict[str, Any]) -> str:
             for r in rows:
                 lines.append(
                     f"{kind:<12} {env_id:<31} {r['n']:>6} {r['env_steps_per_s']:>13,.0f} "
-                    f"{r.get('x_pendulum_paired', r['env_steps_per_s'] / ref):>10.2f} {r['env_steps_per_cpu_s']:>11,.0f} "
+                    f"{r['x_pendulum_paired']:>10.2f} {r['env_steps_per_cpu_s']:>11,.0f} "
                     f"{r['peak_rss_mb']:>8.0f}"
                 )
     return "\n".join(lines)
@@ -216,9 +215,7 @@ def plot(res: dict[str, Any], path: Path) -> None:
         for env_id, rows in res[kind].items():
             ns = [r["n"] for r in rows]
             ax.plot(ns, [r["env_steps_per_s"] for r in rows], style, label=f"{env_id} {kind}")
-    pend = res.get(
-        "pendulum_v1_paired_median_steps_per_s", res["pendulum_v1_unwrapped_steps_per_s"]
-    )
+    pend = res["pendulum_v1_paired_median_steps_per_s"]
     ax.axhline(pend, color="k", lw=0.8, ls=":")
     ax.text(1, pend * 1.1, "Pendulum-v1 (1 env, median of the paired runs)", fontsize=8)
     ax.axhline(10 * pend, color="k", lw=0.8, ls="--")

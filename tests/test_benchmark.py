@@ -210,7 +210,9 @@ def test_vector_bench_pairs_every_run_with_pendulum() -> None:
     out = _timed(run, n=10, steps=10, runs=3)
     assert len(calls) == 3 and len(out["x_pendulum_runs"]) == 3
     assert out["x_pendulum_paired"] == statistics.median(out["x_pendulum_runs"])
-    assert all(0 < x < 1 for x in out["x_pendulum_runs"])  # 10k/s is below Pendulum-v1's pace
+    # each ratio is its run's rate over the Pendulum-v1 timed right before it (no timing bound)
+    for rate, ref, x in zip(out["runs"], out["pendulum_runs"], out["x_pendulum_runs"], strict=True):
+        assert ref > 0 and x == rate / ref
     res = {
         "pendulum_v1_unwrapped_steps_per_s": 1.0,  # a stale reference the table must not use
         "pendulum_v1_make_steps_per_s": 1.0,

@@ -350,7 +350,8 @@ class VisionConfig:
     # the camera image in the observation (key "camera"); False: the features and the B-scan only,
     # for policies that read the pipeline's features (the QP servo): the frame's observation-size
     # render is skipped (the pipeline renders its own windows and ChArUco frames either way, so
-    # features, trajectories and render() are unchanged); measured ~1.3x closed-loop steps/s
+    # features, trajectories and render() are unchanged); measured 1.17x (plane) and 1.14x
+    # (cylinder) closed-loop steps per CPU-second, alternated in one process
     image_observation: bool = True
     occluders: tuple[Occluder, ...] = ()
 

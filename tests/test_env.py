@@ -13,6 +13,7 @@ from gymnasium.wrappers import RescaleAction
 
 import octscan_env
 from octscan_env.envs.task import weighted_sum
+from octscan_env.errors import ConfigError
 
 IDS = list(octscan_env.ENV_IDS)
 
@@ -145,6 +146,13 @@ def test_position_limits_are_enforced() -> None:
             break
     q = env.unwrapped.sim.q_cmd
     assert q[3] <= 30.0 + 1e-9 and q[4] <= 30.0 + 1e-9
+
+
+def test_reset_rejects_options_it_would_ignore() -> None:
+    env = gym.make("OCTScan-v0")
+    env.reset(seed=0, options={})  # the empty dict gymnasium's checker passes is fine
+    with pytest.raises(ConfigError, match="takes no options"):
+        env.reset(seed=0, options={"scenario": "random"})
 
 
 def test_step_before_reset() -> None:

@@ -12,7 +12,7 @@ from gymnasium.vector import AutoresetMode
 import octscan_env  # noqa: F401  (registers the ids)
 from octscan_env.config import CameraConfig, EnvConfig, PerceptionConfig, RobotConfig
 from octscan_env.envs.vector_env import OCTScanVectorEnv
-from octscan_env.errors import ActionError
+from octscan_env.errors import ActionError, ConfigError
 from octscan_env.perception.model import NOISE_BLOCK, ModelPerception
 from octscan_env.sensors.readings import StateReading
 from octscan_env.sim.batch_kinematics import BatchKinematics
@@ -195,6 +195,14 @@ def test_spaces_actions_and_same_step() -> None:
         venv.step(np.zeros((2, 5)))
     with pytest.raises(ActionError):
         venv.step(np.full((3, 5), np.nan))
+    with pytest.raises(ConfigError, match="one entry per env"):
+        venv.reset(seed=[1, 2])
+    with pytest.raises(ConfigError, match="reset_mask"):
+        venv.reset(options={"reset_mask": np.ones(2, dtype=bool)})
+    with pytest.raises(ConfigError, match="reset_mask"):
+        venv.reset(options={"reset_mask": [1, 0, 1]})
+    with pytest.raises(ConfigError, match="only 'reset_mask'"):
+        venv.reset(options={"mask": np.ones(3, dtype=bool)})
     # SAME_STEP returns the final observation NEXT_STEP shows before its reset step
     kw = {"num_envs": 3, "vectorization_mode": "vector_entry_point", "max_episode_steps": 5}
     nxt = gym.make_vec("OCTScan-v0", **kw)

@@ -185,6 +185,11 @@ class OCTScanEnv(gym.Env):
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        if options:  # a silently ignored option would hide a misconfigured experiment
+            raise ConfigError(
+                f"OCTScanEnv.reset takes no options, got keys {sorted(options)}; configure the "
+                "env through gym.make(ID, config=..., scenario=...) instead"
+            )
         super().reset(seed=seed)
         rng = self.np_random
         self.episode_id += 1

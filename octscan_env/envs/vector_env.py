@@ -255,10 +255,23 @@ class OCTScanVectorEnv(VectorEnv):
         """Reset all envs (or ``options["reset_mask"]``); ``seed=s`` seeds env k with ``s + k``."""
         N = self.num_envs
         mask = np.ones(N, dtype=bool)
+        unknown = sorted(set(options or {}) - {"reset_mask"})
+        if unknown:
+            raise ConfigError(f"reset options must be only 'reset_mask', got keys {unknown}")
         if options is not None and "reset_mask" in options:
-            mask = np.asarray(options["reset_mask"], dtype=bool)
+            mask = np.asarray(options["reset_mask"])
+            if mask.shape != (N,) or mask.dtype != np.bool_:
+                raise ConfigError(
+                    f"options['reset_mask'] must be a bool array of shape ({N},), got "
+                    f"{mask.dtype} {mask.shape}"
+                )
         if isinstance(seed, list | tuple):
             seeds = list(seed)
+            if len(seeds) != N:
+                raise ConfigError(
+                    f"seed as a list must have one entry per env ({N}), got {len(seeds)}; or "
+                    "pass one int s (env k gets s + k)"
+                )
         else:
             seeds = [None if seed is None else seed + k for k in range(N)]
         for k in np.flatnonzero(mask):

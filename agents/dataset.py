@@ -60,6 +60,30 @@ def check_demo_seeds(seed: int, episodes: int) -> None:
         )
 
 
+def check_dataset_id(name: str) -> None:
+    """Raise ``ValueError`` unless ``name`` is a Minari id ``NAMESPACE/NAME-vN`` (namespace
+    optional, at least 2 characters) that no local dataset uses yet: checked before any episode
+    is rolled out, so a bad name does not cost the collection."""
+    import os
+
+    from minari.dataset.minari_dataset import parse_dataset_id
+    from minari.storage.datasets_root_dir import get_dataset_path
+
+    hint = "e.g. octscan/backlash-qp-v0 (namespace optional, at least 2 characters)"
+    try:
+        parse_dataset_id(name)
+    except (TypeError, ValueError):  # minari raises TypeError on a missing version
+        raise ValueError(
+            f"--name {name!r} is not a Minari dataset id NAMESPACE/NAME-vN, {hint}"
+        ) from None
+    path = get_dataset_path(name)
+    if os.path.exists(path):
+        raise ValueError(
+            f"a Minari dataset {name!r} already exists at {path}; pick another name or version, "
+            "or delete it (minari delete)"
+        )
+
+
 def collect_dataset(
     env_id: str,
     make_policy: Callable[[gym.Env], Policy],
@@ -81,6 +105,7 @@ def collect_dataset(
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     check_demo_seeds(seed, episodes)
+    check_dataset_id(name)
     env = DataCollector(
         gym.make(env_id, **(env_kwargs or {})),
         step_data_callback=_callback_class(),
@@ -105,4 +130,11 @@ def collect_dataset(
     return ds
 
 
-__all__ = ["DEMO_SEED", "ERROR_KEYS", "check_demo_seeds", "collect_dataset", "error_info"]
+__all__ = [
+    "DEMO_SEED",
+    "ERROR_KEYS",
+    "check_dataset_id",
+    "check_demo_seeds",
+    "collect_dataset",
+    "error_info",
+]

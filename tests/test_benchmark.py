@@ -75,6 +75,33 @@ def test_dataset_refuses_held_out_seeds(minari_path: Path) -> None:
         main(["dataset", "--episodes", "1", "--seed", "20000", "--name", "octscan/x-v0"])
 
 
+@pytest.mark.parametrize("name", ["bad", "t/x-v0", "octscan/name-vx", "octscan/na me-v0"])
+def test_dataset_refuses_a_bad_id_before_collecting(
+    name: str, minari_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import agents.dataset
+
+    def no_rollout(*args: object, **kwargs: object) -> None:
+        raise AssertionError("an episode was rolled out before the id was checked")
+
+    monkeypatch.setattr(agents.dataset, "run_episode", no_rollout)
+    with pytest.raises(SystemExit, match="not a Minari dataset id"):
+        main(["dataset", "--episodes", "1", "--name", name])
+
+
+def test_dataset_refuses_an_existing_id_before_collecting(
+    qp_dataset: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import agents.dataset
+
+    def no_rollout(*args: object, **kwargs: object) -> None:
+        raise AssertionError("an episode was rolled out before the id was checked")
+
+    monkeypatch.setattr(agents.dataset, "run_episode", no_rollout)
+    with pytest.raises(SystemExit, match="already exists"):
+        main(["dataset", "--episodes", "1", "--name", qp_dataset])
+
+
 def test_bc_produces_loadable_agent(qp_dataset: str, tmp_path: Path) -> None:
     import gymnasium as gym
 

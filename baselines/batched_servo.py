@@ -253,7 +253,13 @@ class BatchedQPServo:
         """Actions (N, 5) float32 for batched observations; ``episode_start`` resets those envs."""
         if episode_start is not None:
             self.reset(np.asarray(episode_start, dtype=bool))
-        p = self.build_problems(observation)
+        try:
+            p = self.build_problems(observation)
+        except (KeyError, IndexError, TypeError, ValueError):
+            from baselines.servo import check_observation
+
+            check_observation(observation)  # a clear message when the input is the cause
+            raise
         dq, relaxed, failed = self.solve(p)
         c = self.config
         gate = (p["e_o"] < c.e_o_threshold) & (p["e_i"] < c.e_i_threshold) & (p["contact"] == 2)

@@ -11,6 +11,7 @@ the bound unchanged: the OCT gap is still fresh) and the latency prediction;
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -28,9 +29,9 @@ from baselines.safety import (
     predict_latency,
 )
 from baselines.servo_qp import ServoQP
-from octscan_env.config import CameraConfig, RobotConfig
+from octscan_env.config import CameraConfig, EnvConfig, RobotConfig
 from octscan_env.envs.task import gate_open
-from octscan_env.errors import ConfigError
+from octscan_env.errors import ConfigError, ObservationError
 from octscan_env.sim.kinematics import Kinematics
 from octscan_env.sim.oct import ContactState
 
@@ -98,6 +99,50 @@ class ServoConfig:
             )
 
 
+# what the servo reads of an observation, and the trailing shape of each key
+SERVO_KEYS: dict[str, tuple[int, ...]] = {
+    "q": (5,),
+    "q_cmd": (5,),
+    "prev_action": (5,),
+    "normal": (3,),
+    "contact": (3,),
+    "oct_gap": (1,),
+    "probe_px": (2,),
+    "tip_px": (2,),
+    "target_px": (2,),
+}
+
+
+def check_observation(observation: Any, keys: dict[str, tuple[int, ...]] = SERVO_KEYS) -> None:
+    """Raise :class:`ObservationError` unless ``observation`` is a mapping with every key of
+    ``keys`` of that trailing shape, all with the same leading (batch) shape."""
+    if not isinstance(observation, Mapping):
+        raise ObservationError(
+            f"the servo takes the env's Dict observation (a mapping of arrays), got "
+            f"{type(observation).__name__}; do not flatten it (e.g. FlattenObservation)"
+        )
+    missing = [k for k in keys if k not in observation]
+    if missing:
+        raise ObservationError(
+            f"observation lacks {missing}; the servo needs {list(keys)} (pass the unwrapped "
+            "Dict observation of an OCTScan env)"
+        )
+    lead: tuple[int, ...] | None = None
+    for k, shape in keys.items():
+        a = np.asarray(observation[k])
+        if a.ndim not in (len(shape), len(shape) + 1) or a.shape[a.ndim - len(shape) :] != shape:
+            raise ObservationError(
+                f"observation[{k!r}] must have shape {shape} (or {('N', *shape)} batched), got "
+                f"{a.shape}"
+            )
+        here = a.shape[: a.ndim - len(shape)]
+        if lead is not None and here != lead:
+            raise ObservationError(
+                f"observation keys disagree on the batch shape: {k!r} has {here}, others {lead}"
+            )
+        lead = here
+
+
 class QPVisualServo:
     """Computes ``dq`` from an ``OCTScan`` observation by solving the QP of eqs 6-20.
 
@@ -144,7 +189,13 @@ class QPVisualServo:
         import gymnasium as gym
 
         base = env.unwrapped if hasattr(env, "unwrapped") else env
-        ec = base.cfg
+        ec = getattr(base, "cfg", None)
+        if not isinstance(ec, EnvConfig):
+            raise ConfigError(
+                f"QPVisualServo.from_env needs an OCTScan env (gym.make('OCTScan-v0', ...) or "
+                f"its make_vec), got {type(base).__name__}; for another robot build the servo "
+                "from its RobotConfig and CameraConfig"
+            )
         cfg = config or ServoConfig(
             eta=tuple(ec.oct.eta),
             e_o_threshold=ec.task.e_o_threshold,
@@ -193,15 +244,19 @@ class QPVisualServo:
         deterministic: bool = True,
     ) -> tuple[np.ndarray, Any]:
         """Action for one observation, or a batch (leading dimension) from a vector env."""
-        q = np.asarray(observation["q"])
-        if q.ndim == 1:
-            return np.array(self.increment(observation), dtype=np.float32), state
-        if episode_start is not None and np.any(episode_start) and q.shape[0] == 1:
-            self.reset()
-        acts = [
-            self.compute({k: np.asarray(v)[i] for k, v in observation.items()})
-            for i in range(q.shape[0])
-        ]
+        try:
+            q = np.asarray(observation["q"])
+            if q.ndim == 1:
+                return np.array(self.increment(observation), dtype=np.float32), state
+            if episode_start is not None and np.any(episode_start) and q.shape[0] == 1:
+                self.reset()
+            acts = [
+                self.compute({k: np.asarray(v)[i] for k, v in observation.items()})
+                for i in range(q.shape[0])
+            ]
+        except (KeyError, IndexError, TypeError, ValueError):
+            check_observation(observation)  # a clear message when the input is the cause
+            raise
         return np.stack(acts).astype(np.float32), state
 
     # ------------------------------------------------------------------ the QP

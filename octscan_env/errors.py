@@ -15,5 +15,9 @@ class ActionError(OctscanError, ValueError):
     """An action has the wrong shape or is not finite."""
 
 
+class ObservationError(OctscanError, ValueError):
+    """An observation given to a policy is not one of the env's (missing key, wrong shape)."""
+
+
 class UnreachableError(ConfigError):
     """The requested path start (or a path point) cannot be reached or seen by the robot."""

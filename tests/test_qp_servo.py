@@ -9,7 +9,7 @@ import pytest
 import octscan_env  # noqa: F401
 from baselines.qp import SOLVERS, assemble_qp, make_solver, visibility_constraint
 from baselines.servo import QPVisualServo, ServoConfig
-from octscan_env.errors import ConfigError
+from octscan_env.errors import ConfigError, ObservationError
 from octscan_env.sim.actuation import increment_bounds as actuator_bounds
 
 
@@ -163,3 +163,28 @@ def test_predict_batched_observations() -> None:
     acts, state = pol.predict(batch)
     assert acts.shape == (2, 5) and state is None
     np.testing.assert_allclose(acts[0], single, atol=1e-5)
+
+
+@pytest.mark.parametrize("batched", [False, True])
+def test_predict_rejects_observations_that_are_not_the_envs(batched: bool) -> None:
+    if batched:
+        env = gym.make_vec("OCTScan-v0", num_envs=2, vectorization_mode="vector_entry_point")
+    else:
+        env = gym.make("OCTScan-v0")
+    obs, _ = env.reset(seed=0)
+    servo = QPVisualServo.from_env(env)
+    servo.predict(obs)  # the env's own observation is fine
+    lead = obs["q"].shape[:-1]
+    bad = [
+        ({k: v for k, v in obs.items() if k != "normal"}, "lacks \\['normal'\\]"),
+        ({**obs, "q": np.zeros((*lead, 3))}, "'q'\\] must have shape \\(5,\\)"),
+        (np.concatenate([np.ravel(v) for v in obs.values()]), "Dict observation"),
+    ]
+    for observation, match in bad:
+        with pytest.raises(ObservationError, match=match):
+            servo.predict(observation)
+
+
+def test_from_env_refuses_an_env_that_is_not_octscan() -> None:
+    with pytest.raises(ConfigError, match="needs an OCTScan env"):
+        QPVisualServo.from_env(gym.make("Pendulum-v1"))

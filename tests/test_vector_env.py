@@ -195,6 +195,13 @@ def test_spaces_actions_and_same_step() -> None:
         venv.step(np.zeros((2, 5)))
     with pytest.raises(ActionError):
         venv.step(np.full((3, 5), np.nan))
+    with pytest.raises(ConfigError, match="does not render"):
+        gym.make_vec(
+            "OCTScan-v0",
+            num_envs=2,
+            vectorization_mode="vector_entry_point",
+            render_mode="rgb_array",
+        )
     with pytest.raises(ConfigError, match="one entry per env"):
         venv.reset(seed=[1, 2])
     with pytest.raises(ConfigError, match="reset_mask"):

@@ -86,6 +86,12 @@ class OCTScanVectorEnv(VectorEnv):
             raise ConfigError(f"autoreset_mode must be NEXT_STEP or SAME_STEP, got {mode}")
         if env_kwargs.get("sensing", "model") != "model":
             raise ConfigError("the batched env is for model sensing; use gym.make for vision")
+        if env_kwargs.get("render_mode") is not None:
+            raise ConfigError(
+                "the batched env does not render; record one env with gym.make(ID, "
+                "render_mode='rgb_array') (or octscan record), or use "
+                "gym.make_vec(ID, N, vectorization_mode='sync', render_mode='rgb_array')"
+            )
         env_kwargs = {k: v for k, v in env_kwargs.items() if k not in ("robot", "sensing")}
         # configuration, start pose, task and spaces
         self.template = OCTScanEnv(robot=robot, sensing="model", **env_kwargs)

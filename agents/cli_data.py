@@ -68,9 +68,23 @@ def cmd_dataset(args: argparse.Namespace) -> int:
     return 0
 
 
+def _check_local_dataset(name: str) -> None:
+    """Exit with a message that says how to make ``name`` when no local Minari dataset has it."""
+    import minari
+    from minari.storage.datasets_root_dir import get_dataset_path
+
+    if name not in minari.list_local_datasets():
+        raise SystemExit(
+            f"{PROG}: error: no local Minari dataset {name!r} (looked for {get_dataset_path(name)}"
+            "; MINARI_DATASETS_PATH moves the root); write one first with "
+            f"'octscan dataset --env OCTScanBacklash-v0 --policy qp --episodes 50 --name {name}'"
+        )
+
+
 def cmd_bc(args: argparse.Namespace) -> int:
     from agents.bc import train_bc
 
+    _check_local_dataset(args.dataset)
     if args.dagger_rounds:
         from agents.dagger import train_dagger
 

@@ -102,6 +102,11 @@ def test_dataset_refuses_an_existing_id_before_collecting(
         main(["dataset", "--episodes", "1", "--name", qp_dataset])
 
 
+def test_bc_of_a_missing_dataset_says_how_to_write_it(minari_path: Path) -> None:
+    with pytest.raises(SystemExit, match=r"no local Minari dataset.*octscan dataset"):
+        main(["bc", "--dataset", "octscan/nowhere-v0"])
+
+
 def test_bc_produces_loadable_agent(qp_dataset: str, tmp_path: Path) -> None:
     import gymnasium as gym
 

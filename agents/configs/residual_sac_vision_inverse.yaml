@@ -1,0 +1,26 @@
+# Residual SAC on OCTScanBacklashVision-v0 through the vision pipeline, on the adaptive inverse-backlash base
+residual: true
+base_policy: adaptive_inverse
+scale: 0.15
+residual_penalty: 0.3
+servo_kwargs:
+  safety: false
+policy_kwargs:
+  net_arch: [128, 128]
+algo_kwargs:
+  learning_rate: 0.0003
+  buffer_size: 200000
+  batch_size: 256
+  learning_starts: 2000
+  gamma: 0.98
+  tau: 0.01
+  ent_coef: auto_0.05
+eval_freq: 20000
+n_eval_episodes: 5
+checkpoint_freq: 20000
+env_kwargs:
+  config:
+    reward:
+      safety: 100.0
+      image: 3.0
+      progress: 0.5

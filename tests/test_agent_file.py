@@ -42,6 +42,7 @@ SHIPPED = {
     "residual_sac_backlash_100k",
     "residual_sac_backlash_random",
     "residual_sac_backlash_vision",
+    "residual_sac_backlash_vision_qp",
 }
 
 
@@ -291,6 +292,8 @@ def test_list_models() -> None:
     vis = models["residual_sac_backlash_vision"]
     assert vis["env_id"] == "OCTScanBacklashVision-v0" and vis["aliases"] == ["residual_sac_vision"]
     assert "--env OCTScanBacklashVision-v0" in vis["training_command"] and vis["wall_time_s"] > 0
+    assert read_metadata(vis["path"])["base_policy"] == "adaptive_inverse"
+    assert read_metadata(models["residual_sac_backlash_vision_qp"]["path"])["base_policy"] == "qp"
     rnd = models["residual_sac_backlash_random"]
     assert rnd["aliases"] == ["residual_sac_random"] and rnd["residual"] is True
     assert "residual_sac_small_random.yaml" in rnd["training_command"]

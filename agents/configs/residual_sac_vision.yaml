@@ -1,5 +1,5 @@
-# Residual SAC on OCTScanBacklashVision-v0, trained through the vision pipeline itself (the shipped
-# agents/models/residual_sac_vision.agent.zip): the residual corrects the paper's QP servo
+# Residual SAC on OCTScanBacklashVision-v0, trained through the vision pipeline itself (shipped as
+# agents/models/residual_sac_backlash_vision_qp.agent.zip): the residual corrects the paper's QP servo
 # (safety=False) on the features the pipeline estimates from the camera frame and the B-scan. The
 # inverse-backlash bases of residual_sac.yaml are not used here: through the vision pipeline's
 # play-aware estimate they fall into a 2-step limit cycle (coverage 0.25-0.48 on 10 seeds).

@@ -1,4 +1,9 @@
-# Residual SAC on OCTScanBacklashVision-v0 through the vision pipeline, on the adaptive inverse-backlash base
+# Residual SAC on OCTScanBacklashVision-v0, trained through the vision pipeline itself (the shipped
+# agents/models/residual_sac_backlash_vision.agent.zip, 300k + 200k steps, its 420k checkpoint): the
+# residual corrects the paper's QP servo (safety=False) + the adaptive inverse-backlash feed-forward
+# (online width estimates, the vision dead zone of baselines.inverse_backlash). No image filter: the
+# pipeline's EKF filters already, and the filtered base is worse here. Otherwise as
+# residual_sac.yaml. (The residual on the paper's servo alone: residual_sac_vision.yaml.)
 residual: true
 base_policy: adaptive_inverse
 scale: 0.15

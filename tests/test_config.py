@@ -36,7 +36,10 @@ from octscan_env.errors import ConfigError, OctscanError, UnreachableError
         ),
         (lambda: RobotConfig(dq_max=(0.1, 0.1, 0.0, 2, 2)), "dq_max"),
         (lambda: RobotConfig(q_min=(-4.71, -2.1, -5.0, -30, -30)), "insertion"),
-        (lambda: SurfaceConfig(normal=(0.0, 0.0, -2.0)), "unit vector"),
+        (
+            lambda: SurfaceConfig(normal=(0.0, 0.0, -2.0)),
+            "unit vector.*normalised: \\(0.0, 0.0, -1.0\\)",
+        ),
         (lambda: SurfaceConfig(normal=(0.0, 0.0, 1.0)), "toward the camera"),
         (lambda: SurfaceConfig(kind="sphere"), "kind"),
         (lambda: CameraConfig(fx=-1.0), "fx"),

@@ -39,9 +39,11 @@ class SurfaceConfig:
             f"SurfaceConfig.kind must be 'plane' or 'cylinder', got {self.kind!r}",
         )
         nn = math.sqrt(sum(c * c for c in self.normal))
+        unit = tuple(round(c / nn, 6) for c in self.normal) if nn > 0 else None
         require(
             abs(nn - 1.0) < 1e-3,
-            f"SurfaceConfig.normal must be a unit vector, got {self.normal!r} (norm {nn:.6f})",
+            f"SurfaceConfig.normal must be a unit vector, got {self.normal!r} (norm {nn:.6f})"
+            + (f"; normalised: {unit}" if unit else ""),
         )
         require(
             self.normal[2] < 0,

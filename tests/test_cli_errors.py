@@ -125,6 +125,12 @@ FIXTURES = {
 }
 
 
+def _sigint_default() -> None:
+    """In the child: SIGINT's default disposition (a suite started in the background of a
+    non-interactive shell ignores SIGINT, and children inherit that)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _workdir(tmp_path: Path) -> Path:
     for name, text in FIXTURES.items():
         (tmp_path / name).write_text(text)
@@ -254,6 +260,7 @@ def test_sigint_is_one_line_and_130(tmp_path: Path) -> None:
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
+        preexec_fn=_sigint_default,
     )
     time.sleep(8.0)  # imports done, episodes running
     proc.send_signal(signal.SIGINT)
@@ -281,6 +288,7 @@ def test_sigint_during_training_is_one_line_and_130(tmp_path: Path) -> None:
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
+        preexec_fn=_sigint_default,
     )
     time.sleep(40.0)  # imports and a few hundred training steps
     proc.send_signal(signal.SIGINT)

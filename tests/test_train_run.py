@@ -39,6 +39,12 @@ def tiny(tmp_path: Path) -> Path:
     return p
 
 
+def _sigint_default() -> None:
+    """In the child: SIGINT's default disposition (a suite started in the background of a
+    non-interactive shell ignores SIGINT, and children inherit that)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _files(root: Path) -> set[str]:
     return {str(p.relative_to(root)) for p in root.rglob("*")}
 
@@ -150,7 +156,11 @@ def test_sigint_saves_a_resumable_checkpoint(tmp_path: Path, tiny: Path) -> None
         """
     )
     proc = subprocess.Popen(
-        [sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+        [sys.executable, "-c", script],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=_sigint_default,
     )
     monitor = tmp_path / "o" / "residual_sac_octscanbacklash_run" / "monitor"
     deadline = time.time() + 300

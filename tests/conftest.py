@@ -1,5 +1,8 @@
 from __future__ import annotations
 
+import signal
+from collections.abc import Callable
+
 import numpy as np
 import pytest
 
@@ -15,3 +18,14 @@ def kin() -> Kinematics:
 @pytest.fixture
 def rng() -> np.random.Generator:
     return np.random.default_rng(1234)
+
+
+def _sigint_default() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
+@pytest.fixture
+def child_sigint() -> Callable[[], None]:
+    """``preexec_fn`` giving a child SIGINT's default disposition: a suite started in the
+    background of a non-interactive shell ignores SIGINT, and children inherit that."""
+    return _sigint_default

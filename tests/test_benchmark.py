@@ -75,29 +75,28 @@ def test_dataset_refuses_held_out_seeds(minari_path: Path) -> None:
         main(["dataset", "--episodes", "1", "--seed", "20000", "--name", "octscan/x-v0"])
 
 
-@pytest.mark.parametrize("name", ["bad", "t/x-v0", "octscan/name-vx", "octscan/na me-v0"])
-def test_dataset_refuses_a_bad_id_before_collecting(
-    name: str, minari_path: Path, monkeypatch: pytest.MonkeyPatch
-) -> None:
+@pytest.fixture
+def no_rollout(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Fail the test if ``octscan dataset`` rolls out an episode."""
     import agents.dataset
 
-    def no_rollout(*args: object, **kwargs: object) -> None:
+    def fail(*args: object, **kwargs: object) -> None:
         raise AssertionError("an episode was rolled out before the id was checked")
 
-    monkeypatch.setattr(agents.dataset, "run_episode", no_rollout)
+    monkeypatch.setattr(agents.dataset, "run_episode", fail)
+
+
+@pytest.mark.usefixtures("no_rollout")
+@pytest.mark.parametrize("name", ["bad", "t/x-v0", "octscan/name-vx", "octscan/na me-v0"])
+def test_dataset_refuses_a_bad_id_before_collecting(name: str, minari_path: Path) -> None:
     with pytest.raises(SystemExit, match="not a Minari dataset id"):
         main(["dataset", "--episodes", "1", "--name", name])
 
 
 def test_dataset_refuses_an_existing_id_before_collecting(
-    qp_dataset: str, monkeypatch: pytest.MonkeyPatch
+    qp_dataset: str, no_rollout: None
 ) -> None:
-    import agents.dataset
-
-    def no_rollout(*args: object, **kwargs: object) -> None:
-        raise AssertionError("an episode was rolled out before the id was checked")
-
-    monkeypatch.setattr(agents.dataset, "run_episode", no_rollout)
+    # (no_rollout after qp_dataset: pytest sets fixtures up in the order they are requested)
     with pytest.raises(SystemExit, match="already exists"):
         main(["dataset", "--episodes", "1", "--name", qp_dataset])
 

@@ -11,6 +11,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -123,12 +124,6 @@ FIXTURES = {
     "unknown.yaml": "learning_rate_typo: 0.1\n",
     "badenv.yaml": "env_kwargs: {psi_deg: -5}\n",
 }
-
-
-def _sigint_default() -> None:
-    """In the child: SIGINT's default disposition (a suite started in the background of a
-    non-interactive shell ignores SIGINT, and children inherit that)."""
-    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 def _workdir(tmp_path: Path) -> Path:
@@ -251,7 +246,7 @@ def test_a_closed_pipe_is_quiet_and_141(tmp_path: Path) -> None:
     assert proc.stderr == ""
 
 
-def test_sigint_is_one_line_and_130(tmp_path: Path) -> None:
+def test_sigint_is_one_line_and_130(tmp_path: Path, child_sigint: Callable[[], None]) -> None:
     work = _workdir(tmp_path)
     proc = subprocess.Popen(
         [sys.executable, "-m", "agents.cli", "evaluate", "--episodes", "1000", "--json", "e.json"],
@@ -260,7 +255,7 @@ def test_sigint_is_one_line_and_130(tmp_path: Path) -> None:
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
-        preexec_fn=_sigint_default,
+        preexec_fn=child_sigint,
     )
     time.sleep(8.0)  # imports done, episodes running
     proc.send_signal(signal.SIGINT)
@@ -273,7 +268,9 @@ def test_sigint_is_one_line_and_130(tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
-def test_sigint_during_training_is_one_line_and_130(tmp_path: Path) -> None:
+def test_sigint_during_training_is_one_line_and_130(
+    tmp_path: Path, child_sigint: Callable[[], None]
+) -> None:
     """Tiny settings; whatever train saves on the way out, the CLI prints one line, exits 130."""
     work = _workdir(tmp_path)
     (work / "tiny.yaml").write_text(
@@ -288,7 +285,7 @@ def test_sigint_during_training_is_one_line_and_130(tmp_path: Path) -> None:
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
-        preexec_fn=_sigint_default,
+        preexec_fn=child_sigint,
     )
     time.sleep(40.0)  # imports and a few hundred training steps
     proc.send_signal(signal.SIGINT)

@@ -9,6 +9,7 @@ import subprocess
 import sys
 import textwrap
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -37,12 +38,6 @@ def tiny(tmp_path: Path) -> Path:
     p = tmp_path / "tiny.yaml"
     p.write_text(TINY)
     return p
-
-
-def _sigint_default() -> None:
-    """In the child: SIGINT's default disposition (a suite started in the background of a
-    non-interactive shell ignores SIGINT, and children inherit that)."""
-    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 def _files(root: Path) -> set[str]:
@@ -142,7 +137,9 @@ def test_bad_config_fails_before_any_file(tmp_path: Path) -> None:
     assert not (tmp_path / "o").exists()
 
 
-def test_sigint_saves_a_resumable_checkpoint(tmp_path: Path, tiny: Path) -> None:
+def test_sigint_saves_a_resumable_checkpoint(
+    tmp_path: Path, tiny: Path, child_sigint: Callable[[], None]
+) -> None:
     script = textwrap.dedent(
         f"""
         import sys
@@ -160,7 +157,7 @@ def test_sigint_saves_a_resumable_checkpoint(tmp_path: Path, tiny: Path) -> None
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
-        preexec_fn=_sigint_default,
+        preexec_fn=child_sigint,
     )
     monitor = tmp_path / "o" / "residual_sac_octscanbacklash_run" / "monitor"
     deadline = time.time() + 300

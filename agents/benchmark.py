@@ -33,10 +33,14 @@ if TYPE_CHECKING:
 # the paper's servo + adaptive inverse backlash (estimated widths) + the image filter: the
 # classical, non-privileged compensator under the shipped residual agent (its base policy)
 ADAPTIVE_INVERSE = ("adaptive_inverse_filtered", {"safety": False})
-BACKLASH_ONLY = ("inverse_backlash", "qp-inverse-backlash", "qp-adaptive-inverse")
+# the paper's servo on the play-aware joint and image estimate + the inverse feed-forward
+# (baselines.play_estimator; no privileged information)
+PLAY_ESTIMATOR = ("play_estimator", {"safety": False})
+BUILTIN_BASES = {"qp-adaptive-inverse": ADAPTIVE_INVERSE, "qp-play-estimator": PLAY_ESTIMATOR}
+BACKLASH_ONLY = ("inverse_backlash", "qp-inverse-backlash", *BUILTIN_BASES)
 SEED_SPAN = 1_000  # env seeds reserved per task (an upper bound on --episodes)
 BENCHMARK_SEEDS = (20_000, 25_000)  # [low, high) of all benchmark seeds
-BUILTIN = ("qp", "inverse_backlash", "qp-inverse-backlash", "qp-adaptive-inverse", "random")
+BUILTIN = ("qp", "inverse_backlash", "qp-inverse-backlash", *BUILTIN_BASES, "random")
 
 
 @dataclass(frozen=True)
@@ -124,8 +128,9 @@ def policy_env(policy: str) -> str | None:
 def policy_factory(
     policy: str, seed: int = 0, solver: str | None = None
 ) -> Callable[[gym.Env], Policy]:
-    """``qp`` | ``inverse_backlash`` | ``qp-adaptive-inverse`` | ``random`` | an agent name or
-    path -> ``make_policy(env)``; ``solver``: the servos' QP solver (None: their default)."""
+    """``qp`` | ``inverse_backlash`` | ``qp-adaptive-inverse`` | ``qp-play-estimator`` | ``random``
+    | an agent name or path -> ``make_policy(env)``; ``solver``: the servos' QP solver (None:
+    their default)."""
     kw: dict[str, Any] = {} if solver is None else {"solver": solver}
     if policy == "qp":
         from baselines.servo import QPVisualServo
@@ -135,10 +140,10 @@ def policy_factory(
         from baselines.inverse_backlash import InverseBacklashServo
 
         return lambda env: InverseBacklashServo.from_env(env, **kw)
-    if policy == "qp-adaptive-inverse":
+    if policy in BUILTIN_BASES:
         from agents.residual import make_base_policy
 
-        base, servo = ADAPTIVE_INVERSE
+        base, servo = BUILTIN_BASES[policy]
         return lambda env: make_base_policy(env, base, {**servo, **kw})
     if policy == "random":
         from baselines.rollout import RandomPolicy

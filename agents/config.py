@@ -51,6 +51,8 @@ RESERVED_ALGO_KEYS = ("policy", "env", "seed", "device", "tensorboard_log", "pol
 
 
 FEATURE_SETS = ("full", "relative", "history")  # agents.residual.ResidualFeatures
+# the base a residual corrects (agents.residual.make_base_policy)
+BASE_POLICIES = ("qp", "adaptive_inverse", "adaptive_inverse_filtered", "play_estimator")
 
 
 @dataclass(frozen=True)
@@ -60,7 +62,7 @@ class TrainConfig:
     residual: bool = True  # False: pure RL (no base policy)
     scale: float = 0.5  # [-] residual authority, fraction of dq_max
     residual_penalty: float = 0.1  # [-] reward weight on -||a||^2 / 5
-    # "qp" | "adaptive_inverse" | "adaptive_inverse_filtered" (agents.residual.make_base_policy)
+    # one of BASE_POLICIES (agents.residual.make_base_policy)
     base_policy: str = "qp"
     # "full" | "relative" | "history" (FEATURE_SETS; relative: errors, lags and
     # the base action only, no absolute joints, pixels or directions; history: full + the last 4
@@ -84,9 +86,8 @@ class TrainConfig:
         check_types(self)
         require(0 < self.scale <= 2, f"scale must be in (0, 2], got {self.scale}")
         require(
-            self.base_policy in ("qp", "adaptive_inverse", "adaptive_inverse_filtered"),
-            "base_policy must be 'qp', 'adaptive_inverse' or 'adaptive_inverse_filtered', got "
-            f"{self.base_policy!r}",
+            self.base_policy in BASE_POLICIES,
+            f"base_policy must be one of {BASE_POLICIES}, got {self.base_policy!r}",
         )
         require(
             self.features in FEATURE_SETS,

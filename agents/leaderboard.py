@@ -31,6 +31,7 @@ def leaderboard_rows() -> list[tuple[str, str]]:
         ("QP", "qp"),
         ("QP + inverse backlash (true widths)", "inverse_backlash"),
         ("QP + adaptive inverse + image filter (no privileged info)", "qp-adaptive-inverse"),
+        ("QP + play-aware estimate + inverse (no privileged info)", "qp-play-estimator"),
     ]
     for m in list_models():
         kind = ("residual " if m["residual"] else "pure ") + m["algo"]

@@ -37,12 +37,10 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from agents.config import FEATURE_SETS
+from agents.config import BASE_POLICIES, FEATURE_SETS
 from baselines.servo import QPVisualServo
 from octscan_env.sim.actuation import increment_bounds, play_operator
 
-# the base the residual corrects; "_filtered": the QP sees the complementary-filtered probe_px
-BASE_POLICIES = ("qp", "adaptive_inverse", "adaptive_inverse_filtered")
 PREVIEW_SCALE = 50.0  # [px] scale of the preview offsets
 CLIP = 10.0  # scaled features are clipped to +- this
 FEATURE_PX = 10.0  # [px] scale of the image-error features (the paper's e_i,t in pixels)
@@ -53,9 +51,15 @@ def make_base_policy(
 ) -> Any:
     """The base policy of a residual agent: the QP servo, or the QP servo with the adaptive
     (online-estimated widths, non-privileged) inverse-backlash feed-forward, optionally with the
-    complementary filter on the measured image position (:mod:`baselines.image_filter`)."""
+    complementary filter on the measured image position (:mod:`baselines.image_filter`;
+    ``_filtered``), or the QP servo on the play-aware state estimate with the inverse
+    feed-forward (:mod:`baselines.play_estimator`; ``play_estimator``)."""
     if base == "qp":
         return QPVisualServo.from_env(env, **(servo_kwargs or {}))
+    if base == "play_estimator":
+        from baselines.play_estimator import PlayEstimatingServo
+
+        return PlayEstimatingServo.from_env(env, **(servo_kwargs or {}))
     if base in ("adaptive_inverse", "adaptive_inverse_filtered"):
         from baselines.inverse_backlash import AdaptiveInverseBacklashServo
 

@@ -20,13 +20,19 @@ from baselines.rollout import Policy, evaluate
 
 MODELS_DIR = Path(__file__).resolve().parent / "models"
 DEFAULT_MODELS: dict[str, str] = {
-    "QP + adaptive inverse + image filter + residual SAC": "residual_sac_backlash.agent.zip",
+    "QP + play-aware estimate + inverse + residual SAC (`residual_sac`)": (
+        "residual_sac_backlash.agent.zip"
+    ),
+    "QP + adaptive inverse + image filter + residual SAC (`residual_sac_backlash_filter`)": (
+        "residual_sac_backlash_filter.agent.zip"
+    ),
     "DAgger (BC of the QP servo; trained on the encoder-camera env)": "dagger_backlash.agent.zip",
 }
 
 QP_PAPER = "QP (paper servo, safety=False)"  # the reference of image_error_reduction_vs_qp
 QP_DEFAULT = "QP (default ServoConfig, safety layer)"
 FILTERED = "QP + adaptive inverse + image filter (classical, no privileged info)"
+PLAY = "QP + play-aware estimate + inverse (classical, no privileged info)"
 
 # (row key, label, unit)
 COLUMNS: tuple[tuple[str, str], ...] = (
@@ -81,8 +87,9 @@ def backlash_results(
     models: dict[str, str | Path] | None = None,
     env_kwargs: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """Table of the QP servo (paper's and default), QP + inverse backlash (true widths, adaptive;
-    both on the paper's servo) and the trained agents found.
+    """Table of the QP servo (paper's and default), QP + inverse backlash (true widths, adaptive,
+    adaptive + image filter, play-aware estimate; all on the paper's servo) and the trained agents
+    found.
 
     ``models`` maps a row name to a model zip (default: the files of :data:`DEFAULT_MODELS` that
     exist in ``agents/models``). Seeds must be held out (``>= 10000``).
@@ -108,6 +115,7 @@ def backlash_results(
             AdaptiveInverseBacklashServo.from_env(env, **paper)
         ),
         FILTERED: lambda env: make_base_policy(env, "adaptive_inverse_filtered", paper),
+        PLAY: lambda env: make_base_policy(env, "play_estimator", paper),
     }
     if models is None:
         models = {k: MODELS_DIR / v for k, v in DEFAULT_MODELS.items() if (MODELS_DIR / v).exists()}

@@ -135,6 +135,14 @@ class InverseBacklashServo:
             x_cmd.copy() if self._y_hat is None else play_operator(x_cmd, self._y_hat, self.widths)
         )
         obs = self._correct_camera(observation, x_cmd) if self.correct_camera else observation
+        return self._act(obs, x_cmd, state)
+
+    def _act(
+        self, obs: dict[str, np.ndarray], x_cmd: np.ndarray, state: Any
+    ) -> tuple[np.ndarray, Any]:
+        """The servo's increment on ``obs`` through the inverse of the play model (``_y_hat``,
+        ``widths``), from the applied commands ``x_cmd`` (5,)."""
+        assert self._y_hat is not None and self.widths is not None
         dq_qp, _ = self.servo.predict(obs)
         dq_qp = np.asarray(dq_qp, dtype=float)
         dx = self.servo.kin.q_to_x(dq_qp)  # (5,) desired output increment, joint space

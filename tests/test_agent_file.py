@@ -40,6 +40,7 @@ SHIPPED = {
     "pure_sac_backlash",
     "residual_sac_backlash",
     "residual_sac_backlash_100k",
+    "residual_sac_backlash_filter",
     "residual_sac_backlash_random",
     "residual_sac_backlash_vision",
     "residual_sac_backlash_vision_qp",
@@ -289,6 +290,9 @@ def test_list_models() -> None:
     assert sac["aliases"] == ["residual_sac"] and sac["wall_time_s"] > 0
     assert "octscan train --algo sac" in sac["training_command"]
     assert sac["held_out"]["seeds"][0] >= 10_000 and "image_px_mean" in sac["held_out"]["metrics"]
+    assert read_metadata(sac["path"])["base_policy"] == "play_estimator"
+    old = read_metadata(models["residual_sac_backlash_filter"]["path"])
+    assert old["base_policy"] == "adaptive_inverse_filtered"
     vis = models["residual_sac_backlash_vision"]
     assert vis["env_id"] == "OCTScanBacklashVision-v0" and vis["aliases"] == ["residual_sac_vision"]
     assert "--env OCTScanBacklashVision-v0" in vis["training_command"] and vis["wall_time_s"] > 0

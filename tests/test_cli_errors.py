@@ -44,6 +44,12 @@ BAD: list[tuple[list[str], int]] = [
     # the inverse-backlash servos on a robot without backlash
     (["evaluate", "--policy", "qp-inverse-backlash", "--env", "OCTScan-v0"], RUNTIME),
     (["evaluate", "--policy", "qp-adaptive-inverse", "--env", "OCTScanVision-v0"], RUNTIME),
+    (["evaluate", "--policy", "qp-play-estimator", "--env", "OCTScan-v0"], RUNTIME),
+    # the play estimator needs the camera measured, not the encoders' estimate
+    (
+        ["evaluate", "--policy", "qp-play-estimator", "--env-kwarg", "camera_estimate=commanded"],
+        RUNTIME,
+    ),
     (["evaluate", "--env", "NoSuchEnv-v0"], USAGE),
     (["evaluate", "--policy", "missing.agent.zip"], RUNTIME),
     (["evaluate", "--policy", "corrupt.zip"], RUNTIME),

@@ -21,10 +21,17 @@ from agents.cli.common import (
     write_json,
 )
 
-BUILTIN_POLICIES = ("qp", "random", "qp-inverse-backlash", "qp-adaptive-inverse")
+BUILTIN_POLICIES = (
+    "qp",
+    "random",
+    "qp-inverse-backlash",
+    "qp-adaptive-inverse",
+    "qp-play-estimator",
+)
 POLICY_HELP = (
     "qp | random | qp-inverse-backlash (true widths) | qp-adaptive-inverse (estimated widths + "
-    "image filter) | a shipped model name (octscan models) | PATH.agent.zip"
+    "image filter) | qp-play-estimator (play-aware joint and image estimate + inverse) | a "
+    "shipped model name (octscan models) | PATH.agent.zip"
 )
 
 

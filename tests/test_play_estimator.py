@@ -1,0 +1,115 @@
+"""The play-aware state estimate under the QP servo (baselines.play_estimator)."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import octscan_env  # noqa: F401
+from agents.config import TrainConfig
+from agents.residual import make_base_policy
+from baselines.play_estimator import JointPlayFilter, PlayEstimatingServo
+from octscan_env.errors import ConfigError, OctscanError
+from octscan_env.sim.actuation import play_operator
+
+
+def _commands(rng: np.random.Generator, n: int, step: float) -> np.ndarray:
+    """(n,) a command that ramps and reverses (a random walk of +-step runs)."""
+    runs = rng.integers(5, 30, size=n)
+    signs = np.repeat(np.where(np.arange(len(runs)) % 2 == 0, 1.0, -1.0), runs)[:n]
+    return np.cumsum(step * signs)
+
+
+def _run(filt: JointPlayFilter, u: np.ndarray, y0: float, width: float, noise: float, rng):
+    """Drive one joint: returns the true outputs, measurements and estimates, each (n,)."""
+    y = y0
+    true, est, meas = [], [], []
+    filt.reset(np.array([u[0]]))
+    for k, uk in enumerate(u):
+        if k:
+            filt.predict(np.array([uk]))
+            y = float(play_operator(np.array([uk]), np.array([y]), np.array([width]))[0])
+        m = y + noise * rng.standard_normal()
+        filt.update(np.array([m]))
+        true.append(y)
+        meas.append(m)
+        est.append(filt.estimate[0])
+    return np.array(true), np.array(meas), np.array(est)
+
+
+def test_exact_on_a_grid_hypothesis() -> None:
+    """Width and start on the grid, tiny noise: after reversals the estimate is the truth."""
+    rng = np.random.default_rng(0)
+    filt = JointPlayFilter(np.array([0.05]), np.array([0.13]), np.array([1e-4]), 9, 9, 1.0)
+    width = 0.05 + 0.08 * 5 / 8  # a grid width
+    u = _commands(rng, 300, 0.01)
+    true, _, est = _run(filt, u, u[0] + 0.5 * width * 0.25, width, 1e-5, rng)
+    np.testing.assert_allclose(est[100:], true[100:], atol=1e-4)
+    assert filt.width_estimate[0] == pytest.approx(width, abs=1e-4)
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_estimate_beats_the_measurement_under_noise(seed: int) -> None:
+    """Off-grid width and start, noise as the markers': the estimate is well inside the noise,
+    the width identified to a fraction of the range."""
+    rng = np.random.default_rng(seed)
+    noise = 0.005
+    width = float(rng.uniform(0.05, 0.13))
+    filt = JointPlayFilter(np.array([0.05]), np.array([0.13]), np.array([noise]))
+    u = _commands(rng, 400, 0.004)
+    y0 = u[0] + 0.5 * width * rng.uniform(-1, 1)
+    true, meas, est = _run(filt, u, y0, width, noise, rng)
+    err_est = np.sqrt(np.mean((est[100:] - true[100:]) ** 2))
+    err_meas = np.sqrt(np.mean((meas[100:] - true[100:]) ** 2))
+    assert err_est < 0.5 * err_meas
+    assert abs(filt.width_estimate[0] - width) < 0.1 * 0.08
+
+
+def test_bad_filter_arguments() -> None:
+    one = np.array([0.1])
+    with pytest.raises(ValueError, match="one length"):
+        JointPlayFilter(one, np.array([0.1, 0.2]), one)
+    with pytest.raises(ValueError, match="meas_std > 0"):
+        JointPlayFilter(one, one, np.array([0.0]))
+    with pytest.raises(ValueError, match="width_low <= width_high"):
+        JointPlayFilter(np.array([0.2]), one, one)
+    with pytest.raises(ValueError, match="forget"):
+        JointPlayFilter(one, one, one, forget=0.0)
+    with pytest.raises(ValueError, match="n_width"):
+        JointPlayFilter(one, one, one, n_width=0)
+
+
+def test_servo_estimates_the_joints_better_than_measured() -> None:
+    """Over an episode of OCTScanBacklash-v0 the servo's joint estimate is closer to the true
+    joints than the markers' measurement, and the episode finishes the path."""
+    env = gym.make("OCTScanBacklash-v0")
+    obs, _ = env.reset(seed=321)
+    servo = PlayEstimatingServo.from_env(env, safety=False)
+    servo.reset()
+    err_est, err_meas = [], []
+    for k in range(400):
+        a, _ = servo.predict(obs, episode_start=np.array([k == 0]))
+        true = env.unwrapped.state.q_true  # (5,) before the step: what obs measured
+        err_meas.append(np.abs(np.asarray(obs["q"], dtype=float) - true)[:3])
+        err_est.append(np.abs(servo._q_hat - true)[:3])
+        obs, _, terminated, truncated, info = env.step(a)
+        if terminated or truncated:
+            break
+    assert info["path_finished"] and not info["safety_violation"]
+    assert info["coverage"] >= 0.95
+    e, m = np.mean(err_est[50:], axis=0), np.mean(err_meas[50:], axis=0)  # (3,) alpha, beta, d
+    assert np.all(e < 0.6 * m), (e, m)
+
+
+def test_base_policy_name_and_refusals() -> None:
+    assert TrainConfig(base_policy="play_estimator").base_policy == "play_estimator"
+    with pytest.raises(OctscanError, match="play_estimator"):
+        TrainConfig(base_policy="kalman")
+    env = gym.make("OCTScanBacklash-v0")
+    assert isinstance(make_base_policy(env, "play_estimator"), PlayEstimatingServo)
+    enc = gym.make("OCTScanBacklash-v0", camera_estimate="commanded")
+    with pytest.raises(ConfigError, match="camera_estimate"):
+        PlayEstimatingServo.from_env(enc)
+    with pytest.raises(ValueError, match="gain"):
+        PlayEstimatingServo(PlayEstimatingServo.from_env(env).servo, *[np.full(5, 0.1)] * 3, 0.0)

@@ -110,6 +110,17 @@ class InverseBacklashServo:
             out["camera_mm"] = np.asarray(observation["camera_mm"], dtype=float) + dcam
         return out
 
+    def _start_step(
+        self, observation: dict[str, np.ndarray], episode_start: np.ndarray | None
+    ) -> np.ndarray:
+        """``q_cmd`` (5,) of a single-env observation; a new episode resets the model."""
+        q_cmd = np.asarray(observation["q_cmd"], dtype=float)
+        if q_cmd.ndim != 1:
+            raise ValueError(f"{type(self).__name__} runs on a single (non-vector) env observation")
+        if episode_start is not None and np.any(episode_start):
+            self.reset()
+        return q_cmd
+
     def predict(
         self,
         observation: dict[str, np.ndarray],
@@ -117,11 +128,7 @@ class InverseBacklashServo:
         episode_start: np.ndarray | None = None,
         deterministic: bool = True,
     ) -> tuple[np.ndarray, Any]:
-        q_cmd = np.asarray(observation["q_cmd"], dtype=float)
-        if q_cmd.ndim != 1:
-            raise ValueError("InverseBacklashServo runs on a single (non-vector) env observation")
-        if episode_start is not None and np.any(episode_start):
-            self.reset()
+        q_cmd = self._start_step(observation, episode_start)
         if self.env is not None:
             ep = getattr(self.env, "episode_id", None)
             if ep != self._episode:  # new episode: forget the model, read that episode's widths

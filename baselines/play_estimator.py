@@ -196,11 +196,7 @@ class PlayEstimatingServo(InverseBacklashServo):
         episode_start: np.ndarray | None = None,
         deterministic: bool = True,
     ) -> tuple[np.ndarray, Any]:
-        q_cmd = np.asarray(observation["q_cmd"], dtype=float)
-        if q_cmd.ndim != 1:
-            raise ValueError("PlayEstimatingServo runs on a single (non-vector) env observation")
-        if episode_start is not None and np.any(episode_start):
-            self.reset()
+        q_cmd = self._start_step(observation, episode_start)
         kin = self.servo.kin
         x_cmd = kin.q_to_x(q_cmd)  # (5,) commands really applied so far
         x_meas = kin.q_to_x(np.asarray(observation["q"], dtype=float))  # (5,)

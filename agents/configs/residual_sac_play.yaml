@@ -2,7 +2,9 @@
 # paper's QP servo (safety=False, as residual_sac.yaml) on the joint estimate of a grid Bayes
 # filter over each joint's play (width range and noise specification: prior knowledge, no
 # privileged information), the image position filtered with the estimated motion, and the inverse
-# feed-forward with the filter's widths. Otherwise the settings of residual_sac.yaml.
+# feed-forward with the filter's widths. Otherwise the settings of residual_sac.yaml. The shipped
+# residual_sac (250k steps, --n-envs 4 --seed 0; 1,208 s on 2026-12-23): held-out 10000-10019
+# 0.79 +- 0.04 px, coverage 1.000, 0 violations (the base alone 0.83, the paper's QP 2.66).
 residual: true
 base_policy: play_estimator
 scale: 0.15

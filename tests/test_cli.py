@@ -70,7 +70,8 @@ def test_evaluate_defaults_to_held_out_seeds_and_warns_on_overlap(
 
 def test_evaluate_runs_an_agent_on_its_own_env_without_env(tmp_path: Path) -> None:
     """No --env: a shipped agent runs on the env id it was trained on, a builtin policy on
-    OCTScan-v0; an explicit other --env is still refused without --force."""
+    OCTScan-v0 (the inverse-backlash ones on OCTScanBacklash-v0); an explicit other --env is
+    still refused without --force."""
     import json
 
     out = tmp_path / "e.json"
@@ -79,6 +80,10 @@ def test_evaluate_runs_an_agent_on_its_own_env_without_env(tmp_path: Path) -> No
     assert json.loads(out.read_text())["env_id"] == "OCTScanBacklash-v0"
     assert main(["evaluate", "--policy", "qp", "--episodes", "1", "--json", str(out)]) == 0
     assert json.loads(out.read_text())["env_id"] == "OCTScan-v0"
+    # the backlash compensators default to the backlash robot (on OCTScan-v0 they are refused)
+    argv = ["evaluate", "--policy", "qp-play-estimator", "--episodes", "1", "--json", str(out)]
+    assert main(argv) == 0
+    assert json.loads(out.read_text())["env_id"] == "OCTScanBacklash-v0"
     with pytest.raises(SystemExit, match="was trained on OCTScanBacklash-v0, not OCTScan-v0"):
         main(["evaluate", "--policy", "residual_sac", "--env", "OCTScan-v0", "--episodes", "1"])
 

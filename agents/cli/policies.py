@@ -35,6 +35,9 @@ POLICY_HELP = (
 )
 
 
+BACKLASH_ENV = "OCTScanBacklash-v0"  # --env default of the backlash-only builtin policies
+
+
 def agent_path(policy: str) -> Path:
     """``--policy`` NAME or PATH -> the agent file."""
     from agents.registry import UnknownModelError, resolve_model
@@ -81,8 +84,8 @@ def policy_factory(args: argparse.Namespace) -> Callable[[Any], Any]:
 
     policy = args.policy
     if policy in BUILTIN_POLICIES:
-        if args.env is None:
-            args.env = args.env_default
+        if args.env is None:  # the backlash compensators run on the backlash robot by default
+            args.env = BACKLASH_ENV if policy in BACKLASH_ONLY else args.env_default
         if policy in BACKLASH_ONLY:
             _require_backlash_robot(policy, args)
         return builtin_factory(policy, seed=args.seed, solver=args.solver)
@@ -114,7 +117,10 @@ def add_policy_options(p: argparse.ArgumentParser, env_default: str) -> None:
         "--env",
         type=env_id,
         default=None,
-        help=f"environment id (default: an agent's own, else {env_default})",
+        help=(
+            f"environment id (default: an agent's own; {BACKLASH_ENV} for the inverse-backlash "
+            f"policies; else {env_default})"
+        ),
     )
     p.set_defaults(env_default=env_default)
     p.add_argument("--policy", default="qp", help=POLICY_HELP)

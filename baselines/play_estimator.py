@@ -155,7 +155,6 @@ class PlayEstimatingServo(InverseBacklashServo):
         std = np.maximum(np.asarray(meas_std, dtype=float), 1e-6)  # (5,) joint space
         self.filter = JointPlayFilter(lo, hi, std, n_grid, n_grid, forget)
         self.gain = float(gain)  # [-] weight of the new image measurement
-        self._started = False
         self._q_hat: np.ndarray | None = None  # (5,) configuration estimate
         self._p_hat: np.ndarray | None = None  # (2,) [px] filtered probe_px
 
@@ -171,7 +170,8 @@ class PlayEstimatingServo(InverseBacklashServo):
         bl = u.cfg.backlash
         servo = QPVisualServo.from_env(env, **servo_overrides)
         kin = servo.kin
-        q_std = np.asarray(_q_noise(u), dtype=float)  # (5,) [rad, rad, mm, mm, mm] of q
+        # (5,) [rad, rad, mm, mm, mm] of q (the env's config is resolved: the robot default)
+        q_std = np.asarray(u.cfg.perception.q_noise or (0.0,) * 5, dtype=float)
         # the camera translation's noise in tendon space: through the nominal J_c^-1 (per row)
         cam_std = np.sqrt((kin.J_c_inv**2) @ (q_std[3:5] ** 2))  # (2,)
         std = np.concatenate([q_std[:3], cam_std])  # (5,) joint space
@@ -185,7 +185,6 @@ class PlayEstimatingServo(InverseBacklashServo):
 
     def _new_episode(self) -> None:
         super()._new_episode()
-        self._started = False
         self._q_hat = None
         self._p_hat = None
 
@@ -200,9 +199,8 @@ class PlayEstimatingServo(InverseBacklashServo):
         kin = self.servo.kin
         x_cmd = kin.q_to_x(q_cmd)  # (5,) commands really applied so far
         x_meas = kin.q_to_x(np.asarray(observation["q"], dtype=float))  # (5,)
-        if not self._started:
+        if self._q_hat is None:  # the episode's first step
             self.filter.reset(x_cmd)
-            self._started = True
         else:
             self.filter.predict(x_cmd)
         self.filter.update(x_meas)
@@ -212,7 +210,7 @@ class PlayEstimatingServo(InverseBacklashServo):
         q_hat = kin.x_to_q(x_hat)  # (5,)
         meas = np.asarray(observation["probe_px"], dtype=float)  # (2,)
         detected = float(np.asarray(observation.get("detected", 1.0)).reshape(-1)[0]) > 0.5
-        if self._p_hat is None or self._q_hat is None:
+        if self._p_hat is None:  # the first step (set together with _q_hat)
             p_hat = meas
         else:
             J = kin.jacobians(q_hat)["J"]  # (2, 5) image Jacobian at the estimate
@@ -227,11 +225,6 @@ class PlayEstimatingServo(InverseBacklashServo):
             cam[:2] = q_hat[3:5]
             obs["camera_mm"] = cam.astype(np.float32)
         return self._act(obs, x_cmd, state)
-
-
-def _q_noise(env: Any) -> tuple[float, ...]:
-    """The env's ``q`` noise (its config is resolved: the robot default when not given)."""
-    return tuple(env.cfg.perception.q_noise or (0.0,) * 5)
 
 
 __all__ = ["JointPlayFilter", "PlayEstimatingServo"]

@@ -7,6 +7,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from agents.benchmark import BACKLASH_ONLY, BUILTIN
+from agents.benchmark import policy_factory as builtin_factory
 from agents.cli.common import (
     SOLVERS,
     CLIError,
@@ -21,13 +23,9 @@ from agents.cli.common import (
     write_json,
 )
 
-BUILTIN_POLICIES = (
-    "qp",
-    "random",
-    "qp-inverse-backlash",
-    "qp-adaptive-inverse",
-    "qp-play-estimator",
-)
+# the builtin names users type (the benchmark's list; "inverse_backlash" is its internal spelling
+# of qp-inverse-backlash)
+BUILTIN_POLICIES = tuple(p for p in BUILTIN if p != "inverse_backlash")
 POLICY_HELP = (
     "qp | random | qp-inverse-backlash (true widths) | qp-adaptive-inverse (estimated widths + "
     "image filter) | qp-play-estimator (play-aware joint and image estimate + inverse) | a "
@@ -79,9 +77,6 @@ def check_agent(policy: str, env: str | None, trust_pickle: bool, force: bool) -
 
 def policy_factory(args: argparse.Namespace) -> Callable[[Any], Any]:
     """``--policy`` -> a function env -> policy (agents checked first, before any work)."""
-    from agents.benchmark import BACKLASH_ONLY
-    from agents.benchmark import policy_factory as builtin_factory
-
     policy = args.policy
     if policy in BUILTIN_POLICIES:
         if args.env is None:  # the backlash compensators run on the backlash robot by default

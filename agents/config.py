@@ -68,6 +68,9 @@ class TrainConfig:
     # the base action only, no absolute joints, pixels or directions; history: full + the last 4
     # image errors and applied increments)
     features: str = "full"
+    # the features as one Box for an SB3 MlpPolicy (the same numbers, the Dict's keys concatenated
+    # in order): SB3's Dict replay buffer and per-key flattening cost ~20 % of a SAC update here
+    flat_features: bool = False
     env_kwargs: Mapping[str, Any] = field(default_factory=dict)  # gym.make keywords
     servo_kwargs: Mapping[str, Any] = field(default_factory=dict)  # ServoConfig fields
     policy_kwargs: Mapping[str, Any] = field(default_factory=lambda: {"net_arch": [128, 128]})

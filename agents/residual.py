@@ -92,9 +92,20 @@ class ResidualFeatures:
 
     ``features="relative"`` keeps only :data:`RELATIVE_KEYS`; ``"history"`` adds the last
     :data:`HISTORY` image errors and applied increments (oldest first), so that a memoryless
-    policy can average the measurement noise over the motion it commanded."""
+    policy can average the measurement noise over the motion it commanded.
 
-    def __init__(self, env: gym.Env, with_base_action: bool = True, features: str = "full") -> None:
+    ``flat=True`` gives the same numbers as one ``Box`` (the Dict's keys concatenated in the
+    order of :attr:`dict_space`, i.e. ``gymnasium.spaces.flatten``) for an SB3 ``MlpPolicy``:
+    SB3's Dict path (a replay buffer and a flatten per key) costs about a quarter of each SAC
+    update on these small networks."""
+
+    def __init__(
+        self,
+        env: gym.Env,
+        with_base_action: bool = True,
+        features: str = "full",
+        flat: bool = False,
+    ) -> None:
         if features not in FEATURE_SETS:
             raise ValueError(f"features must be one of {FEATURE_SETS}, got {features!r}")
         self.feature_set = features
@@ -143,9 +154,18 @@ class ResidualFeatures:
             sizes["action_history"] = 5 * HISTORY
         self._hist: list[np.ndarray] = []  # (HISTORY, 7) past [image error (2), increment (5)]
         self._keys = tuple(sizes)
-        self.space = spaces.Dict(
+        self.dict_space = spaces.Dict(
             {k: spaces.Box(-CLIP, CLIP, (s,), dtype=np.float32) for k, s in sizes.items()}
         )
+        self.flat = bool(flat)
+        self.space: spaces.Space = (
+            spaces.flatten_space(self.dict_space) if self.flat else self.dict_space
+        )
+
+    @property
+    def keys(self) -> tuple[str, ...]:
+        """The feature names, in the order of the flat layout."""
+        return tuple(self.dict_space.spaces)
 
     def reset(self) -> None:
         self._y_ref = None
@@ -153,7 +173,7 @@ class ResidualFeatures:
 
     def __call__(
         self, obs: dict[str, np.ndarray], base_action: np.ndarray | None = None
-    ) -> dict[str, np.ndarray]:
+    ) -> dict[str, np.ndarray] | np.ndarray:
         q = np.asarray(obs["q"], dtype=float)
         q_cmd = np.asarray(obs["q_cmd"], dtype=float)
         x_cmd = np.concatenate([q_cmd[:3], self.J_c_inv @ q_cmd[3:5]])  # (5,) commanded joints
@@ -192,6 +212,9 @@ class ResidualFeatures:
             out["image_error_history"] = past[:, :2].ravel()
             out["action_history"] = past[:, 2:].ravel()
             self._hist = [*self._hist[1:], now]
+        if self.flat:  # one clip and cast instead of one per key
+            flat = np.concatenate([out[k] for k in self.dict_space.spaces])  # (d,)
+            return np.clip(flat, -CLIP, CLIP).astype(np.float32)
         return {k: np.clip(out[k], -CLIP, CLIP).astype(np.float32) for k in self._keys}
 
 
@@ -228,6 +251,7 @@ class ResidualWrapper(gym.Wrapper):
         base_policy: the base policy the residual corrects (:func:`make_base_policy`).
         features: the agent's inputs, one of :data:`~agents.config.FEATURE_SETS`
             (:class:`ResidualFeatures`).
+        flat: the features as one ``Box`` (for an ``MlpPolicy``) instead of a ``Dict``.
     """
 
     def __init__(
@@ -239,6 +263,7 @@ class ResidualWrapper(gym.Wrapper):
         servo_kwargs: dict[str, Any] | None = None,
         base_policy: str = "qp",
         features: str = "full",
+        flat: bool = False,
     ) -> None:
         super().__init__(env)
         if not (np.isfinite(scale) and scale > 0):
@@ -254,7 +279,9 @@ class ResidualWrapper(gym.Wrapper):
         self.q_min = np.asarray(rob.q_min, dtype=float)
         self.q_max = np.asarray(rob.q_max, dtype=float)
         self.servo = make_base_policy(env, base_policy, servo_kwargs) if self.residual else None
-        self.features = ResidualFeatures(env, with_base_action=self.residual, features=features)
+        self.features = ResidualFeatures(
+            env, with_base_action=self.residual, features=features, flat=flat
+        )
         self.observation_space = self.features.space
         self.action_space = spaces.Box(-1.0, 1.0, (5,), dtype=np.float32)
         self._raw: dict[str, np.ndarray] | None = None
@@ -321,6 +348,7 @@ class ResidualPolicy:
         servo_kwargs: dict[str, Any] | None = None,
         base_policy: str = "qp",
         features: str = "full",
+        flat: bool = False,
     ) -> None:
         base = env.unwrapped
         rob = base.cfg.robot
@@ -329,7 +357,9 @@ class ResidualPolicy:
         self.scale = float(scale)
         self.residual = bool(residual)
         self.servo = make_base_policy(env, base_policy, servo_kwargs) if residual else None
-        self.features = ResidualFeatures(env, with_base_action=residual, features=features)
+        self.features = ResidualFeatures(
+            env, with_base_action=residual, features=features, flat=flat
+        )
         self.dq_max = np.asarray(rob.dq_max, dtype=float)
         self.q_min = np.asarray(rob.q_min, dtype=float)
         self.q_max = np.asarray(rob.q_max, dtype=float)
@@ -417,6 +447,7 @@ def load_policy(path: str | Path, env: gym.Env, trust_pickle: bool = False) -> R
         meta.get("servo_kwargs"),
         meta.get("base_policy", "qp"),
         meta.get("features", "full"),
+        bool(meta.get("flat_features", False)),
     )
     if not same_layout(pol.features.space, model.observation_space):
         raise AgentMismatchError(

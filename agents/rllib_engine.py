@@ -274,6 +274,11 @@ def train_rllib(
     check_train_args(algo, timesteps, 1, seed)
     cfg = load_train_config(config_path, algo)
     validate(cfg, algo, env_id)
+    if cfg.flat_features:
+        raise ConfigError(
+            "flat_features is an SB3-engine setting; the rllib engine always flattens the "
+            "features itself: remove it from the config"
+        )
     # config errors before Ray starts
     config = ppo_config(env_id, cfg, num_env_runners, seed, num_envs_per_env_runner)
     kind = "residual" if cfg.residual else "pure"

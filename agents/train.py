@@ -125,6 +125,7 @@ def make_wrapped_env(env_id: str, cfg: TrainConfig) -> ResidualWrapper:
         servo_kwargs=dict(cfg.servo_kwargs),
         base_policy=cfg.base_policy,
         features=cfg.features,
+        flat=cfg.flat_features,
     )
 
 

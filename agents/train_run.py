@@ -99,7 +99,7 @@ class TrainRun:
         if self.algo == "ppo" and cfg.residual:
             policy_kwargs.setdefault("log_std_init", cfg.init_log_std)
         model = algo_class(self.algo)(
-            "MultiInputPolicy",
+            "MlpPolicy" if cfg.flat_features else "MultiInputPolicy",
             self.venv,
             seed=self.seed,
             verbose=0,
@@ -200,6 +200,7 @@ class TrainRun:
             "residual_penalty": cfg.residual_penalty,
             "base_policy": cfg.base_policy,
             "features": cfg.features,
+            "flat_features": cfg.flat_features,
             "env_kwargs": cfg.to_dict()["env_kwargs"],
             "servo_kwargs": cfg.to_dict()["servo_kwargs"],
             "train_config": cfg.to_dict(),
@@ -239,7 +240,7 @@ class TrainRun:
             "run_dir": str(p.run_dir),
             "best_model": str(p.run_dir / "best" / "best_model.zip"),
             "versions": versions(),
-            "feature_keys": list(make_wrapped_env(self.env_id, self.cfg).observation_space.spaces),
+            "feature_keys": list(make_wrapped_env(self.env_id, self.cfg).features.keys),
         }
         ref = None
         if self.cfg.residual:

@@ -399,3 +399,53 @@ def test_history_features_hold_the_last_image_errors_and_increments() -> None:
     feats.reset()
     again = feats(obs)
     np.testing.assert_allclose(again["image_error_history"], np.tile(again["image_error"], HISTORY))
+
+
+@pytest.mark.parametrize("features", ["full", "relative", "history"])
+def test_flat_features_are_the_dict_features_flattened(features: str) -> None:
+    """flat=True: the same numbers as gymnasium's flatten of the Dict features, step by step."""
+    env = gym.make("OCTScanBacklash-v0")
+    d = ResidualFeatures(env, features=features)
+    f = ResidualFeatures(env, features=features, flat=True)
+    assert f.space == gym.spaces.flatten_space(d.space)
+    assert f.keys == tuple(d.space.spaces)
+    obs, _ = env.reset(seed=4)
+    rng = np.random.default_rng(1)
+    for _ in range(30):
+        base = rng.uniform(-1, 1, 5) * DQ_MAX
+        flat = f(obs, base)
+        assert flat.dtype == np.float32 and f.space.contains(flat)
+        np.testing.assert_array_equal(flat, gym.spaces.flatten(d.space, d(obs, base)))
+        obs, *_ = env.step(base.astype(np.float32))
+
+
+def test_flat_feature_agent_trains_saves_and_loads(tmp_path: Path) -> None:
+    """flat_features: true trains an MlpPolicy, records it, and load_policy rebuilds flat inputs
+    that give the wrapper's actions on the raw env."""
+    from agents.agent_file import read_metadata
+    from agents.train import load_config, make_wrapped_env, train
+
+    cfg = tmp_path / "flat.yaml"
+    cfg.write_text(
+        "flat_features: true\npolicy_kwargs:\n  net_arch: [16, 16]\neval_freq: 100\n"
+        "n_eval_episodes: 1\ncheckpoint_freq: 100\nenv_kwargs:\n  config:\n    path:\n"
+        "      n_samples: 10\nalgo_kwargs:\n  learning_starts: 50\n  batch_size: 32\n"
+    )
+    path = train("sac", "OCTScanBacklash-v0", 150, seed=1, config_path=cfg, out_dir=tmp_path)
+    agent = path.with_name(path.stem + ".agent.zip")
+    meta = read_metadata(agent)
+    assert meta["flat_features"] is True and meta["policy_class"] == "MlpPolicy"
+    assert meta["observation_space"]["type"] == "Box"
+    assert meta["feature_keys"][0] == "base_action"  # the flat layout's order, recorded
+    env = gym.make("OCTScanBacklash-v0", config={"path": {"n_samples": 10}})
+    pol = load_policy(agent, env)
+    assert pol.features.flat
+    wrapped = make_wrapped_env("OCTScanBacklash-v0", load_config(cfg, "sac"))
+    w_obs, _ = wrapped.reset(seed=10_000)
+    obs, _ = env.reset(seed=10_000)
+    for _ in range(5):
+        dq, _ = pol.predict(obs)
+        a, _ = pol.model.predict(w_obs, deterministic=True)
+        w_obs, _, _, _, info = wrapped.step(a)
+        np.testing.assert_allclose(info["applied_action"], dq, rtol=1e-6, atol=1e-7)
+        obs, *_ = env.step(dq)

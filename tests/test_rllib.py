@@ -97,6 +97,17 @@ def test_sb3_named_settings_map_to_rllib(tiny_yaml: Path) -> None:
         ppo_training_kwargs(load_train_config(bad, "ppo"), 2)
 
 
+def test_flat_features_refused_before_ray_starts(tiny_yaml: Path, tmp_path: Path) -> None:
+    """The SB3 engine's flat_features is refused with what to do, before Ray is started."""
+    import ray
+
+    flat = tiny_yaml.with_name("flat.yaml")
+    flat.write_text("flat_features: true\n" + tiny_yaml.read_text())
+    with pytest.raises(ConfigError, match="remove it from the config"):
+        train_rllib(config_path=flat, out_dir=tmp_path, timesteps=100)
+    assert not ray.is_initialized()
+
+
 def test_exported_mlp_matches_rllib_actions(random_module) -> None:
     module, cfg = random_module
     obs = sample_observations(ENV_ID, cfg, 100, seed=1)

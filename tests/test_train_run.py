@@ -205,3 +205,28 @@ def test_an_error_mid_run_keeps_a_resumable_checkpoint(
     ckpt = info.value.checkpoint
     assert ckpt.is_file() and ckpt.with_name(ckpt.stem + ".agent.zip").is_file()
     assert "--resume" in str(info.value) and isinstance(info.value.error, RuntimeError)
+
+
+def test_bench_train_times_configs_in_turn(tiny: Path, tmp_path: Path) -> None:
+    """benchmarks/bench_train.py: per-config cost per env step, relative to the first config,
+    with Pendulum-v1 beside it; a flat-feature config runs through the same TrainRun."""
+    flat = tmp_path / "flat.yaml"
+    flat.write_text("flat_features: true\n" + TINY)
+    script = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_train.py"
+    args = ["--config", str(tiny), str(flat), "--steps", "40", "--runs", "1", "--json"]
+    out = subprocess.run(
+        [sys.executable, str(script), *args], capture_output=True, text=True, timeout=300
+    )
+    assert out.returncode == 0, out.stderr
+    res = json.loads(out.stdout.strip().splitlines()[-1])
+    a, b = res["configs"]
+    assert a["config"] == str(tiny) and b["config"] == str(flat)
+    assert a["relative_cost"] == 1.0 and b["relative_cost"] > 0
+    for r in (a, b):
+        assert r["ms_per_env_step"] > 0 and r["pendulum_steps_per_s"] > 1000
+        # the projection is from the unrounded cost: equal to within the rounding of both
+        assert abs(r["projected_wall_s"] - r["ms_per_env_step"] * 1e-3 * 250_000) <= 1.0
+    bad = subprocess.run(
+        [sys.executable, str(script), "--steps", "0"], capture_output=True, text=True, timeout=60
+    )
+    assert bad.returncode == 2 and "must be >= 1" in bad.stderr

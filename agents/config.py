@@ -69,7 +69,7 @@ class TrainConfig:
     # image errors and applied increments)
     features: str = "full"
     # the features as one Box for an SB3 MlpPolicy (the same numbers, the Dict's keys concatenated
-    # in order): SB3's Dict replay buffer and per-key flattening cost ~20 % of a SAC update here
+    # in order): SB3's Dict replay buffer and per-key flattening cost ~28 % of a SAC update here
     flat_features: bool = False
     env_kwargs: Mapping[str, Any] = field(default_factory=dict)  # gym.make keywords
     servo_kwargs: Mapping[str, Any] = field(default_factory=dict)  # ServoConfig fields

@@ -96,8 +96,8 @@ class ResidualFeatures:
 
     ``flat=True`` gives the same numbers as one ``Box`` (the Dict's keys concatenated in the
     order of :attr:`dict_space`, i.e. ``gymnasium.spaces.flatten``) for an SB3 ``MlpPolicy``:
-    SB3's Dict path (a replay buffer and a flatten per key) costs about a quarter of each SAC
-    update on these small networks."""
+    SB3's Dict path (a replay buffer and a flatten per key) costs ~28 % of each SAC update on
+    these small networks (12.3 against 8.8 ms, measured side by side)."""
 
     def __init__(
         self,

@@ -7,7 +7,7 @@ Builds the run exactly as ``octscan train`` does (:class:`agents.train_run.Train
 envs, model and initialisation, in a temporary folder), lets SB3 collect ``learning_starts``
 transitions, then times ``--steps`` env steps of ``model.learn`` (collection + gradient updates;
 no evaluation or checkpoint callbacks). Each run times Pendulum-v1 (unwrapped, 20,000 random
-steps) just before, on the same core. Reported: medians over the runs of the seconds per env
+steps, as the other benchmarks: :mod:`baselines.bench_vector`) just before, on the same core. Reported: medians over the runs of the seconds per env
 step, the projected wall time of ``--timesteps`` steps, and that projection scaled to a machine
 running Pendulum-v1 at ``--ref-pendulum`` steps/s (the machine the issues' wall-time budgets were
 written on ran it at about 100k). Training mixes Python with torch kernels, so the scaled figure
@@ -26,18 +26,7 @@ import statistics
 import tempfile
 import time
 
-import gymnasium as gym
-import numpy as np
-
-
-def pendulum(steps: int = 20_000) -> float:
-    env = gym.make("Pendulum-v1").unwrapped
-    env.reset(seed=0)
-    a = np.zeros(1, dtype=np.float32)
-    t0 = time.perf_counter()
-    for _ in range(steps):
-        env.step(a)
-    return steps / (time.perf_counter() - t0)
+from baselines.bench_vector import _pendulum
 
 
 def one_run(config: str | None, env_id: str, n_envs: int, steps: int, seed: int) -> float:
@@ -88,7 +77,7 @@ def main() -> None:
     pend: dict[str, list[float]] = {c: [] for c in args.config}
     for _ in range(args.runs):
         for c in args.config:
-            pend[c].append(pendulum())
+            pend[c].append(_pendulum(20_000, args.seed, unwrapped=True))
             per_step[c].append(one_run(c, args.env, args.n_envs, args.steps, args.seed))
     first = statistics.median(per_step[args.config[0]])
     rows = []

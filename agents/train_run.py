@@ -22,7 +22,6 @@ from agents.train import (
     command_line,
     init_near_zero,
     make_env_fn,
-    make_wrapped_env,
     replay_buffer_for,
     warn_no_buffer,
     write_json,
@@ -240,7 +239,7 @@ class TrainRun:
             "run_dir": str(p.run_dir),
             "best_model": str(p.run_dir / "best" / "best_model.zip"),
             "versions": versions(),
-            "feature_keys": list(make_wrapped_env(self.env_id, self.cfg).features.keys),
+            "feature_keys": list(self.venv.get_attr("features", [0])[0].keys),
         }
         ref = None
         if self.cfg.residual:

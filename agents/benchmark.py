@@ -36,7 +36,14 @@ ADAPTIVE_INVERSE = ("adaptive_inverse_filtered", {"safety": False})
 # the paper's servo on the play-aware joint and image estimate + the inverse feed-forward
 # (baselines.play_estimator; no privileged information)
 PLAY_ESTIMATOR = ("play_estimator", {"safety": False})
-BUILTIN_BASES = {"qp-adaptive-inverse": ADAPTIVE_INVERSE, "qp-play-estimator": PLAY_ESTIMATOR}
+# the same with the fused image measurement (tip_px averaged in, the board camera filtered; see
+# baselines.play_estimator; camera_gain 0.3-0.5 measure alike on the selection seeds)
+PLAY_ESTIMATOR_FUSED = ("play_estimator", {"safety": False, "tip_fusion": True, "camera_gain": 0.4})
+BUILTIN_BASES = {
+    "qp-adaptive-inverse": ADAPTIVE_INVERSE,
+    "qp-play-estimator": PLAY_ESTIMATOR,
+    "qp-play-estimator-fused": PLAY_ESTIMATOR_FUSED,
+}
 BACKLASH_ONLY = ("inverse_backlash", "qp-inverse-backlash", *BUILTIN_BASES)
 SEED_SPAN = 1_000  # env seeds reserved per task (an upper bound on --episodes)
 BENCHMARK_SEEDS = (20_000, 25_000)  # [low, high) of all benchmark seeds
@@ -128,7 +135,8 @@ def policy_env(policy: str) -> str | None:
 def policy_factory(
     policy: str, seed: int = 0, solver: str | None = None
 ) -> Callable[[gym.Env], Policy]:
-    """``qp`` | ``inverse_backlash`` | ``qp-adaptive-inverse`` | ``qp-play-estimator`` | ``random``
+    """``qp`` | ``inverse_backlash`` | ``qp-adaptive-inverse`` | ``qp-play-estimator[-fused]`` |
+    ``random``
     | an agent name or path -> ``make_policy(env)``; ``solver``: the servos' QP solver (None:
     their default)."""
     kw: dict[str, Any] = {} if solver is None else {"solver": solver}
@@ -160,6 +168,8 @@ def not_applicable(policy: str, task: Task, force: bool = False) -> str | None:
     """Why ``policy`` is not evaluated on ``task`` ("n/a"), else None."""
     if policy in BACKLASH_ONLY and task.robot != "backlash":
         return "n/a: inverse backlash needs the backlash robot"
+    if policy == "qp-play-estimator-fused" and "Vision" in task.env_id:
+        return "n/a: the fused image measurement is for model sensing"
     own = policy_env(policy)
     if own is not None and own != task.env_id and not force:
         return f"n/a: agent trained on {own}, task env is {task.env_id} (--force to run)"

@@ -53,6 +53,8 @@ RESERVED_ALGO_KEYS = ("policy", "env", "seed", "device", "tensorboard_log", "pol
 FEATURE_SETS = ("full", "relative", "history")  # agents.residual.ResidualFeatures
 # the base a residual corrects (agents.residual.make_base_policy)
 BASE_POLICIES = ("qp", "adaptive_inverse", "adaptive_inverse_filtered", "play_estimator")
+# servo_kwargs a base policy takes besides ServoConfig's fields: its estimator's own options
+BASE_POLICY_KWARGS: dict[str, tuple[str, ...]] = {"play_estimator": ("tip_fusion", "camera_gain")}
 
 
 @dataclass(frozen=True)
@@ -72,7 +74,8 @@ class TrainConfig:
     # in order): SB3's Dict replay buffer and per-key flattening cost ~28 % of a SAC update here
     flat_features: bool = False
     env_kwargs: Mapping[str, Any] = field(default_factory=dict)  # gym.make keywords
-    servo_kwargs: Mapping[str, Any] = field(default_factory=dict)  # ServoConfig fields
+    # ServoConfig fields, plus the base policy's estimator options (BASE_POLICY_KWARGS)
+    servo_kwargs: Mapping[str, Any] = field(default_factory=dict)
     policy_kwargs: Mapping[str, Any] = field(default_factory=lambda: {"net_arch": [128, 128]})
     algo_kwargs: Mapping[str, Any] = field(default_factory=dict)  # over ALGO_DEFAULTS[algo]
     eval_freq: int = 5_000  # [steps] total over the vector env
@@ -132,10 +135,12 @@ def validate(cfg: TrainConfig, algo: str, env_id: str) -> None:
     except TypeError as e:
         raise ConfigError(f"env_kwargs: {e}") from e
     servo_fields = {f.name for f in dataclasses.fields(ServoConfig)}
+    servo_fields |= set(BASE_POLICY_KWARGS.get(cfg.base_policy, ()) if cfg.residual else ())
     unknown = sorted(set(cfg.servo_kwargs) - servo_fields)
     if unknown:
         raise ConfigError(
-            f"unknown servo_kwargs keys {unknown}; valid keys are {sorted(servo_fields)}"
+            f"unknown servo_kwargs keys {unknown} for base_policy {cfg.base_policy!r}; valid "
+            f"keys are {sorted(servo_fields)}"
         )
     params = _algo_params(algo)
     bad = sorted(set(cfg.algo_kwargs) - params)

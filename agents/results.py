@@ -20,8 +20,11 @@ from baselines.rollout import Policy, evaluate
 
 MODELS_DIR = Path(__file__).resolve().parent / "models"
 DEFAULT_MODELS: dict[str, str] = {
-    "QP + play-aware estimate + inverse + residual SAC (`residual_sac`)": (
+    "QP + play-aware estimate + fused image + inverse + residual SAC (`residual_sac`)": (
         "residual_sac_backlash.agent.zip"
+    ),
+    "QP + play-aware estimate + inverse + residual SAC (`residual_sac_backlash_play`)": (
+        "residual_sac_backlash_play.agent.zip"
     ),
     "QP + adaptive inverse + image filter + residual SAC (`residual_sac_backlash_filter`)": (
         "residual_sac_backlash_filter.agent.zip"
@@ -33,6 +36,7 @@ QP_PAPER = "QP (paper servo, safety=False)"  # the reference of image_error_redu
 QP_DEFAULT = "QP (default ServoConfig, safety layer)"
 FILTERED = "QP + adaptive inverse + image filter (classical, no privileged info)"
 PLAY = "QP + play-aware estimate + inverse (classical, no privileged info)"
+PLAY_FUSED = "QP + play-aware estimate + fused image measurement + inverse (classical)"
 
 # (row key, label, unit)
 COLUMNS: tuple[tuple[str, str], ...] = (
@@ -88,8 +92,8 @@ def backlash_results(
     env_kwargs: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Table of the QP servo (paper's and default), QP + inverse backlash (true widths, adaptive,
-    adaptive + image filter, play-aware estimate; all on the paper's servo) and the trained agents
-    found.
+    adaptive + image filter, play-aware estimate alone and with the fused image measurement; all
+    on the paper's servo) and the trained agents found.
 
     ``models`` maps a row name to a model zip (default: the files of :data:`DEFAULT_MODELS` that
     exist in ``agents/models``). Seeds must be held out (``>= 10000``).
@@ -100,6 +104,7 @@ def backlash_results(
         raise ValueError(f"evaluation seeds must be held out (>= {HELD_OUT_SEED}), got seed={seed}")
     if episodes < 2:
         raise ValueError(f"episodes must be >= 2 for a confidence interval, got {episodes}")
+    from agents.benchmark import PLAY_ESTIMATOR_FUSED
     from agents.residual import make_base_policy
     from baselines.inverse_backlash import AdaptiveInverseBacklashServo, InverseBacklashServo
     from baselines.servo import QPVisualServo
@@ -116,6 +121,7 @@ def backlash_results(
         ),
         FILTERED: lambda env: make_base_policy(env, "adaptive_inverse_filtered", paper),
         PLAY: lambda env: make_base_policy(env, "play_estimator", paper),
+        PLAY_FUSED: lambda env: make_base_policy(env, *PLAY_ESTIMATOR_FUSED),
     }
     if models is None:
         models = {k: MODELS_DIR / v for k, v in DEFAULT_MODELS.items() if (MODELS_DIR / v).exists()}

@@ -31,6 +31,18 @@ Measured on ``OCTScanBacklash-v0`` (the paper's servo, gated circle, mean image 
   complementary filter on the camera changed nothing beyond the noise;
 - through the vision pipeline (``OCTScanBacklashVision-v0``), whose joint estimate is already
   play-aware, it does not help (1.17 px against the adaptive inverse's 1.11, seeds 9000-9005).
+
+The fused image measurement (``tip_fusion``, ``camera_gain``; the builtin policy
+``qp-play-estimator-fused``): ``probe_px`` is the OCT point projected through the board's camera
+translation, so its error is the pixel noise plus ``f / z`` times the camera's (0.12 mm, ~0.6 px);
+``tip_px``, the same point in the real camera, is another pixel draw. Averaging the two (``tip_px``
+moved to F_c0 by the camera translation) halves the pixel noise's variance, and a complementary
+filter on the camera translation that predicts with the estimated tendon motion lowers the
+camera's share. Where the error comes from (selection seeds 9000-9009): 0.80 px as shipped; with
+the true ``probe_px`` fed in 0.49, the true joints 0.78; without pixel noise 0.66, without camera
+noise 0.68. Selection seeds 9000-9019: 0.84 px without, tip fusion alone 0.79, with
+``camera_gain`` 0.3 / 0.4 / 0.5 / 0.7 / 1.0 0.76 / 0.76 / 0.76 / 0.77 / 0.78; held out
+(10000-10019) with 0.4: **0.74 ± 0.04 px** against 0.83 ± 0.05, coverage 1.000, 0 violations.
 """
 
 from __future__ import annotations
@@ -143,11 +155,15 @@ class PlayEstimatingServo(InverseBacklashServo):
         forget: float = 0.99,
         deadzone_frac: float = 0.0,
         n_grid: int = 17,
+        tip_fusion: bool = False,
+        camera_gain: float | None = None,
     ) -> None:
         lo = self._check(width_low)  # (5,) joint space
         hi = self._check(width_high)  # (5,)
         if not 0 < gain <= 1:
             raise ValueError(f"gain must be in (0, 1], got {gain}")
+        if camera_gain is not None and not 0 < camera_gain <= 1:
+            raise ValueError(f"camera_gain must be None or in (0, 1], got {camera_gain}")
         super().__init__(
             servo, widths=0.5 * (lo + hi), correct_camera=False, deadzone_frac=deadzone_frac
         )
@@ -155,17 +171,37 @@ class PlayEstimatingServo(InverseBacklashServo):
         std = np.maximum(np.asarray(meas_std, dtype=float), 1e-6)  # (5,) joint space
         self.filter = JointPlayFilter(lo, hi, std, n_grid, n_grid, forget)
         self.gain = float(gain)  # [-] weight of the new image measurement
+        # average probe_px with the real camera's tip_px moved to F_c0 (an independent pixel draw)
+        self.tip_fusion = bool(tip_fusion)
+        # [-] weight of the new board camera measurement in a camera filter (None: no filter)
+        self.camera_gain = None if camera_gain is None else float(camera_gain)
         self._q_hat: np.ndarray | None = None  # (5,) configuration estimate
         self._p_hat: np.ndarray | None = None  # (2,) [px] filtered probe_px
+        self._t_hat: np.ndarray | None = None  # (2,) [mm] filtered camera translation
 
     @classmethod
-    def from_env(cls, env: Any, **servo_overrides: Any) -> PlayEstimatingServo:
-        """The env's width RANGE and noise specification (prior knowledge), never its draws."""
+    def from_env(
+        cls,
+        env: Any,
+        tip_fusion: bool = False,
+        camera_gain: float | None = None,
+        **servo_overrides: Any,
+    ) -> PlayEstimatingServo:
+        """The env's width RANGE and noise specification (prior knowledge), never its draws.
+
+        ``tip_fusion`` and ``camera_gain`` are this estimator's (``__init__``); every other
+        keyword goes to :meth:`QPVisualServo.from_env`."""
         u = env.unwrapped
         if _encoder_camera(env):
             raise ConfigError(
                 "PlayEstimatingServo needs the camera measured (camera_estimate='board' or "
                 "'true'); with the encoder estimate use the adaptive inverse servo"
+            )
+        if (tip_fusion or camera_gain is not None) and u.cfg.sensing == "vision":
+            raise ConfigError(
+                "tip_fusion and camera_gain fuse model sensing's independent tip_px and board "
+                "camera; the vision pipeline's are not (OCTScanBacklashVision-v0: 3.06 px "
+                "against 1.27 without): leave them off on a vision env"
             )
         bl = u.cfg.backlash
         servo = QPVisualServo.from_env(env, **servo_overrides)
@@ -181,12 +217,52 @@ class PlayEstimatingServo(InverseBacklashServo):
             np.asarray(bl.width_high),
             std,
             deadzone_frac=default_deadzone_frac(env),
+            tip_fusion=tip_fusion,
+            camera_gain=camera_gain,
         )
 
     def _new_episode(self) -> None:
         super()._new_episode()
         self._q_hat = None
         self._p_hat = None
+        self._t_hat = None
+
+    def _image_measurement(
+        self, observation: dict[str, np.ndarray], q_hat: np.ndarray
+    ) -> np.ndarray:
+        """(2,) [px] the probe's F_c0 pixel measurement this step, before the image filter.
+
+        ``probe_px`` projects the OCT point through the board's camera translation ``t`` (the
+        camera part of ``q``), so its error is the pixel noise plus ``f / z`` times the camera's.
+        With ``camera_gain``, ``t`` is replaced by a complementary filter of it that predicts with
+        the estimated tendon motion. With ``tip_fusion``, the real camera's ``tip_px`` (the same
+        point, another pixel draw) moved to F_c0 by that ``t`` is averaged in: the pixel noise's
+        variance halves.
+        """
+        meas = np.asarray(observation["probe_px"], dtype=float)  # (2,)
+        if not (self.tip_fusion or self.camera_gain is not None):
+            return meas
+        kin = self.servo.kin
+        t_meas = np.asarray(observation["q"], dtype=float)[3:5]  # (2,) [mm] board camera
+        t = t_meas
+        if self.camera_gain is not None:
+            if self._t_hat is not None and self._q_hat is not None:
+                pred = self._t_hat + (q_hat[3:5] - self._q_hat[3:5])  # (2,)
+                t = self.camera_gain * t_meas + (1.0 - self.camera_gain) * pred
+            self._t_hat = t
+        cam = kin.camera
+        z = float(kin.tip_c0(q_hat)[2])  # [mm] the OCT point's depth (the same in F_ck)
+        f = np.array([cam.fx / z, cam.fy / z])  # (2,) [px/mm]
+        meas = meas + f * (t - t_meas)
+        if self.tip_fusion:
+            if "tip_px" not in observation:
+                raise ValueError(
+                    "tip_fusion needs the observation's 'tip_px'; build the servo with "
+                    "tip_fusion=False for this env"
+                )
+            moved = np.asarray(observation["tip_px"], dtype=float) + f * t  # (2,) in F_c0
+            meas = 0.5 * (meas + moved)
+        return meas
 
     def predict(
         self,
@@ -208,7 +284,7 @@ class PlayEstimatingServo(InverseBacklashServo):
         self.widths = self.filter.width_estimate
         self._y_hat = x_hat
         q_hat = kin.x_to_q(x_hat)  # (5,)
-        meas = np.asarray(observation["probe_px"], dtype=float)  # (2,)
+        meas = self._image_measurement(observation, q_hat)  # (2,)
         detected = float(np.asarray(observation.get("detected", 1.0)).reshape(-1)[0]) > 0.5
         if self._p_hat is None:  # the first step (set together with _q_hat)
             p_hat = meas

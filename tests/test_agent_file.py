@@ -41,6 +41,7 @@ SHIPPED = {
     "residual_sac_backlash",
     "residual_sac_backlash_100k",
     "residual_sac_backlash_filter",
+    "residual_sac_backlash_play",
     "residual_sac_backlash_random",
     "residual_sac_backlash_vision",
     "residual_sac_backlash_vision_qp",
@@ -290,7 +291,10 @@ def test_list_models() -> None:
     assert sac["aliases"] == ["residual_sac"] and sac["wall_time_s"] > 0
     assert "octscan train --algo sac" in sac["training_command"]
     assert sac["held_out"]["seeds"][0] >= 10_000 and "image_px_mean" in sac["held_out"]["metrics"]
-    assert read_metadata(sac["path"])["base_policy"] == "play_estimator"
+    meta = read_metadata(sac["path"])
+    assert meta["base_policy"] == "play_estimator" and meta["servo_kwargs"]["tip_fusion"] is True
+    assert meta["flat_features"] is True and meta["wall_time_s"] <= 900  # the budget
+    assert not read_metadata(models["residual_sac_backlash_play"]["path"]).get("flat_features")
     old = read_metadata(models["residual_sac_backlash_filter"]["path"])
     assert old["base_policy"] == "adaptive_inverse_filtered"
     vis = models["residual_sac_backlash_vision"]

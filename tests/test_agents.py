@@ -299,6 +299,7 @@ def test_backlash_results_table() -> None:
         "QP + adaptive inverse backlash (estimated widths)",
         "QP + adaptive inverse + image filter (classical, no privileged info)",
         "QP + play-aware estimate + inverse (classical, no privileged info)",
+        "QP + play-aware estimate + fused image measurement + inverse (classical)",
     }
     assert "| QP (paper servo, safety=False) |" in res["markdown"]
     with pytest.raises(ValueError, match="held out"):

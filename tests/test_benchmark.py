@@ -159,6 +159,9 @@ def test_suite_names_and_applicability() -> None:
     assert not_applicable("qp-adaptive-inverse", backlash) is None
     assert not_applicable("qp-play-estimator", ideal).startswith("n/a")
     assert not_applicable("qp-play-estimator", backlash) is None
+    assert not_applicable("qp-play-estimator-fused", backlash) is None
+    (vision,) = get_tasks(["backlash-vision"])
+    assert not_applicable("qp-play-estimator-fused", vision).startswith("n/a")
     assert not_applicable("residual_sac", ideal).startswith("n/a")
     assert not_applicable("residual_sac", ideal, force=True) is None
     assert not_applicable("residual_sac", backlash) is None
@@ -217,7 +220,8 @@ def test_adaptive_inverse_row_runs_on_the_backlash_task(tmp_path: Path) -> None:
     """The classical, non-privileged compensator under the residual agent is a leaderboard row."""
     from agents.leaderboard import leaderboard_rows
 
-    assert {"qp-adaptive-inverse", "qp-play-estimator"} <= {p for _, p in leaderboard_rows()}
+    builtin = {"qp-adaptive-inverse", "qp-play-estimator", "qp-play-estimator-fused"}
+    assert builtin <= {p for _, p in leaderboard_rows()}
     out = tmp_path / "bench.json"
     argv = ["benchmark", "--policy", "qp-adaptive-inverse", "--tasks", "ideal,backlash"]
     assert main([*argv, "--episodes", "1", "--json", str(out)]) == 0

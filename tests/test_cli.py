@@ -81,9 +81,10 @@ def test_evaluate_runs_an_agent_on_its_own_env_without_env(tmp_path: Path) -> No
     assert main(["evaluate", "--policy", "qp", "--episodes", "1", "--json", str(out)]) == 0
     assert json.loads(out.read_text())["env_id"] == "OCTScan-v0"
     # the backlash compensators default to the backlash robot (on OCTScan-v0 they are refused)
-    argv = ["evaluate", "--policy", "qp-play-estimator", "--episodes", "1", "--json", str(out)]
-    assert main(argv) == 0
-    assert json.loads(out.read_text())["env_id"] == "OCTScanBacklash-v0"
+    for name in ("qp-play-estimator", "qp-play-estimator-fused"):
+        argv = ["evaluate", "--policy", name, "--episodes", "1", "--json", str(out)]
+        assert main(argv) == 0
+        assert json.loads(out.read_text())["env_id"] == "OCTScanBacklash-v0"
     with pytest.raises(SystemExit, match="was trained on OCTScanBacklash-v0, not OCTScan-v0"):
         main(["evaluate", "--policy", "residual_sac", "--env", "OCTScan-v0", "--episodes", "1"])
 

@@ -113,3 +113,69 @@ def test_base_policy_name_and_refusals() -> None:
         PlayEstimatingServo.from_env(enc)
     with pytest.raises(ValueError, match="gain"):
         PlayEstimatingServo(PlayEstimatingServo.from_env(env).servo, *[np.full(5, 0.1)] * 3, 0.0)
+
+
+def test_tip_fusion_geometry_is_exact_without_noise() -> None:
+    """Noiseless, at the true joints: ``tip_px`` moved to F_c0 by the camera translation lands on
+    ``probe_px`` (the fused measurement equals it), with the camera moved off zero. Up to 0.1 px:
+    in contact the OCT point sits off the rigid model by the tissue's give (its depth, which
+    scales the translation, by up to ~0.1 mm)."""
+    cfg = {"perception": {"pixel_noise": 0.0, "q_noise": (0.0,) * 5, "camera_estimate": "board"}}
+    env = gym.make("OCTScan-v0", config=cfg)
+    obs, _ = env.reset(seed=1)
+    servo = PlayEstimatingServo.from_env(env, safety=False, tip_fusion=True, camera_gain=0.5)
+    moved = 0.0
+    for _ in range(120):
+        q_true = env.unwrapped.state.q_true.copy()
+        fused = servo._image_measurement(obs, q_true)
+        servo._q_hat = q_true  # the camera filter predicts from here on the next call
+        np.testing.assert_allclose(fused, obs["probe_px"], atol=0.1)
+        moved = max(moved, float(np.abs(obs["probe_px"] - obs["tip_px"]).max()))
+        a, _ = servo.servo.predict(obs)
+        obs, *_ = env.step(a)
+    assert moved > 20.0  # the camera moved: the translation term was exercised
+
+
+def test_fused_measurement_is_less_noisy() -> None:
+    """On OCTScanBacklash-v0's default noise, the fused image measurement (tip fusion + camera
+    filter) is closer to the probe's true F_c0 pixel than ``probe_px`` is."""
+    env = gym.make("OCTScanBacklash-v0")
+    obs, _ = env.reset(seed=77)
+    servo = PlayEstimatingServo.from_env(env, safety=False, tip_fusion=True, camera_gain=0.4)
+    kin = servo.servo.kin
+    seen: list[np.ndarray] = []
+    inner = servo._image_measurement
+    servo._image_measurement = lambda o, q: seen.append(inner(o, q)) or seen[-1]  # type: ignore
+    err_raw, err_fused = [], []
+    for k in range(300):
+        true_px = np.array(kin.project_point(env.unwrapped.state.tip))  # (2,) what obs measured
+        a, _ = servo.predict(obs, episode_start=np.array([k == 0]))
+        err_raw.append(np.linalg.norm(np.asarray(obs["probe_px"], dtype=float) - true_px))
+        err_fused.append(np.linalg.norm(seen[-1] - true_px))
+        obs, _, terminated, truncated, _ = env.step(a)
+        if terminated or truncated:
+            break
+    raw, fused = np.sqrt(np.mean(np.square(err_raw))), np.sqrt(np.mean(np.square(err_fused)))
+    assert fused < 0.85 * raw, (fused, raw)
+
+
+def test_fusion_options_bad_input() -> None:
+    env = gym.make("OCTScanBacklash-v0")
+    with pytest.raises(ValueError, match="camera_gain"):
+        PlayEstimatingServo.from_env(env, camera_gain=1.5)
+    servo = PlayEstimatingServo.from_env(env, tip_fusion=True)
+    obs, _ = env.reset(seed=0)
+    obs = {k: v for k, v in obs.items() if k != "tip_px"}
+    with pytest.raises(ValueError, match="tip_px"):
+        servo.predict(obs)
+    vision = gym.make("OCTScanBacklashVision-v0")
+    with pytest.raises(ConfigError, match="vision"):
+        PlayEstimatingServo.from_env(vision, tip_fusion=True)
+    # the options are servo_kwargs of the play_estimator base only
+    from agents.config import validate
+
+    good = TrainConfig(base_policy="play_estimator", servo_kwargs={"tip_fusion": True})
+    validate(good, "sac", "OCTScanBacklash-v0")
+    bad = TrainConfig(base_policy="qp", servo_kwargs={"tip_fusion": True})
+    with pytest.raises(ConfigError, match="tip_fusion"):
+        validate(bad, "sac", "OCTScanBacklash-v0")

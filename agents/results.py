@@ -23,6 +23,9 @@ DEFAULT_MODELS: dict[str, str] = {
     "QP + play-aware estimate + fused image + inverse + residual SAC (`residual_sac`)": (
         "residual_sac_backlash.agent.zip"
     ),
+    "the same, twice the SAC updates (`residual_sac_backlash_full`)": (
+        "residual_sac_backlash_full.agent.zip"
+    ),
     "QP + play-aware estimate + inverse + residual SAC (`residual_sac_backlash_play`)": (
         "residual_sac_backlash_play.agent.zip"
     ),

@@ -41,6 +41,7 @@ SHIPPED = {
     "residual_sac_backlash",
     "residual_sac_backlash_100k",
     "residual_sac_backlash_filter",
+    "residual_sac_backlash_full",
     "residual_sac_backlash_play",
     "residual_sac_backlash_random",
     "residual_sac_backlash_vision",

@@ -267,9 +267,17 @@ def _forbid_pickle(monkeypatch: pytest.MonkeyPatch) -> None:
     def boom(*args: Any, **kwargs: Any) -> Any:
         raise AssertionError("pickle used")
 
-    for mod, names in ((pickle, ("load", "loads", "Unpickler")), (cloudpickle, ("load", "loads"))):
+    class Unpickler(pickle.Unpickler):
+        """Still a class: modules imported later may subclass it (torch._dynamo does on its first
+        import, which building an SB3 policy's optimizer triggers); any instance fails."""
+
+        def __init__(self, *args: Any, **kwargs: Any) -> None:
+            boom()
+
+    for mod, names in ((pickle, ("load", "loads")), (cloudpickle, ("load", "loads"))):
         for name in names:
             monkeypatch.setattr(mod, name, boom)
+    monkeypatch.setattr(pickle, "Unpickler", Unpickler)
     monkeypatch.setattr(torch, "load", boom)
 
 

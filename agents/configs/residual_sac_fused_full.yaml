@@ -1,8 +1,9 @@
 # residual_sac_fused.yaml with two SAC updates every two vector steps of 4 envs (one per 4
-# transitions, twice the shipped residual_sac's): more accurate, over the 15-minute budget. Shipped
-# as residual_sac_backlash_full (250k steps, --n-envs 4 --seed 0; 1,116 s on 2026-12-23 with other
-# work on the second core the whole time): held-out 10000-10019 0.706 +- 0.052 px, coverage 0.999,
-# 0 violations, 208 steps per episode (its base alone 0.74 at 294 steps; the QP 2.66).
+# transitions, twice the shipped residual_sac's): more accurate, at the edge of the 15-minute
+# budget. Shipped as residual_sac_backlash_full (250k steps, --n-envs 4 --seed 0; 890 s on
+# 2026-12-23 alone on the machine, 1,116 s in a first run with other work on the second core):
+# held-out 10000-10019 0.711 +- 0.052 px, coverage 0.999, 0 violations, 209 steps per episode (its
+# base alone 0.74 at 294 steps; the QP 2.66).
 flat_features: true
 residual: true
 base_policy: play_estimator

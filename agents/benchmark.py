@@ -45,6 +45,7 @@ BUILTIN_BASES = {
     "qp-play-estimator-fused": PLAY_ESTIMATOR_FUSED,
 }
 BACKLASH_ONLY = ("inverse_backlash", "qp-inverse-backlash", *BUILTIN_BASES)
+MODEL_SENSING_ONLY = ("qp-play-estimator-fused",)  # its fusion refuses the vision pipeline
 SEED_SPAN = 1_000  # env seeds reserved per task (an upper bound on --episodes)
 BENCHMARK_SEEDS = (20_000, 25_000)  # [low, high) of all benchmark seeds
 BUILTIN = ("qp", "inverse_backlash", "qp-inverse-backlash", *BUILTIN_BASES, "random")
@@ -69,6 +70,10 @@ class Task:
     @property
     def robot(self) -> str:
         return str(gym.spec(self.env_id).kwargs.get("robot", "ideal"))
+
+    @property
+    def sensing(self) -> str:
+        return str(gym.spec(self.env_id).kwargs.get("sensing", "model"))
 
 
 TASKS: tuple[Task, ...] = (
@@ -168,7 +173,7 @@ def not_applicable(policy: str, task: Task, force: bool = False) -> str | None:
     """Why ``policy`` is not evaluated on ``task`` ("n/a"), else None."""
     if policy in BACKLASH_ONLY and task.robot != "backlash":
         return "n/a: inverse backlash needs the backlash robot"
-    if policy == "qp-play-estimator-fused" and "Vision" in task.env_id:
+    if policy in MODEL_SENSING_ONLY and task.sensing != "model":
         return "n/a: the fused image measurement is for model sensing"
     own = policy_env(policy)
     if own is not None and own != task.env_id and not force:

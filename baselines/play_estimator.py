@@ -162,8 +162,14 @@ class PlayEstimatingServo(InverseBacklashServo):
         hi = self._check(width_high)  # (5,)
         if not 0 < gain <= 1:
             raise ValueError(f"gain must be in (0, 1], got {gain}")
-        if camera_gain is not None and not 0 < camera_gain <= 1:
-            raise ValueError(f"camera_gain must be None or in (0, 1], got {camera_gain}")
+        if not isinstance(tip_fusion, bool | np.bool_):
+            raise ValueError(f"tip_fusion must be true or false, got {tip_fusion!r}")
+        if camera_gain is not None and (
+            isinstance(camera_gain, bool)
+            or not isinstance(camera_gain, int | float)
+            or not 0 < camera_gain <= 1
+        ):
+            raise ValueError(f"camera_gain must be None or a number in (0, 1], got {camera_gain!r}")
         super().__init__(
             servo, widths=0.5 * (lo + hi), correct_camera=False, deadzone_frac=deadzone_frac
         )

@@ -163,6 +163,10 @@ def test_fusion_options_bad_input() -> None:
     env = gym.make("OCTScanBacklash-v0")
     with pytest.raises(ValueError, match="camera_gain"):
         PlayEstimatingServo.from_env(env, camera_gain=1.5)
+    with pytest.raises(ValueError, match="camera_gain"):
+        PlayEstimatingServo.from_env(env, camera_gain="0.4")
+    with pytest.raises(ValueError, match="tip_fusion"):
+        PlayEstimatingServo.from_env(env, tip_fusion="yes")
     servo = PlayEstimatingServo.from_env(env, tip_fusion=True)
     obs, _ = env.reset(seed=0)
     obs = {k: v for k, v in obs.items() if k != "tip_px"}

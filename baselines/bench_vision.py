@@ -11,7 +11,8 @@ The process is pinned to one CPU (``os.sched_setaffinity``) and OpenCV to one th
 ``runs`` runs (per-stage latencies: median over all frames of each run, then median over runs).
 Wall-clock steps/s depend on what else runs on that core; steps per CPU-second are reported too,
 and so is the ratio to Pendulum-v1 timed before each run. Each run is followed by the same loop
-with ``vision.image_observation=False`` (the observation without the camera image).
+with ``vision.image_observation=False`` (the observation without the camera image) and by the
+default loop with the servo on the fastest QP solver (``fast_solver``, DAQP).
 ``accuracy_episodes`` adds the accuracy the speed must keep (:func:`vision_accuracy`).
 """
 
@@ -27,8 +28,10 @@ import numpy as np
 
 import octscan_env  # noqa: F401  (registers the ids)
 from baselines.bench_vector import _pendulum
+from baselines.qp import SOLVERS
 from baselines.servo import QPVisualServo
 
+FAST_SOLVER = "daqp"  # the fastest QP solver of the single-env closed loop (README, Benchmarks)
 STAGES = ("capture", "contact", "tracking", "registration", "charuco")
 CHARUCO_KINDS = ("charuco_full", "charuco_track")
 
@@ -42,14 +45,18 @@ def _pin_one_core() -> int | None:
 
 
 def _one_run(
-    steps: int, seed: int, surface: str = "plane", image_observation: bool = True
+    steps: int,
+    seed: int,
+    surface: str = "plane",
+    image_observation: bool = True,
+    solver: str | None = None,
 ) -> tuple[float, dict[str, float], float, float]:
     env = gym.make(
         "OCTScanVision-v0",
         surface=surface,
         config={"vision": {"image_observation": image_observation}},
     )
-    policy = QPVisualServo.from_env(env)
+    policy = QPVisualServo.from_env(env, **({} if solver is None else {"solver": solver}))
     sensing = env.unwrapped.sensing
     p = sensing.perception
     obs, _ = env.reset(seed=seed)
@@ -85,14 +92,17 @@ def _one_run(
     )
 
 
-def vision_accuracy(episodes: int = 3, seed: int = 0, surface: str = "plane") -> dict[str, float]:
+def vision_accuracy(
+    episodes: int = 3, seed: int = 0, surface: str = "plane", solver: str | None = None
+) -> dict[str, float]:
     """What the speed must not cost: the QP servo's image error on OCTScanVision-v0 (circle,
-    gated; ``perception_report.vision_closed_loop``) and the B-scan contact-state accuracy
-    (``perception_report.perception_report``), ``episodes`` seeded episodes each."""
+    gated; ``perception_report.vision_closed_loop``; ``solver``: the servo's QP solver, None its
+    default) and the B-scan contact-state accuracy (``perception_report.perception_report``),
+    ``episodes`` seeded episodes each."""
     from baselines.perception_report import perception_report, vision_closed_loop
 
     kw = {} if surface == "plane" else {"surface": surface}
-    row = vision_closed_loop(episodes, seed, env_kwargs=kw)
+    row = vision_closed_loop(episodes, seed, env_kwargs=kw, solver=solver)
     rep = perception_report(episodes, seed, env_kwargs=kw)
     return {
         "episodes": episodes,
@@ -112,21 +122,28 @@ def bench_vision(
     pin: bool = True,
     surface: str = "plane",
     accuracy_episodes: int = 0,
+    fast_solver: str | None = FAST_SOLVER,
 ) -> dict[str, Any]:
     """Median per-stage latency [ms] and closed-loop steps/s of OCTScanVision-v0 with the QP servo
     (``surface``: ``"plane"`` or ``"cylinder"``); with ``accuracy_episodes`` > 0 also
-    :func:`vision_accuracy` (not timed)."""
+    :func:`vision_accuracy` (not timed). Each run also times the same loop with the servo on
+    ``fast_solver`` (None: skipped), the fastest QP solver of the single-env benchmark."""
     if runs < 1 or steps < 1:
         raise ValueError(f"runs and steps must be >= 1, got {runs}, {steps}")
+    if fast_solver is not None and fast_solver not in SOLVERS:
+        raise ValueError(f"fast_solver must be one of {SOLVERS} or None, got {fast_solver!r}")
     cpu = _pin_one_core() if pin else None
     threads = cv2.getNumThreads()
     cv2.setNumThreads(1)
-    results, lean, pend = [], [], []
+    results, lean, fast, pend = [], [], [], []
     try:
-        for r in range(runs):  # alternated: Pendulum-v1, the default env, without the image
+        # alternated: Pendulum-v1, the default env, without the image, with the fast solver
+        for r in range(runs):
             pend.append(_pendulum(5000, r, unwrapped=True))
             results.append(_one_run(steps, seed + r, surface))
             lean.append(_one_run(steps, seed + r, surface, image_observation=False)[0])
+            if fast_solver is not None:
+                fast.append(_one_run(steps, seed + r, surface, solver=fast_solver)[0])
     finally:
         cv2.setNumThreads(threads)
     rates = [r[0] for r in results]
@@ -170,6 +187,18 @@ def bench_vision(
             np.median([a / b for a, b in zip(lean, pend, strict=True)])
         ),
     }
+    if fast:
+        # the same default env and servo, its QPs solved by fast_solver (the same problems; the
+        # default proxqp already hands its misses to daqp)
+        out["fast_solver"] = fast_solver
+        out["closed_loop_steps_per_s_fast_solver"] = float(np.median(fast))
+        out["closed_loop_fast_solver_x_pendulum"] = float(
+            np.median([a / b for a, b in zip(fast, pend, strict=True)])
+        )
     if accuracy_episodes > 0:
         out["accuracy"] = vision_accuracy(accuracy_episodes, seed, surface)
+        if fast:
+            out["accuracy_fast_solver"] = vision_accuracy(
+                accuracy_episodes, seed, surface, solver=fast_solver
+            )
     return out

@@ -192,13 +192,15 @@ def vision_closed_loop(
     seed: int = 0,
     env_kwargs: dict[str, Any] | None = None,
     env_id: str = ENV_ID,
+    solver: str | None = None,
 ) -> dict[str, Any]:
-    """Table-I-style row: QP servo on a vision env (circle, gated schedule by default)."""
+    """Table-I-style row: QP servo on a vision env (circle, gated schedule by default); ``solver``
+    the servo's QP solver (None: its default)."""
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     kwargs = {"path": "circle", "schedule": "gated", **(env_kwargs or {})}
     env = gym.make(env_id, **kwargs)
-    policy = QPVisualServo.from_env(env)
+    policy = QPVisualServo.from_env(env, **({} if solver is None else {"solver": solver}))
     recs = [
         run_episode(env, policy, seed + ep, record=True)
         for ep in tqdm(range(episodes), desc="closed-loop episodes")

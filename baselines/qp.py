@@ -12,9 +12,11 @@ from functools import partial
 from typing import Any
 
 import numpy as np
-import qpsolvers
 
 from octscan_env.errors import ConfigError
+from octscan_env.qpsolvers_import import import_qpsolvers
+
+qpsolvers = import_qpsolvers()  # without jax's ~2 s import when its jaxopt backend cannot load
 
 Objective = tuple[np.ndarray, np.ndarray]  # (H (5, 5), c (5,))
 Inequality = tuple[np.ndarray, np.ndarray]  # (G (m, 5), h (m,))

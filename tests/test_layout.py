@@ -21,12 +21,13 @@ FORBIDDEN = {
     "perception": {"gymnasium", "baselines", "agents", "torch", "stable_baselines3"},
     "envs": {"baselines", "agents", "torch", "stable_baselines3"},
 }
-# octscan_env layers may import only the layers listed (besides themselves)
+# octscan_env layers may import only the layers listed (besides themselves); errors and the
+# qpsolvers import shim belong to no layer
 ALLOWED_INTERNAL = {
     "config": {"config", "errors"},
-    "sim": {"config", "errors", "sim"},
+    "sim": {"config", "errors", "qpsolvers_import", "sim"},
     "sensors": {"config", "errors", "sim", "sensors"},
-    "perception": {"config", "errors", "sim", "sensors", "perception"},
+    "perception": {"config", "errors", "qpsolvers_import", "sim", "sensors", "perception"},
 }
 
 
@@ -108,3 +109,25 @@ def test_robot_defaults_yield_to_config() -> None:
 def test_bad_composition(kwargs: dict, match: str) -> None:
     with pytest.raises(octscan_env.ConfigError, match=match):
         gym.make("OCTScan-v0", **kwargs)
+
+
+def test_the_servo_imports_qpsolvers_without_jax() -> None:
+    """qpsolvers imports jax (~2 s) to probe a jaxopt backend that cannot load without jaxopt;
+    ``import_qpsolvers`` skips that, with the same solvers available, and jax still imports."""
+    import importlib.util
+    import subprocess
+    import sys
+
+    if importlib.util.find_spec("jax") is None or importlib.util.find_spec("jaxopt") is not None:
+        pytest.skip("needs jax installed without jaxopt (octscan[data])")
+    code = (
+        "import sys, baselines.servo, qpsolvers\n"
+        "print('jax' in sys.modules, sorted(qpsolvers.available_solvers))\n"
+        "import jax.numpy\n"
+        "print(jax.numpy.zeros(2).shape)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    first, second = out.stdout.splitlines()
+    assert first.startswith("False"), out.stdout
+    assert {"daqp", "proxqp", "quadprog"} <= set(eval(first.split(" ", 1)[1])), out.stdout
+    assert second == "(2,)"

@@ -170,6 +170,17 @@ def test_bench_vision_reports_speed_and_the_accuracy_it_must_keep() -> None:
     assert out["closed_loop_steps_per_s_no_image"] > 0 and out["closed_loop_x_pendulum"] > 0
     acc = out["accuracy"]
     assert acc["image_px_mean"] < 1.0 and acc["contact_accuracy"] > 0.95  # README: 0.28 px, 99 %
+    # the same loop on the fastest solver: timed, and its accuracy the default's (same QPs)
+    assert out["fast_solver"] == "daqp" and out["closed_loop_fast_solver_x_pendulum"] > 0
+    fast = out["accuracy_fast_solver"]
+    assert abs(fast["image_px_mean"] - acc["image_px_mean"]) < 0.1, (fast, acc)
+
+
+def test_bench_vision_rejects_an_unknown_fast_solver() -> None:
+    from baselines.bench_vision import bench_vision
+
+    with pytest.raises(ValueError, match="fast_solver must be one of"):
+        bench_vision(runs=1, steps=1, pin=False, fast_solver="osqp")
 
 
 @pytest.mark.parametrize("env_id", ["OCTScanVision-v0", "OCTScanBacklashVision-v0"])

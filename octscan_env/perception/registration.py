@@ -88,6 +88,6 @@ def _box_qp(
     dq = np.linalg.solve(M, -c)
     if np.all(dq >= lb) and np.all(dq <= ub):
         return dq
-    import qpsolvers  # lazy: it imports jax when installed (~2 s, ~160 MB) for a rare fallback
+    from octscan_env.qpsolvers_import import import_qpsolvers  # lazy: a rare fallback
 
-    return qpsolvers.solve_qp(M, c, lb=lb, ub=ub, solver=solver)
+    return import_qpsolvers().solve_qp(M, c, lb=lb, ub=ub, solver=solver)

@@ -14,14 +14,14 @@ from typing import Any
 
 from agents.cli.common import (
     Formatter,
-    env_id,
+    env_kwargs,
     non_negative_int,
     positive_float,
     positive_int,
     seed_int,
     write_json,
 )
-from agents.cli.policies import POLICY_HELP
+from agents.cli.policies import POLICY_HELP, add_policy_options
 
 PROG = "octscan"
 
@@ -40,23 +40,22 @@ def _check_policy(policy: str) -> None:
 
 
 def cmd_dataset(args: argparse.Namespace) -> int:
-    import octscan_env
-    from agents.benchmark import policy_factory
+    from agents.cli.policies import policy_factory
     from agents.dataset import collect_dataset
 
-    _check_policy(args.policy)
-
-    if args.env not in octscan_env.ENV_IDS:
-        raise SystemExit(
-            f"{PROG}: error: unknown env {args.env!r}; ids: {list(octscan_env.ENV_IDS)}"
-        )
+    if args.policy == "inverse_backlash":  # the benchmark's spelling of qp-inverse-backlash
+        args.policy = "qp-inverse-backlash"
+    # the same checks as evaluate (policy name or file, pickles, the env it fits), before any
+    # episode; sets args.env when --env is not given
+    make_policy = policy_factory(args)
     try:
         ds = collect_dataset(
             args.env,
-            policy_factory(args.policy, seed=args.seed),
+            make_policy,
             args.episodes,
             args.name,
             seed=args.seed,
+            env_kwargs=env_kwargs(args.env_kwarg),
             algorithm_name=args.policy,
         )
     except ValueError as exc:
@@ -135,7 +134,12 @@ def _print_benchmark(res: dict[str, Any]) -> None:
 def cmd_benchmark(args: argparse.Namespace) -> int:
     from agents.benchmark import BUILTIN, TASK_NAMES, run_benchmark
 
-    tasks = args.tasks.split(",") if args.tasks else None
+    tasks = None if args.tasks is None else [t.strip() for t in args.tasks.split(",")]
+    if tasks is not None and not all(tasks):
+        raise SystemExit(
+            f"{PROG}: error: --tasks {args.tasks!r} names an empty task; give a comma-separated "
+            f"subset of {','.join(TASK_NAMES)}, or leave --tasks out to run them all"
+        )
     if args.leaderboard or args.policy not in BUILTIN:
         import torch
 
@@ -172,8 +176,7 @@ def add_parsers(sub: Any) -> None:
         )
 
     d = parser("dataset", "write a policy's episodes as a Minari dataset")
-    d.add_argument("--env", type=env_id, default="OCTScanBacklash-v0", help="environment id")
-    d.add_argument("--policy", default="qp", help=POLICY_HELP)
+    add_policy_options(d, "OCTScanBacklash-v0")  # --env, --policy, --trust-pickle, --force, ...
     d.add_argument("--episodes", type=positive_int, default=100, help="episodes to record")
     d.add_argument("--name", required=True, help="Minari dataset id NAMESPACE/NAME-vN")
     d.add_argument(

@@ -38,7 +38,18 @@ def is_sb3_zip(path: str | Path) -> bool:
     return METADATA not in names and {"data", "policy.pth"} <= names
 
 
+def require_sb3_zip(path: str | Path) -> None:
+    """Raise :class:`AgentFileError` unless ``path`` is an SB3 zip (checked before any refusal:
+    a zip that is no model at all is not "a plain SB3 zip")."""
+    if not is_sb3_zip(path):
+        raise AgentFileError(
+            f"{path} is neither an .agent.zip archive nor an SB3 model zip (model.save writes "
+            "'data' and 'policy.pth' members); give an agent file saved by octscan"
+        )
+
+
 def refusal(path: str | Path) -> str:
+    """The message refusing to unpickle the SB3 zip ``path`` without explicit trust."""
     return (
         f"{path} is a plain SB3 zip: loading it unpickles objects, which can run arbitrary code. "
         "Load it only if you trust its origin: pass --trust-pickle (CLI) or trust_pickle=True, "
@@ -84,8 +95,7 @@ def load_sb3_zip(path: str | Path, trust_pickle: bool = False) -> tuple[Any, dic
     from agents.residual import algo_class
 
     p = Path(path)
-    if not is_sb3_zip(p):
-        raise AgentFileError(f"{p} is neither an .agent.zip archive nor an SB3 model zip")
+    require_sb3_zip(p)
     if not trust_pickle:
         raise PickleRefusedError(refusal(p))
     warnings.warn(
@@ -114,4 +124,12 @@ def load_sb3_zip(path: str | Path, trust_pickle: bool = False) -> tuple[Any, dic
     return model, meta
 
 
-__all__ = ["DEFAULT_SCALE", "is_sb3_zip", "load_sb3_zip", "refusal", "sb3_metadata", "sidecar_path"]
+__all__ = [
+    "DEFAULT_SCALE",
+    "is_sb3_zip",
+    "load_sb3_zip",
+    "refusal",
+    "require_sb3_zip",
+    "sb3_metadata",
+    "sidecar_path",
+]

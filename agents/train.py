@@ -20,6 +20,7 @@ import shlex
 import shutil
 import sys
 import warnings
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -29,6 +30,7 @@ import numpy as np
 
 from agents.agent_file import AGENT_SUFFIX
 from agents.config import ALGOS, TrainConfig, load_train_config, validate
+from agents.errors import AgentFileError, PickleRefusedError
 from agents.residual import ResidualWrapper, algo_class
 from agents.seeds import HELD_OUT_SEED, TRAIN_SEEDS, VALID_SEEDS
 from baselines.rollout import ZeroPolicy, run_episode
@@ -39,7 +41,9 @@ class TrainingInterrupted(OctscanError, KeyboardInterrupt):
     """Training stopped by Ctrl-C; :attr:`checkpoint` is the SB3 zip saved on the way out."""
 
     def __init__(self, checkpoint: Path) -> None:
-        super().__init__(f"interrupted; checkpoint saved to {checkpoint} (resume with --resume)")
+        super().__init__(
+            f"interrupted; checkpoint saved to {checkpoint} (resume with --resume and --trust-pickle: your own files)"
+        )
         self.checkpoint = checkpoint
 
 
@@ -50,7 +54,7 @@ class TrainingFailed(OctscanError, RuntimeError):
     def __init__(self, checkpoint: Path, error: BaseException) -> None:
         super().__init__(
             f"training stopped by {type(error).__name__}: {error}; checkpoint saved to "
-            f"{checkpoint} (resume with --resume)"
+            f"{checkpoint} (resume with --resume and --trust-pickle: your own files)"
         )
         self.checkpoint = checkpoint
         self.error = error
@@ -203,11 +207,69 @@ def replay_buffer_for(ckpt: Path, explicit: str | Path | None = None) -> Path | 
     return None
 
 
+MAX_N_ENVS = 1024  # in-process SB3 envs (each with its monitor file); more is a typo, not a run
+
+
+def resume_refusal(ckpt: str | Path) -> str:
+    return (
+        f"--resume {ckpt}: resuming loads the SB3 checkpoint zip (and its replay buffer .pkl) "
+        "with pickle, which can run arbitrary code. If these are your own files, written by "
+        "`octscan train`, pass --trust-pickle (trust_pickle=True)"
+    )
+
+
+def checkpoint_steps(ckpt: str | Path) -> tuple[str, int]:
+    """Algorithm and step count of an SB3 checkpoint zip, from its ``data`` JSON (no unpickling)."""
+    from agents.sb3_zip import _algo_from_data
+
+    ckpt = Path(ckpt)
+    algo = _algo_from_data(ckpt)  # AgentFileError when the zip has no readable 'data'
+    with zipfile.ZipFile(ckpt) as zf:
+        steps = json.loads(zf.read("data").decode("utf-8")).get("num_timesteps", 0)
+    return algo, int(steps) if isinstance(steps, int) else 0
+
+
+def check_resume(
+    resume: str | Path | None,
+    replay_buffer: str | Path | None,
+    algo: str,
+    timesteps: int,
+    trust_pickle: bool,
+) -> None:
+    """Everything about ``resume`` that can be told without unpickling it."""
+    if resume is None:
+        if replay_buffer is not None:
+            raise ValueError("--replay-buffer is for --resume: name the checkpoint to resume too")
+        return
+    if not Path(resume).is_file():
+        raise FileNotFoundError(f"--resume {resume}: no such checkpoint file")
+    if not zipfile.is_zipfile(resume):
+        raise AgentFileError(f"--resume {resume}: not a zip archive (corrupt checkpoint?)")
+    ckpt_algo, steps = checkpoint_steps(resume)
+    if ckpt_algo != algo:
+        raise ValueError(
+            f"--resume {resume}: a {ckpt_algo.upper()} checkpoint; resume it with --algo "
+            f"{ckpt_algo}, not {algo}"
+        )
+    if timesteps <= steps:
+        raise ValueError(
+            f"--timesteps {timesteps}: with --resume it is the total to reach, and the checkpoint "
+            f"is already at {steps} steps; ask for more than {steps}"
+        )
+    if not trust_pickle:
+        raise PickleRefusedError(resume_refusal(resume))
+
+
 def check_train_args(algo: str, timesteps: int, n_envs: int, seed: int) -> None:
     if algo not in ALGOS:
         raise ValueError(f"algo must be one of {list(ALGOS)}, got {algo!r}")
     if timesteps < 1 or n_envs < 1:
         raise ValueError(f"timesteps and n_envs must be >= 1, got {timesteps}, {n_envs}")
+    if n_envs > MAX_N_ENVS:
+        raise ValueError(
+            f"n_envs {n_envs}: at most {MAX_N_ENVS} in-process envs (each one is a Python env with "
+            "its monitor file); for more, use the batched env (gym.make_vec, agents.vec_adapter)"
+        )
     if not 0 <= seed < TRAIN_SEEDS[1]:
         raise ValueError(
             f"training seed must be in [0, {TRAIN_SEEDS[1]}) (held-out evaluation uses >= {HELD_OUT_SEED})"
@@ -227,6 +289,7 @@ def train(
     progress_bar: bool = True,
     replay_buffer: str | Path | None = None,
     threads: int = 1,
+    trust_pickle: bool = False,
 ) -> Path:
     """Train and save the run's files (module docstring); returns the SB3 zip's path.
 
@@ -234,17 +297,16 @@ def train(
     (8k SAC steps of ``residual_sac.yaml`` took 23 s on 1 thread and 130 s on 2 on the shared
     2-core machine, the threads contending with the envs).
 
-    ``resume``: a checkpoint zip (SB3, pickled: name only your own files) to continue from, with
-    its replay buffer (``replay_buffer``, or the one saved with that checkpoint's step count);
-    ``timesteps`` is then the total to reach.
+    ``resume``: a checkpoint zip to continue from, with its replay buffer (``replay_buffer``, or
+    the one saved with that checkpoint's step count); ``timesteps`` is then the total to reach.
+    Both files are SB3 pickles: refused (:class:`PickleRefusedError`) unless ``trust_pickle``.
     """
     check_train_args(algo, timesteps, n_envs, seed)
     if not (isinstance(threads, int) and threads >= 1):
         raise ValueError(f"threads must be an int >= 1, got {threads!r}")
     cfg = load_config(config_path, algo)
     validate(cfg, algo, env_id)
-    if resume is not None and not Path(resume).is_file():
-        raise FileNotFoundError(f"--resume {resume}: no such checkpoint file")
+    check_resume(resume, replay_buffer, algo, timesteps, trust_pickle)
     kind = "residual" if cfg.residual else "pure"
     paths = new_run_paths(out_dir, name or f"{kind}_{algo}_{env_id.split('-')[0].lower()}")
     created_out = not paths.out.exists()

@@ -113,7 +113,7 @@ class TrainRun:
 
     def _load_checkpoint(self, ckpt: Path, replay_buffer: str | Path | None) -> Any:
         cls = algo_class(self.algo)
-        # the user named this checkpoint (--resume): their own file, loaded with SB3 (pickle)
+        # the user named this checkpoint (--resume) and marked it trusted (--trust-pickle)
         model = cls.load(
             str(ckpt), env=self.venv, device="cpu", tensorboard_log=str(self.paths.run_dir / "tb")
         )

@@ -52,7 +52,7 @@ def summarize(records: Sequence[EpisodeRecord]) -> dict[str, Any]:
     metrics["safety_violations"] = int(sum(r.safety_violations for r in records))
     metrics["visibility_relaxed_steps"] = int(sum(r.visibility_relaxed for r in records))
     metrics["success_rate"] = float(
-        np.mean([r.finished and r.safety_violations == 0 for r in records])
+        np.mean([r.success and r.safety_violations == 0 for r in records])
     )
     return metrics
 

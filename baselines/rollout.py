@@ -85,6 +85,7 @@ class EpisodeRecord:
     tracking: list[bool] = field(default_factory=list)
     coverage: float = 0.0
     finished: bool = False
+    success: bool = False  # info["is_success"] at the end: finished, covered, no violation
     safety_violations: int = 0
     max_indentation: float = 0.0
     visibility_relaxed: int = 0
@@ -151,6 +152,7 @@ def run_episode(
         if terminated or truncated or (max_steps is not None and rec.steps >= max_steps):
             rec.coverage = float(info["coverage"])
             rec.finished = bool(info["path_finished"])
+            rec.success = bool(info["is_success"])
             break
     return rec
 

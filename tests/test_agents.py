@@ -284,6 +284,7 @@ def test_short_training_end_to_end(tmp_path: Path, algo: str) -> None:
         out_dir=tmp_path / "resumed",
         resume=ckpt,
         progress_bar=False,
+        trust_pickle=True,  # our own checkpoint
     )
     assert json.loads(path2.with_suffix(".json").read_text())["timesteps"] >= 300
 

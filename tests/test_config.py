@@ -16,6 +16,7 @@ from octscan_env.config import (
     OCTConfig,
     PathConfig,
     PerceptionConfig,
+    RenderConfig,
     RobotConfig,
     SurfaceConfig,
     TaskConfig,
@@ -52,6 +53,11 @@ from octscan_env.errors import ConfigError, OctscanError, UnreachableError
         (lambda: PerceptionConfig(psi_convention="quarter"), "psi_convention"),
         (lambda: PerceptionConfig(psi_deg=200.0, psi_convention="half"), "psi_deg"),
         (lambda: TaskConfig(schedule="fast"), "schedule"),
+        # more ChArUco squares than the dictionary has markers (was a cv2.error at construction)
+        (
+            lambda: RenderConfig(board_squares=(30, 30)),
+            "need 450 ArUco ids, and DICT_4X4_250 has 250",
+        ),
     ],
 )
 def test_invalid_values_raise(factory, match: str) -> None:

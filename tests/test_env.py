@@ -153,6 +153,9 @@ def test_reset_rejects_options_it_would_ignore() -> None:
     env.reset(seed=0, options={})  # the empty dict gymnasium's checker passes is fine
     with pytest.raises(ConfigError, match="takes no options"):
         env.reset(seed=0, options={"scenario": "random"})
+    for bad in (3, "abc", ["scenario"]):  # not a mapping: one message, not a TypeError
+        with pytest.raises(ConfigError, match="options must be a dict or None"):
+            env.reset(seed=0, options=bad)
 
 
 def test_step_before_reset() -> None:
@@ -218,3 +221,23 @@ def test_paths_and_surfaces_construct(surface: str, path: str) -> None:
 def test_registered_via_module_prefix() -> None:
     env = gym.make("octscan_env:OCTScan-v0")
     assert env.spec.max_episode_steps == octscan_env.MAX_EPISODE_STEPS
+
+
+def test_success_needs_the_path_covered_not_only_finished() -> None:
+    """On the timed schedule the targets run to the path's end whatever the probe does: a random
+    policy 'finishes' every path, but a success needs ``success_coverage`` of it scanned."""
+    env = gym.make("OCTScan-v0", config={"path": {"n_samples": 10}})
+    env.action_space.seed(0)
+    env.reset(seed=0)
+    while True:
+        _, _, term, trunc, info = env.step(env.action_space.sample() * 0.0)
+        if term or trunc:
+            break
+    assert info["path_finished"] and info["coverage"] < 0.95
+    assert not info["is_success"]
+    from baselines.rollout import run_episode
+    from baselines.servo import QPVisualServo
+
+    env = gym.make("OCTScan-v0")
+    rec = run_episode(env, QPVisualServo.from_env(env), seed=0)
+    assert rec.finished and rec.coverage >= 0.95 and rec.success

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 import octscan_env
+from octscan_env.config import EnvConfig
 from octscan_env.envs import PRESETS, ROBOT_MODELS, SENSING_MODES, OCTScanEnv
 
 ROOT = Path(octscan_env.__file__).resolve().parent
@@ -104,11 +105,27 @@ def test_robot_defaults_yield_to_config() -> None:
         ({"sensing": "lidar"}, "sensing must be one of"),
         ({"sensing": "vision", "camera_estimate": "true"}, "camera_estimate"),
         ({"colour": "red"}, "unknown keyword"),
+        # the id's preset passes robot= and sensing=: a config saying otherwise is a conflict,
+        # not silently overridden (nor an invalid value silently dropped)
+        ({"config": {"robot_model": "backlash"}}, "conflicts with robot='ideal'"),
+        ({"config": {"robot_model": "nope"}}, "conflicts with robot='ideal'"),
+        ({"config": {"sensing": "vision"}}, "conflicts with sensing='model'"),
+        ({"config": EnvConfig(robot_model="backlash")}, "conflicts with robot='ideal'"),
+        ({"robot": "ideal", "config": {"robot_model": "backlash"}}, "conflicts with robot="),
     ],
 )
 def test_bad_composition(kwargs: dict, match: str) -> None:
     with pytest.raises(octscan_env.ConfigError, match=match):
         gym.make("OCTScan-v0", **kwargs)
+
+
+def test_a_config_agreeing_with_the_preset_is_accepted() -> None:
+    assert (
+        gym.make("OCTScan-v0", config={"robot_model": "ideal"}).unwrapped.cfg.robot_model == "ideal"
+    )
+    env = gym.make("OCTScan-v0", robot="backlash", config={"robot_model": "backlash"})
+    assert env.unwrapped.cfg.robot_model == "backlash"
+    assert OCTScanEnv(config={"robot_model": "backlash"}).cfg.robot_model == "backlash"
 
 
 def test_the_servo_imports_qpsolvers_without_jax() -> None:

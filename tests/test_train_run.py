@@ -77,7 +77,14 @@ def test_resume_appends_a_new_run_and_keeps_old_logs(tmp_path: Path, tiny: Path)
     evals1 = (run1 / "eval" / "evaluations.npz").read_bytes()
     ckpt = sorted((run1 / "checkpoints").glob("*_steps.zip"))[-1]
     train(
-        "sac", timesteps=400, seed=1, config_path=tiny, out_dir=out, resume=ckpt, progress_bar=False
+        "sac",
+        timesteps=400,
+        seed=1,
+        config_path=tiny,
+        out_dir=out,
+        resume=ckpt,
+        progress_bar=False,
+        trust_pickle=True,  # our own checkpoint
     )
     assert (out / "residual_sac_octscanbacklash_run2" / "monitor").is_dir()
     assert all(p.read_bytes() == b for p, b in before.items()), "resume truncated old logs"

@@ -6,6 +6,7 @@ import argparse
 import contextlib
 import json
 import math
+import numbers
 import os
 import tempfile
 from collections.abc import Iterator, Sequence
@@ -146,6 +147,8 @@ def check_output(path: str | None, option: str, suffixes: Sequence[str] = ()) ->
         return
     if not path.strip():
         raise CLIError(f"{option}: empty path")
+    if path.endswith(tuple(sep for sep in (os.sep, os.altsep) if sep)):
+        raise CLIError(f"{option} {path}: ends with a path separator; give a file name")
     p = Path(path).expanduser()
     if suffixes and p.suffix.lower() not in suffixes:
         raise CLIError(f"{option} {path}: the file name must end in {' or '.join(suffixes)}")
@@ -208,10 +211,24 @@ def _missing_parents(d: Path) -> list[Path]:
     return out
 
 
+def json_safe(data: Any) -> Any:
+    """``data`` with every non-finite float (NaN, inf; numpy's too) as ``None``: strict JSON."""
+    if isinstance(data, dict):
+        return {k: json_safe(v) for k, v in data.items()}
+    if isinstance(data, list | tuple):
+        return [json_safe(v) for v in data]
+    if isinstance(data, numbers.Real) and not isinstance(data, numbers.Integral):
+        v = float(data)
+        return v if math.isfinite(v) else None
+    return data
+
+
 def write_json(data: Any, path: str | None) -> None:
-    """Write ``data`` as JSON to ``path`` atomically (nothing when ``path`` is None)."""
+    """Write ``data`` as JSON to ``path`` atomically (nothing when ``path`` is None); NaN and
+    inf, which JSON does not have, are written as ``null``."""
     if not path:
         return
+    text = json.dumps(json_safe(data), indent=2, default=float, allow_nan=False)
     with atomic_output(path) as tmp:
-        tmp.write_text(json.dumps(data, indent=2, default=float))
+        tmp.write_text(text)
     print(f"wrote {path}")

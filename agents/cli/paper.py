@@ -10,6 +10,7 @@ from typing import Any
 from agents.cli.common import (
     FIGURE_SUFFIXES,
     SOLVERS,
+    CLIError,
     Formatter,
     add_env_kwarg,
     add_json,
@@ -22,6 +23,21 @@ from agents.cli.common import (
     seed_int,
     write_json,
 )
+
+
+class _Given(argparse.Action):
+    """Store the value and note the option in ``namespace.given`` (given on the command line,
+    not left at its default)."""
+
+    def __call__(
+        self,
+        parser: argparse.ArgumentParser,
+        namespace: argparse.Namespace,
+        values: Any,
+        option_string: str | None = None,
+    ) -> None:
+        setattr(namespace, self.dest, values)
+        namespace.given = (*getattr(namespace, "given", ()), self.dest)
 
 
 def _parser(sub: Any, name: str, help_text: str) -> argparse.ArgumentParser:
@@ -92,30 +108,54 @@ def add_figure(sub: Any) -> None:
     )
     f.add_argument("--env", type=env_id, default="OCTScan-v0", help="environment id")
     f.add_argument(
-        "--schedule", choices=["timed", "gated"], default="timed", help="target schedule"
+        "--schedule",
+        action=_Given,
+        choices=["timed", "gated"],
+        default="timed",
+        help="target schedule (fig4 only: fig6 runs both)",
     )
     f.add_argument(
-        "--psi", type=finite_float, default=0.0, help="normal disturbance cone psi [deg]"
+        "--psi",
+        action=_Given,
+        type=finite_float,
+        default=0.0,
+        help="normal disturbance cone psi [deg]",
     )
     _seed(f)
     f.add_argument("--solver", choices=SOLVERS, default="proxqp", help="QP solver of the servo")
     add_env_kwarg(f)
-    f.set_defaults(func=cmd_figure, outputs={"out": FIGURE_SUFFIXES})
+    f.set_defaults(func=cmd_figure, outputs={"out": FIGURE_SUFFIXES}, given=())
+
+
+def figure_kwargs(args: argparse.Namespace) -> dict[str, Any]:
+    """``gym.make`` keywords of ``octscan figure``: ``--env-kwarg`` pairs merged with
+    ``--schedule`` / ``--psi``; refuses the two disagreeing, and ``--schedule`` with fig6."""
+    kwargs = env_kwargs(args.env_kwarg)
+    for dest, key in (("schedule", "schedule"), ("psi", "psi_deg")):
+        value = getattr(args, dest)
+        if dest in args.given and key in kwargs and kwargs[key] != value:
+            raise CLIError(
+                f"--{dest} {value} and --env-kwarg {key}={kwargs[key]} conflict; give only one"
+            )
+    if args.kind == "fig6" and ("schedule" in args.given or "schedule" in kwargs):
+        what = "--schedule" if "schedule" in args.given else "--env-kwarg schedule"
+        raise CLIError(f"--kind fig6 runs both schedules (timed and gated): drop {what}")
+    return {"schedule": args.schedule, "psi_deg": args.psi, **kwargs}
 
 
 def cmd_figure(args: argparse.Namespace) -> int:
+    kwargs = figure_kwargs(args)
     if args.kind == "fig6":  # both schedules on the same seed (baselines.experiment)
         from baselines.experiment import fig6_experiment
 
         out = args.out or "docs/figures/fig6.png"
         check_output(out, "--out", FIGURE_SUFFIXES)
+        del kwargs["schedule"]
+        psi = kwargs.pop("psi_deg")
         with atomic_output(out) as tmp:
-            fig6_experiment(
-                str(tmp), args.env, args.seed, args.psi, args.solver, env_kwargs(args.env_kwarg)
-            )
+            fig6_experiment(str(tmp), args.env, args.seed, psi, args.solver, kwargs)
         print(f"wrote {out}")
         return 0
-    kwargs = {"schedule": args.schedule, "psi_deg": args.psi, **env_kwargs(args.env_kwarg)}
     figure_of_episode(args.out or "figures/fig4.png", args.env, kwargs, args.seed, args.solver)
     return 0
 
@@ -176,6 +216,11 @@ def add_perception(sub: Any) -> None:
 
 
 def cmd_perception(args: argparse.Namespace) -> int:
+    if args.fig5 and args.surface != "plane":  # figure_fig5 makes its env without keywords
+        raise CLIError(
+            f"--fig5 is drawn on the plane surface only, not --surface {args.surface}: drop "
+            "--fig5, or write it in a run with --surface plane"
+        )
     from baselines.perception_report import figure_fig5, perception_report, vision_closed_loop
 
     kw = {"surface": args.surface}
@@ -190,7 +235,7 @@ def cmd_perception(args: argparse.Namespace) -> int:
         out["closed_loop"] = row
     if args.fig5:
         with atomic_output(args.fig5) as tmp:
-            figure_fig5(str(tmp), seed=args.seed)
+            figure_fig5(str(tmp), seed=args.seed, env_id=args.env)
         print(f"wrote {args.fig5}")
     write_json(out, args.json)
     return 0
@@ -228,12 +273,19 @@ def add_bench(sub: Any) -> None:
     b.add_argument("--steps", type=positive_int, default=2000, help="env steps per run")
     b.add_argument("--vision", action="store_true", help="also run the vision-pipeline benchmark")
     b.add_argument("--vector", action="store_true", help="also the batched env / servo vs N")
-    b.add_argument("--vector-plot", metavar="PNG", default=None, help="plot of the --vector run")
+    b.add_argument(
+        "--vector-plot",
+        metavar="PNG",
+        default=None,
+        help="plot of the --vector run (needs --vector)",
+    )
     add_json(b, "the measurements")
     b.set_defaults(func=cmd_bench, outputs={"json": (), "vector_plot": FIGURE_SUFFIXES})
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
+    if args.vector_plot and not args.vector:
+        raise CLIError("--vector-plot needs --vector (it plots the batched-env run)")
     from baselines.bench import bench_core, format_bench
     from baselines.bench_vision import bench_vision
 

@@ -7,7 +7,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from agents.benchmark import BACKLASH_ONLY, BUILTIN
+from agents.benchmark import BACKLASH_ONLY, BUILTIN, MODEL_SENSING_ONLY
 from agents.benchmark import policy_factory as builtin_factory
 from agents.cli.common import (
     SOLVERS,
@@ -43,9 +43,13 @@ def agent_path(policy: str) -> Path:
 
     try:
         return resolve_model(policy)
-    except FileNotFoundError as exc:
-        raise CLIError(f"policy file {policy} does not exist ({exc})") from exc
-    except UnknownModelError as exc:
+    except (FileNotFoundError, UnknownModelError) as exc:
+        if Path(policy).expanduser().is_dir():
+            raise CLIError(
+                f"--policy {policy} is a directory; give an agent file inside it (PATH.agent.zip)"
+            ) from exc
+        if isinstance(exc, FileNotFoundError):
+            raise CLIError(f"policy file {policy} does not exist ({exc})") from exc
         raise CLIError(
             f"--policy must be {', '.join(BUILTIN_POLICIES)}, a shipped model name (octscan "
             f"models) or a saved agent file; {exc}"
@@ -56,14 +60,15 @@ def check_agent(policy: str, env: str | None, trust_pickle: bool, force: bool) -
     """Refuse untrusted pickled zips, and agents run on another env id than their own; returns
     the env id to run (``env``, or the agent's own when ``env`` is None)."""
     from agents.agent_file import is_agent_file, read_metadata
-    from agents.sb3_zip import refusal, sb3_metadata
+    from agents.sb3_zip import refusal, require_sb3_zip, sb3_metadata
 
     path = agent_path(policy)
     if is_agent_file(path):
         own = read_metadata(path)["env_id"]
-    elif not trust_pickle:
-        raise CLIError(refusal(path))
     else:
+        require_sb3_zip(path)
+        if not trust_pickle:
+            raise CLIError(refusal(path))
         own = (sb3_metadata(path) or {}).get("env_id")
     if env is None:  # no --env: the agent's own env id
         return own
@@ -82,8 +87,7 @@ def policy_factory(args: argparse.Namespace) -> Callable[[Any], Any]:
     if policy in BUILTIN_POLICIES:
         if args.env is None:  # the backlash compensators run on the backlash robot by default
             args.env = BACKLASH_ENV if policy in BACKLASH_ONLY else args.env_default
-        if policy in BACKLASH_ONLY:
-            _require_backlash_robot(policy, args)
+        require_fitting_env(policy, args)
         return builtin_factory(policy, seed=args.seed, solver=args.solver)
     from agents.residual import load_policy
 
@@ -92,19 +96,25 @@ def policy_factory(args: argparse.Namespace) -> Callable[[Any], Any]:
     return lambda env: load_policy(path, env, trust_pickle=args.trust_pickle)
 
 
-def _require_backlash_robot(policy: str, args: argparse.Namespace) -> None:
-    """The inverse-backlash servos compensate the play of the backlash robot only."""
+def require_fitting_env(policy: str, args: argparse.Namespace) -> None:
+    """Refuse a builtin policy on an env it cannot run on (``--env-kwarg`` overrides the preset):
+    the inverse-backlash servos need the backlash robot, the fused estimator model sensing."""
     from octscan_env.envs.registration import PRESETS
 
-    robot = env_kwargs(getattr(args, "env_kwarg", None)).get(
-        "robot", PRESETS.get(args.env, {}).get("robot")
-    )
-    if robot != "backlash":
-        ids = [k for k, v in PRESETS.items() if v["robot"] == "backlash"]
-        raise CLIError(
-            f"--policy {policy} compensates tendon backlash: use it on {' or '.join(ids)}, "
-            f"not {args.env} (robot {robot!r})"
-        )
+    needs: dict[str, tuple[str, str]] = {}
+    if policy in BACKLASH_ONLY:
+        needs["robot"] = ("backlash", "compensates tendon backlash")
+    if policy in MODEL_SENSING_ONLY:
+        needs["sensing"] = ("model", "fuses model sensing's tip_px and board camera")
+    kwargs = env_kwargs(getattr(args, "env_kwarg", None))
+    for key, (value, why) in needs.items():
+        got = kwargs.get(key, PRESETS.get(args.env, {}).get(key))
+        if got != value:
+            ids = [k for k, v in PRESETS.items() if all(v[n] == w for n, (w, _) in needs.items())]
+            raise CLIError(
+                f"--policy {policy} {why}: use it on {' or '.join(ids)}, "
+                f"not {args.env} ({key} {got!r})"
+            )
 
 
 def add_policy_options(p: argparse.ArgumentParser, env_default: str) -> None:
@@ -174,6 +184,10 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         args.seed,
         desc=f"{args.policy} on {args.env}",
     )
+    from baselines.rollout import METRICS
+
+    for k in METRICS:  # episodes ended before the tracking phase have no errors: not averaged
+        metrics[k]["n"] = sum(len(r.tracking_errors(k)) > 0 for r in records)
     print(format_metrics(args, metrics))
     out = {
         "env_id": args.env,
@@ -198,11 +212,7 @@ def format_metrics(args: argparse.Namespace, metrics: dict[str, Any]) -> str:
         "(tracking phase)"
     ]
     for k in METRICS:
-        m = metrics[k]
-        lines.append(
-            f"  {k:12s} avg {m['avg']:.3f} +- {m['ci95']:.3f} (95% CI over episodes)   "
-            f"max {m['max']:.3f}"
-        )
+        lines.append(f"  {k:12s} {_tracking_stats(metrics[k], args.episodes)}")
     cov = metrics["coverage"]
     lines.append(f"  coverage     {100 * cov['avg']:.1f}% (min {100 * cov['min']:.1f}%)")
     lines.append(
@@ -210,6 +220,20 @@ def format_metrics(args: argparse.Namespace, metrics: dict[str, Any]) -> str:
         f"{metrics['safety_violations']}   steps {metrics['steps']['avg']:.0f}"
     )
     return "\n".join(lines)
+
+
+def _tracking_stats(m: dict[str, Any], episodes: int) -> str:
+    """``avg +- CI  max`` of one error, saying over how many episodes (``m["n"]``: the episodes
+    that reached the tracking phase; all of them when absent)."""
+    n = int(m.get("n", episodes))
+    if n == 0:
+        return f"no tracking steps in any of the {episodes} episodes"
+    scope = f"{n} of {episodes} episodes" if n < episodes else f"{n} episode{'s' * (n > 1)}"
+    if n > 1:
+        spread = f"+- {m['ci95']:.3f} (95% CI over {scope})"
+    else:
+        spread = f"(over {scope}: no CI)"
+    return f"avg {m['avg']:.3f} {spread}   max {m['max']:.3f}"
 
 
 # ----------------------------------------------------------------------------- models

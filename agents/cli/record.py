@@ -15,6 +15,17 @@ from agents.cli.common import (
 )
 from agents.cli.policies import add_policy_options, policy_factory
 
+FPS_RANGE = (1, 240)  # frame rates players and ffmpeg's mp4 muxer handle
+
+
+def fps(value: str) -> int:
+    """A video frame rate: an integer in :data:`FPS_RANGE`."""
+    v = positive_int(value)
+    lo, hi = FPS_RANGE
+    if not lo <= v <= hi:
+        raise argparse.ArgumentTypeError(f"must be an integer in [{lo}, {hi}], got {value!r}")
+    return v
+
 
 def add_record(sub: Any) -> None:
     from agents.seeds import HELD_OUT_SEED
@@ -34,7 +45,10 @@ def add_record(sub: Any) -> None:
         help="stop after this many steps (default: the episode's end)",
     )
     r.add_argument(
-        "--fps", type=positive_int, default=None, help="frame rate (default: the env's render_fps)"
+        "--fps",
+        type=fps,
+        default=None,
+        help=f"frame rate, {FPS_RANGE[0]}-{FPS_RANGE[1]} (default: the env's render_fps)",
     )
     r.set_defaults(func=cmd_record, outputs={"out": (".mp4",)})
 

@@ -46,7 +46,16 @@ def add_train(sub: Any) -> None:
     tr.add_argument("--out", default="runs", help="output directory")
     tr.add_argument("--n-envs", type=positive_int, default=1, help="parallel training envs")
     tr.add_argument(
-        "--resume", metavar="CHECKPOINT.zip", default=None, help="continue from a checkpoint"
+        "--resume",
+        metavar="CHECKPOINT.zip",
+        default=None,
+        help="continue from a checkpoint of octscan train (needs --trust-pickle)",
+    )
+    tr.add_argument(
+        "--trust-pickle",
+        action="store_true",
+        help="--resume loads the SB3 checkpoint and its replay buffer with pickle (can run code): "
+        "allow it for your own files",
     )
     tr.add_argument(
         "--progress-bar",
@@ -86,7 +95,7 @@ def preflight(args: argparse.Namespace) -> None:
     import gymnasium as gym
 
     from agents.seeds import TRAIN_SEEDS
-    from agents.train import load_config
+    from agents.train import check_resume, load_config
 
     if not TRAIN_SEEDS[0] <= args.seed < TRAIN_SEEDS[1]:
         raise CLIError(
@@ -102,6 +111,10 @@ def preflight(args: argparse.Namespace) -> None:
             raise CLIError(f"--resume {args.resume}: no such file")
         if not zipfile.is_zipfile(r):
             raise CLIError(f"--resume {args.resume}: not a zip archive (corrupt checkpoint?)")
+    try:  # the algorithm, step count and trust of a checkpoint, read without unpickling it
+        check_resume(args.resume, args.replay_buffer, args.algo, args.timesteps, args.trust_pickle)
+    except (ValueError, FileNotFoundError) as exc:
+        raise CLIError(str(exc)) from exc
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise CLIError(f"--out {args.out}: exists and is not a directory")
@@ -131,6 +144,7 @@ def cmd_train(args: argparse.Namespace) -> int:
             progress_bar=args.progress_bar,
             replay_buffer=args.replay_buffer,
             threads=args.threads,
+            trust_pickle=args.trust_pickle,
         )
     except KeyboardInterrupt as exc:  # the checkpoint (if train saved one) is kept
         checkpoint = getattr(exc, "checkpoint", None)

@@ -166,6 +166,16 @@ class RenderConfig:
             hasattr(cv2.aruco, self.dictionary),
             f"RenderConfig.dictionary: unknown ArUco dictionary {self.dictionary!r}",
         )
+        n_ids = len(
+            cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, self.dictionary)).bytesList
+        )
+        need = (sx * sy) // 2  # a ChArUco board has a marker in every other square
+        require(
+            need <= n_ids,
+            f"RenderConfig: board_squares {self.board_squares} need {need} ArUco ids, and "
+            f"{self.dictionary} has {n_ids}: use fewer squares or a larger dictionary (e.g. "
+            "DICT_4X4_1000)",
+        )
         require(self.tip_cap >= self.marker_length / 2, "tip_cap must cover half the tip marker")
         require(
             all(0 <= g <= 2 for g in self.tint), f"tint gains must be in [0, 2], got {self.tint}"

@@ -27,6 +27,9 @@ class TaskConfig:
     e_i_threshold: float = 7.9
     preview: int = 5  # number of future targets in the observation
     coverage_tol: float = 1.0  # [mm] 3D error under which a path sample counts as scanned
+    # [-] coverage a finished path needs to be a success (info["is_success"]): on the timed
+    # schedule the targets run to the path's end whatever the probe does
+    success_coverage: float = 0.95
     start_height: float = 6.0  # [mm] initial probe height above P_start along m
     start_noise: tuple[float, float] = (
         2.0,
@@ -40,6 +43,7 @@ class TaskConfig:
         "e_i_threshold": "(0, 1e4] px",
         "preview": "[1, 100] targets",
         "coverage_tol": "(0, 100] mm",
+        "success_coverage": "[0, 1]",
         "start_height": "[0, 100] mm",
         "start_noise": "[0, 10] mm, rad",
     }

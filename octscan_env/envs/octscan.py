@@ -185,6 +185,8 @@ class OCTScanEnv(gym.Env):
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        if options is not None and not isinstance(options, Mapping):
+            raise ConfigError(f"reset options must be a dict or None, got {type(options).__name__}")
         if options:  # a silently ignored option would hide a misconfigured experiment
             raise ConfigError(
                 f"OCTScanEnv.reset takes no options, got keys {sorted(options)}; configure the "
@@ -327,7 +329,11 @@ class OCTScanEnv(gym.Env):
             "safety_violation": bool(violation),
             "coverage": self.task.coverage,
             "path_finished": self.task.finished,
-            "is_success": bool(self.task.finished and not violation),
+            "is_success": bool(
+                self.task.finished
+                and not violation
+                and self.task.coverage >= self.cfg.task.success_coverage
+            ),
             "gate": gate,
             **self.robot_model.info(),
         }

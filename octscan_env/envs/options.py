@@ -50,6 +50,7 @@ def build_config(config: EnvConfig | Mapping[str, Any] | None, **keywords: Any) 
             f"config must be an EnvConfig or a mapping of its sections, got {type(config).__name__}"
         )
     cfg = from_dict(EnvConfig, config)
+    check_preset_conflicts(config, cfg, keywords)
     path, surface = keywords.pop("path", None), keywords.pop("surface", None)
     scenario = keywords.pop("scenario", None)
     changes: dict[str, Any] = {}
@@ -77,6 +78,32 @@ def build_config(config: EnvConfig | Mapping[str, Any] | None, **keywords: Any) 
         cfg = replace(cfg, **{section: replace(getattr(cfg, section), **values)})
     check_polyline_size(cfg)
     return cfg
+
+
+PRESET_KEYWORDS = ("robot", "sensing")  # what every registered id passes (registration.PRESETS)
+
+
+def check_preset_conflicts(
+    config: EnvConfig | Mapping[str, Any] | None, cfg: EnvConfig, keywords: Mapping[str, Any]
+) -> None:
+    """Refuse a config whose robot model or sensing mode differs from the id's (or the keyword's):
+    every id passes ``robot`` and ``sensing``, which would otherwise override it silently."""
+    if config is None:
+        return
+    default = EnvConfig()
+    for key in PRESET_KEYWORDS:
+        value = keywords.get(key)
+        name = SHORTCUTS[key][1]
+        given = getattr(cfg, name)
+        explicit = (
+            name in config if isinstance(config, Mapping) else given != getattr(default, name)
+        )
+        if value is not None and explicit and given != value:
+            raise ConfigError(
+                f"config {name}={given!r} conflicts with {key}={value!r} (the env id's preset, or "
+                f"the keyword): choose the {key} with the id (e.g. OCTScanBacklash-v0, "
+                f"OCTScanVision-v0) or the keyword {key}=..., not inside config"
+            )
 
 
 def check_polyline_size(cfg: EnvConfig) -> None:

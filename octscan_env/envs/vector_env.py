@@ -10,8 +10,11 @@ draws, in the same order (per-episode draws at its reset, per-step noise in bloc
 from __future__ import annotations
 
 import math
+import os
+from collections.abc import Mapping, Sequence
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
@@ -20,6 +23,9 @@ from gymnasium.vector.utils import batch_space
 from octscan_env.envs import heap
 from octscan_env.envs.observation import GAP_CAP
 from octscan_env.envs.octscan import OCTScanEnv
+from octscan_env.envs.options import build_config
+from octscan_env.envs.robots import ROBOT_MODELS
+from octscan_env.envs.sensing import SENSING_MODES
 from octscan_env.envs.vector_perception import (
     _FEATURES,
     RngCalls,
@@ -42,10 +48,121 @@ from octscan_env.sim.batch_sim import (
 )
 
 ROBOTS = ("ideal", "backlash")
+MAX_NUM_ENVS = 2**20  # the largest num_envs accepted (more: several batched envs, processes)
+# estimated peak bytes per env of the batch state (reset + step; measured 6 kB ideal, 11 kB
+# backlash, ~31 kB with scenario="random"), checked against the machine's memory before allocating
+_ENV_BYTES = 12_000
+_SCENE_ENV_BYTES = 40_000
 _CLIP_ROWS = 64  # rows of observation bounds per clipping block
 _ONE_HOT = np.eye(3, dtype=np.float32)  # contact state -> its one-hot row
 # the observation's leading keys, in its layout's order (target_px from the per-target table)
 _HEAD_KEYS = ("q", "q_cmd", "probe_px", "target_px", "tip_px", "probe_dir", "normal")
+
+
+class SeedError(ConfigError, gym.error.Error):
+    """A ``reset`` seed is invalid (a :class:`ConfigError` and gymnasium's ``error.Error``, which
+    the single env raises for the same seeds)."""
+
+
+def check_num_envs(num_envs: Any) -> int:
+    """``num_envs`` as an int; :class:`ConfigError` unless an integer (not bool) in
+    [1, :data:`MAX_NUM_ENVS`]."""
+    if isinstance(num_envs, bool) or not isinstance(num_envs, int | np.integer) or num_envs < 1:
+        raise ConfigError(f"num_envs must be an integer >= 1, got {num_envs!r}")
+    if num_envs > MAX_NUM_ENVS:
+        raise ConfigError(
+            f"num_envs must be at most MAX_NUM_ENVS = {MAX_NUM_ENVS}, got {num_envs}; "
+            "split the batch over several batched envs (processes)"
+        )
+    return int(num_envs)
+
+
+def _physical_memory() -> int | None:
+    """This machine's physical memory [bytes], None where the OS does not tell."""
+    try:
+        return os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (AttributeError, ValueError, OSError):
+        return None
+
+
+def check_memory(num_envs: int, random_scenes: bool) -> None:
+    """:class:`ConfigError` when the estimated batch state exceeds the physical memory."""
+    per_env = _SCENE_ENV_BYTES if random_scenes else _ENV_BYTES
+    need, have = num_envs * per_env, _physical_memory()
+    if have is not None and need > have:
+        raise ConfigError(
+            f"num_envs={num_envs} needs about {need / 1e9:.3g} GB for the batch state "
+            f"(~{per_env // 1000} kB per env), more than this machine's {have / 1e9:.3g} GB; "
+            "use fewer envs"
+        )
+
+
+def model_robot(robot: str | None, env_kwargs: Mapping[str, Any]) -> str:
+    """The robot model the single env builds from ``robot`` and its keywords (``robot=None``:
+    the config's), validated as :class:`OCTScanEnv` validates it; model sensing only."""
+    keywords = {k: v for k, v in env_kwargs.items() if k not in ("config", "render_mode")}
+    cfg = build_config(env_kwargs.get("config"), **keywords, robot=robot)
+    if cfg.robot_model not in ROBOT_MODELS:
+        raise ConfigError(f"robot must be one of {sorted(ROBOT_MODELS)}, got {cfg.robot_model!r}")
+    if cfg.sensing not in SENSING_MODES:
+        raise ConfigError(f"sensing must be one of {sorted(SENSING_MODES)}, got {cfg.sensing!r}")
+    if cfg.sensing != "model":
+        raise ConfigError("the batched env is for model sensing; use gym.make for vision")
+    if cfg.robot_model not in ROBOTS:
+        raise ConfigError(
+            f"the batched env has the robots {ROBOTS}; use gym.make for {cfg.robot_model!r}"
+        )
+    return cfg.robot_model
+
+
+def _check_seed(seed: Any, where: str = "") -> None:
+    """:class:`SeedError` (gymnasium's messages, plus ``where``) unless an int >= 0."""
+    if not isinstance(seed, int):
+        raise SeedError(f"Seed must be a python integer, actual type: {type(seed)}{where}")
+    if seed < 0:
+        raise SeedError(f"Seed must be greater or equal to zero, actual value: {seed}{where}")
+
+
+def reset_seeds(seed: Any, num_envs: int) -> list[int | None]:
+    """Per-env seeds of ``reset(seed=...)``: None, an int s >= 0 (env k gets s + k) or a
+    sequence of ``num_envs`` such ints or Nones; :class:`SeedError` otherwise."""
+    if seed is None:
+        return [None] * num_envs
+    if isinstance(seed, int):
+        _check_seed(seed)
+        return [seed + k for k in range(num_envs)]
+    if not isinstance(seed, Sequence) or isinstance(seed, str | bytes):
+        raise SeedError(
+            f"Seed must be a python integer >= 0 (env k gets seed + k), None or a list of "
+            f"{num_envs} of them, actual type: {type(seed)}"
+        )
+    seeds = list(seed)
+    if len(seeds) != num_envs:
+        raise SeedError(
+            f"seed as a list must have one entry per env ({num_envs}), got {len(seeds)}; or "
+            "pass one int s (env k gets s + k)"
+        )
+    for k, s in enumerate(seeds):
+        if s is not None:
+            _check_seed(s, f" (seed[{k}], for env {k})")
+    return seeds
+
+
+def _action_array(actions: Any, num_envs: int) -> np.ndarray:
+    """``actions`` as a real array (any shape); :class:`ActionError` if not real numbers."""
+    try:
+        arr = np.asarray(actions)
+    except (ValueError, TypeError) as exc:  # ragged nested sequences
+        raise ActionError(
+            f"actions must be a ({num_envs}, 5) array of real numbers, got {type(actions).__name__} "
+            f"({exc})"
+        ) from None
+    if arr.dtype.kind not in "fiub":  # complex, strings, objects: not real numbers
+        raise ActionError(
+            f"actions must be a ({num_envs}, 5) array of real numbers, one [d_alpha, d_beta, d_d, "
+            f"d_q_x, d_q_y] row per env, got dtype {arr.dtype}"
+        )
+    return arr
 
 
 class OCTScanVectorEnv(VectorEnv):
@@ -71,33 +188,30 @@ class OCTScanVectorEnv(VectorEnv):
     def __init__(
         self,
         num_envs: int = 1,
-        robot: str = "ideal",
+        robot: str | None = "ideal",
         max_episode_steps: int | None = None,
         autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
         keep_heap: bool = True,
         **env_kwargs: Any,
     ) -> None:
-        if robot not in ROBOTS:
-            raise ConfigError(f"robot must be one of {ROBOTS}, got {robot!r}")
-        if num_envs < 1:
-            raise ConfigError(f"num_envs must be >= 1, got {num_envs}")
+        N = check_num_envs(num_envs)
         mode = AutoresetMode(autoreset_mode)
         if mode not in (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP):
             raise ConfigError(f"autoreset_mode must be NEXT_STEP or SAME_STEP, got {mode}")
-        if env_kwargs.get("sensing", "model") != "model":
-            raise ConfigError("the batched env is for model sensing; use gym.make for vision")
         if env_kwargs.get("render_mode") is not None:
             raise ConfigError(
                 "the batched env does not render; record one env with gym.make(ID, "
                 "render_mode='rgb_array') (or octscan record), or use "
                 "gym.make_vec(ID, N, vectorization_mode='sync', render_mode='rgb_array')"
             )
-        env_kwargs = {k: v for k, v in env_kwargs.items() if k not in ("robot", "sensing")}
+        robot = model_robot(robot, env_kwargs)
+        env_kwargs = {k: v for k, v in env_kwargs.items() if k != "sensing"}
         # configuration, start pose, task and spaces
         self.template = OCTScanEnv(robot=robot, sensing="model", **env_kwargs)
         self.cfg = cfg = self.template.cfg
+        check_memory(N, cfg.scenario.kind != "fixed")
         self.robot = robot
-        self.num_envs = N = int(num_envs)
+        self.num_envs = N
         self.max_episode_steps = max_episode_steps
         self.metadata = {"autoreset_mode": mode, "render_modes": []}
         self.render_mode = None
@@ -261,6 +375,11 @@ class OCTScanVectorEnv(VectorEnv):
         """Reset all envs (or ``options["reset_mask"]``); ``seed=s`` seeds env k with ``s + k``."""
         N = self.num_envs
         mask = np.ones(N, dtype=bool)
+        if options is not None and not isinstance(options, Mapping):
+            raise ConfigError(
+                f"reset options must be None or a dict (e.g. {{'reset_mask': mask}}), got "
+                f"{type(options).__name__}"
+            )
         unknown = sorted(set(options or {}) - {"reset_mask"})
         if unknown:
             raise ConfigError(f"reset options must be only 'reset_mask', got keys {unknown}")
@@ -271,15 +390,7 @@ class OCTScanVectorEnv(VectorEnv):
                     f"options['reset_mask'] must be a bool array of shape ({N},), got "
                     f"{mask.dtype} {mask.shape}"
                 )
-        if isinstance(seed, list | tuple):
-            seeds = list(seed)
-            if len(seeds) != N:
-                raise ConfigError(
-                    f"seed as a list must have one entry per env ({N}), got {len(seeds)}; or "
-                    "pass one int s (env k gets s + k)"
-                )
-        else:
-            seeds = [None if seed is None else seed + k for k in range(N)]
+        seeds = reset_seeds(seed, N)
         for k in np.flatnonzero(mask):
             if seeds[k] is not None or self.rngs[k] is None:
                 rng = self.rngs[k] = seeding.np_random(seeds[k])[0]
@@ -397,7 +508,10 @@ class OCTScanVectorEnv(VectorEnv):
     ) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         if not self._ready:
             raise RuntimeError("call reset() before step()")
-        a = np.asarray(actions, dtype=float)
+        a = actions
+        if type(a) is not np.ndarray or a.dtype.kind not in "fiub":
+            a = _action_array(actions, self.num_envs)
+        a = np.asarray(a, dtype=float)
         if a.shape != (self.num_envs, 5):
             raise ActionError(f"actions must have shape ({self.num_envs}, 5), got {a.shape}")
         if not np.isfinite(a).all():
@@ -409,11 +523,11 @@ class OCTScanVectorEnv(VectorEnv):
 
 
 class OCTScanBacklashVectorEnv(OCTScanVectorEnv):
-    """``OCTScanBacklash-v0`` batched (``OCTScanVectorEnv`` with ``robot="backlash"``)."""
+    """``OCTScanBacklash-v0`` batched (``OCTScanVectorEnv`` with ``robot="backlash"``; a
+    ``robot=`` keyword overrides the preset's, as in ``gym.make``)."""
 
-    def __init__(self, num_envs: int = 1, **kwargs: Any) -> None:
-        kwargs.pop("robot", None)  # the preset's own (spec kwargs reach vector entry points too)
-        super().__init__(num_envs, robot="backlash", **kwargs)
+    def __init__(self, num_envs: int = 1, robot: str | None = "backlash", **kwargs: Any) -> None:
+        super().__init__(num_envs, robot=robot, **kwargs)
 
 
-__all__ = ["OCTScanBacklashVectorEnv", "OCTScanVectorEnv"]
+__all__ = ["MAX_NUM_ENVS", "OCTScanBacklashVectorEnv", "OCTScanVectorEnv", "SeedError"]

@@ -164,7 +164,7 @@ def step_all(
         "safety_violation": violation,
         "coverage": task.coverage,
         "path_finished": task.finished.copy(),
-        "is_success": task.finished & ~violation,
+        "is_success": task.finished & ~violation & (task.coverage >= env.cfg.task.success_coverage),
         "gate": gate,
     }
     if env._backlash:

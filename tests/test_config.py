@@ -20,6 +20,7 @@ from octscan_env.config import (
     RobotConfig,
     SurfaceConfig,
     TaskConfig,
+    VisionConfig,
     from_dict,
 )
 from octscan_env.errors import ConfigError, OctscanError, UnreachableError
@@ -57,6 +58,10 @@ from octscan_env.errors import ConfigError, OctscanError, UnreachableError
         (
             lambda: RenderConfig(board_squares=(30, 30)),
             "need 450 ArUco ids, and DICT_4X4_250 has 250",
+        ),
+        (
+            lambda: VisionConfig(hsv_low=((90, 120, 60), (105, 120, 60))),
+            r"hsv_low \(90, 120, 60\) must be <= hsv_high",
         ),
     ],
 )

@@ -97,7 +97,7 @@ def test_cli_resume_refuses_what_cannot_resume(
     ckpt, marker = evil
     out = tmp_path / "r"
     assert match in _fails(
-        ["train", "--resume", str(ckpt), "--trust-pickle", "--out", str(out)] + extra
+        ["train", "--resume", str(ckpt), "--trust-pickle", "--out", str(out), *extra]
     )
     assert not marker.exists() and not out.exists()
 

@@ -63,6 +63,16 @@ def test_invalid_robot_raises_the_single_env_error(env_id: str) -> None:
     assert str(err.value) == str(ref.value)
 
 
+def test_config_robot_conflicting_with_the_id_as_the_single_env() -> None:
+    kw = {"config": {"robot_model": "ideal"}}
+    with pytest.raises(ConfigError, match="conflicts with robot='backlash'") as err:
+        _make("OCTScanBacklash-v0", 2, **kw)
+    with pytest.raises(ConfigError) as ref:
+        gym.make("OCTScanBacklash-v0", **kw)
+    assert str(err.value) == str(ref.value)
+    assert _make("OCTScanBacklash-v0", 2, robot=None, **kw).robot == "ideal"
+
+
 @pytest.mark.parametrize("env_id", IDS)
 def test_sensing_errors(env_id: str) -> None:
     with pytest.raises(ConfigError, match=r"model sensing; use gym\.make for vision"):
@@ -155,7 +165,7 @@ def test_bad_seeds(venv: OCTScanVectorEnv, seed: Any, match: str) -> None:
 
 @pytest.mark.parametrize("options", [3, "reset_mask", [("reset_mask", None)], np.ones(3, bool)])
 def test_bad_options(venv: OCTScanVectorEnv, options: Any) -> None:
-    with pytest.raises(ConfigError, match=r"reset options must be None or a dict"):
+    with pytest.raises(ConfigError, match=r"options must be a dict or None"):
         venv.reset(options=options)
 
 

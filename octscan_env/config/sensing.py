@@ -394,6 +394,12 @@ class VisionConfig:
     def __post_init__(self) -> None:
         check_types(self)
         require(self.reinit_after >= 1, "reinit_after must be >= 1 frame")
+        for k, (lo, hi) in enumerate(zip(self.hsv_low, self.hsv_high, strict=True)):
+            require(
+                all(a <= b for a, b in zip(lo, hi, strict=True)),
+                f"VisionConfig: marker {k}'s hsv_low {lo} must be <= hsv_high {hi} in every "
+                "channel (cv2.inRange would find nothing)",
+            )
         require(
             self.kf_meas_std > 0 and self.kf_accel_var > 0, "Kalman noise parameters must be > 0"
         )

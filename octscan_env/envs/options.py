@@ -65,7 +65,8 @@ def build_config(config: EnvConfig | Mapping[str, Any] | None, **keywords: Any) 
     sections: dict[str, dict[str, Any]] = {}
     for key, value in keywords.items():
         if key not in SHORTCUTS:
-            raise ConfigError(f"unknown keyword {key!r}; valid ones are {sorted(SHORTCUTS)}")
+            valid = sorted([*SHORTCUTS, "config", "path", "surface", "scenario", "render_mode"])
+            raise ConfigError(f"unknown keyword {key!r}; valid ones are {valid}")
         if value is None:
             continue
         section, name = SHORTCUTS[key]

@@ -377,7 +377,7 @@ class OCTScanVectorEnv(VectorEnv):
         mask = np.ones(N, dtype=bool)
         if options is not None and not isinstance(options, Mapping):
             raise ConfigError(
-                f"reset options must be None or a dict (e.g. {{'reset_mask': mask}}), got "
+                f"reset options must be a dict or None (e.g. {{'reset_mask': mask}}), got "
                 f"{type(options).__name__}"
             )
         unknown = sorted(set(options or {}) - {"reset_mask"})

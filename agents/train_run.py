@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
+import signal
+import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -26,6 +30,24 @@ from agents.train import (
     warn_no_buffer,
     write_json,
 )
+
+
+@contextlib.contextmanager
+def _sigterm_as_interrupt() -> Iterator[None]:
+    """SIGTERM raises KeyboardInterrupt inside the block (main thread only: elsewhere Python
+    cannot install handlers), so a terminated run saves its checkpoint like an interrupted one."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum: int, frame: Any) -> None:
+        raise KeyboardInterrupt(f"signal {signum}")
+
+    previous = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 class TrainRun:
@@ -163,13 +185,14 @@ class TrainRun:
         callbacks = self._callbacks()
         t0 = time.perf_counter()
         try:
-            self.model.learn(
-                total_timesteps=remaining,
-                callback=callbacks,
-                progress_bar=self.progress_bar,
-                reset_num_timesteps=self.start_steps == 0,
-                tb_log_name=self.paths.name,
-            )
+            with _sigterm_as_interrupt():  # `kill`, a job scheduler's stop: the same as Ctrl-C
+                self.model.learn(
+                    total_timesteps=remaining,
+                    callback=callbacks,
+                    progress_bar=self.progress_bar,
+                    reset_num_timesteps=self.start_steps == 0,
+                    tb_log_name=self.paths.name,
+                )
         except KeyboardInterrupt:
             raise TrainingInterrupted(self.save_checkpoint()) from None
         except Exception as exc:  # keep what was learnt: a crash late in a run loses nothing

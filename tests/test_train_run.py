@@ -144,9 +144,11 @@ def test_bad_config_fails_before_any_file(tmp_path: Path) -> None:
     assert not (tmp_path / "o").exists()
 
 
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
 def test_sigint_saves_a_resumable_checkpoint(
-    tmp_path: Path, tiny: Path, child_sigint: Callable[[], None]
+    tmp_path: Path, tiny: Path, child_sigint: Callable[[], None], signum: int
 ) -> None:
+    """Ctrl-C, or a SIGTERM (`kill`, a job scheduler), saves a checkpoint that loads."""
     script = textwrap.dedent(
         f"""
         import sys
@@ -174,7 +176,7 @@ def test_sigint_saves_a_resumable_checkpoint(
 
     while time.time() < deadline and episodes_logged() < 2:
         time.sleep(0.5)
-    proc.send_signal(signal.SIGINT)
+    proc.send_signal(signum)
     out, err = proc.communicate(timeout=300)
     assert proc.returncode == 130, err[-2000:]
     ckpt = Path(out.strip().splitlines()[-1])

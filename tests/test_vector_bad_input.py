@@ -182,3 +182,13 @@ def test_valid_seeds_and_options() -> None:
     obs, info = v.reset(seed=[0, 6, 0], options={"reset_mask": mask})
     np.testing.assert_array_equal(info["_target_index"], mask)
     np.testing.assert_array_equal(obs["q"][1], first["q"][1])
+
+
+def test_step_before_reset_and_a_bad_autoreset_mode_are_the_single_envs_errors() -> None:
+    v = gym.make_vec("OCTScan-v0", num_envs=2, vectorization_mode="vector_entry_point")
+    with pytest.raises(gym.error.ResetNeeded, match="call reset"):
+        v.step(np.zeros((2, 5)))
+    with pytest.raises(ConfigError, match="autoreset_mode must be NEXT_STEP or SAME_STEP"):
+        gym.make_vec(
+            "OCTScan-v0", num_envs=2, vectorization_mode="vector_entry_point", autoreset_mode="x"
+        )

@@ -59,6 +59,11 @@ _ONE_HOT = np.eye(3, dtype=np.float32)  # contact state -> its one-hot row
 _HEAD_KEYS = ("q", "q_cmd", "probe_px", "target_px", "tip_px", "probe_dir", "normal")
 
 
+class _ResetNeeded(gym.error.ResetNeeded, RuntimeError):
+    """``step`` before ``reset``: gymnasium's ``ResetNeeded`` (the single env's error) that is
+    still the ``RuntimeError`` the batched env raised before."""
+
+
 class SeedError(ConfigError, gym.error.Error):
     """A ``reset`` seed is invalid (a :class:`ConfigError` and gymnasium's ``error.Error``, which
     the single env raises for the same seeds)."""
@@ -195,7 +200,13 @@ class OCTScanVectorEnv(VectorEnv):
         **env_kwargs: Any,
     ) -> None:
         N = check_num_envs(num_envs)
-        mode = AutoresetMode(autoreset_mode)
+        try:
+            mode = AutoresetMode(autoreset_mode)
+        except ValueError:
+            raise ConfigError(
+                f"autoreset_mode must be NEXT_STEP or SAME_STEP (gymnasium.vector.AutoresetMode), "
+                f"got {autoreset_mode!r}"
+            ) from None
         if mode not in (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP):
             raise ConfigError(f"autoreset_mode must be NEXT_STEP or SAME_STEP, got {mode}")
         if env_kwargs.get("render_mode") is not None:
@@ -507,7 +518,8 @@ class OCTScanVectorEnv(VectorEnv):
         self, actions: np.ndarray
     ) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         if not self._ready:
-            raise RuntimeError("call reset() before step()")
+            # what the single env (gymnasium's OrderEnforcing) raises; a RuntimeError as before
+            raise _ResetNeeded("call reset() before step()")
         a = actions
         if type(a) is not np.ndarray or a.dtype.kind not in "fiub":
             a = _action_array(actions, self.num_envs)

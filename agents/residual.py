@@ -30,6 +30,7 @@ key                       size   content
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -38,7 +39,8 @@ import numpy as np
 from gymnasium import spaces
 
 from agents.config import BASE_POLICIES, FEATURE_SETS
-from baselines.servo import QPVisualServo
+from baselines.servo import QPVisualServo, check_finite
+from octscan_env.errors import ObservationError
 from octscan_env.sim.actuation import increment_bounds, play_operator
 
 PREVIEW_SCALE = 50.0  # [px] scale of the preview offsets
@@ -378,6 +380,40 @@ class ResidualPolicy:
         state: Any = None,
         episode_start: np.ndarray | None = None,
         deterministic: bool = True,
+    ) -> tuple[np.ndarray, Any]:
+        try:
+            return self._predict(observation, state, episode_start, deterministic)
+        except (KeyError, IndexError, TypeError, ValueError, AttributeError):
+            self._check_observation(observation)  # a clear message when the input is the cause
+            raise
+
+    def _check_observation(self, observation: Any) -> None:
+        """:class:`ObservationError` unless ``observation`` is one finite observation of the env."""
+        space = self.env.observation_space
+        if not isinstance(observation, Mapping):
+            raise ObservationError(
+                f"ResidualPolicy takes the env's Dict observation, got {type(observation).__name__}"
+            )
+        missing = [k for k in space.spaces if k not in observation]
+        if missing:
+            raise ObservationError(
+                f"observation lacks {missing}; the env's keys are {list(space.spaces)}"
+            )
+        for k, sub in space.spaces.items():
+            a = np.asarray(observation[k])
+            if a.shape != sub.shape:
+                raise ObservationError(
+                    f"observation[{k!r}] must have shape {sub.shape} (one env: ResidualPolicy "
+                    f"runs on a single raw env observation), got {a.shape}"
+                )
+        check_finite(observation, list(space.spaces))
+
+    def _predict(
+        self,
+        observation: dict[str, np.ndarray],
+        state: Any,
+        episode_start: np.ndarray | None,
+        deterministic: bool,
     ) -> tuple[np.ndarray, Any]:
         if np.asarray(observation["q"]).ndim != 1:
             raise ValueError("ResidualPolicy runs on a single (non-vector) raw env observation")

@@ -17,9 +17,9 @@ import numpy as np
 import proxsuite
 
 from baselines.batched_qp import solve_active_set
-from baselines.servo import ServoConfig
+from baselines.servo import ServoConfig, check_finite, check_observation
 from octscan_env.config import CameraConfig, RobotConfig
-from octscan_env.errors import ConfigError
+from octscan_env.errors import ConfigError, ObservationError
 from octscan_env.sim.batch_kinematics import BatchKinematics
 
 _PQ = proxsuite.proxqp
@@ -251,16 +251,35 @@ class BatchedQPServo:
         deterministic: bool = True,
     ) -> tuple[np.ndarray, Any]:
         """Actions (N, 5) float32 for batched observations; ``episode_start`` resets those envs."""
+        check_observation(observation)  # once per batch: shapes, keys, one batch shape
+        n = np.asarray(observation["q"]).shape
+        if len(n) != 2 or n[0] != self.num_envs:
+            raise ObservationError(
+                f"the batched servo of {self.num_envs} envs takes observations of shape "
+                f"({self.num_envs}, ...), got q of shape {n}"
+            )
         if episode_start is not None:
-            self.reset(np.asarray(episode_start, dtype=bool))
+            es = np.asarray(episode_start)
+            if es.shape != (self.num_envs,) or es.dtype.kind not in "biu":
+                raise ObservationError(
+                    f"episode_start must be {self.num_envs} booleans, got {episode_start!r}"
+                )
+            self.reset(es.astype(bool))
         try:
             p = self.build_problems(observation)
         except (KeyError, IndexError, TypeError, ValueError):
-            from baselines.servo import check_observation
-
-            check_observation(observation)  # a clear message when the input is the cause
+            check_finite(observation)  # a clear message when the input is the cause
             raise
         dq, relaxed, failed = self.solve(p)
+        if np.any(failed) or not np.isfinite(dq).all():  # a NaN or inf input fails its row
+            try:
+                check_finite(observation)
+            except ObservationError:
+                bad = failed | ~np.isfinite(dq).all(axis=1)
+                self.reset(bad)
+                for i in np.flatnonzero(bad):  # the NaN solve's results: no warm start from them
+                    self._qps[i].cleanup()
+                raise
         c = self.config
         gate = (p["e_o"] < c.e_o_threshold) & (p["e_i"] < c.e_i_threshold) & (p["contact"] == 2)
         self.mode = np.where(gate, "tracking", "positioning").astype(object)

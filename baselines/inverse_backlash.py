@@ -9,11 +9,12 @@ The initial position inside the band is unknown to the controller (it assumes th
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
 from baselines.servo import QPVisualServo
+from octscan_env.errors import ObservationError
 from octscan_env.sim.actuation import play_operator
 
 
@@ -110,13 +111,27 @@ class InverseBacklashServo:
             out["camera_mm"] = np.asarray(observation["camera_mm"], dtype=float) + dcam
         return out
 
+    # what the wrapper reads itself, with trailing shapes (its servo checks the rest)
+    OWN_KEYS: ClassVar[dict[str, tuple[int, ...]]] = {"q": (5,), "q_cmd": (5,)}
+
+    def _check_single(self, observation: Any) -> None:
+        """:class:`ObservationError` unless one env's finite observation: checked before the play
+        model sees it (a NaN there would stay in its state)."""
+        from baselines.servo import check_finite, check_observation
+
+        check_observation(observation, self.OWN_KEYS)
+        check_finite(observation, self.OWN_KEYS)
+        if np.asarray(observation["q_cmd"]).ndim != 1:
+            raise ObservationError(
+                f"{type(self).__name__} runs on a single (non-vector) env observation"
+            )
+
     def _start_step(
         self, observation: dict[str, np.ndarray], episode_start: np.ndarray | None
     ) -> np.ndarray:
         """``q_cmd`` (5,) of a single-env observation; a new episode resets the model."""
+        self._check_single(observation)
         q_cmd = np.asarray(observation["q_cmd"], dtype=float)
-        if q_cmd.ndim != 1:
-            raise ValueError(f"{type(self).__name__} runs on a single (non-vector) env observation")
         if episode_start is not None and np.any(episode_start):
             self.reset()
         return q_cmd
@@ -235,6 +250,7 @@ class AdaptiveInverseBacklashServo(InverseBacklashServo):
         episode_start: np.ndarray | None = None,
         deterministic: bool = True,
     ) -> tuple[np.ndarray, Any]:
+        self._check_single(observation)
         if episode_start is not None and np.any(episode_start):
             self.reset()
         k = self._n_seen

@@ -47,7 +47,7 @@ noise 0.68. Selection seeds 9000-9019: 0.84 px without, tip fusion alone 0.79, w
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -144,6 +144,15 @@ class PlayEstimatingServo(InverseBacklashServo):
     Same SB3-style ``predict`` protocol, single env. Needs ``q`` to measure the true joints (model
     sensing with ``camera_estimate`` "board" or "true", or the vision pipeline's estimate).
     """
+
+    # its filters read these too (a NaN there would stay in the image and camera estimates)
+    OWN_KEYS: ClassVar[dict[str, tuple[int, ...]]] = {
+        "q": (5,),
+        "q_cmd": (5,),
+        "probe_px": (2,),
+        "tip_px": (2,),
+        "camera_mm": (2,),
+    }
 
     def __init__(
         self,

@@ -11,6 +11,7 @@ import math
 
 import numpy as np
 
+from octscan_env.errors import ObservationError
 from octscan_env.sim.kinematics import Kinematics, bend_functions
 from octscan_env.sim.oct import ContactState, contact_state
 
@@ -266,6 +267,10 @@ class NormalFilter:
         """The filtered unit normal (3,) after observing ``m`` (3,) (on floats)."""
         m0, m1, m2 = np.asarray(m, dtype=float).tolist()
         k = math.sqrt(m0 * m0 + m1 * m1 + m2 * m2)
+        if not (k > 0.0 and math.isfinite(k)):  # before the state: one bad normal must not
+            raise ObservationError(  # poison the running mean for the rest of the episode
+                f"observation['normal'] must be a finite, non-zero vector, got {[m0, m1, m2]}"
+            )
         m0, m1, m2 = m0 / k, m1 / k, m2 / k
         self._count += 1
         if self.value is None or self.weight >= 1.0:

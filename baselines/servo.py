@@ -143,6 +143,25 @@ def check_observation(observation: Any, keys: dict[str, tuple[int, ...]] = SERVO
         lead = here
 
 
+def check_finite(observation: Any, keys: Any = SERVO_KEYS) -> None:
+    """Raise :class:`ObservationError` naming the first of ``keys`` whose values are not all
+    finite (called on the failure paths: a NaN makes the QP fail or the kinematics raise)."""
+    for k in keys:
+        if k not in observation:
+            continue
+        try:
+            finite = bool(np.all(np.isfinite(np.asarray(observation[k], dtype=float))))
+        except (TypeError, ValueError):
+            raise ObservationError(
+                f"observation[{k!r}] must hold real numbers, got {observation[k]!r}"
+            ) from None
+        if not finite:
+            raise ObservationError(
+                f"observation[{k!r}] has non-finite values ({np.asarray(observation[k]).tolist()});"
+                " pass the env's observation unchanged (a NaN or inf there is not a state)"
+            )
+
+
 class QPVisualServo:
     """Computes ``dq`` from an ``OCTScan`` observation by solving the QP of eqs 6-20.
 
@@ -247,16 +266,25 @@ class QPVisualServo:
         try:
             q = np.asarray(observation["q"])
             if q.ndim == 1:
-                return np.array(self.increment(observation), dtype=np.float32), state
+                if episode_start is not None and np.any(episode_start):
+                    self.reset()  # SB3's protocol: a new episode starts here
+                dq = self.increment(observation)
+                if self.last_info["solver_failed"]:  # a NaN or inf input fails the QP
+                    check_finite(observation)
+                return np.array(dq, dtype=np.float32), state
             if episode_start is not None and np.any(episode_start) and q.shape[0] == 1:
                 self.reset()
-            acts = [
-                self.compute({k: np.asarray(v)[i] for k, v in observation.items()})
-                for i in range(q.shape[0])
-            ]
-        except (KeyError, IndexError, TypeError, ValueError):
+            acts = []
+            for i in range(q.shape[0]):
+                acts.append(self.compute({k: np.asarray(v)[i] for k, v in observation.items()}))
+                if self.last_info["solver_failed"]:
+                    check_finite(observation)
+        except (KeyError, IndexError, TypeError, ValueError, ZeroDivisionError, OverflowError):
             check_observation(observation)  # a clear message when the input is the cause
+            check_finite(observation)
             raise
+        if not acts:
+            raise ObservationError("the servo got a batch of 0 observations")
         return np.stack(acts).astype(np.float32), state
 
     # ------------------------------------------------------------------ the QP

@@ -121,3 +121,19 @@ def test_default_gate_is_the_papers_in_millimetres() -> None:
     px_per_mm = (u.cfg.camera.fx / u.task.targets[:, 2]).mean()
     gate_mm = u.cfg.task.e_i_threshold / px_per_mm
     assert abs(gate_mm - 10.0 / 8.25) < 0.1
+
+
+def test_an_optional_tuple_takes_a_list_as_yaml_and_json_give_it() -> None:
+    """``q_noise`` (``tuple | None``): a list from YAML/JSON was refused, and the JSON round trip
+    of a config with it set failed."""
+    import json
+
+    env = gym.make("OCTScan-v0", config={"perception": {"q_noise": [0.01] * 5}})
+    cfg = env.unwrapped.cfg
+    assert cfg.perception.q_noise == (0.01,) * 5
+    assert from_dict(EnvConfig, json.loads(json.dumps(dataclasses.asdict(cfg)))) == cfg
+    assert (
+        gym.make("OCTScan-v0", q_noise=[0.02] * 5).unwrapped.cfg.perception.q_noise == (0.02,) * 5
+    )
+    with pytest.raises(ConfigError, match=r"q_noise must have 5 elements, got 4.*\(or None\)$"):
+        gym.make("OCTScan-v0", q_noise=[0.01] * 4)

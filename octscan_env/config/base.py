@@ -47,14 +47,20 @@ def _check_value(path: str, hint: Any, value: Any) -> None:
     if hint is Any:
         return
     if origin in (typing.Union, types.UnionType):
+        arms = typing.get_args(hint)
+        if value is not None and type(None) in arms:  # an optional field given a value: its
+            arms = tuple(a for a in arms if a is not type(None))  # errors, not "must be None"
+            optional = " (or None)"
+        else:
+            optional = ""
         errors = []
-        for arm in typing.get_args(hint):
+        for arm in arms:
             try:
                 _check_value(path, arm, value)
                 return
             except ConfigError as e:
                 errors.append(str(e))
-        raise ConfigError(" or ".join(errors))
+        raise ConfigError(" or ".join(errors) + optional)
     if hint is type(None):
         if value is not None:
             raise _type_error(path, "None", value)
@@ -188,6 +194,11 @@ def _convert(hint: Any, value: Any) -> Any:
     sub = _dataclass_of(hint)
     if sub is not None and (isinstance(value, Mapping) or value is None):
         return from_dict(sub, value)
+    if typing.get_origin(hint) in (typing.Union, types.UnionType) and isinstance(value, list):
+        # an optional tuple (``tuple[float, ...] | None``): a YAML/JSON list is its tuple
+        tuples = [a for a in typing.get_args(hint) if typing.get_origin(a) is tuple]
+        if tuples:
+            hint = tuples[0]
     if typing.get_origin(hint) is tuple and isinstance(value, list | tuple):
         args = typing.get_args(hint)
         if len(args) == 2 and args[1] is Ellipsis:

@@ -1,0 +1,116 @@
+"""Policies refuse a non-finite or misshapen observation with ObservationError, and one bad
+observation does not freeze them for the rest of the episode."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import octscan_env  # noqa: F401  (registers the ids)
+from baselines.servo import QPVisualServo, ServoConfig
+from octscan_env.errors import ObservationError
+
+
+def _spoiled(obs: dict[str, np.ndarray], key: str, value: Any, index: Any = 0) -> dict:
+    out = {k: np.array(v, dtype=float, copy=True) for k, v in obs.items()}
+    out[key][index] = value
+    return out
+
+
+@pytest.mark.parametrize("paper", [False, True])
+@pytest.mark.parametrize(
+    ("key", "value"), [("normal", np.nan), ("q", np.inf), ("target_px", np.nan), ("q", np.nan)]
+)
+def test_a_non_finite_observation_is_refused_and_does_not_freeze_the_servo(
+    paper: bool, key: str, value: float
+) -> None:
+    env = gym.make("OCTScan-v0", psi_deg=30.0)
+    pol = QPVisualServo.from_env(env, config=ServoConfig.paper() if paper else None)
+    obs, _ = env.reset(seed=0)
+    with pytest.raises(ObservationError, match=f"observation\\['{key}'\\]"):
+        pol.predict(_spoiled(obs, key, value))
+    moved = 0.0
+    for _ in range(10):  # the clean observations that follow: the servo moves again
+        a, _ = pol.predict(obs)
+        assert np.all(np.isfinite(a)) and not pol.last_info["solver_failed"]
+        moved += float(np.abs(a).sum())
+        obs, *_ = env.step(a)
+    assert moved > 0
+
+
+def test_a_zero_normal_is_refused() -> None:
+    env = gym.make("OCTScan-v0")
+    obs, _ = env.reset(seed=0)
+    o = {k: np.array(v, dtype=float) for k, v in obs.items()}
+    o["normal"][:] = 0.0
+    with pytest.raises(ObservationError, match="finite, non-zero vector"):
+        QPVisualServo.from_env(env).predict(o)
+
+
+def test_the_single_servo_honours_episode_start() -> None:
+    env = gym.make("OCTScan-v0")
+    pol = QPVisualServo.from_env(env)
+    obs, _ = env.reset(seed=0)
+    first = pol.predict(obs)[0]
+    for _ in range(5):
+        obs, *_ = env.step(pol.predict(obs)[0])
+    obs0, _ = env.reset(seed=0)
+    again = pol.predict(obs0, episode_start=np.array([True]))[0]  # SB3's protocol
+    assert np.array_equal(first, again)
+
+
+def test_the_batched_servo_refuses_bad_rows_shapes_and_episode_starts() -> None:
+    v = gym.make_vec("OCTScan-v0", num_envs=3, vectorization_mode="vector_entry_point")
+    pol = QPVisualServo.from_env(v)
+    obs, _ = v.reset(seed=0)
+    clean = pol.predict(obs)[0]
+    with pytest.raises(ObservationError, match="target_px"):
+        pol.predict(_spoiled(obs, "target_px", np.inf, (2, 0)))
+    pol.reset()
+    assert np.array_equal(pol.predict(obs)[0], clean)  # no NaN left in a warm start
+    single = {k: x[0] for k, x in obs.items()}
+    with pytest.raises(ObservationError, match="batched servo of 3 envs"):
+        pol.predict(single)
+    with pytest.raises(ObservationError, match="batched servo of 3 envs"):
+        pol.predict({k: x[:2] for k, x in obs.items()})
+    with pytest.raises(ObservationError, match="must have shape"):
+        pol.predict({**obs, "q": np.zeros((3, 4))})
+    with pytest.raises(ObservationError, match="episode_start must be 3 booleans"):
+        pol.predict(obs, episode_start=np.array([True]))
+
+
+@pytest.mark.parametrize(
+    "name", ["qp-inverse-backlash", "qp-adaptive-inverse", "qp-play-estimator"]
+)
+def test_the_backlash_policies_check_their_input(name: str) -> None:
+    from agents.benchmark import policy_factory
+
+    env = gym.make("OCTScanBacklash-v0")
+    pol = policy_factory(name)(env)
+    obs, _ = env.reset(seed=0)
+    with pytest.raises(ObservationError, match="q_cmd"):
+        pol.predict(_spoiled(obs, "q_cmd", np.nan))
+    with pytest.raises(ObservationError, match="lacks"):
+        pol.predict({k: v for k, v in obs.items() if k != "q"})
+    with pytest.raises(ObservationError):
+        pol.predict(None)  # type: ignore[arg-type]
+    with pytest.raises(ObservationError, match="single"):
+        pol.predict({k: np.stack([v, v]) for k, v in obs.items()})
+    a, _ = pol.predict(obs)  # the state was not touched: it acts as on a fresh start
+    assert np.all(np.isfinite(a))
+
+
+def test_a_trained_agent_refuses_a_non_finite_observation() -> None:
+    from agents.residual import load_policy
+
+    env = gym.make("OCTScanBacklash-v0")
+    pol = load_policy("residual_sac", env)
+    obs, _ = env.reset(seed=10_000)
+    with pytest.raises(ObservationError, match="probe_px"):
+        pol.predict(_spoiled(obs, "probe_px", np.nan))
+    with pytest.raises(ObservationError, match="lacks"):
+        pol.predict({k: v for k, v in obs.items() if k != "progress"})
+    assert np.all(np.isfinite(pol.predict(obs)[0]))

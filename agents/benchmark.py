@@ -138,7 +138,7 @@ def policy_env(policy: str) -> str | None:
 
 
 def policy_factory(
-    policy: str, seed: int = 0, solver: str | None = None
+    policy: str, seed: int = 0, solver: str | None = None, force: bool = False
 ) -> Callable[[gym.Env], Policy]:
     """``qp`` | ``inverse_backlash`` | ``qp-adaptive-inverse`` | ``qp-play-estimator[-fused]`` |
     ``random``
@@ -166,7 +166,7 @@ def policy_factory(
     from agents.residual import load_policy
 
     path = resolve_model(policy)
-    return lambda env: load_policy(path, env)
+    return lambda env: load_policy(path, env, force=force)
 
 
 def not_applicable(policy: str, task: Task, force: bool = False) -> str | None:
@@ -192,7 +192,7 @@ def run_task(
     first = task.seeds(n)[0]
     _, records = evaluate(
         lambda: gym.make(task.env_id, **task.env_kwargs),
-        policy_factory(policy, seed=first),
+        policy_factory(policy, seed=first, force=True),  # not_applicable decided before
         n,
         first,
         progress=progress,

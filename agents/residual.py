@@ -458,23 +458,38 @@ def algo_class(algo: str) -> Any:
     return classes[algo]
 
 
-def load_policy(path: str | Path, env: gym.Env, trust_pickle: bool = False) -> ResidualPolicy:
+def load_policy(
+    path: str | Path, env: gym.Env, trust_pickle: bool = False, force: bool = False
+) -> ResidualPolicy:
     """A :class:`ResidualPolicy` from a shipped agent's name, an ``.agent.zip`` or an SB3 zip.
 
     ``.agent.zip`` archives load without pickle (:func:`agents.agent_file.load_agent`); a plain
     SB3 zip is pickled and is refused (:class:`~agents.agent_file.PickleRefusedError`) unless
     ``trust_pickle`` (then loaded by SB3, with a warning). The agent's observation layout must
-    equal the features this env yields (:class:`~agents.agent_file.AgentMismatchError`).
+    equal the features this env yields, and the env's id the one it was trained on unless
+    ``force`` (:class:`~agents.agent_file.AgentMismatchError`).
     """
     from agents.agent_file import AgentMismatchError, is_agent_file, load_agent, same_layout
     from agents.registry import resolve_model
     from agents.sb3_zip import load_sb3_zip
 
+    if not isinstance(path, str | Path):
+        raise TypeError(f"path must be an agent name or a file path, got {type(path).__name__}")
+    if not isinstance(env, gym.Env):
+        raise TypeError(
+            f"env must be a gymnasium env (gym.make of an OCTScan id), got {type(env).__name__}"
+        )
     p = resolve_model(path)
     if is_agent_file(p):
         model, meta = load_agent(p)
     else:
         model, meta = load_sb3_zip(p, trust_pickle=trust_pickle)
+    own, spec = meta.get("env_id"), env.unwrapped.spec or env.spec
+    if own is not None and spec is not None and spec.id != own and not force:
+        raise AgentMismatchError(
+            f"{p.name} was trained on {own}, not {spec.id}; pass force=True (--force) to run "
+            "it there anyway"
+        )
     pol = ResidualPolicy(
         model,
         env,

@@ -283,8 +283,9 @@ def _forbid_pickle(monkeypatch: pytest.MonkeyPatch) -> None:
 
 def test_shipped_agents_load_without_pickle(monkeypatch: pytest.MonkeyPatch) -> None:
     _forbid_pickle(monkeypatch)
-    env = gym.make(ENV_ID)
+    envs: dict[str, gym.Env] = {}
     for m in list_models():
+        env = envs.setdefault(m["env_id"], gym.make(m["env_id"]))  # each on its own env id
         pol = load_policy(m["name"], env)
         obs, _ = env.reset(seed=10_000)
         dq, _ = pol.predict(obs)

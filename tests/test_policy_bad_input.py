@@ -114,3 +114,16 @@ def test_a_trained_agent_refuses_a_non_finite_observation() -> None:
     with pytest.raises(ObservationError, match="lacks"):
         pol.predict({k: v for k, v in obs.items() if k != "progress"})
     assert np.all(np.isfinite(pol.predict(obs)[0]))
+
+
+def test_load_policy_refuses_another_env_id_unless_forced() -> None:
+    from agents.errors import AgentMismatchError
+    from agents.residual import load_policy
+
+    with pytest.raises(AgentMismatchError, match="trained on OCTScanBacklash-v0, not OCTScan-v0"):
+        load_policy("residual_sac", gym.make("OCTScan-v0"))  # the CLI's --force, as force=True
+    assert load_policy("residual_sac", gym.make("OCTScan-v0"), force=True) is not None
+    with pytest.raises(TypeError, match="path must be an agent name or a file path"):
+        load_policy(None, gym.make("OCTScan-v0"))  # type: ignore[arg-type]
+    with pytest.raises(TypeError, match="env must be a gymnasium env"):
+        load_policy("residual_sac", None)  # type: ignore[arg-type]

@@ -93,7 +93,8 @@ def policy_factory(args: argparse.Namespace) -> Callable[[Any], Any]:
 
     args.env = check_agent(policy, args.env, args.trust_pickle, args.force) or args.env_default
     path = agent_path(policy)
-    return lambda env: load_policy(path, env, trust_pickle=args.trust_pickle)
+    # check_agent refused another env id unless --force
+    return lambda env: load_policy(path, env, trust_pickle=args.trust_pickle, force=True)
 
 
 def require_fitting_env(policy: str, args: argparse.Namespace) -> None:

@@ -34,7 +34,8 @@ from agents.errors import AgentFileError, PickleRefusedError
 from agents.residual import ResidualWrapper, algo_class
 from agents.seeds import HELD_OUT_SEED, TRAIN_SEEDS, VALID_SEEDS
 from baselines.rollout import ZeroPolicy, run_episode
-from octscan_env.errors import OctscanError
+from octscan_env.envs.registration import ENV_IDS
+from octscan_env.errors import ConfigError, OctscanError
 
 
 class TrainingInterrupted(OctscanError, KeyboardInterrupt):
@@ -239,7 +240,7 @@ def check_resume(
     """Everything about ``resume`` that can be told without unpickling it."""
     if resume is None:
         if replay_buffer is not None:
-            raise ValueError("--replay-buffer is for --resume: name the checkpoint to resume too")
+            raise ConfigError("--replay-buffer is for --resume: name the checkpoint to resume too")
         return
     if not Path(resume).is_file():
         raise FileNotFoundError(f"--resume {resume}: no such checkpoint file")
@@ -247,12 +248,12 @@ def check_resume(
         raise AgentFileError(f"--resume {resume}: not a zip archive (corrupt checkpoint?)")
     ckpt_algo, steps = checkpoint_steps(resume)
     if ckpt_algo != algo:
-        raise ValueError(
+        raise ConfigError(
             f"--resume {resume}: a {ckpt_algo.upper()} checkpoint; resume it with --algo "
             f"{ckpt_algo}, not {algo}"
         )
     if timesteps <= steps:
-        raise ValueError(
+        raise ConfigError(
             f"--timesteps {timesteps}: with --resume it is the total to reach, and the checkpoint "
             f"is already at {steps} steps; ask for more than {steps}"
         )
@@ -262,16 +263,19 @@ def check_resume(
 
 def check_train_args(algo: str, timesteps: int, n_envs: int, seed: int) -> None:
     if algo not in ALGOS:
-        raise ValueError(f"algo must be one of {list(ALGOS)}, got {algo!r}")
+        raise ConfigError(f"algo must be one of {list(ALGOS)}, got {algo!r}")
+    for name, v in (("timesteps", timesteps), ("n_envs", n_envs), ("seed", seed)):
+        if isinstance(v, bool) or not isinstance(v, int | np.integer):
+            raise ConfigError(f"{name} must be an integer, got {v!r} ({type(v).__name__})")
     if timesteps < 1 or n_envs < 1:
-        raise ValueError(f"timesteps and n_envs must be >= 1, got {timesteps}, {n_envs}")
+        raise ConfigError(f"timesteps and n_envs must be >= 1, got {timesteps}, {n_envs}")
     if n_envs > MAX_N_ENVS:
-        raise ValueError(
+        raise ConfigError(
             f"n_envs {n_envs}: at most {MAX_N_ENVS} in-process envs (each one is a Python env with "
             "its monitor file); for more, use the batched env (gym.make_vec, agents.vec_adapter)"
         )
     if not 0 <= seed < TRAIN_SEEDS[1]:
-        raise ValueError(
+        raise ConfigError(
             f"training seed must be in [0, {TRAIN_SEEDS[1]}) (held-out evaluation uses >= {HELD_OUT_SEED})"
         )
 
@@ -302,8 +306,12 @@ def train(
     Both files are SB3 pickles: refused (:class:`PickleRefusedError`) unless ``trust_pickle``.
     """
     check_train_args(algo, timesteps, n_envs, seed)
-    if not (isinstance(threads, int) and threads >= 1):
-        raise ValueError(f"threads must be an int >= 1, got {threads!r}")
+    if isinstance(threads, bool) or not (isinstance(threads, int) and threads >= 1):
+        raise ConfigError(f"threads must be an int >= 1, got {threads!r}")
+    if env_id not in ENV_IDS:
+        raise ConfigError(f"env_id must be one of the OCTScan ids {list(ENV_IDS)}, got {env_id!r}")
+    if Path(out_dir).exists() and not Path(out_dir).is_dir():
+        raise ConfigError(f"out_dir {out_dir} exists and is not a directory")
     cfg = load_config(config_path, algo)
     validate(cfg, algo, env_id)
     check_resume(resume, replay_buffer, algo, timesteps, trust_pickle)

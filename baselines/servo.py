@@ -13,7 +13,7 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -29,7 +29,8 @@ from baselines.safety import (
     predict_latency,
 )
 from baselines.servo_qp import ServoQP
-from octscan_env.config import CameraConfig, EnvConfig, RobotConfig
+from octscan_env.config import CameraConfig, EnvConfig, RobotConfig, from_dict, replace
+from octscan_env.config.base import check_types
 from octscan_env.envs.task import gate_open
 from octscan_env.errors import ConfigError, ObservationError
 from octscan_env.sim.kinematics import Kinematics
@@ -71,12 +72,35 @@ class ServoConfig:
     # (else the estimate, an upper bound, can hold the probe at the bound for good); 0: off
     recover_mm: float = 0.2
 
+    # documented interval of every number (element-wise for tuples), checked by check_types
+    RANGES: ClassVar[dict[str, str]] = {
+        "chi_o": "(0, 1e12]",
+        "chi_i": "(0, 1e12]",
+        "chi_d": "(0, 1e12]",
+        "chi_c": "(0, 1e12]",
+        "chi_a": "(0, 1e12]",
+        "horizon": "[1, 1e6] steps",
+        "eta": "[-100, 100] mm",
+        "e_o_threshold": "(0, 1]",
+        "e_i_threshold": "(0, 1e4] px",
+        "latency_steps": "[0, 1] steps",
+        "delta_max": "(0, 100] mm",
+        "delta_margin": "[0, 100] mm",
+        "range_mm": "(0, 100] mm",
+        "contact_tol": "[0, 100] mm",
+        "normal_filter": "(0, 1]",
+        "retreat_mm": "[0, 100] mm",
+        "normal_sigmas": "[0, 100]",
+        "recover_mm": "[0, 100] mm",
+    }
+
     @classmethod
     def paper(cls, **kwargs: Any) -> ServoConfig:
         """The paper's servo (Algorithm 1, eqs 6-20), without our safety layer."""
-        return cls(safety=False, **kwargs)
+        return cls(**{"safety": False, **kwargs})
 
     def __post_init__(self) -> None:
+        check_types(self)  # types (finite reals, bools, the eta triple) and RANGES
         if min(self.chi_o, self.chi_i, self.chi_d) <= 0:
             raise ConfigError("chi_o, chi_i and chi_d must be > 0")
         if not (0 < self.chi_a < self.chi_c):
@@ -162,6 +186,30 @@ def check_finite(observation: Any, keys: Any = SERVO_KEYS) -> None:
             )
 
 
+def servo_config(config: Any, overrides: Mapping[str, Any] | None = None) -> ServoConfig:
+    """A :class:`ServoConfig` from ``config`` (None, a ServoConfig or a mapping of its fields)
+    with ``overrides`` applied; unknown names are a :class:`ConfigError` listing the valid ones."""
+    if config is None:
+        cfg = ServoConfig()
+    elif isinstance(config, ServoConfig):
+        cfg = config
+    elif isinstance(config, Mapping):
+        cfg = from_dict(ServoConfig, config)
+    else:
+        raise ConfigError(
+            f"config must be a ServoConfig or a mapping of its fields, got {type(config).__name__}"
+        )
+    if overrides:
+        fields = {f.name for f in dataclasses.fields(ServoConfig)}
+        unknown = sorted(set(overrides) - fields)
+        if unknown:
+            raise ConfigError(
+                f"unknown ServoConfig fields {unknown}; valid ones are {sorted(fields)}"
+            )
+        cfg = replace(cfg, **overrides)  # YAML lists become tuples, as in from_dict
+    return cfg
+
+
 class QPVisualServo:
     """Computes ``dq`` from an ``OCTScan`` observation by solving the QP of eqs 6-20.
 
@@ -176,9 +224,7 @@ class QPVisualServo:
         config: ServoConfig | None = None,
         **overrides: Any,
     ) -> None:
-        cfg = config or ServoConfig()
-        if overrides:
-            cfg = dataclasses.replace(cfg, **overrides)
+        cfg = servo_config(config, overrides)
         self.config = cfg
         self.kin = Kinematics(robot, camera)
         self.rect = camera.visibility_rect
@@ -215,19 +261,23 @@ class QPVisualServo:
                 f"its make_vec), got {type(base).__name__}; for another robot build the servo "
                 "from its RobotConfig and CameraConfig"
             )
-        cfg = config or ServoConfig(
-            eta=tuple(ec.oct.eta),
-            e_o_threshold=ec.task.e_o_threshold,
-            e_i_threshold=ec.task.e_i_threshold,
-            latency_steps=ec.backlash.sensing_latency,
-            delta_max=ec.contact.delta_max,
-            range_mm=ec.oct.range_mm,
-            contact_tol=ec.oct.contact_tol,
-            integrate_indentation=ec.sensing != "model",
-            # the running mean is for the cone disturbance of the normal (psi); without it the
-            # normal is exact (model) or within 0.05 deg (the board, vision) and a mean would only
-            # lag it: along a curved path, and after board re-fits (stalled gates, measured)
-            normal_filter=ServoConfig.normal_filter if ec.perception.psi_deg > 0 else 1.0,
+        cfg = (
+            servo_config(config)
+            if config is not None
+            else ServoConfig(
+                eta=tuple(ec.oct.eta),
+                e_o_threshold=ec.task.e_o_threshold,
+                e_i_threshold=ec.task.e_i_threshold,
+                latency_steps=ec.backlash.sensing_latency,
+                delta_max=ec.contact.delta_max,
+                range_mm=ec.oct.range_mm,
+                contact_tol=ec.oct.contact_tol,
+                integrate_indentation=ec.sensing != "model",
+                # the running mean is for the cone disturbance of the normal (psi); without it the
+                # normal is exact (model) or within 0.05 deg (the board, vision) and a mean would only
+                # lag it: along a curved path, and after board re-fits (stalled gates, measured)
+                normal_filter=ServoConfig.normal_filter if ec.perception.psi_deg > 0 else 1.0,
+            )
         )
         if isinstance(base, gym.vector.VectorEnv):
             from baselines.batched_servo import BatchedQPServo
@@ -235,11 +285,12 @@ class QPVisualServo:
             solver = overrides.pop("batch_solver", "proxqp")
             if config is None:  # no batched safety layer yet: the paper's servo
                 cfg = dataclasses.replace(cfg, safety=False)
-            if overrides:
-                cfg = dataclasses.replace(cfg, **overrides)
+            cfg = servo_config(cfg, overrides)
             return BatchedQPServo(
                 base.num_envs, base.cfg.robot, base.cfg.camera, cfg, solver=solver
             )
+        if "batch_solver" in overrides:
+            raise ConfigError("batch_solver is for a batched env (gym.make_vec); use solver=...")
         return cls(base.cfg.robot, base.cfg.camera, cfg, **overrides)
 
     def reset(self) -> None:

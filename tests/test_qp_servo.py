@@ -188,3 +188,33 @@ def test_predict_rejects_observations_that_are_not_the_envs(batched: bool) -> No
 def test_from_env_refuses_an_env_that_is_not_octscan() -> None:
     with pytest.raises(ConfigError, match="needs an OCTScan env"):
         QPVisualServo.from_env(gym.make("Pendulum-v1"))
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"chi_o": float("nan")}, "chi_o must be finite"),
+        ({"chi_i": float("inf")}, "chi_i must be finite"),
+        ({"eta": (float("nan"), 0.0, 0.0)}, r"eta\[0\] must be finite"),
+        ({"eta": (1.0,)}, "eta must have 3 elements"),
+        ({"e_o_threshold": -1.0}, r"e_o_threshold must be in \(0, 1\]"),
+        ({"range_mm": 0.0}, "range_mm must be in"),
+        ({"safety": "no"}, "safety must be a bool"),
+        ({"chi_d": "1"}, "chi_d must be a real number"),
+        ({"nope": 1}, r"unknown ServoConfig fields \['nope'\]; valid ones are"),
+        ({"batch_solver": "proxqp"}, "batch_solver is for a batched env"),
+        ({"config": 3}, "config must be a ServoConfig or a mapping"),
+    ],
+)
+def test_servo_settings_are_checked(kwargs: dict, match: str) -> None:
+    """Nonsense settings (NaN weights, a string for a bool, unknown names) are a ConfigError, not
+    a servo that outputs zeros forever or a raw TypeError."""
+    with pytest.raises(ConfigError, match=match):
+        QPVisualServo.from_env(gym.make("OCTScan-v0"), **kwargs)
+
+
+def test_servo_settings_from_yaml_like_values() -> None:
+    env = gym.make("OCTScan-v0")
+    assert QPVisualServo.from_env(env, eta=[2.0, 0.2, -0.1]).config.eta == (2.0, 0.2, -0.1)
+    assert QPVisualServo.from_env(env, config={"chi_o": 2.0}).config.chi_o == 2.0
+    assert ServoConfig.paper(safety=True).safety  # an explicit choice wins over the preset

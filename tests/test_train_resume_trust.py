@@ -116,3 +116,36 @@ def test_n_envs_has_an_upper_bound(tmp_path: Path) -> None:
     err = _fails(["train", "--n-envs", "100000", "--timesteps", "8", "--out", str(out)])
     assert "at most 1024 in-process envs" in err
     assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"timesteps": "10"}, "timesteps must be an integer"),
+        ({"n_envs": "2"}, "n_envs must be an integer"),
+        ({"seed": None}, "seed must be an integer"),
+        ({"timesteps": True}, "timesteps must be an integer"),
+        ({"env_id": "Pendulum-v1"}, "env_id must be one of the OCTScan ids"),
+        ({"threads": 0}, "threads must be an int >= 1"),
+    ],
+)
+def test_train_refuses_bad_arguments_before_any_file(
+    tmp_path: Path, kwargs: dict, match: str
+) -> None:
+    from agents.train import train
+    from octscan_env.errors import ConfigError
+
+    out = tmp_path / "o"
+    with pytest.raises(ConfigError, match=match):
+        train(**{"timesteps": 100, "out_dir": out, "progress_bar": False, **kwargs})
+    assert not out.exists()
+
+
+def test_train_refuses_a_file_as_out_dir(tmp_path: Path) -> None:
+    from agents.train import train
+    from octscan_env.errors import ConfigError
+
+    f = tmp_path / "afile"
+    f.write_text("x")
+    with pytest.raises(ConfigError, match="exists and is not a directory"):
+        train(timesteps=100, out_dir=f, progress_bar=False)

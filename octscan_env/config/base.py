@@ -233,4 +233,10 @@ def from_dict(cls: type[T], data: Mapping[str, Any] | T | None) -> T:
 def replace(obj: T, **changes: Any) -> T:
     """:func:`dataclasses.replace` with plain values converted as in :func:`from_dict`."""
     hints = _hints(type(obj))
+    fields = {f.name for f in dataclasses.fields(obj)}
+    unknown = sorted(set(changes) - fields)
+    if unknown:
+        raise ConfigError(
+            f"unknown {type(obj).__name__} keys {unknown}; valid keys are {sorted(fields)}"
+        )
     return dataclasses.replace(obj, **{k: _convert(hints[k], v) for k, v in changes.items()})  # type: ignore[type-var]

@@ -14,8 +14,30 @@ from typing import Any, ClassVar
 import numpy as np
 
 from baselines.servo import QPVisualServo
-from octscan_env.errors import ObservationError
+from octscan_env.errors import ConfigError, ObservationError
 from octscan_env.sim.actuation import play_operator
+
+
+def require_backlash_env(env: Any, who: str, backlash: bool = True) -> None:
+    """:class:`ConfigError` unless ``env`` is one OCTScan env (on the backlash robot if
+    ``backlash``)."""
+    import gymnasium as gym
+
+    from octscan_env.config import EnvConfig
+
+    base = getattr(env, "unwrapped", env)
+    if isinstance(base, gym.vector.VectorEnv) or not isinstance(
+        getattr(base, "cfg", None), EnvConfig
+    ):
+        raise ConfigError(
+            f"{who}.from_env needs one OCTScan env (gym.make('OCTScanBacklash-v0'); it runs on a "
+            f"single env, not a batch), got {type(base).__name__}"
+        )
+    if backlash and base.cfg.robot_model != "backlash":
+        raise ConfigError(
+            f"{who} compensates tendon backlash: use it on OCTScanBacklash-v0 or "
+            f"OCTScanBacklashVision-v0, not on the {base.cfg.robot_model!r} robot"
+        )
 
 
 class InverseBacklashServo:
@@ -70,6 +92,7 @@ class InverseBacklashServo:
 
     @classmethod
     def from_env(cls, env: Any, **servo_overrides: Any) -> InverseBacklashServo:
+        require_backlash_env(env, cls.__name__)
         servo = QPVisualServo.from_env(env, **servo_overrides)
         return cls(
             servo,
@@ -219,6 +242,7 @@ class AdaptiveInverseBacklashServo(InverseBacklashServo):
     @classmethod
     def from_env(cls, env: Any, **servo_overrides: Any) -> AdaptiveInverseBacklashServo:
         """The env's configured width RANGE (prior knowledge), never the episode's draws."""
+        require_backlash_env(env, cls.__name__)
         bl = env.unwrapped.cfg.backlash
         servo = QPVisualServo.from_env(env, **servo_overrides)
         lo, hi = np.asarray(bl.width_low), np.asarray(bl.width_high)

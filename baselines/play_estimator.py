@@ -55,6 +55,7 @@ from baselines.inverse_backlash import (
     InverseBacklashServo,
     _encoder_camera,
     default_deadzone_frac,
+    require_backlash_env,
 )
 from baselines.servo import QPVisualServo
 from octscan_env.errors import ConfigError
@@ -206,6 +207,7 @@ class PlayEstimatingServo(InverseBacklashServo):
 
         ``tip_fusion`` and ``camera_gain`` are this estimator's (``__init__``); every other
         keyword goes to :meth:`QPVisualServo.from_env`."""
+        require_backlash_env(env, cls.__name__, backlash=False)  # its estimate runs on any robot
         u = env.unwrapped
         if _encoder_camera(env):
             raise ConfigError(

@@ -9,6 +9,8 @@ from typing import Any, Protocol, runtime_checkable
 import gymnasium as gym
 import numpy as np
 
+from octscan_env.errors import ConfigError
+
 METRICS = ("orientation", "image_px", "depth_mm", "position_mm")
 TRACE_KEYS = ("tip", "target", "tip_px", "target_px_ck", "camera", "axis", "q", "tip_depth")
 
@@ -70,7 +72,9 @@ class RandomPolicy:
         deterministic: bool = True,
     ) -> tuple[np.ndarray, Any]:
         lo, hi = self.action_space.low, self.action_space.high
-        return self.rng.uniform(lo, hi).astype(np.float32), state
+        q = np.asarray(observation["q"]) if isinstance(observation, dict) else None
+        size = None if q is None or q.ndim == 1 else (q.shape[0], *lo.shape)  # a batch: (N, 5)
+        return self.rng.uniform(lo, hi, size).astype(np.float32), state
 
 
 @dataclass
@@ -166,8 +170,19 @@ def evaluate(
     desc: str = "episodes",
 ) -> tuple[dict[str, Any], list[EpisodeRecord]]:
     """Evaluate over ``episodes`` seeded episodes (seeds ``seed, seed + 1, ...``): summary, records."""
+    for name, v in (("episodes", episodes), ("seed", seed)):
+        if isinstance(v, bool) or not isinstance(v, int | np.integer):
+            raise ConfigError(f"{name} must be an integer, got {v!r} ({type(v).__name__})")
     if episodes < 1:
-        raise ValueError(f"episodes must be >= 1, got {episodes}")
+        raise ConfigError(f"episodes must be >= 1, got {episodes}")
+    if seed < 0:
+        raise ConfigError(f"seed must be >= 0, got {seed}")
+    if not (callable(make_env) and callable(make_policy)):
+        raise ConfigError(
+            "make_env and make_policy must be callables (e.g. lambda: gym.make(ID) and "
+            "QPVisualServo.from_env), got "
+            f"{type(make_env).__name__} and {type(make_policy).__name__}"
+        )
     from tqdm.auto import tqdm
 
     env = make_env()

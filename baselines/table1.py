@@ -8,6 +8,7 @@ from typing import Any
 import gymnasium as gym
 
 from baselines.rollout import METRICS, evaluate
+from octscan_env.errors import ConfigError
 
 # Table I of the paper: psi -> metric -> (avg, max)
 PAPER_TABLE1: dict[int, dict[str, tuple[float, float]]] = {
@@ -60,7 +61,11 @@ def table1(
     from baselines.servo import QPVisualServo
 
     if servo not in ("paper", "safe"):
-        raise ValueError(f"servo must be 'paper' or 'safe', got {servo!r}")
+        raise ConfigError(f"servo must be 'paper' or 'safe', got {servo!r}")
+    if isinstance(psis, str | bytes) or not isinstance(psis, Sequence) or not psis:
+        raise ConfigError(f"psis must be a non-empty sequence of angles [deg], got {psis!r}")
+    if not all(isinstance(p, int | float) and not isinstance(p, bool) for p in psis):
+        raise ConfigError(f"psis must hold numbers (angles in degrees), got {list(psis)!r}")
     rows = []
     for psi in psis:
         metrics, records = evaluate(

@@ -114,3 +114,35 @@ def test_figure_cli(tmp_path) -> None:
     out = tmp_path / "fig4.png"
     assert main(["figure", "--out", str(out)]) == 0
     assert out.stat().st_size > 10_000
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"psis": "84"}, "psis must be a non-empty sequence"),
+        ({"psis": ()}, "psis must be a non-empty sequence"),
+        ({"psis": 5}, "psis must be a non-empty sequence"),
+        ({"psis": ("84",)}, "psis must hold numbers"),
+        ({"episodes": "2"}, "episodes must be an integer"),
+        ({"episodes": 1.5}, "episodes must be an integer"),
+        ({"seed": -1}, "seed must be >= 0"),
+        ({"seed": None}, "seed must be an integer"),
+    ],
+)
+def test_table1_refuses_bad_arguments(kwargs: dict, match: str) -> None:
+    from octscan_env.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=match):
+        table1(**{"episodes": 1, "psis": (0,), "progress": False, **kwargs})
+
+
+def test_random_policy_follows_the_batch() -> None:
+    import gymnasium as gym
+    import numpy as np
+
+    from baselines.rollout import RandomPolicy
+
+    v = gym.make_vec("OCTScan-v0", num_envs=2, vectorization_mode="vector_entry_point")
+    obs, _ = v.reset(seed=0)
+    a, _ = RandomPolicy(v.single_action_space, seed=0).predict(obs)
+    assert a.shape == (2, 5) and np.all(np.abs(a) <= v.single_action_space.high)

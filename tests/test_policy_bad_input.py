@@ -127,3 +127,13 @@ def test_load_policy_refuses_another_env_id_unless_forced() -> None:
         load_policy(None, gym.make("OCTScan-v0"))  # type: ignore[arg-type]
     with pytest.raises(TypeError, match="env must be a gymnasium env"):
         load_policy("residual_sac", None)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("env_id", ["OCTScan-v0", "Pendulum-v1"])
+def test_the_backlash_compensators_refuse_an_env_without_backlash(env_id: str) -> None:
+    from baselines.inverse_backlash import AdaptiveInverseBacklashServo, InverseBacklashServo
+    from octscan_env.errors import ConfigError
+
+    for cls in (InverseBacklashServo, AdaptiveInverseBacklashServo):
+        with pytest.raises(ConfigError, match=r"compensates tendon backlash|needs one OCTScan env"):
+            cls.from_env(gym.make(env_id))

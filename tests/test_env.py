@@ -241,3 +241,20 @@ def test_success_needs_the_path_covered_not_only_finished() -> None:
     env = gym.make("OCTScan-v0")
     rec = run_episode(env, QPVisualServo.from_env(env), seed=0)
     assert rec.finished and rec.coverage >= 0.95 and rec.success
+
+
+def test_a_path_longer_than_the_episode_warns_at_construction() -> None:
+    """943 samples on the timed schedule need 973 steps, more than the registered 600."""
+    path = {"kind": "circle", "radius": 30.0, "start_xy": [-30, 0], "spacing": 0.2}
+    with pytest.warns(UserWarning, match="needs at least 973 steps, more than the registered 600"):
+        gym.make("OCTScan-v0", path=path)
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        gym.make("OCTScan-v0")  # the default path fits
+
+
+def test_a_start_noise_that_lands_on_the_joint_limits_is_refused() -> None:
+    with pytest.raises(ConfigError, match=r"start_noise\[1\].*must be <= 1.0 rad"):
+        gym.make("OCTScan-v0", config={"task": {"start_noise": [2.0, 3.0]}})

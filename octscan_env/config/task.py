@@ -8,6 +8,8 @@ from typing import ClassVar
 
 from octscan_env.config.base import check_types, require
 
+MAX_START_NOISE_RAD = 1.0  # [rad] start_noise's joint part; 1.5 measured fine, 3 stalls 3 of 4
+
 
 @dataclass(frozen=True)
 class TaskConfig:
@@ -50,6 +52,12 @@ class TaskConfig:
 
     def __post_init__(self) -> None:
         check_types(self)
+        require(
+            self.start_noise[1] <= MAX_START_NOISE_RAD,
+            f"TaskConfig.start_noise[1] (the joints' perturbation) must be <= "
+            f"{MAX_START_NOISE_RAD} rad, got {self.start_noise[1]}: beyond it the start pose "
+            "lands on the joint limits (beta +-2.1, alpha -4.71), where the servo stalls",
+        )
         require(
             self.schedule in ("timed", "gated", None),
             f"TaskConfig.schedule must be 'timed' or 'gated', got {self.schedule!r}",

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import copy
 import math
+import warnings
 from collections.abc import Mapping
 from typing import Any
 
@@ -14,6 +15,7 @@ from gymnasium import spaces
 from octscan_env.config import EnvConfig, PathConfig, SurfaceConfig, replace
 from octscan_env.envs.observation import FeatureObservation
 from octscan_env.envs.options import build_config, resolve_defaults
+from octscan_env.envs.registration import MAX_EPISODE_STEPS
 from octscan_env.envs.robots import ROBOT_MODELS, RobotModel
 from octscan_env.envs.sensing import SENSING_MODES, SensingMode
 from octscan_env.envs.task import PathTask, gate_open, reward_terms, weighted_sum
@@ -160,6 +162,7 @@ class OCTScanEnv(gym.Env):
         self.robot_model: RobotModel = robot_cls(cfg)
         self._sensing_cls = sensing_cls
         self._build_scene(cfg)
+        warn_episode_length(cfg.task, len(self.task.targets))  # random scenes are sized to fit
         self.scene_info: dict[str, Any] = {"kind": "fixed", "draws": 0, **self._scene_summary()}
         self._q_min = np.asarray(
             cfg.robot.q_min, dtype=float
@@ -355,6 +358,23 @@ class OCTScanEnv(gym.Env):
     def features(self) -> Features | None:
         """The perception's latest estimate (what the observation was built from)."""
         return self._features
+
+
+def warn_episode_length(task: Any, n_samples: int, limit: int = MAX_EPISODE_STEPS) -> None:
+    """Warn when the path cannot be finished within the registered time limit: the timed
+    schedule needs ``positioning_steps + n_samples`` steps, the gated one at least ``n_samples``
+    (the env cannot see a ``max_episode_steps`` given to ``gym.make``: gymnasium keeps it in the
+    TimeLimit wrapper)."""
+    need = n_samples + (task.positioning_steps if task.schedule == "timed" else 0)
+    if need > limit:
+        warnings.warn(
+            f"the path has {n_samples} samples and the {task.schedule} schedule needs at least "
+            f"{need} steps, more than the registered {limit} (max_episode_steps): the episode "
+            "is truncated before the path's end. Widen PathConfig.spacing, shorten the path, or "
+            "pass gym.make(..., max_episode_steps=...) above it",
+            UserWarning,
+            stacklevel=3,
+        )
 
 
 def check_action(action: Any) -> np.ndarray:

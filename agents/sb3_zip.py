@@ -57,13 +57,18 @@ def refusal(path: str | Path) -> str:
     )
 
 
-def _algo_from_data(path: Path) -> str:
-    """The algorithm of an SB3 zip from the keys of its ``data`` JSON (no unpickling)."""
+def sb3_data(path: str | Path) -> dict[str, Any]:
+    """The ``data`` JSON of an SB3 zip, read as plain JSON: its pickled entries stay strings."""
     with zipfile.ZipFile(path) as zf:
         try:
-            data = json.loads(zf.read("data").decode("utf-8"))
-        except (KeyError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+            return dict(json.loads(zf.read("data").decode("utf-8")))
+        except (KeyError, UnicodeDecodeError, json.JSONDecodeError, TypeError, ValueError) as exc:
             raise AgentFileError(f"{path}: unreadable SB3 'data' member ({exc})") from exc
+
+
+def algo_from_data(path: str | Path, data: dict[str, Any] | None = None) -> str:
+    """The algorithm of an SB3 zip from the keys of its ``data`` JSON (no unpickling)."""
+    data = sb3_data(path) if data is None else data
     for key, algo in ALGO_MARKERS:
         if key in data:
             return algo
@@ -104,7 +109,7 @@ def load_sb3_zip(path: str | Path, trust_pickle: bool = False) -> tuple[Any, dic
         stacklevel=2,
     )
     meta = sb3_metadata(p)
-    algo = meta["algo"] if meta is not None else _algo_from_data(p)
+    algo = meta["algo"] if meta is not None else algo_from_data(p)
     model = algo_class(algo).load(str(p), device="cpu")
     if meta is None:
         keys = list(getattr(model.observation_space, "spaces", {}))
@@ -126,10 +131,12 @@ def load_sb3_zip(path: str | Path, trust_pickle: bool = False) -> tuple[Any, dic
 
 __all__ = [
     "DEFAULT_SCALE",
+    "algo_from_data",
     "is_sb3_zip",
     "load_sb3_zip",
     "refusal",
     "require_sb3_zip",
+    "sb3_data",
     "sb3_metadata",
     "sidecar_path",
 ]

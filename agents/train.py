@@ -221,13 +221,11 @@ def resume_refusal(ckpt: str | Path) -> str:
 
 def checkpoint_steps(ckpt: str | Path) -> tuple[str, int]:
     """Algorithm and step count of an SB3 checkpoint zip, from its ``data`` JSON (no unpickling)."""
-    from agents.sb3_zip import _algo_from_data
+    from agents.sb3_zip import algo_from_data, sb3_data
 
-    ckpt = Path(ckpt)
-    algo = _algo_from_data(ckpt)  # AgentFileError when the zip has no readable 'data'
-    with zipfile.ZipFile(ckpt) as zf:
-        steps = json.loads(zf.read("data").decode("utf-8")).get("num_timesteps", 0)
-    return algo, int(steps) if isinstance(steps, int) else 0
+    data = sb3_data(ckpt)  # AgentFileError when the zip has no readable 'data'
+    steps = data.get("num_timesteps", 0)
+    return algo_from_data(ckpt, data), steps if isinstance(steps, int) else 0
 
 
 def check_resume(

@@ -10,7 +10,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import shutil
-import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -105,13 +104,7 @@ def preflight(args: argparse.Namespace) -> None:
         raise CLIError(f"--config {args.config}: no such file")
     cfg = load_config(args.config, args.algo)  # validated: unknown keys, types, ranges
     gym.make(args.env, **dict(cfg.env_kwargs)).close()
-    if args.resume is not None:
-        r = Path(args.resume)
-        if not r.is_file():
-            raise CLIError(f"--resume {args.resume}: no such file")
-        if not zipfile.is_zipfile(r):
-            raise CLIError(f"--resume {args.resume}: not a zip archive (corrupt checkpoint?)")
-    try:  # the algorithm, step count and trust of a checkpoint, read without unpickling it
+    try:  # the file, algorithm, step count and trust of a checkpoint, read without unpickling
         check_resume(args.resume, args.replay_buffer, args.algo, args.timesteps, args.trust_pickle)
     except (ValueError, FileNotFoundError) as exc:
         raise CLIError(str(exc)) from exc

@@ -201,7 +201,7 @@ def test_from_env_refuses_an_env_that_is_not_octscan() -> None:
         ({"range_mm": 0.0}, "range_mm must be in"),
         ({"safety": "no"}, "safety must be a bool"),
         ({"chi_d": "1"}, "chi_d must be a real number"),
-        ({"nope": 1}, r"unknown ServoConfig fields \['nope'\]; valid ones are"),
+        ({"nope": 1}, r"unknown ServoConfig keys \['nope'\]; valid keys are \['chi_a'"),
         ({"batch_solver": "proxqp"}, "batch_solver is for a batched env"),
         ({"config": 3}, "config must be a ServoConfig or a mapping"),
     ],

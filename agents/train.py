@@ -34,6 +34,7 @@ from agents.errors import AgentFileError, PickleRefusedError
 from agents.residual import ResidualWrapper, algo_class
 from agents.seeds import HELD_OUT_SEED, TRAIN_SEEDS, VALID_SEEDS
 from baselines.rollout import ZeroPolicy, run_episode
+from octscan_env.config.base import require_int
 from octscan_env.envs.registration import ENV_IDS
 from octscan_env.errors import ConfigError, OctscanError
 
@@ -263,8 +264,7 @@ def check_train_args(algo: str, timesteps: int, n_envs: int, seed: int) -> None:
     if algo not in ALGOS:
         raise ConfigError(f"algo must be one of {list(ALGOS)}, got {algo!r}")
     for name, v in (("timesteps", timesteps), ("n_envs", n_envs), ("seed", seed)):
-        if isinstance(v, bool) or not isinstance(v, int | np.integer):
-            raise ConfigError(f"{name} must be an integer, got {v!r} ({type(v).__name__})")
+        require_int(name, v)
     if timesteps < 1 or n_envs < 1:
         raise ConfigError(f"timesteps and n_envs must be >= 1, got {timesteps}, {n_envs}")
     if n_envs > MAX_N_ENVS:

@@ -9,6 +9,7 @@ from typing import Any, Protocol, runtime_checkable
 import gymnasium as gym
 import numpy as np
 
+from octscan_env.config.base import require_int
 from octscan_env.errors import ConfigError
 
 METRICS = ("orientation", "image_px", "depth_mm", "position_mm")
@@ -171,8 +172,7 @@ def evaluate(
 ) -> tuple[dict[str, Any], list[EpisodeRecord]]:
     """Evaluate over ``episodes`` seeded episodes (seeds ``seed, seed + 1, ...``): summary, records."""
     for name, v in (("episodes", episodes), ("seed", seed)):
-        if isinstance(v, bool) or not isinstance(v, int | np.integer):
-            raise ConfigError(f"{name} must be an integer, got {v!r} ({type(v).__name__})")
+        require_int(name, v)
     if episodes < 1:
         raise ConfigError(f"episodes must be >= 1, got {episodes}")
     if seed < 0:

@@ -108,6 +108,12 @@ def _check_value(path: str, hint: Any, value: Any) -> None:
         raise _type_error(path, hint.__name__, value)
 
 
+def require_int(name: str, value: Any) -> None:
+    """:class:`ConfigError` unless ``value`` is an integer (not a bool): the check of a field
+    annotated ``int``, for plain function arguments."""
+    _check_value(name, int, value)
+
+
 def check_types(obj: Any) -> None:
     """Check every field of dataclass ``obj`` against its annotation (see module docstring),
     then against the documented interval of its class's ``RANGES`` table (:func:`check_ranges`)."""

@@ -139,14 +139,7 @@ class OCTScanEnv(gym.Env):
         **keywords: Any,
     ) -> None:
         cfg = build_config(config, **keywords)
-        if cfg.robot_model not in ROBOT_MODELS:
-            raise ConfigError(
-                f"robot must be one of {sorted(ROBOT_MODELS)}, got {cfg.robot_model!r}"
-            )
-        if cfg.sensing not in SENSING_MODES:
-            raise ConfigError(
-                f"sensing must be one of {sorted(SENSING_MODES)}, got {cfg.sensing!r}"
-            )
+        check_composition(cfg)
         if cfg.sensing != "model" and cfg.perception.camera_estimate is not None:
             raise ConfigError(
                 "camera_estimate is for model sensing: the vision pipeline estimates the camera"
@@ -358,6 +351,14 @@ class OCTScanEnv(gym.Env):
     def features(self) -> Features | None:
         """The perception's latest estimate (what the observation was built from)."""
         return self._features
+
+
+def check_composition(cfg: EnvConfig) -> None:
+    """:class:`ConfigError` unless ``cfg`` names a known robot model and sensing mode."""
+    if cfg.robot_model not in ROBOT_MODELS:
+        raise ConfigError(f"robot must be one of {sorted(ROBOT_MODELS)}, got {cfg.robot_model!r}")
+    if cfg.sensing not in SENSING_MODES:
+        raise ConfigError(f"sensing must be one of {sorted(SENSING_MODES)}, got {cfg.sensing!r}")
 
 
 def warn_episode_length(task: Any, n_samples: int, limit: int = MAX_EPISODE_STEPS) -> None:

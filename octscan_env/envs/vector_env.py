@@ -22,10 +22,8 @@ from gymnasium.vector.utils import batch_space
 
 from octscan_env.envs import heap
 from octscan_env.envs.observation import GAP_CAP
-from octscan_env.envs.octscan import OCTScanEnv
+from octscan_env.envs.octscan import OCTScanEnv, check_composition
 from octscan_env.envs.options import build_config
-from octscan_env.envs.robots import ROBOT_MODELS
-from octscan_env.envs.sensing import SENSING_MODES
 from octscan_env.envs.vector_perception import (
     _FEATURES,
     RngCalls,
@@ -107,10 +105,7 @@ def model_robot(robot: str | None, env_kwargs: Mapping[str, Any]) -> str:
     the config's), validated as :class:`OCTScanEnv` validates it; model sensing only."""
     keywords = {k: v for k, v in env_kwargs.items() if k not in ("config", "render_mode")}
     cfg = build_config(env_kwargs.get("config"), **keywords, robot=robot)
-    if cfg.robot_model not in ROBOT_MODELS:
-        raise ConfigError(f"robot must be one of {sorted(ROBOT_MODELS)}, got {cfg.robot_model!r}")
-    if cfg.sensing not in SENSING_MODES:
-        raise ConfigError(f"sensing must be one of {sorted(SENSING_MODES)}, got {cfg.sensing!r}")
+    check_composition(cfg)  # the single env's check of the names
     if cfg.sensing != "model":
         raise ConfigError("the batched env is for model sensing; use gym.make for vision")
     if cfg.robot_model not in ROBOTS:

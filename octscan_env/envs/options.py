@@ -6,6 +6,7 @@ Precedence: the config (or its dict) first, then the keyword shortcuts on top; t
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Mapping
 from typing import Any
@@ -82,6 +83,12 @@ def build_config(config: EnvConfig | Mapping[str, Any] | None, **keywords: Any) 
 
 
 PRESET_KEYWORDS = ("robot", "sensing")  # what every registered id passes (registration.PRESETS)
+# EnvConfig's defaults of those fields (plain strings: no EnvConfig built per gym.make)
+_DEFAULTS = {
+    f.name: f.default
+    for f in dataclasses.fields(EnvConfig)
+    if f.name in {SHORTCUTS[k][1] for k in PRESET_KEYWORDS}
+}
 
 
 def check_preset_conflicts(
@@ -91,14 +98,12 @@ def check_preset_conflicts(
     every id passes ``robot`` and ``sensing``, which would otherwise override it silently."""
     if config is None:
         return
-    default = EnvConfig()
     for key in PRESET_KEYWORDS:
         value = keywords.get(key)
         name = SHORTCUTS[key][1]
         given = getattr(cfg, name)
-        explicit = (
-            name in config if isinstance(config, Mapping) else given != getattr(default, name)
-        )
+        # a mapping names what it sets; an EnvConfig instance only differs from the default
+        explicit = name in config if isinstance(config, Mapping) else given != _DEFAULTS[name]
         if value is not None and explicit and given != value:
             raise ConfigError(
                 f"config {name}={given!r} conflicts with {key}={value!r} (the env id's preset, or "

@@ -13,7 +13,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from baselines.servo import QPVisualServo
+from baselines.servo import QPVisualServo, check_finite, check_observation
 from octscan_env.errors import ConfigError, ObservationError
 from octscan_env.sim.actuation import play_operator
 
@@ -140,8 +140,6 @@ class InverseBacklashServo:
     def _check_single(self, observation: Any) -> None:
         """:class:`ObservationError` unless one env's finite observation: checked before the play
         model sees it (a NaN there would stay in its state)."""
-        from baselines.servo import check_finite, check_observation
-
         check_observation(observation, self.OWN_KEYS)
         check_finite(observation, self.OWN_KEYS)
         if np.asarray(observation["q_cmd"]).ndim != 1:

@@ -25,10 +25,14 @@ _ZERO33 = np.zeros((3, 3))
 
 
 # --------------------------------------------------------------------------- objectives
-def orientation_objective(n: np.ndarray, m: np.ndarray, J_d: np.ndarray) -> Objective:
-    """Eq (10): M_o = J_da' m m' J_da, c_o = J_da' m (n'm), with J_da = [J_d 0]."""
+def orientation_objective(
+    n: np.ndarray, m: np.ndarray, J_d: np.ndarray, tilt: float = 0.0
+) -> Objective:
+    """Eq (10): M_o = J_da' m m' J_da, c_o = J_da' m (n'm), with J_da = [J_d 0]; a ``tilt``
+    (our safety layer: the feasibility sweep's body lift) makes the target n'm = tilt."""
     row = np.concatenate([m @ J_d, np.zeros(3)])  # (5,) m' J_da
-    return np.outer(row, row), row * float(n @ m)
+    nm = float(n @ m)
+    return np.outer(row, row), row * (nm - tilt if tilt else nm)
 
 
 def image_objective(J: np.ndarray, e_px: np.ndarray) -> Objective:

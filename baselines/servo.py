@@ -33,6 +33,7 @@ from octscan_env.config import CameraConfig, EnvConfig, RobotConfig, from_dict, 
 from octscan_env.config.base import check_types
 from octscan_env.envs.task import gate_open
 from octscan_env.errors import ConfigError, ObservationError
+from octscan_env.sim.feasibility import TILT_FRACTION, TILT_GOAL
 from octscan_env.sim.kinematics import Kinematics
 from octscan_env.sim.oct import ContactState
 
@@ -71,6 +72,11 @@ class ServoConfig:
     # backs the probe out by this until the OCT sees a gap, which resets the estimate's drift
     # (else the estimate, an upper bound, can hold the probe at the bound for good); 0: off
     recover_mm: float = 0.2
+    # tilt the probe (n'm < 0, tip toward the tissue) where its body lying flat would enter a
+    # concave wall, by the rule of the feasibility sweep's poses (which accepts such scenes only
+    # with that tilt); the target's curvature from the env of from_env (plan_source, task.shapes),
+    # a servo without one keeps n'm = 0 (QPVisualServo.body_tilt)
+    follow_tilt: bool = True
 
     # documented interval of every number (element-wise for tuples), checked by check_types
     RANGES: ClassVar[dict[str, str]] = {
@@ -235,6 +241,8 @@ class QPVisualServo:
         self.reckoning = DeadReckoning(self.kin)
         self._recovering = False  # backing out of a drifted indentation estimate (recover_mm)
         self.qp = ServoQP(self.kin, cfg, self.rect, (self.q_min, self.q_max, self.dq_max))
+        # the env whose task gives the shape operator of each target (follow_tilt), or None
+        self.plan_source: Any = None
 
     @classmethod
     def from_env(cls, env: Any, config: ServoConfig | None = None, **overrides: Any) -> Any:
@@ -285,7 +293,41 @@ class QPVisualServo:
             )
         if "batch_solver" in overrides:
             raise ConfigError("batch_solver is for a batched env (gym.make_vec); use solver=...")
-        return cls(base.cfg.robot, base.cfg.camera, cfg, **overrides)
+        servo = cls(base.cfg.robot, base.cfg.camera, cfg, **overrides)
+        servo.plan_source = base  # its current scene's task.shapes (follow_tilt)
+        return servo
+
+    def body_tilt(self, obs: dict[str, np.ndarray]) -> float:
+        """[-] target n'm of the orientation objective (follow_tilt): 0, or the least tilt (tip
+        toward the tissue, n'm < 0, at most ``TILT_FRACTION e_o,t``) that keeps the instrument
+        body within ``TILT_GOAL`` of a curved wall, the rule of the feasibility sweep's poses.
+
+        The tissue model is local: the target's normal (observed) and shape operator ``S``
+        (``PathTask.shapes`` of the env of :meth:`from_env`: 0 on a plane, so nothing changes
+        there), the tip touching it; a body sample ``w`` from the tip sits ``u'Su/2 - m'w``
+        deeper than the tip (``u`` its tangent offset). One fixed-point step per control step:
+        the tilt moves by the deepest excess over its distance to the tip (the probe pivoting
+        about the tip)."""
+        task = getattr(self.plan_source, "task", None)
+        shapes = getattr(task, "shapes", None)
+        if shapes is None or "progress" not in obs:
+            return 0.0
+        n_s = len(shapes)
+        i = round(float(np.asarray(obs["progress"]).item(0)) * max(1, n_s - 1))
+        S = shapes[min(max(i, 0), n_s - 1)]  # (3, 3)
+        if not S.any():
+            return 0.0
+        q = np.asarray(obs["q"], dtype=float)
+        m = np.asarray(obs["normal"], dtype=float)
+        m = m / np.linalg.norm(m)
+        pose = self.kin.instrument_pose(q[:3])
+        w = self.kin.centre_line(q[:3], pose)[2:-1] - pose.tip  # (K, 3) bending section, probe
+        z = w @ m  # (K,) [mm] height above the tip along m
+        u = w - np.outer(z, m)  # (K, 3) tangent offsets
+        depth = 0.5 * np.einsum("ij,jk,ik->i", u, S, u) - z  # (K,) [mm] deeper than the tip
+        step = float(np.max((depth - TILT_GOAL) / np.linalg.norm(w, axis=1)))
+        lo = -TILT_FRACTION * self.config.e_o_threshold
+        return min(0.0, max(lo, float(pose.direction @ m) - step))
 
     def reset(self) -> None:
         """New episode: a fresh solver, so no warm start carries over and an episode's actions do
@@ -418,6 +460,8 @@ class QPVisualServo:
         """:meth:`compute` as a list of floats."""
         guard = None
         if self.config.safety:
+            if self.config.follow_tilt:
+                self.qp.tilt = self.body_tilt(obs)
             obs, guard = self.guard(obs)
         problem, est, result = self.solve(obs, False, guard)
         relaxed = False

@@ -48,6 +48,9 @@ class ServoQP:
         cam = kin.camera
         self.fx, self.fy = cam.fx, cam.fy
         self.retreat_mm = float(c.retreat_mm)
+        # [-] target n'm of the orientation objective (0: eq 10; our safety layer sets the
+        # feasibility sweep's tilt of the current sample, QPVisualServo.follow_tilt)
+        self.tilt = 0.0
         # the float path of Kinematics.jacobians: no channel tilt (F_ch is F_ck shifted)
         self._fast_kin = kin.robot.channel_tilt == 0.0
         self._exit: tuple[float, float, float] = tuple(kin.ch2cam_t.tolist())  # type: ignore[assignment]
@@ -128,13 +131,14 @@ class ServoQP:
         J_m_ins = self._products(q, normal, e).tolist()
         out = self._out.tolist()  # [n'm, m' J_da (5,), m' J_r (5,), J' e (5,), J'J (25,)]
         nm, o0, o1 = out[0], out[1], out[2]
+        e_o = nm - self.tilt if self.tilt else nm  # eq (10)'s n'm, less the target tilt
         r0, r1, r2, r3, r4 = out[6:11]
         i0, i1, i2, i3, i4 = out[11:16]
         wo, wi, wd = self.chi
         cc = self.chi_c
         cost = [
-            ((0 + wo * (o0 * nm)) + wi * i0) + wd * (r0 * eta),
-            ((0 + wo * (o1 * nm)) + wi * i1) + wd * (r1 * eta),
+            ((0 + wo * (o0 * e_o)) + wi * i0) + wd * (r0 * eta),
+            ((0 + wo * (o1 * e_o)) + wi * i1) + wd * (r1 * eta),
             (0.0 + wi * i2) + wd * (r2 * eta),
             ((0.0 + wi * i3) + wd * (r3 * eta)) + cc * q[3],
             ((0.0 + wi * i4) + wd * (r4 * eta)) + cc * q[4],

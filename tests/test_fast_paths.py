@@ -45,7 +45,7 @@ def _reference_problem(
     if guard is not None and guard.room is not None:
         eta = min(eta, float(guard.room[0]))
     objectives = [
-        (c.chi_o, orientation_objective(jac["n"], m, jac["J_d"])),
+        (c.chi_o, orientation_objective(jac["n"], m, jac["J_d"], pol.qp.tilt)),
         (c.chi_i, image_objective(jac["J"], e)),
         (c.chi_d, depth_objective(jac["J_r"], m, eta)),
         (c.chi_c, camera_objective(q[3:5])),
@@ -75,10 +75,14 @@ def _same(x: np.ndarray, y: np.ndarray) -> bool:
     )
 
 
-@pytest.mark.parametrize("env_id", ["OCTScan-v0", "OCTScanBacklash-v0"])
-def test_build_problem_is_bit_identical(env_id: str) -> None:
+@pytest.mark.parametrize(
+    ("env_id", "tilt"), [("OCTScan-v0", 0.0), ("OCTScanBacklash-v0", 0.0), ("OCTScan-v0", -0.05)]
+)
+def test_build_problem_is_bit_identical(env_id: str, tilt: float) -> None:
+    """Also with a target tilt of the orientation objective (follow_tilt on a concave wall)."""
     env = gym.make(env_id)
-    pol = QPVisualServo.from_env(env, solver="daqp")
+    pol = QPVisualServo.from_env(env, solver="daqp", follow_tilt=False)  # the tilt set here
+    pol.qp.tilt = tilt
     obs, _ = env.reset(seed=3)
     checked = 0
     for _ in range(60):

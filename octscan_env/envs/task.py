@@ -13,7 +13,7 @@ from octscan_env.errors import UnreachableError
 from octscan_env.sim.kinematics import Kinematics
 from octscan_env.sim.oct import ContactState
 from octscan_env.sim.simulator import SimState
-from octscan_env.sim.tissue import Surface
+from octscan_env.sim.tissue import Surface, shape_operator
 
 
 def gate_open(
@@ -51,6 +51,9 @@ class PathTask:
         self.path = np.asarray(path, dtype=float)  # (N, 3) path points P on the surface
         self.normals = np.array([surface.normal_at(p) for p in self.path])  # (N, 3) m at each P
         self.targets = self.path + r_sheath * self.normals  # (N, 3) t_d = P + r m
+        # (N, 3, 3) shape operator at each P (0 on a plane): the local tissue model of the
+        # servo's body lift on a concave wall (baselines.servo, follow_tilt)
+        self.shapes = np.array([shape_operator(surface, p) for p in self.path])
         self.target_px = kin.project(self.targets)  # (N, 2) p_i,d in the virtual camera
         self.n = len(self.path)
         check_targets_in_image(self.targets, self.target_px, kin.camera)

@@ -32,6 +32,16 @@ XTOL = 1e-4  # [rad, mm] IK stops once a step is this short
 # avoidance and stalls with the camera in a corner of its range (benchmarks/scene_sweep.py)
 CAMERA_MARGIN = 3.0
 BODY_TOL = 0.5  # [mm] how far the instrument body may enter the tissue while the tip scans
+# A rigid probe lying tangent on a concave wall (radius R) rises into it by about L^2 k / 2 at its
+# back (k = sin^2(theta) / R, theta its angle to the cylinder axis): where the pose with n.m = 0
+# puts the body deeper than TILT_GOAL, the sweep tilts the probe (tip toward the tissue, n.m < 0)
+# by the least |n.m| <= TILT_FRACTION * e_o,t that brings it to TILT_GOAL (half of BODY_TOL: the
+# servo's redundancy resolution differs from the sweep's), and the servo follows that tilt
+# (``Feasibility.path_tilt``; baselines.servo, ``follow_tilt``)
+TILT_GOAL = 0.5 * BODY_TOL  # [mm]
+TILT_FRACTION = 0.75  # [-] of e_o,t: the gate (|n.m| < e_o,t) keeps a margin
+TILT_LEVER = 20.0  # [mm] first guess of d(depth) / d(n.m) (the probe length, less the bend)
+TILT_ITERS = 4  # secant steps of the tilt search
 JUMP_STEPS = 3.0  # a branch is continuous when no joint moves more than this many dq_max per sample
 # retries around the previous pose when the warm start alone fails (LM is local)
 RETRIES = (
@@ -59,6 +69,8 @@ class Feasibility:
     alpha_margin: float  # [rad] distance of the alpha winding to its joint limits
     branch: int  # index of the start candidate whose branch was taken
     seconds: float  # [s] cost of the sweep
+    # (N,) [-] n.m of each sample's pose: 0, or the tilt lifting the body off a concave wall
+    path_tilt: np.ndarray | None = None
 
     def summary(self) -> dict[str, float | int]:
         """JSON-able figures for ``info["scene"]``."""
@@ -73,6 +85,7 @@ class Feasibility:
             "camera_abs_max_mm": float(np.abs(self.path_q[:, 3:5]).max()),
             "branch": self.branch,
             "sweep_s": self.seconds,
+            "tilt_max": 0.0 if self.path_tilt is None else float(-self.path_tilt.min(initial=0.0)),
         }
 
 
@@ -137,6 +150,7 @@ def _solve_sample(
     normal: np.ndarray,
     e_o: float,
     first_sample: bool = False,
+    tilt: float = 0.0,
 ) -> tuple[np.ndarray, str | None]:
     """The pose of one sample on the branch of ``q_prev``: warm start (camera pulled to the
     origin), then the camera pulled elsewhere along the redundancy, then retracted guesses.
@@ -158,6 +172,7 @@ def _solve_sample(
             limits=lims,
             camera_goal=goal,
             xtol=XTOL,
+            tilt=tilt,
         )
         why = _why(kin, q, res, target, normal, e_o)
         if k == 0 and why is not None:
@@ -176,17 +191,74 @@ def _solve_sample(
 
 
 def _sweep(
-    kin: Kinematics, targets: np.ndarray, normals: np.ndarray, q_start: np.ndarray, e_o: float
-) -> tuple[np.ndarray, _Failure | None]:
-    """IK poses (N, 5) warm-started sample after sample from ``q_start``; the first failure."""
+    kin: Kinematics,
+    targets: np.ndarray,
+    normals: np.ndarray,
+    q_start: np.ndarray,
+    e_o: float,
+    surface: Surface | None = None,
+) -> tuple[np.ndarray, np.ndarray, _Failure | None]:
+    """IK poses (N, 5) warm-started sample after sample from ``q_start``, their tilts (N,) and
+    the first failure. With ``surface``, a pose whose body sits deeper than TILT_GOAL is tilted
+    (:func:`_lift`)."""
     out = np.empty((len(targets), 5))
+    tilts = np.zeros(len(targets))
     q = q_start
     for i in range(len(targets)):
-        q, why = _solve_sample(kin, q, targets[i], normals[i], e_o, first_sample=i == 0)
+        q_prev = q
+        q, why = _solve_sample(kin, q_prev, targets[i], normals[i], e_o, first_sample=i == 0)
+        if why is None and surface is not None:
+            q, tilts[i] = _lift(kin, surface, q_prev, q, targets[i], normals[i], e_o, i == 0)
         if why is not None:
-            return out[:i], _Failure(i, why)
+            return out[:i], tilts[:i], _Failure(i, why)
         out[i] = q
-    return out, None
+    return out, tilts, None
+
+
+def _body_depth(kin: Kinematics, surface: Surface, q: np.ndarray) -> float:
+    """[mm] deepest penetration of the instrument body (bending section, rigid probe; the sheath
+    radius included) into the tissue at pose ``q`` (5,)."""
+    r = kin.robot.sheath_radius
+    body = kin.centre_line(q[:3], kin.instrument_pose(q[:3]))[:-1]  # (M - 1, 3) F_ck
+    body = body + np.array([q[3], q[4], 0.0])  # (M - 1, 3) F_c0
+    return float((r - signed_distances(surface, body)).max())
+
+
+def _lift(
+    kin: Kinematics,
+    surface: Surface,
+    q_prev: np.ndarray,
+    q0: np.ndarray,
+    target: np.ndarray,
+    normal: np.ndarray,
+    e_o: float,
+    first_sample: bool,
+) -> tuple[np.ndarray, float]:
+    """The pose of a sample with the least tilt ``n.m`` in [-TILT_FRACTION e_o, 0] (tip toward
+    the tissue, the body's back lifted) that brings the body to TILT_GOAL, from the untilted pose
+    ``q0``; ``(q0, 0)`` when that clears it already. A secant search on the body depth; where
+    no tilt in range reaches TILT_GOAL, the largest (the body check then judges the pose)."""
+    d0 = _body_depth(kin, surface, q0)
+    if d0 <= TILT_GOAL:
+        return q0, 0.0
+    lo = -TILT_FRACTION * e_o
+    best: tuple[np.ndarray, float, float] = (q0, 0.0, d0)  # pose, tilt, depth
+    t_a, d_a = 0.0, d0
+    t = max(lo, -(d0 - TILT_GOAL) / TILT_LEVER)
+    for _ in range(TILT_ITERS):
+        q, why = _solve_sample(kin, q_prev, target, normal, e_o, first_sample, tilt=t)
+        if why is not None:
+            break
+        d = _body_depth(kin, surface, q)
+        # while deeper than the goal the shallowest pose, then the least tilt reaching it
+        better = d < best[2] if best[2] > TILT_GOAL else d <= TILT_GOAL and t > best[1]
+        if better:
+            best = (q, t, d)
+        if abs(d - TILT_GOAL) < 0.02 or (t <= lo and d > TILT_GOAL) or d == d_a:
+            break
+        t_new = t - (d - TILT_GOAL) * (t - t_a) / (d - d_a)
+        t_a, d_a, t = t, d, min(0.0, max(lo, t_new))
+    return best[0], best[1]
 
 
 def _fit_alpha(
@@ -253,6 +325,7 @@ def _on_branch(
     targets: np.ndarray,
     normals: np.ndarray,
     branch: int,
+    tilts: np.ndarray | None = None,
 ) -> Feasibility | _Failure:
     """The swept branch with its alpha winding fitted to the joint range, or why it cannot be."""
     rob = kin.robot
@@ -275,6 +348,7 @@ def _on_branch(
         alpha_margin=float(margin),
         branch=branch,
         seconds=0.0,
+        path_tilt=np.zeros(len(path_q)) if tilts is None else np.array(tilts, dtype=float),
     )
 
 
@@ -302,13 +376,13 @@ def check_scene(
             if furthest.index < 0:
                 furthest = _Failure(-1, f"start pose {start_height} mm above sample 0: {why}")
             continue
-        path_q, fail = _sweep(kin, targets, normals, q_s, e_o_threshold)
-        out = fail or _on_branch(kin, q_s, path_q, targets, normals, c)
+        path_q, tilts, fail = _sweep(kin, targets, normals, q_s, e_o_threshold, surface)
+        out = fail or _on_branch(kin, q_s, path_q, targets, normals, c, tilts)
         if isinstance(out, Feasibility) and surface is not None:
             out = _body_clear(kin, surface, out.path_q) or out
         if isinstance(out, Feasibility):
-            out.start_q.flags.writeable = False
-            out.path_q.flags.writeable = False
+            for a in (out.start_q, out.path_q, out.path_tilt):
+                a.flags.writeable = False
             return dataclasses.replace(out, seconds=time.perf_counter() - t_start)
         if out.index > furthest.index:
             furthest = out
@@ -320,11 +394,8 @@ def check_scene(
 
 def _body_clear(kin: Kinematics, surface: Surface, path_q: np.ndarray) -> _Failure | None:
     """The first sample whose pose puts the instrument body more than BODY_TOL into the tissue."""
-    r = kin.robot.sheath_radius
     for i, q in enumerate(path_q):
-        body = kin.centre_line(q[:3], kin.instrument_pose(q[:3]))[:-1]  # (M - 1, 3) F_ck
-        body = body + np.array([q[3], q[4], 0.0])  # (M - 1, 3) F_c0
-        depth = float((r - signed_distances(surface, body)).max())  # [mm]
+        depth = _body_depth(kin, surface, q)  # [mm]
         if depth > BODY_TOL:
             return _Failure(
                 i,

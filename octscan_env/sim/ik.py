@@ -21,6 +21,7 @@ def solve_ik(
     camera_goal: np.ndarray | None = None,
     xtol: float = 0.0,
     lam0: float = 1e-3,
+    tilt: float = 0.0,
 ) -> tuple[np.ndarray, float]:
     """Find q (5,) putting the OCT point on ``target`` (F_c0) and, if ``normal`` is given,
     the probe parallel to the surface (n.m = 0). Returns (q, position residual [mm]).
@@ -29,7 +30,8 @@ def solve_ik(
     ``camera_free`` is False, otherwise weakly pulled to ``camera_goal`` (2,) [mm] (default the
     origin). ``limits`` (lo, hi) (5,) replace the robot's joint limits (e.g. an unbounded alpha for
     a winding sweep); ``xtol`` [rad, mm] stops once an accepted step is shorter than it; ``lam0`` is
-    the initial Levenberg-Marquardt damping (small for warm starts).
+    the initial Levenberg-Marquardt damping (small for warm starts); ``tilt`` replaces the
+    orientation target ``n.m = 0`` by ``n.m = tilt`` (the feasibility sweep's body lift).
     """
     rob = kin.robot
     lo, hi = limits if limits is not None else (np.asarray(rob.q_min), np.asarray(rob.q_max))
@@ -44,7 +46,8 @@ def solve_ik(
         res = [pose.tip + np.array([qq[3], qq[4], 0.0]) - target]
         jac = [np.hstack([pose.J_ins, _E32])]
         if normal is not None:
-            res.append(np.array([pose.direction @ normal]))
+            nm = pose.direction @ normal
+            res.append(np.array([nm - tilt if tilt else nm]))
             jac.append(np.concatenate([normal @ pose.J_d, np.zeros(3)])[None, :])
         if camera_free:
             res.append(camera_weight * (qq[3:5] - goal))

@@ -52,6 +52,10 @@ class Plane:
     def normal_at(self, p: np.ndarray) -> np.ndarray:
         return self.normal
 
+    def shape_at(self, p: np.ndarray) -> np.ndarray:
+        """Shape operator (3, 3): zero (see :func:`shape_operator`)."""
+        return np.zeros((3, 3))
+
     def intersect_rays(self, origins: np.ndarray, dirs: np.ndarray) -> np.ndarray:
         """Distance along each unit ray (N, 3) to the surface; inf where it is never hit."""
         origins = np.atleast_2d(origins)
@@ -111,6 +115,15 @@ class Cylinder:
             return np.array([0.0, 0.0, -1.0])
         return self.sign * w / nrm
 
+    def shape_at(self, p: np.ndarray) -> np.ndarray:
+        """Shape operator (3, 3) at the surface point nearest ``p`` (:func:`shape_operator`):
+        ``-sign e e' / R`` with ``e`` the circumferential direction (the wall rises toward the
+        camera away from the tangent point of a concave cylinder, falls for a convex one)."""
+        m = self.normal_at(p)
+        e = cross3(self.axis, m)
+        e /= np.linalg.norm(e)
+        return (-self.sign / self.radius) * np.outer(e, e)
+
     def intersect_rays(self, origins: np.ndarray, dirs: np.ndarray) -> np.ndarray:
         origins = np.atleast_2d(np.asarray(origins, dtype=float))
         dirs = np.atleast_2d(np.asarray(dirs, dtype=float))
@@ -141,6 +154,15 @@ def signed_distances(surface: Surface, pts: np.ndarray) -> np.ndarray:
     if fn is not None:
         return np.asarray(fn(pts), dtype=float)
     return np.array([surface.signed_distance(p) for p in pts])
+
+
+def shape_operator(surface: Surface, p: np.ndarray) -> np.ndarray:
+    """Second fundamental form (3, 3) of the surface at its point nearest ``p``, in F_c0: a
+    tangent offset ``u`` from that point meets the surface ``u' S u / 2`` above the tangent plane
+    (along the normal, toward the camera; a concave wall > 0). Zero for a surface without
+    ``shape_at`` (treated as locally planar)."""
+    fn = getattr(surface, "shape_at", None)
+    return np.zeros((3, 3)) if fn is None else np.asarray(fn(p), dtype=float)
 
 
 def make_surface(cfg: SurfaceConfig) -> Surface:

@@ -308,15 +308,15 @@ class QPVisualServo:
         deeper than the tip (``u`` its tangent offset). One fixed-point step per control step:
         the tilt moves by the deepest excess over its distance to the tip (the probe pivoting
         about the tip)."""
-        task = getattr(self.plan_source, "task", None)
+        task = getattr(self.plan_source, "task", None)  # the env's current scene
         shapes = getattr(task, "shapes", None)
         if shapes is None or "progress" not in obs:
             return 0.0
         n_s = len(shapes)
         i = round(float(np.asarray(obs["progress"]).item(0)) * max(1, n_s - 1))
         S = shapes[min(max(i, 0), n_s - 1)]  # (3, 3)
-        if not S.any():
-            return 0.0
+        if not S.any() or np.linalg.eigvalsh(S)[-1] <= 1e-12:  # a plane, a convex wall: the
+            return 0.0  # body lies no deeper than the tip, n'm = 0 as in eq (10)
         q = np.asarray(obs["q"], dtype=float)
         m = np.asarray(obs["normal"], dtype=float)
         m = m / np.linalg.norm(m)

@@ -34,6 +34,14 @@ def tilted(deg: float, azimuth_deg: float = 0.0) -> list[float]:
     return [-math.sin(t) * math.cos(a), -math.sin(t) * math.sin(a), -math.cos(t)]
 
 
+_WALL = {  # a concave cylinder under a near-frontal view
+    "kind": "cylinder",
+    "convex": False,
+    "point": [0.0, 0.0, 57.66],
+    "normal": [-0.0597, -0.1811, -0.9817],
+    "axis": [1.0, 0.0, 0.0],
+}
+
 # held-out fixed scenes: tilted planes, depths, cylinders, small circles, other paths
 FIXED_SCENES: dict[str, dict[str, Any]] = {
     "default": {},
@@ -73,6 +81,18 @@ FIXED_SCENES: dict[str, dict[str, Any]] = {
     "concave-r150-r20": {
         "surface": {"kind": "cylinder", "radius": 150.0, "convex": False},
         "path": {"radius": 20.0, "start_xy": [-20, 0]},
+    },
+    # lumen walls the probe scans tilted off the wall (tests/test_concave.py); R 100: refused
+    **{
+        f"concave-r{r}-circle13": {
+            "surface": {**_WALL, "radius": float(r)},
+            "path": {"start_xy": [-8.13, -7.88], "radius": 12.93},
+        }
+        for r in (100, 150, 200)
+    },
+    "concave-r200-line": {
+        "surface": {**_WALL, "radius": 200.0, "axis": [0.0, 1.0, 0.0]},
+        "path": {"kind": "line", "start_xy": [-21.0, 0.92], "direction_deg": 336.6, "length": 43.6},
     },
     "ellipse": {"path": {"kind": "ellipse"}},
     "line": {"path": {"kind": "line", "start_xy": [-20, -5], "length": 40.0}},

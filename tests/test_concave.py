@@ -100,14 +100,21 @@ def test_safe_servo_follows_the_tilt(follow: bool) -> None:
         assert body.excess > BODY_TOL + 0.5
 
 
-def test_planes_are_untouched() -> None:
-    """On a plane no pose is tilted and the servo's target stays n.m = 0 (its QP unchanged)."""
-    env = gym.make("OCTScan-v0")
+@pytest.mark.parametrize(
+    "config", [{}, {"surface": {"kind": "cylinder", "radius": 100.0, "convex": True}}]
+)
+def test_planes_and_convex_walls_are_untouched(config: dict) -> None:
+    """On a plane or a convex wall no pose is tilted and the servo's target stays n.m = 0 at
+    every step (its QP unchanged)."""
+    env = gym.make("OCTScanBacklash-v0", config=config)
     u = env.unwrapped
-    assert not u.feasibility.path_tilt.any() and not u.task.shapes.any()
+    assert not u.feasibility.path_tilt.any()
+    assert u.feasibility.summary()["tilt_max"] == 0.0
     pol = QPVisualServo.from_env(env)
     obs, _ = env.reset(seed=0)
-    assert pol.body_tilt(obs) == 0.0
+    for _ in range(80):
+        assert pol.body_tilt(obs) == 0.0
+        obs, *_ = env.step(pol.predict(obs)[0])
 
 
 @pytest.mark.parametrize("convex", [True, False])

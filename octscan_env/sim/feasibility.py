@@ -85,7 +85,9 @@ class Feasibility:
             "camera_abs_max_mm": float(np.abs(self.path_q[:, 3:5]).max()),
             "branch": self.branch,
             "sweep_s": self.seconds,
-            "tilt_max": 0.0 if self.path_tilt is None else float(-self.path_tilt.min(initial=0.0)),
+            "tilt_max": 0.0
+            if self.path_tilt is None
+            else 0.0 - float(self.path_tilt.min(initial=0.0)),
         }
 
 

@@ -243,6 +243,7 @@ class QPVisualServo:
         self.qp = ServoQP(self.kin, cfg, self.rect, (self.q_min, self.q_max, self.dq_max))
         # the env whose task gives the shape operator of each target (follow_tilt), or None
         self.plan_source: Any = None
+        self._tilt_task: tuple[Any, np.ndarray] | None = None  # (task, (N,) concave targets)
 
     @classmethod
     def from_env(cls, env: Any, config: ServoConfig | None = None, **overrides: Any) -> Any:
@@ -312,11 +313,20 @@ class QPVisualServo:
         shapes = getattr(task, "shapes", None)
         if shapes is None or "progress" not in obs:
             return 0.0
+        if self._tilt_task is None or self._tilt_task[0] is not task:
+            # once per scene: the targets where the wall curves up toward the camera (a plane, a
+            # convex wall: none; there the body lies no deeper than the tip, n'm = 0 as in eq 10)
+            self._tilt_task = (task, np.linalg.eigvalsh(shapes)[:, -1] > 1e-12)  # (N,)
+        concave = self._tilt_task[1]
+        if not concave.any():
+            return 0.0
         n_s = len(shapes)
-        i = round(float(np.asarray(obs["progress"]).item(0)) * max(1, n_s - 1))
-        S = shapes[min(max(i, 0), n_s - 1)]  # (3, 3)
-        if not S.any() or np.linalg.eigvalsh(S)[-1] <= 1e-12:  # a plane, a convex wall: the
-            return 0.0  # body lies no deeper than the tip, n'm = 0 as in eq (10)
+        i = min(
+            max(round(float(np.asarray(obs["progress"]).item(0)) * max(1, n_s - 1)), 0), n_s - 1
+        )
+        if not concave[i]:
+            return 0.0
+        S = shapes[i]  # (3, 3)
         q = np.asarray(obs["q"], dtype=float)
         m = np.asarray(obs["normal"], dtype=float)
         m = m / np.linalg.norm(m)

@@ -1,13 +1,15 @@
 """Scene sweep: the gated QP servo on random scenes and on a held-out list of fixed scenes.
 
 Usage: python benchmarks/scene_sweep.py [--env OCTScan-v0] [--episodes 100] [--seed 10000]
-[--fixed-episodes 5] [--out docs/results/scene_sweep.json]
+[--fixed-episodes 5] [--surfaces plane convex concave] [--schedule gated]
+[--out docs/results/scene_sweep.json]
 
 Random part: ``--episodes`` episodes of ``scenario="random"`` (seeds ``seed, seed + 1, ...``);
 each reset draws a feasible scene. Fixed part: every scene of :data:`FIXED_SCENES` is built (the
 whole-path feasibility sweep accepts or rejects it, with the reason) and the accepted ones run
 ``--fixed-episodes`` episodes. Targets (issue 9): >= 95 % finish the path, median coverage >= 0.98,
-0 safety violations. Also measures the cost of the feasibility sweep (uncached) and of a reset.
+0 safety violations. ``--surfaces concave`` draws concave walls only (``ScenarioConfig.surfaces``);
+every episode reports its deepest whole-probe penetration. Also measures the cost of the feasibility sweep (uncached) and of a reset.
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ import numpy as np
 import octscan_env  # noqa: F401  (registers the ids)
 from baselines.rollout import EpisodeRecord, run_episode
 from baselines.servo import QPVisualServo
+from octscan_env.config.scenario import SURFACE_KINDS
 from octscan_env.errors import UnreachableError
 from octscan_env.sim.feasibility import check_scene
 
@@ -99,9 +102,22 @@ FIXED_SCENES: dict[str, dict[str, Any]] = {
 }
 
 
+class _Shaft:
+    """Deepest whole-probe penetration of an episode (``info["errors"]["shaft_penetration_mm"]``)."""
+
+    def __init__(self) -> None:
+        self.max = 0.0
+
+    def before_step(self, env: gym.Env, step: int) -> None: ...
+
+    def after_step(self, env: gym.Env, info: dict[str, Any]) -> None:
+        self.max = max(self.max, float(info["errors"]["shaft_penetration_mm"]))
+
+
 def episode(env: gym.Env, policy: QPVisualServo, seed: int) -> dict[str, Any]:
     t0 = time.perf_counter()
-    rec: EpisodeRecord = run_episode(env, policy, seed)
+    shaft = _Shaft()
+    rec: EpisodeRecord = run_episode(env, policy, seed, hooks=shaft)
     base = env.unwrapped
     scene = base.scene_info
     row = {
@@ -109,6 +125,7 @@ def episode(env: gym.Env, policy: QPVisualServo, seed: int) -> dict[str, Any]:
         "finished": rec.finished,
         "coverage": rec.coverage,
         "safety_violations": rec.safety_violations,
+        "shaft_penetration_max_mm": shaft.max,
         "steps": rec.steps,
         "seconds": time.perf_counter() - t0,
         "draws": scene["draws"],
@@ -131,12 +148,20 @@ def summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
         "coverage_median": float(np.median(cov)),
         "coverage_mean": float(np.mean(cov)),
         "safety_violation_episodes": int(sum(r["safety_violations"] > 0 for r in rows)),
+        "shaft_penetration_max_mm": float(max(r["shaft_penetration_max_mm"] for r in rows)),
         "draws_mean": float(np.mean([r["draws"] for r in rows])),
     }
 
 
-def random_part(env_id: str, episodes: int, seed: int) -> dict[str, Any]:
-    env = gym.make(env_id, scenario="random", schedule="gated")
+def random_part(
+    env_id: str,
+    episodes: int,
+    seed: int,
+    surfaces: tuple[str, ...] = SURFACE_KINDS,
+    schedule: str = "gated",
+) -> dict[str, Any]:
+    scenario = {"kind": "random", "surfaces": list(surfaces)}
+    env = gym.make(env_id, scenario=scenario, schedule=schedule)
     policy = QPVisualServo.from_env(env)
     rows, resets = [], []
     for s in range(seed, seed + episodes):
@@ -153,11 +178,11 @@ def random_part(env_id: str, episodes: int, seed: int) -> dict[str, Any]:
     return {"summary": {**summary(rows), "reset_s_mean": float(np.mean(resets))}, "episodes": rows}
 
 
-def fixed_part(env_id: str, episodes: int, seed: int) -> dict[str, Any]:
+def fixed_part(env_id: str, episodes: int, seed: int, schedule: str = "gated") -> dict[str, Any]:
     out: dict[str, Any] = {}
-    for name, config in FIXED_SCENES.items():
+    for name, config in FIXED_SCENES.items() if episodes > 0 else ():
         try:
-            env = gym.make(env_id, config=config, schedule="gated")
+            env = gym.make(env_id, config=config, schedule=schedule)
         except UnreachableError as e:
             out[name] = {"feasible": False, "reason": str(e), "config": config}
             print(f"{name}: rejected: {e}", flush=True)
@@ -187,15 +212,25 @@ def main() -> None:
     ap.add_argument("--fixed-episodes", type=int, default=5)
     ap.add_argument("--seed", type=int, default=10000)
     ap.add_argument("--out", default="docs/results/scene_sweep.json")
+    ap.add_argument(
+        "--surfaces",
+        nargs="+",
+        choices=SURFACE_KINDS,
+        default=list(SURFACE_KINDS),
+        help="surface kinds of the random scenes (ScenarioConfig.surfaces)",
+    )
+    ap.add_argument("--schedule", choices=("gated", "timed"), default="gated")
     args = ap.parse_args()
+    surfaces = tuple(args.surfaces)
     result = {
         "env": args.env,
-        "schedule": "gated",
-        "policy": "QPVisualServo.from_env (paper defaults)",
+        "schedule": args.schedule,
+        "policy": "QPVisualServo.from_env (the default, safe servo)",
         "seed": args.seed,
+        "surfaces": list(surfaces),
         "sweep_cost": sweep_cost(args.env),
-        "random": random_part(args.env, args.episodes, args.seed),
-        "fixed": fixed_part(args.env, args.fixed_episodes, args.seed),
+        "random": random_part(args.env, args.episodes, args.seed, surfaces, args.schedule),
+        "fixed": fixed_part(args.env, args.fixed_episodes, args.seed, args.schedule),
     }
     print(json.dumps({"sweep_cost": result["sweep_cost"], "random": result["random"]["summary"]}))
     fixed = {k: v.get("finished_frac", v.get("reason")) for k, v in result["fixed"].items()}

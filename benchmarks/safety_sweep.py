@@ -2,12 +2,15 @@
 
 Usage: python benchmarks/safety_sweep.py [--episodes 40] [--seed 10000] [--scenarios ...]
 [--servos paper safe] [--out docs/results/safety_sweep.json] [--table1 N] [--jobs 2]
+[--config '{"surface": {...}, "path": {...}}']
 
 Per scenario (``OCTScanBacklash-v0`` with its defaults unless noted, gated schedule, held-out
 seeds) and servo:
 episodes with a safety violation (indentation or shaft penetration > delta_max) and their seeds,
 the deepest indentation / shaft penetration, the image error of the tracking phase (mean over
-episodes of the per-episode mean), coverage and how many episodes finished the path.
+episodes of the per-episode mean), coverage and how many episodes finished the path. ``--config``
+(JSON: an ``EnvConfig`` mapping, e.g. another scene's ``surface`` and ``path``) is given to every
+scenario's env as ``config=``.
 """
 
 from __future__ import annotations
@@ -54,9 +57,16 @@ class DeepestPoint:
         self.commanded = max(self.commanded, float(info["commanded_penetration_mm"]))
 
 
-def run(env_id: str, kwargs: dict[str, Any], servo: str, episodes: int, seed: int) -> dict:
-    """One scenario with one servo (``paper`` or ``safe``)."""
-    env = gym.make(env_id, **kwargs)
+def run(
+    env_id: str,
+    kwargs: dict[str, Any],
+    servo: str,
+    episodes: int,
+    seed: int,
+    config: dict[str, Any] | None = None,
+) -> dict:
+    """One scenario with one servo (``paper`` or ``safe``); ``config``: the env's ``config=``."""
+    env = gym.make(env_id, **kwargs, **({} if config is None else {"config": config}))
     pol = QPVisualServo.from_env(env, safety=servo == "safe")
     seeds, img, cov, fin, ind, shaft, cmd, steps = [], [], [], [], [], [], [], []
     t0 = time.perf_counter()
@@ -97,7 +107,15 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=None, help="JSON file for the results")
     ap.add_argument("--table1", type=int, default=0, help="also Table I, N episodes per row")
     ap.add_argument("--jobs", type=int, default=1, help="scenario runs in parallel (processes)")
+    ap.add_argument(
+        "--config",
+        type=json.loads,
+        default=None,
+        help="JSON EnvConfig mapping for every scenario's env (e.g. a scene's surface and path)",
+    )
     args = ap.parse_args()
+    if args.config is not None and not isinstance(args.config, dict):
+        ap.error(f"--config must be a JSON object, got {args.config!r}")
     results: dict[str, Any] = {}
     if args.table1:
         from baselines.table1 import format_table1, table1
@@ -110,7 +128,10 @@ def main() -> None:
     tasks = [(name, servo) for name in args.scenarios for servo in args.servos]
     with ProcessPoolExecutor(max_workers=args.jobs) as pool:
         futures = {
-            pool.submit(run, *SCENARIOS[name], servo, args.episodes, args.seed): (name, servo)
+            pool.submit(run, *SCENARIOS[name], servo, args.episodes, args.seed, args.config): (
+                name,
+                servo,
+            )
             for name, servo in tasks
         }
         for fut in as_completed(futures):
@@ -142,6 +163,8 @@ def _write(args: argparse.Namespace, results: dict[str, Any]) -> None:
     if args.out is None:
         return
     meta = {"episodes": args.episodes, "seed": args.seed, "date": time.strftime("%Y-%m-%d")}
+    if args.config is not None:
+        meta["config"] = args.config
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps({"meta": meta, "scenarios": results}, indent=2) + "\n")
 

@@ -31,8 +31,7 @@ def orientation_objective(
     """Eq (10): M_o = J_da' m m' J_da, c_o = J_da' m (n'm), with J_da = [J_d 0]; a ``tilt``
     (our safety layer: the feasibility sweep's body lift) makes the target n'm = tilt."""
     row = np.concatenate([m @ J_d, np.zeros(3)])  # (5,) m' J_da
-    nm = float(n @ m)
-    return np.outer(row, row), row * (nm - tilt if tilt else nm)
+    return np.outer(row, row), row * (float(n @ m) - tilt)  # x - 0.0 is x, bit for bit
 
 
 def image_objective(J: np.ndarray, e_px: np.ndarray) -> Objective:

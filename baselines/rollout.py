@@ -93,6 +93,8 @@ class EpisodeRecord:
     success: bool = False  # info["is_success"] at the end: finished, covered, no violation
     safety_violations: int = 0
     max_indentation: float = 0.0
+    max_shaft_penetration: float = 0.0  # [mm] deepest point of the whole instrument
+    max_commanded_penetration: float = 0.0  # [mm] deepest commanded, before the contact model
     visibility_relaxed: int = 0
     reward: float = 0.0
     trace: dict[str, list[Any]] = field(default_factory=dict)
@@ -137,6 +139,12 @@ def run_episode(
         rec.tracking.append(bool(info["tracking"]))
         rec.safety_violations += int(info["safety_violation"])
         rec.max_indentation = max(rec.max_indentation, float(info["indentation_mm"]))
+        rec.max_shaft_penetration = max(
+            rec.max_shaft_penetration, float(info["shaft_penetration_mm"])
+        )
+        rec.max_commanded_penetration = max(
+            rec.max_commanded_penetration, float(info["commanded_penetration_mm"])
+        )
         rec.visibility_relaxed += int(
             getattr(policy, "last_info", {}).get("visibility_relaxed", False)
         )

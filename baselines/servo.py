@@ -243,7 +243,6 @@ class QPVisualServo:
         self.qp = ServoQP(self.kin, cfg, self.rect, (self.q_min, self.q_max, self.dq_max))
         # the env whose task gives the shape operator of each target (follow_tilt), or None
         self.plan_source: Any = None
-        self._tilt_task: tuple[Any, np.ndarray] | None = None  # (task, (N,) concave targets)
 
     @classmethod
     def from_env(cls, env: Any, config: ServoConfig | None = None, **overrides: Any) -> Any:
@@ -310,16 +309,11 @@ class QPVisualServo:
         the tilt moves by the deepest excess over its distance to the tip (the probe pivoting
         about the tip)."""
         task = getattr(self.plan_source, "task", None)  # the env's current scene
-        shapes = getattr(task, "shapes", None)
-        if shapes is None or "progress" not in obs:
+        concave = getattr(task, "concave", None)  # (N,) PathTask.concave
+        # a plane, a convex wall: the body lies no deeper than the tip, n'm = 0 as in eq (10)
+        if concave is None or not concave.any() or "progress" not in obs:
             return 0.0
-        if self._tilt_task is None or self._tilt_task[0] is not task:
-            # once per scene: the targets where the wall curves up toward the camera (a plane, a
-            # convex wall: none; there the body lies no deeper than the tip, n'm = 0 as in eq 10)
-            self._tilt_task = (task, np.linalg.eigvalsh(shapes)[:, -1] > 1e-12)  # (N,)
-        concave = self._tilt_task[1]
-        if not concave.any():
-            return 0.0
+        shapes = task.shapes
         n_s = len(shapes)
         i = min(
             max(round(float(np.asarray(obs["progress"]).item(0)) * max(1, n_s - 1)), 0), n_s - 1

@@ -131,7 +131,7 @@ class ServoQP:
         J_m_ins = self._products(q, normal, e).tolist()
         out = self._out.tolist()  # [n'm, m' J_da (5,), m' J_r (5,), J' e (5,), J'J (25,)]
         nm, o0, o1 = out[0], out[1], out[2]
-        e_o = nm - self.tilt if self.tilt else nm  # eq (10)'s n'm, less the target tilt
+        e_o = nm - self.tilt  # eq (10)'s n'm, less the target tilt (x - 0.0 is x, bit for bit)
         r0, r1, r2, r3, r4 = out[6:11]
         i0, i1, i2, i3, i4 = out[11:16]
         wo, wi, wd = self.chi

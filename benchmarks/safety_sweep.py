@@ -42,21 +42,6 @@ SCENARIOS: dict[str, tuple[str, dict[str, Any]]] = {
 }
 
 
-class DeepestPoint:
-    """Step hook: deepest shaft penetration and commanded penetration of an episode."""
-
-    def __init__(self) -> None:
-        self.shaft = 0.0
-        self.commanded = 0.0
-
-    def before_step(self, env: gym.Env, step: int) -> None:
-        pass
-
-    def after_step(self, env: gym.Env, info: dict[str, Any]) -> None:
-        self.shaft = max(self.shaft, float(info["shaft_penetration_mm"]))
-        self.commanded = max(self.commanded, float(info["commanded_penetration_mm"]))
-
-
 def run(
     env_id: str,
     kwargs: dict[str, Any],
@@ -71,8 +56,7 @@ def run(
     seeds, img, cov, fin, ind, shaft, cmd, steps = [], [], [], [], [], [], [], []
     t0 = time.perf_counter()
     for k in range(episodes):
-        hook = DeepestPoint()
-        rec = run_episode(env, pol, seed + k, hooks=hook)
+        rec = run_episode(env, pol, seed + k)
         if rec.safety_violations:
             seeds.append(seed + k)
         e = rec.tracking_errors("image_px")
@@ -80,8 +64,8 @@ def run(
         cov.append(rec.coverage)
         fin.append(rec.finished)
         ind.append(rec.max_indentation)
-        shaft.append(hook.shaft)
-        cmd.append(hook.commanded)
+        shaft.append(rec.max_shaft_penetration)
+        cmd.append(rec.max_commanded_penetration)
         steps.append(rec.steps)
     env.close()
     return {

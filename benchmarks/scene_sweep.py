@@ -102,22 +102,9 @@ FIXED_SCENES: dict[str, dict[str, Any]] = {
 }
 
 
-class _Shaft:
-    """Deepest whole-probe penetration of an episode (``info["errors"]["shaft_penetration_mm"]``)."""
-
-    def __init__(self) -> None:
-        self.max = 0.0
-
-    def before_step(self, env: gym.Env, step: int) -> None: ...
-
-    def after_step(self, env: gym.Env, info: dict[str, Any]) -> None:
-        self.max = max(self.max, float(info["errors"]["shaft_penetration_mm"]))
-
-
 def episode(env: gym.Env, policy: QPVisualServo, seed: int) -> dict[str, Any]:
     t0 = time.perf_counter()
-    shaft = _Shaft()
-    rec: EpisodeRecord = run_episode(env, policy, seed, hooks=shaft)
+    rec: EpisodeRecord = run_episode(env, policy, seed)
     base = env.unwrapped
     scene = base.scene_info
     row = {
@@ -125,7 +112,7 @@ def episode(env: gym.Env, policy: QPVisualServo, seed: int) -> dict[str, Any]:
         "finished": rec.finished,
         "coverage": rec.coverage,
         "safety_violations": rec.safety_violations,
-        "shaft_penetration_max_mm": shaft.max,
+        "shaft_penetration_max_mm": rec.max_shaft_penetration,
         "steps": rec.steps,
         "seconds": time.perf_counter() - t0,
         "draws": scene["draws"],

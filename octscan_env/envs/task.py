@@ -54,6 +54,8 @@ class PathTask:
         # (N, 3, 3) shape operator at each P (0 on a plane): the local tissue model of the
         # servo's body lift on a concave wall (baselines.servo, follow_tilt)
         self.shapes = np.array([shape_operator(surface, p) for p in self.path])
+        # (N,) where the wall curves up toward the camera (none on a plane or a convex wall)
+        self.concave = np.linalg.eigvalsh(self.shapes)[:, -1] > 1e-12
         self.target_px = kin.project(self.targets)  # (N, 2) p_i,d in the virtual camera
         self.n = len(self.path)
         check_targets_in_image(self.targets, self.target_px, kin.camera)

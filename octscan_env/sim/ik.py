@@ -46,8 +46,7 @@ def solve_ik(
         res = [pose.tip + np.array([qq[3], qq[4], 0.0]) - target]
         jac = [np.hstack([pose.J_ins, _E32])]
         if normal is not None:
-            nm = pose.direction @ normal
-            res.append(np.array([nm - tilt if tilt else nm]))
+            res.append(np.array([pose.direction @ normal - tilt]))  # x - 0.0 is x, bit for bit
             jac.append(np.concatenate([normal @ pose.J_d, np.zeros(3)])[None, :])
         if camera_free:
             res.append(camera_weight * (qq[3:5] - goal))

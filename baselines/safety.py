@@ -18,18 +18,21 @@ from octscan_env.sim.oct import ContactState, contact_state
 GAP_CAP = 10.0  # [mm] the observation's bound on oct_gap (octscan_env.envs.observation)
 
 
-def observed_gap(obs: dict[str, np.ndarray], range_mm: float) -> float:
-    """The OCT gap [mm] of the observation; a lower bound from the contact state when absent.
+def observed_gap(obs: dict[str, np.ndarray], range_mm: float) -> tuple[float, bool]:
+    """The OCT gap [mm] of the observation, and whether it is only a lower bound.
 
-    State I (nothing within the range) or a capped reading: the gap is at least ``range_mm``.
+    State I (nothing within the range) or a capped reading: the gap is at least ``range_mm``
+    (a lower bound); absent out of state I: 0 (contact assumed).
     """
     onehot = np.asarray(obs["contact"]).tolist()
     none = onehot.index(max(onehot)) == _NONE  # np.argmax: the first largest
     if "oct_gap" in obs:
         gap = float(np.asarray(obs["oct_gap"]).item(0))
         if math.isfinite(gap) and gap < GAP_CAP - 1e-6:
-            return max(gap, range_mm) if none else gap
-    return range_mm if none else 0.0
+            if none and gap < range_mm:
+                return range_mm, True
+            return gap, False
+    return (range_mm, True) if none else (0.0, False)
 
 
 _NONE = int(ContactState.NONE)
@@ -83,6 +86,11 @@ class IndentationEstimate:
     joint estimate), from that gap on, as if the tissue were rigid (an upper bound up to the joint
     estimate's error). ``integrate=False`` when the gap measurement does see the indentation
     (model sensing): then it is used as is.
+
+    Out of the OCT's view the gap is only a lower bound (``lower_bound``); the clearance is then
+    also at least the last one known plus the tip's estimated motion away since, so that stepping
+    out raises it (without this a guarded point beyond its bound with the tissue out of view
+    steps out for ever: every step out leaves the estimate where it was).
     """
 
     def __init__(self, integrate: bool = True) -> None:
@@ -94,16 +102,21 @@ class IndentationEstimate:
         self.value = 0.0
         self._ref: tuple[float, float] | None = None  # (-gap, depth) last seen out of contact
 
-    def update(self, gap: float, state: int, depth: float) -> float:
-        """``gap`` [mm] observed, ``state`` the contact state, ``depth`` [mm] the tip's estimated
-        position into the tissue along the normal (any fixed origin)."""
+    def update(self, gap: float, state: int, depth: float, lower_bound: bool = False) -> float:
+        """``gap`` [mm] observed (``lower_bound``: the clearance is at least this), ``state`` the
+        contact state, ``depth`` [mm] the tip's estimated position into the tissue along the
+        normal (any fixed origin)."""
         if state == int(ContactState.CONTACT) and self.integrate:
             base, depth0 = self._ref if self._ref is not None else (0.0, depth)
             self._ref = (base, depth0)
             self.value = max(-gap, base + depth - depth0)
         else:
-            self._ref = (-gap, depth)
-            self.value = -gap
+            clearance = gap
+            if lower_bound and self._ref is not None:
+                base, depth0 = self._ref  # clearance then: -base; moved out since: depth0 - depth
+                clearance = max(gap, depth0 - depth - base)
+            self._ref = (-clearance, depth)
+            self.value = -clearance
         return self.value
 
 

@@ -70,7 +70,9 @@ class ServoConfig:
     normal_sigmas: float = 2.0  # [-] spreads of the mean normal allowed for in the probe's tilt
     # [mm] per step: an integrated indentation estimate (vision) that reaches its bound in contact
     # backs the probe out by this until the OCT sees a gap, which resets the estimate's drift
-    # (else the estimate, an upper bound, can hold the probe at the bound for good); 0: off
+    # (else the estimate, an upper bound, can hold the probe at the bound for good); out of
+    # contact, a point of the body at its bound steps out by it (its zero allowance can freeze
+    # every joint that leads to the target); 0: off
     recover_mm: float = 0.2
     # tilt the probe (n'm < 0, tip toward the tissue) where its body lying flat would enter a
     # concave wall, by the rule of the feasibility sweep's poses (which accepts such scenes only
@@ -414,7 +416,8 @@ class QPVisualServo:
         state = onehot.index(max(onehot))  # np.argmax: the first largest
         m0, m1, m2 = m.tolist()
         depth = -(m0 * tip[0] + m1 * tip[1] + m2 * tip[2])  # [mm] tip along -m, from q
-        ind = self.indentation.update(observed_gap(raw, c.range_mm), state, depth)
+        gap, bound = observed_gap(raw, c.range_mm)
+        ind = self.indentation.update(gap, state, depth, bound)
         lim = c.delta_max - c.delta_margin
         ks = c.normal_sigmas * self.normal.spread
         # every sample may sit deeper than the tip (planar tissue), plus k spreads of m
@@ -428,6 +431,14 @@ class QPVisualServo:
         elif float(room.min()) < AT_BOUND_MM:
             self._recovering = True
         retreat = c.recover_mm if self._recovering else 0.0
+        if state != _CONTACT and len(room) > 1:
+            j = int(room.argmin())
+            if j > 0 and float(room[j]) < AT_BOUND_MM:
+                # out of contact, a point of the body at its bound: its zero allowance freezes
+                # every joint that alone would move it in (the worst case under play), which can
+                # leave no motion toward the target for good; stepping it out gives the next
+                # step room (where the tip has to go down past it)
+                retreat = c.recover_mm
         return obs, Guard(hold, allowance, a, room=room, retreat=retreat)
 
     def solve(

@@ -85,6 +85,50 @@ def test_indentation_estimate_integrates_in_contact() -> None:
     assert seen.update(-0.2, 2, 12.0) == pytest.approx(0.2)
 
 
+def test_indentation_estimate_out_of_view_dead_reckons_the_clearance() -> None:
+    """Nothing within the OCT's view: the gap is a lower bound, raised by the tip's motion away
+    since the last bound (rigid tissue); moving back in lowers it, never below the view's bound,
+    and a measured gap replaces it."""
+    est = IndentationEstimate()
+    assert est.update(3.0, 0, 10.0, lower_bound=True) == pytest.approx(-3.0)
+    assert est.update(3.0, 0, 9.0, lower_bound=True) == pytest.approx(-4.0)  # 1 mm out
+    assert est.update(3.0, 0, 8.5, lower_bound=True) == pytest.approx(-4.5)
+    assert est.update(3.0, 0, 9.5, lower_bound=True) == pytest.approx(-3.5)  # 1 mm back in
+    assert est.update(3.0, 0, 11.0, lower_bound=True) == pytest.approx(-3.0)  # the view's bound
+    assert est.update(2.2, 1, 11.3, lower_bound=False) == pytest.approx(-2.2)  # measured
+    assert est.update(0.0, 2, 13.7) == pytest.approx(0.2)  # contact integrates from it
+    fresh = IndentationEstimate()  # the bound as such without a history
+    assert fresh.update(3.0, 0, 5.0, lower_bound=True) == pytest.approx(-3.0)
+
+
+# a plane tilted 25 deg and a polyline whose start pose holds the probe tip-up, with the end of
+# the bending section 6.7 mm deeper along the normal than the tip and the tip beyond the OCT's view
+STEEP_START = {
+    "surface": {"point": [0.0, 0.0, 59.65], "normal": [0.2447, -0.2888, -0.9256]},
+    "path": {"kind": "polyline", "polyline_px": [[460.3, 229.7], [286.7, 268.5], [309.0, 205.0]]},
+}
+
+
+def test_a_body_point_beyond_its_bound_out_of_the_octs_view_does_not_stall_the_servo() -> None:
+    """Vision, the tissue out of the B-scan's view and a point of the body beyond its bound under
+    the view's lower bound on the gap: the servo used to step it out for good (each step out left
+    the estimate where it was) or, stepped out once, freeze (the point's zero allowance froze the
+    joints that lead to the target). The dead-reckoned clearance and the step out of a body point
+    at its bound (recover_mm) let it reach the path and scan it."""
+    env = gym.make("OCTScanVision-v0", config=STEEP_START, schedule="gated")
+    probe = QPVisualServo.from_env(env)
+    obs, _ = env.reset(seed=0)
+    probe.reset()
+    assert obs["contact"].argmax() == 0 and obs["oct_gap"][0] >= 9.99  # nothing in view
+    _, guard = probe.guard(obs)
+    assert guard.room is not None and int(guard.room.argmin()) > 0 and guard.room.min() < 0.0
+    held = run_episode(env, QPVisualServo.from_env(env, recover_mm=0.0), 0)
+    done = run_episode(env, QPVisualServo.from_env(env), 0)
+    assert not held.finished and held.coverage < 0.1
+    assert done.finished and done.coverage > 0.95 and done.safety_violations == 0
+    env.close()
+
+
 def _in_contact(env_id: str = "OCTScan-v0", **kw: object) -> tuple[gym.Env, dict, QPVisualServo]:
     env = gym.make(env_id, **kw)
     pol = QPVisualServo.from_env(env)

@@ -79,6 +79,13 @@ class ServoConfig:
     # with that tilt); the target's curvature from the env of from_env (plan_source, task.shapes),
     # a servo without one keeps n'm = 0 (QPVisualServo.body_tilt)
     follow_tilt: bool = True
+    # steer toward the feasibility sweep's pose of the current target (joint space, the env of
+    # from_env: plan_source.feasibility.path_q) once the gate has stayed closed for stall_steps
+    # steps, until it opens: the sweep certifies a joint path, and a servo that resolved its
+    # redundancy otherwise (another alpha / camera split) can sit at a camera or insertion
+    # limit for good; a servo without one never steers
+    follow_plan: bool = True
+    stall_steps: int = 100  # [steps] of a closed gate before follow_plan steers (normal: <= 45)
 
     # documented interval of every number (element-wise for tuples), checked by check_types
     RANGES: ClassVar[dict[str, str]] = {
@@ -100,6 +107,7 @@ class ServoConfig:
         "retreat_mm": "[0, 100] mm",
         "normal_sigmas": "[0, 100]",
         "recover_mm": "[0, 100] mm",
+        "stall_steps": "[1, 1000000] steps",
     }
 
     @classmethod
@@ -242,6 +250,7 @@ class QPVisualServo:
         self.normal = NormalFilter(cfg.normal_filter)
         self.reckoning = DeadReckoning(self.kin)
         self._recovering = False  # backing out of a drifted indentation estimate (recover_mm)
+        self._closed = 0  # [steps] the gate has stayed closed (follow_plan)
         self.qp = ServoQP(self.kin, cfg, self.rect, (self.q_min, self.q_max, self.dq_max))
         # the env whose task gives the shape operator of each target (follow_tilt), or None
         self.plan_source: Any = None
@@ -335,6 +344,19 @@ class QPVisualServo:
         lo = -TILT_FRACTION * self.config.e_o_threshold
         return min(0.0, max(lo, float(pose.direction @ m) - step))
 
+    def plan_pose(self, obs: dict[str, np.ndarray]) -> list[float] | None:
+        """(5,) the feasibility sweep's pose of the current target (``follow_plan``) once the
+        gate has stayed closed for ``stall_steps`` steps, else None (also without a plan: a
+        servo not built from an env)."""
+        if self._closed < self.config.stall_steps or "progress" not in obs:
+            return None
+        path_q = getattr(getattr(self.plan_source, "feasibility", None), "path_q", None)
+        if path_q is None or not len(path_q):
+            return None
+        n = len(path_q)
+        i = min(max(round(float(np.asarray(obs["progress"]).item(0)) * max(1, n - 1)), 0), n - 1)
+        return np.asarray(path_q[i], dtype=float).tolist()
+
     def reset(self) -> None:
         """New episode: a fresh solver, so no warm start carries over and an episode's actions do
         not depend on the episodes run before it (seeded evaluations are order-independent)."""
@@ -346,6 +368,8 @@ class QPVisualServo:
         self.normal.reset()
         self.reckoning.reset()
         self._recovering = False
+        self._closed = 0
+        self.qp.posture = None
 
     # ------------------------------------------------------------------ SB3 protocol
     def predict(
@@ -477,6 +501,8 @@ class QPVisualServo:
         if self.config.safety:
             if self.config.follow_tilt:
                 self.qp.tilt = self.body_tilt(obs)
+            if self.config.follow_plan:
+                self.qp.posture = self.plan_pose(obs)
             obs, guard = self.guard(obs)
         problem, est, result = self.solve(obs, False, guard)
         relaxed = False
@@ -491,11 +517,13 @@ class QPVisualServo:
             if gate_open(est["e_o"], est["e_i"], est["contact"], c.e_o_threshold, c.e_i_threshold)
             else "positioning"
         )
+        self._closed = self._closed + 1 if self.mode == "positioning" else 0
         self.last_info = {
             **est,
             "visibility_relaxed": relaxed,
             "solver_failed": failed,
             "mode": self.mode,
+            "follow_plan": self.qp.posture is not None,
         }
         if guard is not None:
             self.last_info.update(

@@ -22,6 +22,10 @@ from baselines.qp import ServoProblem, indentation_constraint
 from octscan_env.sim.kinematics import Kinematics
 
 Inequality = tuple[np.ndarray, np.ndarray]  # (G (m, 5), h (m,))
+# weights of the plan-following posture objective (QPVisualServo.follow_plan), per joint:
+# [1/rad^2] alpha, beta, [1/mm^2] d, camera x, y; small beside the image task (~1e4-1e5 px^2 per
+# rad^2), so it moves the joints along what leaves the image and orientation errors in place
+PLAN_WEIGHTS = (1.0, 1.0, 0.01, 0.01, 0.01)
 _matmul, _divide = np.matmul, np.divide  # ufuncs with a positional out (the per-step products)
 
 
@@ -51,6 +55,8 @@ class ServoQP:
         # [-] target n'm of the orientation objective (0: eq 10; our safety layer sets the
         # feasibility sweep's tilt of the current sample, QPVisualServo.follow_tilt)
         self.tilt = 0.0
+        # (5,) joint pose the posture objective pulls toward (follow_plan), None: no such term
+        self.posture: list[float] | None = None
         # the float path of Kinematics.jacobians: no channel tilt (F_ch is F_ck shifted)
         self._fast_kin = kin.robot.channel_tilt == 0.0
         self._exit: tuple[float, float, float] = tuple(kin.ch2cam_t.tolist())  # type: ignore[assignment]
@@ -221,6 +227,12 @@ class ServoQP:
         if guard is not None and guard.room is not None:
             eta = min(eta, float(guard.room[0]))  # never ask for more than the bound
         P, cost, nm, J_m_ins = self.objective(q, normal, (e0, e1), eta)
+        if self.posture is not None:  # follow_plan: toward the sweep's pose, w (q + dq - q_p)^2
+            P = P + np.diag(PLAN_WEIGHTS)
+            cost = [
+                c + w * (a - b)
+                for c, w, a, b in zip(cost, PLAN_WEIGHTS, q, self.posture, strict=True)
+            ]
         G, h = self.visibility(J_m_ins, (s0, s1))
         lb, ub = self.bounds(q_cmd)
         G_arr = np.array(G).reshape(4, 5)

@@ -129,6 +129,44 @@ def test_a_body_point_beyond_its_bound_out_of_the_octs_view_does_not_stall_the_s
     env.close()
 
 
+# a convex wall under a line on which the servo, from the start pose, resolves its redundancy
+# otherwise than the feasibility sweep (alpha 0.8 instead of 1.5, the camera at +24 mm instead
+# of 0.5) and, 9 samples on, sits with the camera at its +30 mm limit and |n.m| = 0.11 (from the
+# start pose of seed 2; 3 of the seeds 0-11 stall so)
+OTHER_SPLIT = {
+    "surface": {
+        "kind": "cylinder",
+        "convex": True,
+        "point": [0.0, 0.0, 79.39],
+        "normal": [0.1671, 0.3146, -0.9344],
+        "axis": [-0.2130, 0.9369, 0.2774],
+        "radius": 142.79,
+    },
+    "path": {"kind": "line", "start_xy": [-15.67, -23.24], "direction_deg": 47.42, "length": 44.43},
+}
+
+
+def test_follow_plan_lets_a_servo_stalled_at_a_camera_limit_finish() -> None:
+    """The gate closed for stall_steps steps: the servo steers toward the sweep's pose of the
+    current target (joint space) until it opens; without it the episode sits at the limit to the
+    time limit. Only the steps after such a stall change (the paper's servo never steers)."""
+    env = gym.make("OCTScan-v0", config=OTHER_SPLIT, schedule="gated")
+    stalled = run_episode(env, QPVisualServo.from_env(env, follow_plan=False), 2)
+    assert not stalled.finished and stalled.coverage < 0.5
+    servo = QPVisualServo.from_env(env)
+    done = run_episode(env, servo, 2)
+    assert done.finished and done.coverage > 0.95 and done.safety_violations == 0
+    assert not ServoConfig.paper().safety  # the paper's servo has no safety layer to steer
+    free = QPVisualServo(env.unwrapped.cfg.robot, env.unwrapped.cfg.camera)
+    free._closed = free.config.stall_steps  # stalled, but built without an env: no plan
+    assert free.plan_pose({"progress": np.zeros(1)}) is None
+    servo._closed = servo.config.stall_steps
+    obs, _ = env.reset(seed=0)
+    pose = servo.plan_pose(obs)
+    np.testing.assert_allclose(pose, env.unwrapped.feasibility.path_q[0])
+    env.close()
+
+
 def _in_contact(env_id: str = "OCTScan-v0", **kw: object) -> tuple[gym.Env, dict, QPVisualServo]:
     env = gym.make(env_id, **kw)
     pol = QPVisualServo.from_env(env)

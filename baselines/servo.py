@@ -325,10 +325,7 @@ class QPVisualServo:
         if concave is None or not concave.any() or "progress" not in obs:
             return 0.0
         shapes = task.shapes
-        n_s = len(shapes)
-        i = min(
-            max(round(float(np.asarray(obs["progress"]).item(0)) * max(1, n_s - 1)), 0), n_s - 1
-        )
+        i = _target_index(obs, len(shapes))
         if not concave[i]:
             return 0.0
         S = shapes[i]  # (3, 3)
@@ -353,9 +350,7 @@ class QPVisualServo:
         path_q = getattr(getattr(self.plan_source, "feasibility", None), "path_q", None)
         if path_q is None or not len(path_q):
             return None
-        n = len(path_q)
-        i = min(max(round(float(np.asarray(obs["progress"]).item(0)) * max(1, n - 1)), 0), n - 1)
-        return np.asarray(path_q[i], dtype=float).tolist()
+        return np.asarray(path_q[_target_index(obs, len(path_q))], dtype=float).tolist()
 
     def reset(self) -> None:
         """New episode: a fresh solver, so no warm start carries over and an episode's actions do
@@ -532,6 +527,13 @@ class QPVisualServo:
                 indentation_est=self.indentation.value,
             )
         return dq
+
+
+def _target_index(obs: dict[str, np.ndarray], n: int) -> int:
+    """Index of the current target among the path's ``n`` samples, from the observation's
+    ``progress`` (index / (n - 1), 1 once finished)."""
+    i = round(float(np.asarray(obs["progress"]).item(0)) * max(1, n - 1))
+    return min(max(i, 0), n - 1)
 
 
 @dataclass(frozen=True)

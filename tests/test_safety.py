@@ -156,7 +156,11 @@ def test_follow_plan_lets_a_servo_stalled_at_a_camera_limit_finish() -> None:
     servo = QPVisualServo.from_env(env)
     done = run_episode(env, servo, 2)
     assert done.finished and done.coverage > 0.95 and done.safety_violations == 0
-    assert not ServoConfig.paper().safety  # the paper's servo has no safety layer to steer
+    paper = QPVisualServo.from_env(env, config=ServoConfig.paper())
+    obs, _ = env.reset(seed=2)
+    paper._closed = paper.config.stall_steps  # stalled: the paper's servo still never steers
+    paper.compute(obs)
+    assert paper.qp.posture is None and not paper.last_info["follow_plan"]
     free = QPVisualServo(env.unwrapped.cfg.robot, env.unwrapped.cfg.camera)
     free._closed = free.config.stall_steps  # stalled, but built without an env: no plan
     assert free.plan_pose({"progress": np.zeros(1)}) is None

@@ -11,6 +11,7 @@ the bound unchanged: the OCT gap is still fresh) and the latency prediction;
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, ClassVar
@@ -86,6 +87,12 @@ class ServoConfig:
     # limit for good; a servo without one never steers
     follow_plan: bool = True
     stall_steps: int = 100  # [steps] of a closed gate before follow_plan steers (normal: <= 45)
+    # [mm] per step: stalled so (follow_plan steering) and in contact with a guarded point within
+    # this of its bound, the probe steps out by this: that point's zero allowance can balance the image task
+    # pushing in against the depth task pulling out for good, the plan's posture then never
+    # moves it (recover_mm does not fire on a measured indentation, and its 0.2 mm only lets the
+    # probe crawl); 0: off
+    stall_retreat_mm: float = 0.5
 
     # documented interval of every number (element-wise for tuples), checked by check_types
     RANGES: ClassVar[dict[str, str]] = {
@@ -108,6 +115,7 @@ class ServoConfig:
         "normal_sigmas": "[0, 100]",
         "recover_mm": "[0, 100] mm",
         "stall_steps": "[1, 1000000] steps",
+        "stall_retreat_mm": "[0, 100] mm",
     }
 
     @classmethod
@@ -350,7 +358,29 @@ class QPVisualServo:
         path_q = getattr(getattr(self.plan_source, "feasibility", None), "path_q", None)
         if path_q is None or not len(path_q):
             return None
-        return np.asarray(path_q[_target_index(obs, len(path_q))], dtype=float).tolist()
+        pose = np.asarray(path_q[_target_index(obs, len(path_q))], dtype=float).tolist()
+        q = obs.get("q")
+        if q is not None:  # the sweep's pose in the joint form nearest the servo's
+            pose[0], pose[1] = self._nearest_bending(pose[0], pose[1], float(q[0]), float(q[1]))
+        return pose
+
+    def _nearest_bending(
+        self, alpha: float, beta: float, alpha_now: float, beta_now: float
+    ) -> tuple[float, float]:
+        """Of the joint pairs that bend the section alike, ``(alpha + k pi, (-1)^k beta)`` within
+        the joint limits, the one nearest ``(alpha_now, beta_now)`` [rad]. The bending is
+        ``f(beta) (cos alpha, sin alpha)`` sideways and ``g(beta)`` along the axis with f odd and g
+        even, so all of them give the sweep's pose: a servo that reached the mirrored branch
+        (beta of the other sign) is steered along it, not across the straight section."""
+        lo, hi = self.q_min[:2].tolist(), self.q_max[:2].tolist()
+        best, best_d = (alpha, beta), math.inf
+        for k in range(-4, 5):
+            a, b = alpha + k * math.pi, beta if k % 2 == 0 else -beta
+            if lo[0] <= a <= hi[0] and lo[1] <= b <= hi[1]:
+                d = (a - alpha_now) ** 2 + (b - beta_now) ** 2
+                if d < best_d:
+                    best, best_d = (a, b), d
+        return best
 
     def reset(self) -> None:
         """New episode: a fresh solver, so no warm start carries over and an episode's actions do
@@ -450,6 +480,13 @@ class QPVisualServo:
         elif float(room.min()) < AT_BOUND_MM:
             self._recovering = True
         retreat = c.recover_mm if self._recovering else 0.0
+        if (
+            c.follow_plan
+            and self._closed >= c.stall_steps
+            and state == _CONTACT
+            and float(room.min()) < c.stall_retreat_mm
+        ):
+            retreat = max(retreat, c.stall_retreat_mm)  # stalled at the bound (stall_retreat_mm)
         if state != _CONTACT and len(room) > 1:
             j = int(room.argmin())
             if j > 0 and float(room[j]) < AT_BOUND_MM:

@@ -171,6 +171,59 @@ def test_follow_plan_lets_a_servo_stalled_at_a_camera_limit_finish() -> None:
     env.close()
 
 
+# a convex wall under an ellipse where the servo, 26 samples on, presses the probe 2 mm in (its
+# bound: delta_max - delta_margin) with the camera at both limits; the image task pushing in and
+# the depth task pulling out balance at the bound's zero allowance (from seed 71087 of
+# scenario="random", OCTScan-v0)
+PRESSED_STALL = {
+    "surface": {
+        "kind": "cylinder",
+        "convex": True,
+        "point": [0.0, 0.0, 70.50],
+        "normal": [0.1965, 0.2874, -0.9374],
+        "axis": [-0.8547, -0.4184, -0.3074],
+        "radius": 160.87,
+    },
+    "path": {"kind": "ellipse", "start_xy": [-32.72, 7.02], "semi_axes": [28.88, 17.22]},
+}
+
+
+def test_a_servo_stalled_in_contact_at_its_bound_steps_out_and_finishes() -> None:
+    """Stalled (follow_plan steering) with the tip at its indentation bound in contact, the QP's
+    optimum is no motion at all, and the plan's posture never moves it; stall_retreat_mm steps
+    the probe out so the servo reaches the plan's branch and scans the path."""
+    env = gym.make("OCTScan-v0", config=PRESSED_STALL, schedule="gated")
+    held = run_episode(env, QPVisualServo.from_env(env, stall_retreat_mm=0.0), 0)
+    assert not held.finished and held.coverage < 0.3 and held.safety_violations == 0
+    done = run_episode(env, QPVisualServo.from_env(env), 0)
+    assert done.finished and done.coverage > 0.95 and done.safety_violations == 0
+    env.close()
+
+
+def test_the_plan_is_followed_in_the_bending_form_nearest_the_servo() -> None:
+    """(alpha + pi, -beta) bends the section alike: the plan's pose is steered to in the form
+    nearest the servo's joints, within the joint limits, so a servo on the mirrored branch is not
+    pulled across the straight section (seed 70047 of the backlash-vision random scenes sat at
+    |n.m| = 0.18 from sample 11 to the time limit so)."""
+    env = gym.make("OCTScan-v0")
+    servo = QPVisualServo.from_env(env)
+    kin = servo.kin
+    for alpha, beta in ((1.68, -1.33), (-0.4, 0.9), (5.5, 1.9)):
+        a, b = servo._nearest_bending(alpha, beta, alpha - math.pi + 0.2, -beta)
+        assert a == pytest.approx(alpha - math.pi) and b == pytest.approx(-beta)
+        p, m = kin.instrument_pose([alpha, beta, 60.0]), kin.instrument_pose([a, b, 60.0])
+        np.testing.assert_allclose(m.tip, p.tip, atol=1e-9)
+        np.testing.assert_allclose(m.direction, p.direction, atol=1e-12)
+    # alpha - pi = -4.86 lies below the -4.71 limit: the nearest allowed form is the plan's own
+    assert servo._nearest_bending(-1.72, 0.5, -4.8, -0.5) == (-1.72, 0.5)
+    assert servo._nearest_bending(0.3, 0.5, 0.1, 0.4) == (0.3, 0.5)  # already nearest
+    env.close()
+    bv = gym.make("OCTScanBacklashVision-v0", scenario="random", schedule="gated")
+    rec = run_episode(bv, QPVisualServo.from_env(bv), 70047)
+    assert rec.finished and rec.coverage > 0.95 and rec.safety_violations == 0
+    bv.close()
+
+
 def _in_contact(env_id: str = "OCTScan-v0", **kw: object) -> tuple[gym.Env, dict, QPVisualServo]:
     env = gym.make(env_id, **kw)
     pol = QPVisualServo.from_env(env)
@@ -372,9 +425,12 @@ def test_safe_servo_finishes_a_convex_cylinder_scene() -> None:
 
 def test_the_recovery_lets_a_drifted_vision_episode_finish() -> None:
     """Seed 10021 of the backlash-vision random scenes: without the recovery the drifted estimate
-    holds the probe at its bound from sample 11 to the time limit; with it the path is scanned."""
+    holds the probe at its bound from sample 11 to the time limit; with it the path is scanned.
+    (The stalled servo's step out, stall_retreat_mm, also frees it, 100 steps later: off here.)"""
     env = gym.make("OCTScanBacklashVision-v0", scenario="random")
-    held = run_episode(env, QPVisualServo.from_env(env, recover_mm=0.0), 10021)
+    held = run_episode(
+        env, QPVisualServo.from_env(env, recover_mm=0.0, stall_retreat_mm=0.0), 10021
+    )
     done = run_episode(env, QPVisualServo.from_env(env), 10021)
     assert not held.finished and held.coverage < 0.5
     assert done.finished and done.coverage > 0.9 and done.safety_violations == 0

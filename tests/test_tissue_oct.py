@@ -122,3 +122,69 @@ def test_cross3_is_np_cross() -> None:
     for _ in range(1000):
         a, b = rng.standard_normal(3) * 10 ** rng.uniform(-3, 3), rng.standard_normal(3)
         assert np.array_equal(cross3(a, b), np.cross(a, b))
+
+
+def _generic_cylinder_hits(cyl: Cylinder, origins: np.ndarray, dirs: np.ndarray) -> np.ndarray:
+    """Ray-cylinder distances written out from the definition (the quadratic in lam of
+    |perp(o + lam d - c)| = R), row by row: the reference for the one-origin fast paths."""
+    out = np.empty(len(dirs))
+    for k, (o, d) in enumerate(zip(origins, dirs, strict=True)):
+        w = (o - cyl.center) - ((o - cyl.center) @ cyl.axis) * cyl.axis
+        u = d - (d @ cyl.axis) * cyl.axis
+        A, B, C = u @ u, 2.0 * (w @ u), w @ w - cyl.radius**2
+        if (C < 0) if cyl.convex else (C > 0):
+            out[k] = 0.0  # the origin in the tissue
+            continue
+        disc = B * B - 4.0 * A * C
+        if A <= 1e-15 or disc < 0:
+            out[k] = math.inf
+            continue
+        lam = (-B - math.sqrt(disc)) / (2 * A) if cyl.convex else (-B + math.sqrt(disc)) / (2 * A)
+        out[k] = lam if lam >= 0 else math.inf
+    return out
+
+
+@pytest.mark.parametrize("convex", [True, False])
+def test_cylinder_one_origin_ray_casts_match_the_definition(convex: bool) -> None:
+    """The one-origin paths (a broadcast row, intersect_fan of the A-lines around a probe, the
+    scalar A-line basis) give the distances of the definition: inf on a miss, 0 with the origin
+    in the tissue, rays along the axis included."""
+    from octscan_env.sim.tissue import aline_basis, aline_cos_sin, orthonormal_basis
+
+    rng = np.random.default_rng(7)
+    for _ in range(300):
+        m = rng.standard_normal(3)
+        m[2] = -abs(m[2]) - 0.2
+        m /= np.linalg.norm(m)
+        cyl = Cylinder(P0, m, rng.standard_normal(3), float(rng.uniform(8.0, 300.0)), convex)
+        tip = P0 + rng.uniform(-3.0, 12.0) * m + rng.uniform(-20.0, 20.0, 3)
+        n = rng.standard_normal(3)
+        n /= np.linalg.norm(n)
+        if rng.random() < 0.1:
+            n = cyl.axis.copy()  # the probe along the axis: its A-lines are perpendicular to it
+        e1, e2 = orthonormal_basis(n)
+        f1, f2 = aline_basis(n)
+        np.testing.assert_allclose(f1, e1, rtol=0, atol=1e-15)
+        np.testing.assert_allclose(f2, e2, rtol=0, atol=1e-15)
+        cs = aline_cos_sin(64)
+        dirs = cs @ np.array([e1, e2])  # (64, 3)
+        if rng.random() < 0.2:
+            dirs[0] = cyl.axis  # a ray along the axis never meets the wall
+        ref = _generic_cylinder_hits(cyl, np.tile(tip, (64, 1)), dirs)
+        for got in (
+            cyl.intersect_rays(np.broadcast_to(tip, dirs.shape), dirs),  # one origin, broadcast
+            cyl.intersect_rays(tip[None, :], dirs),  # one origin, one row
+            cyl.intersect_rays(np.tile(tip, (64, 1)), dirs),  # 64 origin rows: the general path
+        ):
+            assert np.array_equal(np.isinf(got), np.isinf(ref)) and np.array_equal(
+                got == 0, ref == 0
+            )
+            fin = np.isfinite(ref)
+            np.testing.assert_allclose(got[fin], ref[fin], rtol=1e-9, atol=1e-9)
+        fan = cyl.intersect_fan(tip, f1, f2, cs)
+        full = cyl.intersect_rays(np.broadcast_to(tip, (64, 3)), cs @ np.array([e1, e2]))
+        assert np.array_equal(np.isinf(fan), np.isinf(full))
+        np.testing.assert_allclose(fan[np.isfinite(fan)], full[np.isfinite(full)], rtol=1e-9)
+        assert cyl.signed_distance(tip) == pytest.approx(
+            float(cyl.signed_distances(tip[None, :])[0]), abs=1e-9
+        )

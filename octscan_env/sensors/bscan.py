@@ -18,7 +18,7 @@ import cv2
 import numpy as np
 
 from octscan_env.config import BScanConfig
-from octscan_env.sim.tissue import Plane, Surface
+from octscan_env.sim.tissue import Cylinder, Plane, Surface
 
 POOL_COLUMNS = 4096  # noise-pool A-lines per config (about 0.6 MB at 80 rows; a power of 2)
 POOL_SEED = 20240611  # the pool is fixed per config; every frame picks its columns with the env rng
@@ -79,6 +79,8 @@ class BScanSimulator:
         na = math.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2])
         e1 = (a[0] / na, a[1] / na, a[2] / na)
         e2 = (n1 * e1[2] - n2 * e1[1], n2 * e1[0] - n0 * e1[2], n0 * e1[1] - n1 * e1[0])
+        if type(surface) is Cylinder:  # one origin: the fan of rays cast without the directions
+            return surface.intersect_fan(tip, e1, e2, self._cos_sin) - self.r_sheath
         dirs = self._cos_sin @ np.array([e1, e2])  # (n_alines, 3)
         if type(surface) is Plane:  # one origin: Plane.intersect_rays with its distance once
             sd = surface.signed_distance(tip)

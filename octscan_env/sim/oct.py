@@ -7,7 +7,14 @@ from enum import IntEnum
 
 import numpy as np
 
-from octscan_env.sim.tissue import Plane, Surface, aline_directions
+from octscan_env.sim.tissue import (
+    Cylinder,
+    Plane,
+    Surface,
+    aline_basis,
+    aline_cos_sin,
+    aline_directions,
+)
 
 
 class ContactState(IntEnum):
@@ -39,6 +46,10 @@ def oct_gap(
         return sd / math.sqrt(sin2) - r_sheath
     if sd <= 0:
         return sd - r_sheath
+    if type(surface) is Cylinder:  # one origin, a scalar basis: NumPy overhead rules at 64 rays
+        e1, e2 = aline_basis(n)
+        hits = surface.intersect_fan(tip, e1, e2, aline_cos_sin(n_alines))
+        return float(hits.min()) - r_sheath
     hits = aline_hit_distances(surface, tip, n, n_alines)[1]
     return float(hits.min()) - r_sheath
 

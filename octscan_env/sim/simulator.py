@@ -10,7 +10,7 @@ from octscan_env.config import EnvConfig, RobotConfig
 from octscan_env.sim.actuation import Actuation, BacklashActuation, IdealActuation
 from octscan_env.sim.kinematics import Kinematics, Vec3
 from octscan_env.sim.oct import ContactState, contact_state, oct_gap
-from octscan_env.sim.tissue import Plane, Surface, make_surface, signed_distances
+from octscan_env.sim.tissue import Cylinder, Plane, Surface, make_surface, signed_distances
 
 
 @dataclass
@@ -97,6 +97,12 @@ class STRASSimulator:
                 return [r - (m0 * x + m1 * y + m2 * z - off) for x, y, z in pts]
             sx, sy, sz = shift
             return [r - (m0 * (x + sx) + m1 * (y + sy) + m2 * (z + sz) - off) for x, y, z in pts]
+        if type(surf) is Cylinder:  # ~10 points: scalar math beats NumPy's per-call overhead
+            sd = surf.signed_distance
+            if shift is None:
+                return [r - sd(p) for p in pts]
+            sx, sy, sz = shift
+            return [r - sd((x + sx, y + sy, z + sz)) for x, y, z in pts]
         arr = np.array(pts)  # (M, 3)
         if shift is not None:
             arr = arr + np.array(shift)

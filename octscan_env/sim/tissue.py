@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Sequence
 from typing import Protocol
 
 import numpy as np
@@ -91,6 +92,18 @@ class Cylinder:
         self.center = (
             np.asarray(point, dtype=float) - self.sign * self.radius * m
         )  # (3,) a point on the axis
+        # scalar copies: per-point math on 3 floats beats (3,) arrays (NumPy call overhead)
+        self.axis_xyz = tuple(float(c) for c in self.axis)
+        self.center_xyz = tuple(float(c) for c in self.center)
+
+    def perp_xyz(self, p: Sequence[float] | np.ndarray) -> tuple[float, float, float]:
+        """:meth:`perp` of one point (3,) in scalar math."""
+        x, y, z = p if type(p) is tuple else np.asarray(p, dtype=float).reshape(3).tolist()
+        c0, c1, c2 = self.center_xyz
+        a0, a1, a2 = self.axis_xyz
+        w0, w1, w2 = x - c0, y - c1, z - c2
+        t = w0 * a0 + w1 * a1 + w2 * a2
+        return w0 - t * a0, w1 - t * a1, w2 - t * a2
 
     def perp(self, p: np.ndarray) -> np.ndarray:
         w = np.asarray(p, dtype=float) - self.center
@@ -101,19 +114,20 @@ class Cylinder:
         )
 
     def signed_distance(self, p: np.ndarray) -> float:
-        r = float(np.linalg.norm(self.perp(p)))
-        return self.sign * (r - self.radius)
+        w0, w1, w2 = self.perp_xyz(p)
+        return self.sign * (math.sqrt(w0 * w0 + w1 * w1 + w2 * w2) - self.radius)
 
     def signed_distances(self, pts: np.ndarray) -> np.ndarray:
         """Signed distances (N,) of points (N, 3), vectorised."""
         return self.sign * (np.linalg.norm(self.perp(pts), axis=1) - self.radius)
 
     def normal_at(self, p: np.ndarray) -> np.ndarray:
-        w = self.perp(p)
-        nrm = np.linalg.norm(w)
+        w0, w1, w2 = self.perp_xyz(p)
+        nrm = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
         if nrm < 1e-12:
             return np.array([0.0, 0.0, -1.0])
-        return self.sign * w / nrm
+        sg = self.sign
+        return np.array([sg * w0 / nrm, sg * w1 / nrm, sg * w2 / nrm])
 
     def shape_at(self, p: np.ndarray) -> np.ndarray:
         """Shape operator (3, 3) at the surface point nearest ``p`` (:func:`shape_operator`):
@@ -127,6 +141,8 @@ class Cylinder:
     def intersect_rays(self, origins: np.ndarray, dirs: np.ndarray) -> np.ndarray:
         origins = np.atleast_2d(np.asarray(origins, dtype=float))
         dirs = np.atleast_2d(np.asarray(dirs, dtype=float))
+        if len(origins) == len(dirs) and (origins.strides[0] == 0 or len(origins) == 1):
+            return self.intersect_from(origins[0], dirs)  # one origin (a broadcast row)
         w = origins - self.center
         w = w - np.outer(w @ self.axis, self.axis)  # (N, 3)
         u = dirs - np.outer(dirs @ self.axis, self.axis)  # (N, 3)
@@ -146,6 +162,53 @@ class Cylinder:
                 inside = C > 0
         lam = np.where(ok, lam, np.inf)
         return np.where(inside, 0.0, lam)
+
+    def intersect_from(self, origin: np.ndarray, dirs: np.ndarray) -> np.ndarray:
+        """:meth:`intersect_rays` of unit rays (N, 3) that all start at ``origin`` (3,)."""
+        a = self.axis
+        return self._hits_from(origin, dirs - np.multiply.outer(dirs @ a, a))
+
+    def intersect_fan(
+        self,
+        origin: Sequence[float] | np.ndarray,
+        e1: Sequence[float],
+        e2: Sequence[float],
+        cos_sin: np.ndarray,
+    ) -> np.ndarray:
+        """:meth:`intersect_from` of the rays ``cos e1 + sin e2`` (rows of ``cos_sin`` (N, 2)) for
+        orthonormal e1, e2 (3,): the A-lines around a probe."""
+        a0, a1, a2 = self.axis_xyz
+        t1 = e1[0] * a0 + e1[1] * a1 + e1[2] * a2
+        t2 = e2[0] * a0 + e2[1] * a1 + e2[2] * a2
+        f = np.array(
+            [
+                [e1[0] - t1 * a0, e1[1] - t1 * a1, e1[2] - t1 * a2],
+                [e2[0] - t2 * a0, e2[1] - t2 * a1, e2[2] - t2 * a2],
+            ]
+        )  # (2, 3) e1, e2 without their components along the axis: perp is linear
+        return self._hits_from(origin, cos_sin @ f)
+
+    def _hits_from(self, origin: Sequence[float] | np.ndarray, u: np.ndarray) -> np.ndarray:
+        """Ray distances (N,) from ``origin`` (3,) for rays whose components perpendicular to
+        the axis are ``u`` (N, 3): the quadratic of :meth:`intersect_rays` halved (B = 2 hb, the
+        same roots), the origin terms as scalars."""
+        w0, w1, w2 = self.perp_xyz(origin)
+        C = w0 * w0 + w1 * w1 + w2 * w2 - self.radius**2
+        if (C < 0) if self.convex else (C > 0):  # the origin in the tissue: 0 for every ray
+            return np.zeros(len(u))
+        A = np.einsum("ij,ij->i", u, u)  # (N,)
+        hb = u @ np.array((w0, w1, w2))  # (N,) B / 2
+        disc = hb * hb - A * C  # (N,) discriminant / 4
+        ok = A > 1e-15
+        if self.convex:  # origin outside the cylinder: first entry
+            ok &= disc >= 0
+            num = -hb - np.sqrt(np.maximum(disc, 0.0))
+        else:  # origin inside (C <= 0, so disc >= 0 exactly): exit through the wall
+            num = np.sqrt(disc) - hb
+        lam = np.full(len(u), np.inf)
+        np.divide(num, A, out=lam, where=ok)  # no division where A ~ 0 (parallel to the axis)
+        lam[lam < 0] = np.inf
+        return lam
 
 
 def signed_distances(surface: Surface, pts: np.ndarray) -> np.ndarray:
@@ -200,12 +263,37 @@ def orthonormal_basis(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return e1, e2
 
 
+def aline_basis(
+    n: Sequence[float] | np.ndarray,
+) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    """:func:`orthonormal_basis` of one unit ``n`` (3,) in scalar math (the same helper vector and
+    formulas, to rounding): NumPy call overhead dominates at 3 floats. The scene draws keep
+    ``orthonormal_basis`` itself."""
+    n0, n1, n2 = n if type(n) is tuple else np.asarray(n, dtype=float).reshape(3).tolist()
+    if abs(n0) < 0.9:  # helper (1, 0, 0)
+        a0, a1, a2 = 0.0, n2, -n1
+    else:  # helper (0, 1, 0)
+        a0, a1, a2 = -n2, 0.0, n0
+    na = math.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
+    e1 = (a0 / na, a1 / na, a2 / na)
+    e2 = (n1 * e1[2] - n2 * e1[1], n2 * e1[0] - n0 * e1[2], n0 * e1[1] - n1 * e1[0])
+    return e1, e2
+
+
 def aline_directions(n: np.ndarray, n_alines: int) -> tuple[np.ndarray, np.ndarray]:
     """Angles (n_alines,) and unit A-line directions (n_alines, 3) around the probe axis ``n``."""
-    e1, e2 = orthonormal_basis(n)
-    theta, cos, sin = _aline_angles(n_alines)
-    dirs = np.outer(cos, e1) + np.outer(sin, e2)
-    return theta, dirs
+    e1, e2 = aline_basis(n)
+    theta = _aline_angles(n_alines)[0]
+    return theta, aline_cos_sin(n_alines) @ np.array((e1, e2))
+
+
+@functools.lru_cache(maxsize=8)
+def aline_cos_sin(n_alines: int) -> np.ndarray:
+    """Cosines and sines (n_alines, 2) of the A-line angles (read-only)."""
+    _, cos, sin = _aline_angles(n_alines)
+    out = np.column_stack([cos, sin])
+    out.setflags(write=False)
+    return out
 
 
 @functools.lru_cache(maxsize=8)

@@ -88,10 +88,10 @@ class ServoConfig:
     follow_plan: bool = True
     stall_steps: int = 100  # [steps] of a closed gate before follow_plan steers (normal: <= 45)
     # [mm] per step: stalled so (follow_plan steering) and in contact with a guarded point within
-    # this of its bound, the probe steps out by this: that point's zero allowance can balance the image task
-    # pushing in against the depth task pulling out for good, the plan's posture then never
-    # moves it (recover_mm does not fire on a measured indentation, and its 0.2 mm only lets the
-    # probe crawl); 0: off
+    # this of its bound, the probe steps out by this: that point's zero allowance can balance the
+    # image task pushing in against the depth task pulling out for good, the plan's posture then
+    # never moves it (recover_mm does not fire on a measured indentation, and its 0.2 mm only
+    # lets the probe crawl); 0: off
     stall_retreat_mm: float = 0.5
 
     # documented interval of every number (element-wise for tuples), checked by check_types
@@ -353,7 +353,7 @@ class QPVisualServo:
         """(5,) the feasibility sweep's pose of the current target (``follow_plan``) once the
         gate has stayed closed for ``stall_steps`` steps, else None (also without a plan: a
         servo not built from an env)."""
-        if self._closed < self.config.stall_steps or "progress" not in obs:
+        if not self._stalled() or "progress" not in obs:
             return None
         path_q = getattr(getattr(self.plan_source, "feasibility", None), "path_q", None)
         if path_q is None or not len(path_q):
@@ -363,6 +363,10 @@ class QPVisualServo:
         if q is not None:  # the sweep's pose in the joint form nearest the servo's
             pose[0], pose[1] = self._nearest_bending(pose[0], pose[1], float(q[0]), float(q[1]))
         return pose
+
+    def _stalled(self) -> bool:
+        """The gate has stayed closed for ``stall_steps`` steps (``follow_plan`` on)."""
+        return self.config.follow_plan and self._closed >= self.config.stall_steps
 
     def _nearest_bending(
         self, alpha: float, beta: float, alpha_now: float, beta_now: float
@@ -480,12 +484,7 @@ class QPVisualServo:
         elif float(room.min()) < AT_BOUND_MM:
             self._recovering = True
         retreat = c.recover_mm if self._recovering else 0.0
-        if (
-            c.follow_plan
-            and self._closed >= c.stall_steps
-            and state == _CONTACT
-            and float(room.min()) < c.stall_retreat_mm
-        ):
+        if self._stalled() and state == _CONTACT and float(room.min()) < c.stall_retreat_mm:
             retreat = max(retreat, c.stall_retreat_mm)  # stalled at the bound (stall_retreat_mm)
         if state != _CONTACT and len(room) > 1:
             j = int(room.argmin())

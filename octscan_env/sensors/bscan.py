@@ -12,13 +12,12 @@ needed), log-compressed to uint8.
 from __future__ import annotations
 
 import functools
-import math
 
 import cv2
 import numpy as np
 
 from octscan_env.config import BScanConfig
-from octscan_env.sim.tissue import Cylinder, Plane, Surface
+from octscan_env.sim.tissue import Cylinder, Plane, Surface, aline_basis, aline_cos_sin
 
 POOL_COLUMNS = 4096  # noise-pool A-lines per config (about 0.6 MB at 80 rows; a power of 2)
 POOL_SEED = 20240611  # the pool is fixed per config; every frame picks its columns with the env rng
@@ -65,20 +64,14 @@ class BScanSimulator:
         if r_sheath <= 0:
             raise ValueError(f"r_sheath must be > 0 mm, got {r_sheath}")
         self.r_sheath = float(r_sheath)
-        theta = np.linspace(0.0, 2.0 * math.pi, self.cfg.n_alines, endpoint=False)  # A-lines
-        self._cos_sin = np.column_stack([np.cos(theta), np.sin(theta)])  # (n_alines, 2)
+        self._cos_sin = aline_cos_sin(self.cfg.n_alines)  # (n_alines, 2) of the A-line angles
         self._pool: tuple[np.ndarray, np.ndarray] | None = None  # noise_pool(cfg), looked up once
 
     def hit_gaps(self, surface: Surface, tip: np.ndarray, n: np.ndarray) -> np.ndarray:
         """Gap outside the sheath (n_alines,) [mm] along each A-line (inf: no tissue)."""
         # A-line directions cos(theta) e1 + sin(theta) e2 around n, with the basis of
-        # tissue.orthonormal_basis (scalar cross products: NumPy overhead dominates at 3 floats)
-        n0, n1, n2 = (float(v) for v in n)
-        h = (1.0, 0.0, 0.0) if abs(n0) < 0.9 else (0.0, 1.0, 0.0)
-        a = (n1 * h[2] - n2 * h[1], n2 * h[0] - n0 * h[2], n0 * h[1] - n1 * h[0])
-        na = math.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2])
-        e1 = (a[0] / na, a[1] / na, a[2] / na)
-        e2 = (n1 * e1[2] - n2 * e1[1], n2 * e1[0] - n0 * e1[2], n0 * e1[1] - n1 * e1[0])
+        # tissue.orthonormal_basis in scalar math (aline_basis)
+        e1, e2 = aline_basis(n)
         if type(surface) is Cylinder:  # one origin: the fan of rays cast without the directions
             return surface.intersect_fan(tip, e1, e2, self._cos_sin) - self.r_sheath
         dirs = self._cos_sin @ np.array([e1, e2])  # (n_alines, 3)

@@ -168,9 +168,18 @@ def probe_rates(
 
 
 def guarded_points(
-    kin: Kinematics, q: np.ndarray, m: np.ndarray, n_bend: int = 4, n_probe: int = 3
+    kin: Kinematics,
+    q: np.ndarray,
+    m: np.ndarray,
+    n_bend: int = 4,
+    n_probe: int = 3,
+    shape: np.ndarray | None = None,
 ) -> tuple[list[list[float]], list[float], list[float], tuple[float, float, float]]:
     """:func:`probe_rates` on floats (P x 5, P, P) at ``q`` (5,), and the tip in F_c0 (3).
+
+    ``shape``: the tissue's shape operator S (3, 3) at the tip (None: a plane); a sample at
+    tangent offset ``u`` from the tip then sits ``u'Su/2`` deeper still (a concave wall rises
+    toward the body: the local quadric of :meth:`~baselines.servo.QPVisualServo.body_tilt`).
 
     The samples are those of :meth:`Kinematics.centre_line_points` after the (fixed) channel
     exit, tip first: the start of the bending section, the arc, its end and the rigid probe.
@@ -222,6 +231,16 @@ def guarded_points(
     rel = [(tx - x, ty - y, tz - z) for x, y, z in pts]  # tip minus point
     below = [m0 * x + m1 * y + m2 * z for x, y, z in rel]
     dist = [math.sqrt(x * x + y * y + z * z) for x, y, z in rel]
+    if shape is not None:
+        (s00, s01, s02), (s10, s11, s12), (s20, s21, s22) = np.asarray(shape, dtype=float).tolist()
+        for k, ((x, y, z), b) in enumerate(zip(rel, below, strict=True)):
+            ux, uy, uz = x - b * m0, y - b * m1, z - b * m2  # tangent offset (sign: quadratic)
+            su = (
+                ux * (s00 * ux + s01 * uy + s02 * uz)
+                + uy * (s10 * ux + s11 * uy + s12 * uz)
+                + uz * (s20 * ux + s21 * uy + s22 * uz)
+            )
+            below[k] = b + 0.5 * su
     return rows, below, dist, (tx + q3, ty + q4, tz + 0.0)
 
 

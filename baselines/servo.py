@@ -80,6 +80,11 @@ class ServoConfig:
     # with that tilt); the target's curvature from the env of from_env (plan_source, task.shapes),
     # a servo without one keeps n'm = 0 (QPVisualServo.body_tilt)
     follow_tilt: bool = True
+    # the indentation bound's body samples also sit deeper by the rise of a concave wall between
+    # them and the tip (the same scene prior: the target's shape operator, wall_shape); the
+    # planar bound alone let the rigid probe enter a 64 mm lumen wall by 3.06 mm while the tip,
+    # the only point the OCT sees, stayed 0.4 mm off it (OCTScan-v0 random scene, seed 73099)
+    wall_curvature: bool = True
     # steer toward the feasibility sweep's pose of the current target (joint space, the env of
     # from_env: plan_source.feasibility.path_q) once the gate has stayed closed for stall_steps
     # steps, until it opens: the sweep certifies a joint path, and a servo that resolved its
@@ -316,6 +321,17 @@ class QPVisualServo:
         servo.plan_source = base  # its current scene's task.shapes (follow_tilt)
         return servo
 
+    def wall_shape(self, obs: dict[str, np.ndarray]) -> np.ndarray | None:
+        """The shape operator S (3, 3) of the current target where the wall there is concave
+        (``PathTask.shapes`` of the env of :meth:`from_env`, a scene prior), else None: on a
+        plane or a convex wall the body lies no deeper than the planar bound says."""
+        task = getattr(self.plan_source, "task", None)  # the env's current scene
+        concave = getattr(task, "concave", None)  # (N,) PathTask.concave
+        if concave is None or not concave.any() or "progress" not in obs:
+            return None
+        i = _target_index(obs, len(concave))
+        return task.shapes[i] if concave[i] else None
+
     def body_tilt(self, obs: dict[str, np.ndarray]) -> float:
         """[-] target n'm of the orientation objective (follow_tilt): 0, or the least tilt (tip
         toward the tissue, n'm < 0, at most ``TILT_FRACTION e_o,t``) that keeps the instrument
@@ -327,16 +343,9 @@ class QPVisualServo:
         deeper than the tip (``u`` its tangent offset). One fixed-point step per control step:
         the tilt moves by the deepest excess over its distance to the tip (the probe pivoting
         about the tip)."""
-        task = getattr(self.plan_source, "task", None)  # the env's current scene
-        concave = getattr(task, "concave", None)  # (N,) PathTask.concave
-        # a plane, a convex wall: the body lies no deeper than the tip, n'm = 0 as in eq (10)
-        if concave is None or not concave.any() or "progress" not in obs:
+        S = self.wall_shape(obs)
+        if S is None:  # a plane, a convex wall: the body lies no deeper than the tip, n'm = 0
             return 0.0
-        shapes = task.shapes
-        i = _target_index(obs, len(shapes))
-        if not concave[i]:
-            return 0.0
-        S = shapes[i]  # (3, 3)
         q = np.asarray(obs["q"], dtype=float)
         m = np.asarray(obs["normal"], dtype=float)
         m = m / np.linalg.norm(m)
@@ -462,7 +471,9 @@ class QPVisualServo:
         if c.predict_latency and c.latency_steps == 1:
             obs = predict_latency(raw, self.kin, c.range_mm, c.contact_tol)
         q_raw = np.asarray(raw["q"], dtype=float)
-        rows, below, dist, tip = guarded_points(self.kin, q_raw, m)  # tip first
+        # on a concave wall the body samples also sit deeper by the wall's rise (wall_shape)
+        shape = self.wall_shape(raw) if c.wall_curvature else None
+        rows, below, dist, tip = guarded_points(self.kin, q_raw, m, shape=shape)  # tip first
         if not c.indentation_limit:
             return obs, Guard(hold, None, np.array(rows))  # (P, 5) rates of the distance
         onehot = np.asarray(raw["contact"]).tolist()

@@ -18,7 +18,7 @@ from baselines.qp import (
     worst_case_inward,
 )
 from baselines.rollout import run_episode
-from baselines.safety import IndentationEstimate, predict_latency, probe_rates
+from baselines.safety import IndentationEstimate, guarded_points, predict_latency, probe_rates
 from baselines.servo import QPVisualServo, ServoConfig
 from octscan_env.config import EnvConfig
 from octscan_env.errors import ConfigError
@@ -195,6 +195,55 @@ def test_a_servo_stalled_in_contact_at_its_bound_steps_out_and_finishes() -> Non
     env = gym.make("OCTScan-v0", config=PRESSED_STALL, schedule="gated")
     held = run_episode(env, QPVisualServo.from_env(env, stall_retreat_mm=0.0), 0)
     assert not held.finished and held.coverage < 0.3 and held.safety_violations == 0
+    done = run_episode(env, QPVisualServo.from_env(env), 0)
+    assert done.finished and done.coverage > 0.95 and done.safety_violations == 0
+    env.close()
+
+
+# a lumen wall of radius 64 mm (near the scene space's 60 mm) under a short polyline: with the
+# camera at its -30 mm limit the rigid probe lies along the wall, which rises toward it; the
+# planar bound let it enter by 3.06 mm while the tip stayed 0.4 mm off the tissue (from seed
+# 73099 of scenario="random", OCTScan-v0)
+LUMEN_BODY = {
+    "surface": {
+        "kind": "cylinder",
+        "convex": False,
+        "point": [0.0, 0.0, 63.54],
+        "normal": [0.0143, 0.2980, -0.9545],
+        "axis": [-0.5750, -0.7785, -0.2516],
+        "radius": 63.83,
+    },
+    "path": {
+        "kind": "polyline",
+        "polyline_px": [[344.81, 351.91], [328.24, 362.16], [287.14, 252.09]],
+    },
+}
+
+
+def test_the_body_bound_allows_for_a_concave_walls_rise() -> None:
+    """guarded_points with the wall's shape operator S puts each body sample u'Su/2 deeper than
+    the planar bound (u its tangent offset from the tip), and nothing at the tip; on a lumen
+    wall the planar bound alone lets the probe body through the 3 mm limit, the curved one
+    finishes the path with no violation."""
+    env = gym.make("OCTScan-v0", config=LUMEN_BODY, schedule="gated")
+    kin = QPVisualServo.from_env(env).kin
+    q = np.array([-0.3, 1.45, 88.0, -30.0, 9.0])
+    m = np.array([0.0143, 0.2980, -0.9545])
+    m /= np.linalg.norm(m)
+    e = np.cross([-0.5750, -0.7785, -0.2516], m)
+    S = np.outer(e, e) / 63.83 / float(e @ e)  # concave: the wall rises along e
+    flat = guarded_points(kin, q, m)
+    curved = guarded_points(kin, q, m, shape=S)
+    assert curved[0] == flat[0] and curved[2] == flat[2]  # the rates and distances unchanged
+    pose = kin.instrument_pose(q[:3])
+    pts = kin.centre_line(q[:3], pose)[1:]  # the guarded samples after the channel exit
+    w = np.vstack([pts[-1:], pts[:-1]]) - pose.tip  # (P, 3) tip first, as guarded_points
+    u = w - np.outer(w @ m, m)
+    rise = 0.5 * np.einsum("ij,jk,ik->i", u, S, u)
+    np.testing.assert_allclose(np.subtract(curved[1], flat[1]), rise, atol=1e-9)
+    assert abs(curved[1][0] - flat[1][0]) < 1e-12 and rise.max() > 1.0  # the far end: mm above
+    through = run_episode(env, QPVisualServo.from_env(env, wall_curvature=False), 0)
+    assert through.safety_violations == 1 and not through.finished
     done = run_episode(env, QPVisualServo.from_env(env), 0)
     assert done.finished and done.coverage > 0.95 and done.safety_violations == 0
     env.close()

@@ -326,9 +326,9 @@ class QPVisualServo:
         (``PathTask.shapes`` of the env of :meth:`from_env`, a scene prior), else None: on a
         plane or a convex wall the body lies no deeper than the planar bound says."""
         task = getattr(self.plan_source, "task", None)  # the env's current scene
-        concave = getattr(task, "concave", None)  # (N,) PathTask.concave
-        if concave is None or not concave.any() or "progress" not in obs:
+        if not getattr(task, "any_concave", False) or "progress" not in obs:
             return None
+        concave = task.concave  # (N,) PathTask.concave
         i = _target_index(obs, len(concave))
         return task.shapes[i] if concave[i] else None
 

@@ -126,8 +126,26 @@ def test_fixed_scene_info_and_unchanged_config() -> None:
 def test_redraws_are_bounded() -> None:
     sc = {"kind": "random", "depth": [95.0, 100.0], "surfaces": ["plane"], "max_draws": 3}
     env = gym.make("OCTScan-v0", scenario=sc)
-    with pytest.raises(UnreachableError, match="no feasible scene in 3 draws"):
+    with pytest.raises(UnreachableError, match=r"no feasible scene in 3 draws.*another seed"):
         env.reset(seed=1)
+
+
+def test_a_failed_draw_needs_a_reset_and_the_next_seed_can_succeed() -> None:
+    """A reset that finds no feasible scene leaves no episode: step asks for a reset instead of
+    going on with the last scene, and a reset with another seed works (concave walls of 60-80
+    mm, where some seeds find none in 30 draws; gymnasium's checker is off: it keeps no first
+    observation after an exception on the first reset, as the error message says)."""
+    sc = {"kind": "random", "surfaces": ["concave"], "cylinder_radius": [60.0, 80.0]}
+    env = gym.make("OCTScan-v0", scenario=sc, disable_env_checker=True)
+    env.reset(seed=80001)
+    env.step(np.zeros(5))
+    with pytest.raises(UnreachableError, match="no feasible scene in 30 draws"):
+        env.reset(seed=80000)
+    with pytest.raises(gym.error.ResetNeeded):
+        env.step(np.zeros(5))
+    obs, info = env.reset(seed=80001)
+    assert info["scene"]["surface"]["kind"] == "cylinder" and env.observation_space.contains(obs)
+    env.step(np.zeros(5))
 
 
 @pytest.mark.parametrize("env_id", ["OCTScanVision-v0", "OCTScanBacklash-v0"])

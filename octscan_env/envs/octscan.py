@@ -19,7 +19,7 @@ from octscan_env.envs.registration import MAX_EPISODE_STEPS
 from octscan_env.envs.robots import ROBOT_MODELS, RobotModel
 from octscan_env.envs.sensing import SENSING_MODES, SensingMode
 from octscan_env.envs.task import PathTask, gate_open, reward_terms, weighted_sum
-from octscan_env.errors import ActionError, ConfigError
+from octscan_env.errors import ActionError, ConfigError, UnreachableError
 from octscan_env.perception.base import Features
 from octscan_env.sim.actuation import clip_increment
 from octscan_env.sim.feasibility import check_scene_cached
@@ -192,7 +192,16 @@ class OCTScanEnv(gym.Env):
         rng = self.np_random
         self.episode_id += 1
         if self.cfg.scenario.kind == "random":
-            self._draw_scene(rng)
+            try:
+                self._draw_scene(rng)
+            except UnreachableError as e:
+                self._state = None  # no episode: step() asks for a reset, not the last scene's
+                raise UnreachableError(
+                    f"{e}. Reset with another seed, or widen the ScenarioConfig ranges (or raise "
+                    "max_draws); after a failure on an env's first reset, make the env anew: "
+                    "gymnasium's env checker (on in gym.make) then keeps no first observation and "
+                    "its first step raises a TypeError"
+                ) from e
         self.sim.set_model(*self.robot_model.sample_episode(rng))
         dmm, drad = self.cfg.task.start_noise
         q0 = self.start_q + rng.uniform(-1.0, 1.0, 5) * np.array([drad, drad, dmm, 0.0, 0.0])

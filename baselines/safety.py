@@ -234,7 +234,7 @@ def guarded_points(
     if shape is not None:
         (s00, s01, s02), (s10, s11, s12), (s20, s21, s22) = np.asarray(shape, dtype=float).tolist()
         for k, ((x, y, z), b) in enumerate(zip(rel, below, strict=True)):
-            ux, uy, uz = x - b * m0, y - b * m1, z - b * m2  # tangent offset (sign: quadratic)
+            ux, uy, uz = x - b * m0, y - b * m1, z - b * m2  # -u: the sign drops out of u'Su
             su = (
                 ux * (s00 * ux + s01 * uy + s02 * uz)
                 + uy * (s10 * ux + s11 * uy + s12 * uz)

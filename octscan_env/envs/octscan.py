@@ -119,7 +119,8 @@ class OCTScanEnv(gym.Env):
     "half"), ``psi_sampling`` ("cap" | "angle"), ``pixel_noise``, ``dropout_prob``, ``q_noise``,
     ``camera_estimate`` ("true" | "board" | "commanded"), ``backlash`` and ``vision`` (sections as dicts),
     ``scenario`` ("fixed" | "random" or a :class:`~octscan_env.config.ScenarioConfig` dict: a new
-    feasible scene from the env's RNG at every reset, described in ``info["scene"]``),
+    feasible scene from the env's RNG at every reset, described in ``info["scene"]``; a reset
+    that finds none in ``max_draws`` raises ``UnreachableError`` and leaves no episode),
     ``image_size`` (height, width), ``render_mode`` ("rgb_array"). Keywords override the config.
 
     ## Version History

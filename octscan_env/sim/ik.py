@@ -41,22 +41,31 @@ def solve_ik(
     mask = np.ones(5) if camera_free else np.array([1.0, 1.0, 1.0, 0.0, 0.0])
     goal = np.zeros(2) if camera_goal is None else np.asarray(camera_goal, dtype=float)
 
+    # rows: the tip (3), n.m (1, with a normal), the camera's pull (2, camera free); the blocks
+    # filled in place (the same NumPy operations as stacking them, without the stacking)
+    k_cam = 3 + (normal is not None)
+    n_rows = k_cam + 2 * camera_free
+    cam_rows = camera_weight * _EYE5[3:5]  # (2, 5) constant
+
     def residual(qq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         pose = kin.instrument_pose(qq[:3])  # t_c0 and J_r as in Kinematics.jacobians, eq (3)
-        res = [pose.tip + np.array([qq[3], qq[4], 0.0]) - target]
-        jac = [np.hstack([pose.J_ins, _E32])]
+        res = np.empty(n_rows)
+        jac = np.zeros((n_rows, 5))
+        res[:3] = pose.tip + np.array([qq[3], qq[4], 0.0]) - target
+        jac[:3, :3] = pose.J_ins
+        jac[:3, 3:] = _E32
         if normal is not None:
-            res.append(np.array([pose.direction @ normal - tilt]))  # x - 0.0 is x, bit for bit
-            jac.append(np.concatenate([normal @ pose.J_d, np.zeros(3)])[None, :])
+            res[3] = pose.direction @ normal - tilt  # x - 0.0 is x, bit for bit
+            jac[3, :2] = normal @ pose.J_d
         if camera_free:
-            res.append(camera_weight * (qq[3:5] - goal))
-            jac.append(camera_weight * np.eye(5)[3:5])
-        return np.concatenate(res), np.vstack(jac) * mask
+            res[k_cam:] = camera_weight * (qq[3:5] - goal)
+            jac[k_cam:] = cam_rows
+        return res, jac * mask
 
     r, J = residual(q)
     cost = float(r @ r)
     for _ in range(iters):
-        H = J.T @ J + lam * np.eye(5)
+        H = J.T @ J + lam * _EYE5
         step = -np.linalg.solve(H, J.T @ r)
         q_new = np.clip(q + step, lo, hi)
         r_new, J_new = residual(q_new)
@@ -76,3 +85,4 @@ def solve_ik(
 
 
 _E32 = np.array([[1.0, 0.0], [0.0, 1.0], [0.0, 0.0]])  # (3, 2) E in eq (3)
+_EYE5 = np.eye(5)  # read-only by convention

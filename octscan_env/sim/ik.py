@@ -37,6 +37,7 @@ def solve_ik(
     lo, hi = limits if limits is not None else (np.asarray(rob.q_min), np.asarray(rob.q_max))
     q = np.clip(np.asarray(q0, dtype=float).copy(), lo, hi)
     target = np.asarray(target, dtype=float)
+    tx, ty, tz = target.tolist()
     lam = lam0
     mask = np.ones(5) if camera_free else np.array([1.0, 1.0, 1.0, 0.0, 0.0])
     goal = np.zeros(2) if camera_goal is None else np.asarray(camera_goal, dtype=float)
@@ -49,10 +50,13 @@ def solve_ik(
 
     def residual(qq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         pose = kin.instrument_pose(qq[:3])  # t_c0 and J_r as in Kinematics.jacobians, eq (3)
+        tip, _, _, J_ins, _, _ = pose.lists()
         res = np.empty(n_rows)
         jac = np.zeros((n_rows, 5))
-        res[:3] = pose.tip + np.array([qq[3], qq[4], 0.0]) - target
-        jac[:3, :3] = pose.J_ins
+        c3, c4 = float(qq[3]), float(qq[4])
+        # (t + (q_x, q_y, 0)) - target, element-wise as the arrays would
+        res[:3] = [(tip[0] + c3) - tx, (tip[1] + c4) - ty, (tip[2] + 0.0) - tz]
+        jac[:3, :3] = J_ins
         jac[:3, 3:] = _E32
         if normal is not None:
             res[3] = pose.direction @ normal - tilt  # x - 0.0 is x, bit for bit
@@ -67,7 +71,7 @@ def solve_ik(
     for _ in range(iters):
         H = J.T @ J + lam * _EYE5
         step = -np.linalg.solve(H, J.T @ r)
-        q_new = np.clip(q + step, lo, hi)
+        q_new = np.minimum(np.maximum(q + step, lo), hi)  # np.clip without its wrapper
         r_new, J_new = residual(q_new)
         cost_new = float(r_new @ r_new)
         if cost_new < cost:

@@ -17,7 +17,7 @@ import cv2
 import numpy as np
 
 from octscan_env.config import BScanConfig
-from octscan_env.sim.tissue import Cylinder, Plane, Surface, aline_basis, aline_cos_sin
+from octscan_env.sim.tissue import Plane, Surface, aline_basis, aline_cos_sin, aline_hits
 
 POOL_COLUMNS = 4096  # noise-pool A-lines per config (about 0.6 MB at 80 rows; a power of 2)
 POOL_SEED = 20240611  # the pool is fixed per config; every frame picks its columns with the env rng
@@ -69,22 +69,18 @@ class BScanSimulator:
 
     def hit_gaps(self, surface: Surface, tip: np.ndarray, n: np.ndarray) -> np.ndarray:
         """Gap outside the sheath (n_alines,) [mm] along each A-line (inf: no tissue)."""
-        # A-line directions cos(theta) e1 + sin(theta) e2 around n, with the basis of
-        # tissue.orthonormal_basis in scalar math (aline_basis)
-        e1, e2 = aline_basis(n)
-        if type(surface) is Cylinder:  # one origin: the fan of rays cast without the directions
-            return surface.intersect_fan(tip, e1, e2, self._cos_sin) - self.r_sheath
-        dirs = self._cos_sin @ np.array([e1, e2])  # (n_alines, 3)
-        if type(surface) is Plane:  # one origin: Plane.intersect_rays with its distance once
-            sd = surface.signed_distance(tip)
-            if sd < 0:
-                return np.full(len(dirs), -self.r_sheath)
-            dn = dirs @ surface.normal  # (n_alines,)
-            with np.errstate(divide="ignore", invalid="ignore"):
-                lam = np.where(dn < -1e-12, -sd / dn, np.inf)
-            return lam - self.r_sheath
-        origins = np.broadcast_to(np.asarray(tip, dtype=float), dirs.shape)
-        return surface.intersect_rays(origins, dirs) - self.r_sheath
+        if type(surface) is not Plane:
+            return aline_hits(surface, tip, n, self.cfg.n_alines) - self.r_sheath
+        # one origin: Plane.intersect_rays with its distance once; A-line directions
+        # cos(theta) e1 + sin(theta) e2 around n (tissue.aline_basis, scalar math)
+        dirs = self._cos_sin @ np.array(aline_basis(n))  # (n_alines, 3)
+        sd = surface.signed_distance(tip)
+        if sd < 0:
+            return np.full(len(dirs), -self.r_sheath)
+        dn = dirs @ surface.normal  # (n_alines,)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            lam = np.where(dn < -1e-12, -sd / dn, np.inf)
+        return lam - self.r_sheath
 
     def synthesize(self, gaps: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """uint8 (rows, n_alines) B-scan from per-A-line gaps [mm]; noise drawn from ``rng`` only.

@@ -7,14 +7,7 @@ from enum import IntEnum
 
 import numpy as np
 
-from octscan_env.sim.tissue import (
-    Cylinder,
-    Plane,
-    Surface,
-    aline_basis,
-    aline_cos_sin,
-    aline_directions,
-)
+from octscan_env.sim.tissue import Plane, Surface, _aline_angles, aline_hits
 
 
 class ContactState(IntEnum):
@@ -46,21 +39,14 @@ def oct_gap(
         return sd / math.sqrt(sin2) - r_sheath
     if sd <= 0:
         return sd - r_sheath
-    if type(surface) is Cylinder:  # one origin, a scalar basis: NumPy overhead rules at 64 rays
-        e1, e2 = aline_basis(n)
-        hits = surface.intersect_fan(tip, e1, e2, aline_cos_sin(n_alines))
-        return float(hits.min()) - r_sheath
-    hits = aline_hit_distances(surface, tip, n, n_alines)[1]
-    return float(hits.min()) - r_sheath
+    return float(aline_hits(surface, tip, n, n_alines).min()) - r_sheath
 
 
 def aline_hit_distances(
     surface: Surface, tip: np.ndarray, n: np.ndarray, n_alines: int
 ) -> tuple[np.ndarray, np.ndarray]:
     """A-line angles (n_alines,) [rad] and distance from the probe axis to the tissue along each (inf: none)."""
-    theta, dirs = aline_directions(n, n_alines)
-    origins = np.broadcast_to(np.asarray(tip, dtype=float), dirs.shape)
-    return theta, surface.intersect_rays(origins, dirs)
+    return _aline_angles(n_alines)[0], aline_hits(surface, tip, n, n_alines)
 
 
 def contact_state(gap: float, range_mm: float, contact_tol: float = 0.0) -> ContactState:

@@ -287,6 +287,18 @@ def aline_directions(n: np.ndarray, n_alines: int) -> tuple[np.ndarray, np.ndarr
     return theta, aline_cos_sin(n_alines) @ np.array((e1, e2))
 
 
+def aline_hits(surface: Surface, tip: np.ndarray, n: np.ndarray, n_alines: int) -> np.ndarray:
+    """Distance (n_alines,) [mm] from the probe axis point ``tip`` (3,) to the tissue along each
+    A-line around ``n`` (inf: none). On a cylinder the fan is cast from its one origin with the
+    scalar basis (:meth:`Cylinder.intersect_fan`: NumPy overhead rules at ~100 rays)."""
+    if type(surface) is Cylinder:
+        e1, e2 = aline_basis(n)
+        return surface.intersect_fan(tip, e1, e2, aline_cos_sin(n_alines))
+    dirs = aline_directions(n, n_alines)[1]  # (n_alines, 3)
+    origins = np.broadcast_to(np.asarray(tip, dtype=float), dirs.shape)
+    return surface.intersect_rays(origins, dirs)
+
+
 @functools.lru_cache(maxsize=8)
 def aline_cos_sin(n_alines: int) -> np.ndarray:
     """Cosines and sines (n_alines, 2) of the A-line angles (read-only)."""

@@ -6,6 +6,17 @@ import numpy as np
 
 from octscan_env.sim.kinematics import Kinematics
 
+try:  # LAPACK's gesv without np.linalg.solve's wrapper (its checks cost 4x the 5x5 solve)
+    from numpy.linalg import _umath_linalg
+
+    def _solve5(H: np.ndarray, g: np.ndarray) -> np.ndarray:
+        """``np.linalg.solve(H, g)`` for a (5, 5) float64 ``H`` and (5,) ``g``, bit for bit (the
+        same gufunc; H is positive definite here, so no singular-matrix check is needed)."""
+        return _umath_linalg.solve1(H, g, signature="dd->d")
+
+except ImportError:  # a NumPy without the private module: the public function
+    _solve5 = np.linalg.solve
+
 
 # over 60 lines: damped least squares with its limit and camera options inline
 def solve_ik(
@@ -39,7 +50,7 @@ def solve_ik(
     target = np.asarray(target, dtype=float)
     tx, ty, tz = target.tolist()
     lam = lam0
-    mask = np.ones(5) if camera_free else np.array([1.0, 1.0, 1.0, 0.0, 0.0])
+    mask = None if camera_free else np.array([1.0, 1.0, 1.0, 0.0, 0.0])
     goal = np.zeros(2) if camera_goal is None else np.asarray(camera_goal, dtype=float)
 
     # rows: the tip (3), n.m (1, with a normal), the camera's pull (2, camera free); the blocks
@@ -48,9 +59,13 @@ def solve_ik(
     n_rows = k_cam + 2 * camera_free
     cam_rows = camera_weight * _EYE5[3:5]  # (2, 5) constant
 
+    if normal is not None:
+        m0, m1, m2 = np.asarray(normal, dtype=float).tolist()
+    g0, g1 = goal.tolist()
+
     def residual(qq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         pose = kin.instrument_pose(qq[:3])  # t_c0 and J_r as in Kinematics.jacobians, eq (3)
-        tip, _, _, J_ins, _, _ = pose.lists()
+        tip, _, n, J_ins, _, J_d = pose.lists()
         res = np.empty(n_rows)
         jac = np.zeros((n_rows, 5))
         c3, c4 = float(qq[3]), float(qq[4])
@@ -58,24 +73,28 @@ def solve_ik(
         res[:3] = [(tip[0] + c3) - tx, (tip[1] + c4) - ty, (tip[2] + 0.0) - tz]
         jac[:3, :3] = J_ins
         jac[:3, 3:] = _E32
-        if normal is not None:
-            res[3] = pose.direction @ normal - tilt  # x - 0.0 is x, bit for bit
-            jac[3, :2] = normal @ pose.J_d
+        if normal is not None:  # n.m - tilt and m' J_d in NumPy's summation order
+            res[3] = (n[0] * m0 + n[1] * m1 + n[2] * m2) - tilt
+            jac[3, :2] = [
+                m0 * J_d[0][0] + m1 * J_d[1][0] + m2 * J_d[2][0],
+                m0 * J_d[0][1] + m1 * J_d[1][1] + m2 * J_d[2][1],
+            ]
         if camera_free:
-            res[k_cam:] = camera_weight * (qq[3:5] - goal)
+            res[k_cam:] = [camera_weight * (c3 - g0), camera_weight * (c4 - g1)]
             jac[k_cam:] = cam_rows
-        return res, jac * mask
+        return res, (jac if camera_free else jac * mask)  # x * 1.0 is x, bit for bit
 
     r, J = residual(q)
     cost = float(r @ r)
     for _ in range(iters):
         H = J.T @ J + lam * _EYE5
-        step = -np.linalg.solve(H, J.T @ r)
+        step = -_solve5(H, J.T @ r)
         q_new = np.minimum(np.maximum(q + step, lo), hi)  # np.clip without its wrapper
         r_new, J_new = residual(q_new)
         cost_new = float(r_new @ r_new)
         if cost_new < cost:
-            short = float(np.abs(q_new - q).max()) < xtol
+            dl = (q_new - q).tolist()  # max |dq| as floats: the same value, exactly
+            short = max(max(dl), -min(dl)) < xtol
             q, r, J, cost = q_new, r_new, J_new, cost_new
             lam = max(lam * 0.3, 1e-9)
             if cost < tol or short:

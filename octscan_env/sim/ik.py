@@ -53,36 +53,33 @@ def solve_ik(
     mask = None if camera_free else np.array([1.0, 1.0, 1.0, 0.0, 0.0])
     goal = np.zeros(2) if camera_goal is None else np.asarray(camera_goal, dtype=float)
 
-    # rows: the tip (3), n.m (1, with a normal), the camera's pull (2, camera free); the blocks
-    # filled in place (the same NumPy operations as stacking them, without the stacking)
-    k_cam = 3 + (normal is not None)
-    n_rows = k_cam + 2 * camera_free
-    cam_rows = camera_weight * _EYE5[3:5]  # (2, 5) constant
-
+    # rows: the tip (3), n.m (1, with a normal), the camera's pull (2, camera free), built as
+    # lists of floats and made arrays once (the same values as filling NumPy blocks)
     if normal is not None:
         m0, m1, m2 = np.asarray(normal, dtype=float).tolist()
     g0, g1 = goal.tolist()
+    cw, z = float(camera_weight), float(camera_weight) * 0.0  # camera_weight * I_2, exactly
+    cam_rows = [[0.0, 0.0, 0.0, cw, z], [0.0, 0.0, 0.0, z, cw]]
 
     def residual(qq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         pose = kin.instrument_pose(qq[:3])  # t_c0 and J_r as in Kinematics.jacobians, eq (3)
-        tip, _, n, J_ins, _, J_d = pose.lists()
-        res = np.empty(n_rows)
-        jac = np.zeros((n_rows, 5))
-        c3, c4 = float(qq[3]), float(qq[4])
-        # (t + (q_x, q_y, 0)) - target, element-wise as the arrays would
-        res[:3] = [(tip[0] + c3) - tx, (tip[1] + c4) - ty, (tip[2] + 0.0) - tz]
-        jac[:3, :3] = J_ins
-        jac[:3, 3:] = _E32
+        tip, _, n, (j0, j1, j2), _, J_d = pose.lists()
+        c3, c4 = qq[3:5].tolist()
+        # (t + (q_x, q_y, 0)) - target, element-wise as the arrays would; E = [I_2; 0] (eq 3)
+        res = [(tip[0] + c3) - tx, (tip[1] + c4) - ty, (tip[2] + 0.0) - tz]
+        jac = [[*j0, 1.0, 0.0], [*j1, 0.0, 1.0], [*j2, 0.0, 0.0]]
         if normal is not None:  # n.m - tilt and m' J_d in NumPy's summation order
-            res[3] = (n[0] * m0 + n[1] * m1 + n[2] * m2) - tilt
-            jac[3, :2] = [
+            res.append((n[0] * m0 + n[1] * m1 + n[2] * m2) - tilt)
+            jac.append([
                 m0 * J_d[0][0] + m1 * J_d[1][0] + m2 * J_d[2][0],
                 m0 * J_d[0][1] + m1 * J_d[1][1] + m2 * J_d[2][1],
-            ]
+                0.0, 0.0, 0.0,
+            ])  # fmt: skip
         if camera_free:
-            res[k_cam:] = [camera_weight * (c3 - g0), camera_weight * (c4 - g1)]
-            jac[k_cam:] = cam_rows
-        return res, (jac if camera_free else jac * mask)  # x * 1.0 is x, bit for bit
+            res += [cw * (c3 - g0), cw * (c4 - g1)]
+            jac += cam_rows
+            return np.array(res), np.array(jac)
+        return np.array(res), np.array(jac) * mask
 
     r, J = residual(q)
     cost = float(r @ r)

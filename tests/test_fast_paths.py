@@ -1,4 +1,4 @@
-"""The per-step scalar fast paths equal the reference (vectorised / paper-function) code.
+"""The scalar fast paths (per step, and the feasibility sweep's IK) equal the reference code.
 
 The servo's QP is ill-conditioned: a reordered float sum in its matrices moves the solution far
 more than the 1e-9 of ``test_trajectories.py``, so its fast assembly must be bit-identical.
@@ -184,3 +184,80 @@ def test_clip_increment_matches_increment_bounds() -> None:
         assert np.array_equal(out, ref)
         assert np.array_equal(clip, ref - dq)
         assert clipped == bool(np.any(np.abs(ref - dq) > 1e-6 * (1 + np.abs(dq) + np.abs(q))))
+
+
+def _reference_ik(
+    kin: Kinematics,
+    target: np.ndarray,
+    q0: np.ndarray,
+    normal: np.ndarray | None,
+    camera_free: bool,
+    tilt: float,
+    xtol: float,
+    camera_goal: np.ndarray | None,
+    camera_weight: float = 1e-3,
+    iters: int = 80,
+    tol: float = 1e-9,
+    lam: float = 1e-3,
+) -> tuple[np.ndarray, float]:
+    """``solve_ik`` written plainly: stacked NumPy blocks, ``np.linalg.solve``, ``np.clip``."""
+    lo, hi = np.asarray(kin.robot.q_min), np.asarray(kin.robot.q_max)
+    q = np.clip(np.asarray(q0, dtype=float), lo, hi)
+    mask = np.ones(5) if camera_free else np.array([1.0, 1.0, 1.0, 0.0, 0.0])
+    goal = np.zeros(2) if camera_goal is None else camera_goal
+    E = np.array([[1.0, 0.0], [0.0, 1.0], [0.0, 0.0]])
+
+    def residual(qq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        pose = kin.instrument_pose(qq[:3])
+        res = [pose.tip + np.array([qq[3], qq[4], 0.0]) - target]
+        jac = [np.hstack([pose.J_ins, E])]
+        if normal is not None:
+            res.append(np.array([pose.direction @ normal - tilt]))
+            jac.append(np.hstack([normal @ pose.J_d, np.zeros(3)])[None, :])
+        if camera_free:
+            res.append(camera_weight * (qq[3:5] - goal))
+            jac.append(camera_weight * np.eye(5)[3:5])
+        return np.concatenate(res), np.vstack(jac) * mask
+
+    r, J = residual(q)
+    cost = float(r @ r)
+    for _ in range(iters):
+        step = -np.linalg.solve(J.T @ J + lam * np.eye(5), J.T @ r)
+        q_new = np.clip(q + step, lo, hi)
+        r_new, J_new = residual(q_new)
+        cost_new = float(r_new @ r_new)
+        if cost_new < cost:
+            short = float(np.abs(q_new - q).max()) < xtol
+            q, r, J, cost, lam = q_new, r_new, J_new, cost_new, max(lam * 0.3, 1e-9)
+            if cost < tol or short:
+                break
+        else:
+            lam *= 10.0
+            if lam > 1e8:
+                break
+    return q, float(np.linalg.norm(kin.tip_c0(q) - target))
+
+
+@pytest.mark.parametrize("tilt", [0.0, 0.3])
+def test_ik_is_bit_identical_to_its_plain_numpy_form(tilt: float) -> None:
+    """The feasibility sweep's IK (floats, LAPACK's gufunc) gives the plain form's bits."""
+    from octscan_env.sim.ik import solve_ik
+
+    cfg = EnvConfig()
+    kin = Kinematics(dataclasses.replace(cfg.robot, channel_tilt=tilt), cfg.camera)
+    rng = np.random.default_rng(7)
+    for i in range(120):
+        q0 = rng.uniform([-3, -2, 20, -20, -20], [3, 2, 100, 20, 20])
+        target = kin.tip_c0(q0 + rng.normal(0, [0.3, 0.3, 3, 2, 2]))
+        m = rng.normal(size=3)
+        kw = {
+            "normal": m / np.linalg.norm(m) if i % 3 else None,
+            "camera_free": bool(i % 2),
+            "tilt": (0.0, -0.05)[i % 2],
+            "xtol": (0.0, 1e-4)[i % 4 == 0],
+            "camera_goal": None if i % 5 else np.array([3.0, -2.0]),
+        }
+        q, res = solve_ik(kin, target, q0, **kw)
+        q_ref, res_ref = _reference_ik(kin, target, q0, **kw)
+        assert _same(q, q_ref), (i, q - q_ref)
+        assert res == res_ref

@@ -1,7 +1,8 @@
 """Throughput and latency of the single env and the QP servo (medians over several runs),
 beside gymnasium's Pendulum-v1 measured in the same run (the ratios carry across machines).
 
-Run: ``octscan bench`` or ``python benchmarks/bench_core.py``.
+Run: ``octscan bench`` or ``python benchmarks/bench_core.py``; the random-scene reset cost:
+``octscan bench --scenes`` or ``python benchmarks/bench_scenes.py``.
 """
 
 from __future__ import annotations
@@ -141,6 +142,73 @@ def bench_core(
     return out
 
 
+def _reset_costs(env: gym.Env, seeds: range) -> tuple[list[float], list[float], list[int]]:
+    """Wall and CPU seconds and scene draws of one ``reset(seed)`` per seed."""
+    wall, cpu, draws = [], [], []
+    for s in seeds:
+        t0, c0 = time.perf_counter(), time.process_time()
+        _, info = env.reset(seed=s)
+        wall.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
+        draws.append(int(info["scene"]["draws"]))
+    return wall, cpu, draws
+
+
+def bench_scenes(
+    runs: int = 3,
+    resets: int = 20,
+    env_ids: tuple[str, ...] = ("OCTScan-v0", "OCTScanBacklash-v0"),
+    seed: int = 0,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Cost of a random-scene ``reset`` (``scenario="random"``: scene draws and their
+    whole-path feasibility sweeps) per id: medians over ``runs`` runs of ``resets`` resets each
+    (seeds ``seed + 1 + k``; the env's first reset is not timed), with the Pendulum-v1 steps one
+    reset costs, Pendulum timed right before each run (that ratio carries across machines)."""
+    from tqdm.auto import tqdm
+
+    if runs < 1 or resets < 1:
+        raise ValueError(f"runs and resets must be >= 1, got {runs} and {resets}")
+    out: dict[str, Any] = {"runs": runs, "resets_per_run": resets, "seed": seed, "ids": {}}
+    bar = tqdm(total=runs * len(env_ids), desc="bench scenes", disable=not progress, leave=False)
+    for env_id in env_ids:
+        env = gym.make(env_id, scenario="random")
+        env.reset(seed=seed)  # imports, caches and the first allocations: not a typical reset
+        walls, cpus, ratios, draws = [], [], [], []
+        for r in range(runs):
+            ref = _pendulum(5000, r, unwrapped=True)
+            w, c, d = _reset_costs(env, range(seed + 1 + r * resets, seed + 1 + (r + 1) * resets))
+            walls.append(float(np.median(w)))
+            cpus.append(float(np.median(c)))
+            ratios.append(float(np.median(w)) * ref)
+            draws += d
+            bar.update()
+        env.close()
+        out["ids"][env_id] = {
+            "reset_s": float(np.median(walls)),  # median over runs of the per-run median
+            "reset_cpu_s": float(np.median(cpus)),
+            "pendulum_steps_per_reset": float(np.median(ratios)),
+            "draws_mean": float(np.mean(draws)),
+            "reset_s_runs": walls,
+        }
+    bar.close()
+    return out
+
+
+def format_scenes(res: dict[str, Any]) -> str:
+    lines = [
+        f"random-scene reset (medians of {res['runs']} runs x {res['resets_per_run']} resets; "
+        "a reset costs as much as this many Pendulum-v1 steps, timed right before each run)"
+    ]
+    for k, v in res["ids"].items():
+        lines.append(
+            f"  {k:<22}: {1e3 * v['reset_s']:7.1f} ms per reset ({1e3 * v['reset_cpu_s']:.1f} ms "
+            f"CPU), {v['draws_mean']:.2f} draws, {v['pendulum_steps_per_reset']:8.0f} Pendulum-v1 "
+            "steps"
+        )
+    return "\n".join(lines)
+
+
 def format_bench(res: dict[str, Any]) -> str:
     def row(label: str, v: dict[str, float]) -> str:
         return (
@@ -162,4 +230,4 @@ def format_bench(res: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-__all__ = ["bench_core", "format_bench"]
+__all__ = ["bench_core", "bench_scenes", "format_bench", "format_scenes"]

@@ -258,3 +258,17 @@ def test_vector_bench_pairs_every_run_with_pendulum() -> None:
         "closed_loop": {},
     }
     assert f"{out['x_pendulum_paired']:.2f}" in format_table(res)
+
+
+def test_scene_bench_times_random_resets() -> None:
+    """``octscan bench --scenes``: each timed reset draws a feasible random scene, and the
+    Pendulum-v1 equivalent is the reset's seconds times a Pendulum rate measured in the run."""
+    from baselines.bench import bench_scenes, format_scenes
+
+    res = bench_scenes(runs=1, resets=2, env_ids=("OCTScan-v0",), seed=5, progress=False)
+    v = res["ids"]["OCTScan-v0"]
+    assert v["draws_mean"] >= 1.0 and 0.0 < v["reset_s"] == v["reset_s_runs"][0]
+    assert v["reset_cpu_s"] > 0.0 and v["pendulum_steps_per_reset"] > 100 * v["reset_s"]
+    assert "OCTScan-v0" in format_scenes(res)
+    with pytest.raises(ValueError, match="resets must be >= 1"):
+        bench_scenes(runs=1, resets=0)

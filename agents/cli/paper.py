@@ -274,6 +274,11 @@ def add_bench(sub: Any) -> None:
     b.add_argument("--vision", action="store_true", help="also run the vision-pipeline benchmark")
     b.add_argument("--vector", action="store_true", help="also the batched env / servo vs N")
     b.add_argument(
+        "--scenes",
+        action="store_true",
+        help="also the cost of a random-scene reset (scene draws + feasibility sweeps) per id",
+    )
+    b.add_argument(
         "--vector-plot",
         metavar="PNG",
         default=None,
@@ -294,6 +299,11 @@ def cmd_bench(args: argparse.Namespace) -> int:
     if args.vision:
         res["vision"] = {s: bench_vision(runs=args.runs, surface=s) for s in ("plane", "cylinder")}
         print(json.dumps(res["vision"], indent=2, default=float))
+    if args.scenes:  # random-scene resets: the scene draws and their feasibility sweeps
+        from baselines.bench import bench_scenes, format_scenes
+
+        res["scenes"] = bench_scenes(runs=min(args.runs, 3))
+        print(format_scenes(res["scenes"]))
     if args.vector:  # batched env and batched servo against N
         from baselines.bench_vector import bench_vector, format_table, plot
 

@@ -14,7 +14,10 @@ try:  # LAPACK's gesv without np.linalg.solve's wrapper (its checks cost 4x the 
         same gufunc; H is positive definite here, so no singular-matrix check is needed)."""
         return _umath_linalg.solve1(H, g, signature="dd->d")
 
-except ImportError:  # a NumPy without the private module: the public function
+    _probe = np.array([[2.0, 1.0], [1.0, 3.0]]), np.array([1.0, 2.0])
+    if not np.array_equal(_solve5(*_probe), np.linalg.solve(*_probe)):
+        raise ImportError("numpy.linalg._umath_linalg.solve1 is not np.linalg.solve's gufunc")
+except Exception:  # a NumPy whose private module differs: the public function
     _solve5 = np.linalg.solve
 
 

@@ -85,6 +85,12 @@ class ServoConfig:
     # planar bound alone let the rigid probe enter a 64 mm lumen wall by 3.06 mm while the tip,
     # the only point the OCT sees, stayed 0.4 mm off it (OCTScan-v0 random scene, seed 73099)
     wall_curvature: bool = True
+    # with wall_curvature, a convex wall's S too: its body samples sit higher by the wall's fall
+    # u'Su/2 (a cylinder falls away by R - sqrt(R^2 - u^2), more than that: still conservative);
+    # the planar bound had a body sample 20 mm from the tip 1.5 mm "deeper" than it is on a
+    # 130 mm wall, froze the approach at that sample's bound and left the tip 1.2 mm in the
+    # tissue once the gate opened (OCTScan-v0 random scene, seed 77058: coverage 0.22)
+    convex_curvature: bool = True
     # steer toward the feasibility sweep's pose of the current target (joint space, the env of
     # from_env: plan_source.feasibility.path_q) once the gate has stayed closed for stall_steps
     # steps, until it opens: the sweep certifies a joint path, and a servo that resolved its
@@ -321,12 +327,19 @@ class QPVisualServo:
         servo.plan_source = base  # its current scene's task.shapes (follow_tilt)
         return servo
 
-    def wall_shape(self, obs: dict[str, np.ndarray]) -> np.ndarray | None:
+    def wall_shape(self, obs: dict[str, np.ndarray], convex: bool = False) -> np.ndarray | None:
         """The shape operator S (3, 3) of the current target where the wall there is concave
         (``PathTask.shapes`` of the env of :meth:`from_env`, a scene prior), else None: on a
-        plane or a convex wall the body lies no deeper than the planar bound says."""
+        plane or a convex wall the body lies no deeper than the planar bound says. ``convex``:
+        also a convex wall's S (the body then lies higher than the planar bound says)."""
         task = getattr(self.plan_source, "task", None)  # the env's current scene
-        if not getattr(task, "any_concave", False) or "progress" not in obs:
+        if task is None or "progress" not in obs:
+            return None
+        if convex:
+            if not getattr(task, "any_curved", False):
+                return None
+            return task.shapes[_target_index(obs, len(task.shapes))]
+        if not getattr(task, "any_concave", False):
             return None
         concave = task.concave  # (N,) PathTask.concave
         i = _target_index(obs, len(concave))
@@ -472,7 +485,7 @@ class QPVisualServo:
             obs = predict_latency(raw, self.kin, c.range_mm, c.contact_tol)
         q_raw = np.asarray(raw["q"], dtype=float)
         # on a concave wall the body samples also sit deeper by the wall's rise (wall_shape)
-        shape = self.wall_shape(raw) if c.wall_curvature else None
+        shape = self.wall_shape(raw, c.convex_curvature) if c.wall_curvature else None
         rows, below, dist, tip = guarded_points(self.kin, q_raw, m, shape=shape)  # tip first
         if not c.indentation_limit:
             return obs, Guard(hold, None, np.array(rows))  # (P, 5) rates of the distance

@@ -249,6 +249,44 @@ def test_the_body_bound_allows_for_a_concave_walls_rise() -> None:
     env.close()
 
 
+# a 130 mm convex wall under a 27 mm line (from seed 77058 of scenario="random", OCTScan-v0): the
+# planar bound put the body samples far from the tip up to 1.5 mm deeper than the wall, which
+# falls away from them; one at its bound froze the approach, and once the gate opened the tip
+# trailed the targets 1.2 mm inside the tissue (coverage 0.22)
+CONVEX_BODY = {
+    "surface": {
+        "kind": "cylinder",
+        "convex": True,
+        "point": [0.0, 0.0, 62.05],
+        "normal": [0.4475, -0.1619, -0.8795],
+        "axis": [-0.8916, -0.1567, -0.4248],
+        "radius": 129.8,
+    },
+    "path": {"kind": "line", "start_xy": [9.28, -15.27], "direction_deg": 87.77, "length": 26.9},
+}
+
+
+def test_the_body_bound_allows_for_a_convex_walls_fall() -> None:
+    """On a convex wall the body samples sit u'Su/2 higher than the planar bound says (S < 0
+    across the axis; the wall falls away faster still, so the bound stays conservative): with the
+    planar bound the servo stalls at a body sample's bound and trails the targets inside the
+    tissue, with the convex one it covers the path, in every episode, with no violation."""
+    env = gym.make("OCTScan-v0", config=CONVEX_BODY, schedule="gated")
+    servo = QPVisualServo.from_env(env)
+    obs, _ = env.reset(seed=0)
+    S = servo.wall_shape(obs, convex=True)
+    assert S is not None and np.linalg.eigvalsh(S)[0] < -0.5 / 129.8  # the wall falls away
+    assert servo.wall_shape(obs) is None  # the concave-only prior of the tilt rule
+    planar = [
+        run_episode(env, QPVisualServo.from_env(env, convex_curvature=False), s) for s in (2, 3)
+    ]
+    assert all(r.coverage < 0.5 for r in planar)
+    for s in (2, 3, 4, 5):
+        r = run_episode(env, QPVisualServo.from_env(env), s)
+        assert r.finished and r.coverage > 0.95 and r.safety_violations == 0
+    env.close()
+
+
 def test_the_plan_is_followed_in_the_bending_form_nearest_the_servo() -> None:
     """(alpha + pi, -beta) bends the section alike: the plan's pose is steered to in the form
     nearest the servo's joints, within the joint limits, so a servo on the mirrored branch is not

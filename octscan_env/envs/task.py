@@ -57,6 +57,7 @@ class PathTask:
         # (N,) where the wall curves up toward the camera (none on a plane or a convex wall)
         self.concave = np.linalg.eigvalsh(self.shapes)[:, -1] > 1e-12
         self.any_concave = bool(self.concave.any())  # read by the servo every step
+        self.any_curved = bool(np.abs(self.shapes).max() > 1e-12)  # a cylinder (either side)
         self.target_px = kin.project(self.targets)  # (N, 2) p_i,d in the virtual camera
         self.n = len(self.path)
         check_targets_in_image(self.targets, self.target_px, kin.camera)

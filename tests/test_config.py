@@ -137,3 +137,16 @@ def test_an_optional_tuple_takes_a_list_as_yaml_and_json_give_it() -> None:
     )
     with pytest.raises(ConfigError, match=r"q_noise must have 5 elements, got 4.*\(or None\)$"):
         gym.make("OCTScan-v0", q_noise=[0.01] * 4)
+
+
+def test_model_error_ranges_are_checked_at_construction() -> None:
+    """A backlash model-error range whose corner gives an invalid true robot is refused by
+    gym.make (single and batched), not at the reset that draws it; the ideal robot ignores it."""
+    bad = {"backlash": {"probe_length_scale": [0.97, 10.0]}}  # a 25 mm probe up to 250 mm
+    with pytest.raises(ConfigError, match=r"probe_length_scale=10\.0.*probe_length must be in"):
+        gym.make("OCTScanBacklash-v0", config=bad)
+    with pytest.raises(ConfigError, match="narrow those BacklashConfig ranges"):
+        gym.make_vec("OCTScanBacklash-v0", 2, vectorization_mode="vector_entry_point", config=bad)
+    gym.make("OCTScan-v0", config=bad).reset(seed=0)
+    ok = {"backlash": {"probe_length_scale": [0.97, 7.9]}}  # up to 197.5 mm: inside the range
+    gym.make("OCTScanBacklash-v0", config=ok).reset(seed=0)

@@ -16,7 +16,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, event, given, settings
+from hypothesis import HealthCheck, event, example, given, settings
 from hypothesis import strategies as st
 
 import octscan_env  # registers the ids
@@ -162,6 +162,9 @@ def check_config(env_id: str, cfg: dict[str, Any], seed: int) -> None:
     max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow], database=None
 )
 @given(configs(), st.integers(0, 2**31 - 1))
+# found by test_random_configs: accepted at construction, then a reset drew a 226 mm probe
+# (RobotConfig.probe_length <= 200 mm) and raised there; now refused at construction
+@example(("OCTScanBacklash-v0", {"backlash": {"probe_length_scale": [0.97, 10.0]}}), 0)
 def test_random_configs_fast(case: tuple[str, dict[str, Any]], seed: int) -> None:
     check_config(*case, seed)
 

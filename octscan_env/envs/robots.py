@@ -14,7 +14,7 @@ import numpy as np
 
 from octscan_env.config import EnvConfig, RobotConfig
 from octscan_env.sim.actuation import Actuation, BacklashActuation, IdealActuation
-from octscan_env.sim.model_errors import sample_episode_model
+from octscan_env.sim.model_errors import check_model_error_ranges, sample_episode_model
 
 
 class RobotModel(Protocol):
@@ -85,6 +85,7 @@ class BacklashRobot:
     }
 
     def __init__(self, cfg: EnvConfig) -> None:
+        check_model_error_ranges(cfg.backlash, cfg.robot)  # not at a later reset
         self.cfg = cfg.backlash
         self.nominal = cfg.robot
         self.draws: dict[str, Any] = {}

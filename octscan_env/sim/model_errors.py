@@ -9,12 +9,14 @@ length, probe length, ``J_c`` gains and rotation). The draws are returned as a p
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 from typing import Any
 
 import numpy as np
 
 from octscan_env.config import BacklashConfig, RobotConfig
+from octscan_env.errors import ConfigError
 from octscan_env.sim.actuation import BacklashActuation
 
 _N = 5
@@ -39,6 +41,26 @@ def perturb_robot(
         probe_length=nominal.probe_length * probe_scale,
         camera_jacobian=tuple(tuple(float(v) for v in row) for row in jc_true),
     )
+
+
+def check_model_error_ranges(cfg: BacklashConfig, nominal: RobotConfig) -> None:
+    """:class:`ConfigError` now, at construction, when some draw of ``cfg``'s model-error ranges
+    would give an invalid true robot at a reset (e.g. ``probe_length_scale`` up to 10 on a 25 mm
+    probe: 250 mm, past ``RobotConfig.probe_length``'s 200 mm). The lengths and gains are monotone
+    in their scales, so the corners of the ranges decide."""
+    for bend, probe, g0, g1, rot in itertools.product(
+        cfg.bend_length_scale, cfg.probe_length_scale, cfg.jc_gain_scale, cfg.jc_gain_scale,
+        cfg.jc_rotation,
+    ):  # fmt: skip
+        try:
+            perturb_robot(nominal, bend, probe, (g0, g1), rot)
+        except ConfigError as e:
+            raise ConfigError(
+                f"the backlash model errors give an invalid true robot at the corner "
+                f"bend_length_scale={bend}, probe_length_scale={probe}, jc_gain_scale=({g0}, "
+                f"{g1}), jc_rotation={rot}: {e}; narrow those BacklashConfig ranges "
+                "(config={'backlash': {...}}) or change the nominal robot"
+            ) from None
 
 
 def sample_episode_model(

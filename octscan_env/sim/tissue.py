@@ -242,7 +242,8 @@ def project_along_optical_axis(surface: Surface, xy: np.ndarray) -> np.ndarray:
     origins = np.column_stack([xy, np.zeros(len(xy))])
     dirs = np.tile([0.0, 0.0, 1.0], (len(xy), 1))
     lam = surface.intersect_rays(origins, dirs)
-    return origins + lam[:, None] * dirs
+    with np.errstate(invalid="ignore"):  # a miss (inf) times a zero component: NaN, no warning
+        return origins + lam[:, None] * dirs
 
 
 def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:

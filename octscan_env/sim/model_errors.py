@@ -47,7 +47,7 @@ def check_model_error_ranges(cfg: BacklashConfig, nominal: RobotConfig) -> None:
     """:class:`ConfigError` now, at construction, when some draw of ``cfg``'s model-error ranges
     would give an invalid true robot at a reset (e.g. ``probe_length_scale`` up to 10 on a 25 mm
     probe: 250 mm, past ``RobotConfig.probe_length``'s 200 mm). The lengths and gains are monotone
-    in their scales, so the corners of the ranges decide."""
+    in their scales, so the corners of their ranges decide; the rotation is tried at its ends."""
     for bend, probe, g0, g1, rot in itertools.product(
         cfg.bend_length_scale, cfg.probe_length_scale, cfg.jc_gain_scale, cfg.jc_gain_scale,
         cfg.jc_rotation,

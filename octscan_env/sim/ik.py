@@ -14,9 +14,10 @@ try:  # LAPACK's gesv without np.linalg.solve's wrapper (its checks cost 4x the 
         same gufunc; H is positive definite here, so no singular-matrix check is needed)."""
         return _umath_linalg.solve1(H, g, signature="dd->d")
 
-    _probe = np.array([[2.0, 1.0], [1.0, 3.0]]), np.array([1.0, 2.0])
-    if not np.array_equal(_solve5(*_probe), np.linalg.solve(*_probe)):
+    _H, _g = np.array([[2.0, 1.0], [1.0, 3.0]]), np.array([1.0, 2.0])  # a probe system
+    if not np.array_equal(_solve5(_H, _g), np.linalg.solve(_H, _g)):
         raise ImportError("numpy.linalg._umath_linalg.solve1 is not np.linalg.solve's gufunc")
+    del _H, _g
 except Exception:  # a NumPy whose private module differs: the public function
     _solve5 = np.linalg.solve
 
@@ -107,5 +108,4 @@ def solve_ik(
     return q, pos_res
 
 
-_E32 = np.array([[1.0, 0.0], [0.0, 1.0], [0.0, 0.0]])  # (3, 2) E in eq (3)
 _EYE5 = np.eye(5)  # read-only by convention

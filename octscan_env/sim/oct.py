@@ -7,7 +7,7 @@ from enum import IntEnum
 
 import numpy as np
 
-from octscan_env.sim.tissue import Plane, Surface, _aline_angles, aline_hits
+from octscan_env.sim.tissue import Plane, Surface, aline_angles, aline_hits
 
 
 class ContactState(IntEnum):
@@ -46,7 +46,7 @@ def aline_hit_distances(
     surface: Surface, tip: np.ndarray, n: np.ndarray, n_alines: int
 ) -> tuple[np.ndarray, np.ndarray]:
     """A-line angles (n_alines,) [rad] and distance from the probe axis to the tissue along each (inf: none)."""
-    return _aline_angles(n_alines)[0], aline_hits(surface, tip, n, n_alines)
+    return aline_angles(n_alines)[0], aline_hits(surface, tip, n, n_alines)
 
 
 def contact_state(gap: float, range_mm: float, contact_tol: float = 0.0) -> ContactState:

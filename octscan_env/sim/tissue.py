@@ -284,7 +284,7 @@ def aline_basis(
 def aline_directions(n: np.ndarray, n_alines: int) -> tuple[np.ndarray, np.ndarray]:
     """Angles (n_alines,) and unit A-line directions (n_alines, 3) around the probe axis ``n``."""
     e1, e2 = aline_basis(n)
-    theta = _aline_angles(n_alines)[0]
+    theta = aline_angles(n_alines)[0]
     return theta, aline_cos_sin(n_alines) @ np.array((e1, e2))
 
 
@@ -303,14 +303,14 @@ def aline_hits(surface: Surface, tip: np.ndarray, n: np.ndarray, n_alines: int) 
 @functools.lru_cache(maxsize=8)
 def aline_cos_sin(n_alines: int) -> np.ndarray:
     """Cosines and sines (n_alines, 2) of the A-line angles (read-only)."""
-    _, cos, sin = _aline_angles(n_alines)
+    _, cos, sin = aline_angles(n_alines)
     out = np.column_stack([cos, sin])
     out.setflags(write=False)
     return out
 
 
 @functools.lru_cache(maxsize=8)
-def _aline_angles(n_alines: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def aline_angles(n_alines: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """A-line angles (n_alines,) [rad] over 360 deg, their cosines and sines (read-only)."""
     theta = np.linspace(0.0, 2.0 * math.pi, n_alines, endpoint=False)
     out = (theta, np.cos(theta), np.sin(theta))

@@ -49,6 +49,29 @@ def test_play_grid_filter_tracks_a_known_play() -> None:
     assert max(errs[100:]) < 0.01  # vs 0.05 for the command alone (half the width)
 
 
+def test_one_hypothesis_filter_shortcut_equals_the_weighted_mean() -> None:
+    """With one (width, start) hypothesis (the ideal robot's zero play) the estimates skip the weighted mean; they equal it bit for bit, and so does the camera of a
+    tracker built on such filters (it also caches the anchor between board updates)."""
+    rng = np.random.default_rng(3)
+    f = PlayGridFilter((0.0, 0.0), meas_std=0.01)
+    assert len(f.y) == 1
+    f.reset(0.2)
+    for t in range(50):
+        f.predict(float(np.sin(t / 7.0)))
+        if t % 5 == 0:
+            f.update(float(rng.normal(0, 0.01)))
+        assert f.estimate == float(f.weights() @ f.y)
+        assert f.initial == float(f.weights() @ f.y0)
+    kin = _kin()
+    tr = CameraPlayTracker(kin, (np.zeros(2), np.zeros(2)), meas_std_mm=0.05)
+    for t in range(40):
+        tr.predict(np.array([3 * np.sin(t / 9.0), -2.0 * t / 40]))
+        if t % 4 == 0:
+            tr.update(rng.normal(0, 0.05, 2))
+        between = tr._J @ (tr._tendons() - tr._y_at_rel)
+        assert np.array_equal(tr.camera, tr.anchor + tr._rel + between)
+
+
 def test_camera_play_tracker_gives_the_absolute_camera() -> None:
     kin = _kin()
     rng = np.random.default_rng(1)

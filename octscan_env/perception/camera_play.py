@@ -161,6 +161,7 @@ class CameraPlayTracker:
         self._rel = np.zeros(2)  # [mm] last measured motion since the anchor
         self._y_at_rel = self._tendons()  # (2,) tendon estimate at that measurement
         self._J = self.J_nom.copy()  # (2, 2) estimated tendons -> camera x-y
+        self._at_rel: np.ndarray | None = None  # anchor + _rel, until the next update
 
     def _tendons(self) -> np.ndarray:
         return np.array([f.estimate for f in self.filters])
@@ -182,6 +183,7 @@ class CameraPlayTracker:
         self._y_at_rel = self._tendons()
         if not self._fixed:
             self._J = _inv2(np.array([f.row for f in self.filters]))
+        self._at_rel = None
 
     @property
     def jacobian(self) -> np.ndarray:
@@ -197,7 +199,9 @@ class CameraPlayTracker:
     def camera(self) -> np.ndarray:
         """Estimated camera x-y (2,) [mm] in F_c0 (commanded zero)."""
         between = self._J @ (self._tendons() - self._y_at_rel)  # motion since the last board fit
-        return self.anchor + self._rel + between
+        if self._at_rel is None:  # it changes with update only (the camera is read every frame)
+            self._at_rel = self.anchor + self._rel
+        return self._at_rel + between
 
 
 class BoardSchedule:

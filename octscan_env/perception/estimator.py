@@ -39,6 +39,7 @@ class PlayGridFilter:
         self._frac = np.tile(f, len(w))  # (H,) initial position / half width
         self.meas_std = float(meas_std)
         self._no_play = hi <= 0.0  # every width 0: the output follows the command exactly
+        self._single = len(self.width) == 1  # one hypothesis: its weight is 1 (no dot products)
         self._half = 0.5 * self.width  # (H,) half widths
         self.reset(0.0)
 
@@ -73,11 +74,15 @@ class PlayGridFilter:
     @property
     def estimate(self) -> float:
         """Posterior mean of the current true joint."""
+        if self._single:
+            return float(self.y[0])
         return float(self.weights() @ self.y)
 
     @property
     def initial(self) -> float:
         """Posterior mean of the initial true joint."""
+        if self._single:
+            return float(self.y0[0])
         return float(self.weights() @ self.y0)
 
 

@@ -78,8 +78,9 @@ class BScanSimulator:
         if sd < 0:
             return np.full(len(dirs), -self.r_sheath)
         dn = dirs @ surface.normal  # (n_alines,)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            lam = np.where(dn < -1e-12, -sd / dn, np.inf)
+        hit = dn < -1e-12
+        # the A-lines that miss divide by -1 instead (np.errstate costs more than the division)
+        lam = np.where(hit, -sd / np.where(hit, dn, -1.0), np.inf)
         return lam - self.r_sheath
 
     def synthesize(self, gaps: np.ndarray, rng: np.random.Generator) -> np.ndarray:
@@ -106,9 +107,10 @@ class BScanSimulator:
         n_salt, n_cl = rng.binomial(c.rows * c.n_alines, c.salt_prob), rng.poisson(c.cluster_rate)
         n_words = c.n_alines + n_salt + 2 * n_cl
         u = rng.bit_generator.random_raw(-(-n_words // 4)).view(np.uint16)[:n_words]
-        col = u[: c.n_alines] & (POOL_COLUMNS - 1)  # (n_alines,) pool columns
+        # (n_alines,) pool columns, as intp (a uint16 index takes NumPy's slower casting path)
+        col = (u[: c.n_alines] & (POOL_COLUMNS - 1)).astype(np.intp)
         img = np.empty((c.rows, c.n_alines), dtype=np.uint8)
-        cv2.transpose(band[col], dst=img[:n_band])  # sheath and marker bands
+        cv2.transpose(band.take(col, axis=0), dst=img[:n_band])  # sheath and marker bands
         cv2.transpose(windows[col, c.rows - start], dst=img[n_band:])  # tissue from `start` down
         # isolated salt pixels and small clusters (dust, reflections) below the bands; a 16-bit
         # word w picks index (w n) >> 16 of n (a few words: plain Python integers)

@@ -355,7 +355,7 @@ class QPVisualServo:
         there), the tip touching it; a body sample ``w`` from the tip sits ``u'Su/2 - m'w``
         deeper than the tip (``u`` its tangent offset). One fixed-point step per control step:
         the tilt moves by the deepest excess over its distance to the tip (the probe pivoting
-        about the tip)."""
+        about the tip). A probe tilted more than that and past the gate's ``e_o,t`` gets 0."""
         S = self.wall_shape(obs)
         if S is None:  # a plane, a convex wall: the body lies no deeper than the tip, n'm = 0
             return 0.0
@@ -368,8 +368,19 @@ class QPVisualServo:
         u = w - np.outer(z, m)  # (K, 3) tangent offsets
         depth = 0.5 * np.einsum("ij,jk,ik->i", u, S, u) - z  # (K,) [mm] deeper than the tip
         step = float(np.max((depth - TILT_GOAL) / np.linalg.norm(w, axis=1)))
-        lo = -TILT_FRACTION * self.config.e_o_threshold
-        return min(0.0, max(lo, float(pose.direction @ m) - step))
+        return self._tilt_target(float(pose.direction @ m), step)
+
+    def _tilt_target(self, nm: float, step: float) -> float:
+        """[-] the tilt target from the probe's n'm and the rule's step (:meth:`body_tilt`)."""
+        e_o = self.config.e_o_threshold
+        tilt = min(0.0, max(-TILT_FRACTION * e_o, nm - step))
+        if nm < tilt and nm <= -e_o:
+            # tilted past both the rule's need (the body is lifted enough) and the gate's
+            # |n'm| < e_o,t: the gate decides, and parallel is its target (a target n'm < 0 let
+            # the other objectives hold a probe at its insertion limit at n'm = -0.10..-0.11 for
+            # good, where the sweep's pose has -0.0999: OCTScan-v0 random scene, seed 78096)
+            return 0.0
+        return tilt
 
     def plan_pose(self, obs: dict[str, np.ndarray]) -> list[float] | None:
         """(5,) the feasibility sweep's pose of the current target (``follow_plan``) once the

@@ -100,6 +100,50 @@ def test_safe_servo_follows_the_tilt(follow: bool) -> None:
         assert body.excess > BODY_TOL + 0.5
 
 
+# held-out random scene 78096 (OCTScan-v0): a 133 mm lumen wall under a polyline whose sample 34
+# the sweep reaches only at the insertion limit, with n.m = -0.0999 (e_o,t = 0.1)
+AT_THE_INSERTION_LIMIT = {
+    "surface": {
+        **_WALL,
+        "point": (0.0, 0.0, 79.7212),
+        "normal": (0.002264, -0.00186, -0.999996),
+        "axis": (-0.300194, -0.953878, 0.001094),
+        "radius": 133.02,
+    },
+    "path": {
+        "kind": "polyline",
+        "polyline_px": (
+            (315.93, 292.46), (311.74, 267.05), (295.2, 219.23), (392.67, 210.99), (406.38, 272.62)
+        ),
+    },
+}  # fmt: skip
+
+
+class _TiltPastTheGate(QPVisualServo):
+    """The tilt rule without its parallel target past the gate (the servo before seed 78096)."""
+
+    def _tilt_target(self, nm: float, step: float) -> float:
+        return min(0.0, max(-TILT_FRACTION * self.config.e_o_threshold, nm - step))
+
+
+def test_a_probe_tilted_past_the_gate_aims_parallel() -> None:
+    """Tilted more than the rule needs and past e_o,t, the tilt target is 0 (the gate's side):
+    where the sweep's pose sits at n.m = -0.0999 at the insertion limit, the rule's tilt target
+    held the probe at -0.10..-0.11 with the gate closed to the end; aiming parallel it finishes."""
+    env = gym.make("OCTScan-v0", config=AT_THE_INSERTION_LIMIT, schedule="gated")
+    feas = env.unwrapped.feasibility.summary()
+    assert 0.099 < feas["orientation_max"] < 0.1 and feas["d_max_mm"] == 100.0
+    servo = QPVisualServo.from_env(env)
+    assert servo._tilt_target(-0.105, -0.05) == 0.0  # over-tilted, past the gate
+    assert servo._tilt_target(-0.08, -0.05) == pytest.approx(-0.03)  # within the gate: the rule
+    assert servo._tilt_target(0.01, 0.05) == pytest.approx(-0.04)  # lifting the body
+    for seed in (0, 1):
+        before = run_episode(env, _TiltPastTheGate.from_env(env), seed)
+        assert not before.finished and before.coverage < 0.9
+        rec = run_episode(env, QPVisualServo.from_env(env), seed)
+        assert rec.finished and rec.coverage > 0.95 and rec.safety_violations == 0
+
+
 @pytest.mark.parametrize(
     "config", [{}, {"surface": {"kind": "cylinder", "radius": 100.0, "convex": True}}]
 )

@@ -355,7 +355,8 @@ class QPVisualServo:
         there), the tip touching it; a body sample ``w`` from the tip sits ``u'Su/2 - m'w``
         deeper than the tip (``u`` its tangent offset). One fixed-point step per control step:
         the tilt moves by the deepest excess over its distance to the tip (the probe pivoting
-        about the tip). A probe tilted more than that and past the gate's ``e_o,t`` gets 0."""
+        about the tip). A probe tilted more than that and past the gate's ``e_o,t``, the gate
+        closed for ``PARALLEL_AFTER_STEPS``, gets 0."""
         S = self.wall_shape(obs)
         if S is None:  # a plane, a convex wall: the body lies no deeper than the tip, n'm = 0
             return 0.0
@@ -374,7 +375,7 @@ class QPVisualServo:
         """[-] the tilt target from the probe's n'm and the rule's step (:meth:`body_tilt`)."""
         e_o = self.config.e_o_threshold
         tilt = min(0.0, max(-TILT_FRACTION * e_o, nm - step))
-        if nm < tilt and nm <= -e_o:
+        if nm < tilt and nm <= -e_o and self._closed >= PARALLEL_AFTER_STEPS:
             # tilted past both the rule's need (the body is lifted enough) and the gate's
             # |n'm| < e_o,t: the gate decides, and parallel is its target (a target n'm < 0 let
             # the other objectives hold a probe at its insertion limit at n'm = -0.10..-0.11 for
@@ -624,6 +625,11 @@ class Guard:
 
 
 AT_BOUND_MM = 0.02  # [mm] a guarded point this close to its bound is at it (recover_mm)
+# [steps] of a closed gate after which a probe tilted past the tilt rule's need and past the
+# gate aims parallel (QPVisualServo._tilt_target), before follow_plan's stall_steps: not in a
+# brief swing past e_o,t (on at once, it changed 46 of ~640 backlash sweep episodes, 28 for the
+# worse; after 20 steps 1 of 30 on the concave walls)
+PARALLEL_AFTER_STEPS = 20
 _CONTACT = int(ContactState.CONTACT)  # state III
 _FALLBACK_SOLVER = "daqp"  # active set: exact on the degenerate rows of the indentation bound
 _MAX_CUTS = 6  # cutting-plane rounds before all 31 rows of the indentation bound are used

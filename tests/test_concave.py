@@ -8,7 +8,7 @@ import pytest
 
 import octscan_env  # noqa: F401
 from baselines.rollout import run_episode
-from baselines.servo import QPVisualServo
+from baselines.servo import PARALLEL_AFTER_STEPS, QPVisualServo
 from octscan_env.errors import UnreachableError
 from octscan_env.sim.feasibility import (
     BODY_TOL,
@@ -127,13 +127,16 @@ class _TiltPastTheGate(QPVisualServo):
 
 
 def test_a_probe_tilted_past_the_gate_aims_parallel() -> None:
-    """Tilted more than the rule needs and past e_o,t, the tilt target is 0 (the gate's side):
+    """Tilted more than the rule needs and past e_o,t with the gate closed for
+    PARALLEL_AFTER_STEPS, the tilt target is 0 (the gate's side):
     where the sweep's pose sits at n.m = -0.0999 at the insertion limit, the rule's tilt target
     held the probe at -0.10..-0.11 with the gate closed to the end; aiming parallel it finishes."""
     env = gym.make("OCTScan-v0", config=AT_THE_INSERTION_LIMIT, schedule="gated")
     feas = env.unwrapped.feasibility.summary()
     assert 0.099 < feas["orientation_max"] < 0.1 and feas["d_max_mm"] == 100.0
     servo = QPVisualServo.from_env(env)
+    assert servo._tilt_target(-0.105, -0.05) == pytest.approx(-0.055)  # a swing: the rule
+    servo._closed = PARALLEL_AFTER_STEPS  # the gate closed that long
     assert servo._tilt_target(-0.105, -0.05) == 0.0  # over-tilted, past the gate
     assert servo._tilt_target(-0.08, -0.05) == pytest.approx(-0.03)  # within the gate: the rule
     assert servo._tilt_target(0.01, 0.05) == pytest.approx(-0.04)  # lifting the body

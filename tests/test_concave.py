@@ -128,9 +128,9 @@ class _TiltPastTheGate(QPVisualServo):
 
 def test_a_probe_tilted_past_the_gate_aims_parallel() -> None:
     """Tilted more than the rule needs and past e_o,t with the gate closed for
-    PARALLEL_AFTER_STEPS, the tilt target is 0 (the gate's side):
-    where the sweep's pose sits at n.m = -0.0999 at the insertion limit, the rule's tilt target
-    held the probe at -0.10..-0.11 with the gate closed to the end; aiming parallel it finishes."""
+    PARALLEL_AFTER_STEPS, the tilt target is 0 (the gate's side): where the sweep's pose sits at
+    n.m = -0.0999 at the insertion limit, the rule's tilt target held the probe at -0.10..-0.11
+    with the gate closed to the end; aiming parallel it finishes."""
     env = gym.make("OCTScan-v0", config=AT_THE_INSERTION_LIMIT, schedule="gated")
     feas = env.unwrapped.feasibility.summary()
     assert 0.099 < feas["orientation_max"] < 0.1 and feas["d_max_mm"] == 100.0

@@ -50,8 +50,9 @@ def test_play_grid_filter_tracks_a_known_play() -> None:
 
 
 def test_one_hypothesis_filter_shortcut_equals_the_weighted_mean() -> None:
-    """With one (width, start) hypothesis (the ideal robot's zero play) the estimates skip the weighted mean; they equal it bit for bit, and so does the camera of a
-    tracker built on such filters (it also caches the anchor between board updates)."""
+    """With one (width, start) hypothesis (the ideal robot's zero play) the estimates skip the
+    weighted mean; they equal it bit for bit, and so does the camera of a tracker built on such
+    filters (it also caches the anchor between board updates)."""
     rng = np.random.default_rng(3)
     f = PlayGridFilter((0.0, 0.0), meas_std=0.01)
     assert len(f.y) == 1

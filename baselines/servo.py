@@ -627,7 +627,7 @@ class Guard:
 AT_BOUND_MM = 0.02  # [mm] a guarded point this close to its bound is at it (recover_mm)
 # [steps] of a closed gate after which a probe tilted past the tilt rule's need and past the
 # gate aims parallel (QPVisualServo._tilt_target), before follow_plan's stall_steps: not in a
-# brief swing past e_o,t (on at once, it changed 46 of ~640 backlash sweep episodes, 28 for the
+# brief swing past e_o,t (on at once, it changed 46 of 540 backlash sweep episodes, 28 for the
 # worse; after 20 steps 1 of 30 on the concave walls)
 PARALLEL_AFTER_STEPS = 20
 _CONTACT = int(ContactState.CONTACT)  # state III

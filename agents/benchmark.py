@@ -39,10 +39,14 @@ PLAY_ESTIMATOR = ("play_estimator", {"safety": False})
 # the same with the fused image measurement (tip_px averaged in, the board camera filtered; see
 # baselines.play_estimator; camera_gain 0.3-0.5 measure alike on the selection seeds)
 PLAY_ESTIMATOR_FUSED = ("play_estimator", {"safety": False, "tip_fusion": True, "camera_gain": 0.4})
+# our safe servo (the default, with its safety layer) on the same play-aware estimate and
+# inverse: the QP servo for random scenes on the backlash robot (no privileged information)
+SAFE_PLAY_ESTIMATOR = ("play_estimator", {})
 BUILTIN_BASES = {
     "qp-adaptive-inverse": ADAPTIVE_INVERSE,
     "qp-play-estimator": PLAY_ESTIMATOR,
     "qp-play-estimator-fused": PLAY_ESTIMATOR_FUSED,
+    "qp-play-estimator-safe": SAFE_PLAY_ESTIMATOR,
 }
 BACKLASH_ONLY = ("inverse_backlash", "qp-inverse-backlash", *BUILTIN_BASES)
 MODEL_SENSING_ONLY = ("qp-play-estimator-fused",)  # its fusion refuses the vision pipeline

@@ -33,6 +33,7 @@ def leaderboard_rows() -> list[tuple[str, str]]:
         ("QP + adaptive inverse + image filter (no privileged info)", "qp-adaptive-inverse"),
         ("QP + play-aware estimate + inverse (no privileged info)", "qp-play-estimator"),
         ("QP + play-aware estimate + fused image + inverse", "qp-play-estimator-fused"),
+        ("safe QP + play-aware estimate + inverse (no privileged info)", "qp-play-estimator-safe"),
     ]
     for m in list_models():
         kind = ("residual " if m["residual"] else "pure ") + m["algo"]

@@ -1,8 +1,11 @@
 """Scene sweep: the gated QP servo on random scenes and on a held-out list of fixed scenes.
 
 Usage: python benchmarks/scene_sweep.py [--env OCTScan-v0] [--episodes 100] [--seed 10000]
-[--fixed-episodes 5] [--surfaces plane convex concave] [--schedule gated]
+[--fixed-episodes 5] [--surfaces plane convex concave] [--schedule gated] [--policy qp]
 [--out docs/results/scene_sweep.json]
+
+``--policy``: the servo (``qp``, the default safe servo) or any built-in or shipped policy of
+``octscan evaluate`` (e.g. ``qp-play-estimator-safe`` on the backlash robot).
 
 Random part: ``--episodes`` episodes of ``scenario="random"`` (seeds ``seed, seed + 1, ...``);
 each reset draws a feasible scene. Fixed part: every scene of :data:`FIXED_SCENES` is built (the
@@ -18,6 +21,7 @@ import argparse
 import json
 import math
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -25,10 +29,10 @@ import gymnasium as gym
 import numpy as np
 
 import octscan_env  # noqa: F401  (registers the ids)
-from baselines.rollout import EpisodeRecord, run_episode
-from baselines.servo import QPVisualServo
+from agents.benchmark import policy_factory
+from baselines.rollout import EpisodeRecord, Policy, run_episode
 from octscan_env.config.scenario import SURFACE_KINDS
-from octscan_env.errors import UnreachableError
+from octscan_env.errors import OctscanError, UnreachableError
 from octscan_env.sim.feasibility import check_scene
 
 
@@ -102,7 +106,7 @@ FIXED_SCENES: dict[str, dict[str, Any]] = {
 }
 
 
-def episode(env: gym.Env, policy: QPVisualServo, seed: int) -> dict[str, Any]:
+def episode(env: gym.Env, policy: Policy, seed: int) -> dict[str, Any]:
     t0 = time.perf_counter()
     rec: EpisodeRecord = run_episode(env, policy, seed)
     base = env.unwrapped
@@ -146,10 +150,11 @@ def random_part(
     seed: int,
     surfaces: tuple[str, ...] = SURFACE_KINDS,
     schedule: str = "gated",
+    make_policy: Callable[[gym.Env], Policy] | None = None,
 ) -> dict[str, Any]:
     scenario = {"kind": "random", "surfaces": list(surfaces)}
     env = gym.make(env_id, scenario=scenario, schedule=schedule)
-    policy = QPVisualServo.from_env(env)
+    policy = (make_policy or policy_factory("qp"))(env)
     rows, resets = [], []
     for s in range(seed, seed + episodes):
         t0 = time.perf_counter()
@@ -165,7 +170,13 @@ def random_part(
     return {"summary": {**summary(rows), "reset_s_mean": float(np.mean(resets))}, "episodes": rows}
 
 
-def fixed_part(env_id: str, episodes: int, seed: int, schedule: str = "gated") -> dict[str, Any]:
+def fixed_part(
+    env_id: str,
+    episodes: int,
+    seed: int,
+    schedule: str = "gated",
+    make_policy: Callable[[gym.Env], Policy] | None = None,
+) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for name, config in FIXED_SCENES.items() if episodes > 0 else ():
         try:
@@ -174,7 +185,7 @@ def fixed_part(env_id: str, episodes: int, seed: int, schedule: str = "gated") -
             out[name] = {"feasible": False, "reason": str(e), "config": config}
             print(f"{name}: rejected: {e}", flush=True)
             continue
-        policy = QPVisualServo.from_env(env)
+        policy = (make_policy or policy_factory("qp"))(env)
         rows = [episode(env, policy, s) for s in range(seed, seed + episodes)]
         out[name] = {"feasible": True, "config": config, **summary(rows), "episodes": rows}
         print(f"{name}: {summary(rows)}", flush=True)
@@ -207,17 +218,29 @@ def main() -> None:
         help="surface kinds of the random scenes (ScenarioConfig.surfaces)",
     )
     ap.add_argument("--schedule", choices=("gated", "timed"), default="gated")
+    ap.add_argument(
+        "--policy", default="qp", help="qp (the default safe servo) or an `octscan evaluate` policy"
+    )
     args = ap.parse_args()
     surfaces = tuple(args.surfaces)
+    try:
+        make_policy = policy_factory(args.policy)
+        make_policy(gym.make(args.env))  # an unknown name or a policy the env refuses: now
+    except (KeyError, ValueError, FileNotFoundError, OctscanError) as e:
+        ap.error(f"--policy {args.policy!r}: {e}")
     result = {
         "env": args.env,
         "schedule": args.schedule,
-        "policy": "QPVisualServo.from_env (the default, safe servo)",
+        "policy": "QPVisualServo.from_env (the default, safe servo)"
+        if args.policy == "qp"
+        else args.policy,
         "seed": args.seed,
         "surfaces": list(surfaces),
         "sweep_cost": sweep_cost(args.env),
-        "random": random_part(args.env, args.episodes, args.seed, surfaces, args.schedule),
-        "fixed": fixed_part(args.env, args.fixed_episodes, args.seed, args.schedule),
+        "random": random_part(
+            args.env, args.episodes, args.seed, surfaces, args.schedule, make_policy
+        ),
+        "fixed": fixed_part(args.env, args.fixed_episodes, args.seed, args.schedule, make_policy),
     }
     print(json.dumps({"sweep_cost": result["sweep_cost"], "random": result["random"]["summary"]}))
     fixed = {k: v.get("finished_frac", v.get("reason")) for k, v in result["fixed"].items()}

@@ -160,8 +160,11 @@ def test_suite_names_and_applicability() -> None:
     assert not_applicable("qp-play-estimator", ideal).startswith("n/a")
     assert not_applicable("qp-play-estimator", backlash) is None
     assert not_applicable("qp-play-estimator-fused", backlash) is None
+    assert not_applicable("qp-play-estimator-safe", ideal).startswith("n/a")
+    assert not_applicable("qp-play-estimator-safe", backlash) is None
     (vision,) = get_tasks(["backlash-vision"])
     assert not_applicable("qp-play-estimator-fused", vision).startswith("n/a")
+    assert not_applicable("qp-play-estimator-safe", vision) is None
     assert not_applicable("residual_sac", ideal).startswith("n/a")
     assert not_applicable("residual_sac", ideal, force=True) is None
     assert not_applicable("residual_sac", backlash) is None
@@ -220,7 +223,12 @@ def test_adaptive_inverse_row_runs_on_the_backlash_task(tmp_path: Path) -> None:
     """The classical, non-privileged compensator under the residual agent is a leaderboard row."""
     from agents.leaderboard import leaderboard_rows
 
-    builtin = {"qp-adaptive-inverse", "qp-play-estimator", "qp-play-estimator-fused"}
+    builtin = {
+        "qp-adaptive-inverse",
+        "qp-play-estimator",
+        "qp-play-estimator-fused",
+        "qp-play-estimator-safe",
+    }
     assert builtin <= {p for _, p in leaderboard_rows()}
     out = tmp_path / "bench.json"
     argv = ["benchmark", "--policy", "qp-adaptive-inverse", "--tasks", "ideal,backlash"]

@@ -81,7 +81,7 @@ def test_evaluate_runs_an_agent_on_its_own_env_without_env(tmp_path: Path) -> No
     assert main(["evaluate", "--policy", "qp", "--episodes", "1", "--json", str(out)]) == 0
     assert json.loads(out.read_text())["env_id"] == "OCTScan-v0"
     # the backlash compensators default to the backlash robot (on OCTScan-v0 they are refused)
-    for name in ("qp-play-estimator", "qp-play-estimator-fused"):
+    for name in ("qp-play-estimator", "qp-play-estimator-fused", "qp-play-estimator-safe"):
         argv = ["evaluate", "--policy", name, "--episodes", "1", "--json", str(out)]
         assert main(argv) == 0
         assert json.loads(out.read_text())["env_id"] == "OCTScanBacklash-v0"

@@ -83,7 +83,8 @@ def test_the_batched_servo_refuses_bad_rows_shapes_and_episode_starts() -> None:
 
 
 @pytest.mark.parametrize(
-    "name", ["qp-inverse-backlash", "qp-adaptive-inverse", "qp-play-estimator"]
+    "name",
+    ["qp-inverse-backlash", "qp-adaptive-inverse", "qp-play-estimator", "qp-play-estimator-safe"],
 )
 def test_the_backlash_policies_check_their_input(name: str) -> None:
     from agents.benchmark import policy_factory

@@ -29,8 +29,9 @@ BUILTIN_POLICIES = tuple(p for p in BUILTIN if p != "inverse_backlash")
 POLICY_HELP = (
     "qp | random | qp-inverse-backlash (true widths) | qp-adaptive-inverse (estimated widths + "
     "image filter) | qp-play-estimator (play-aware joint and image estimate + inverse) | "
-    "qp-play-estimator-fused (the same, tip_px fused in and the camera filtered) | a shipped "
-    "model name (octscan models) | PATH.agent.zip"
+    "qp-play-estimator-fused (the same, tip_px fused in and the camera filtered) | "
+    "qp-play-estimator-safe (the play-aware estimate under the safe servo) | a shipped model name "
+    "(octscan models) | PATH.agent.zip"
 )
 
 

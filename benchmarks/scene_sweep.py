@@ -30,6 +30,7 @@ import numpy as np
 
 import octscan_env  # noqa: F401  (registers the ids)
 from agents.benchmark import policy_factory
+from agents.cli.policies import policy_factory as cli_policy_factory
 from baselines.rollout import EpisodeRecord, Policy, run_episode
 from octscan_env.config.scenario import SURFACE_KINDS
 from octscan_env.errors import OctscanError, UnreachableError
@@ -223,11 +224,16 @@ def main() -> None:
     )
     args = ap.parse_args()
     surfaces = tuple(args.surfaces)
+    # `octscan evaluate`'s own resolution: unknown names, a backlash compensator on the ideal
+    # robot, an agent of another env or an untrusted pickle are refused here, before any work
+    cli = argparse.Namespace(
+        policy=args.policy, env=args.env, env_default=args.env, env_kwarg=None, seed=args.seed,
+        solver=None, trust_pickle=False, force=False,
+    )  # fmt: skip
     try:
-        make_policy = policy_factory(args.policy)
-        make_policy(gym.make(args.env))  # an unknown name or a policy the env refuses: now
-    except (KeyError, ValueError, FileNotFoundError, OctscanError) as e:
-        ap.error(f"--policy {args.policy!r}: {e}")
+        make_policy = cli_policy_factory(cli)
+    except OctscanError as e:
+        ap.error(str(e))
     result = {
         "env": args.env,
         "schedule": args.schedule,

@@ -280,3 +280,26 @@ def test_scene_bench_times_random_resets() -> None:
     assert "OCTScan-v0" in format_scenes(res)
     with pytest.raises(ValueError, match="resets must be >= 1"):
         bench_scenes(runs=1, resets=0)
+
+
+@pytest.mark.parametrize(
+    ("policy", "message"),
+    [
+        ("nosuch", "unknown model 'nosuch'"),
+        ("qp-play-estimator-safe", "compensates tendon backlash"),  # on the ideal robot
+    ],
+)
+def test_scene_sweep_refuses_a_policy_it_cannot_run(
+    policy: str, message: str, tmp_path: Path
+) -> None:
+    """benchmarks/scene_sweep.py --policy resolves like `octscan evaluate`: a one-line error
+    before any work, no traceback, no output file."""
+    import subprocess
+    import sys
+
+    script = Path(__file__).resolve().parents[1] / "benchmarks" / "scene_sweep.py"
+    out = tmp_path / "sweep.json"
+    argv = [sys.executable, str(script), "--policy", policy, "--episodes", "1", "--out", str(out)]
+    r = subprocess.run(argv, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and message in r.stderr and "Traceback" not in r.stderr
+    assert not out.exists()

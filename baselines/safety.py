@@ -295,8 +295,16 @@ class NormalFilter:
         """Standard deviation [-] of the running mean (0 for a noise-free normal)."""
         return math.sqrt(self.var * self._s2)
 
-    def update(self, m: np.ndarray) -> np.ndarray:
-        """The filtered unit normal (3,) after observing ``m`` (3,) (on floats)."""
+    def update(self, m: np.ndarray, shift: np.ndarray | None = None) -> np.ndarray:
+        """The filtered unit normal (3,) after observing ``m`` (3,) (on floats). ``shift`` (3,):
+        the change of the true normal since the last observation, predicted (a curved wall: the
+        running mean is carried along with it before the new observation is blended in, so it
+        does not lag behind a normal that turns along the path)."""
+        if shift is not None and self.value is not None and self.weight < 1.0:
+            v0, v1, v2 = (self.value + np.asarray(shift, dtype=float)).tolist()
+            k = math.sqrt(v0 * v0 + v1 * v1 + v2 * v2)
+            if k > 0.0 and math.isfinite(k):
+                self.value = np.array([v0 / k, v1 / k, v2 / k])
         m0, m1, m2 = np.asarray(m, dtype=float).tolist()
         k = math.sqrt(m0 * m0 + m1 * m1 + m2 * m2)
         if not (k > 0.0 and math.isfinite(k)):  # before the state: one bad normal must not

@@ -69,6 +69,19 @@ class ServoConfig:
     integrate_indentation: bool = True
     retreat_mm: float = 0.5  # [mm] nominal step out of a guarded point beyond its bound
     normal_sigmas: float = 2.0  # [-] spreads of the mean normal allowed for in the probe's tilt
+    # the joints may realise any part of a step (tendon play): the indentation bound holds for
+    # every subset of the joints (31 rows); False (an ideal robot, from_env): the step is
+    # realised as commanded and one row per guarded point bounds it. The subsets on an ideal
+    # robot froze a tip at its bound on a tilted plane, where sliding along the tissue needs a
+    # joint that alone would move it in (OCTScan-v0, psi = 33 deg, seed 0: coverage 0.30)
+    play: bool = True
+    # on a curved wall the running mean of the normal (normal_filter) is carried along by the
+    # normal's turn under the tip's estimated motion, -S dp (S the target's shape operator, the
+    # scene prior of wall_curvature): a plain mean lags a normal turning along the path by
+    # |S| dp (1 - w) / w, ~8 deg on a 191 mm wall at one sample a step, beyond the bound's
+    # normal_sigmas spreads: the probe body entered the wall by 3.04 mm (OCTScan-v0, psi = 62
+    # deg, the concave wall of docs/results/safety_sweep_concave_r191.json, seed 10005)
+    normal_transport: bool = True
     # [mm] per step: an integrated indentation estimate (vision) that reaches its bound in contact
     # backs the probe out by this until the OCT sees a gap, which resets the estimate's drift
     # (else the estimate, an upper bound, can hold the probe at the bound for good); out of
@@ -267,6 +280,7 @@ class QPVisualServo:
         self.last_info: dict[str, Any] = {}
         self.indentation = IndentationEstimate(cfg.integrate_indentation)
         self.normal = NormalFilter(cfg.normal_filter)
+        self._prev_tip: np.ndarray | None = None  # (3,) [mm] for the normal's transport
         self.reckoning = DeadReckoning(self.kin)
         self._recovering = False  # backing out of a drifted indentation estimate (recover_mm)
         self._closed = 0  # [steps] the gate has stayed closed (follow_plan)
@@ -305,6 +319,7 @@ class QPVisualServo:
                 range_mm=ec.oct.range_mm,
                 contact_tol=ec.oct.contact_tol,
                 integrate_indentation=ec.sensing != "model",
+                play=ec.robot_model != "ideal",
                 # the running mean is for the cone disturbance of the normal (psi); without it the
                 # normal is exact (model) or within 0.05 deg (the board, vision) and a mean would only
                 # lag it: along a curved path, and after board re-fits (stalled gates, measured)
@@ -429,6 +444,7 @@ class QPVisualServo:
         self.last_info = {}
         self.indentation.reset()
         self.normal.reset()
+        self._prev_tip = None
         self.reckoning.reset()
         self._recovering = False
         self._closed = 0
@@ -487,7 +503,7 @@ class QPVisualServo:
         :class:`Guard` (bounds at the tip and along the instrument's centre line)."""
         c = self.config
         raw = dict(obs)
-        m = self.normal.update(np.asarray(obs["normal"], dtype=float))
+        m = self.normal.update(np.asarray(obs["normal"], dtype=float), self._normal_shift(obs))
         raw["normal"] = m
         hold = c.hold_on_dropout and not is_detected(raw)
         if c.hold_on_dropout:
@@ -532,6 +548,20 @@ class QPVisualServo:
                 retreat = c.recover_mm
         return obs, Guard(hold, allowance, a, room=room, retreat=retreat)
 
+    def _normal_shift(self, obs: dict[str, np.ndarray]) -> np.ndarray | None:
+        """The true normal's predicted change since the last step, ``-S dp`` (3,) (``dp`` the
+        tip's estimated motion in F_c0, S the current target's shape operator), or None: not a
+        curved wall, no filter to carry (``normal_filter`` 1), or ``normal_transport`` off."""
+        c = self.config
+        if not (c.normal_transport and c.wall_curvature and self.normal.weight < 1.0):
+            return None
+        S = self.wall_shape(obs, convex=True)
+        if S is None:
+            return None
+        tip = self.kin.tip_c0(np.asarray(obs["q"], dtype=float))  # (3,) [mm] F_c0
+        prev, self._prev_tip = self._prev_tip, tip
+        return None if prev is None else -(S @ (tip - prev))
+
     def solve(
         self, obs: dict[str, np.ndarray], relax: bool, guard: Guard | None
     ) -> tuple[Any, dict[str, float], Any]:
@@ -541,6 +571,12 @@ class QPVisualServo:
         if guard is None or guard.allowance is None:
             problem, est = self.qp.build(obs, relax, guard)  # build_problem
             return problem, est, self.solver.solve(problem)
+        if not self.config.play:  # the step as commanded: one row per guarded point
+            problem, est = self.build_problem(obs, relax, guard.with_cuts(_ALL_JOINTS))
+            result = self.solver.solve(problem)
+            if result.x is None:
+                result = self.fallback.solve(problem)
+            return problem, est, result
         cuts = np.zeros((0, 5))
         for _ in range(_MAX_CUTS):
             problem, est = self.build_problem(obs, relax, guard.with_cuts(cuts))
@@ -633,3 +669,4 @@ PARALLEL_AFTER_STEPS = 20
 _CONTACT = int(ContactState.CONTACT)  # state III
 _FALLBACK_SOLVER = "daqp"  # active set: exact on the degenerate rows of the indentation bound
 _MAX_CUTS = 6  # cutting-plane rounds before all 31 rows of the indentation bound are used
+_ALL_JOINTS = np.ones((1, 5))  # the bound's one row without play: every joint moves as commanded

@@ -39,6 +39,8 @@ SCENARIOS: dict[str, tuple[str, dict[str, Any]]] = {
     "ideal": ("OCTScan-v0", {}),
     "ideal_dropout_0.3": ("OCTScan-v0", {"dropout_prob": 0.3}),
     "ideal_latency_1": ("OCTScan-v0", {"backlash": {"sensing_latency": 1}}),
+    "ideal_psi_62": ("OCTScan-v0", {"psi_deg": 62.0}),
+    "ideal_psi_84": ("OCTScan-v0", {"psi_deg": 84.0}),
 }
 
 

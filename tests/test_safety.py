@@ -18,7 +18,13 @@ from baselines.qp import (
     worst_case_inward,
 )
 from baselines.rollout import run_episode
-from baselines.safety import IndentationEstimate, guarded_points, predict_latency, probe_rates
+from baselines.safety import (
+    IndentationEstimate,
+    NormalFilter,
+    guarded_points,
+    predict_latency,
+    probe_rates,
+)
 from baselines.servo import QPVisualServo, ServoConfig
 from octscan_env.config import EnvConfig
 from octscan_env.errors import ConfigError
@@ -114,18 +120,26 @@ def test_a_body_point_beyond_its_bound_out_of_the_octs_view_does_not_stall_the_s
     the view's lower bound on the gap: the servo used to step it out for good (each step out left
     the estimate where it was) or, stepped out once, freeze (the point's zero allowance froze the
     joints that lead to the target). The dead-reckoned clearance and the step out of a body point
-    at its bound (recover_mm) let it reach the path and scan it."""
+    at its bound (recover_mm) let it reach the path and scan it.
+
+    The freeze is that of the bound over every joint subset (``play=True``, a robot with play);
+    the ideal robot's one-row bound (from_env's default here) has none, with or without the step
+    out."""
     env = gym.make("OCTScanVision-v0", config=STEEP_START, schedule="gated")
     probe = QPVisualServo.from_env(env)
+    assert not probe.config.play  # the ideal robot
     obs, _ = env.reset(seed=0)
     probe.reset()
     assert obs["contact"].argmax() == 0 and obs["oct_gap"][0] >= 9.99  # nothing in view
     _, guard = probe.guard(obs)
     assert guard.room is not None and int(guard.room.argmin()) > 0 and guard.room.min() < 0.0
-    held = run_episode(env, QPVisualServo.from_env(env, recover_mm=0.0), 0)
-    done = run_episode(env, QPVisualServo.from_env(env), 0)
+    held = run_episode(env, QPVisualServo.from_env(env, recover_mm=0.0, play=True), 0)
+    done = run_episode(env, QPVisualServo.from_env(env, play=True), 0)
     assert not held.finished and held.coverage < 0.1
     assert done.finished and done.coverage > 0.95 and done.safety_violations == 0
+    for kw in ({"recover_mm": 0.0}, {}):  # one row: no freeze to step out of
+        ideal = run_episode(env, QPVisualServo.from_env(env, **kw), 0)
+        assert ideal.finished and ideal.coverage > 0.95 and ideal.safety_violations == 0, kw
     env.close()
 
 
@@ -191,12 +205,19 @@ PRESSED_STALL = {
 def test_a_servo_stalled_in_contact_at_its_bound_steps_out_and_finishes() -> None:
     """Stalled (follow_plan steering) with the tip at its indentation bound in contact, the QP's
     optimum is no motion at all, and the plan's posture never moves it; stall_retreat_mm steps
-    the probe out so the servo reaches the plan's branch and scans the path."""
+    the probe out so the servo reaches the plan's branch and scans the path.
+
+    That optimum is the bound over every joint subset's (``play=True``, a robot with play); the
+    ideal robot's one-row bound (from_env's default here) lets the probe slide along the wall at
+    its bound, with or without the step out."""
     env = gym.make("OCTScan-v0", config=PRESSED_STALL, schedule="gated")
-    held = run_episode(env, QPVisualServo.from_env(env, stall_retreat_mm=0.0), 0)
+    held = run_episode(env, QPVisualServo.from_env(env, stall_retreat_mm=0.0, play=True), 0)
     assert not held.finished and held.coverage < 0.3 and held.safety_violations == 0
-    done = run_episode(env, QPVisualServo.from_env(env), 0)
+    done = run_episode(env, QPVisualServo.from_env(env, play=True), 0)
     assert done.finished and done.coverage > 0.95 and done.safety_violations == 0
+    for kw in ({"stall_retreat_mm": 0.0}, {}):  # one row: no stall to step out of
+        ideal = run_episode(env, QPVisualServo.from_env(env, **kw), 0)
+        assert ideal.finished and ideal.coverage > 0.95 and ideal.safety_violations == 0, kw
     env.close()
 
 
@@ -270,7 +291,10 @@ def test_the_body_bound_allows_for_a_convex_walls_fall() -> None:
     """On a convex wall the body samples sit u'Su/2 higher than the planar bound says (S < 0
     across the axis; the wall falls away faster still, so the bound stays conservative): with the
     planar bound the servo stalls at a body sample's bound and trails the targets inside the
-    tissue, with the convex one it covers the path, in every episode, with no violation."""
+    tissue, with the convex one it covers the path, in every episode, with no violation.
+
+    The stall is that of the bound over every joint subset (``play=True``, a robot with play);
+    with the ideal robot's one-row bound (from_env's default here) both cover the path."""
     env = gym.make("OCTScan-v0", config=CONVEX_BODY, schedule="gated")
     servo = QPVisualServo.from_env(env)
     obs, _ = env.reset(seed=0)
@@ -278,12 +302,14 @@ def test_the_body_bound_allows_for_a_convex_walls_fall() -> None:
     assert S is not None and np.linalg.eigvalsh(S)[0] < -0.5 / 129.8  # the wall falls away
     assert servo.wall_shape(obs) is None  # the concave-only prior of the tilt rule
     planar = [
-        run_episode(env, QPVisualServo.from_env(env, convex_curvature=False), s) for s in (2, 3)
+        run_episode(env, QPVisualServo.from_env(env, convex_curvature=False, play=True), s)
+        for s in (2, 3)
     ]
     assert all(r.coverage < 0.5 for r in planar)
-    for s in (2, 3, 4, 5):
-        r = run_episode(env, QPVisualServo.from_env(env), s)
-        assert r.finished and r.coverage > 0.95 and r.safety_violations == 0
+    for kw in ({"play": True}, {}, {"convex_curvature": False}):
+        for s in (2, 3, 4, 5) if kw else (2, 3):
+            r = run_episode(env, QPVisualServo.from_env(env, **kw), s)
+            assert r.finished and r.coverage > 0.95 and r.safety_violations == 0, (kw, s)
     env.close()
 
 
@@ -346,17 +372,23 @@ def test_hold_tracks_the_predicted_image_and_keeps_the_bound() -> None:
 
 def test_point_beyond_its_bound_steps_out() -> None:
     """Indentation measured beyond the limit (delta_max - margin): the step moves the tip out by
-    retreat_mm (nominally) and nothing into the tissue, rather than freezing."""
+    retreat_mm (nominally) and nothing into the tissue, rather than freezing: no joint alone on
+    a robot with play (``play=True``), the step as a whole on the ideal robot (from_env's)."""
     env, obs, pol = _in_contact()
     deep = dict(obs)
     deep["oct_gap"] = np.array([-2.6], dtype=np.float32)  # 2.6 mm in, the limit is 2 mm
     deep["contact"] = np.array([0.0, 0.0, 1.0], dtype=np.float32)
-    dq = pol.compute(deep)
-    assert not pol.last_info["solver_failed"]
-    assert pol.last_info["allowance_mm"][0] == 0.0
-    rates, _, _ = probe_rates(pol.kin, np.asarray(deep["q"], dtype=float), pol.normal.value)
-    assert rates[0] @ dq >= pol.config.retreat_mm - 1e-6  # out by retreat_mm (0.5 < 0.6 excess)
-    assert worst_case_inward(rates[0], np.zeros(5), dq) <= 1e-6
+    assert not pol.config.play  # the ideal robot
+    for servo in (QPVisualServo.from_env(env, play=True), pol):
+        servo.reset()
+        dq = servo.compute(deep)
+        assert not servo.last_info["solver_failed"]
+        assert servo.last_info["allowance_mm"][0] == 0.0
+        m = servo.normal.value
+        rates, _, _ = probe_rates(servo.kin, np.asarray(deep["q"], dtype=float), m)
+        assert rates[0] @ dq >= servo.config.retreat_mm - 1e-6  # out by retreat_mm (< 0.6 excess)
+        if servo.config.play:
+            assert worst_case_inward(rates[0], np.zeros(5), dq) <= 1e-6
     env.close()
 
 
@@ -521,4 +553,66 @@ def test_the_recovery_lets_a_drifted_vision_episode_finish() -> None:
     done = run_episode(env, QPVisualServo.from_env(env), 10021)
     assert not held.finished and held.coverage < 0.5
     assert done.finished and done.coverage > 0.9 and done.safety_violations == 0
+    env.close()
+
+
+def test_the_bound_has_one_row_on_the_ideal_robot_and_every_subset_under_play() -> None:
+    """from_env bounds the step as commanded on the ideal robot (``play=False``: one row per
+    guarded point) and over every joint subset on the backlash robot. Under the normal
+    disturbance of Table I (psi = 33 deg, the paper's scene, timed) the subsets froze the tip at
+    its bound on the tilted plane for ~100 steps, where sliding along the tissue needs a joint
+    that alone moves it in; the one row scans the path, with no violation."""
+    assert not QPVisualServo.from_env(gym.make("OCTScan-v0")).config.play
+    assert QPVisualServo.from_env(gym.make("OCTScanBacklash-v0")).config.play
+    env = gym.make("OCTScan-v0", psi_deg=33.0)
+    frozen = run_episode(env, QPVisualServo.from_env(env, play=True), 0)
+    one_row = run_episode(env, QPVisualServo.from_env(env), 0)
+    assert frozen.coverage < 0.5 and frozen.safety_violations == 0
+    assert one_row.coverage > 0.95 and one_row.safety_violations == 0
+    env.close()
+
+
+# a 191 mm lumen wall under a circle (a concave-only draw of scenario="random", seed 60008; the
+# wall of docs/results/safety_sweep_concave_r191.json)
+LUMEN_191 = {
+    "surface": {
+        "kind": "cylinder",
+        "convex": False,
+        "point": [0.0, 0.0, 64.2895],
+        "normal": [-0.14105, 0.015066, -0.98989],
+        "axis": [-0.27846, -0.96012, 0.025065],
+        "radius": 190.833,
+    },
+    "path": {"kind": "circle", "start_xy": [-10.24397, -7.06998], "radius": 14.17880},
+}
+
+
+def test_the_normal_filter_is_carried_along_a_turning_normal() -> None:
+    """A normal turning at a constant rate: the plain running mean lags it by about
+    rate (1 - w) / w; carried along by the predicted turn (``shift``) it does not."""
+    w, rate = 0.03, 0.005  # [-], [rad / step]
+    plain, carried = NormalFilter(w), NormalFilter(w)
+    prev = None
+    for k in range(400):
+        m = np.array([math.sin(rate * k), 0.0, -math.cos(rate * k)])
+        plain.update(m)
+        carried.update(m, None if prev is None else m - prev)
+        prev = m
+    lag = math.acos(float(plain.value @ m))
+    assert lag == pytest.approx(rate * (1 - w) / w, rel=0.05)
+    assert math.acos(min(1.0, float(carried.value @ m))) < 1e-6
+    assert carried.spread < 1e-6  # no noise: nothing to spread
+
+
+def test_a_normal_turning_along_a_lumen_wall_does_not_let_the_body_in() -> None:
+    """psi = 62 deg on the 191 mm lumen wall, the ideal robot: the plain mean of the disturbed
+    normal lagged the wall's turn by ~8 deg, beyond the bound's two spreads, and the body entered
+    the wall by 3.04 mm (seed 10005 of the safety sweep); carried along by -S dp it scans the
+    path with the body under 2 mm."""
+    env = gym.make("OCTScan-v0", config=LUMEN_191, psi_deg=62.0)
+    lagged = run_episode(env, QPVisualServo.from_env(env, normal_transport=False), 10005)
+    carried = run_episode(env, QPVisualServo.from_env(env), 10005)
+    assert lagged.safety_violations > 0
+    assert carried.safety_violations == 0 and carried.finished and carried.coverage > 0.95
+    assert carried.max_shaft_penetration < 2.0
     env.close()

@@ -2,10 +2,11 @@
 
 Usage: python benchmarks/scene_sweep.py [--env OCTScan-v0] [--episodes 100] [--seed 10000]
 [--fixed-episodes 5] [--surfaces plane convex concave] [--schedule gated] [--policy qp]
-[--out docs/results/scene_sweep.json]
+[--env-kwarg psi_deg=62 ...] [--out docs/results/scene_sweep.json]
 
 ``--policy``: the servo (``qp``, the default safe servo) or any built-in or shipped policy of
-``octscan evaluate`` (e.g. ``qp-play-estimator-safe`` on the backlash robot).
+``octscan evaluate`` (e.g. ``qp-play-estimator-safe`` on the backlash robot). ``--env-kwarg``:
+extra ``gym.make`` keywords of every episode's env (``psi_deg=62``, ``dropout_prob=0.3``, ...).
 
 Random part: ``--episodes`` episodes of ``scenario="random"`` (seeds ``seed, seed + 1, ...``);
 each reset draws a feasible scene. Fixed part: every scene of :data:`FIXED_SCENES` is built (the
@@ -30,6 +31,7 @@ import numpy as np
 
 import octscan_env  # noqa: F401  (registers the ids)
 from agents.benchmark import policy_factory
+from agents.cli.common import add_env_kwarg, env_kwargs
 from agents.cli.policies import policy_factory as cli_policy_factory
 from baselines.rollout import EpisodeRecord, Policy, run_episode
 from octscan_env.config.scenario import SURFACE_KINDS
@@ -152,9 +154,10 @@ def random_part(
     surfaces: tuple[str, ...] = SURFACE_KINDS,
     schedule: str = "gated",
     make_policy: Callable[[gym.Env], Policy] | None = None,
+    env_kwargs: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     scenario = {"kind": "random", "surfaces": list(surfaces)}
-    env = gym.make(env_id, scenario=scenario, schedule=schedule)
+    env = gym.make(env_id, scenario=scenario, schedule=schedule, **(env_kwargs or {}))
     policy = (make_policy or policy_factory("qp"))(env)
     rows, resets = [], []
     for s in range(seed, seed + episodes):
@@ -177,11 +180,12 @@ def fixed_part(
     seed: int,
     schedule: str = "gated",
     make_policy: Callable[[gym.Env], Policy] | None = None,
+    env_kwargs: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for name, config in FIXED_SCENES.items() if episodes > 0 else ():
         try:
-            env = gym.make(env_id, config=config, schedule=schedule)
+            env = gym.make(env_id, config=config, schedule=schedule, **(env_kwargs or {}))
         except UnreachableError as e:
             out[name] = {"feasible": False, "reason": str(e), "config": config}
             print(f"{name}: rejected: {e}", flush=True)
@@ -222,13 +226,25 @@ def main() -> None:
     ap.add_argument(
         "--policy", default="qp", help="qp (the default safe servo) or an `octscan evaluate` policy"
     )
+    add_env_kwarg(ap)
     args = ap.parse_args()
     surfaces = tuple(args.surfaces)
+    try:
+        kw = env_kwargs(args.env_kwarg)
+    except OctscanError as e:
+        ap.error(str(e))
+    taken = sorted(set(kw) & {"scenario", "schedule", "config"})
+    if taken:
+        ap.error(f"--env-kwarg {', '.join(taken)}: set by the sweep itself (use --schedule)")
+    try:  # a bad keyword or value fails here, in one line, before any episode
+        gym.make(args.env, **kw).close()
+    except (OctscanError, TypeError, ValueError) as e:
+        ap.error(f"--env-kwarg: {e}")
     # `octscan evaluate`'s own resolution: unknown names, a backlash compensator on the ideal
     # robot, an agent of another env or an untrusted pickle are refused here, before any work
     cli = argparse.Namespace(
-        policy=args.policy, env=args.env, env_default=args.env, env_kwarg=None, seed=args.seed,
-        solver=None, trust_pickle=False, force=False,
+        policy=args.policy, env=args.env, env_default=args.env, env_kwarg=args.env_kwarg,
+        seed=args.seed, solver=None, trust_pickle=False, force=False,
     )  # fmt: skip
     try:
         make_policy = cli_policy_factory(cli)
@@ -242,11 +258,14 @@ def main() -> None:
         else args.policy,
         "seed": args.seed,
         "surfaces": list(surfaces),
+        "env_kwargs": kw,
         "sweep_cost": sweep_cost(args.env),
         "random": random_part(
-            args.env, args.episodes, args.seed, surfaces, args.schedule, make_policy
+            args.env, args.episodes, args.seed, surfaces, args.schedule, make_policy, kw
         ),
-        "fixed": fixed_part(args.env, args.fixed_episodes, args.seed, args.schedule, make_policy),
+        "fixed": fixed_part(
+            args.env, args.fixed_episodes, args.seed, args.schedule, make_policy, kw
+        ),
     }
     print(json.dumps({"sweep_cost": result["sweep_cost"], "random": result["random"]["summary"]}))
     fixed = {k: v.get("finished_frac", v.get("reason")) for k, v in result["fixed"].items()}

@@ -303,3 +303,41 @@ def test_scene_sweep_refuses_a_policy_it_cannot_run(
     r = subprocess.run(argv, capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and message in r.stderr and "Traceback" not in r.stderr
     assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    ("kwarg", "message"),
+    [
+        ("psi_dg=3", "unknown keyword 'psi_dg'"),
+        ("psi_deg=abc", "psi_deg must be a real number"),
+        ("schedule=timed", "set by the sweep itself"),
+        ("psi_deg", "expects KEY=VALUE"),
+    ],
+)
+def test_scene_sweep_refuses_a_bad_env_kwarg(kwarg: str, message: str, tmp_path: Path) -> None:
+    """benchmarks/scene_sweep.py --env-kwarg: a one-line error before any episode, no file."""
+    import subprocess
+    import sys
+
+    script = Path(__file__).resolve().parents[1] / "benchmarks" / "scene_sweep.py"
+    out = tmp_path / "sweep.json"
+    argv = [sys.executable, str(script), "--env-kwarg", kwarg, "--episodes", "1", "--out", str(out)]
+    r = subprocess.run(argv, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and message in r.stderr and "Traceback" not in r.stderr
+    assert not out.exists()
+
+
+def test_scene_sweep_passes_env_kwargs_to_every_episode(tmp_path: Path) -> None:
+    """--env-kwarg psi_deg=62 reaches the episodes' env and is recorded in the JSON."""
+    import subprocess
+    import sys
+
+    script = Path(__file__).resolve().parents[1] / "benchmarks" / "scene_sweep.py"
+    out = tmp_path / "sweep.json"
+    argv = [sys.executable, str(script), "--env-kwarg", "psi_deg=62", "--episodes", "1"]
+    argv += ["--fixed-episodes", "0", "--seed", "88001", "--out", str(out)]
+    r = subprocess.run(argv, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    data = json.loads(out.read_text())
+    assert data["env_kwargs"] == {"psi_deg": 62}
+    assert data["random"]["summary"]["episodes"] == 1

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -282,6 +284,14 @@ def test_scene_bench_times_random_resets() -> None:
         bench_scenes(runs=1, resets=0)
 
 
+def _scene_sweep(args: list[str], tmp_path: Path) -> tuple[subprocess.CompletedProcess, Path]:
+    """Run benchmarks/scene_sweep.py with ``args`` (and ``--out`` in ``tmp_path``)."""
+    script = Path(__file__).resolve().parents[1] / "benchmarks" / "scene_sweep.py"
+    out = tmp_path / "sweep.json"
+    argv = [sys.executable, str(script), *args, "--out", str(out)]
+    return subprocess.run(argv, capture_output=True, text=True, timeout=300), out
+
+
 @pytest.mark.parametrize(
     ("policy", "message"),
     [
@@ -294,13 +304,7 @@ def test_scene_sweep_refuses_a_policy_it_cannot_run(
 ) -> None:
     """benchmarks/scene_sweep.py --policy resolves like `octscan evaluate`: a one-line error
     before any work, no traceback, no output file."""
-    import subprocess
-    import sys
-
-    script = Path(__file__).resolve().parents[1] / "benchmarks" / "scene_sweep.py"
-    out = tmp_path / "sweep.json"
-    argv = [sys.executable, str(script), "--policy", policy, "--episodes", "1", "--out", str(out)]
-    r = subprocess.run(argv, capture_output=True, text=True, timeout=120)
+    r, out = _scene_sweep(["--policy", policy, "--episodes", "1"], tmp_path)
     assert r.returncode == 2 and message in r.stderr and "Traceback" not in r.stderr
     assert not out.exists()
 
@@ -316,27 +320,15 @@ def test_scene_sweep_refuses_a_policy_it_cannot_run(
 )
 def test_scene_sweep_refuses_a_bad_env_kwarg(kwarg: str, message: str, tmp_path: Path) -> None:
     """benchmarks/scene_sweep.py --env-kwarg: a one-line error before any episode, no file."""
-    import subprocess
-    import sys
-
-    script = Path(__file__).resolve().parents[1] / "benchmarks" / "scene_sweep.py"
-    out = tmp_path / "sweep.json"
-    argv = [sys.executable, str(script), "--env-kwarg", kwarg, "--episodes", "1", "--out", str(out)]
-    r = subprocess.run(argv, capture_output=True, text=True, timeout=120)
+    r, out = _scene_sweep(["--env-kwarg", kwarg, "--episodes", "1"], tmp_path)
     assert r.returncode == 2 and message in r.stderr and "Traceback" not in r.stderr
     assert not out.exists()
 
 
 def test_scene_sweep_passes_env_kwargs_to_every_episode(tmp_path: Path) -> None:
     """--env-kwarg psi_deg=62 reaches the episodes' env and is recorded in the JSON."""
-    import subprocess
-    import sys
-
-    script = Path(__file__).resolve().parents[1] / "benchmarks" / "scene_sweep.py"
-    out = tmp_path / "sweep.json"
-    argv = [sys.executable, str(script), "--env-kwarg", "psi_deg=62", "--episodes", "1"]
-    argv += ["--fixed-episodes", "0", "--seed", "88001", "--out", str(out)]
-    r = subprocess.run(argv, capture_output=True, text=True, timeout=300)
+    args = ["--env-kwarg", "psi_deg=62", "--episodes", "1", "--fixed-episodes", "0"]
+    r, out = _scene_sweep([*args, "--seed", "88001"], tmp_path)
     assert r.returncode == 0, r.stderr
     data = json.loads(out.read_text())
     assert data["env_kwargs"] == {"psi_deg": 62}

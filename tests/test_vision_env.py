@@ -222,3 +222,34 @@ def test_the_env_checkers_pass_without_the_image() -> None:
         warnings.simplefilter("error")
         one = np.ones(5, dtype=np.float32)
         sb3_check_env(RescaleAction(gym.make(ENV_ID, **kw), -one, one), warn=True)
+
+
+@pytest.mark.parametrize("env_id", ["OCTScanVision-v0", "OCTScanBacklashVision-v0"])
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"dropout_prob": 0.5},
+        {"psi_deg": 62.0},
+        {"pixel_noise": 2.0},
+        {"q_noise": [0.01, 0.01, 0.1, 0.1, 0.1]},
+        {"camera_estimate": "board"},
+        {"config": {"perception": {"gap_noise": 0.1, "contact_flip_prob": 0.1}}},
+    ],
+)
+def test_vision_refuses_the_model_sensing_disturbances(env_id: str, kwargs: dict) -> None:
+    """The perception model's disturbances do not reach the vision pipeline (it measures the
+    rendered images): set on a vision id they raise, naming the field and what to use instead,
+    rather than being ignored (dropout_prob=0.5 used to keep every detection)."""
+    field = next(iter(kwargs.get("config", {}).get("perception", kwargs)))
+    with pytest.raises(ConfigError, match=rf"{field}=.*model-sensing disturbances.*noise_std"):
+        gym.make(env_id, **kwargs)
+
+
+def test_vision_accepts_its_own_disturbances_and_the_unset_model_ones() -> None:
+    """psi_deg=0 (unset) and the rendered image's own noise are fine on a vision id."""
+    env = gym.make(
+        "OCTScanVision-v0", psi_deg=0.0, config={"vision": {"render": {"noise_std": 3.0}}}
+    )
+    obs, _ = env.reset(seed=0)
+    assert obs["camera"].shape == (144, 180, 3)
+    env.close()

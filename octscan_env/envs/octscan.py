@@ -117,7 +117,9 @@ class OCTScanEnv(gym.Env):
     (kind or dict), ``surface`` (kind or dict), ``schedule`` ("timed" | "gated"; default timed
     for the ideal robot in model mode, gated otherwise), ``psi_deg``, ``psi_convention`` ("full" |
     "half"), ``psi_sampling`` ("cap" | "angle"), ``pixel_noise``, ``dropout_prob``, ``q_noise``,
-    ``camera_estimate`` ("true" | "board" | "commanded"), ``backlash`` and ``vision`` (sections as dicts),
+    ``camera_estimate`` ("true" | "board" | "commanded"; these perception disturbances, and
+    ``PerceptionConfig``'s ``gap_noise`` and ``contact_flip_prob``, are model sensing's: a vision
+    id raises ``ConfigError`` on them), ``backlash`` and ``vision`` (sections as dicts),
     ``scenario`` ("fixed" | "random" or a :class:`~octscan_env.config.ScenarioConfig` dict: a new
     feasible scene from the env's RNG at every reset, described in ``info["scene"]``; a reset
     that finds none in ``max_draws`` raises ``UnreachableError`` and leaves no episode),
@@ -127,7 +129,9 @@ class OCTScanEnv(gym.Env):
     * v0: initial release. 0.2: whole-probe contact, feasibility sweep and start branch, block
       noise, EKF vision estimator; the backlash robot's model-mode camera estimate is the board's
       (``"board"``), was the encoders' (``"commanded"``, still available);
-      ``vision.image_observation`` (default True: the observation is unchanged).
+      ``vision.image_observation`` (default True: the observation is unchanged); a vision id
+      refuses the model-sensing disturbances (``psi_deg``, ``dropout_prob``, ...), which it used
+      to ignore.
     """
 
     metadata: dict[str, Any] = {"render_modes": ["rgb_array"], "render_fps": 10}  # noqa: RUF012
@@ -141,10 +145,8 @@ class OCTScanEnv(gym.Env):
     ) -> None:
         cfg = build_config(config, **keywords)
         check_composition(cfg)
-        if cfg.sensing != "model" and cfg.perception.camera_estimate is not None:
-            raise ConfigError(
-                "camera_estimate is for model sensing: the vision pipeline estimates the camera"
-            )
+        if cfg.sensing != "model":
+            check_vision_perception(cfg.perception)
         robot_cls, sensing_cls = ROBOT_MODELS[cfg.robot_model], SENSING_MODES[cfg.sensing]
         cfg = resolve_defaults(cfg, robot_cls.defaults, sensing_cls.defaults)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
@@ -369,6 +371,32 @@ def check_composition(cfg: EnvConfig) -> None:
         raise ConfigError(f"robot must be one of {sorted(ROBOT_MODELS)}, got {cfg.robot_model!r}")
     if cfg.sensing not in SENSING_MODES:
         raise ConfigError(f"sensing must be one of {sorted(SENSING_MODES)}, got {cfg.sensing!r}")
+
+
+# PerceptionConfig fields of model sensing (the perception model's disturbances) and their
+# unset values: the vision pipeline measures the rendered images instead, so a value set there
+# would be ignored without a word (dropout_prob=0.5 on OCTScanVision-v0 kept every detection)
+_MODEL_ONLY = {
+    "pixel_noise": None,
+    "dropout_prob": 0.0,
+    "q_noise": None,
+    "camera_estimate": None,
+    "psi_deg": 0.0,
+    "contact_flip_prob": 0.0,
+    "gap_noise": 0.0,
+}
+
+
+def check_vision_perception(pc: Any) -> None:
+    """:class:`ConfigError` naming the model-sensing disturbances set for vision sensing."""
+    bad = [f"{k}={getattr(pc, k)!r}" for k, v in _MODEL_ONLY.items() if getattr(pc, k) != v]
+    if bad:
+        raise ConfigError(
+            f"{', '.join(bad)}: model-sensing disturbances (PerceptionConfig), which the vision "
+            "pipeline does not use: it measures the rendered camera image and B-scan. Disturb "
+            "those instead (config={'vision': {'render': {'noise_std': ..., 'n_specular': ...}, "
+            "'occluders': [...]}}), or use sensing='model' (OCTScan-v0, OCTScanBacklash-v0)"
+        )
 
 
 def warn_episode_length(task: Any, n_samples: int, limit: int = MAX_EPISODE_STEPS) -> None:

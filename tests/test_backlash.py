@@ -403,3 +403,23 @@ def test_qp_servo_runs_and_backlash_costs_it_pixels() -> None:
     commanded = _tracking_error(gym.make("OCTScanBacklash-v0", camera_estimate="commanded"), seeds)
     assert floor + 0.4 < board < 5.0
     assert board + 1.0 < commanded < 9.0
+
+
+@pytest.mark.parametrize(
+    "backlash",
+    [
+        {"width_low": [0.1] * 5, "width_high": [0.2] * 5},
+        {"bend_length_scale": [0.9, 1.1]},
+        {"initial": "center", "jc_rotation": [-0.05, 0.05]},
+    ],
+)
+def test_the_ideal_robot_refuses_backlash_it_would_ignore(backlash: dict) -> None:
+    """Widths and model errors on the ideal robot raise, naming the fields and the backlash ids
+    (they used to be ignored); its one backlash setting, sensing_latency, and the no-op
+    BacklashConfig.ideal() are accepted."""
+    field = next(iter(backlash))
+    with pytest.raises(ConfigError, match=rf"{field}=.*ideal robot has no tendon play.*backlash"):
+        gym.make("OCTScan-v0", backlash=backlash)
+    gym.make("OCTScan-v0", backlash={"sensing_latency": 1}).reset(seed=0)
+    gym.make("OCTScan-v0", backlash=BacklashConfig.ideal()).reset(seed=0)
+    gym.make("OCTScanBacklash-v0", backlash=backlash).reset(seed=0)

@@ -141,12 +141,14 @@ def test_an_optional_tuple_takes_a_list_as_yaml_and_json_give_it() -> None:
 
 def test_model_error_ranges_are_checked_at_construction() -> None:
     """A backlash model-error range whose corner gives an invalid true robot is refused by
-    gym.make (single and batched), not at the reset that draws it; the ideal robot ignores it."""
+    gym.make (single and batched), not at the reset that draws it; the ideal robot, which
+    would ignore it, refuses it."""
     bad = {"backlash": {"probe_length_scale": [0.97, 10.0]}}  # a 25 mm probe up to 250 mm
     with pytest.raises(ConfigError, match=r"probe_length_scale=10\.0.*probe_length must be in"):
         gym.make("OCTScanBacklash-v0", config=bad)
     with pytest.raises(ConfigError, match="narrow those BacklashConfig ranges"):
         gym.make_vec("OCTScanBacklash-v0", 2, vectorization_mode="vector_entry_point", config=bad)
-    gym.make("OCTScan-v0", config=bad).reset(seed=0)
+    with pytest.raises(ConfigError, match="ideal robot has no tendon play"):
+        gym.make("OCTScan-v0", config=bad)  # it would ignore it
     ok = {"backlash": {"probe_length_scale": [0.97, 7.9]}}  # up to 197.5 mm: inside the range
     gym.make("OCTScanBacklash-v0", config=ok).reset(seed=0)

@@ -95,6 +95,22 @@ def test_pickle_round_trip(env_id: str) -> None:
 
 
 @pytest.mark.parametrize("env_id", IDS)
+def test_an_env_made_from_another_envs_config_is_the_same_env(env_id: str) -> None:
+    """gym.make(id, config=env.unwrapped.cfg): the resolved config (robot defaults filled in)
+    makes the same env, step for step (the vision ids used to refuse their own camera_estimate)."""
+    a = gym.make(env_id)
+    b = gym.make(env_id, config=a.unwrapped.cfg)
+    assert b.unwrapped.cfg == a.unwrapped.cfg
+    oa, _ = a.reset(seed=5)
+    ob, _ = b.reset(seed=5)
+    assert _obs_equal(oa, ob)
+    act = np.full(5, 0.01, dtype=np.float32)
+    for _ in range(3):
+        ra, rb = a.step(act), b.step(act)
+        assert _obs_equal(ra[0], rb[0]) and ra[1] == rb[1]
+
+
+@pytest.mark.parametrize("env_id", IDS)
 def test_reward_is_weighted_sum_of_terms(env_id: str) -> None:
     env = gym.make(env_id)
     env.reset(seed=0)

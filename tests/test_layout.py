@@ -103,7 +103,7 @@ def test_robot_defaults_yield_to_config() -> None:
     [
         ({"robot": "rigid"}, "robot must be one of"),
         ({"sensing": "lidar"}, "sensing must be one of"),
-        ({"sensing": "vision", "camera_estimate": "true"}, "camera_estimate"),
+        ({"sensing": "vision", "camera_estimate": "commanded"}, "camera_estimate"),
         ({"colour": "red"}, "unknown keyword"),
         # the id's preset passes robot= and sensing=: a config saying otherwise is a conflict,
         # not silently overridden (nor an invalid value silently dropped)

@@ -232,7 +232,7 @@ def test_the_env_checkers_pass_without_the_image() -> None:
         {"psi_deg": 62.0},
         {"pixel_noise": 2.0},
         {"q_noise": [0.01, 0.01, 0.1, 0.1, 0.1]},
-        {"camera_estimate": "board"},
+        {"camera_estimate": "commanded"},
         {"config": {"perception": {"gap_noise": 0.1, "contact_flip_prob": 0.1}}},
     ],
 )

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 import warnings
 from collections.abc import Mapping
@@ -12,7 +13,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from octscan_env.config import EnvConfig, PathConfig, SurfaceConfig, replace
+from octscan_env.config import BacklashConfig, EnvConfig, PathConfig, SurfaceConfig, replace
 from octscan_env.envs.observation import FeatureObservation
 from octscan_env.envs.options import build_config, resolve_defaults
 from octscan_env.envs.registration import MAX_EPISODE_STEPS
@@ -119,7 +120,8 @@ class OCTScanEnv(gym.Env):
     "half"), ``psi_sampling`` ("cap" | "angle"), ``pixel_noise``, ``dropout_prob``, ``q_noise``,
     ``camera_estimate`` ("true" | "board" | "commanded"; these perception disturbances, and
     ``PerceptionConfig``'s ``gap_noise`` and ``contact_flip_prob``, are model sensing's: a vision
-    id raises ``ConfigError`` on them), ``backlash`` and ``vision`` (sections as dicts),
+    id raises ``ConfigError`` on them), ``backlash`` and ``vision`` (sections as dicts; on the
+    ideal robot only ``backlash.sensing_latency`` applies, its widths and model errors raise),
     ``scenario`` ("fixed" | "random" or a :class:`~octscan_env.config.ScenarioConfig` dict: a new
     feasible scene from the env's RNG at every reset, described in ``info["scene"]``; a reset
     that finds none in ``max_draws`` raises ``UnreachableError`` and leaves no episode),
@@ -130,8 +132,8 @@ class OCTScanEnv(gym.Env):
       noise, EKF vision estimator; the backlash robot's model-mode camera estimate is the board's
       (``"board"``), was the encoders' (``"commanded"``, still available);
       ``vision.image_observation`` (default True: the observation is unchanged); a vision id
-      refuses the model-sensing disturbances (``psi_deg``, ``dropout_prob``, ...), which it used
-      to ignore.
+      refuses the model-sensing disturbances (``psi_deg``, ``dropout_prob``, ...) and the ideal
+      robot the backlash widths and model errors, which they used to ignore.
     """
 
     metadata: dict[str, Any] = {"render_modes": ["rgb_array"], "render_fps": 10}  # noqa: RUF012
@@ -145,9 +147,11 @@ class OCTScanEnv(gym.Env):
     ) -> None:
         cfg = build_config(config, **keywords)
         check_composition(cfg)
-        if cfg.sensing != "model":
-            check_vision_perception(cfg.perception)
         robot_cls, sensing_cls = ROBOT_MODELS[cfg.robot_model], SENSING_MODES[cfg.sensing]
+        if cfg.sensing != "model":
+            check_vision_perception(cfg.perception, robot_cls.defaults)
+        if cfg.robot_model == "ideal":
+            check_ideal_backlash(cfg.backlash)
         cfg = resolve_defaults(cfg, robot_cls.defaults, sensing_cls.defaults)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ConfigError(
@@ -387,15 +391,40 @@ _MODEL_ONLY = {
 }
 
 
-def check_vision_perception(pc: Any) -> None:
-    """:class:`ConfigError` naming the model-sensing disturbances set for vision sensing."""
-    bad = [f"{k}={getattr(pc, k)!r}" for k, v in _MODEL_ONLY.items() if getattr(pc, k) != v]
+def check_vision_perception(pc: Any, robot_defaults: Mapping[str, Any]) -> None:
+    """:class:`ConfigError` naming the model-sensing disturbances set for vision sensing (a value
+    equal to the robot model's default is what an env's resolved ``cfg`` holds: accepted, so
+    ``gym.make(id, config=env.unwrapped.cfg)`` makes the same env)."""
+    bad = [
+        f"{k}={getattr(pc, k)!r}"
+        for k, unset in _MODEL_ONLY.items()
+        if getattr(pc, k) != unset and getattr(pc, k) != robot_defaults.get(k, unset)
+    ]
     if bad:
         raise ConfigError(
             f"{', '.join(bad)}: model-sensing disturbances (PerceptionConfig), which the vision "
             "pipeline does not use: it measures the rendered camera image and B-scan. Disturb "
             "those instead (config={'vision': {'render': {'noise_std': ..., 'n_specular': ...}, "
             "'occluders': [...]}}), or use sensing='model' (OCTScan-v0, OCTScanBacklash-v0)"
+        )
+
+
+def check_ideal_backlash(bc: BacklashConfig) -> None:
+    """:class:`ConfigError` naming the ``backlash`` fields set for the ideal robot, which has no
+    play and no model error: only ``sensing_latency`` applies to it (a value equal to the
+    default's or to ``BacklashConfig.ideal()``'s is accepted)."""
+    default, none = BacklashConfig(), BacklashConfig.ideal()
+    bad = [
+        f"{f.name}={getattr(bc, f.name)!r}"
+        for f in dataclasses.fields(bc)
+        if f.name != "sensing_latency"
+        and getattr(bc, f.name) not in (getattr(default, f.name), getattr(none, f.name))
+    ]
+    if bad:
+        raise ConfigError(
+            f"backlash {', '.join(bad)}: the ideal robot has no tendon play and no model error "
+            "(only backlash.sensing_latency applies to it); use robot='backlash' "
+            "(OCTScanBacklash-v0, OCTScanBacklashVision-v0)"
         )
 
 

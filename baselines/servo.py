@@ -567,16 +567,13 @@ class QPVisualServo:
     ) -> tuple[Any, dict[str, float], Any]:
         """One QP solve; with an indentation bound, by cutting planes: the rows of the joint
         subsets that move inward in the solution are added until the worst case is within the
-        allowance (usually none: the bound is rarely active), then all 31 rows."""
+        allowance (usually none: the bound is rarely active), then all 31 rows. Without play
+        (``ServoConfig.play``) the step is realised as commanded: one row per guarded point."""
         if guard is None or guard.allowance is None:
             problem, est = self.qp.build(obs, relax, guard)  # build_problem
             return problem, est, self.solver.solve(problem)
-        if not self.config.play:  # the step as commanded: one row per guarded point
-            problem, est = self.build_problem(obs, relax, guard.with_cuts(_ALL_JOINTS))
-            result = self.solver.solve(problem)
-            if result.x is None:
-                result = self.fallback.solve(problem)
-            return problem, est, result
+        if not self.config.play:
+            return self._solve_rows(obs, relax, guard, _ALL_JOINTS)
         cuts = np.zeros((0, 5))
         for _ in range(_MAX_CUTS):
             problem, est = self.build_problem(obs, relax, guard.with_cuts(cuts))
@@ -588,9 +585,15 @@ class QPVisualServo:
             if excess.max() <= 1e-7:
                 return problem, est, result
             cuts = np.vstack([cuts, (inward[int(np.argmax(excess))] > 0).astype(float)])
-        problem, est = self.build_problem(obs, relax, guard.with_cuts(None))
+        return self._solve_rows(obs, relax, guard, None)
+
+    def _solve_rows(
+        self, obs: dict[str, np.ndarray], relax: bool, guard: Guard, rows: np.ndarray | None
+    ) -> tuple[Any, dict[str, float], Any]:
+        """One solve with these joint-subset ``rows`` of the bound (None: all 31)."""
+        problem, est = self.build_problem(obs, relax, guard.with_cuts(rows))
         result = self.solver.solve(problem)
-        if result.x is None:  # the bound's 31 rows can be degenerate (zero allowance, a joint at
+        if result.x is None:  # the bound's rows can be degenerate (zero allowance, a joint at
             result = self.fallback.solve(problem)  # its limit): the active-set solver takes them
         return problem, est, result
 

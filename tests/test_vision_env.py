@@ -245,6 +245,30 @@ def test_vision_refuses_the_model_sensing_disturbances(env_id: str, kwargs: dict
         gym.make(env_id, **kwargs)
 
 
+@pytest.mark.parametrize("env_id", ["OCTScan-v0", "OCTScanBacklash-v0"])
+@pytest.mark.parametrize(
+    ("kwargs", "field"),
+    [
+        ({"image_size": (72, 90)}, "image_size"),
+        ({"config": {"vision": {"render": {"noise_std": 3.0}}}}, r"render\.noise_std"),
+        ({"config": {"vision": {"charuco_every": 5}}}, "charuco_every"),
+        ({"config": {"vision": {"charuco_motion": 2.0}}}, "charuco_motion"),
+    ],
+)
+def test_model_sensing_refuses_the_vision_pipelines_settings(
+    env_id: str, kwargs: dict, field: str
+) -> None:
+    """The reverse: model sensing renders no image, so a ``vision`` setting raises, naming the
+    field, rather than being ignored; the robot's own resolved ``charuco_motion`` and
+    ``image_observation`` (no image either way) are accepted."""
+    with pytest.raises(ConfigError, match=rf"vision {field}=.*sensing='vision'"):
+        gym.make(env_id, **kwargs)
+    own = gym.make(env_id).unwrapped.cfg.vision.charuco_motion
+    env = gym.make(env_id, config={"vision": {"charuco_motion": own, "image_observation": False}})
+    assert "camera" not in env.observation_space.spaces
+    env.close()
+
+
 def test_vision_accepts_its_own_disturbances_and_the_unset_model_ones() -> None:
     """psi_deg=0 (unset) and the rendered image's own noise are fine on a vision id."""
     env = gym.make(

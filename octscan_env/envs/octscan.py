@@ -13,7 +13,14 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from octscan_env.config import BacklashConfig, EnvConfig, PathConfig, SurfaceConfig, replace
+from octscan_env.config import (
+    BacklashConfig,
+    EnvConfig,
+    PathConfig,
+    SurfaceConfig,
+    VisionConfig,
+    replace,
+)
 from octscan_env.envs.observation import FeatureObservation
 from octscan_env.envs.options import build_config, resolve_defaults
 from octscan_env.envs.registration import MAX_EPISODE_STEPS
@@ -121,7 +128,8 @@ class OCTScanEnv(gym.Env):
     ``camera_estimate`` ("true" | "board" | "commanded"; these perception disturbances, and
     ``PerceptionConfig``'s ``gap_noise`` and ``contact_flip_prob``, are model sensing's: a vision
     id raises ``ConfigError`` on them), ``backlash`` and ``vision`` (sections as dicts; on the
-    ideal robot only ``backlash.sensing_latency`` applies, its widths and model errors raise),
+    ideal robot only ``backlash.sensing_latency`` applies, its widths and model errors raise; a
+    model-sensing id raises on ``vision`` settings but ``image_observation``),
     ``scenario`` ("fixed" | "random" or a :class:`~octscan_env.config.ScenarioConfig` dict: a new
     feasible scene from the env's RNG at every reset, described in ``info["scene"]``; a reset
     that finds none in ``max_draws`` raises ``UnreachableError`` and leaves no episode),
@@ -132,8 +140,9 @@ class OCTScanEnv(gym.Env):
       noise, EKF vision estimator; the backlash robot's model-mode camera estimate is the board's
       (``"board"``), was the encoders' (``"commanded"``, still available);
       ``vision.image_observation`` (default True: the observation is unchanged); a vision id
-      refuses the model-sensing disturbances (``psi_deg``, ``dropout_prob``, ...) and the ideal
-      robot the backlash widths and model errors, which they used to ignore.
+      refuses the model-sensing disturbances (``psi_deg``, ``dropout_prob``, ...), a model id the
+      ``vision`` settings (``image_size``, ...), and the ideal robot the backlash widths and model
+      errors, which they used to ignore.
     """
 
     metadata: dict[str, Any] = {"render_modes": ["rgb_array"], "render_fps": 10}  # noqa: RUF012
@@ -150,6 +159,8 @@ class OCTScanEnv(gym.Env):
         robot_cls, sensing_cls = ROBOT_MODELS[cfg.robot_model], SENSING_MODES[cfg.sensing]
         if cfg.sensing != "model":
             check_vision_perception(cfg.perception, robot_cls.defaults)
+        else:
+            check_model_vision(cfg.vision, robot_cls.defaults)
         if cfg.robot_model == "ideal":
             check_ideal_backlash(cfg.backlash)
         cfg = resolve_defaults(cfg, robot_cls.defaults, sensing_cls.defaults)
@@ -406,6 +417,39 @@ def check_vision_perception(pc: Any, robot_defaults: Mapping[str, Any]) -> None:
             "pipeline does not use: it measures the rendered camera image and B-scan. Disturb "
             "those instead (config={'vision': {'render': {'noise_std': ..., 'n_specular': ...}, "
             "'occluders': [...]}}), or use sensing='model' (OCTScan-v0, OCTScanBacklash-v0)"
+        )
+
+
+def _changed(value: Any, default: Any, prefix: str = "") -> list[str]:
+    """``name=value`` of the fields of a config dataclass that differ from ``default``'s
+    (nested sections by their dotted names)."""
+    out: list[str] = []
+    for f in dataclasses.fields(value):
+        v, d = getattr(value, f.name), getattr(default, f.name)
+        if v == d:
+            continue
+        if dataclasses.is_dataclass(v) and not isinstance(v, type):
+            out += _changed(v, d, f"{prefix}{f.name}.")
+        else:
+            out.append(f"{prefix}{f.name}={v!r}")
+    return out
+
+
+def check_model_vision(vc: VisionConfig, robot_defaults: Mapping[str, Any]) -> None:
+    """:class:`ConfigError` naming the ``vision`` fields set for model sensing, which renders no
+    image and runs no vision pipeline (``image_size``, the renderer, the markers' tracking ...
+    would be ignored); a ``charuco_motion`` equal to the robot model's default is what an env's
+    resolved ``cfg`` holds: accepted, and so is ``image_observation`` (no image either way)."""
+    default = dataclasses.replace(VisionConfig(), image_observation=vc.image_observation)
+    if vc.charuco_motion == robot_defaults.get("charuco_motion"):
+        default = dataclasses.replace(default, charuco_motion=vc.charuco_motion)
+    bad = _changed(vc, default)
+    if bad:
+        raise ConfigError(
+            f"vision {', '.join(bad)}: the vision pipeline's settings, which model sensing does "
+            "not use (it renders no image); use sensing='vision' (OCTScanVision-v0, "
+            "OCTScanBacklashVision-v0), or disturb the model's perception with psi_deg, "
+            "pixel_noise, dropout_prob, q_noise"
         )
 
 

@@ -108,7 +108,15 @@ class BatchedQPServo:
         J = self.bkin.interaction_matrix(t_c0) @ J_r  # (N, 2, 5)
         J_m_ins = self.bkin.interaction_matrix(pose.tip) @ pose.J_ins  # (N, 2, 3)
         e = np.asarray(obs["probe_px"], dtype=float) - np.asarray(obs["target_px"], dtype=float)
-        state = np.argmax(obs["contact"], axis=1)
+        contact = np.asarray(obs["contact"], dtype=float)  # (N, 3) one-hot
+        bad = ~(((contact == 0.0) | (contact == 1.0)).all(axis=1) & (contact.sum(axis=1) == 1.0))
+        if bad.any():  # argmax reads a NaN or all-zero row as state I: full approach
+            i = int(np.flatnonzero(bad)[0])
+            raise ObservationError(
+                f"observation['contact'][{i}] must be one-hot over the contact states I, II, III "
+                f"(one 1, two 0), got {contact[i].tolist()}; pass the env's observation unchanged"
+            )
+        state = np.argmax(contact, axis=1)
         eta = self._eta[state]
         nm = np.einsum("ni,ni->n", n, m)
         row_o = np.zeros((N, 5))

@@ -24,11 +24,15 @@ def observed_gap(obs: dict[str, np.ndarray], range_mm: float) -> tuple[float, bo
     State I (nothing within the range) or a capped reading: the gap is at least ``range_mm``
     (a lower bound); absent out of state I: 0 (contact assumed).
     """
-    onehot = np.asarray(obs["contact"]).tolist()
-    none = onehot.index(max(onehot)) == _NONE  # np.argmax: the first largest
+    none = contact_index(np.asarray(obs["contact"]).tolist()) == _NONE
     if "oct_gap" in obs:
         gap = float(np.asarray(obs["oct_gap"]).item(0))
-        if math.isfinite(gap) and gap < GAP_CAP - 1e-6:
+        if not math.isfinite(gap):  # the env caps a missing reading at GAP_CAP, never NaN
+            raise ObservationError(
+                f"observation['oct_gap'] must be finite (the env reads {GAP_CAP} mm when it sees "
+                f"no tissue), got {gap}; pass the env's observation unchanged"
+            )
+        if gap < GAP_CAP - 1e-6:
             if none and gap < range_mm:
                 return range_mm, True
             return gap, False
@@ -36,6 +40,19 @@ def observed_gap(obs: dict[str, np.ndarray], range_mm: float) -> tuple[float, bo
 
 
 _NONE = int(ContactState.NONE)
+_ONE_HOT = [0.0, 0.0, 1.0]
+
+
+def contact_index(onehot: list[float]) -> int:
+    """The contact state (0, 1, 2: I, II, III) of the observation's one-hot ``contact`` (a list
+    of 3); :class:`ObservationError` unless it is one-hot: a NaN or an all-zero vector read by
+    argmax is state I, "no tissue", and the servo would approach at full speed."""
+    if sorted(onehot) != _ONE_HOT:
+        raise ObservationError(
+            f"observation['contact'] must be one-hot over the contact states I, II, III (one 1, "
+            f"two 0), got {onehot}; pass the env's observation unchanged"
+        )
+    return onehot.index(1.0)
 
 
 def is_detected(obs: dict[str, np.ndarray]) -> bool:

@@ -23,6 +23,7 @@ from baselines.safety import (
     DeadReckoning,
     IndentationEstimate,
     NormalFilter,
+    contact_index,
     guarded_points,
     indentation_allowance,
     is_detected,
@@ -517,8 +518,7 @@ class QPVisualServo:
         rows, below, dist, tip = guarded_points(self.kin, q_raw, m, shape=shape)  # tip first
         if not c.indentation_limit:
             return obs, Guard(hold, None, np.array(rows))  # (P, 5) rates of the distance
-        onehot = np.asarray(raw["contact"]).tolist()
-        state = onehot.index(max(onehot))  # np.argmax: the first largest
+        state = contact_index(np.asarray(raw["contact"]).tolist())
         m0, m1, m2 = m.tolist()
         depth = -(m0 * tip[0] + m1 * tip[1] + m2 * tip[2])  # [mm] tip along -m, from q
         gap, bound = observed_gap(raw, c.range_mm)

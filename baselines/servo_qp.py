@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from baselines.qp import ServoProblem, indentation_constraint
+from baselines.safety import contact_index
 from octscan_env.sim.kinematics import Kinematics
 
 Inequality = tuple[np.ndarray, np.ndarray]  # (G (m, 5), h (m,))
@@ -220,9 +221,8 @@ class ServoQP:
         p0, p1 = np.asarray(obs["probe_px"]).tolist()
         t0, t1 = np.asarray(obs["target_px"]).tolist()
         s0, s1 = np.asarray(obs["tip_px"]).tolist()
-        onehot = np.asarray(obs["contact"]).tolist()
         e0, e1 = p0 - t0, p1 - t1
-        state = onehot.index(max(onehot))  # np.argmax: the first largest
+        state = contact_index(np.asarray(obs["contact"]).tolist())
         eta = self.eta[state]
         if guard is not None and guard.room is not None:
             eta = min(eta, float(guard.room[0]))  # never ask for more than the bound

@@ -41,6 +41,46 @@ def test_a_non_finite_observation_is_refused_and_does_not_freeze_the_servo(
     assert moved > 0
 
 
+@pytest.mark.parametrize("name", ["qp", "qp-paper", "qp-play-estimator-safe", "batched"])
+@pytest.mark.parametrize(
+    "contact", [[np.nan] * 3, [0.0, 0.0, 0.0], [5.0, -3.0, 0.0], [0.5, 0.5, 0.0], [1.0, 1.0, 0.0]]
+)
+def test_a_contact_that_is_not_one_hot_is_refused(name: str, contact: list[float]) -> None:
+    """argmax reads a NaN or all-zero contact as state I ("no tissue"), for which the servo
+    approaches at full speed: in contact it drove the probe 1.9 mm in instead of 0.3 mm out."""
+    from agents.benchmark import policy_factory
+
+    if name == "batched":
+        env = gym.make_vec("OCTScan-v0", num_envs=2, vectorization_mode="vector_entry_point")
+        pol = QPVisualServo.from_env(env)
+        index: Any = (1, slice(None))
+    else:
+        env = gym.make("OCTScanBacklash-v0" if "play" in name else "OCTScan-v0")
+        pol = (
+            QPVisualServo.from_env(env, config=ServoConfig.paper())
+            if name == "qp-paper"
+            else policy_factory(name)(env)
+        )
+        index = slice(None)
+    obs, _ = env.reset(seed=0)
+    with pytest.raises(ObservationError, match=r"observation\['contact'\].*(one-hot|non-finite)"):
+        pol.predict(_spoiled(obs, "contact", contact, index))
+    a, _ = pol.predict(obs)
+    assert np.all(np.isfinite(a))
+
+
+@pytest.mark.parametrize("gap", [np.nan, np.inf, -np.inf])
+def test_a_non_finite_oct_gap_is_refused_by_the_safe_servo(gap: float) -> None:
+    """The safety layer reads the gap for its indentation bound; the env caps a missing reading
+    at GAP_CAP (10 mm), never NaN."""
+    env = gym.make("OCTScan-v0")
+    pol = QPVisualServo.from_env(env)
+    obs, _ = env.reset(seed=0)
+    with pytest.raises(ObservationError, match=r"observation\['oct_gap'\].*(must be finite|non-finite)"):
+        pol.predict(_spoiled(obs, "oct_gap", gap))
+    assert np.all(np.isfinite(pol.predict(obs)[0]))
+
+
 def test_a_zero_normal_is_refused() -> None:
     env = gym.make("OCTScan-v0")
     obs, _ = env.reset(seed=0)

@@ -96,6 +96,10 @@ def bench_core(
     median/p99 per solver [us]."""
     from tqdm.auto import tqdm
 
+    if runs < 1 or steps < 1:
+        raise ValueError(f"runs and steps must be >= 1, got {runs} and {steps}")
+    if not solvers:
+        raise ValueError("solvers must name at least one QP solver")
     out: dict[str, Any] = {"runs": runs, "steps_per_run": steps}
     bar = tqdm(total=5 + 2 * len(solvers), desc="bench", disable=not progress, leave=False)
     out["pendulum_v1_unwrapped_steps_per_s"] = float(

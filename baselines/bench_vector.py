@@ -145,6 +145,15 @@ def bench_vector(
     random_ns: tuple[int, ...] = RANDOM_NS,
     servo_ns: tuple[int, ...] = SERVO_NS,
 ) -> dict[str, Any]:
+    """Env-steps/s of the batched env with random actions at each N of ``random_ns`` and of
+    the batched QP servo's closed loop at each N of ``servo_ns``, medians over ``runs`` runs."""
+    if runs < 1:
+        raise ValueError(f"runs must be >= 1, got {runs}")
+    if any(n < 1 for n in (*random_ns, *servo_ns)) or not (random_ns or servo_ns):
+        raise ValueError(
+            f"random_ns and servo_ns must hold numbers of envs >= 1 (at least one), got "
+            f"{random_ns} and {servo_ns}"
+        )
     pend = [_pendulum(20_000, seed, unwrapped=False) for _ in range(runs)]
     pend_u = [_pendulum(20_000, seed, unwrapped=True) for _ in range(runs)]
     res: dict[str, Any] = {

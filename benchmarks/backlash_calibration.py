@@ -18,18 +18,16 @@ import gymnasium as gym
 import numpy as np
 
 import octscan_env  # noqa: F401  (registers the ids)
+from agents.cli.common import finite_float, json_safe, positive_int, seed_int
 from baselines.servo import QPVisualServo
 from octscan_env.config import BacklashConfig
+from octscan_env.errors import OctscanError
 
 
-def run(
-    episodes: int,
-    seed: int,
-    scale: float,
-    model_errors: bool,
-    latency: int,
-    env_kwargs: dict | None = None,
-) -> dict[str, float]:
+def make_env(
+    scale: float, model_errors: bool, latency: int, env_kwargs: dict | None = None
+) -> gym.Env:
+    """OCTScanBacklash-v0 with the width ranges times ``scale`` (a bad value: ConfigError)."""
     base = BacklashConfig()
     cfg = dataclasses.replace(
         base,
@@ -46,7 +44,20 @@ def run(
             jc_gain_scale=ideal.jc_gain_scale,
             jc_rotation=ideal.jc_rotation,
         )
-    env = gym.make("OCTScanBacklash-v0", backlash=cfg, **(env_kwargs or {}))
+    return gym.make("OCTScanBacklash-v0", backlash=cfg, **(env_kwargs or {}))
+
+
+def run(
+    episodes: int,
+    seed: int,
+    scale: float,
+    model_errors: bool,
+    latency: int,
+    env_kwargs: dict | None = None,
+) -> dict[str, float]:
+    if episodes < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes}")
+    env = make_env(scale, model_errors, latency, env_kwargs)
     pol = QPVisualServo.from_env(
         env, safety=False
     )  # the paper's servo: the calibration is of the env
@@ -75,7 +86,7 @@ def run(
         "mean_px_sd": float(np.std(means, ddof=1)) if episodes > 1 else 0.0,
         "max_px_mean": float(np.mean(maxes)),
         "max_px_all": float(np.max(maxes)),
-        "p95_px": float(np.percentile(allerr, 95)),
+        "p95_px": float(np.percentile(allerr, 95)) if allerr else float("nan"),
         "coverage": float(np.mean(covs)),
         "steps": float(np.mean(steps)),
         "finished_frac": float(np.mean([s < 600 for s in steps])),
@@ -83,21 +94,31 @@ def run(
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--episodes", type=int, default=20)
-    ap.add_argument("--seed", type=int, default=10_000)
-    ap.add_argument("--scale", type=float, nargs="+", default=[1.0])
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--episodes", type=positive_int, default=20, help="episodes per scale")
+    ap.add_argument("--seed", type=seed_int, default=10_000, help="first env seed")
+    ap.add_argument(
+        "--scale", type=finite_float, nargs="+", default=[1.0], help="width range factors"
+    )
     ap.add_argument("--no-model-errors", action="store_true")
-    ap.add_argument("--latency", type=int, default=0)
-    ap.add_argument("--pixel-noise", type=float, default=None)
+    ap.add_argument("--latency", type=int, choices=[0, 1], default=0, help="sensing latency")
+    ap.add_argument("--pixel-noise", type=finite_float, default=None, help="[px]")
     ap.add_argument("--camera-estimate", choices=["board", "commanded", "true"], default=None)
     args = ap.parse_args()
+    if args.seed + args.episodes > 2**32:
+        ap.error(f"--seed {args.seed}: the episodes' seeds would pass 2**32 - 1")
     kw: dict = {} if args.pixel_noise is None else {"pixel_noise": args.pixel_noise}
     if args.camera_estimate is not None:
         kw["camera_estimate"] = args.camera_estimate
+    for s in args.scale:  # a bad value fails here, in one line, before any episode
+        try:
+            make_env(s, not args.no_model_errors, args.latency, kw).close()
+        except OctscanError as e:
+            ap.error(f"{e} (with --scale {s:g})")
     for s in args.scale:
         r = run(args.episodes, args.seed, s, not args.no_model_errors, args.latency, kw)
-        print(json.dumps({"scale": s, **{k: round(v, 3) for k, v in r.items()}}))
+        row = {"scale": s, **{k: round(v, 3) for k, v in r.items()}}
+        print(json.dumps(json_safe(row), allow_nan=False))
 
 
 if __name__ == "__main__":

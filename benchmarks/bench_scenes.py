@@ -9,16 +9,19 @@ from __future__ import annotations
 import argparse
 import json
 
+from agents.cli.common import env_id, json_safe, positive_int, seed_int
 from baselines.bench import bench_scenes, format_scenes
 
 if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--runs", type=int, default=3, help="runs (medians are reported)")
-    ap.add_argument("--resets", type=int, default=20, help="timed resets per run")
-    ap.add_argument("--seed", type=int, default=0, help="first seed (the untimed reset)")
-    ap.add_argument("--ids", nargs="+", default=["OCTScan-v0", "OCTScanBacklash-v0"])
+    ap.add_argument("--runs", type=positive_int, default=3, help="runs (medians are reported)")
+    ap.add_argument("--resets", type=positive_int, default=20, help="timed resets per run")
+    ap.add_argument("--seed", type=seed_int, default=0, help="first seed (the untimed reset)")
+    ap.add_argument("--ids", type=env_id, nargs="+", default=["OCTScan-v0", "OCTScanBacklash-v0"])
     ap.add_argument("--json", action="store_true", help="one-line JSON after the table")
     args = ap.parse_args()
+    if args.seed + args.runs * args.resets >= 2**32:
+        ap.error(f"--seed {args.seed}: the timed resets' seeds would pass 2**32 - 1")
     res = bench_scenes(args.runs, args.resets, tuple(args.ids), args.seed)
     print(format_scenes(res))
-    print(json.dumps(res, indent=None if args.json else 2))
+    print(json.dumps(json_safe(res), indent=None if args.json else 2, allow_nan=False))

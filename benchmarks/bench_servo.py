@@ -19,6 +19,7 @@ import gymnasium as gym
 import numpy as np
 
 import octscan_env  # noqa: F401  (registers the ids)
+from agents.cli.common import positive_int
 from baselines.servo import QPVisualServo
 
 
@@ -54,8 +55,10 @@ def _us(
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--steps", type=int, default=800, help="recorded closed-loop steps")
-    ap.add_argument("--repeats", type=int, default=9, help="replays (the best is reported)")
+    ap.add_argument("--steps", type=positive_int, default=800, help="recorded closed-loop steps")
+    ap.add_argument(
+        "--repeats", type=positive_int, default=9, help="replays (the best is reported)"
+    )
     args = ap.parse_args()
     for safe in (False, True):
         env, pol, obs, acts = _record(safe, args.steps, 0)

@@ -25,8 +25,15 @@ import os
 import statistics
 import tempfile
 import time
+from pathlib import Path
 
+import agents
+from agents.cli.common import env_id, positive_float, seed_int
 from baselines.bench_vector import _pendulum
+from octscan_env.errors import OctscanError
+
+# the repository's (or the installed package's) config, whatever the working directory
+DEFAULT_CONFIG = Path(agents.__file__).resolve().parent / "configs" / "residual_sac_play.yaml"
 
 
 def one_run(config: str | None, env_id: str, n_envs: int, steps: int, seed: int) -> float:
@@ -55,22 +62,43 @@ def one_run(config: str | None, env_id: str, n_envs: int, steps: int, seed: int)
             run.close()
 
 
-def main() -> None:
+def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument(
-        "--config", nargs="+", default=["agents/configs/residual_sac_play.yaml"], help="YAMLs"
+        "--config",
+        nargs="+",
+        default=[str(DEFAULT_CONFIG)],
+        help="YAMLs (default: the installed agents package's configs/residual_sac_play.yaml)",
     )
-    ap.add_argument("--env", default="OCTScanBacklash-v0")
-    ap.add_argument("--n-envs", type=int, default=4)
+    ap.add_argument("--env", type=env_id, default="OCTScanBacklash-v0", help="environment id")
+    ap.add_argument("--n-envs", type=int, default=4, help="parallel training envs")
     ap.add_argument("--steps", type=int, default=8000, help="timed env steps per run")
     ap.add_argument("--runs", type=int, default=3)
     ap.add_argument("--timesteps", type=int, default=250_000, help="the command's steps")
-    ap.add_argument("--ref-pendulum", type=float, default=100_000.0, help="[steps/s]")
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--ref-pendulum", type=positive_float, default=100_000.0, help="[steps/s]")
+    ap.add_argument("--seed", type=seed_int, default=0, help="training seed")
     ap.add_argument("--json", action="store_true", help="one-line JSON")
+    return ap
+
+
+def check_configs(configs: list[str], env: str) -> None:
+    """Load and validate every YAML before the runs (a bad one: ConfigError or OSError)."""
+    from agents.config import validate
+    from agents.train import load_config
+
+    for c in configs:
+        validate(load_config(c, "sac"), "sac", env)
+
+
+def main() -> None:
+    ap = build_parser()
     args = ap.parse_args()
     if args.steps < 1 or args.runs < 1 or args.n_envs < 1 or args.timesteps < 1:
         ap.error("--steps, --runs, --n-envs and --timesteps must be >= 1")
+    try:
+        check_configs(args.config, args.env)
+    except (OctscanError, OSError, TypeError, ValueError) as e:
+        ap.error(f"--config: {e}")
     if hasattr(os, "sched_setaffinity"):  # one core, as the budgets are stated
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
     per_step: dict[str, list[float]] = {c: [] for c in args.config}

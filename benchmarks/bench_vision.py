@@ -10,16 +10,26 @@ from __future__ import annotations
 import argparse
 import json
 
+from agents.cli.common import json_safe, non_negative_int, positive_int, seed_int
 from baselines.bench_vision import bench_vision
 
 if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--runs", type=int, default=5, help="runs (medians are reported)")
-    ap.add_argument("--steps", type=int, default=300, help="steps per run")
-    ap.add_argument("--seed", type=int, default=0, help="first env seed")
-    ap.add_argument("--surface", nargs="+", default=["plane", "cylinder"], help="scenes")
+    ap.add_argument("--runs", type=positive_int, default=5, help="runs (medians are reported)")
+    ap.add_argument("--steps", type=positive_int, default=300, help="steps per run")
+    ap.add_argument("--seed", type=seed_int, default=0, help="first env seed")
     ap.add_argument(
-        "--accuracy", type=int, default=0, help="episodes of the accuracy check (0: off)"
+        "--surface",
+        nargs="+",
+        choices=["plane", "cylinder"],
+        default=["plane", "cylinder"],
+        help="scenes",
+    )
+    ap.add_argument(
+        "--accuracy",
+        type=non_negative_int,
+        default=0,
+        help="episodes of the accuracy check (0: off)",
     )
     ap.add_argument("--json", action="store_true", help="one-line JSON")
     args = ap.parse_args()
@@ -29,4 +39,4 @@ if __name__ == "__main__":
         )
         for s in args.surface
     }
-    print(json.dumps(out, indent=None if args.json else 2))
+    print(json.dumps(json_safe(out), indent=None if args.json else 2, allow_nan=False))

@@ -14,12 +14,19 @@ from __future__ import annotations
 
 import argparse
 import json
-from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
 
 import octscan_env  # noqa: F401  (registers the ids)
+from agents.cli.common import (
+    CLIError,
+    atomic_output,
+    check_output,
+    json_safe,
+    positive_int,
+    seed_int,
+)
 from baselines.image_filter import FilteredServo
 from baselines.rollout import evaluate
 from baselines.servo import QPVisualServo
@@ -85,19 +92,22 @@ def error_budget(episodes: int, seed: int) -> list[dict[str, Any]]:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--episodes", type=int, default=20)
-    ap.add_argument("--seed", type=int, default=10000)
-    ap.add_argument("--out", default="docs/results/error_budget.json")
+    ap.add_argument("--episodes", type=positive_int, default=20, help="episodes per row")
+    ap.add_argument("--seed", type=seed_int, default=10000, help="first env seed")
+    ap.add_argument("--out", default="docs/results/error_budget.json", help="JSON of the rows")
     args = ap.parse_args()
-    if args.episodes < 1:
-        ap.error("--episodes must be >= 1")
+    if args.seed + args.episodes > 2**32:
+        ap.error(f"--seed {args.seed}: the episodes' seeds would pass 2**32 - 1")
+    try:  # before the episodes, which take minutes
+        check_output(args.out, "--out")
+    except CLIError as e:
+        ap.error(str(e))
     rows = error_budget(args.episodes, args.seed)
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(
-        json.dumps({"episodes": args.episodes, "seed": args.seed, "rows": rows}, indent=1) + "\n"
-    )
-    print(f"wrote {out}")
+    data = {"episodes": args.episodes, "seed": args.seed, "rows": rows}
+    text = json.dumps(json_safe(data), indent=1, allow_nan=False)
+    with atomic_output(args.out) as tmp:
+        tmp.write_text(text + "\n")
+    print(f"wrote {args.out}")
 
 
 if __name__ == "__main__":

@@ -19,15 +19,24 @@ import argparse
 import json
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
 import octscan_env  # noqa: F401  (registers the ids)
+from agents.cli.common import (
+    CLIError,
+    atomic_output,
+    check_output,
+    json_safe,
+    non_negative_int,
+    positive_int,
+    seed_int,
+)
 from baselines.rollout import run_episode
 from baselines.servo import QPVisualServo
+from octscan_env.errors import OctscanError
 
 SCENARIOS: dict[str, tuple[str, dict[str, Any]]] = {
     "backlash": ("OCTScanBacklash-v0", {}),
@@ -86,13 +95,17 @@ def run(
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--episodes", type=int, default=40)
-    ap.add_argument("--seed", type=int, default=10_000)
+    ap.add_argument("--episodes", type=positive_int, default=40, help="episodes per run")
+    ap.add_argument("--seed", type=seed_int, default=10_000, help="first env seed")
     ap.add_argument("--scenarios", nargs="+", default=list(SCENARIOS), choices=list(SCENARIOS))
     ap.add_argument("--servos", nargs="+", default=["paper", "safe"], choices=["paper", "safe"])
-    ap.add_argument("--out", type=Path, default=None, help="JSON file for the results")
-    ap.add_argument("--table1", type=int, default=0, help="also Table I, N episodes per row")
-    ap.add_argument("--jobs", type=int, default=1, help="scenario runs in parallel (processes)")
+    ap.add_argument("--out", default=None, help="JSON file for the results")
+    ap.add_argument(
+        "--table1", type=non_negative_int, default=0, help="also Table I, N episodes per row"
+    )
+    ap.add_argument(
+        "--jobs", type=positive_int, default=1, help="scenario runs in parallel (processes)"
+    )
     ap.add_argument(
         "--config",
         type=json.loads,
@@ -102,6 +115,19 @@ def main() -> None:
     args = ap.parse_args()
     if args.config is not None and not isinstance(args.config, dict):
         ap.error(f"--config must be a JSON object, got {args.config!r}")
+    if args.seed + args.episodes > 2**32:
+        ap.error(f"--seed {args.seed}: the episodes' seeds would pass 2**32 - 1")
+    try:  # before the runs, which take minutes
+        check_output(args.out, "--out")
+    except CLIError as e:
+        ap.error(str(e))
+    if args.config is not None and not args.table1:  # a bad config: one line, before any run
+        for name in args.scenarios:
+            env_id, kwargs = SCENARIOS[name]
+            try:
+                gym.make(env_id, **kwargs, config=args.config).close()
+            except (OctscanError, TypeError, ValueError) as e:
+                ap.error(f"--config (scenario {name}): {e}")
     results: dict[str, Any] = {}
     if args.table1:
         from baselines.table1 import format_table1, table1
@@ -151,8 +177,9 @@ def _write(args: argparse.Namespace, results: dict[str, Any]) -> None:
     meta = {"episodes": args.episodes, "seed": args.seed, "date": time.strftime("%Y-%m-%d")}
     if args.config is not None:
         meta["config"] = args.config
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps({"meta": meta, "scenarios": results}, indent=2) + "\n")
+    text = json.dumps(json_safe({"meta": meta, "scenarios": results}), indent=2, allow_nan=False)
+    with atomic_output(args.out) as tmp:
+        tmp.write_text(text + "\n")
 
 
 if __name__ == "__main__":

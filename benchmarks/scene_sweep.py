@@ -23,7 +23,6 @@ import json
 import math
 import time
 from collections.abc import Callable
-from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
@@ -31,7 +30,16 @@ import numpy as np
 
 import octscan_env  # noqa: F401  (registers the ids)
 from agents.benchmark import policy_factory
-from agents.cli.common import add_env_kwarg, env_kwargs
+from agents.cli.common import (
+    add_env_kwarg,
+    atomic_output,
+    check_output,
+    env_id,
+    env_kwargs,
+    json_safe,
+    non_negative_int,
+    seed_int,
+)
 from agents.cli.policies import policy_factory as cli_policy_factory
 from baselines.rollout import EpisodeRecord, Policy, run_episode
 from octscan_env.config.scenario import SURFACE_KINDS
@@ -135,6 +143,8 @@ def episode(env: gym.Env, policy: Policy, seed: int) -> dict[str, Any]:
 
 
 def summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    if not rows:  # --episodes 0: the random part is skipped
+        return {"episodes": 0}
     cov = [r["coverage"] for r in rows]
     return {
         "episodes": len(rows),
@@ -171,6 +181,8 @@ def random_part(
             f"{rows[-1]['path']['kind']}",
             flush=True,
         )
+    if not rows:
+        return {"summary": summary(rows), "episodes": rows}
     return {"summary": {**summary(rows), "reset_s_mean": float(np.mean(resets))}, "episodes": rows}
 
 
@@ -210,11 +222,18 @@ def sweep_cost(env_id: str, repeats: int = 5) -> dict[str, float]:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--env", default="OCTScan-v0")
-    ap.add_argument("--episodes", type=int, default=100)
-    ap.add_argument("--fixed-episodes", type=int, default=5)
-    ap.add_argument("--seed", type=int, default=10000)
-    ap.add_argument("--out", default="docs/results/scene_sweep.json")
+    ap.add_argument("--env", type=env_id, default="OCTScan-v0", help="environment id")
+    ap.add_argument(
+        "--episodes", type=non_negative_int, default=100, help="random-scene episodes (0: none)"
+    )
+    ap.add_argument(
+        "--fixed-episodes",
+        type=non_negative_int,
+        default=5,
+        help="episodes per fixed scene (0: none)",
+    )
+    ap.add_argument("--seed", type=seed_int, default=10000, help="first env seed")
+    ap.add_argument("--out", default="docs/results/scene_sweep.json", help="JSON of the results")
     ap.add_argument(
         "--surfaces",
         nargs="+",
@@ -229,7 +248,12 @@ def main() -> None:
     add_env_kwarg(ap)
     args = ap.parse_args()
     surfaces = tuple(args.surfaces)
+    if args.episodes == 0 and args.fixed_episodes == 0:
+        ap.error("--episodes and --fixed-episodes are both 0: nothing to run")
+    if args.seed + max(args.episodes, args.fixed_episodes) > 2**32:
+        ap.error(f"--seed {args.seed}: the episodes' seeds would pass 2**32 - 1")
     try:
+        check_output(args.out, "--out")  # before the episodes, which take minutes
         kw = env_kwargs(args.env_kwarg)
     except OctscanError as e:
         ap.error(str(e))
@@ -238,7 +262,7 @@ def main() -> None:
         ap.error(f"--env-kwarg {', '.join(taken)}: set by the sweep itself (use --schedule)")
     try:  # a bad keyword or value fails here, in one line, before any episode
         gym.make(args.env, **kw).close()
-    except (OctscanError, TypeError, ValueError) as e:
+    except (OctscanError, gym.error.Error, TypeError, ValueError) as e:
         ap.error(f"--env-kwarg: {e}")
     # `octscan evaluate`'s own resolution: unknown names, a backlash compensator on the ideal
     # robot, an agent of another env or an untrusted pickle are refused here, before any work
@@ -270,8 +294,9 @@ def main() -> None:
     print(json.dumps({"sweep_cost": result["sweep_cost"], "random": result["random"]["summary"]}))
     fixed = {k: v.get("finished_frac", v.get("reason")) for k, v in result["fixed"].items()}
     print(json.dumps(fixed, indent=1))
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(result, indent=1, default=float))
+    text = json.dumps(json_safe(result), indent=1, default=float, allow_nan=False)
+    with atomic_output(args.out) as tmp:
+        tmp.write_text(text)
 
 
 if __name__ == "__main__":

@@ -19,6 +19,7 @@ import tarfile
 import tempfile
 from pathlib import Path
 
+from agents.cli.common import positive_int
 from baselines.bench_vector import IDS, _pendulum
 
 WORKER = """
@@ -43,12 +44,30 @@ for _ in sys.stdin:
 """
 
 
-def export(rev: str, root: Path) -> Path:
-    """The tree of ``rev`` (git archive) under ``root``."""
-    out = root / rev.replace("/", "_")
+REPO = Path(__file__).resolve().parents[1]  # git runs here, whatever the working directory
+
+
+def check_revision(rev: str) -> None:
+    """Raise ``ValueError`` unless ``rev`` names a commit of the repository (read-only)."""
+    if rev.startswith("-"):
+        raise ValueError(f"{rev!r} is not a git revision")
+    try:
+        r = subprocess.run(
+            ["git", "-C", str(REPO), "rev-parse", "--verify", "--quiet", f"{rev}^{{commit}}"],
+            capture_output=True,
+            text=True,
+        )
+    except OSError as e:
+        raise ValueError(f"cannot run git ({e.strerror})") from None
+    if r.returncode != 0:
+        raise ValueError(f"{rev!r} is not a commit of the git repository at {REPO}")
+
+
+def export(rev: str, out: Path) -> Path:
+    """The tree of ``rev`` (git archive) in the new directory ``out``."""
     out.mkdir()
-    tar = root / f"{out.name}.tar"
-    subprocess.run(["git", "archive", "-o", str(tar), rev], check=True)
+    tar = out.parent / f"{out.name}.tar"
+    subprocess.run(["git", "-C", str(REPO), "archive", "-o", str(tar), rev], check=True)
     with tarfile.open(tar) as t:
         t.extractall(out, filter="data")
     return out
@@ -102,17 +121,24 @@ def compare(env_id: str, trees: dict[str, Path], n: int, steps: int, chunks: int
 
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("old")
-    ap.add_argument("new")
-    ap.add_argument("--n", type=int, default=4096)
-    ap.add_argument("--steps", type=int, default=30, help="steps per chunk")
-    ap.add_argument("--chunks", type=int, default=16)
-    ap.add_argument("--ids", nargs="+", default=list(IDS))
+    ap.add_argument("old", help="the old git revision")
+    ap.add_argument("new", help="the new git revision")
+    ap.add_argument("--n", type=positive_int, default=4096, help="envs in the batch")
+    ap.add_argument("--steps", type=positive_int, default=30, help="steps per chunk")
+    ap.add_argument("--chunks", type=positive_int, default=16, help="chunks per revision")
+    ap.add_argument(
+        "--ids", nargs="+", choices=IDS, default=list(IDS), help="ids with a batched env"
+    )
     args = ap.parse_args(argv)
+    for rev in (args.old, args.new):
+        try:
+            check_revision(rev)
+        except ValueError as e:
+            ap.error(str(e))
     with tempfile.TemporaryDirectory() as tmp:
-        trees = {"old": export(args.old, Path(tmp)), "new": export(args.new, Path(tmp))}
-        for env_id in args.ids:
-            compare(env_id, trees, args.n, args.steps, args.chunks)
+        trees = {k: export(getattr(args, k), Path(tmp) / k) for k in ("old", "new")}
+        for id_ in args.ids:
+            compare(id_, trees, args.n, args.steps, args.chunks)
 
 
 if __name__ == "__main__":

@@ -26,6 +26,8 @@ import gymnasium as gym
 import numpy as np
 
 import octscan_env  # noqa: F401  (registers the ids)
+from agents.cli.common import positive_int
+from baselines.bench_vector import IDS
 from baselines.servo import QPVisualServo
 
 
@@ -79,15 +81,17 @@ def _servo(venv: Any, obs: dict[str, np.ndarray], steps: int) -> tuple[float, in
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--n", type=int, default=256)
-    ap.add_argument("--steps", type=int, default=100)
-    ap.add_argument("--ids", nargs="+", default=["OCTScan-v0", "OCTScanBacklash-v0"])
+    ap.add_argument("--n", type=positive_int, default=256, help="envs in the batch")
+    ap.add_argument("--steps", type=positive_int, default=100, help="timed steps per part")
+    ap.add_argument(
+        "--ids", nargs="+", choices=IDS, default=list(IDS), help="ids with a batched env"
+    )
     args = ap.parse_args()
     n, steps = args.n, args.steps
-    for env_id in args.ids:
+    for id_ in args.ids:
         for scenario in ("fixed", "random"):
             venv = gym.make_vec(
-                env_id, num_envs=n, vectorization_mode="vector_entry_point", scenario=scenario
+                id_, num_envs=n, vectorization_mode="vector_entry_point", scenario=scenario
             )
             clock = _DrawClock(venv)
             t0 = time.perf_counter()
@@ -100,7 +104,7 @@ def main() -> None:
             t_servo, e_servo = _servo(venv, obs, steps)
             rows.append(("servo", t_servo, e_servo, clock.lap()))
             venv.close()
-            parts = [f"{env_id} {scenario} N={n}: reset {1e3 * t_reset / n:.1f} ms/env"]
+            parts = [f"{id_} {scenario} N={n}: reset {1e3 * t_reset / n:.1f} ms/env"]
             for name, t, ends, t_draw in rows:
                 parts.append(
                     f"{name} {n * steps / t:,.0f} env-steps/s "

@@ -31,10 +31,15 @@ def test_every_option_has_help_and_shows_its_default() -> None:
     for name, sub in subs.items():
         assert isinstance(sub.formatter_class, type)
         assert issubclass(sub.formatter_class, argparse.ArgumentDefaultsHelpFormatter), name
+        fmt = sub.formatter_class(prog=sub.prog)
         for action in sub._actions:
             assert action.help, f"octscan {name} {action.option_strings}: no help text"
-        text = sub.format_help()
-        assert "(default:" in text, name
+            shown = fmt._get_help_string(action) or ""
+            if action.default is None:  # "not given": the text says what happens, no "None"
+                assert "(default: None)" not in shown, (name, action.option_strings)
+            elif action.option_strings and action.default is not argparse.SUPPRESS:
+                assert "default" in shown, (name, action.option_strings)
+        assert "(default: None)" not in sub.format_help(), name
 
 
 def test_version(capsys: pytest.CaptureFixture[str]) -> None:

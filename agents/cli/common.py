@@ -30,6 +30,12 @@ class Formatter(argparse.ArgumentDefaultsHelpFormatter):
     def _fill_text(self, text: str, width: int, indent: str) -> str:
         return "".join(indent + line for line in text.splitlines(keepends=True))
 
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        # a None default means "not given": the help text says what happens then
+        if action.default is None:
+            return action.help
+        return super()._get_help_string(action)
+
 
 class Parser(argparse.ArgumentParser):
     """argparse with usage errors as ONE ``octscan: error: ...`` line (exit status 2)."""

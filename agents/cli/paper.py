@@ -98,7 +98,9 @@ def cmd_table1(args: argparse.Namespace) -> int:
 def add_figure(sub: Any) -> None:
     f = _parser(sub, "figure", "write a fig-4 (or fig-6) style figure of one QP-servo episode")
     f.add_argument(
-        "--out", default=None, help="output image (default figures/fig4.png, docs/figures/fig6.png)"
+        "--out",
+        default=None,
+        help="output image; if not given, figures/fig4.png (fig4) or docs/figures/fig6.png (fig6)",
     )
     f.add_argument(
         "--kind",

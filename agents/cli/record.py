@@ -42,13 +42,13 @@ def add_record(sub: Any) -> None:
         "--max-steps",
         type=positive_int,
         default=None,
-        help="stop after this many steps (default: the episode's end)",
+        help="stop after this many steps; if not given, at the episode's end",
     )
     r.add_argument(
         "--fps",
         type=fps,
         default=None,
-        help=f"frame rate, {FPS_RANGE[0]}-{FPS_RANGE[1]} (default: the env's render_fps)",
+        help=f"frame rate, {FPS_RANGE[0]}-{FPS_RANGE[1]}; if not given, the env's render_fps",
     )
     r.set_defaults(func=cmd_record, outputs={"out": (".mp4",)})
 

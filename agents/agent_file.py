@@ -34,6 +34,7 @@ from gymnasium import spaces
 from agents.errors import AgentError, AgentFileError, AgentMismatchError, PickleRefusedError
 from agents.mlp_policy import POLICY_FORMATS, check_mlp_metadata, load_mlp_agent
 from agents.space_json import same_layout, space_from_json, space_to_json
+from octscan_env.envs.registration import ENV_IDS
 
 FORMAT = "octscan-agent"
 FORMAT_VERSION = 1
@@ -43,6 +44,7 @@ WEIGHTS = "policy.safetensors"
 MEMBERS = frozenset({METADATA, WEIGHTS})
 MAX_MEMBER_BYTES = 256 * 2**20  # [B] refuse larger members (zip bombs)
 MAX_KWARG_SUM = 8192  # bound on the sum of policy_kwargs' integers (layer widths): memory guard
+MAX_PARAMS = MAX_MEMBER_BYTES // 4  # a policy's float32 weights must fit a member: memory guard
 ALGOS = ("sac", "td3", "ppo")
 # metadata["algo"]: an SB3 algorithm, or "bc" (behaviour cloning: the weights are an SB3 policy
 # of algorithm metadata["policy_algo"], trained by supervised learning, agents.bc)
@@ -136,14 +138,58 @@ def _check_metadata(meta: Any, path: Path) -> dict[str, Any]:
     bad = sorted(FORBIDDEN_KWARGS & set(meta["policy_kwargs"]))
     if bad:
         raise AgentFileError(f"{path}: policy_kwargs may not set {bad} (classes are never loaded)")
+    if meta["env_id"] not in ENV_IDS:
+        raise AgentFileError(
+            f"{path}: metadata env_id {meta['env_id']!r} is not an octscan id "
+            f"({', '.join(ENV_IDS)}); an agent file is for an octscan env: set env_id in its "
+            f"{METADATA} to the id it was trained on"
+        )
     if _int_sum(meta["policy_kwargs"]) > MAX_KWARG_SUM:
         raise AgentFileError(f"{path}: policy_kwargs sizes (net_arch...) sum to > {MAX_KWARG_SUM}")
+    if "net_arch" in meta["policy_kwargs"]:
+        _check_net_arch(
+            meta["policy_kwargs"]["net_arch"], meta.get("policy_algo", meta["algo"]), path
+        )
+    if not isinstance(meta.get("flat_features", False), bool):
+        raise AgentFileError(
+            f"{path}: {METADATA}['flat_features'] must be true or false, "
+            f"got {meta['flat_features']!r}"
+        )
     fmt = meta.get("policy_format", "sb3")  # "mlp": a plain torch MLP (agents.mlp_policy)
     if fmt not in POLICY_FORMATS:
         raise AgentFileError(f"{path}: policy_format must be one of {list(POLICY_FORMATS)}")
     if fmt == "mlp":
         check_mlp_metadata(meta, str(path))
     return meta
+
+
+def _check_net_arch(arch: Any, algo: Any, path: Path) -> None:
+    """``policy_kwargs["net_arch"]``: a list of layer widths (ints >= 1), or a dict of such lists
+    keyed ``pi`` + ``qf`` (sac/td3) or ``pi`` / ``vf`` (ppo), as SB3 takes it."""
+    keys = ("pi", "vf") if algo == "ppo" else ("pi", "qf")
+    form = (
+        f"a list of layer widths (ints >= 1, e.g. [128, 128]) or a dict of such lists with the "
+        f"keys {list(keys)}"
+    )
+
+    def widths(x: Any, where: str) -> None:
+        if not isinstance(x, list) or not all(
+            isinstance(w, int) and not isinstance(w, bool) and w >= 1 for w in x
+        ):
+            raise AgentFileError(f"{path}: policy_kwargs {where} must be {form}, got {x!r}")
+
+    if isinstance(arch, dict):
+        bad = sorted(str(k) for k in set(arch) - set(keys))
+        need = [] if algo == "ppo" else [k for k in keys if k not in arch]
+        if bad or need:
+            raise AgentFileError(
+                f"{path}: policy_kwargs net_arch must be {form} ({algo}); "
+                f"unexpected keys {bad}, missing {need}"
+            )
+        for k, v in arch.items():
+            widths(v, f"net_arch[{k!r}]")
+    else:
+        widths(arch, "net_arch")
 
 
 def _int_sum(x: Any) -> int:
@@ -321,13 +367,30 @@ def build_policy(meta: dict[str, Any]) -> Any:
     policy_cls = cls.policy_aliases[meta["policy_class"]]
     obs_space = space_from_json(meta["observation_space"], "observation_space")
     act_space = space_from_json(meta["action_space"], "action_space")
+    least = _least_params(obs_space, meta["policy_kwargs"].get("net_arch"))
+    if least > MAX_PARAMS:
+        raise AgentFileError(
+            f"the metadata's observation_space and net_arch give a policy of >= {least} "
+            f"parameters, more than a {WEIGHTS} member can hold ({MAX_PARAMS} float32)"
+        )
     try:
         policy = policy_cls(obs_space, act_space, lambda _: 0.0, **meta["policy_kwargs"])
-    except (TypeError, ValueError, KeyError) as exc:
+    except (TypeError, ValueError, KeyError, RuntimeError, AssertionError) as exc:
+        # SB3 and torch check some policy_kwargs by assert / RuntimeError (e.g. a bad log_std)
         raise AgentFileError(
-            f"cannot build {policy_cls.__name__} from the metadata: {exc}"
+            f"cannot build {policy_cls.__name__} from the metadata's policy_kwargs "
+            f"{meta['policy_kwargs']}: {exc}"
         ) from exc
     return policy.to("cpu")
+
+
+def _least_params(obs_space: spaces.Space, net_arch: Any) -> int:
+    """A lower bound on a policy's parameter count: its first layer (or head) reads the whole
+    flattened observation (SB3's smallest default width, 64, without ``net_arch``)."""
+    nets = list(net_arch.values()) if isinstance(net_arch, dict) else [net_arch]
+    firsts = [n[0] if isinstance(n, list) and n else 1 for n in nets]
+    width = 64 if net_arch is None else min([w for w in firsts if isinstance(w, int)], default=1)
+    return spaces.flatdim(obs_space) * max(width, 1)
 
 
 def _check_state(state: dict[str, Any], expected: dict[str, Any], path: Path) -> None:
@@ -357,7 +420,12 @@ def load_agent(path: str | Path, env: Any = None) -> tuple[Any, dict[str, Any]]:
     meta = _parse_metadata(members[METADATA], p)
     state = _load_tensors(members[WEIGHTS], p)
     mlp = meta.get("policy_format", "sb3") == "mlp"
-    policy: Any = load_mlp_agent(meta, state, str(p)) if mlp else build_policy(meta)
+    try:
+        policy: Any = load_mlp_agent(meta, state, str(p)) if mlp else build_policy(meta)
+    except AgentFileError as exc:
+        if str(exc).startswith(str(p)):
+            raise
+        raise AgentFileError(f"{p}: {exc}") from exc
     if not mlp:
         _check_state(state, policy.state_dict(), p)
     if {k: list(v.shape) for k, v in state.items()} != meta["tensors"]:

@@ -106,10 +106,19 @@ def check_seed_plan(tasks: tuple[Task, ...] = TASKS) -> None:
 check_seed_plan()
 
 
-def get_tasks(names: list[str] | None = None) -> list[Task]:
-    """The tasks of ``names`` (all when None), in suite order."""
+def get_tasks(names: str | list[str] | None = None) -> list[Task]:
+    """The tasks of ``names`` (all when None; a single name: that one task), in suite order."""
     if names is None:
         return list(TASKS)
+    given = names
+    try:
+        names = [names] if isinstance(names, str) else list(names)
+    except TypeError:
+        names = [given]  # type: ignore[list-item]  (refused below)
+    if not all(isinstance(n, str) for n in names):
+        raise ValueError(
+            f"tasks must be a task name or a list of them (of {list(TASK_NAMES)}), got {given!r}"
+        )
     unknown = sorted(set(names) - set(TASK_NAMES))
     if unknown:
         raise ValueError(f"unknown tasks {unknown}; the suite has {list(TASK_NAMES)}")
@@ -207,12 +216,13 @@ def run_task(
 
 def run_benchmark(
     policy: str,
-    tasks: list[str] | None = None,
+    tasks: str | list[str] | None = None,
     episodes: int | None = None,
     force: bool = False,
     progress: bool = True,
 ) -> dict[str, Any]:
-    """The suite (or ``tasks``) for one policy; skipped tasks carry ``status`` and ``reason``."""
+    """The suite (or ``tasks``: a name or a list of names) for one policy; skipped tasks carry
+    ``status`` and ``reason``."""
     import octscan_env  # noqa: F401
 
     out: list[dict[str, Any]] = []

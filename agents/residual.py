@@ -40,12 +40,27 @@ from gymnasium import spaces
 
 from agents.config import BASE_POLICIES, FEATURE_SETS
 from baselines.servo import QPVisualServo, check_finite
-from octscan_env.errors import ObservationError
+from octscan_env.config import EnvConfig
+from octscan_env.envs.registration import ENV_IDS
+from octscan_env.errors import ConfigError, ObservationError
 from octscan_env.sim.actuation import increment_bounds, play_operator
 
 PREVIEW_SCALE = 50.0  # [px] scale of the preview offsets
 CLIP = 10.0  # scaled features are clipped to +- this
 FEATURE_PX = 10.0  # [px] scale of the image-error features (the paper's e_i,t in pixels)
+
+
+def octscan_base(env: Any, who: str, error: type[Exception] = ConfigError) -> Any:
+    """``env.unwrapped`` when it is an OCTScan env (has an :class:`EnvConfig` ``cfg``), else
+    ``error`` saying so (as :meth:`QPVisualServo.from_env`)."""
+    base = env.unwrapped if hasattr(env, "unwrapped") else env
+    if not isinstance(getattr(base, "cfg", None), EnvConfig):
+        spec = getattr(base, "spec", None) or getattr(env, "spec", None)
+        name = f"{type(base).__name__}" + (f" ({spec.id})" if spec is not None else "")
+        raise error(
+            f"{who} needs an OCTScan env (gym.make of one of {', '.join(ENV_IDS)}), got {name}"
+        )
+    return base
 
 
 def make_base_policy(
@@ -111,7 +126,7 @@ class ResidualFeatures:
         if features not in FEATURE_SETS:
             raise ValueError(f"features must be one of {FEATURE_SETS}, got {features!r}")
         self.feature_set = features
-        base = env.unwrapped
+        base = octscan_base(env, "ResidualFeatures")
         rob = base.cfg.robot
         cam = base.cfg.camera
         self.q_mid = 0.5 * (np.asarray(rob.q_min) + np.asarray(rob.q_max))  # (5,)
@@ -272,7 +287,7 @@ class ResidualWrapper(gym.Wrapper):
             raise ValueError(f"scale must be a finite number > 0, got {scale!r}")
         if not (np.isfinite(residual_penalty) and residual_penalty >= 0):
             raise ValueError(f"residual_penalty must be >= 0, got {residual_penalty!r}")
-        base = env.unwrapped
+        base = octscan_base(env, "ResidualWrapper")
         rob = base.cfg.robot
         self.scale = float(scale)
         self.residual = bool(residual)
@@ -352,7 +367,7 @@ class ResidualPolicy:
         features: str = "full",
         flat: bool = False,
     ) -> None:
-        base = env.unwrapped
+        base = octscan_base(env, "ResidualPolicy")
         rob = base.cfg.robot
         self.model = model
         self.env = base
@@ -469,7 +484,13 @@ def load_policy(
     equal the features this env yields, and the env's id the one it was trained on unless
     ``force`` (:class:`~agents.agent_file.AgentMismatchError`).
     """
-    from agents.agent_file import AgentMismatchError, is_agent_file, load_agent, same_layout
+    from agents.agent_file import (
+        AgentFileError,
+        AgentMismatchError,
+        is_agent_file,
+        load_agent,
+        same_layout,
+    )
     from agents.registry import resolve_model
     from agents.sb3_zip import load_sb3_zip
 
@@ -479,6 +500,7 @@ def load_policy(
         raise TypeError(
             f"env must be a gymnasium env (gym.make of an OCTScan id), got {type(env).__name__}"
         )
+    octscan_base(env, "load_policy", AgentMismatchError)  # before any file is read
     p = resolve_model(path)
     if is_agent_file(p):
         model, meta = load_agent(p)
@@ -490,6 +512,9 @@ def load_policy(
             f"{p.name} was trained on {own}, not {spec.id}; pass force=True (--force) to run "
             "it there anyway"
         )
+    flat = meta.get("flat_features", False)
+    if not isinstance(flat, bool):  # an SB3 zip's metadata (agent files are checked on read)
+        raise AgentFileError(f"{p}: metadata flat_features must be true or false, got {flat!r}")
     pol = ResidualPolicy(
         model,
         env,
@@ -498,7 +523,7 @@ def load_policy(
         meta.get("servo_kwargs"),
         meta.get("base_policy", "qp"),
         meta.get("features", "full"),
-        bool(meta.get("flat_features", False)),
+        flat,
     )
     if not same_layout(pol.features.space, model.observation_space):
         raise AgentMismatchError(
@@ -515,4 +540,5 @@ __all__ = [
     "compose_action",
     "load_policy",
     "metadata_path",
+    "octscan_base",
 ]

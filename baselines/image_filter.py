@@ -19,7 +19,8 @@ from typing import Any
 
 import numpy as np
 
-from baselines.servo import QPVisualServo
+from baselines.servo import QPVisualServo, check_finite, check_observation
+from octscan_env.errors import ObservationError
 
 
 class FilteredServo:
@@ -78,8 +79,11 @@ class FilteredServo:
         episode_start: np.ndarray | None = None,
         deterministic: bool = True,
     ) -> tuple[np.ndarray, Any]:
+        # checked before the filter sees it: a NaN would stay in its estimate
+        check_observation(observation)
+        check_finite(observation, ("q", "probe_px", "detected"))
         if np.asarray(observation["q"]).ndim != 1:
-            raise ValueError("FilteredServo runs on a single (non-vector) env observation")
+            raise ObservationError("FilteredServo runs on a single (non-vector) env observation")
         if episode_start is not None and np.any(episode_start):
             self.reset()
         obs = dict(observation)

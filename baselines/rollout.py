@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any, Protocol, runtime_checkable
 
@@ -56,7 +56,10 @@ class ZeroPolicy:
 
 
 class RandomPolicy:
-    """Uniform random actions from the env's action space, seeded; ``predict()`` protocol."""
+    """Uniform random actions from the env's action space, seeded; ``predict()`` protocol.
+
+    The observation is ignored (any value is accepted), except that a batch (a Dict whose
+    ``q`` is ``(N, 5)``, from a vector env) gets ``N`` actions."""
 
     def __init__(self, action_space: gym.spaces.Box, seed: int | None = None) -> None:
         self.action_space = action_space
@@ -73,8 +76,9 @@ class RandomPolicy:
         deterministic: bool = True,
     ) -> tuple[np.ndarray, Any]:
         lo, hi = self.action_space.low, self.action_space.high
-        q = np.asarray(observation["q"]) if isinstance(observation, dict) else None
-        size = None if q is None or q.ndim == 1 else (q.shape[0], *lo.shape)  # a batch: (N, 5)
+        q = observation.get("q") if isinstance(observation, Mapping) else None
+        q = None if q is None else np.asarray(q)
+        size = (q.shape[0], *lo.shape) if q is not None and q.ndim >= 2 else None  # batch: (N, 5)
         return self.rng.uniform(lo, hi, size).astype(np.float32), state
 
 
@@ -115,8 +119,15 @@ def run_episode(
     """Roll one episode out with ``policy``: the one rollout loop of the project.
 
     ``record`` keeps the trajectories needed by the figures; ``hooks`` sees every step (reports
-    that collect more than the errors, or inject disturbances).
+    that collect more than the errors, or inject disturbances). ``max_steps`` (an int >= 1)
+    ends the episode after that many steps; None: at the env's own end.
     """
+    if max_steps is not None:
+        require_int("max_steps", max_steps)
+        if max_steps < 1:
+            raise ConfigError(
+                f"max_steps must be >= 1 (or None: run to the episode's end), got {max_steps}"
+            )
     obs, _ = env.reset(seed=seed)
     if hasattr(policy, "reset"):
         policy.reset()

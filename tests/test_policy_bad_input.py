@@ -76,7 +76,9 @@ def test_a_non_finite_oct_gap_is_refused_by_the_safe_servo(gap: float) -> None:
     env = gym.make("OCTScan-v0")
     pol = QPVisualServo.from_env(env)
     obs, _ = env.reset(seed=0)
-    with pytest.raises(ObservationError, match=r"observation\['oct_gap'\].*(must be finite|non-finite)"):
+    with pytest.raises(
+        ObservationError, match=r"observation\['oct_gap'\].*(must be finite|non-finite)"
+    ):
         pol.predict(_spoiled(obs, "oct_gap", gap))
     assert np.all(np.isfinite(pol.predict(obs)[0]))
 

@@ -62,6 +62,7 @@ def check_agent(policy: str, env: str | None, trust_pickle: bool, force: bool) -
     the env id to run (``env``, or the agent's own when ``env`` is None)."""
     from agents.agent_file import is_agent_file, read_metadata
     from agents.sb3_zip import refusal, require_sb3_zip, sb3_metadata
+    from octscan_env.envs.registration import ENV_IDS
 
     path = agent_path(policy)
     if is_agent_file(path):
@@ -72,6 +73,11 @@ def check_agent(policy: str, env: str | None, trust_pickle: bool, force: bool) -
             raise CLIError(refusal(path))
         own = (sb3_metadata(path) or {}).get("env_id")
     if env is None:  # no --env: the agent's own env id
+        if own is not None and own not in ENV_IDS:  # an SB3 zip's (agent files: read_metadata)
+            raise CLIError(
+                f"{path} records env id {own!r}, not an octscan id ({', '.join(ENV_IDS)}); "
+                "pass --env ID (and --force) to run it on one"
+            )
         return own
     if own is None:
         warn(f"{path} records no env id; cannot check it against {env}")
@@ -126,8 +132,8 @@ def add_policy_options(p: argparse.ArgumentParser, env_default: str) -> None:
         type=env_id,
         default=None,
         help=(
-            f"environment id (default: an agent's own; {BACKLASH_ENV} for the inverse-backlash "
-            f"policies; else {env_default})"
+            f"environment id; if not given: an agent's own, {BACKLASH_ENV} for the "
+            f"inverse-backlash policies, else {env_default}"
         ),
     )
     p.set_defaults(env_default=env_default)
@@ -149,7 +155,10 @@ def add_evaluate(sub: Any) -> None:
     from agents.seeds import HELD_OUT_SEED
 
     e = sub.add_parser(
-        "evaluate", help="evaluate a policy over seeded episodes", formatter_class=Formatter
+        "evaluate",
+        help="evaluate a policy over seeded episodes",
+        description="evaluate a policy over seeded episodes",
+        formatter_class=Formatter,
     )
     add_policy_options(e, "OCTScan-v0")
     e.add_argument("--episodes", type=positive_int, default=10, help="number of episodes")
@@ -243,6 +252,7 @@ def add_models(sub: Any) -> None:
     mo = sub.add_parser(
         "models",
         help="list the shipped agents (name, algo, env, held-out score)",
+        description="list the shipped agents (name, algo, env, held-out score)",
         formatter_class=Formatter,
     )
     add_json(mo, "the list")

@@ -218,20 +218,31 @@ def _convert(hint: Any, value: Any) -> Any:
 def from_dict(cls: type[T], data: Mapping[str, Any] | T | None) -> T:
     """Build dataclass ``cls`` from a nested mapping; the nesting follows the field types.
 
-    Unknown keys are rejected at every level; lists become tuples.
+    Unknown keys, and missing keys of fields without a default, are rejected at every level
+    (:class:`ConfigError`); lists become tuples.
     """
-    if data is None:
-        return cls()
     if isinstance(data, cls):
         return data
-    if not isinstance(data, Mapping):
+    if data is not None and not isinstance(data, Mapping):
         raise ConfigError(
             f"{cls.__name__} expects a mapping (or a {cls.__name__}), got {type(data).__name__}"
         )
+    data = {} if data is None else data
     fields = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
     unknown = sorted(str(k) for k in set(data) - fields)
     if unknown:
         raise ConfigError(f"unknown {cls.__name__} keys {unknown}; valid keys are {sorted(fields)}")
+    required = [
+        f.name
+        for f in dataclasses.fields(cls)  # type: ignore[arg-type]
+        if f.init and f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
+    ]
+    missing = [k for k in required if k not in data]
+    if missing:
+        raise ConfigError(
+            f"{cls.__name__} needs the keys {missing} (required, no default); "
+            f"got {sorted(str(k) for k in data)}"
+        )
     hints = _hints(cls)
     return cls(**{k: _convert(hints[k], v) for k, v in data.items()})
 

@@ -267,6 +267,12 @@ class QPVisualServo:
         config: ServoConfig | None = None,
         **overrides: Any,
     ) -> None:
+        if not isinstance(robot, RobotConfig) or not isinstance(camera, CameraConfig):
+            raise ConfigError(
+                f"QPVisualServo(robot, camera) takes a RobotConfig and a CameraConfig, got "
+                f"{type(robot).__name__} and {type(camera).__name__}; for an OCTScan env use "
+                "QPVisualServo.from_env(env)"
+            )
         cfg = servo_config(config, overrides)
         self.config = cfg
         self.kin = Kinematics(robot, camera)

@@ -83,6 +83,14 @@ def test_a_non_finite_oct_gap_is_refused_by_the_safe_servo(gap: float) -> None:
     assert np.all(np.isfinite(pol.predict(obs)[0]))
 
 
+def test_the_servo_takes_robot_and_camera_configs() -> None:
+    from octscan_env.config import CameraConfig
+    from octscan_env.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=r"RobotConfig and a CameraConfig.*from_env"):
+        QPVisualServo(None, CameraConfig())  # type: ignore[arg-type]
+
+
 def test_a_zero_normal_is_refused() -> None:
     env = gym.make("OCTScan-v0")
     obs, _ = env.reset(seed=0)

@@ -274,3 +274,20 @@ def test_a_path_longer_than_the_episode_warns_at_construction() -> None:
 def test_a_start_noise_that_lands_on_the_joint_limits_is_refused() -> None:
     with pytest.raises(ConfigError, match=r"start_noise\[1\].*must be <= 1.0 rad"):
         gym.make("OCTScan-v0", config={"task": {"start_noise": [2.0, 3.0]}})
+
+
+@pytest.mark.parametrize("bad", [{"seed": -1}, {"options": {"x": 1}}])
+@pytest.mark.parametrize("env_id", IDS)
+def test_a_failed_first_reset_leaves_a_usable_env(env_id: str, bad: dict) -> None:
+    """gym.make's env: a first reset that raised, then a good one, then steps. Under gymnasium
+    1.4's passive env checker every step after that raised a TypeError for good (the ids are
+    registered without it; the env checks its own input, check_env is run above)."""
+    env = gym.make(env_id)
+    with pytest.raises((gym.error.Error, ValueError)):
+        env.reset(**bad)
+    obs, _ = env.reset(seed=0)
+    for _ in range(3):
+        obs, *_ = env.step(env.action_space.sample())
+    assert env.observation_space.contains(obs)
+    env.close()
+

@@ -133,10 +133,9 @@ def test_redraws_are_bounded() -> None:
 def test_a_failed_draw_needs_a_reset_and_the_next_seed_can_succeed() -> None:
     """A reset that finds no feasible scene leaves no episode: step asks for a reset instead of
     going on with the last scene, and a reset with another seed works (concave walls of 60-80
-    mm, where some seeds find none in 30 draws; gymnasium's checker is off: it keeps no first
-    observation after an exception on the first reset, as the error message says)."""
+    mm, where some seeds find none in 30 draws)."""
     sc = {"kind": "random", "surfaces": ["concave"], "cylinder_radius": [60.0, 80.0]}
-    env = gym.make("OCTScan-v0", scenario=sc, disable_env_checker=True)
+    env = gym.make("OCTScan-v0", scenario=sc)
     env.reset(seed=80001)
     env.step(np.zeros(5))
     with pytest.raises(UnreachableError, match="no feasible scene in 30 draws"):

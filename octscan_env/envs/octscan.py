@@ -142,7 +142,9 @@ class OCTScanEnv(gym.Env):
       ``vision.image_observation`` (default True: the observation is unchanged); a vision id
       refuses the model-sensing disturbances (``psi_deg``, ``dropout_prob``, ...), a model id the
       ``vision`` settings (``image_size``, ...), and the ideal robot the backlash widths and model
-      errors, which they used to ignore.
+      errors, which they used to ignore; the ids are registered without gymnasium's passive env
+      checker (``disable_env_checker=True``: after a first reset that raised, it broke every
+      later step), same trajectories.
     """
 
     metadata: dict[str, Any] = {"render_modes": ["rgb_array"], "render_fps": 10}  # noqa: RUF012
@@ -216,9 +218,7 @@ class OCTScanEnv(gym.Env):
                 self._state = None  # no episode: step() asks for a reset, not the last scene's
                 raise UnreachableError(
                     f"{e}. Reset with another seed, or widen the ScenarioConfig ranges (or raise "
-                    "max_draws); after a failure on an env's first reset, make the env anew: "
-                    "gymnasium's env checker (on in gym.make) then keeps no first observation and "
-                    "its first step raises a TypeError"
+                    "max_draws)"
                 ) from e
         self.sim.set_model(*self.robot_model.sample_episode(rng))
         dmm, drad = self.cfg.task.start_noise

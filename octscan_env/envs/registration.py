@@ -33,5 +33,12 @@ def register_envs() -> None:
                 entry_point=ENTRY_POINT,
                 vector_entry_point=VECTOR_ENTRY_POINTS.get(env_id),
                 max_episode_steps=MAX_EPISODE_STEPS,
+                # gymnasium 1.4's PassiveEnvChecker sets its "checked" flags before the call it
+                # checks: after a first reset that raised (a bad seed, an option, a random scene
+                # with no feasible draw) every later step raised a TypeError, even after a good
+                # reset. The env checks its own actions, options and observations, and the tests
+                # run gymnasium's and SB3's check_env; gym.make(ID, disable_env_checker=False)
+                # still wraps it.
+                disable_env_checker=True,
                 kwargs=dict(kwargs),
             )

@@ -290,4 +290,3 @@ def test_a_failed_first_reset_leaves_a_usable_env(env_id: str, bad: dict) -> Non
         obs, *_ = env.step(env.action_space.sample())
     assert env.observation_space.contains(obs)
     env.close()
-

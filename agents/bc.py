@@ -113,6 +113,37 @@ def fit(
     return losses
 
 
+def check_agent_output(out: str | Path) -> None:
+    """``out`` names an agent file (``PATH.agent.zip``) or a directory: a ``.zip`` name without
+    ``.agent.zip`` is refused (it would become a directory), as an existing non-directory."""
+    from agents.agent_file import AGENT_SUFFIX
+
+    p = Path(out).expanduser()
+    if p.name.endswith(AGENT_SUFFIX):
+        return
+    if p.suffix.lower() == ".zip":
+        raise ValueError(
+            f"--out {out}: an agent file name must end in {AGENT_SUFFIX} (e.g. "
+            f"{p.name.removesuffix(p.suffix)}{AGENT_SUFFIX}); or give a directory"
+        )
+    if p.exists() and not p.is_dir():
+        raise ValueError(
+            f"--out {out}: exists and is not a directory (give a directory or PATH{AGENT_SUFFIX})"
+        )
+
+
+def agent_output(out: str | Path, env_id: str, prefix: str = "bc") -> Path:
+    """The file an imitation run writes: ``out`` itself when it ends in ``.agent.zip``, else
+    ``out/<prefix>_<env>.agent.zip`` (``out`` a directory)."""
+    from agents.agent_file import AGENT_SUFFIX
+
+    check_agent_output(out)
+    p = Path(out).expanduser()
+    if p.name.endswith(AGENT_SUFFIX):
+        return p
+    return p / f"{prefix}_{env_id.removesuffix('-v0').lower()}{AGENT_SUFFIX}"
+
+
 def train_bc(
     dataset_name: str,
     out: str | Path,
@@ -128,8 +159,9 @@ def train_bc(
     import minari
     import torch
 
-    from agents.agent_file import AGENT_SUFFIX, save_agent
+    from agents.agent_file import save_agent
 
+    check_agent_output(out)  # before any work
     t0 = time.perf_counter()
     torch.manual_seed(seed)
     torch.set_num_threads(threads)  # a small MLP: more threads only contend on a shared machine
@@ -139,9 +171,7 @@ def train_bc(
     x, y = dataset_arrays(ds, env)
     model = new_model(env, net_arch, seed)
     losses = fit(model.policy, x, y, epochs, batch_size, lr, seed)
-    p = Path(out)
-    if not p.name.endswith(AGENT_SUFFIX):
-        p = p / f"bc_{env_id.removesuffix('-v0').lower()}{AGENT_SUFFIX}"
+    p = agent_output(out, env_id)
     meta = {
         "algo": "bc",
         "env_id": env_id,
@@ -163,4 +193,12 @@ def train_bc(
     return save_agent(model, p, meta)
 
 
-__all__ = ["dataset_arrays", "episode_arrays", "fit", "new_model", "train_bc"]
+__all__ = [
+    "agent_output",
+    "check_agent_output",
+    "dataset_arrays",
+    "episode_arrays",
+    "fit",
+    "new_model",
+    "train_bc",
+]

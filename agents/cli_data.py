@@ -13,7 +13,10 @@ from pathlib import Path
 from typing import Any
 
 from agents.cli.common import (
+    CLIError,
     Formatter,
+    check_directory,
+    check_output,
     env_kwargs,
     non_negative_int,
     positive_float,
@@ -80,9 +83,34 @@ def _check_local_dataset(name: str) -> None:
         )
 
 
+DAGGER_EPISODES = 40  # --dagger-episodes default
+
+
+def check_bc_out(out: str) -> None:
+    """``bc --out``: a directory (existing or to create) or a writable ``PATH.agent.zip``, as
+    ``train --out`` is checked (before any work; creates nothing)."""
+    from agents.agent_file import AGENT_SUFFIX
+    from agents.bc import check_agent_output
+
+    try:
+        check_agent_output(out)
+    except ValueError as exc:
+        raise CLIError(str(exc)) from None
+    if Path(out).expanduser().name.endswith(AGENT_SUFFIX):
+        check_output(out, "--out")
+    else:
+        check_directory(Path(out).expanduser(), "--out", out)
+
+
 def cmd_bc(args: argparse.Namespace) -> int:
     from agents.bc import train_bc
 
+    if args.dagger_episodes is not None and not args.dagger_rounds:
+        raise CLIError(
+            f"--dagger-episodes {args.dagger_episodes} is for DAgger: give --dagger-rounds N "
+            "(N >= 1) too, or leave it out"
+        )
+    check_bc_out(args.out)
     _check_local_dataset(args.dataset)
     if args.dagger_rounds:
         from agents.dagger import train_dagger
@@ -91,10 +119,12 @@ def cmd_bc(args: argparse.Namespace) -> int:
             args.dataset,
             args.out,
             rounds=args.dagger_rounds,
-            episodes=args.dagger_episodes,
+            episodes=args.dagger_episodes or DAGGER_EPISODES,
             epochs=args.epochs,
             seed=args.seed,
             command=_command(),
+            batch_size=args.batch_size,
+            lr=args.lr,
         )
         print(f"saved {path}")
         return 0
@@ -149,6 +179,16 @@ def cmd_benchmark(args: argparse.Namespace) -> int:
     if args.leaderboard:
         from agents.leaderboard import leaderboard
 
+        # every leaderboard row is a fixed policy, run on its own tasks; its JSON is PATH.json
+        given = [f for f, v in (("--policy", args.policy), ("--json", args.json)) if v is not None]
+        given += ["--force"] if args.force else []
+        if given:
+            raise CLIError(
+                f"--leaderboard runs every row (its own policies, each on its own env) and writes "
+                f"{Path(args.leaderboard).with_suffix('.json')}: leave out {', '.join(given)}"
+            )
+        check_output(str(Path(args.leaderboard).with_suffix(".json")), "--leaderboard's JSON")
+
         board = leaderboard(args.leaderboard, tasks, args.episodes)
         print(board["markdown"])
         print(f"wrote {args.leaderboard} and {Path(args.leaderboard).with_suffix('.json')}")
@@ -200,27 +240,36 @@ def add_parsers(sub: Any) -> None:
         default=0,
         help="after BC, DAgger rounds (clone rolled out, states labelled by the QP servo)",
     )
-    b.add_argument("--dagger-episodes", type=positive_int, default=40, help="rollouts per round")
+    b.add_argument(
+        "--dagger-episodes",
+        type=positive_int,
+        default=None,
+        help=f"with --dagger-rounds: rollouts per round (default: {DAGGER_EPISODES})",
+    )
     b.set_defaults(func=cmd_bc, outputs={})
 
     from agents.benchmark import TASK_NAMES
 
     k = parser("benchmark", "the fixed benchmark suite on held-out seeds (or the leaderboard)")
-    k.add_argument("--policy", default=None, help=POLICY_HELP)
+    k.add_argument("--policy", default=None, help=f"{POLICY_HELP} (or --leaderboard)")
     k.add_argument(
         "--episodes",
         type=positive_int,
         default=None,
-        help="episodes per task (None: 20 in model mode, 10 in vision mode)",
+        help="episodes per task (default: 20 per model-mode task, 10 per vision task)",
     )
     k.add_argument(
         "--tasks", default=None, help=f"comma-separated subset of {','.join(TASK_NAMES)} (all)"
     )
-    k.add_argument("--force", action="store_true", help="run agents on tasks of other env ids")
+    k.add_argument(
+        "--force", action="store_true", help="with --policy: run an agent on tasks of other env ids"
+    )
     k.add_argument(
         "--threads", type=positive_int, default=1, help="torch threads of agent policies"
     )
-    k.add_argument("--json", metavar="PATH", default=None, help="write the results as JSON")
+    k.add_argument(
+        "--json", metavar="PATH", default=None, help="write the results as JSON (with --policy)"
+    )
     k.add_argument(
         "--leaderboard",
         metavar="PATH.md",

@@ -4,19 +4,25 @@
 env (``env_kwargs``: ``gym.make`` keywords, validated into an
 :class:`~octscan_env.config.EnvConfig`), the servo (``servo_kwargs``: fields of
 :class:`~baselines.servo.ServoConfig`) and the SB3 algorithm (``algo_kwargs``, checked against
-the algorithm's constructor). Unknown keys are rejected at every level.
+the algorithm's constructor; ``policy_kwargs`` against the SB3 policy's). Unknown keys are
+rejected at every level; :func:`validate` also checks, before any env is built, the values that
+SB3 would refuse only later or silently misuse (``net_arch``, ``learning_rate``, ``batch_size``,
+``gamma``, ...: :data:`ALGO_RANGES`).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import inspect
+import math
+import numbers
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from octscan_env.config import check_types, from_dict, require
+from octscan_env.config.base import interval, require_int
 from octscan_env.errors import ConfigError
 
 ALGOS = ("sac", "td3", "ppo")
@@ -48,6 +54,40 @@ ALGO_DEFAULTS: dict[str, dict[str, Any]] = {
 }
 # keys of algo_kwargs train() sets itself
 RESERVED_ALGO_KEYS = ("policy", "env", "seed", "device", "tensorboard_log", "policy_kwargs")
+MAX_BUFFER_SIZE = 10_000_000  # replay transitions (GBs of observations): more is a typo, not a run
+# SB3 algo_kwargs checked by value before any env is built: key -> (int or float, interval);
+# ent_coef, train_freq and gradient_steps take other forms too (_check_algo_values)
+ALGO_RANGES: dict[str, tuple[type, str]] = {
+    "learning_rate": (float, "(0, inf)"),
+    "buffer_size": (int, f"[1, {MAX_BUFFER_SIZE}]"),
+    "batch_size": (int, "[1, inf)"),
+    "learning_starts": (int, "[0, inf)"),
+    "n_steps": (int, "[1, inf)"),
+    "n_epochs": (int, "[1, inf)"),
+    "gamma": (float, "[0, 1]"),
+    "tau": (float, "(0, 1]"),
+    "gae_lambda": (float, "[0, 1]"),
+    "clip_range": (float, "(0, inf)"),
+    "vf_coef": (float, "[0, inf)"),
+    "max_grad_norm": (float, "(0, inf)"),
+    "policy_delay": (int, "[1, inf)"),
+    "target_update_interval": (int, "[1, inf)"),
+    "target_policy_noise": (float, "[0, inf)"),
+    "target_noise_clip": (float, "[0, inf)"),
+}
+OPTIONAL_RANGES: dict[str, tuple[type, str]] = {  # these may also be None (off)
+    "target_kl": (float, "(0, inf)"),
+    "clip_range_vf": (float, "(0, inf)"),
+}
+# policy_kwargs checked by value (net_arch: _check_net_arch); keys taking classes are refused
+POLICY_BOOLS = (
+    "use_sde",
+    "use_expln",
+    "squash_output",
+    "ortho_init",
+    "share_features_extractor",
+    "normalize_images",
+)
 
 
 FEATURE_SETS = ("full", "relative", "history")  # agents.residual.ResidualFeatures
@@ -122,8 +162,10 @@ def _plain(v: Any) -> Any:
     return v
 
 
-def validate(cfg: TrainConfig, algo: str, env_id: str) -> None:
-    """Check the nested settings against what they configure (env, servo, SB3 algorithm)."""
+def validate(cfg: TrainConfig, algo: str, env_id: str, n_envs: int = 1) -> None:
+    """Check the nested settings against what they configure (env, servo, SB3 algorithm: the
+    keys and the values of ``algo_kwargs`` and ``policy_kwargs``), before any env is built;
+    ``n_envs``: the training envs (PPO's rollout is ``n_steps * n_envs``)."""
     from baselines.servo import ServoConfig
     from octscan_env.envs.options import build_config
 
@@ -146,6 +188,172 @@ def validate(cfg: TrainConfig, algo: str, env_id: str) -> None:
     bad = sorted(set(cfg.algo_kwargs) - params)
     if bad:
         raise ConfigError(f"unknown algo_kwargs for {algo} {bad}; valid keys are {sorted(params)}")
+    _check_algo_values(dict(cfg.algo_kwargs), algo, n_envs, cfg.flat_features)
+    _check_policy_kwargs(dict(cfg.policy_kwargs), algo, cfg.flat_features)
+
+
+def _number(name: str, value: Any, kind: type, spec: str) -> None:
+    """``value`` is a ``kind`` (int: an integer; float: a finite real; never a bool) in ``spec``."""
+    if kind is int:
+        require_int(name, value)
+    elif isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise ConfigError(f"{name} must be a real number, got {value!r} ({type(value).__name__})")
+    elif not math.isfinite(value):
+        raise ConfigError(f"{name} must be finite, got {value!r}")
+    lo, hi, lo_open, hi_open = interval(spec)
+    if (value <= lo if lo_open else value < lo) or (value >= hi if hi_open else value > hi):
+        bound = f"{'>' if lo_open else '>='} {lo:g}" if hi == math.inf else f"in {spec}"
+        raise ConfigError(f"{name} must be {bound}, got {value!r}")
+
+
+def _check_algo_values(kw: dict[str, Any], algo: str, n_envs: int, flat: bool) -> None:
+    """The SB3 meaning of the common ``algo_kwargs`` (types and ranges; SB3 itself would fail
+    only after the envs are built, or, as ``batch_size: 0``, train on empty minibatches)."""
+    for key, (kind, spec) in ALGO_RANGES.items():
+        if key in kw:
+            _number(f"algo_kwargs.{key}", kw[key], kind, spec)
+    for key, (kind, spec) in OPTIONAL_RANGES.items():
+        if kw.get(key) is not None:
+            _number(f"algo_kwargs.{key}", kw[key], kind, spec)
+    if "ent_coef" in kw:
+        _check_ent_coef(kw["ent_coef"], algo)
+    if "gradient_steps" in kw:
+        require_int("algo_kwargs.gradient_steps", kw["gradient_steps"])
+        if kw["gradient_steps"] < 1 and kw["gradient_steps"] != -1:
+            raise ConfigError(
+                "algo_kwargs.gradient_steps must be >= 1 (or -1: as many as the env steps), "
+                f"got {kw['gradient_steps']}"
+            )
+    if "train_freq" in kw:
+        _check_train_freq(kw["train_freq"], n_envs)
+    if algo == "ppo" and kw.get("normalize_advantage", True) is not False:
+        # SB3 normalises the advantages over a minibatch and a rollout: one sample gives NaN
+        if kw.get("batch_size", 2) < 2:
+            raise ConfigError(
+                "algo_kwargs.batch_size must be >= 2 for ppo (advantage "
+                f"normalisation), got {kw['batch_size']}"
+            )
+        if kw.get("n_steps", 2) * n_envs < 2:
+            raise ConfigError(
+                f"algo_kwargs.n_steps x n_envs must be >= 2 for ppo, got {kw['n_steps']} x {n_envs}"
+            )
+    if algo != "ppo" and not flat and kw.get("n_steps", 1) != 1:
+        raise ConfigError(
+            f"algo_kwargs.n_steps {kw['n_steps']}: SB3's n-step returns need flat features "
+            "(set flat_features: true), or leave n_steps out"
+        )
+
+
+def _check_ent_coef(value: Any, algo: str) -> None:
+    if algo == "sac" and isinstance(value, str):
+        rest = value.removeprefix("auto")
+        try:
+            ok = value.startswith("auto") and (
+                rest == "" or (rest[0] == "_" and 0 < float(rest[1:]) < math.inf)
+            )
+        except ValueError:
+            ok = False
+        if not ok:
+            raise ConfigError(
+                f"algo_kwargs.ent_coef must be a number >= 0, 'auto' or 'auto_<initial value "
+                f"> 0>' (e.g. auto_0.05), got {value!r}"
+            )
+        return
+    _number("algo_kwargs.ent_coef", value, float, "[0, inf)")
+
+
+def _check_train_freq(value: Any, n_envs: int) -> None:
+    """An integer >= 1 (env steps), or ``[N, "step" | "episode"]``."""
+    n, unit = (
+        tuple(value) if isinstance(value, list | tuple) and len(value) == 2 else (value, "step")
+    )
+    if (
+        isinstance(n, bool)
+        or not isinstance(n, numbers.Integral)
+        or n < 1
+        or unit
+        not in (
+            "step",
+            "episode",
+        )
+    ):
+        raise ConfigError(
+            "algo_kwargs.train_freq must be an integer >= 1 (env steps) or [N, 'step' | "
+            f"'episode'] with N >= 1, got {value!r}"
+        )
+    if unit == "episode" and n_envs > 1:
+        raise ConfigError(
+            f"algo_kwargs.train_freq in episodes needs one training env (SB3), not {n_envs}"
+        )
+
+
+def _check_policy_kwargs(pk: dict[str, Any], algo: str, flat: bool) -> None:
+    """``policy_kwargs``: keys of the SB3 policy's constructor, values of the right kind."""
+    from agents.agent_file import FORBIDDEN_KWARGS, MAX_KWARG_SUM
+    from agents.residual import algo_class
+
+    policy = algo_class(algo).policy_aliases["MlpPolicy" if flat else "MultiInputPolicy"]
+    sig = inspect.signature(policy.__init__)
+    valid = {p for p in sig.parameters if p != "self"} - {
+        "observation_space",
+        "action_space",
+        "lr_schedule",
+    }
+    bad = sorted(set(pk) - valid)
+    if bad:
+        raise ConfigError(f"unknown policy_kwargs for {algo} {bad}; valid keys are {sorted(valid)}")
+    for key in sorted(FORBIDDEN_KWARGS & set(pk)):
+        if not callable(pk[key]):
+            raise ConfigError(
+                f"policy_kwargs.{key} takes a Python class, got {pk[key]!r}: it cannot be set "
+                "in a config file; leave it out"
+            )
+    for key in POLICY_BOOLS:
+        if key in pk and not isinstance(pk[key], bool):
+            raise ConfigError(f"policy_kwargs.{key} must be true or false, got {pk[key]!r}")
+    if "log_std_init" in pk:
+        _number("policy_kwargs.log_std_init", pk["log_std_init"], float, "[-20, 2]")
+    if "n_critics" in pk:
+        _number("policy_kwargs.n_critics", pk["n_critics"], int, "[1, 10]")
+    for key in ("optimizer_kwargs", "features_extractor_kwargs"):
+        if pk.get(key) is not None and not isinstance(pk[key], Mapping):
+            raise ConfigError(f"policy_kwargs.{key} must be a mapping, got {pk[key]!r}")
+    if pk.get("net_arch") is not None:
+        total = _check_net_arch(pk["net_arch"], algo)
+        if total > MAX_KWARG_SUM:  # the agent file would refuse it after training
+            raise ConfigError(
+                f"policy_kwargs.net_arch: the layer widths sum to {total} > {MAX_KWARG_SUM}, "
+                "more than an agent file holds"
+            )
+
+
+def _check_net_arch(arch: Any, algo: str) -> int:
+    """A list of layer widths (ints >= 1), or a dict of such lists keyed ``pi`` + ``qf``
+    (sac/td3) or ``pi`` / ``vf`` (ppo), as SB3 takes it; returns the sum of the widths."""
+    keys = ("pi", "vf") if algo == "ppo" else ("pi", "qf")
+    form = (
+        "a list of layer widths (integers >= 1, e.g. [128, 128]) or a mapping of such lists "
+        f"with the keys {' and '.join(keys) if algo != 'ppo' else 'pi and/or vf'}"
+    )
+
+    def widths(x: Any, where: str) -> int:
+        ok = isinstance(x, list | tuple) and all(
+            isinstance(w, numbers.Integral) and not isinstance(w, bool) and w >= 1 for w in x
+        )
+        if not ok:
+            raise ConfigError(f"{where} must be {form}, got {x!r}")
+        return int(sum(x))
+
+    if not isinstance(arch, Mapping):
+        return widths(arch, "policy_kwargs.net_arch")
+    extra = sorted(str(k) for k in set(arch) - set(keys))
+    missing = [] if algo == "ppo" else [k for k in keys if k not in arch]
+    if extra or missing:
+        raise ConfigError(
+            f"policy_kwargs.net_arch must be {form} ({algo}); got the keys "
+            f"{sorted(str(k) for k in arch)}"
+        )
+    return sum(widths(v, f"policy_kwargs.net_arch.{k}") for k, v in arch.items())
 
 
 def _algo_params(algo: str) -> set[str]:
@@ -164,7 +372,14 @@ def load_train_config(path: str | Path | None, algo: str) -> TrainConfig:
 
         p = Path(path)
         try:
-            loaded = yaml.safe_load(p.read_text())
+            loaded = yaml.safe_load(p.read_text(encoding="utf-8"))
+        except UnicodeDecodeError as e:
+            raise ConfigError(
+                f"{p}: not a UTF-8 text file (byte {e.object[e.start]:#04x} at position "
+                f"{e.start}); the config must be a YAML file"
+            ) from None
+        except IsADirectoryError:
+            raise ConfigError(f"{p}: is a directory; the config must be a YAML file") from None
         except yaml.YAMLError as e:
             raise ConfigError(f"{p}: not valid YAML ({str(e).splitlines()[0]})") from e
         except OSError as e:
@@ -177,4 +392,6 @@ def load_train_config(path: str | Path | None, algo: str) -> TrainConfig:
     except ConfigError as e:
         raise ConfigError(f"{path}: {e}" if path else str(e)) from e
     algo_kwargs = {**ALGO_DEFAULTS.get(algo, {}), **dict(cfg.algo_kwargs)}
+    if isinstance(algo_kwargs.get("train_freq"), list):  # YAML's [N, "step"]: SB3 takes a tuple
+        algo_kwargs["train_freq"] = tuple(algo_kwargs["train_freq"])
     return dataclasses.replace(cfg, algo_kwargs=algo_kwargs)

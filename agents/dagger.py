@@ -16,7 +16,14 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from agents.bc import dataset_arrays, episode_arrays, fit, new_model
+from agents.bc import (
+    agent_output,
+    check_agent_output,
+    dataset_arrays,
+    episode_arrays,
+    fit,
+    new_model,
+)
 from agents.dataset import check_demo_seeds
 
 DAGGER_SEED = 6_000  # first env seed of the DAgger rollouts (training range, after the demos)
@@ -73,14 +80,19 @@ def train_dagger(
     round_epochs: int = 10,
     seed: int = 0,
     command: str | None = None,
+    batch_size: int = 256,
+    lr: float = 1e-3,
 ) -> Path:
-    """BC on the dataset, then ``rounds`` DAgger rounds of ``episodes`` rollouts each."""
+    """BC on the dataset, then ``rounds`` DAgger rounds of ``episodes`` rollouts each (every fit
+    with minibatches of ``batch_size`` and Adam's ``lr``); writes ``out`` (a directory ->
+    ``DIR/dagger_<env>.agent.zip``)."""
     import minari
     import torch
     from tqdm.auto import tqdm
 
     from agents.agent_file import save_agent
 
+    check_agent_output(out)  # before any work
     t0 = time.perf_counter()
     torch.manual_seed(seed)
     torch.set_num_threads(1)
@@ -88,12 +100,12 @@ def train_dagger(
     env = ds.recover_environment()
     x, y = dataset_arrays(ds, env)
     model = new_model(env, (256, 256), seed)
-    losses = fit(model.policy, x, y, epochs, 256, 1e-3, seed)
+    losses = fit(model.policy, x, y, epochs, batch_size, lr, seed)
     for r in tqdm(range(rounds), desc="dagger rounds", leave=False):
         xr, yr = dagger_round(model, env, episodes, DAGGER_SEED + r * episodes)
         x = {k: np.concatenate([x[k], xr[k]]) for k in x}
         y = np.concatenate([y, yr])
-        losses = fit(model.policy, x, y, round_epochs, 256, 1e-3, seed + r + 1)
+        losses = fit(model.policy, x, y, round_epochs, batch_size, lr, seed + r + 1)
     meta = {
         "algo": "bc",
         "imitation": "dagger",
@@ -105,13 +117,18 @@ def train_dagger(
         "dagger_episodes_per_round": episodes,
         "dagger_seeds": [DAGGER_SEED, DAGGER_SEED + rounds * episodes - 1],
         "samples": len(y),
+        "epochs": epochs,
+        "round_epochs": round_epochs,
+        "batch_size": batch_size,
+        "lr": lr,
         "final_mse": losses[-1],
         "seed": seed,
         "wall_time_s": time.perf_counter() - t0,
         "command": command,
     }
+    path = agent_output(out, env.spec.id, prefix="dagger")
     env.close()
-    return save_agent(model, out, meta)
+    return save_agent(model, path, meta)
 
 
 __all__ = ["DAGGER_SEED", "LabellingPolicy", "dagger_round", "train_dagger"]

@@ -87,6 +87,12 @@ def ppo_training_kwargs(cfg: TrainConfig, num_env_runners: int) -> dict[str, Any
         )
     out = {PPO_KEYS[k]: v for k, v in kw.items() if k in PPO_KEYS}
     out["train_batch_size_per_learner"] = int(kw.get("n_steps", 1024)) * max(1, num_env_runners)
+    if out.get("minibatch_size", 0) > out["train_batch_size_per_learner"]:  # RLlib's own check,
+        raise ConfigError(  # made here, before Ray starts
+            f"algo_kwargs batch_size {out['minibatch_size']} is larger than the train batch "
+            f"(n_steps x env runners = {out['train_batch_size_per_learner']}); lower it or raise "
+            "n_steps"
+        )
     return out
 
 
@@ -271,9 +277,11 @@ def train_rllib(
         raise ValueError(f"the rllib engine supports algo {list(RLLIB_ALGOS)}, got {algo!r}")
     if num_env_runners < 0:
         raise ValueError(f"num_env_runners must be >= 0, got {num_env_runners}")
-    check_train_args(algo, timesteps, 1, seed)
+    check_train_args(algo, timesteps, num_envs_per_env_runner, seed)
+    if Path(out_dir).exists() and not Path(out_dir).is_dir():
+        raise ConfigError(f"out_dir {out_dir} exists and is not a directory")
     cfg = load_train_config(config_path, algo)
-    validate(cfg, algo, env_id)
+    validate(cfg, algo, env_id, n_envs=num_envs_per_env_runner)
     if cfg.flat_features:
         raise ConfigError(
             "flat_features is an SB3-engine setting; the rllib engine always flattens the "
@@ -332,14 +340,17 @@ def _export(
     return path
 
 
-def cmd_train_rllib(args: Any) -> int:
-    """``octscan train --engine rllib ...`` (the ``train`` subcommand's parsed arguments)."""
+def check_rllib_args(args: Any) -> None:
+    """The ``train`` arguments the rllib engine cannot take (before any other check)."""
     if args.algo not in RLLIB_ALGOS:
-        raise SystemExit(
-            f"octscan: error: --engine rllib trains {list(RLLIB_ALGOS)}; pass --algo ppo"
-        )
+        raise ConfigError(f"--engine rllib trains {list(RLLIB_ALGOS)}; pass --algo ppo")
     if args.resume is not None:
-        raise SystemExit("octscan: error: --resume is not supported with --engine rllib")
+        raise ConfigError("--resume is not supported with --engine rllib")
+
+
+def cmd_train_rllib(args: Any) -> int:
+    """``octscan train --engine rllib ...`` (the ``train`` subcommand's parsed arguments, after
+    :func:`check_rllib_args` and the command's preflight, :mod:`agents.cli.training`)."""
     path = train_rllib(
         algo=args.algo,
         env_id=args.env,
@@ -357,6 +368,7 @@ def cmd_train_rllib(args: Any) -> int:
 
 __all__ = [
     "RLLIB_ALGOS",
+    "check_rllib_args",
     "cmd_train_rllib",
     "env_creator",
     "ppo_config",

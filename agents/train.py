@@ -311,7 +311,7 @@ def train(
     if Path(out_dir).exists() and not Path(out_dir).is_dir():
         raise ConfigError(f"out_dir {out_dir} exists and is not a directory")
     cfg = load_config(config_path, algo)
-    validate(cfg, algo, env_id)
+    validate(cfg, algo, env_id, n_envs=n_envs)
     check_resume(resume, replay_buffer, algo, timesteps, trust_pickle)
     kind = "residual" if cfg.residual else "pure"
     paths = new_run_paths(out_dir, name or f"{kind}_{algo}_{env_id.split('-')[0].lower()}")

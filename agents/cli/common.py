@@ -31,8 +31,9 @@ class Formatter(argparse.ArgumentDefaultsHelpFormatter):
         return "".join(indent + line for line in text.splitlines(keepends=True))
 
     def _get_help_string(self, action: argparse.Action) -> str | None:
-        # a None default means "not given": the help text says what happens then
-        if action.default is None:
+        # a None default means "not given", and the help text says what happens then; a help
+        # that states its default itself gets no second one
+        if action.default is None or "default" in (action.help or ""):
             return action.help
         return super()._get_help_string(action)
 

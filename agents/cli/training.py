@@ -1,5 +1,9 @@
 """``octscan train``: checks everything it can before training, removes a failed run's files.
 
+Both engines get the same checks first (:func:`preflight`: seed, ``--n-envs``, ``--out``, the
+YAML's keys and values, env keywords), and an option of the other engine is refused
+(:func:`check_engine_options`) rather than silently ignored.
+
 Ctrl-C: the files are kept (``agents.train.train`` may save a checkpoint on the way out; if the
 ``KeyboardInterrupt`` it re-raises carries a ``checkpoint`` attribute, its path is printed) and
 the command exits with status 130 and one line.
@@ -21,6 +25,19 @@ from agents.cli.common import (
     positive_int,
     seed_int,
 )
+from octscan_env.errors import ConfigError
+
+# options of one engine only: dest -> (engine, the value that means "not given"); the parser's
+# default is that value, the engine's own default is filled in later (ENGINE_DEFAULTS)
+ENGINE_OPTIONS: dict[str, tuple[str, Any]] = {
+    "threads": ("sb3", None),
+    "replay_buffer": ("sb3", None),
+    "trust_pickle": ("sb3", False),
+    "progress_bar": ("sb3", None),
+    "num_env_runners": ("rllib", None),
+    "ray_address": ("rllib", None),
+}
+ENGINE_DEFAULTS = {"threads": 1, "progress_bar": True, "num_env_runners": 2}
 
 
 def add_train(sub: Any) -> None:
@@ -43,36 +60,43 @@ def add_train(sub: Any) -> None:
         "--config", metavar="FILE.yaml", default=None, help="hyper-parameters (YAML mapping)"
     )
     tr.add_argument("--out", default="runs", help="output directory")
-    tr.add_argument("--n-envs", type=positive_int, default=1, help="parallel training envs")
+    tr.add_argument(
+        "--n-envs",
+        type=positive_int,
+        default=1,
+        help="parallel training envs (rllib: envs per env runner)",
+    )
     tr.add_argument(
         "--resume",
         metavar="CHECKPOINT.zip",
         default=None,
-        help="continue from a checkpoint of octscan train (needs --trust-pickle)",
+        help="sb3: continue from a checkpoint of octscan train (needs --trust-pickle)",
     )
     tr.add_argument(
         "--trust-pickle",
         action="store_true",
-        help="--resume loads the SB3 checkpoint and its replay buffer with pickle (can run code): "
-        "allow it for your own files",
+        help="sb3: --resume loads the SB3 checkpoint and its replay buffer with pickle (can run "
+        "code): allow it for your own files",
     )
     tr.add_argument(
         "--progress-bar",
         action=argparse.BooleanOptionalAction,
-        default=True,
-        help="show SB3's progress bar",
+        default=None,
+        help="sb3: show SB3's progress bar (default: shown)",
     )
     tr.add_argument(
         "--replay-buffer",
         metavar="FILE.pkl",
         default=None,
-        help="with --resume: the replay buffer to load (default: the checkpoint's own step count)",
+        help="sb3, with --resume: the replay buffer to load (default: the one saved with the "
+        "checkpoint's step count)",
     )
     tr.add_argument(
         "--threads",
         type=positive_int,
-        default=1,
-        help="torch threads (small MLPs train fastest on one; more only contend with the envs)",
+        default=None,
+        help=f"sb3: torch threads (default: {ENGINE_DEFAULTS['threads']}; small MLPs train "
+        "fastest on one, more only contend with the envs)",
     )
     tr.add_argument(
         "--engine",
@@ -81,45 +105,105 @@ def add_train(sub: Any) -> None:
         help="sb3, or rllib (PPO on Ray env runners; --n-envs = envs per runner)",
     )
     tr.add_argument(
-        "--num-env-runners", type=positive_int, default=2, metavar="K", help="rllib: env runners"
+        "--num-env-runners",
+        type=positive_int,
+        default=None,
+        metavar="K",
+        help=f"rllib: env runners (default: {ENGINE_DEFAULTS['num_env_runners']})",
     )
     tr.add_argument(
-        "--ray-address", metavar="ADDR", default=None, help="rllib: Ray cluster (default: local)"
+        "--ray-address",
+        metavar="ADDR",
+        default=None,
+        help="rllib: the Ray cluster to join (default: $RAY_ADDRESS, else a local Ray)",
     )
     tr.set_defaults(func=cmd_train, outputs={})
 
 
+def check_engine_options(args: argparse.Namespace) -> None:
+    """Refuse an option the chosen ``--engine`` does not use (it would be silently ignored), then
+    fill in the defaults of the engine's own options."""
+    for dest, (engine, unset) in ENGINE_OPTIONS.items():
+        value = getattr(args, dest, unset)
+        if engine != args.engine and value is not unset:
+            flag = "--" + dest.replace("_", "-")
+            if dest == "progress_bar":
+                flag = "--progress-bar" if value else "--no-progress-bar"
+            raise CLIError(
+                f"{flag} is an option of --engine {engine}; --engine {args.engine} does not use "
+                "it: leave it out"
+            )
+    for dest, default in ENGINE_DEFAULTS.items():
+        if getattr(args, dest, None) is None:
+            setattr(args, dest, default)
+
+
 def preflight(args: argparse.Namespace) -> None:
-    """Every check that does not need training: seed range, YAML, env keywords, resume, --out."""
+    """Every check that does not need training, for both engines: seed range and ``--n-envs``,
+    the YAML (keys, types, ranges, the SB3 values), env keywords, resume, ``--out``."""
     import gymnasium as gym
 
+    from agents.config import validate
     from agents.seeds import TRAIN_SEEDS
-    from agents.train import check_resume, load_config
+    from agents.train import MAX_N_ENVS, check_resume, check_train_args, load_config
 
     if not TRAIN_SEEDS[0] <= args.seed < TRAIN_SEEDS[1]:
         raise CLIError(
             f"--seed {args.seed}: training seeds must be in [{TRAIN_SEEDS[0]}, {TRAIN_SEEDS[1]})"
         )
-    if args.config is not None and not Path(args.config).is_file():
-        raise CLIError(f"--config {args.config}: no such file")
-    cfg = load_config(args.config, args.algo)  # validated: unknown keys, types, ranges
+    if args.n_envs > MAX_N_ENVS:  # a typo, not a run
+        per = "envs per env runner" if args.engine == "rllib" else "in-process envs"
+        raise CLIError(
+            f"--n-envs {args.n_envs}: at most {MAX_N_ENVS} {per} (each one is a Python env); "
+            + (
+                "for more, add env runners (--num-env-runners)"
+                if args.engine == "rllib"
+                else "for more, use the batched env (gym.make_vec, agents.vec_adapter)"
+            )
+        )
+    check_train_args(args.algo, args.timesteps, args.n_envs, args.seed)
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise CLIError(f"--out {args.out}: exists and is not a directory")
+    check_directory(out, "--out", args.out)
+    try:
+        cfg = load_config(check_config_file(args.config), args.algo)  # keys, types, ranges
+    except ConfigError as exc:  # its message starts with the file's name
+        raise CLIError(f"--config {exc}" if args.config else str(exc)) from exc
+    try:
+        validate(cfg, args.algo, args.env, n_envs=args.n_envs)  # env, servo, SB3 values
+    except ConfigError as exc:
+        raise CLIError(f"--config {args.config}: {exc}" if args.config else str(exc)) from exc
     gym.make(args.env, **dict(cfg.env_kwargs)).close()
     try:  # the file, algorithm, step count and trust of a checkpoint, read without unpickling
         check_resume(args.resume, args.replay_buffer, args.algo, args.timesteps, args.trust_pickle)
     except (ValueError, FileNotFoundError) as exc:
         raise CLIError(str(exc)) from exc
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise CLIError(f"--out {args.out}: exists and is not a directory")
-    check_directory(out, "--out", args.out)
+
+
+def check_config_file(config: str | None) -> str | None:
+    """``--config``: an existing regular file (its text is checked by the config loader)."""
+    if config is None:
+        return None
+    p = Path(config)
+    if p.is_dir():
+        raise CLIError(f"--config {config}: is a directory; give a YAML file")
+    if not p.exists():
+        raise CLIError(f"--config {config}: no such file")
+    if not p.is_file():
+        raise CLIError(f"--config {config}: not a regular file; give a YAML file")
+    return config
 
 
 def cmd_train(args: argparse.Namespace) -> int:
     import agents.train as training
 
+    check_engine_options(args)
     if args.engine == "rllib":  # scale-out on Ray (agents.rllib_engine)
-        from agents.rllib_engine import cmd_train_rllib
+        from agents.rllib_engine import check_rllib_args, cmd_train_rllib
 
+        check_rllib_args(args)  # --algo ppo, no --resume
+        preflight(args)
         return cmd_train_rllib(args)
     preflight(args)
     out = Path(args.out)

@@ -118,6 +118,15 @@ class ServoConfig:
     # never moves it (recover_mm does not fire on a measured indentation, and its 0.2 mm only
     # lets the probe crawl); 0: off
     stall_retreat_mm: float = 0.5
+    # in contact, the depth task asks to take out the estimated indentation (eta = min(eta_III,
+    # -indentation)): the paper's eta_III = -0.1 mm let the image task hold the tip ~1 mm in the
+    # tissue on the backlash robot, more than coverage's 1 mm tolerance (OCTScanBacklash-v0 random
+    # scene, seed 86061: 10 samples passed 1.1 mm in, coverage 0.76). QP servo, gated, 100
+    # random scenes per block, median coverage off -> on: OCTScanBacklash-v0 10000 0.986 -> 0.992,
+    # 73000 0.979 -> 0.980, 77000 0.972 -> 0.981, 78000 0.979 -> 0.987, 79000 0.983 -> 0.982,
+    # 86000 0.979 -> 0.985, 89000 0.985 -> 0.988 (the mean up 0.007-0.017 in each);
+    # OCTScanBacklashVision-v0 10000 0.979 -> 0.993, 89000 0.981 -> 0.988
+    contact_retract: bool = True
 
     # documented interval of every number (element-wise for tuples), checked by check_types
     RANGES: ClassVar[dict[str, str]] = {
@@ -552,7 +561,8 @@ class QPVisualServo:
                 # leave no motion toward the target for good; stepping it out gives the next
                 # step room (where the tip has to go down past it)
                 retreat = c.recover_mm
-        return obs, Guard(hold, allowance, a, room=room, retreat=retreat)
+        retract = ind if c.contact_retract and state == _CONTACT and ind > 0.0 else 0.0
+        return obs, Guard(hold, allowance, a, room=room, retreat=retreat, retract=retract)
 
     def _normal_shift(self, obs: dict[str, np.ndarray]) -> np.ndarray | None:
         """The true normal's predicted change since the last step, ``-S dp`` (3,) (``dp`` the
@@ -663,10 +673,11 @@ class Guard:
     cuts: np.ndarray | None = None  # (k, 5) 0/1 joint subsets of the bound's rows; None: all 31
     room: np.ndarray | None = None  # (P,) [mm] allowance before clipping at 0 (< 0: excess)
     retreat: float = 0.0  # [mm] forced step out of the deepest point (recover_mm), 0: none
+    retract: float = 0.0  # [mm] in contact: the depth task's eta at most -retract (contact_retract)
 
     def with_cuts(self, cuts: np.ndarray | None) -> Guard:
         """The same guard with other rows of the bound (``dataclasses.replace``, faster)."""
-        return Guard(self.hold, self.allowance, self.a, cuts, self.room, self.retreat)
+        return Guard(self.hold, self.allowance, self.a, cuts, self.room, self.retreat, self.retract)
 
 
 AT_BOUND_MM = 0.02  # [mm] a guarded point this close to its bound is at it (recover_mm)

@@ -226,6 +226,8 @@ class ServoQP:
         eta = self.eta[state]
         if guard is not None and guard.room is not None:
             eta = min(eta, float(guard.room[0]))  # never ask for more than the bound
+        if guard is not None and guard.retract > 0.0:  # contact_retract
+            eta = min(eta, -guard.retract)
         P, cost, nm, J_m_ins = self.objective(q, normal, (e0, e1), eta)
         if self.posture is not None:  # follow_plan: toward the sweep's pose, w (q + dq - q_p)^2
             P = P + np.diag(PLAN_WEIGHTS)

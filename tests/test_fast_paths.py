@@ -44,6 +44,8 @@ def _reference_problem(
     eta = c.eta[int(np.argmax(obs["contact"]))]
     if guard is not None and guard.room is not None:
         eta = min(eta, float(guard.room[0]))
+    if guard is not None and guard.retract > 0.0:
+        eta = min(eta, -guard.retract)
     objectives = [
         (c.chi_o, orientation_objective(jac["n"], m, jac["J_d"], pol.qp.tilt)),
         (c.chi_i, image_objective(jac["J"], e)),

@@ -187,15 +187,16 @@ def test_fusion_options_bad_input() -> None:
 
 def test_safe_servo_on_the_play_aware_estimate_covers_random_backlash_scenes() -> None:
     """``qp-play-estimator-safe`` (our safe servo on the play-aware estimate and inverse): on
-    held-out random scenes where the default QP servo, which does not compensate the play, leaves
-    samples unscanned (coverage 0.83 / 0.84, seeds 10000 and 10092), it covers the path, with no
-    violation."""
+    held-out random scenes where the QP servo, which does not compensate the play, leaves samples
+    unscanned (coverage 0.83 / 0.84, seeds 10000 and 10092, without contact_retract; 0.92 / 0.99
+    with it), it covers the path, with no violation."""
     from agents.benchmark import policy_factory
     from baselines.rollout import run_episode
+    from baselines.servo import QPVisualServo
 
     env = gym.make("OCTScanBacklash-v0", scenario="random", schedule="gated")
     safe_play = policy_factory("qp-play-estimator-safe")(env)
-    qp = policy_factory("qp")(env)
+    qp = QPVisualServo.from_env(env, contact_retract=False)
     for seed in (10000, 10092):
         assert run_episode(env, qp, seed).coverage < 0.9
         rec = run_episode(env, safe_play, seed)

@@ -302,7 +302,11 @@ def test_the_body_bound_allows_for_a_convex_walls_fall() -> None:
     assert S is not None and np.linalg.eigvalsh(S)[0] < -0.5 / 129.8  # the wall falls away
     assert servo.wall_shape(obs) is None  # the concave-only prior of the tilt rule
     planar = [
-        run_episode(env, QPVisualServo.from_env(env, convex_curvature=False, play=True), s)
+        run_episode(
+            env,
+            QPVisualServo.from_env(env, convex_curvature=False, play=True, contact_retract=False),
+            s,
+        )
         for s in (2, 3)
     ]
     assert all(r.coverage < 0.5 for r in planar)
@@ -545,10 +549,13 @@ def test_safe_servo_finishes_a_convex_cylinder_scene() -> None:
 def test_the_recovery_lets_a_drifted_vision_episode_finish() -> None:
     """Seed 10021 of the backlash-vision random scenes: without the recovery the drifted estimate
     holds the probe at its bound from sample 11 to the time limit; with it the path is scanned.
-    (The stalled servo's step out, stall_retreat_mm, also frees it, 100 steps later: off here.)"""
+    (The stalled servo's step out, stall_retreat_mm, also frees it, 100 steps later, and so does
+    contact_retract, which takes the indentation out: off here.)"""
     env = gym.make("OCTScanBacklashVision-v0", scenario="random")
     held = run_episode(
-        env, QPVisualServo.from_env(env, recover_mm=0.0, stall_retreat_mm=0.0), 10021
+        env,
+        QPVisualServo.from_env(env, recover_mm=0.0, stall_retreat_mm=0.0, contact_retract=False),
+        10021,
     )
     done = run_episode(env, QPVisualServo.from_env(env), 10021)
     assert not held.finished and held.coverage < 0.5
@@ -561,11 +568,12 @@ def test_the_bound_has_one_row_on_the_ideal_robot_and_every_subset_under_play() 
     guarded point) and over every joint subset on the backlash robot. Under the normal
     disturbance of Table I (psi = 33 deg, the paper's scene, timed) the subsets froze the tip at
     its bound on the tilted plane for ~100 steps, where sliding along the tissue needs a joint
-    that alone moves it in; the one row scans the path, with no violation."""
+    that alone moves it in; the one row scans the path, with no violation. (contact_retract, off
+    in the frozen servo, frees the subsets too.)"""
     assert not QPVisualServo.from_env(gym.make("OCTScan-v0")).config.play
     assert QPVisualServo.from_env(gym.make("OCTScanBacklash-v0")).config.play
     env = gym.make("OCTScan-v0", psi_deg=33.0)
-    frozen = run_episode(env, QPVisualServo.from_env(env, play=True), 0)
+    frozen = run_episode(env, QPVisualServo.from_env(env, play=True, contact_retract=False), 0)
     one_row = run_episode(env, QPVisualServo.from_env(env), 0)
     assert frozen.coverage < 0.5 and frozen.safety_violations == 0
     assert one_row.coverage > 0.95 and one_row.safety_violations == 0
@@ -610,9 +618,29 @@ def test_a_normal_turning_along_a_lumen_wall_does_not_let_the_body_in() -> None:
     the wall by 3.04 mm (seed 10005 of the safety sweep); carried along by -S dp it scans the
     path with the body under 2 mm."""
     env = gym.make("OCTScan-v0", config=LUMEN_191, psi_deg=62.0)
-    lagged = run_episode(env, QPVisualServo.from_env(env, normal_transport=False), 10005)
+    lagged = run_episode(
+        env, QPVisualServo.from_env(env, normal_transport=False, contact_retract=False), 10005
+    )
     carried = run_episode(env, QPVisualServo.from_env(env), 10005)
     assert lagged.safety_violations > 0
     assert carried.safety_violations == 0 and carried.finished and carried.coverage > 0.95
     assert carried.max_shaft_penetration < 2.0
     env.close()
+
+
+def test_in_contact_the_servo_takes_out_the_indentation() -> None:
+    """contact_retract: the paper's eta_III (-0.1 mm) let the image task hold the tip ~1.1 mm in
+    the tissue on the backlash robot, past coverage's 1 mm (held-out random scenes 86061 and
+    86031, coverage 0.76 each); asking the depth task for the whole estimated indentation
+    scans them, with less indentation and no violation."""
+    env = gym.make("OCTScanBacklash-v0", scenario="random")
+    on = QPVisualServo.from_env(env)
+    off = QPVisualServo.from_env(env, contact_retract=False)
+    assert on.config.contact_retract and not off.config.contact_retract
+    for seed in (86061, 86031):
+        old, new = run_episode(env, off, seed), run_episode(env, on, seed)
+        assert old.coverage < 0.8 and old.max_indentation > 1.0
+        assert new.finished and new.coverage > 0.95 and new.safety_violations == 0
+        assert new.max_indentation < old.max_indentation
+    obs, _ = env.reset(seed=86061)
+    assert on.guard(obs)[1].retract == 0.0  # not in contact: eta as the paper's

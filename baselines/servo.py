@@ -561,7 +561,12 @@ class QPVisualServo:
                 # leave no motion toward the target for good; stepping it out gives the next
                 # step room (where the tip has to go down past it)
                 retreat = c.recover_mm
-        retract = ind if c.contact_retract and state == _CONTACT and ind > 0.0 else 0.0
+        retract = ind if state == _CONTACT else 0.0  # contact_retract
+        if c.predict_latency and c.latency_steps == 1:  # the last increment may be realised
+            gap_pred = observed_gap(obs, c.range_mm)[0]  # (sensing latency: model sensing only)
+            in_contact = contact_index(np.asarray(obs["contact"]).tolist()) == _CONTACT
+            retract = -gap_pred if in_contact else 0.0
+        retract = max(retract, 0.0) if c.contact_retract else 0.0
         return obs, Guard(hold, allowance, a, room=room, retreat=retreat, retract=retract)
 
     def _normal_shift(self, obs: dict[str, np.ndarray]) -> np.ndarray | None:

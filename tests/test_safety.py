@@ -644,3 +644,26 @@ def test_in_contact_the_servo_takes_out_the_indentation() -> None:
         assert new.max_indentation < old.max_indentation
     obs, _ = env.reset(seed=86061)
     assert on.guard(obs)[1].retract == 0.0  # not in contact: eta as the paper's
+
+
+def test_under_latency_the_retraction_is_the_predicted_indentation() -> None:
+    """With one step of sensing latency the gap is a step old: the indentation to take out is
+    the one predicted after the last increment (predict_latency), else a retraction already
+    commanded is asked for twice (the one-step-latency sweep on OCTScanBacklash-v0: 32 of 40
+    finished, coverage 0.926, against 40 and 0.970 with the prediction)."""
+    _env, obs, pol = _in_contact("OCTScanBacklash-v0", backlash={"sensing_latency": 1})
+    assert pol.config.latency_steps == 1
+    o = {k: np.array(v, dtype=float) for k, v in obs.items()}
+    o["contact"] = np.array([0.0, 0.0, 1.0])
+    o["oct_gap"] = np.array([-0.6])  # 0.6 mm in, a step ago
+    jac = pol.kin.jacobians(o["q"])
+    m = o["normal"] / np.linalg.norm(o["normal"])
+    rate = m @ jac["J_r"]  # (5,) gap change per joint step
+    o["prev_action"] = 0.2 * rate / float(rate @ rate)  # the last step took 0.2 mm out
+    assert pol.guard(o)[1].retract == pytest.approx(0.4, abs=1e-9)
+    o["prev_action"] = 0.0 * rate
+    pol.reset()
+    assert pol.guard(o)[1].retract == pytest.approx(0.6, abs=1e-9)
+    o["prev_action"] = 1.0 * rate / float(rate @ rate)  # out of the tissue by now: no retraction
+    pol.reset()
+    assert pol.guard(o)[1].retract == 0.0

@@ -122,10 +122,11 @@ class ServoConfig:
     # -indentation)): the paper's eta_III = -0.1 mm let the image task hold the tip ~1 mm in the
     # tissue on the backlash robot, more than coverage's 1 mm tolerance (OCTScanBacklash-v0 random
     # scene, seed 86061: 10 samples passed 1.1 mm in, coverage 0.76). QP servo, gated, 100
-    # random scenes per block, median coverage off -> on: OCTScanBacklash-v0 10000 0.986 -> 0.992,
-    # 73000 0.979 -> 0.980, 77000 0.972 -> 0.981, 78000 0.979 -> 0.987, 79000 0.983 -> 0.982,
-    # 86000 0.979 -> 0.985, 89000 0.985 -> 0.988 (the mean up 0.007-0.017 in each);
-    # OCTScanBacklashVision-v0 10000 0.979 -> 0.993, 89000 0.981 -> 0.988
+    # random scenes per block (docs/results/scene_sweep*.json), median coverage off -> on:
+    # OCTScanBacklash-v0 10000 0.986 -> 0.992, 73000 0.979 -> 0.980, 77000 0.972 -> 0.981, 78000
+    # 0.979 -> 0.986, 79000 0.983 -> 0.982, 86000 0.979 -> 0.985, 89000 0.985 -> 0.988 (the mean
+    # up 0.007-0.044 in each); OCTScanBacklashVision-v0 10000 0.981 -> 0.993, 89000 0.982 -> 0.988.
+    # Under sensing latency the indentation taken out is the one predicted after the last step.
     contact_retract: bool = True
 
     # documented interval of every number (element-wise for tuples), checked by check_types

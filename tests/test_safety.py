@@ -458,9 +458,11 @@ def test_safe_servo_finishes_an_easy_backlash_episode() -> None:
 
 
 def test_latency_prediction_recovers_the_current_state() -> None:
-    """Ideal robot, one step late: q + last increment is the true q; pixels to first order."""
+    """Ideal robot, one step late: q + last increment is the true q; pixels to first order (on
+    the trajectory of the servo without contact_retract, whose steps into contact are larger:
+    the prediction is what is tested here)."""
     env = gym.make("OCTScan-v0", backlash={"sensing_latency": 1})
-    pol = QPVisualServo.from_env(env)
+    pol = QPVisualServo.from_env(env, contact_retract=False)
     assert pol.config.latency_steps == 1
     obs, _ = env.reset(seed=5)
     base = env.unwrapped

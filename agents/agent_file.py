@@ -35,6 +35,7 @@ from agents.errors import AgentError, AgentFileError, AgentMismatchError, Pickle
 from agents.mlp_policy import POLICY_FORMATS, check_mlp_metadata, load_mlp_agent
 from agents.space_json import same_layout, space_from_json, space_to_json
 from octscan_env.envs.registration import ENV_IDS
+from octscan_env.errors import ConfigError
 
 FORMAT = "octscan-agent"
 FORMAT_VERSION = 1
@@ -164,32 +165,14 @@ def _check_metadata(meta: Any, path: Path) -> dict[str, Any]:
 
 
 def _check_net_arch(arch: Any, algo: Any, path: Path) -> None:
-    """``policy_kwargs["net_arch"]``: a list of layer widths (ints >= 1), or a dict of such lists
-    keyed ``pi`` + ``qf`` (sac/td3) or ``pi`` / ``vf`` (ppo), as SB3 takes it."""
-    keys = ("pi", "vf") if algo == "ppo" else ("pi", "qf")
-    form = (
-        f"a list of layer widths (ints >= 1, e.g. [128, 128]) or a dict of such lists with the "
-        f"keys {list(keys)}"
-    )
+    """``policy_kwargs["net_arch"]`` by the training config's rule
+    (:func:`agents.config.check_net_arch`), as an :class:`AgentFileError` naming the file."""
+    from agents.config import check_net_arch
 
-    def widths(x: Any, where: str) -> None:
-        if not isinstance(x, list) or not all(
-            isinstance(w, int) and not isinstance(w, bool) and w >= 1 for w in x
-        ):
-            raise AgentFileError(f"{path}: policy_kwargs {where} must be {form}, got {x!r}")
-
-    if isinstance(arch, dict):
-        bad = sorted(str(k) for k in set(arch) - set(keys))
-        need = [] if algo == "ppo" else [k for k in keys if k not in arch]
-        if bad or need:
-            raise AgentFileError(
-                f"{path}: policy_kwargs net_arch must be {form} ({algo}); "
-                f"unexpected keys {bad}, missing {need}"
-            )
-        for k, v in arch.items():
-            widths(v, f"net_arch[{k!r}]")
-    else:
-        widths(arch, "net_arch")
+    try:
+        check_net_arch(arch, str(algo))
+    except ConfigError as e:
+        raise AgentFileError(f"{path}: {e}") from None
 
 
 def _int_sum(x: Any) -> int:

@@ -79,7 +79,7 @@ OPTIONAL_RANGES: dict[str, tuple[type, str]] = {  # these may also be None (off)
     "target_kl": (float, "(0, inf)"),
     "clip_range_vf": (float, "(0, inf)"),
 }
-# policy_kwargs checked by value (net_arch: _check_net_arch); keys taking classes are refused
+# policy_kwargs checked by value (net_arch: check_net_arch); keys taking classes are refused
 POLICY_BOOLS = (
     "use_sde",
     "use_expln",
@@ -319,7 +319,7 @@ def _check_policy_kwargs(pk: dict[str, Any], algo: str, flat: bool) -> None:
         if pk.get(key) is not None and not isinstance(pk[key], Mapping):
             raise ConfigError(f"policy_kwargs.{key} must be a mapping, got {pk[key]!r}")
     if pk.get("net_arch") is not None:
-        total = _check_net_arch(pk["net_arch"], algo)
+        total = check_net_arch(pk["net_arch"], algo)
         if total > MAX_KWARG_SUM:  # the agent file would refuse it after training
             raise ConfigError(
                 f"policy_kwargs.net_arch: the layer widths sum to {total} > {MAX_KWARG_SUM}, "
@@ -327,7 +327,7 @@ def _check_policy_kwargs(pk: dict[str, Any], algo: str, flat: bool) -> None:
             )
 
 
-def _check_net_arch(arch: Any, algo: str) -> int:
+def check_net_arch(arch: Any, algo: str) -> int:
     """A list of layer widths (ints >= 1), or a dict of such lists keyed ``pi`` + ``qf``
     (sac/td3) or ``pi`` / ``vf`` (ppo), as SB3 takes it; returns the sum of the widths."""
     keys = ("pi", "vf") if algo == "ppo" else ("pi", "qf")
@@ -350,8 +350,8 @@ def _check_net_arch(arch: Any, algo: str) -> int:
     missing = [] if algo == "ppo" else [k for k in keys if k not in arch]
     if extra or missing:
         raise ConfigError(
-            f"policy_kwargs.net_arch must be {form} ({algo}); got the keys "
-            f"{sorted(str(k) for k in arch)}"
+            f"policy_kwargs.net_arch must be {form} ({algo}); unexpected keys {extra}, "
+            f"missing {missing}"
         )
     return sum(widths(v, f"policy_kwargs.net_arch.{k}") for k, v in arch.items())
 

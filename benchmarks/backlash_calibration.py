@@ -18,7 +18,7 @@ import gymnasium as gym
 import numpy as np
 
 import octscan_env  # noqa: F401  (registers the ids)
-from agents.cli.common import finite_float, json_safe, positive_int, seed_int
+from agents.cli.common import check_run, finite_float, json_safe, positive_int, seed_int
 from baselines.servo import QPVisualServo
 from octscan_env.config import BacklashConfig
 from octscan_env.errors import OctscanError
@@ -105,8 +105,7 @@ def main() -> None:
     ap.add_argument("--pixel-noise", type=finite_float, default=None, help="[px]")
     ap.add_argument("--camera-estimate", choices=["board", "commanded", "true"], default=None)
     args = ap.parse_args()
-    if args.seed + args.episodes > 2**32:
-        ap.error(f"--seed {args.seed}: the episodes' seeds would pass 2**32 - 1")
+    check_run(ap, args.seed, args.episodes)
     kw: dict = {} if args.pixel_noise is None else {"pixel_noise": args.pixel_noise}
     if args.camera_estimate is not None:
         kw["camera_estimate"] = args.camera_estimate

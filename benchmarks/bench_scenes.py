@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from agents.cli.common import env_id, json_safe, positive_int, seed_int
+from agents.cli.common import check_run, env_id, json_safe, positive_int, seed_int
 from baselines.bench import bench_scenes, format_scenes
 
 if __name__ == "__main__":
@@ -20,8 +20,7 @@ if __name__ == "__main__":
     ap.add_argument("--ids", type=env_id, nargs="+", default=["OCTScan-v0", "OCTScanBacklash-v0"])
     ap.add_argument("--json", action="store_true", help="one-line JSON after the table")
     args = ap.parse_args()
-    if args.seed + args.runs * args.resets >= 2**32:
-        ap.error(f"--seed {args.seed}: the timed resets' seeds would pass 2**32 - 1")
+    check_run(ap, args.seed, args.runs * args.resets + 1, what="timed resets")
     res = bench_scenes(args.runs, args.resets, tuple(args.ids), args.seed)
     print(format_scenes(res))
     print(json.dumps(json_safe(res), indent=None if args.json else 2, allow_nan=False))

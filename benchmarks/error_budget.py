@@ -20,9 +20,8 @@ import gymnasium as gym
 
 import octscan_env  # noqa: F401  (registers the ids)
 from agents.cli.common import (
-    CLIError,
     atomic_output,
-    check_output,
+    check_run,
     json_safe,
     positive_int,
     seed_int,
@@ -96,12 +95,7 @@ def main() -> None:
     ap.add_argument("--seed", type=seed_int, default=10000, help="first env seed")
     ap.add_argument("--out", default="docs/results/error_budget.json", help="JSON of the rows")
     args = ap.parse_args()
-    if args.seed + args.episodes > 2**32:
-        ap.error(f"--seed {args.seed}: the episodes' seeds would pass 2**32 - 1")
-    try:  # before the episodes, which take minutes
-        check_output(args.out, "--out")
-    except CLIError as e:
-        ap.error(str(e))
+    check_run(ap, args.seed, args.episodes, args.out)  # before the episodes, which take minutes
     rows = error_budget(args.episodes, args.seed)
     data = {"episodes": args.episodes, "seed": args.seed, "rows": rows}
     text = json.dumps(json_safe(data), indent=1, allow_nan=False)

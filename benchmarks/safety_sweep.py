@@ -26,9 +26,8 @@ import numpy as np
 
 import octscan_env  # noqa: F401  (registers the ids)
 from agents.cli.common import (
-    CLIError,
     atomic_output,
-    check_output,
+    check_run,
     json_safe,
     non_negative_int,
     positive_int,
@@ -115,12 +114,7 @@ def main() -> None:
     args = ap.parse_args()
     if args.config is not None and not isinstance(args.config, dict):
         ap.error(f"--config must be a JSON object, got {args.config!r}")
-    if args.seed + args.episodes > 2**32:
-        ap.error(f"--seed {args.seed}: the episodes' seeds would pass 2**32 - 1")
-    try:  # before the runs, which take minutes
-        check_output(args.out, "--out")
-    except CLIError as e:
-        ap.error(str(e))
+    check_run(ap, args.seed, args.episodes, args.out)  # before the runs, which take minutes
     if args.config is not None and not args.table1:  # a bad config: one line, before any run
         for name in args.scenarios:
             env_id, kwargs = SCENARIOS[name]

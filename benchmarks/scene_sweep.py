@@ -33,7 +33,7 @@ from agents.benchmark import policy_factory
 from agents.cli.common import (
     add_env_kwarg,
     atomic_output,
-    check_output,
+    check_run,
     env_id,
     env_kwargs,
     json_safe,
@@ -250,10 +250,9 @@ def main() -> None:
     surfaces = tuple(args.surfaces)
     if args.episodes == 0 and args.fixed_episodes == 0:
         ap.error("--episodes and --fixed-episodes are both 0: nothing to run")
-    if args.seed + max(args.episodes, args.fixed_episodes) > 2**32:
-        ap.error(f"--seed {args.seed}: the episodes' seeds would pass 2**32 - 1")
+    # before the episodes, which take minutes
+    check_run(ap, args.seed, max(args.episodes, args.fixed_episodes), args.out)
     try:
-        check_output(args.out, "--out")  # before the episodes, which take minutes
         kw = env_kwargs(args.env_kwarg)
     except OctscanError as e:
         ap.error(str(e))

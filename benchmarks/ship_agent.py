@@ -15,7 +15,7 @@ from pathlib import Path
 import octscan_env  # noqa: F401
 from agents.agent_copy import copy_with_metadata
 from agents.agent_file import AGENT_SUFFIX, read_metadata
-from agents.cli.common import json_safe, positive_int, seed_int
+from agents.cli.common import check_run, json_safe, positive_int, seed_int
 from agents.registry import ALIASES
 from agents.seeds import HELD_OUT_SEED
 from octscan_env.errors import OctscanError
@@ -45,8 +45,7 @@ def main() -> None:
     args = ap.parse_args()
     if args.seed < HELD_OUT_SEED:
         ap.error(f"--seed {args.seed}: seeds must be held out (>= {HELD_OUT_SEED})")
-    if args.seed + args.episodes > 2**32:
-        ap.error(f"--seed {args.seed}: the episodes' seeds would pass 2**32 - 1")
+    check_run(ap, args.seed, args.episodes)
     try:  # before the evaluation
         check_name(args.name)
         meta = read_metadata(args.agent)

@@ -2,6 +2,7 @@ from __future__ import annotations
 
 import signal
 from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -29,3 +30,13 @@ def child_sigint() -> Callable[[], None]:
     """``preexec_fn`` giving a child SIGINT's default disposition: a suite started in the
     background of a non-interactive shell ignores SIGINT, and children inherit that."""
     return _sigint_default
+
+
+@pytest.fixture
+def work(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+    """An empty working directory; Minari datasets go beside it, not into it."""
+    d = tmp_path / "work"
+    d.mkdir()
+    monkeypatch.chdir(d)
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "datasets"))
+    return d

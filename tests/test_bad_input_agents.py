@@ -116,7 +116,7 @@ def test_load_policy_on_a_non_octscan_env_is_refused() -> None:
 def test_a_bad_net_arch_is_refused_on_read(tmp_path: Path, net_arch: Any) -> None:
     kwargs = {**shipped_meta()["policy_kwargs"], "net_arch": net_arch}
     path = edited(tmp_path, policy_kwargs=kwargs)
-    with pytest.raises(AgentFileError, match="policy_kwargs net_arch") as exc:
+    with pytest.raises(AgentFileError, match=r"policy_kwargs\.net_arch") as exc:
         read_metadata(path)
     assert str(path) in str(exc.value)
 

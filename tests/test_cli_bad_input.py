@@ -11,43 +11,15 @@ from typing import Any
 
 import numpy as np
 import pytest
+from cli_helpers import USAGE, fails, listing
 
 from agents.cli import build_parser, main
 
-USAGE, RUNTIME = 2, 1
-
-
-@pytest.fixture
-def work(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
-    """An empty working directory; Minari datasets go beside it, not into it."""
-    d = tmp_path / "work"
-    d.mkdir()
-    monkeypatch.chdir(d)
-    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "datasets"))
-    return d
-
-
-def _listing(d: Path) -> dict[str, int]:
-    return {str(p.relative_to(d)): p.stat().st_size for p in sorted(d.rglob("*"))}
-
-
-def _fails(argv: list[str], capsys: pytest.CaptureFixture[str], status: int = RUNTIME) -> str:
-    """Run ``argv``: it must exit ``status`` with one ``octscan: error:`` line (returned)."""
-    with pytest.raises(SystemExit) as exc:
-        main(argv)
-    code, err = exc.value.code, capsys.readouterr().err
-    if isinstance(code, str):  # printed by the interpreter at exit, status 1
-        err, code = err + code + "\n", 1
-    assert code == status, err
-    errors = [x for x in err.splitlines() if x.startswith("octscan: error:")]
-    assert len(errors) == 1, err
-    return errors[0]
-
 
 def _fails_cleanly(argv: list[str], d: Path, capsys: pytest.CaptureFixture[str], **kw: Any) -> str:
-    before = _listing(d)
-    line = _fails(argv, capsys, **kw)
-    assert _listing(d) == before, "files left behind"
+    before = listing(d)
+    line = fails(argv, capsys, **kw)
+    assert listing(d) == before, "files left behind"
     return line
 
 

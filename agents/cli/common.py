@@ -148,6 +148,24 @@ def add_json(p: argparse.ArgumentParser, what: str) -> None:
 
 
 # ----------------------------------------------------------------------------- output paths
+def check_run(
+    ap: argparse.ArgumentParser,
+    seed: int,
+    count: int,
+    out: str | None = None,
+    what: str = "episodes",
+) -> None:
+    """A script's run, checked before any of it (argparse's one-line error): ``count`` seeds from
+    ``seed`` fit numpy's 32-bit seeds, and ``out`` (``--out``) can be written."""
+    if seed + count > 2**32:
+        ap.error(f"--seed {seed}: the {what}' seeds would pass 2**32 - 1")
+    if out is not None:
+        try:
+            check_output(out, "--out")
+        except CLIError as e:
+            ap.error(str(e))
+
+
 def check_output(path: str | None, option: str, suffixes: Sequence[str] = ()) -> None:
     """Refuse an output path that cannot be written, before any work starts (creates nothing)."""
     if path is None:

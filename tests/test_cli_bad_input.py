@@ -150,6 +150,18 @@ def test_tracking_stats_say_how_many_episodes() -> None:
         ),
         (["benchmark", "--policy", "qp", "--tasks", ""], "empty task"),
         (["benchmark", "--policy", "qp", "--tasks", "ideal,"], "empty task"),
+        (
+            [
+                "evaluate",
+                "--episodes",
+                "1",
+                "--env-kwarg",
+                "psi_deg=10",
+                "--env-kwarg",
+                "psi_deg=20",
+            ],
+            "psi_deg given twice",
+        ),
     ],
     ids=lambda v: " ".join(v) if isinstance(v, list) else None,
 )
@@ -187,3 +199,22 @@ def test_record_refuses_an_output_path_ending_in_a_separator(
 ) -> None:
     line = _fails_cleanly(["record", "--out", out, "--max-steps", "2"], work, capsys)
     assert "ends with a path separator" in line
+
+
+@pytest.mark.parametrize("psi", ["400", "-1", "360"])
+def test_figure_psi_out_of_range_names_the_flag(
+    psi: str, work: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The range of PerceptionConfig.psi_deg, said of the flag the user typed."""
+    line = fails(["figure", "--psi", psi], capsys, status=USAGE)
+    assert "argument --psi: must be in [0, 360) deg" in line
+    assert listing(work) == {}
+
+
+def test_figure_checks_its_default_output_before_the_episode(
+    work: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    (work / "figures").write_text("a file where the default figures/ directory goes")
+    line = fails(["figure"], capsys)
+    assert "--out" in line and "figures" in line
+    assert listing(work) == {"figures": 48}

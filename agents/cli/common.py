@@ -98,6 +98,14 @@ def finite_float(value: str) -> float:
     return v
 
 
+def psi_deg(value: str) -> float:
+    """A normal-disturbance cone aperture psi [deg], in [0, 360) as ``PerceptionConfig`` takes it."""
+    v = finite_float(value)
+    if not 0.0 <= v < 360.0:
+        raise argparse.ArgumentTypeError(f"must be in [0, 360) deg, got {value!r}")
+    return v
+
+
 def _int(value: str) -> int:
     try:
         return int(value)
@@ -125,6 +133,8 @@ def env_kwargs(pairs: Sequence[str] | None) -> dict[str, Any]:
             raise CLIError(f"--env-kwarg expects KEY=VALUE, got {pair!r}")
         if key.strip() == "render_mode":
             raise CLIError("--env-kwarg render_mode: the command sets the render mode itself")
+        if key.strip() in out:  # the last would win without a word
+            raise CLIError(f"--env-kwarg {key.strip()} given twice; give each keyword once")
         try:
             out[key.strip()] = json.loads(raw)
         except json.JSONDecodeError:

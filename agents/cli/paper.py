@@ -18,8 +18,8 @@ from agents.cli.common import (
     check_output,
     env_id,
     env_kwargs,
-    finite_float,
     positive_int,
+    psi_deg,
     seed_int,
     write_json,
 )
@@ -119,7 +119,7 @@ def add_figure(sub: Any) -> None:
     f.add_argument(
         "--psi",
         action=_Given,
-        type=finite_float,
+        type=psi_deg,
         default=0.0,
         help="normal disturbance cone psi [deg]",
     )
@@ -158,7 +158,9 @@ def cmd_figure(args: argparse.Namespace) -> int:
             fig6_experiment(str(tmp), args.env, args.seed, psi, args.solver, kwargs)
         print(f"wrote {out}")
         return 0
-    figure_of_episode(args.out or "figures/fig4.png", args.env, kwargs, args.seed, args.solver)
+    out = args.out or "figures/fig4.png"
+    check_output(out, "--out", FIGURE_SUFFIXES)  # the default too, before the episode
+    figure_of_episode(out, args.env, kwargs, args.seed, args.solver)
     return 0
 
 

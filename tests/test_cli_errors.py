@@ -83,7 +83,7 @@ BAD: list[tuple[list[str], int]] = [
     (["figure", "--out", "fig.xyz"], RUNTIME),
     (["figure", "--psi", "nan"], USAGE),
     (["figure", "--psi", "inf"], USAGE),
-    (["figure", "--psi", "400"], RUNTIME),
+    (["figure", "--psi", "400"], USAGE),  # the flag's range, said by argparse
     (["figure", "--kind", "fig9"], USAGE),
     (["figure", "--env-kwarg", "schedule=sometimes"], RUNTIME),
     # bench

@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from octscan_env.config import check_types, from_dict, require
-from octscan_env.config.base import interval, require_int
+from octscan_env.config.base import require_in, require_int
 from octscan_env.errors import ConfigError
 
 ALGOS = ("sac", "td3", "ppo")
@@ -192,29 +192,15 @@ def validate(cfg: TrainConfig, algo: str, env_id: str, n_envs: int = 1) -> None:
     _check_policy_kwargs(dict(cfg.policy_kwargs), algo, cfg.flat_features)
 
 
-def _number(name: str, value: Any, kind: type, spec: str) -> None:
-    """``value`` is a ``kind`` (int: an integer; float: a finite real; never a bool) in ``spec``."""
-    if kind is int:
-        require_int(name, value)
-    elif isinstance(value, bool) or not isinstance(value, numbers.Real):
-        raise ConfigError(f"{name} must be a real number, got {value!r} ({type(value).__name__})")
-    elif not math.isfinite(value):
-        raise ConfigError(f"{name} must be finite, got {value!r}")
-    lo, hi, lo_open, hi_open = interval(spec)
-    if (value <= lo if lo_open else value < lo) or (value >= hi if hi_open else value > hi):
-        bound = f"{'>' if lo_open else '>='} {lo:g}" if hi == math.inf else f"in {spec}"
-        raise ConfigError(f"{name} must be {bound}, got {value!r}")
-
-
 def _check_algo_values(kw: dict[str, Any], algo: str, n_envs: int, flat: bool) -> None:
     """The SB3 meaning of the common ``algo_kwargs`` (types and ranges; SB3 itself would fail
     only after the envs are built, or, as ``batch_size: 0``, train on empty minibatches)."""
     for key, (kind, spec) in ALGO_RANGES.items():
         if key in kw:
-            _number(f"algo_kwargs.{key}", kw[key], kind, spec)
+            require_in(f"algo_kwargs.{key}", kw[key], kind, spec)
     for key, (kind, spec) in OPTIONAL_RANGES.items():
         if kw.get(key) is not None:
-            _number(f"algo_kwargs.{key}", kw[key], kind, spec)
+            require_in(f"algo_kwargs.{key}", kw[key], kind, spec)
     if "ent_coef" in kw:
         _check_ent_coef(kw["ent_coef"], algo)
     if "gradient_steps" in kw:
@@ -259,7 +245,7 @@ def _check_ent_coef(value: Any, algo: str) -> None:
                 f"> 0>' (e.g. auto_0.05), got {value!r}"
             )
         return
-    _number("algo_kwargs.ent_coef", value, float, "[0, inf)")
+    require_in("algo_kwargs.ent_coef", value, float, "[0, inf)")
 
 
 def _check_train_freq(value: Any, n_envs: int) -> None:
@@ -312,9 +298,9 @@ def _check_policy_kwargs(pk: dict[str, Any], algo: str, flat: bool) -> None:
         if key in pk and not isinstance(pk[key], bool):
             raise ConfigError(f"policy_kwargs.{key} must be true or false, got {pk[key]!r}")
     if "log_std_init" in pk:
-        _number("policy_kwargs.log_std_init", pk["log_std_init"], float, "[-20, 2]")
+        require_in("policy_kwargs.log_std_init", pk["log_std_init"], float, "[-20, 2]")
     if "n_critics" in pk:
-        _number("policy_kwargs.n_critics", pk["n_critics"], int, "[1, 10]")
+        require_in("policy_kwargs.n_critics", pk["n_critics"], int, "[1, 10]")
     for key in ("optimizer_kwargs", "features_extractor_kwargs"):
         if pk.get(key) is not None and not isinstance(pk[key], Mapping):
             raise ConfigError(f"policy_kwargs.{key} must be a mapping, got {pk[key]!r}")

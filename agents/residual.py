@@ -39,28 +39,13 @@ import numpy as np
 from gymnasium import spaces
 
 from agents.config import BASE_POLICIES, FEATURE_SETS
-from baselines.servo import QPVisualServo, check_finite
-from octscan_env.config import EnvConfig
-from octscan_env.envs.registration import ENV_IDS
-from octscan_env.errors import ConfigError, ObservationError
+from baselines.servo import QPVisualServo, check_finite, octscan_base
+from octscan_env.errors import ObservationError
 from octscan_env.sim.actuation import increment_bounds, play_operator
 
 PREVIEW_SCALE = 50.0  # [px] scale of the preview offsets
 CLIP = 10.0  # scaled features are clipped to +- this
 FEATURE_PX = 10.0  # [px] scale of the image-error features (the paper's e_i,t in pixels)
-
-
-def octscan_base(env: Any, who: str, error: type[Exception] = ConfigError) -> Any:
-    """``env.unwrapped`` when it is an OCTScan env (has an :class:`EnvConfig` ``cfg``), else
-    ``error`` saying so (as :meth:`QPVisualServo.from_env`)."""
-    base = env.unwrapped if hasattr(env, "unwrapped") else env
-    if not isinstance(getattr(base, "cfg", None), EnvConfig):
-        spec = getattr(base, "spec", None) or getattr(env, "spec", None)
-        name = f"{type(base).__name__}" + (f" ({spec.id})" if spec is not None else "")
-        raise error(
-            f"{who} needs an OCTScan env (gym.make of one of {', '.join(ENV_IDS)}), got {name}"
-        )
-    return base
 
 
 def make_base_policy(
@@ -540,5 +525,4 @@ __all__ = [
     "compose_action",
     "load_policy",
     "metadata_path",
-    "octscan_base",
 ]

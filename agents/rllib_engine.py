@@ -277,7 +277,7 @@ def train_rllib(
         raise ValueError(f"the rllib engine supports algo {list(RLLIB_ALGOS)}, got {algo!r}")
     if num_env_runners < 0:
         raise ValueError(f"num_env_runners must be >= 0, got {num_env_runners}")
-    check_train_args(algo, timesteps, num_envs_per_env_runner, seed)
+    check_train_args(algo, timesteps, num_envs_per_env_runner, seed, engine="rllib")
     if Path(out_dir).exists() and not Path(out_dir).is_dir():
         raise ConfigError(f"out_dir {out_dir} exists and is not a directory")
     cfg = load_train_config(config_path, algo)

@@ -260,18 +260,33 @@ def check_resume(
         raise PickleRefusedError(resume_refusal(resume))
 
 
-def check_train_args(algo: str, timesteps: int, n_envs: int, seed: int) -> None:
+def too_many_envs(n_envs: int, engine: str = "sb3", name: str = "n_envs") -> str | None:
+    """Why ``n_envs`` Python envs (per env runner with ``engine="rllib"``) are refused, or None;
+    ``name``: how the caller spells the option (``--n-envs`` on the command line)."""
+    if n_envs <= MAX_N_ENVS:
+        return None
+    if engine == "rllib":
+        per, more = "envs per env runner", "for more, add env runners (--num-env-runners)"
+    else:
+        per, more = (
+            "in-process envs",
+            "for more, use the batched env (gym.make_vec, agents.vec_adapter)",
+        )
+    return f"{name} {n_envs}: at most {MAX_N_ENVS} {per} (each one is a Python env); {more}"
+
+
+def check_train_args(
+    algo: str, timesteps: int, n_envs: int, seed: int, engine: str = "sb3"
+) -> None:
     if algo not in ALGOS:
         raise ConfigError(f"algo must be one of {list(ALGOS)}, got {algo!r}")
     for name, v in (("timesteps", timesteps), ("n_envs", n_envs), ("seed", seed)):
         require_int(name, v)
     if timesteps < 1 or n_envs < 1:
         raise ConfigError(f"timesteps and n_envs must be >= 1, got {timesteps}, {n_envs}")
-    if n_envs > MAX_N_ENVS:
-        raise ConfigError(
-            f"n_envs {n_envs}: at most {MAX_N_ENVS} in-process envs (each one is a Python env with "
-            "its monitor file); for more, use the batched env (gym.make_vec, agents.vec_adapter)"
-        )
+    too_many = too_many_envs(n_envs, engine)
+    if too_many:
+        raise ConfigError(too_many)
     if not 0 <= seed < TRAIN_SEEDS[1]:
         raise ConfigError(
             f"training seed must be in [0, {TRAIN_SEEDS[1]}) (held-out evaluation uses >= {HELD_OUT_SEED})"

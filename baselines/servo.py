@@ -33,6 +33,7 @@ from baselines.safety import (
 from baselines.servo_qp import ServoQP
 from octscan_env.config import CameraConfig, EnvConfig, RobotConfig, from_dict, replace
 from octscan_env.config.base import check_types
+from octscan_env.envs.registration import ENV_IDS
 from octscan_env.envs.task import gate_open
 from octscan_env.errors import ConfigError, ObservationError
 from octscan_env.sim.feasibility import TILT_FRACTION, TILT_GOAL
@@ -245,6 +246,20 @@ def check_finite(observation: Any, keys: Any = SERVO_KEYS) -> None:
             )
 
 
+def octscan_base(env: Any, who: str, error: type[Exception] = ConfigError, hint: str = "") -> Any:
+    """``env.unwrapped`` when it is an OCTScan env (single or batched: it has an
+    :class:`EnvConfig` ``cfg``), else ``error`` saying that ``who`` needs one (and ``hint``)."""
+    base = env.unwrapped if hasattr(env, "unwrapped") else env
+    if not isinstance(getattr(base, "cfg", None), EnvConfig):
+        spec = getattr(base, "spec", None) or getattr(env, "spec", None)
+        name = type(base).__name__ + (f" ({spec.id})" if spec is not None else "")
+        raise error(
+            f"{who} needs an OCTScan env (gym.make or gym.make_vec of one of "
+            f"{', '.join(ENV_IDS)}), got {name}{hint}"
+        )
+    return base
+
+
 def servo_config(config: Any, overrides: Mapping[str, Any] | None = None) -> ServoConfig:
     """A :class:`ServoConfig` from ``config`` (None, a ServoConfig or a mapping of its fields)
     with ``overrides`` applied; unknown names are a :class:`ConfigError` listing the valid ones."""
@@ -316,14 +331,12 @@ class QPVisualServo:
         """
         import gymnasium as gym
 
-        base = env.unwrapped if hasattr(env, "unwrapped") else env
-        ec = getattr(base, "cfg", None)
-        if not isinstance(ec, EnvConfig):
-            raise ConfigError(
-                f"QPVisualServo.from_env needs an OCTScan env (gym.make('OCTScan-v0', ...) or "
-                f"its make_vec), got {type(base).__name__}; for another robot build the servo "
-                "from its RobotConfig and CameraConfig"
-            )
+        base = octscan_base(
+            env,
+            "QPVisualServo.from_env",
+            hint="; for another robot build the servo from its RobotConfig and CameraConfig",
+        )
+        ec = base.cfg
         cfg = (
             servo_config(config)
             if config is not None
@@ -562,12 +575,13 @@ class QPVisualServo:
                 # leave no motion toward the target for good; stepping it out gives the next
                 # step room (where the tip has to go down past it)
                 retreat = c.recover_mm
-        retract = ind if state == _CONTACT else 0.0  # contact_retract
-        if c.predict_latency and c.latency_steps == 1:  # the last increment may be realised
-            gap_pred = observed_gap(obs, c.range_mm)[0]  # (sensing latency: model sensing only)
-            in_contact = contact_index(np.asarray(obs["contact"]).tolist()) == _CONTACT
-            retract = -gap_pred if in_contact else 0.0
-        retract = max(retract, 0.0) if c.contact_retract else 0.0
+        retract = 0.0  # contact_retract: the indentation to take out
+        if c.contact_retract and c.predict_latency and c.latency_steps == 1:
+            # the last increment may be realised: the predicted observation's (model sensing only)
+            if contact_index(np.asarray(obs["contact"]).tolist()) == _CONTACT:
+                retract = max(-observed_gap(obs, c.range_mm)[0], 0.0)
+        elif c.contact_retract and state == _CONTACT:
+            retract = max(ind, 0.0)
         return obs, Guard(hold, allowance, a, room=room, retreat=retreat, retract=retract)
 
     def _normal_shift(self, obs: dict[str, np.ndarray]) -> np.ndarray | None:

@@ -145,23 +145,16 @@ def preflight(args: argparse.Namespace) -> None:
 
     from agents.config import validate
     from agents.seeds import TRAIN_SEEDS
-    from agents.train import MAX_N_ENVS, check_resume, check_train_args, load_config
+    from agents.train import check_resume, check_train_args, load_config, too_many_envs
 
     if not TRAIN_SEEDS[0] <= args.seed < TRAIN_SEEDS[1]:
         raise CLIError(
             f"--seed {args.seed}: training seeds must be in [{TRAIN_SEEDS[0]}, {TRAIN_SEEDS[1]})"
         )
-    if args.n_envs > MAX_N_ENVS:  # a typo, not a run
-        per = "envs per env runner" if args.engine == "rllib" else "in-process envs"
-        raise CLIError(
-            f"--n-envs {args.n_envs}: at most {MAX_N_ENVS} {per} (each one is a Python env); "
-            + (
-                "for more, add env runners (--num-env-runners)"
-                if args.engine == "rllib"
-                else "for more, use the batched env (gym.make_vec, agents.vec_adapter)"
-            )
-        )
-    check_train_args(args.algo, args.timesteps, args.n_envs, args.seed)
+    too_many = too_many_envs(args.n_envs, args.engine, "--n-envs")  # a typo, not a run
+    if too_many:
+        raise CLIError(too_many)
+    check_train_args(args.algo, args.timesteps, args.n_envs, args.seed, args.engine)
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise CLIError(f"--out {args.out}: exists and is not a directory")

@@ -141,6 +141,17 @@ def _inside(value: float, spec: str) -> bool:
     return above and below
 
 
+def require_in(name: str, value: Any, kind: type, spec: str) -> None:
+    """:class:`ConfigError` unless ``value`` is a ``kind`` (``int``: an integer; ``float``: a finite
+    real; never a bool) in the interval ``spec`` (``"(0, inf)"``): the checks of a field and of
+    its ``RANGES`` entry, for plain values."""
+    _check_value(name, kind, value)
+    if not _inside(float(value), spec):
+        lo, hi, lo_open, _ = interval(spec)
+        bound = f"{'>' if lo_open else '>='} {lo:g}" if hi == math.inf else f"in {spec}"
+        raise ConfigError(f"{name} must be {bound}, got {value!r}")
+
+
 def _numbers(value: Any) -> list[float]:
     """The numbers in a (nested tuple of) numbers, or None; non-numbers are skipped."""
     if isinstance(value, tuple):
